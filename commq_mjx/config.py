@@ -104,9 +104,10 @@ class ScenarioConfig:
     """'none': MJX computes no contacts (fast; collisions are measured from distances);
     'obstacles': robot-obstacle and robot-wall contacts are simulated. Robot-robot contacts are
     never simulated."""
-    mjx_layout: str = "joint"
-    """'joint': one MJX model holding all N robots; 'per_robot': N one-robot MJX models vmapped,
-    coupled only through JAX (same dynamics, different cost profile)."""
+    mjx_layout: str = "per_robot"
+    """'per_robot' (default): N one-robot MJX models vmapped, coupled only through JAX; 'joint':
+    one MJX model holding all N robots. Same dynamics; per_robot measured 2.5x faster on an H100
+    (docs/BENCHMARKS.md)."""
     substeps: int = 1
     """MJX steps per decision; the unicycle command is re-aimed along the current heading at each."""
 

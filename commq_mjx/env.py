@@ -111,9 +111,10 @@ class CommqNavEnv(Env):
         vc = control.chord_speed(v, w, dt)
 
         def substep(data, _):
-            qpos, _ = self._qpos(data)
+            qpos, qvel = self._qpos(data)
             th = control.chord_heading(qpos[:, 2], w, dt)
-            ctrl = jnp.stack([vc * jnp.cos(th), vc * jnp.sin(th), w], -1)
+            target = jnp.stack([vc * jnp.cos(th), vc * jnp.sin(th), w], -1)
+            ctrl = target + (target - qvel) / scene.TRACKING_STIFFNESS
             data = data.replace(ctrl=ctrl.reshape(data.ctrl.shape))
             return step(self.mjx_model, data), None
 
@@ -286,8 +287,9 @@ class CommqNavEnv(Env):
 
     # ------------------------------------------------------------------ reset / step
     def reset(self, rng: jax.Array) -> State:
+        """Robots placed without overlap inside their community's region, random headings."""
         cfg = self.scenario
-        k_place, k_jit, k_head, k_obs, k_next = jax.random.split(rng, 5)
+        k_place, k_jit, k_head, k_rest = jax.random.split(rng, 4)
         jit = placement_jitter(cfg)
         starts = []
         for c, size in enumerate(cfg.community_sizes):
@@ -298,11 +300,16 @@ class CommqNavEnv(Env):
         pos = jnp.concatenate(starts, 0)
         pos = pos + jax.random.uniform(k_jit, pos.shape, minval=-jit, maxval=jit)
         heading = jax.random.uniform(k_head, (self.num_robots,), minval=-jnp.pi, maxval=jnp.pi)
+        return self.reset_to(k_rest, pos, heading)
+
+    def reset_to(self, rng: jax.Array, pos: jax.Array, heading: jax.Array, goal: jax.Array | None = None) -> State:
+        """A state with the given poses (N, 2), (N,) and optionally goals (N, 2) (tests, figures)."""
+        k_obs, k_next = jax.random.split(rng)
         qpos = jnp.concatenate([pos, heading[:, None]], -1)
         data = self._data0.replace(qpos=qpos.reshape(self._data0.qpos.shape))
         n, s = self.num_robots, self.num_slots
         info = {
-            "goal": self._goals,
+            "goal": self._goals if goal is None else jnp.asarray(goal, jnp.float32),
             "labels": self._task_labels if self.community.label_source == "assigned"
             else jnp.arange(n, dtype=jnp.int32),
             "task_labels": self._task_labels,

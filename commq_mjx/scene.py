@@ -13,8 +13,11 @@ from commq_mjx.config import ScenarioConfig
 
 ROBOT_MASS = 1.0
 ROBOT_YAW_INERTIA = 0.05
-# dt * kv / mass: the implicit integrator tracks a velocity target to within 1/(1 + this) per step.
-TRACKING_STIFFNESS = 1000.0
+# S = dt * kv / mass. Under implicitfast a velocity actuator gives v' = (v + S v_target) / (1 + S);
+# the env cancels that lag exactly (v_target = v_cmd + (v_cmd - v) / S), so free motion follows the
+# command at any S. S stays low so that actuators cannot push a robot through an obstacle in
+# contact mode (S = 100 and above tunnelled through a 2 m box at 1 m/s in a check with MuJoCo).
+TRACKING_STIFFNESS = 5.0
 ROBOT_Z = 0.5
 WALL_THICKNESS = 0.5
 

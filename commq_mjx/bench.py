@@ -1,0 +1,136 @@
+"""Benchmarks (not tests): print a table and write JSON.
+
+  python -m commq_mjx.bench env   [--batch 1024 4096 16384] [--robots 30] [--out docs/bench_env.json]
+  python -m commq_mjx.bench train [--batch 4096] [--robots 30] [--out docs/bench_train.json]
+
+Robot-decisions/s = worlds x robots x steps / wall time of a jitted `lax.scan` of vmapped steps,
+timed after a warm-up call (compile time reported apart).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+from mujoco import mjx
+
+from commq_mjx import control
+from commq_mjx.config import ScenarioConfig
+from commq_mjx.env import CommqNavEnv
+
+
+def _device_name() -> str:
+    d = jax.devices()[0]
+    return f"{d.platform}:{getattr(d, 'device_kind', '?')} x{jax.device_count()}"
+
+
+def _timeit(fn, *args, repeats: int = 3):
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    compile_s = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    times.sort()
+    return compile_s, times[len(times) // 2], out
+
+
+def bench_env_step(env: CommqNavEnv, batch: int, steps: int, repeats: int) -> dict:
+    n = env.num_robots
+    keys = jax.random.split(jax.random.PRNGKey(1), batch)
+    state = jax.jit(jax.vmap(env.reset))(keys)
+    step = jax.vmap(env.step)
+    base = (jnp.arange(batch)[:, None] * 7 + jnp.arange(n)[None, :] * 3).astype(jnp.int32)
+
+    @jax.jit
+    def rollout(state):
+        def body(s, t):
+            a = jnp.mod(base + t, control.NUM_ACTIONS)
+            s = step(s, a)
+            return s, s.reward
+        s, r = jax.lax.scan(body, state, jnp.arange(steps))
+        return s.obs, r
+
+    compile_s, run_s, _ = _timeit(rollout, state, repeats=repeats)
+    return {"compile_s": compile_s, "run_s": run_s, "decisions_per_s": batch * n * steps / run_s}
+
+
+def bench_raw_mjx(env: CommqNavEnv, batch: int, steps: int, repeats: int) -> dict:
+    """The bare `mjx.step` of the same model(s): the physics ceiling the env step is held against."""
+    n = env.num_robots
+    data = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), env._data0)
+    per_robot = env.scenario.mjx_layout == "per_robot"
+    one = jax.vmap(mjx.step, in_axes=(None, 0)) if per_robot else mjx.step
+    step = jax.vmap(one, in_axes=(None, 0))
+
+    @jax.jit
+    def rollout(data):
+        def body(d, _):
+            d = d.replace(ctrl=jnp.ones_like(d.ctrl) * 0.5)
+            return step(env.mjx_model, d), None
+        d, _ = jax.lax.scan(body, data, None, length=steps)
+        return d.qpos
+
+    compile_s, run_s, _ = _timeit(rollout, data, repeats=repeats)
+    return {"compile_s": compile_s, "run_s": run_s, "decisions_per_s": batch * n * steps / run_s}
+
+
+def run_env(args) -> list[dict]:
+    rows = []
+    for layout in args.layouts:
+        for contact in args.contacts:
+            cfg = ScenarioConfig(num_robots=args.robots, contact_mode=contact, mjx_layout=layout)
+            env = CommqNavEnv(cfg)
+            for b in args.batch:
+                for what, fn in (("env.step", bench_env_step), ("raw mjx.step", bench_raw_mjx)):
+                    if what == "raw mjx.step" and not args.raw:
+                        continue
+                    r = fn(env, b, args.steps, args.repeats)
+                    row = {"what": what, "layout": layout, "contact_mode": contact, "batch": b,
+                           "robots": args.robots, "steps": args.steps, **r}
+                    rows.append(row)
+                    print(f"{what:13s} {layout:9s} {contact:9s} B={b:6d} N={args.robots:3d} "
+                          f"{r['decisions_per_s'] / 1e6:9.2f} M dec/s  compile {r['compile_s']:6.1f} s",
+                          flush=True)
+    return rows
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="what", required=True)
+    e = sub.add_parser("env", help="env step throughput")
+    e.add_argument("--batch", type=int, nargs="+", default=[1024, 4096, 16384])
+    e.add_argument("--robots", type=int, default=30)
+    e.add_argument("--steps", type=int, default=100)
+    e.add_argument("--repeats", type=int, default=3)
+    e.add_argument("--contacts", nargs="+", default=["none", "obstacles"])
+    e.add_argument("--layouts", nargs="+", default=["joint", "per_robot"])
+    e.add_argument("--no-raw", dest="raw", action="store_false", help="skip the bare mjx.step rows")
+    e.add_argument("--out", default=None)
+    args = p.parse_args(argv)
+    rows = run_env(args)
+    result = {"device": _device_name(), "jax": jax.__version__, "python": platform.python_version(),
+              "date": time.strftime("%Y-%m-%d"), "rows": rows}
+    print_table(result)
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(result, f, indent=1)
+
+
+def print_table(result: dict) -> None:
+    print(f"\ndevice {result['device']}  jax {result['jax']}  {result['date']}")
+    print("| what | layout | contacts | B | N | M robot-decisions/s | compile s |")
+    print("|---|---|---|---|---|---|---|")
+    for r in result["rows"]:
+        print(f"| {r['what']} | {r['layout']} | {r['contact_mode']} | {r['batch']} | {r['robots']} | "
+              f"{r['decisions_per_s'] / 1e6:.1f} | {r['compile_s']:.1f} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,104 @@
+"""Brax registry and wrappers, and the two contact modes."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax import envs
+from brax.envs.wrappers.training import AutoResetWrapper, EpisodeWrapper, VmapWrapper
+
+import commq_mjx
+from commq_mjx.config import Obstacle, ScenarioConfig
+from commq_mjx.env import CommqNavEnv
+from commq_mjx.wrappers import FreshAutoResetWrapper
+
+from conftest import SMALL
+
+KEY = jax.random.PRNGKey(0)
+
+
+def test_registered_with_brax_and_takes_scenario_keywords():
+    env = envs.get_environment(commq_mjx.ENV_NAME, num_robots=40, num_communities=5, lam=0.5)
+    assert isinstance(env, CommqNavEnv)
+    assert env.scenario.num_robots == 40 and env.scenario.num_communities == 5
+    assert env.community.lam == 0.5
+    with pytest.raises(ValueError, match="nonsense"):
+        envs.get_environment(commq_mjx.ENV_NAME, nonsense=1)
+
+
+def _episode_stack(wrapper, length=8, batch=3):
+    env = CommqNavEnv(ScenarioConfig(**SMALL))
+    wrapped = wrapper(VmapWrapper(EpisodeWrapper(env, episode_length=length, action_repeat=1)))
+    return env, jax.jit(wrapped.reset), jax.jit(wrapped.step), batch
+
+
+@pytest.fixture(scope="module")
+def brax_auto():
+    return _episode_stack(AutoResetWrapper)
+
+
+@pytest.fixture(scope="module")
+def fresh_auto():
+    return _episode_stack(FreshAutoResetWrapper)
+
+
+def _run(stack, steps):
+    env, reset, step, b = stack
+    s = reset(jax.random.split(KEY, b))
+    first = s.info["pos"]
+    act = jnp.full((b, env.num_robots), 7, jnp.int32)
+    dones = []
+    for _ in range(steps):
+        s = step(s, act)
+        dones.append(np.asarray(s.done))
+    return first, s, np.stack(dones)
+
+
+def test_brax_episode_and_auto_reset_wrappers_run(brax_auto):
+    first, s, dones = _run(brax_auto, 8)
+    assert dones[-1].all() and not dones[:-1].any()
+    assert s.reward.shape == (3,)
+    assert "sum_reward" in s.info["episode_metrics"]
+    # Brax's wrapper returns to the cached first state of each world.
+    np.testing.assert_allclose(np.asarray(s.pipeline_state.qpos[..., :2].reshape(first.shape)),
+                               np.asarray(first), atol=1e-6)
+
+
+def test_fresh_auto_reset_draws_new_initial_states(fresh_auto):
+    first, s, dones = _run(fresh_auto, 8)
+    assert dones[-1].all()
+    after = np.asarray(s.info["pos"])
+    assert int(s.info["step"][0]) == 0 and not np.asarray(s.info["arrived"]).any()
+    assert not np.allclose(after, np.asarray(first))  # a new layout, not the cached one
+    # still a valid initial layout: inside the deployment regions' bounding box, no overlap
+    d = np.linalg.norm(after[:, :, None] - after[:, None, :], axis=-1) + np.eye(after.shape[1]) * 1e9
+    assert d.min() > 2 * 0.3
+    # and the next episode again differs from this one
+    _, s2, _ = _run(fresh_auto, 16)
+    assert not np.allclose(np.asarray(s2.info["pos"]), after)
+
+
+WALL_BOX = (Obstacle("box", (25.0, 25.0), (1.0, 1.0)),)
+
+
+@pytest.mark.parametrize("mode", ["none", "obstacles"])
+def test_contact_modes(mode):
+    env = CommqNavEnv(ScenarioConfig(**SMALL, obstacles=WALL_BOX, contact_mode=mode))
+    reset_to, step = jax.jit(env.reset_to), jax.jit(env.step)
+    n = env.num_robots
+    # Robot 0 drives straight at the box's west face; the others idle far away.
+    pos0 = jnp.asarray([[21.0, 25.0]] + [[5.0 + 3 * i, 45.0] for i in range(n - 1)])
+    s = reset_to(KEY, pos0, jnp.zeros((n,)), jnp.full((n, 2), 48.0))
+    act = jnp.asarray([12] + [2] * (n - 1), jnp.int32)
+    touched = 0.0
+    for _ in range(60):
+        s = step(s, act)
+        touched += float(s.metrics["env/obstacle_contacts"])
+    x = float(s.info["pos"][0, 0])
+    assert touched > 0  # distance-based contact metric counts in both modes
+    if mode == "obstacles":
+        # Stopped at the face: at one substep per 0.1 s MuJoCo's contact is soft (time constant
+        # >= 2 dt), so the disc sinks in a little, but its centre never enters the box.
+        assert 23.0 < x < 24.0
+    else:
+        assert x > 26.0  # passed through: MJX computes no contacts
