@@ -167,9 +167,10 @@ class CommqNavEnv(Env):
         mean, _ = features.segment_mean(unit, labels, self.num_slots)
         return jnp.arctan2(mean[:, 1], mean[:, 0])
 
-    def _labels(self, adj, prev_labels, key, step, cold: bool):
+    def _labels(self, info, adj, key, cold: bool):
+        prev_labels, step = info["labels"], info["step"]
         if self.community.label_source == "assigned":
-            return self._task_labels
+            return info["task_labels"]
         sweeps = self.community.detect_iters * (3 if cold else 1)
         if cold:
             return network.detect_communities(adj, jnp.arange(self.num_robots, dtype=jnp.int32), key, sweeps)
@@ -207,7 +208,7 @@ class CommqNavEnv(Env):
 
         dist = network.pairwise_distance(pos)
         adj = network.comm_graph(dist, cfg.comm_range, k_drop, ccfg.link_drop_prob)
-        labels = self._labels(adj, info["labels"], k_detect, info["step"], cold)
+        labels = self._labels(info, adj, k_detect, cold)
         s = self.num_slots
         centroid, counts = features.segment_mean(pos, labels, s)
         mean_vel, _ = features.segment_mean(vel, labels, s)
@@ -215,7 +216,8 @@ class CommqNavEnv(Env):
         spread = jnp.linalg.norm(pos - centroid[labels], axis=-1)
         radius = jax.ops.segment_max(spread, labels, s)
         radius = jnp.where(counts > 0, radius, 0.0)
-        offsets = features.desired_offsets(labels, self._community_heading(labels, pos, goal),
+        slot = info["slot"] if ccfg.label_source == "assigned" else features.rank_in_community(labels)
+        offsets = features.desired_offsets(labels, slot, self._community_heading(labels, pos, goal),
                                            cfg.formation_shape, cfg.formation_spacing, s)
         rx = self._exchange(info, adj, labels, centroid, mean_vel, radius, -mean_gd, counts, force=cold)
 
@@ -302,17 +304,22 @@ class CommqNavEnv(Env):
         heading = jax.random.uniform(k_head, (self.num_robots,), minval=-jnp.pi, maxval=jnp.pi)
         return self.reset_to(k_rest, pos, heading)
 
-    def reset_to(self, rng: jax.Array, pos: jax.Array, heading: jax.Array, goal: jax.Array | None = None) -> State:
-        """A state with the given poses (N, 2), (N,) and optionally goals (N, 2) (tests, figures)."""
+    def reset_to(self, rng: jax.Array, pos: jax.Array, heading: jax.Array, goal: jax.Array | None = None,
+                 task_labels: jax.Array | None = None, slot: jax.Array | None = None) -> State:
+        """A state with the given poses (N, 2), (N,) and optionally goals (N, 2), task
+        communities (N,) and formation places (N,) (tests, figures, hand-made scenarios)."""
+        task_labels = self._task_labels if task_labels is None else jnp.asarray(task_labels, jnp.int32)
+        slot = features.rank_in_community(task_labels) if slot is None else jnp.asarray(slot, jnp.int32)
         k_obs, k_next = jax.random.split(rng)
         qpos = jnp.concatenate([pos, heading[:, None]], -1)
         data = self._data0.replace(qpos=qpos.reshape(self._data0.qpos.shape))
         n, s = self.num_robots, self.num_slots
         info = {
             "goal": self._goals if goal is None else jnp.asarray(goal, jnp.float32),
-            "labels": self._task_labels if self.community.label_source == "assigned"
+            "labels": task_labels if self.community.label_source == "assigned"
             else jnp.arange(n, dtype=jnp.int32),
-            "task_labels": self._task_labels,
+            "task_labels": task_labels,
+            "slot": slot,
             "step": jnp.zeros((), jnp.int32),
             "conflict": jnp.zeros((n, n), bool),
             "rx_centroid": jnp.zeros((s, s, 2)), "rx_vel": jnp.zeros((s, s, 2)),

@@ -54,15 +54,16 @@ def rotate(v: jax.Array, angle: jax.Array) -> jax.Array:
     return jnp.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], -1)
 
 
-def desired_offsets(labels: jax.Array, community_heading: jax.Array, shape: str, spacing: float,
-                    num_slots: int) -> jax.Array:
+def desired_offsets(labels: jax.Array, slot: jax.Array, community_heading: jax.Array, shape: str,
+                    spacing: float, num_slots: int) -> jax.Array:
     """d_i* (N, 2): each robot's place relative to its community centroid, world frame.
 
-    Places are the shape's slots centred on their mean (so the desired places' centroid is the
-    community centroid) and turned to the community's heading (S,).
+    `slot` (N,) is each robot's place number in its community (e.g. `rank_in_community`). Places
+    are the shape's slots centred on their mean (so the desired places' centroid is the community
+    centroid) and turned to the community's heading (S,).
     """
     sizes = jax.ops.segment_sum(jnp.ones_like(labels, jnp.float32), labels, num_slots)
-    raw = formation_slot(shape, rank_in_community(labels), sizes[labels], spacing)
+    raw = formation_slot(shape, slot, sizes[labels], spacing)
     mean, _ = segment_mean(raw, labels, num_slots)
     return rotate(raw - mean[labels], community_heading[labels])
 
@@ -70,7 +71,7 @@ def desired_offsets(labels: jax.Array, community_heading: jax.Array, shape: str,
 def formation_offsets_np(shape: str, n: int, spacing: float, heading: float) -> np.ndarray:
     """Host-side d* for one community of n robots (used to build static goals)."""
     labels = jnp.zeros((n,), jnp.int32)
-    return np.asarray(desired_offsets(labels, jnp.full((1,), heading), shape, spacing, 1))
+    return np.asarray(desired_offsets(labels, jnp.arange(n), jnp.full((1,), heading), shape, spacing, 1))
 
 
 # ---------------------------------------------------------------------------- observation

@@ -1,0 +1,147 @@
+"""Formula 1 (community aggregates, observation), Formula 2 (reward), permutation equivariance,
+labels detected inside the jitted step, and aggregates that travel only over bridges."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from commq_mjx import features, metrics, reward
+from commq_mjx.config import CommunityConfig, ScenarioConfig
+from commq_mjx.env import CommqNavEnv
+
+from conftest import SMALL
+
+KEY = jax.random.PRNGKey(0)
+
+
+def test_formula1_segment_mean_by_hand():
+    x = jnp.asarray([[0.0, 0.0], [2.0, 0.0], [10.0, 4.0], [7.0, 7.0]])
+    labels = jnp.asarray([0, 0, 1, 3])
+    mean, counts = features.segment_mean(x, labels, 5)
+    np.testing.assert_allclose(np.asarray(mean), [[1, 0], [10, 4], [0, 0], [7, 7], [0, 0]])
+    np.testing.assert_allclose(np.asarray(counts), [2, 1, 0, 1, 0])  # empty communities give 0
+
+
+def test_formula1_observation_by_hand(small):
+    """Two robots of one community facing +x: the community part is their mean, egocentric."""
+    env = small.env
+    n = env.num_robots
+    pos = jnp.asarray([[20.0, 20.0], [22.0, 20.0]] + [[5.0 + 4 * i, 45.0] for i in range(n - 2)])
+    heading = jnp.asarray([0.0, jnp.pi / 2] + [0.0] * (n - 2))
+    labels = jnp.asarray([0, 0] + [1] * (n - 2))
+    goal = jnp.asarray([[30.0, 20.0], [22.0, 30.0]] + [[45.0, 45.0]] * (n - 2))
+    s = small.reset_to(KEY, pos, heading, goal, labels)
+    obs = np.asarray(s.obs)
+    names = features.IND_FEATURES + features.COM_FEATURES
+    o = lambda i, f: obs[i, names.index(f)]
+    L = env.scenario.arena_size
+    assert np.isclose(o(0, "goal_dist"), 10.0 / L) and np.isclose(o(0, "goal_cos"), 1.0)
+    # centroid (21, 20): 1 m ahead of robot 0, and 1 m to the left of robot 1 (which faces +y)
+    assert np.isclose(o(0, "centroid_dist"), 0.1) and np.isclose(o(0, "centroid_cos"), 1.0)
+    assert np.isclose(o(1, "centroid_dist"), 0.1) and np.isclose(o(1, "centroid_sin"), 1.0)
+    # community progress: mean goal distance (10 + 10) / 2 minus own 10 = 0
+    assert np.isclose(o(0, "community_progress"), 0.0, atol=1e-6)
+    baseline = CommqNavEnv(env.scenario, CommunityConfig(aware=False))
+    assert baseline.observation_size == len(features.IND_FEATURES)
+    assert baseline.num_states < env.num_states and baseline.community.effective_lam == 0.0
+
+
+def test_formula2_reward_by_hand():
+    cfg = CommunityConfig(lam=0.5, w_progress=1.0, arrival_bonus=5.0, collision_penalty=2.0,
+                          obstacle_penalty=2.0, time_cost=0.01, w_formation=0.1, w_cohesion=0.05,
+                          cohesion_radius=6.0, conflict_penalty=0.5)
+    b = lambda *v: jnp.asarray(v)
+    total, terms = reward.community_reward(
+        cfg, prev_goal_dist=b(10.0, 5.0, 3.0), goal_dist=b(9.5, 5.2, 0.5),
+        active=b(True, True, False), arrived_now=b(False, False, False),
+        collided=b(False, True, False), touching=b(True, False, False),
+        formation_dev=b(2.0, 0.0, 1.0), centroid_dist=b(8.0, 1.0, 0.0),
+        in_conflict=b(True, False, False))
+    r0_ind = 0.5 - 2.0 - 0.01
+    r0_com = -0.2 - 0.05 * 2.0 - 0.5
+    r1_ind = -0.2 - 2.0 - 0.01
+    np.testing.assert_allclose(np.asarray(total), [r0_ind + 0.5 * r0_com, r1_ind, 0.0], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(terms["community"]), [r0_com, 0.0, 0.0], rtol=1e-6)
+    base = CommunityConfig(lam=0.5, aware=False)
+    total_b, _ = reward.community_reward(
+        base, prev_goal_dist=b(10.0), goal_dist=b(9.0), active=b(True), arrived_now=b(False),
+        collided=b(False), touching=b(False), formation_dev=b(3.0), centroid_dist=b(9.0),
+        in_conflict=b(True))
+    np.testing.assert_allclose(np.asarray(total_b), [1.0 - 0.01], rtol=1e-6)  # lambda counts as 0
+
+
+def test_every_reward_term_is_logged(small):
+    s = small.step(small.reset(KEY), jnp.full((small.env.num_robots,), 12, jnp.int32))
+    for t in reward.IND_TERMS + reward.COM_TERMS + ("individual", "community", "total"):
+        assert f"reward/{t}" in s.metrics
+    np.testing.assert_allclose(float(s.metrics["reward/total"]), float(s.reward), rtol=1e-5)
+
+
+def test_formation_error_by_hand():
+    pos = jnp.asarray([[0.0, 0.0], [2.0, 0.0], [10.0, 10.0], [10.0, 13.0]])
+    labels = jnp.asarray([0, 0, 1, 1])
+    want = jnp.asarray([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
+    # community 0 exactly in formation; community 1 stretched by 0.5 m at each end
+    err = float(metrics.formation_error(pos, labels, want, 2))
+    assert np.isclose(err, (0.0 + 0.5) / 2)
+    shifted = float(metrics.formation_error(pos + 7.0, labels, want, 2))
+    assert np.isclose(shifted, err)  # invariant to translation
+
+
+def test_permuting_robots_permutes_every_per_robot_output(small):
+    env = small.env
+    n = env.num_robots
+    s0 = small.reset(jax.random.PRNGKey(4))
+    pos, head, goal = s0.info["pos"], s0.info["heading"], s0.info["goal"]
+    labels, slot = s0.info["task_labels"], s0.info["slot"]
+    perm = jnp.asarray(np.random.default_rng(0).permutation(n))
+    a = small.reset_to(KEY, pos, head, goal, labels, slot)
+    b = small.reset_to(KEY, pos[perm], head[perm], goal[perm], labels[perm], slot[perm])
+    acts = jax.random.randint(jax.random.PRNGKey(1), (5, n), 0, 15)
+    for t in range(5):
+        a = small.step(a, acts[t])
+        b = small.step(b, acts[t][perm])
+    for k in ("robot_reward", "state_index", "pos", "heading", "path_length", "labels"):
+        np.testing.assert_allclose(np.asarray(b.info[k]), np.asarray(a.info[k])[np.asarray(perm)],
+                                   atol=1e-5, err_msg=k)
+    np.testing.assert_allclose(np.asarray(b.obs), np.asarray(a.obs)[np.asarray(perm)], atol=1e-5)
+    np.testing.assert_allclose(float(b.reward), float(a.reward), rtol=1e-5)
+
+
+def test_detected_labels_inside_jitted_vmapped_step_without_retracing(small_detected):
+    j = small_detected
+    env = j.env
+    states = j.vreset(jax.random.split(KEY, 4))
+    labels0 = np.asarray(states.info["labels"])
+    # The two deployment regions are far apart: detection finds (at least) that split.
+    assert all(len(set(l[:3]) & set(l[3:])) == 0 for l in labels0)
+    a = jnp.full((4, env.num_robots), 7, jnp.int32)
+    states = j.vstep(states, a)
+    size = j.vstep._cache_size()
+    for _ in range(6):
+        states = j.vstep(states, a)
+    assert j.vstep._cache_size() == size
+    assert float(jnp.min(states.metrics["env/modularity"])) > 0.0
+    # robot order inside each assigned community keeps its detected community between detections
+    assert (np.asarray(states.info["labels"])[:, :3] == labels0[:, :3]).mean() > 0.9
+
+
+def test_aggregates_travel_only_over_bridges(small):
+    env = small.env
+    n = env.num_robots
+    # Community 0 (robots 0-2) and community 1 (3-5) placed far apart: no bridge.
+    far = jnp.asarray([[5.0, 5.0], [6.0, 5.0], [5.0, 6.0], [45.0, 45.0], [44.0, 45.0], [45.0, 44.0]])
+    goal = far  # nobody moves
+    s = small.reset_to(KEY, far, jnp.zeros((n,)), goal)
+    stop = jnp.full((n,), 2, jnp.int32)
+    for _ in range(25):
+        s = small.step(s, stop)
+    assert not bool(s.info["rx_valid"][0, 1]) and not bool(s.info["rx_valid"][1, 0])
+    assert float(s.obs[0, len(features.IND_FEATURES) + features.COM_FEATURES.index("other_known")]) == 0.0
+    # Move one robot of community 1 within range of community 0: a bridge forms and, at the next
+    # exchange step, each side receives the other's centroid.
+    near = far.at[3].set(jnp.asarray([9.0, 5.0]))
+    s = small.reset_to(KEY, near, jnp.zeros((n,)), near)
+    assert bool(s.info["rx_valid"][0, 1]) and bool(s.info["rx_valid"][1, 0])
+    c1 = np.asarray(near[3:6]).mean(0)
+    np.testing.assert_allclose(np.asarray(s.info["rx_centroid"][0, 1]), c1, atol=1e-5)
