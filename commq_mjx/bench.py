@@ -4,7 +4,9 @@
   python -m commq_mjx.bench train [--batch 4096] [--robots 30] [--out docs/bench_train.json]
 
 Robot-decisions/s = worlds x robots x steps / wall time of a jitted `lax.scan` of vmapped steps,
-timed after a warm-up call (compile time reported apart).
+timed after a warm-up call (compile time reported apart); the median of `--repeats` runs.
+`train` times the whole training chunk (act, env step, update, resets) and the same chunk with
+the update removed; their ratio gives the update's share of a training step.
 """
 
 from __future__ import annotations
@@ -101,6 +103,38 @@ def run_env(args) -> list[dict]:
     return rows
 
 
+def bench_train(args) -> list[dict]:
+    """Training throughput (act + env step + Formula-3 update + resets) and the update's share."""
+    from commq_mjx import training
+    from commq_mjx.experiment import TrainArgs, build
+
+    rows = []
+    for agent_name in args.agents:
+        for b in args.batch:
+            targs = TrainArgs(agent=agent_name, num_robots=args.robots, num_worlds=b,
+                              steps=args.steps, chunk=args.steps, checkpoint_every=args.steps)
+            env, agent = build(targs)
+            no_update = agent._replace(update=lambda ts, tr: (ts, {}))
+            res = {}
+            for what, ag in (("train", agent), ("no_update", no_update)):
+                carry = training.shard_carry(
+                    training.init_carry(env, ag, b, jax.random.PRNGKey(0)), training.world_mesh(b))
+                chunk = jax.jit(training.make_chunk(env, ag, b, args.steps))
+                compile_s, run_s, _ = _timeit(lambda c: chunk(c)[1], carry, repeats=args.repeats)
+                res[what] = {"compile_s": compile_s, "run_s": run_s,
+                             "transitions_per_s": b * args.robots * args.steps / run_s}
+            share = 1.0 - res["no_update"]["run_s"] / res["train"]["run_s"]
+            row = {"what": f"train {agent_name}", "layout": env.scenario.mjx_layout, "contact_mode":
+                   env.scenario.contact_mode, "batch": b, "robots": args.robots, "steps": args.steps,
+                   "decisions_per_s": res["train"]["transitions_per_s"], "compile_s": res["train"]["compile_s"],
+                   "no_update_decisions_per_s": res["no_update"]["transitions_per_s"], "update_share": share}
+            rows.append(row)
+            print(f"train {agent_name:9s} B={b:6d} N={args.robots:3d} "
+                  f"{row['decisions_per_s'] / 1e6:9.2f} M transitions/s  without update "
+                  f"{row['no_update_decisions_per_s'] / 1e6:9.2f} M/s  update share {share:5.1%}", flush=True)
+    return rows
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="what", required=True)
@@ -113,8 +147,15 @@ def main(argv=None):
     e.add_argument("--layouts", nargs="+", default=["joint", "per_robot"])
     e.add_argument("--no-raw", dest="raw", action="store_false", help="skip the bare mjx.step rows")
     e.add_argument("--out", default=None)
+    t = sub.add_parser("train", help="training throughput and the update's share of a step")
+    t.add_argument("--batch", type=int, nargs="+", default=[4096])
+    t.add_argument("--robots", type=int, default=30)
+    t.add_argument("--steps", type=int, default=100)
+    t.add_argument("--repeats", type=int, default=3)
+    t.add_argument("--agents", nargs="+", default=["community", "baseline"])
+    t.add_argument("--out", default=None)
     args = p.parse_args(argv)
-    rows = run_env(args)
+    rows = run_env(args) if args.what == "env" else bench_train(args)
     result = {"device": _device_name(), "jax": jax.__version__, "python": platform.python_version(),
               "date": time.strftime("%Y-%m-%d"), "rows": rows}
     print_table(result)

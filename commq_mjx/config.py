@@ -90,13 +90,13 @@ class ScenarioConfig:
     """Communication range in metres: robots closer than this share a link."""
     safety_distance: float = 1.5
     """Robots of different communities closer than this are in conflict."""
-    goal_radius: float = 1.0
+    goal_radius: float = 0.5
     """A robot within this distance of its goal has arrived (and parks)."""
     region_half_size: float = 5.0
     """Half side of each square deployment region, in metres."""
     formation_shape: str = "grid"
     """Shape each community keeps: 'line', 'wedge', 'grid' or 'circle'."""
-    formation_spacing: float = 1.5
+    formation_spacing: float = 2.0
     """Distance between neighbouring places of a formation, in metres."""
     obstacles: tuple[Obstacle, ...] | None = None
     """Static obstacles; None gives four boxes around the centre (`default_obstacles`)."""
@@ -207,19 +207,19 @@ class CommunityConfig:
     """r_ind: reward per metre of progress toward the goal."""
     arrival_bonus: float = 5.0
     """r_ind: one-off reward when the robot reaches its goal."""
-    collision_penalty: float = 2.0
+    collision_penalty: float = 0.5
     """r_ind: penalty per step while the robot overlaps another robot."""
-    obstacle_penalty: float = 2.0
+    obstacle_penalty: float = 0.5
     """r_ind: penalty per step while the robot touches an obstacle or a wall."""
     time_cost: float = 0.01
     """r_ind: cost per step until the robot arrives."""
-    w_formation: float = 0.1
+    w_formation: float = 0.05
     """r_com: penalty per metre of deviation from the robot's formation place."""
     cohesion_radius: float = 6.0
     """r_com: robots farther than this from their community centroid are penalised."""
     w_cohesion: float = 0.05
     """r_com: penalty per metre beyond cohesion_radius."""
-    conflict_penalty: float = 0.5
+    conflict_penalty: float = 0.2
     """r_com: penalty per step while a robot of another community is within the safety distance."""
 
     def __post_init__(self):

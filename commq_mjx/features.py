@@ -172,7 +172,7 @@ class Discretizer:
     """
 
     goal_sectors: int = 8
-    goal_dist_edges: tuple[float, ...] = (3.0, 10.0)
+    goal_dist_edges: tuple[float, ...] = (1.0, 3.0, 10.0)
     hazard_gap: float = 1.0
     place_tolerance: float = 1.0
     alert_margin: float = 3.0

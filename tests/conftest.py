@@ -4,8 +4,16 @@ import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
+import tempfile
+
 import jax
 import pytest
+
+# Many tests build the same jitted functions (each training run compiles its chunk afresh); a
+# persistent compilation cache turns the repeats into cache hits. Subprocesses inherit it.
+_CACHE = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(tempfile.gettempdir(), "commq_mjx_jax_cache"))
+jax.config.update("jax_compilation_cache_dir", _CACHE)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 from commq_mjx.config import CommunityConfig, ScenarioConfig
 from commq_mjx.env import CommqNavEnv

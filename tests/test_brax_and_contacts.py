@@ -12,7 +12,7 @@ from commq_mjx.config import Obstacle, ScenarioConfig
 from commq_mjx.env import CommqNavEnv
 from commq_mjx.wrappers import FreshAutoResetWrapper
 
-from conftest import SMALL
+from tests.conftest import SMALL
 
 KEY = jax.random.PRNGKey(0)
 

@@ -9,7 +9,7 @@ from commq_mjx import features, metrics, reward
 from commq_mjx.config import CommunityConfig, ScenarioConfig
 from commq_mjx.env import CommqNavEnv
 
-from conftest import SMALL
+from tests.conftest import SMALL
 
 KEY = jax.random.PRNGKey(0)
 

@@ -1,0 +1,110 @@
+"""Checkpoints: the only module that imports orbax.
+
+A run directory holds `latest/` (the last `keep` checkpoints) and `best/` (the best one by a
+scalar metric), each step a folder with the full train pytree and a JSON `meta` (configs, code
+version, metrics). Orbax writes each step to a temporary folder and renames it when complete,
+so a killed save leaves the earlier checkpoints restorable.
+
+Restores always go against an abstract target (shapes, dtypes, pytree types) placed on a device
+of this process, so optax NamedTuples stay NamedTuples and a checkpoint written on a GPU
+restores on a CPU-only machine.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Any
+
+import jax
+import orbax.checkpoint as ocp
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, unreadable, or does not match what it is restored into."""
+
+
+def _abstract(target: Any, device: jax.Device | None = None) -> Any:
+    sharding = jax.sharding.SingleDeviceSharding(device or jax.devices()[0])
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), target)
+
+
+def _manager(directory: str, keep: int | None, create: bool, best: bool) -> ocp.CheckpointManager:
+    opts = ocp.CheckpointManagerOptions(
+        max_to_keep=keep, create=create, enable_async_checkpointing=False,
+        best_fn=(lambda m: m["score"]) if best else None, best_mode="max",
+    )
+    return ocp.CheckpointManager(os.path.abspath(directory), options=opts)
+
+
+class RunCheckpoints:
+    """Latest-k and best checkpoints of one run directory."""
+
+    def __init__(self, run_dir: str, keep: int = 3, create: bool = True):
+        self.run_dir = run_dir
+        if not create and not os.path.isdir(os.path.join(run_dir, "latest")):
+            raise CheckpointError(f"no checkpoints under {run_dir!r} (expected a 'latest/' folder)")
+        self._latest = _manager(os.path.join(run_dir, "latest"), keep, create, best=False)
+        self._best = _manager(os.path.join(run_dir, "best"), 1, create, best=True)
+        self._best_score = None
+        b = self._best.best_step() if self._best.all_steps() else None
+        if b is not None:
+            self._best_score = self.read_meta(b, best=True).get("score")
+
+    def save(self, step: int, state: Any, meta: dict, score: float | None = None) -> None:
+        meta = {**meta, "step": int(step), "score": None if score is None else float(score)}
+        args = ocp.args.Composite(state=ocp.args.StandardSave(state), meta=ocp.args.JsonSave(meta))
+        self._latest.save(step, args=args, force=True)
+        self._latest.wait_until_finished()
+        if score is not None and (self._best_score is None or score > self._best_score):
+            self._best.save(step, args=args, metrics={"score": float(score)}, force=True)
+            self._best.wait_until_finished()
+            self._best_score = float(score)
+
+    def latest_step(self) -> int | None:
+        return self._latest.latest_step()
+
+    def best_step(self) -> int | None:
+        return self._best.best_step() if self._best.all_steps() else None
+
+    def read_meta(self, step: int | None = None, best: bool = False) -> dict:
+        mgr = self._best if best else self._latest
+        step = self._pick(mgr, step, best)
+        path = os.path.join(str(mgr.directory), str(step), "meta", "metadata")
+        try:
+            with open(path) as f:
+                return json.load(f)
+        except (OSError, json.JSONDecodeError) as e:
+            raise CheckpointError(f"checkpoint {step} under {self.run_dir!r} has no readable meta: {e}") from e
+
+    def _pick(self, mgr, step, best):
+        if step is None:
+            step = mgr.best_step() if best else mgr.latest_step()
+        if step is None or step not in mgr.all_steps():
+            raise CheckpointError(f"no checkpoint {'best' if best else step} under {self.run_dir!r}; "
+                                  f"have {sorted(mgr.all_steps())}")
+        return step
+
+    def restore(self, target: Any, step: int | None = None, best: bool = False) -> tuple[Any, dict]:
+        """Restores (state, meta) into the structure of `target` (arrays or ShapeDtypeStructs)."""
+        mgr = self._best if best else self._latest
+        step = self._pick(mgr, step, best)
+        meta = self.read_meta(step, best)
+        try:
+            out = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(_abstract(target))))
+        except Exception as e:  # orbax raises many types for a bad tree or a damaged file
+            raise CheckpointError(f"checkpoint {step} under {self.run_dir!r} does not match the "
+                                  f"expected state or is damaged: {type(e).__name__}: {str(e)[:300]}") from e
+        state = out["state"]
+        want = jax.tree.structure(target)
+        if jax.tree.structure(state) != want:
+            raise CheckpointError(f"checkpoint {step} under {self.run_dir!r} has a different structure")
+        for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(target)):
+            if a.shape != b.shape or a.dtype != b.dtype:
+                raise CheckpointError(f"checkpoint {step} under {self.run_dir!r}: array {a.shape} "
+                                      f"{a.dtype} where {b.shape} {b.dtype} is expected")
+        return state, meta
+
+    def close(self) -> None:
+        self._latest.close()
+        self._best.close()
