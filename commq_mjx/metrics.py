@@ -58,3 +58,53 @@ def adjusted_rand_index(a, b) -> float:
     expected = sum_a * sum_b / comb(len(a), 2)
     top = 0.5 * (sum_a + sum_b) - expected
     return float((sum_ij - expected) / top) if top > 0 else 1.0
+
+
+# ----------------------------------------------------------------------------- episode summaries
+# Host-side (numpy) summaries of greedy evaluation episodes; the formulas are in docs/METRICS.md.
+
+
+def community_success(arrived, labels, num_communities):
+    """(E, K) bool: every robot of community k reached its goal in episode e."""
+    import numpy as np
+
+    arrived = np.asarray(arrived, bool)
+    return np.stack([arrived[:, labels == k].all(axis=1) for k in range(num_communities)], 1)
+
+
+def completion_times(arrival_step, labels, num_communities, dt):
+    """(E, K) seconds until the last robot of each community arrived (NaN where one never did)."""
+    import numpy as np
+
+    a = np.asarray(arrival_step, float)
+    a[a < 0] = np.nan
+    return np.stack([a[:, labels == k].max(axis=1) for k in range(num_communities)], 1) * dt
+
+
+def path_efficiency(start, goal, path_length, arrived, goal_radius):
+    """Per arrived robot: straight-line distance to the goal disc over the path driven, in (0, 1]."""
+    import numpy as np
+
+    straight = np.maximum(np.linalg.norm(np.asarray(goal) - np.asarray(start), axis=-1) - goal_radius, 0.0)
+    ok = np.asarray(arrived, bool) & (np.asarray(path_length) > 1e-6)
+    return np.where(ok, straight / np.maximum(np.asarray(path_length), 1e-6), np.nan)
+
+
+def steps_to_convergence(values, steps, window: int = 5, band: float = 0.05):
+    """First x in `steps` after which the moving average of `values` (window chunks) stays within
+    `band` x (range of the moving average) of its final value; None for too short a curve."""
+    import numpy as np
+
+    v = np.asarray([np.nan if x is None else x for x in values], float)
+    ok = ~np.isnan(v)
+    v, s = v[ok], np.asarray(steps)[ok]
+    if len(v) < window + 1:
+        return None
+    ma = np.convolve(v, np.ones(window) / window, mode="valid")
+    s = s[window - 1:]
+    tol = band * max(ma.max() - ma.min(), 1e-12)
+    outside = np.abs(ma - ma[-1]) > tol
+    if not outside.any():
+        return int(s[0])
+    last_out = np.nonzero(outside)[0].max()
+    return int(s[min(last_out + 1, len(s) - 1)])

@@ -1,0 +1,165 @@
+"""Figures of one evaluation (matplotlib, Agg): the paper's Figures 5-8 for a single run."""
+
+from __future__ import annotations
+
+import os
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib import animation, patches  # noqa: E402
+
+from commq_mjx.config import scenario_layout  # noqa: E402
+from commq_mjx.metrics import path_efficiency  # noqa: E402
+
+COLOURS = plt.get_cmap("tab10").colors
+
+
+def _arena(ax, cfg, layout=True):
+    L = cfg.arena_size
+    ax.set_xlim(0, L)
+    ax.set_ylim(0, L)
+    ax.set_aspect("equal")
+    ax.add_patch(patches.Rectangle((0, 0), L, L, fill=False, lw=1.5, color="k"))
+    for o in cfg.obstacles:
+        if o.kind == "box":
+            ax.add_patch(patches.Rectangle((o.center[0] - o.size[0], o.center[1] - o.size[1]),
+                                           2 * o.size[0], 2 * o.size[1], color="0.35"))
+        elif o.kind == "sphere":
+            ax.add_patch(patches.Circle(o.center, o.size[0], color="0.35"))
+        else:
+            ax.add_patch(patches.FancyBboxPatch((o.center[0] - o.size[0], o.center[1] - o.size[1]),
+                                                2 * o.size[0], 2 * o.size[1],
+                                                boxstyle=f"round,pad=0,rounding_size={o.size[1]}", color="0.35"))
+    if layout:
+        lay = scenario_layout(cfg)
+        for k, (c, h) in enumerate(zip(lay.deploy_centers, lay.deploy_half)):
+            ax.add_patch(patches.Rectangle(c - h, *(2 * h), color=COLOURS[k % 10], alpha=0.15))
+
+
+def initial_layout(env, first, final, path):
+    cfg = env.scenario
+    labels = final["task_labels"][0]
+    pos, head = first["pos"][0], first["heading"][0]
+    fig, ax = plt.subplots(figsize=(5.2, 5.2))
+    _arena(ax, cfg)
+    for k in range(cfg.num_communities):
+        m = labels == k
+        ax.quiver(pos[m, 0], pos[m, 1], np.cos(head[m]), np.sin(head[m]), color=COLOURS[k % 10],
+                  scale=30, width=0.006, label=f"community {k}")
+        ax.scatter(final["goal"][0][m, 0], final["goal"][0][m, 1], marker="x", s=12, color=COLOURS[k % 10])
+    ax.set_title("Initial layout: deployment regions, headings, goals (x)")
+    ax.legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def trajectories(env, first, traj, final, path):
+    cfg = env.scenario
+    labels = final["task_labels"][0]
+    xy = np.concatenate([first["pos"][None, 0], traj["pos"][:, 0]], 0)  # (T+1, N, 2)
+    fig, ax = plt.subplots(figsize=(5.2, 5.2))
+    _arena(ax, cfg)
+    for i in range(cfg.num_robots):
+        c = COLOURS[labels[i] % 10]
+        ax.plot(xy[:, i, 0], xy[:, i, 1], color=c, lw=0.8)
+        ax.scatter(*xy[-1, i], color=c, s=8)
+    ax.set_title("Trajectories of episode 0")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def episode_animation(env, first, traj, final, path, every: int = 6):
+    cfg = env.scenario
+    labels = final["task_labels"][0]
+    xy = np.concatenate([first["pos"][None, 0], traj["pos"][:, 0]], 0)[::every]
+    fig, ax = plt.subplots(figsize=(4, 4))
+    _arena(ax, cfg, layout=False)
+    dots = ax.scatter(xy[0, :, 0], xy[0, :, 1], c=[COLOURS[k % 10] for k in labels], s=10)
+    title = ax.set_title("t = 0.0 s")
+
+    def frame(t):
+        dots.set_offsets(xy[t])
+        title.set_text(f"t = {t * every * cfg.decision_dt:.1f} s")
+        return dots, title
+
+    anim = animation.FuncAnimation(fig, frame, frames=len(xy), blit=False)
+    anim.save(path, writer=animation.PillowWriter(fps=15), dpi=60)
+    plt.close(fig)
+
+
+def learning_curve(result, path):
+    lc = result.get("learning_curve")
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    if lc:
+        x = np.asarray(lc["env_steps"])
+        y = np.asarray([np.nan if v is None else v for v in lc["episode_return"]], float)
+        ok = ~np.isnan(y)
+        ax.plot(x[ok], y[ok], marker=".", lw=1)
+        if result.get("steps_to_convergence") is not None:
+            ax.axvline(result["steps_to_convergence"], color="0.5", ls="--", label="converged")
+            ax.legend(fontsize=7)
+    ax.set_xlabel("training env steps")
+    ax.set_ylabel("episode return")
+    ax.set_title(f"Learning curve ({result['agent']})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def path_efficiency_figure(env, final, result, path):
+    eff = path_efficiency(final["start_pos"], final["goal"], final["path_length"], final["arrived"],
+                          env.scenario.goal_radius).ravel()
+    eff = eff[~np.isnan(eff)]
+    fig, axs = plt.subplots(1, 2, figsize=(7, 3))
+    axs[0].hist(eff, bins=20, range=(0, 1), color=COLOURS[0])
+    axs[0].set_xlabel("path efficiency (straight / driven)")
+    axs[0].set_ylabel("arrived robots")
+    a = np.asarray(final["arrival_step"], float).ravel()
+    a = a[a >= 0] * env.scenario.decision_dt
+    axs[1].hist(a, bins=20, color=COLOURS[1])
+    axs[1].set_xlabel("arrival time (s)")
+    fig.suptitle(f"Path efficiency: success {result['success_rate']:.2f}, "
+                 f"mean efficiency {result['path_efficiency'] or float('nan'):.2f}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def cooperation_figure(env, traj, path):
+    run = traj["running"].astype(float)
+    t = np.arange(run.shape[0]) * env.scenario.decision_dt
+    den = np.maximum(run.sum(1), 1)
+    fe = (traj["metrics"]["env/formation_error"] * run).sum(1) / den
+    cf = (traj["metrics"]["env/conflicts"] * run).sum(1) / den
+    co = (traj["metrics"]["env/collisions"] * run).sum(1) / den
+    fig, axs = plt.subplots(1, 2, figsize=(7, 3))
+    axs[0].plot(t, fe)
+    axs[0].set_xlabel("time (s)")
+    axs[0].set_ylabel("formation error (m)")
+    axs[1].plot(t, cf, label="conflict pairs")
+    axs[1].plot(t, co, label="collision pairs")
+    axs[1].set_xlabel("time (s)")
+    axs[1].legend(fontsize=7)
+    fig.suptitle("Cooperation and safety (mean over episodes)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+FIGURES = ("layout.png", "trajectories.png", "episode.gif", "learning_curve.png", "path_efficiency.png",
+           "cooperation.png")
+
+
+def draw_all(env, first, traj, final, result, out_dir):
+    j = lambda name: os.path.join(out_dir, name)
+    initial_layout(env, first, final, j("layout.png"))
+    trajectories(env, first, traj, final, j("trajectories.png"))
+    episode_animation(env, first, traj, final, j("episode.gif"))
+    learning_curve(result, j("learning_curve.png"))
+    path_efficiency_figure(env, final, result, j("path_efficiency.png"))
+    cooperation_figure(env, traj, j("cooperation.png"))

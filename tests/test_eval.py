@@ -1,0 +1,97 @@
+"""Evaluation: metrics by hand, a tiny run evaluated in a fresh process, and robustness."""
+
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from commq_mjx import metrics as M
+from eval import evaluate as ev
+from tests.test_training import ROOT, _snapshot, tiny
+from train import train as train_cli
+
+KEY = jax.random.PRNGKey(0)
+
+
+def test_two_robots_crossing_give_known_conflicts(small):
+    """Robots of two communities pass head-on 1 m apart at 1 m/s each: one conflict onset,
+    and ceil(2 sqrt(1.5^2 - 1^2) / 0.2) - 1 or so steps in conflict; no collision."""
+    env = small.env
+    n = env.num_robots
+    park = [[5.0 + 3 * i, 45.0] for i in range(n - 2)]
+    pos = jnp.asarray([[20.0, 25.0], [30.0, 26.0]] + park)
+    heading = jnp.asarray([0.0, jnp.pi] + [0.0] * (n - 2))
+    labels = jnp.asarray([0, 1] + [0] * (n - 2))
+    goal = jnp.asarray([[45.0, 25.0], [5.0, 26.0]] + park)
+    s = small.reset_to(KEY, pos, heading, goal, labels)
+    act = jnp.asarray([12, 12] + [2] * (n - 2), jnp.int32)
+    onsets = steps = collisions = 0.0
+    for _ in range(80):
+        s = small.step(s, act)
+        onsets += float(s.metrics["env/conflict_onsets"])
+        steps += float(s.metrics["env/conflicts"])
+        collisions += float(s.metrics["env/collisions"])
+    assert onsets == 1.0
+    assert 10 <= steps <= 12  # the pair is within 1.5 m over 2.24 m of relative travel (0.2 m/step)
+    assert collisions == 0.0
+
+
+def test_episode_summaries_by_hand():
+    labels = np.asarray([0, 0, 1])
+    arrived = np.asarray([[True, True, False], [True, True, True]])
+    assert M.community_success(arrived, labels, 2).tolist() == [[True, False], [True, True]]
+    t = M.completion_times(np.asarray([[10, 30, -1], [5, 6, 7]]), labels, 2, 0.1)
+    np.testing.assert_allclose(t, [[3.0, np.nan], [0.6, 0.7]])
+    eff = M.path_efficiency(np.zeros((1, 2, 2)), np.asarray([[[10.5, 0.0], [0.0, 5.5]]]),
+                            np.asarray([[10.0, 20.0]]), np.asarray([[True, True]]), 0.5)
+    np.testing.assert_allclose(eff, [[1.0, 0.25]])
+    curve = [0, 5, 9, 10, 10, 10, 10, 10, 10, 10, 10, 10]
+    assert M.steps_to_convergence(curve, list(range(100, 1300, 100)), window=2, band=0.05) == 500
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    run = tmp_path_factory.mktemp("evalrun") / "run"
+    train_cli.train(tiny(run, steps=100))
+    return str(run)
+
+
+def test_evaluate_in_fresh_process_writes_metrics_and_figures(tiny_run, tmp_path):
+    out = tmp_path / "ev"
+    before = _snapshot(tiny_run)
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    p = subprocess.run([sys.executable, "-m", "eval.evaluate", tiny_run, "--episodes", "3", "--out", str(out)],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert _snapshot(tiny_run) == before  # the checkpoint is only read
+    m = json.loads((out / "metrics.json").read_text())
+    for k in ("success_rate", "completion_time", "path_length", "path_efficiency", "formation_error",
+              "conflict_rate", "collisions", "min_separation", "episode_return", "messages_per_step",
+              "agent", "scenario", "eval_seed", "train_seed"):
+        assert k in m, k
+    assert 0.0 <= m["success_rate"] <= 1.0 and m["path_length"] >= 0.0
+    assert m["path_efficiency"] is None or 0.0 < m["path_efficiency"] <= 1.0 + 1e-6
+    assert m["formation_error"] >= 0.0 and m["min_separation"] > 0.0 and m["collisions"] >= 0.0
+    assert 0 < m["messages_per_step"] <= m["messages_per_step_all_to_all"]
+    assert m["agent"] == "community" and m["episodes"] == 3
+    for f in ("layout.png", "trajectories.png", "episode.gif", "learning_curve.png",
+              "path_efficiency.png", "cooperation.png"):
+        assert (out / f).stat().st_size > 1000, f
+
+
+def test_evaluate_rejects_missing_and_corrupted_runs_writing_nothing(tiny_run, tmp_path, capsys):
+    out = tmp_path / "none"
+    assert ev.main([str(tmp_path / "missing"), "--out", str(out)]) == 2
+    assert "no run directory" in capsys.readouterr().err
+    bogus = tmp_path / "bogus"
+    bogus.mkdir()
+    (bogus / "latest").mkdir()
+    assert ev.main([str(bogus), "--out", str(out)]) == 2
+    assert capsys.readouterr().err.startswith("error:")
+    assert not out.exists()
+    assert ev.main([tiny_run, "--episodes", "0"]) == 2
