@@ -35,7 +35,7 @@ class TrainArgs:
     """Task communities per world."""
     num_worlds: int = 32
     """Worlds simulated in parallel (B); split over all visible devices."""
-    steps: int = 1500
+    steps: int = 8000
     """Batched env steps to train for (each is B x N robot decisions)."""
     chunk: int = 50
     """Env steps per jitted chunk (one lax.scan); steps and checkpoint_every are multiples of it."""
@@ -73,7 +73,7 @@ class TrainArgs:
     """Initial exploration rate."""
     eps_end: float = 0.05
     """Final exploration rate."""
-    eps_decay_steps: int = 750
+    eps_decay_steps: int = 3000
     """Env steps of the linear epsilon decay (independent of `steps`, so a resumed run that
     extends `steps` keeps the schedule it started with)."""
     progress: bool = True

@@ -19,7 +19,7 @@ from train import train as train_cli
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # The smallest scenario: 4 robots in 2 communities on parallel 14 m paths in a 20 m arena.
 TINY = dict(scenario="formation", num_robots=4, num_communities=2, arena_size=20.0, region_half_size=2.0,
-            episode_steps=200, progress=False)
+            episode_steps=200, eps_decay_steps=750, progress=False)
 
 
 def tiny(tmp, **kw):

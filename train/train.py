@@ -93,6 +93,10 @@ def train(args: TrainArgs) -> dict:
     """Runs (or resumes) a training run; returns the last chunk's metrics."""
     _prepare_dir(args)
     env, agent = build(args)
+    sizes = " x ".join(map(str, env.discretizer.sizes(env.community.aware)))
+    print(f"{args.agent}: {env.num_states} tabular states ({sizes}) x {env.num_actions} actions, "
+          f"{args.num_worlds} worlds x {args.num_robots} robots on {jax.device_count()} device(s)",
+          file=sys.stderr)
     mesh = training.world_mesh(args.num_worlds)
     carry = training.init_carry(env, agent, args.num_worlds, jax.random.PRNGKey(args.seed))
     ckpt = RunCheckpoints(args.run_dir, keep=args.keep, create=True)
