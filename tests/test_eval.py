@@ -95,3 +95,12 @@ def test_evaluate_rejects_missing_and_corrupted_runs_writing_nothing(tiny_run, t
     assert capsys.readouterr().err.startswith("error:")
     assert not out.exists()
     assert ev.main([tiny_run, "--episodes", "0"]) == 2
+
+
+def test_shipped_default_checkpoint_evaluates(tmp_path):
+    """checkpoints/default (made by the documented command) restores into this code."""
+    res = ev.evaluate(ev.EvalArgs(os.path.join(ROOT, "checkpoints", "default"), episodes=1,
+                                  figures=False, out=str(tmp_path / "ev")))
+    assert res["agent"] == "community" and res["num_robots"] == 30 and res["checkpoint_step"] == 8000
+    assert res["path_efficiency"] is not None  # the trained policy gets robots to their goals
+    assert res["robot_arrival_rate"] > 0.3
