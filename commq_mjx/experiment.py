@@ -10,12 +10,13 @@ import dataclasses
 from typing import Literal, Optional
 
 from commq_mjx import agents
-from commq_mjx.agents import tabular
+from commq_mjx.agents import dqn, tabular
 from commq_mjx.config import CommunityConfig, ScenarioConfig, _require
 from commq_mjx.env import CommqNavEnv
 from commq_mjx.training import Agent
 
-AGENTS = ("community", "baseline")
+AGENTS = ("community", "baseline", "dqn", "dqn-baseline")
+COMMUNITY_AWARE = ("community", "dqn")
 # Off only while a CLI parser builds TrainArgs, so that the CLI can report a bad value in one line.
 _VALIDATE = contextvars.ContextVar("validate_train_args", default=True)
 
@@ -24,9 +25,10 @@ _VALIDATE = contextvars.ContextVar("validate_train_args", default=True)
 class TrainArgs:
     """Train a community-aware (or baseline) Q-learner on batched MJX worlds."""
 
-    agent: Literal["community", "baseline"] = "community"
-    """Learner: 'community' (state [x_i, x̄_c], reward r_ind + lambda r_com) or 'baseline'
-    (independent Q-learning: x_i only, lambda = 0)."""
+    agent: Literal["community", "baseline", "dqn", "dqn-baseline"] = "community"
+    """Learner: 'community' (tabular, state [x_i, x̄_c], reward r_ind + lambda r_com),
+    'baseline' (tabular independent Q-learning: x_i only, lambda = 0), 'dqn' / 'dqn-baseline'
+    (a deep Q-network on the continuous state, with or without the community part)."""
     scenario: Literal["formation", "crossing", "dense"] = "crossing"
     """Named layout of deployment and goal regions."""
     num_robots: int = 30
@@ -76,6 +78,14 @@ class TrainArgs:
     eps_decay_steps: int = 3000
     """Env steps of the linear epsilon decay (independent of `steps`, so a resumed run that
     extends `steps` keeps the schedule it started with)."""
+    hidden: tuple[int, ...] = (128, 128)
+    """dqn: hidden layer widths of the Q-network."""
+    lr: float = 1e-3
+    """dqn: initial Adam learning rate (decays linearly to a tenth over lr_decay_steps)."""
+    lr_decay_steps: int = 5000
+    """dqn: steps of the learning-rate decay."""
+    target_every: int = 50
+    """dqn: steps between target-network updates."""
     progress: bool = True
     """Show a progress bar."""
 
@@ -109,7 +119,7 @@ class TrainArgs:
         # Building the configs validates every world and learner option now, before any work.
         self.scenario_config()
         self.community_config()
-        self.tabular_config()
+        self.learner_config()
 
     @property
     def run_name(self) -> str:
@@ -126,7 +136,14 @@ class TrainArgs:
                               contact_mode=self.contact_mode)
 
     def community_config(self) -> CommunityConfig:
-        return CommunityConfig(aware=self.agent == "community", lam=self.lam, label_source=self.label_source)
+        return CommunityConfig(aware=self.agent in COMMUNITY_AWARE, lam=self.lam, label_source=self.label_source)
+
+    def learner_config(self):
+        if self.agent.startswith("dqn"):
+            return dqn.DQNConfig(hidden=tuple(self.hidden), lr=self.lr, lr_decay_steps=self.lr_decay_steps,
+                                 gamma=self.gamma, target_every=self.target_every, eps_start=self.eps_start,
+                                 eps_end=self.eps_end, eps_decay_steps=self.eps_decay_steps)
+        return self.tabular_config()
 
     def tabular_config(self) -> tabular.TabularConfig:
         return tabular.TabularConfig(alpha=self.alpha, gamma=self.gamma, tables=self.tables,
@@ -141,6 +158,8 @@ RESUMABLE = ("steps", "checkpoint_every", "keep", "resume", "overwrite", "progre
 def build(args: TrainArgs, scenario: ScenarioConfig | None = None) -> tuple[CommqNavEnv, Agent]:
     """The env and agent a run trains (or, with another `scenario`, is evaluated on)."""
     env = CommqNavEnv(scenario or args.scenario_config(), args.community_config())
+    if args.agent.startswith("dqn"):
+        return env, agents.make_dqn_agent(args.learner_config(), env)
     return env, agents.make_tabular_agent(args.tabular_config(), env)
 
 
@@ -150,4 +169,6 @@ def args_from_dict(d: dict) -> TrainArgs:
     unknown = sorted(set(d) - names)
     if unknown:
         raise ValueError(f"stored options {unknown} are not options of this version: allowed {sorted(names)}")
+    if "hidden" in d:
+        d = {**d, "hidden": tuple(d["hidden"])}
     return TrainArgs(**d)

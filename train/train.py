@@ -47,7 +47,7 @@ def _meta(args: TrainArgs, env, metrics: dict) -> dict:
         "train_args": training.config_dict(args),
         "scenario": training.config_dict(env.scenario),
         "community": training.config_dict(env.community),
-        "learner": training.config_dict(args.tabular_config()),
+        "learner": training.config_dict(args.learner_config()),
         "num_states": env.num_states,
         "num_actions": env.num_actions,
         "devices": [str(d) for d in jax.devices()],
@@ -93,10 +93,13 @@ def train(args: TrainArgs) -> dict:
     """Runs (or resumes) a training run; returns the last chunk's metrics."""
     _prepare_dir(args)
     env, agent = build(args)
-    sizes = " x ".join(map(str, env.discretizer.sizes(env.community.aware)))
-    print(f"{args.agent}: {env.num_states} tabular states ({sizes}) x {env.num_actions} actions, "
-          f"{args.num_worlds} worlds x {args.num_robots} robots on {jax.device_count()} device(s)",
-          file=sys.stderr)
+    if args.agent.startswith("dqn"):
+        what = f"observation of {env.observation_size} features"
+    else:
+        sizes = " x ".join(map(str, env.discretizer.sizes(env.community.aware)))
+        what = f"{env.num_states} tabular states ({sizes})"
+    print(f"{args.agent}: {what} x {env.num_actions} actions, {args.num_worlds} worlds x "
+          f"{args.num_robots} robots on {jax.device_count()} device(s)", file=sys.stderr)
     mesh = training.world_mesh(args.num_worlds)
     carry = training.init_carry(env, agent, args.num_worlds, jax.random.PRNGKey(args.seed))
     ckpt = RunCheckpoints(args.run_dir, keep=args.keep, create=True)

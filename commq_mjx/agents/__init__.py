@@ -18,3 +18,18 @@ def make_tabular_agent(cfg: tabular.TabularConfig, env) -> Agent:
         update=lambda ts, tr: tabular.update(cfg, ts, tr.s, tr.a, tr.r, tr.next_s, tr.terminal, tr.mask),
         epsilon=lambda ts: tabular.epsilon(cfg, ts.step),
     )
+
+
+def make_dqn_agent(cfg, env) -> Agent:
+    """Deep Q-learning on the env's continuous observation (community-aware or baseline per env)."""
+    from commq_mjx.agents import dqn
+
+    name = "dqn" if env.community.aware else "dqn-baseline"
+    a = env.num_actions
+    return Agent(
+        name=name,
+        init=lambda key: dqn.init(cfg, env.observation_size, a, key),
+        act=lambda ts, es, key, greedy: dqn.act(cfg, ts, es.obs, key, a, greedy),
+        update=lambda ts, tr: dqn.update(cfg, ts, tr.obs, tr.a, tr.r, tr.next_obs, tr.terminal, tr.mask, a),
+        epsilon=lambda ts: dqn.epsilon(cfg, ts.step),
+    )

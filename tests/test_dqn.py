@@ -1,0 +1,93 @@
+"""The deep Q-learner: a known MDP through the same update path, learning on robots, checkpoints."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from commq_mjx import training
+from commq_mjx.agents import dqn
+from commq_mjx.checkpoint import CheckpointError, RunCheckpoints
+from commq_mjx.experiment import build
+from tests.test_tabular import chain_mdp, value_iteration
+from tests.test_training import LEARNING_MARGIN, _returns, restore_final, rows, tiny
+from train import train as train_cli
+
+
+def test_greedy_policy_matches_value_iteration_on_chain_features():
+    """A 7-state chain rendered as one-hot features; the reward favours left from the middle
+    of the chain's left half and right elsewhere, so the optimal policy is not all one action."""
+    n = 7
+    nxt, rew, term = chain_mdp(n)
+    # second goal at state 0 worth more nearby: left is optimal from states 1-2, right from 3-5
+    nxt_left_goal = nxt.copy()
+    rew = rew.copy()
+    rew[1, 0] = 1.2
+    term = term.copy()
+    term[1, 0] = True
+    cfg = dqn.DQNConfig(hidden=(32,), lr=3e-3, gamma=0.9, target_every=20, lr_decay_steps=3000)
+    q_star = value_iteration(nxt_left_goal, rew, term, cfg.gamma)
+    want = q_star.argmax(1)[1: n - 1]
+    feats = jnp.eye(n)
+    b = 256
+    nxt_j, rew_j, term_j = map(jnp.asarray, (nxt_left_goal, rew, term))
+
+    @jax.jit
+    def train(ts, key):
+        def body(ts, k):
+            k1, k2 = jax.random.split(k)
+            s = jax.random.randint(k1, (b, 1), 1, n - 1)
+            a = jax.random.randint(k2, (b, 1), 0, 2)
+            s2 = nxt_j[s, a]
+            ts, m = dqn.update(cfg, ts, feats[s], a, rew_j[s, a], feats[s2], term_j[s, a],
+                               jnp.ones_like(s, bool), 2)
+            return ts, m["train/loss"]
+        return jax.lax.scan(body, ts, jax.random.split(key, 2500))
+
+    ts, loss = train(dqn.init(cfg, n, 2, jax.random.PRNGKey(0)), jax.random.PRNGKey(1))
+    greedy = np.asarray(dqn.act(cfg, ts, feats[1: n - 1][None], jax.random.PRNGKey(2), 2, greedy=True))[0]
+    np.testing.assert_array_equal(greedy, want)
+    assert float(loss[-100:].mean()) < 0.1 * float(loss[:100].mean())
+
+
+def test_short_dqn_training_beats_a_broken_learner(tmp_path, monkeypatch):
+    kw = dict(num_worlds=64, steps=1600, chunk=100, checkpoint_every=1600, lr_decay_steps=1600)
+    train_cli.train(tiny(tmp_path / "dqn", agent="dqn-baseline", **kw))
+    first, last = _returns(tmp_path / "dqn")
+    monkeypatch.setattr(dqn, "update", lambda cfg, ts, *a: (ts.replace(step=ts.step + 1), {}))
+    train_cli.train(tiny(tmp_path / "broken", agent="dqn-baseline", **kw))
+    _, broken = _returns(tmp_path / "broken")
+    print(f"\ndqn-baseline episode return first {first:.1f} last {last:.1f}; broken last {broken:.1f}")
+    assert last - first > 10.0
+    assert last > broken + LEARNING_MARGIN["baseline"]
+
+
+def test_dqn_resume_equals_uninterrupted_and_shape_mismatch_is_clear(tmp_path):
+    full = tiny(tmp_path / "full", agent="dqn")
+    train_cli.train(full)
+    part = tiny(tmp_path / "part", agent="dqn", steps=100)
+    train_cli.train(part)
+    train_cli.train(dataclasses.replace(part, steps=200, resume=True))
+    a, _ = restore_final(full)
+    b, meta = restore_final(dataclasses.replace(part, steps=200))
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert rows(full.run_dir) == rows(part.run_dir)
+    assert meta["learner"]["hidden"] == [128, 128]
+    assert type(b["agent"].opt_state) is type(a["agent"].opt_state)  # optax state keeps its types
+    # a network of another shape does not restore into this checkpoint
+    other = dataclasses.replace(full, hidden=(64,))
+    env, agent = build(other)
+    target = training.to_host(training.pack(training.init_carry(env, agent, other.num_worlds, jax.random.PRNGKey(0))))
+    with pytest.raises(CheckpointError):
+        RunCheckpoints(full.run_dir, create=False).restore(target)
+    with pytest.raises(train_cli.RunError, match="hidden"):
+        train_cli.train(dataclasses.replace(other, steps=300, resume=True))
+
+
+@pytest.mark.parametrize("field,value", [("hidden", ()), ("lr", 0.0), ("gamma", 1.0), ("target_every", 0)])
+def test_invalid_dqn_values_raise(field, value):
+    with pytest.raises(ValueError, match=field):
+        dqn.DQNConfig(**{field: value})
