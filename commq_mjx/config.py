@@ -177,10 +177,6 @@ class ScenarioConfig:
     def assigned_labels(self) -> np.ndarray:
         return np.repeat(np.arange(self.num_communities), self.community_sizes).astype(np.int32)
 
-    @property
-    def max_link_count(self) -> int:
-        return self.num_robots * (self.num_robots - 1)
-
 
 @dataclasses.dataclass(frozen=True)
 class CommunityConfig:

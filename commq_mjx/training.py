@@ -169,6 +169,7 @@ def config_dict(cfg) -> dict:
 
 
 def json_safe(x):
+    """Tuples as lists, the way JSON stores them, so stored and live configs compare equal."""
     if isinstance(x, dict):
         return {k: json_safe(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
