@@ -104,3 +104,33 @@ def test_shipped_default_checkpoint_evaluates(tmp_path):
     assert res["agent"] == "community" and res["num_robots"] == 30 and res["checkpoint_step"] == 8000
     assert res["path_efficiency"] is not None  # the trained policy gets robots to their goals
     assert res["robot_arrival_rate"] > 0.3
+
+
+def test_compare_quick_runs_and_reports_intervals(tmp_path, monkeypatch):
+    from eval import compare as cmp
+
+    # the --quick form, shortened further to keep the suite fast
+    monkeypatch.setattr(cmp, "QUICK", {**cmp.QUICK, "steps": 200, "checkpoint_every": 200, "episode_steps": 100})
+    args = cmp.CompareArgs(agents=("community", "baseline"), quick=True, runs_dir=str(tmp_path / "runs"),
+                           out=str(tmp_path / "cmp"))
+    stats = cmp.compare(args)
+    md = (tmp_path / "cmp" / "comparison.md").read_text()
+    assert "community vs baseline: episode_return" in md and "IQM" in md
+    s = stats["table"]["episode_return"]["community"]
+    assert s["n"] == 2 and s["ci95"][0] <= s["mean"] <= s["ci95"][1]
+    assert (tmp_path / "cmp" / "comparison.png").stat().st_size > 1000
+    # an existing run with the same options is reused, not trained again
+    run = str(tmp_path / "runs_quick" / "community-s0")
+    before = _snapshot(os.path.join(run, "latest"))
+    cmp._train_or_reuse(cmp.run_options(args, "community", 0), run)
+    assert _snapshot(os.path.join(run, "latest")) == before
+
+
+def test_bootstrap_summary_by_hand():
+    from eval.compare import permutation_p, summarize
+
+    s = summarize([1.0, 2.0, 3.0, 4.0, 100.0])
+    assert s["mean"] == 22.0 and 2.0 <= s["iqm"] <= 3.5 and s["ci95"][0] < 22.0 < s["ci95"][1]
+    assert summarize([None, float("nan")])["n"] == 0
+    assert permutation_p([0.0, 0.1, 0.2, 0.1], [5.0, 5.1, 5.2, 5.0]) < 0.05
+    assert permutation_p([1.0, 2.0, 3.0], [1.5, 2.5, 2.0]) > 0.2

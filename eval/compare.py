@@ -1,0 +1,201 @@
+"""Compare learners over seeds: `python -m eval.compare [--quick] [--agents ...] [--seeds 5]`.
+
+Trains (or reuses, when a run of the same options already exists) every agent for every seed,
+evaluates each run's latest checkpoint with greedy episodes, and writes `comparison.md`,
+`comparison.json` and `comparison.png` with, per metric and agent, the mean over seeds, the
+interquartile mean, a 95 % bootstrap confidence interval of the mean, and a permutation test of
+each community-aware learner against its baseline.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+from typing import Literal, Optional
+
+import numpy as np
+import tyro
+
+METRICS = ("episode_return", "success_rate", "robot_arrival_rate", "completion_time", "path_length",
+           "path_efficiency", "formation_error", "conflict_rate", "collisions", "min_separation",
+           "messages_per_step", "steps_to_convergence")
+HIGHER_IS_BETTER = {"episode_return", "success_rate", "robot_arrival_rate", "path_efficiency", "min_separation"}
+PAIRS = (("community", "baseline"), ("dqn", "dqn-baseline"))
+QUICK = dict(scenario="formation", num_robots=4, num_communities=2, arena_size=20.0, region_half_size=2.0,
+             episode_steps=200, num_worlds=16, steps=600, chunk=100, checkpoint_every=600, eps_decay_steps=300)
+
+
+@dataclasses.dataclass(frozen=True)
+class CompareArgs:
+    """Train and evaluate several learners over seeds and compare them with confidence intervals."""
+
+    agents: tuple[Literal["community", "baseline", "dqn", "dqn-baseline"], ...] = (
+        "community", "baseline", "dqn", "dqn-baseline")
+    """Learners to compare."""
+    seeds: int = 5
+    """Seeds per learner (0 .. seeds-1)."""
+    quick: bool = False
+    """A few-minute CPU form: 4 robots, 2 communities, a 20 m arena, 600 training steps, 2 seeds."""
+    scenario: Literal["formation", "crossing", "dense"] = "crossing"
+    num_robots: int = 30
+    num_communities: int = 3
+    lam: float = 0.4
+    """Community reward weight (paper: 0.3-0.6)."""
+    steps: int = 8000
+    num_worlds: int = 32
+    episodes: int = 16
+    """Greedy evaluation episodes per run."""
+    runs_dir: str = "runs/compare"
+    """Where the runs live; an existing run with the same options is reused."""
+    out: Optional[str] = None
+    """Output folder; default docs/compare (docs/compare_quick with --quick)."""
+
+
+def run_options(args: CompareArgs, agent: str, seed: int) -> dict:
+    if args.quick:
+        return {**QUICK, "agent": agent, "seed": seed, "lam": args.lam}
+    return dict(agent=agent, seed=seed, scenario=args.scenario, num_robots=args.num_robots,
+                num_communities=args.num_communities, lam=args.lam, steps=args.steps,
+                num_worlds=args.num_worlds)
+
+
+def _train_or_reuse(opts: dict, run_dir: str) -> None:
+    from commq_mjx.checkpoint import CheckpointError, RunCheckpoints
+    from commq_mjx.experiment import TrainArgs
+    from commq_mjx.training import config_dict
+    from train.train import train
+
+    targs = TrainArgs(**opts, out=run_dir, progress=False)
+    try:
+        stored = RunCheckpoints(run_dir, create=False).read_meta()
+        if stored["train_args"] == {**config_dict(targs), "overwrite": stored["train_args"]["overwrite"]}:
+            return
+    except (CheckpointError, KeyError):
+        pass
+    train(dataclasses.replace(targs, overwrite=os.path.exists(run_dir)))
+
+
+def summarize(values: list[float], key: int = 0) -> dict:
+    """Mean, IQM and a 95 % percentile-bootstrap interval of the mean over seeds."""
+    from scipy import stats
+
+    x = np.asarray([v for v in values if v is not None and np.isfinite(v)], float)
+    if len(x) == 0:
+        return {"n": 0, "mean": None, "iqm": None, "ci95": [None, None]}
+    if len(x) == 1 or np.ptp(x) == 0:
+        return {"n": len(x), "mean": float(x.mean()), "iqm": float(x.mean()), "ci95": [float(x[0])] * 2}
+    ci = stats.bootstrap((x,), np.mean, n_resamples=4000, confidence_level=0.95, method="percentile",
+                         random_state=np.random.default_rng(key)).confidence_interval
+    return {"n": len(x), "mean": float(x.mean()), "iqm": float(stats.trim_mean(x, 0.25)),
+            "ci95": [float(ci.low), float(ci.high)]}
+
+
+def permutation_p(a: list, b: list) -> Optional[float]:
+    from scipy import stats
+
+    a = np.asarray([v for v in a if v is not None and np.isfinite(v)], float)
+    b = np.asarray([v for v in b if v is not None and np.isfinite(v)], float)
+    if len(a) < 2 or len(b) < 2:
+        return None
+    res = stats.permutation_test((a, b), lambda x, y: np.mean(x) - np.mean(y), n_resamples=4000,
+                                 alternative="two-sided", random_state=np.random.default_rng(0))
+    return float(res.pvalue)
+
+
+def _fmt(s: dict) -> str:
+    if s["mean"] is None:
+        return "n/a"
+    return f"{s['mean']:.3g} (IQM {s['iqm']:.3g}; [{s['ci95'][0]:.3g}, {s['ci95'][1]:.3g}])"
+
+
+def report(results: dict, args: CompareArgs) -> tuple[dict, str]:
+    agents = [a for a in args.agents if a in results]
+    table = {m: {a: summarize([r.get(m) for r in results[a]], i) for i, a in enumerate(agents)} for m in METRICS}
+    tests = {}
+    for aware, base in PAIRS:
+        if aware in results and base in results:
+            for m in METRICS:
+                p = permutation_p([r.get(m) for r in results[aware]], [r.get(m) for r in results[base]])
+                ma, mb = table[m][aware]["mean"], table[m][base]["mean"]
+                better = None
+                if ma is not None and mb is not None and ma != mb:
+                    better = aware if (ma > mb) == (m in HIGHER_IS_BETTER) else base
+                tests[f"{aware} vs {base}: {m}"] = {"p": p, "better": better,
+                                                    "significant": p is not None and p < 0.05}
+    lines = ["| metric | " + " | ".join(agents) + " |", "|---|" + "---|" * len(agents)]
+    for m in METRICS:
+        lines.append(f"| {m} | " + " | ".join(_fmt(table[m][a]) for a in agents) + " |")
+    lines += ["", "Mean over seeds (interquartile mean; 95 % bootstrap interval of the mean).", "",
+              "| comparison | better mean | p (permutation) | significant at 0.05 |", "|---|---|---|---|"]
+    for k, t in tests.items():
+        p = "n/a" if t["p"] is None else f"{t['p']:.3f}"
+        lines.append(f"| {k} | {t['better'] or 'tie'} | {p} | {'yes' if t['significant'] else 'no'} |")
+    return {"table": table, "tests": tests}, "\n".join(lines) + "\n"
+
+
+def figure(stats_: dict, agents: list, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    show = ("episode_return", "path_efficiency", "formation_error", "conflict_rate")
+    fig, axs = plt.subplots(1, len(show), figsize=(3.2 * len(show), 3))
+    for ax, m in zip(axs, show):
+        means = [stats_["table"][m][a]["mean"] for a in agents]
+        lo = [stats_["table"][m][a]["ci95"][0] for a in agents]
+        hi = [stats_["table"][m][a]["ci95"][1] for a in agents]
+        ok = [v is not None for v in means]
+        x = np.arange(len(agents))[ok]
+        mv = np.asarray([v for v in means if v is not None])
+        err = np.asarray([[v - l, h - v] for v, l, h, o in zip(means, lo, hi, ok) if o]).T
+        ax.bar(x, mv, yerr=err if len(mv) else None, capsize=3, color=plt.get_cmap("tab10").colors[: len(mv)])
+        ax.set_xticks(np.arange(len(agents)), agents, rotation=30, fontsize=7)
+        ax.set_title(m, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def compare(args: CompareArgs) -> dict:
+    from eval.evaluate import EvalArgs, evaluate
+
+    seeds = 2 if args.quick else args.seeds
+    results: dict[str, list] = {}
+    for agent in args.agents:
+        for seed in range(seeds):
+            opts = run_options(args, agent, seed)
+            run_dir = os.path.join(args.runs_dir + ("_quick" if args.quick else ""), f"{agent}-s{seed}")
+            _train_or_reuse(opts, run_dir)
+            res = evaluate(EvalArgs(run_dir, episodes=4 if args.quick else args.episodes, figures=False,
+                                    out=os.path.join(run_dir, "eval")))
+            results.setdefault(agent, []).append(res)
+            print(f"{agent} seed {seed}: return {res['episode_return']:.2f} success {res['success_rate']:.2f}",
+                  file=sys.stderr)
+    stats_, md = report(results, args)
+    out = args.out or ("docs/compare_quick" if args.quick else "docs/compare")
+    os.makedirs(out, exist_ok=True)
+    header = (f"# Comparison ({'quick' if args.quick else 'full'})\n\n{seeds} seeds per learner; options "
+              f"{json.dumps(run_options(args, '<agent>', '<seed>'))}\n\n")
+    with open(os.path.join(out, "comparison.md"), "w") as f:
+        f.write(header + md)
+    with open(os.path.join(out, "comparison.json"), "w") as f:
+        json.dump({"args": dataclasses.asdict(args), "runs": results, **stats_}, f, indent=1, default=str)
+    figure(stats_, list(results), os.path.join(out, "comparison.png"))
+    print(md)
+    return stats_
+
+
+def main(argv=None) -> int:
+    args = tyro.cli(CompareArgs, args=argv)
+    if args.seeds < 1:
+        print(f"error: seeds={args.seeds} is invalid: allowed an integer >= 1", file=sys.stderr)
+        return 2
+    compare(args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
