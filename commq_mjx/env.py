@@ -178,12 +178,11 @@ class CommqNavEnv(Env):
         return jax.lax.cond(due, lambda: network.detect_communities(adj, prev_labels, key, sweeps),
                             lambda: prev_labels)
 
-    def _exchange(self, info, adj, labels, centroid, mean_vel, radius, priority, counts, force: bool):
-        """Communities joined by a bridge swap aggregates; others keep what they last received."""
+    def _exchange(self, info, adj, labels, centroid, mean_vel, radius, priority, counts, now):
+        """On exchange steps (`now`), communities joined by a bridge swap aggregates; otherwise
+        and elsewhere they keep what they last received."""
         s = self.num_slots
-        links = network.community_links(adj, labels, s)
-        if not force:
-            links = links & (jnp.mod(info["step"], self.community.exchange_every) == 0)
+        links = network.community_links(adj, labels, s) & now
         alive = (counts[:, None] > 0) & (counts[None, :] > 0)
         take = lambda new, old: jnp.where(links.reshape(links.shape + (1,) * (new.ndim - 2)), new, old)
         b = lambda x: jnp.broadcast_to(x[None], (s,) + x.shape)
@@ -219,7 +218,8 @@ class CommqNavEnv(Env):
         slot = info["slot"] if ccfg.label_source == "assigned" else features.rank_in_community(labels)
         offsets = features.desired_offsets(labels, slot, self._community_heading(labels, pos, goal),
                                            cfg.formation_shape, cfg.formation_spacing, s)
-        rx = self._exchange(info, adj, labels, centroid, mean_vel, radius, -mean_gd, counts, force=cold)
+        exchange_now = jnp.asarray(cold) | (jnp.mod(info["step"], ccfg.exchange_every) == 0)
+        rx = self._exchange(info, adj, labels, centroid, mean_vel, radius, -mean_gd, counts, exchange_now)
 
         # Nearest other community among the aggregates this robot's community has received.
         own = labels
@@ -256,7 +256,6 @@ class CommqNavEnv(Env):
 
         collide = metrics.collision_matrix(dist, cfg.robot_radius)
         conflict = metrics.conflict_matrix(dist, labels, cfg.safety_distance)
-        exchange_now = cold | (jnp.mod(info["step"], ccfg.exchange_every) == 0)
         msgs = network.message_counts(adj, labels, s, exchange_now)
         _, bridge_robots = network.bridges(adj, labels)
         derived = dict(
