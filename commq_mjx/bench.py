@@ -2,11 +2,14 @@
 
   python -m commq_mjx.bench env   [--batch 1024 4096 16384] [--robots 30] [--out docs/bench_env.json]
   python -m commq_mjx.bench train [--batch 4096] [--robots 30] [--out docs/bench_train.json]
+  python -m commq_mjx.bench control [--batch 4096] [--robots 30 100] [--out docs/bench_control.json]
 
 Robot-decisions/s = worlds x robots x steps / wall time of a jitted `lax.scan` of vmapped steps,
 timed after a warm-up call (compile time reported apart); the median of `--repeats` runs.
 `train` times the whole training chunk (act, env step, update, resets) and the same chunk with
-the update removed; their ratio gives the update's share of a training step.
+the update removed; their ratio gives the update's share of a training step. `control` times
+the env step with the safety filter and the formation term on and off; the filter's cost is
+1 - t(off) / t(on).
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import jax.numpy as jnp
 from mujoco import mjx
 
 from commq_mjx import control
-from commq_mjx.config import ScenarioConfig
+from commq_mjx.config import ControlConfig, ScenarioConfig
 from commq_mjx.env import CommqNavEnv
 
 
@@ -103,6 +106,34 @@ def run_env(args) -> list[dict]:
     return rows
 
 
+CONTROL_VARIANTS = {
+    "none": ControlConfig(),
+    "safety filter": ControlConfig(safety_filter=True),
+    "formation term": ControlConfig(formation_blend=0.5),
+    "filter + formation": ControlConfig(safety_filter=True, formation_blend=0.5),
+}
+
+
+def run_control(args) -> list[dict]:
+    """Env step cost of each coordination mechanism (section 5), per robot count."""
+    rows = []
+    for n in args.robots:
+        for b in args.batch:
+            base = None
+            for name, ctl in CONTROL_VARIANTS.items():
+                env = CommqNavEnv(ScenarioConfig(num_robots=n), control=ctl)
+                r = bench_env_step(env, b, args.steps, args.repeats)
+                base = base or r
+                share = 1.0 - base["run_s"] / r["run_s"]
+                row = {"what": f"env.step + {name}", "layout": env.scenario.mjx_layout,
+                       "contact_mode": env.scenario.contact_mode, "batch": b, "robots": n,
+                       "steps": args.steps, **r, "cost_share": share}
+                rows.append(row)
+                print(f"{name:18s} B={b:6d} N={n:3d} {r['decisions_per_s'] / 1e6:9.2f} M dec/s  "
+                      f"share of step {share:6.1%}  compile {r['compile_s']:6.1f} s", flush=True)
+    return rows
+
+
 def bench_train(args) -> list[dict]:
     """Training throughput (act + env step + Formula-3 update + resets) and the update's share."""
     from commq_mjx import training
@@ -154,8 +185,14 @@ def main(argv=None):
     t.add_argument("--repeats", type=int, default=3)
     t.add_argument("--agents", nargs="+", default=["community", "baseline"])
     t.add_argument("--out", default=None)
+    c = sub.add_parser("control", help="cost of the safety filter and the formation term")
+    c.add_argument("--batch", type=int, nargs="+", default=[4096])
+    c.add_argument("--robots", type=int, nargs="+", default=[30, 100])
+    c.add_argument("--steps", type=int, default=100)
+    c.add_argument("--repeats", type=int, default=3)
+    c.add_argument("--out", default=None)
     args = p.parse_args(argv)
-    rows = run_env(args) if args.what == "env" else bench_train(args)
+    rows = {"env": run_env, "train": bench_train, "control": run_control}[args.what](args)
     result = {"device": _device_name(), "jax": jax.__version__, "python": platform.python_version(),
               "date": time.strftime("%Y-%m-%d"), "rows": rows}
     print_table(result)

@@ -240,15 +240,74 @@ class CommunityConfig:
         return float(self.lam) if self.aware else 0.0
 
 
-def split_overrides(**kwargs) -> tuple[ScenarioConfig, CommunityConfig]:
-    """Builds both configs from flat keywords (as `brax.envs.get_environment` passes them)."""
-    sc = {f.name for f in dataclasses.fields(ScenarioConfig)}
-    cc = {f.name for f in dataclasses.fields(CommunityConfig)}
-    unknown = sorted(set(kwargs) - sc - cc)
+@dataclasses.dataclass(frozen=True)
+class ControlConfig:
+    """Motion control and coordination (paper section 5): the formation-keeping term, the safety
+    filter and the exchange of community aggregates, each switched on and off here."""
+
+    formation_blend: float = 0.0
+    """beta in [0, 1]: command = (1 - beta) * learned + beta * formation-keeping term; 0 = off."""
+    formation_gain: float = 0.5
+    """1/s: gain of the formation term on the error between a robot's projected point and its place."""
+    projection_distance: float = 0.2
+    """Metres ahead of the robot centre of the point the formation term steers (si-to-unicycle map)."""
+    safety_filter: bool = False
+    """Discrete-time barrier filter on robot pairs, obstacles and walls (see `control.safety_filter`)."""
+    safety_margin: float = 0.1
+    """Metres the filter keeps between robot discs (and between a disc and an obstacle or wall)."""
+    barrier_rate: float = 0.5
+    """gamma in (0, 1]: each step a barrier value may shrink by at most this fraction."""
+    yield_share: float = 0.2
+    """Share in (0, 0.5] of a pair's barrier budget left to the robot whose community yields."""
+    yield_turn: float = 1.0
+    """A robot the filter holds back by a pair turns right at this fraction of max_turn_rate, and
+    asks for at least this fraction of max_speed (which the filter then bounds), for a while."""
+    yield_steps: int = 20
+    """Steps a yield manoeuvre lasts once started (hysteresis, so the policy does not steer back
+    into the same deadlock at once); 0 = only while held back."""
+    sensing_range: float = 3.0
+    """Metres within which a robot sees another for the filter's pairwise constraints."""
+    exchange: bool = True
+    """Communities exchange aggregates over bridges; False: no community ever hears of another."""
+
+    def __post_init__(self):
+        for name in ("formation_blend", "formation_gain", "projection_distance", "safety_margin",
+                     "barrier_rate", "yield_share", "yield_turn", "sensing_range"):
+            v = getattr(self, name)
+            _require(isinstance(v, (int, float)) and math.isfinite(v), name, v, "a finite number")
+        _require(0.0 <= self.formation_blend <= 1.0, "formation_blend", self.formation_blend, "in [0, 1]")
+        _require(self.formation_gain > 0, "formation_gain", self.formation_gain, "a number > 0")
+        _require(self.projection_distance > 0, "projection_distance", self.projection_distance, "a number > 0")
+        _require(self.safety_margin >= 0, "safety_margin", self.safety_margin, "a number >= 0")
+        _require(0.0 < self.barrier_rate <= 1.0, "barrier_rate", self.barrier_rate, "in (0, 1]")
+        _require(0.0 < self.yield_share <= 0.5, "yield_share", self.yield_share, "in (0, 0.5]")
+        # Two robots may disagree on who yields (stale aggregates); both then take the larger share,
+        # and the pair's barrier still cannot go negative while 2 * gamma * (1 - yield_share) <= 1.
+        _require(2 * self.barrier_rate * (1 - self.yield_share) <= 1.0, "barrier_rate", self.barrier_rate,
+                 f"<= 1 / (2 * (1 - yield_share)) = {1 / (2 * (1 - self.yield_share)):.3f}")
+        _require(0.0 <= self.yield_turn <= 1.0, "yield_turn", self.yield_turn, "in [0, 1]")
+        _require(self.sensing_range > 0, "sensing_range", self.sensing_range, "a number > 0")
+        _require(isinstance(self.yield_steps, int) and self.yield_steps >= 0, "yield_steps",
+                 self.yield_steps, "an integer >= 0")
+        for name in ("safety_filter", "exchange"):
+            _require(isinstance(getattr(self, name), bool), name, getattr(self, name), "True or False")
+
+    def check_against(self, scenario: "ScenarioConfig") -> None:
+        """Pairs farther apart than the sensing range must be unable to touch within one step."""
+        need = 2 * scenario.robot_radius + self.safety_margin + 2 * scenario.max_speed * scenario.decision_dt
+        _require(not self.safety_filter or self.sensing_range >= need, "sensing_range", self.sensing_range,
+                 f">= 2*robot_radius + safety_margin + 2*max_speed*decision_dt = {need:.3f}")
+
+
+def split_overrides(**kwargs) -> tuple[ScenarioConfig, CommunityConfig, ControlConfig]:
+    """Builds the three configs from flat keywords (as `brax.envs.get_environment` passes them)."""
+    groups = [ScenarioConfig, CommunityConfig, ControlConfig]
+    names = [{f.name for f in dataclasses.fields(g)} for g in groups]
+    allowed = set().union(*names)
+    unknown = sorted(set(kwargs) - allowed)
     if unknown:
-        raise ValueError(f"unknown option(s) {unknown}: allowed {sorted(sc | cc)}")
-    return (ScenarioConfig(**{k: v for k, v in kwargs.items() if k in sc}),
-            CommunityConfig(**{k: v for k, v in kwargs.items() if k in cc}))
+        raise ValueError(f"unknown option(s) {unknown}: allowed {sorted(allowed)}")
+    return tuple(g(**{k: v for k, v in kwargs.items() if k in n}) for g, n in zip(groups, names))
 
 
 # ----------------------------------------------------------------------------- static geometry

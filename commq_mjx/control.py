@@ -59,3 +59,106 @@ def wall_guard(pos: jax.Array, heading: jax.Array, cmd: jax.Array, dt: float, lo
     nxt = pos + (chord_speed(v, w, dt) * dt)[:, None] * jnp.stack([jnp.cos(th), jnp.sin(th)], -1)
     inside = jnp.all((nxt >= lo) & (nxt <= hi), axis=-1)
     return jnp.stack([jnp.where(inside, v, 0.0), w], -1)
+
+
+# ----------------------------------------------------------------------------- formation keeping
+
+
+def formation_command(pos: jax.Array, heading: jax.Array, place: jax.Array, feedforward: jax.Array,
+                      gain: float, projection_distance: float, max_speed: float,
+                      max_turn_rate: float) -> jax.Array:
+    """(N, 2) (v, omega) that drives each robot to its formation place (section 5.2).
+
+    The desired velocity u = gain * (place - p) + feedforward (the community's mean velocity, so the
+    term follows the community instead of holding it back) is mapped to the unicycle through a
+    point `projection_distance` ahead of the robot: v = u . e, omega = (u . e_perp) / l, clipped
+    to the limits (v >= 0: a place behind the robot makes it turn on the spot). Along this map
+    d/dt |place - p|^2 / 2 = -v (u . e) <= 0 at a fixed place, so the distance never grows. It reads
+    the robot's own state and its community's aggregate only: no central controller.
+    """
+    e = jnp.stack([jnp.cos(heading), jnp.sin(heading)], -1)
+    n = jnp.stack([-jnp.sin(heading), jnp.cos(heading)], -1)
+    u = gain * (place - pos) + feedforward
+    v = jnp.clip(jnp.sum(u * e, -1), 0.0, max_speed)
+    w = jnp.clip(jnp.sum(u * n, -1) / projection_distance, -max_turn_rate, max_turn_rate)
+    return jnp.stack([v, w], -1)
+
+
+def blend(learned: jax.Array, formation: jax.Array, beta: float) -> jax.Array:
+    """(1 - beta) * learned + beta * formation: a convex mix, so it stays within the limits."""
+    return learned if beta == 0.0 else (1.0 - beta) * learned + beta * formation
+
+
+# ----------------------------------------------------------------------------- safety filter
+
+
+def _speed_bounds(cmd, pos, heading, shares, pair_mask, normals, gaps, *, dt, pair_distance,
+                  margin, gamma):
+    """Per robot, the largest forward speed its barrier constraints allow (N,), and whether a
+    pair (rather than an obstacle or wall) is the tightest."""
+    th = chord_heading(heading, cmd[:, 1], dt)
+    e = jnp.stack([jnp.cos(th), jnp.sin(th)], -1)
+    delta = pos[:, None, :] - pos[None, :, :]  # p_i - p_j
+    h = jnp.sum(delta * delta, -1) - pair_distance ** 2
+    a = 2.0 * dt * jnp.sum(delta * e[:, None, :], -1)  # d(2 delta . d_i) / dv_i
+    ub_pair = jnp.where(pair_mask & (a < 0), gamma * shares * h / jnp.maximum(-a, 1e-12), jnp.inf)
+    ao = dt * jnp.sum(normals * e[:, None, :], -1)
+    ub_obs = jnp.where(ao < 0, gamma * (gaps - margin) / jnp.maximum(-ao, 1e-12), jnp.inf)
+    up, uo = jnp.min(ub_pair, -1, initial=jnp.inf), jnp.min(ub_obs, -1, initial=jnp.inf)
+    return jnp.minimum(up, uo), up <= uo
+
+
+def safety_filter(cmd: jax.Array, pos: jax.Array, heading: jax.Array, shares: jax.Array,
+                  surface_normals: jax.Array, surface_gaps: jax.Array, yielding: jax.Array | None = None,
+                  *, dt: float, robot_radius: float, margin: float, gamma: float, sensing_range: float,
+                  yield_turn: float, max_speed: float, max_turn_rate: float) -> tuple[jax.Array, jax.Array]:
+    """Closed-form discrete-time barrier filter for unicycles (section 5.3); one world.
+
+    Barriers: h_ij = |p_i - p_j|^2 - D^2 with D = 2 r + margin for robot pairs within
+    `sensing_range`, and g_ik = (distance from p_i to surface k) - r - margin for every obstacle
+    and wall (all convex, so that distance is a convex function of p). A robot's displacement over
+    the step is d_i = v_i sinc(omega_i dt / 2) dt e_i along its chord direction e_i, so
+    h_ij' >= h_ij + 2 delta_ij . (d_i - d_j) and g_ik' >= g_ik + n_ik . d_i exactly. Robot i takes
+    the share sigma_ij (`shares`, sigma_ij + sigma_ji <= 2 (1 - yield_share)) of each pair's budget:
+        2 delta_ij . d_i >= -gamma sigma_ij h_ij,      n_ik . d_i >= -gamma g_ik,
+    which gives h' >= (1 - 2 gamma max sigma) h >= 0 and g' >= (1 - gamma) g >= 0: from a safe
+    state the world stays safe for any commands the robots' policies pick. Every constraint is
+    linear in v_i, and with omega_i held each is a bound v_i <= b; the minimal change of the
+    command is v_i = clip(min(v_ref, bounds), 0, max_speed), the exact solution of the one-variable
+    QP. The priority rule is in the shares: the yielding community's robots brake earlier and
+    harder. Braking alone deadlocks (two robots nose to nose both stop), so a robot held back by a
+    pair, or still in such a manoeuvre (`yielding`, (N,) bool, kept by the caller), turns right at
+    `yield_turn` x max_turn_rate and asks for at least `yield_turn` x max_speed: both keep right
+    and circle past each other. Its speed bound is then recomputed for the new turn rate, so the
+    guarantee covers the manoeuvre. Returns the filtered (N, 2) command and which robots started
+    a manoeuvre this step (N,).
+    """
+    n = pos.shape[0]
+    d2 = jnp.sum((pos[:, None] - pos[None]) ** 2, -1)
+    mask = (d2 < sensing_range ** 2) & ~jnp.eye(n, dtype=bool)
+    kw = dict(dt=dt, pair_distance=2 * robot_radius + margin, margin=margin, gamma=gamma)
+    v_ref = cmd[:, 0]
+    ub, by_pair = _speed_bounds(cmd, pos, heading, shares, mask, surface_normals, surface_gaps, **kw)
+    turn = (ub < v_ref - 1e-6) & by_pair & (yield_turn > 0)
+    hold = turn if yielding is None else turn | yielding
+    w = jnp.where(hold, -yield_turn * max_turn_rate, cmd[:, 1])
+    v_ref = jnp.where(hold, jnp.maximum(v_ref, yield_turn * max_speed), v_ref)
+    cmd = jnp.stack([v_ref, w], -1)
+    ub, _ = _speed_bounds(cmd, pos, heading, shares, mask, surface_normals, surface_gaps, **kw)
+    v = jnp.clip(jnp.minimum(v_ref, ub), 0.0, max_speed)
+    return jnp.stack([v, jnp.clip(w, -max_turn_rate, max_turn_rate)], -1), turn
+
+
+def pair_shares(labels: jax.Array, own_priority: jax.Array, rx_priority: jax.Array, rx_valid: jax.Array,
+                yield_share: float) -> jax.Array:
+    """sigma_ij (N, N): robot i's share of the pair (i, j)'s barrier budget (the priority rule).
+
+    Robots of one community, or of communities that have not heard of each other, split evenly.
+    Otherwise the community with the lower priority (as known to it: its own value against the
+    latest one received over a bridge; ties go to the lower index) yields and takes `yield_share`.
+    """
+    ci, cj = labels[:, None], labels[None, :]
+    known = rx_valid[ci, cj] & (ci != cj)
+    mine, theirs = own_priority[ci], rx_priority[ci, cj]
+    i_yields = (mine < theirs) | ((mine == theirs) & (ci > cj))
+    return jnp.where(known, jnp.where(i_yields, yield_share, 1.0 - yield_share), 0.5)

@@ -19,8 +19,8 @@ from brax.envs.base import Env, State
 from mujoco import mjx
 
 from commq_mjx import control, features, metrics, network, reward, scene
-from commq_mjx.config import (CommunityConfig, ScenarioConfig, placement_jitter, placement_slots,
-                              scenario_layout, split_overrides, static_goals)
+from commq_mjx.config import (CommunityConfig, ControlConfig, ScenarioConfig, placement_jitter,
+                              placement_slots, scenario_layout, split_overrides, static_goals)
 
 CONTACT_TOL = 0.01  # metres: a gap below this counts as touching
 
@@ -37,16 +37,20 @@ class CommqNavEnv(Env):
     """
 
     def __init__(self, scenario: ScenarioConfig | None = None, community: CommunityConfig | None = None,
-                 discretizer: features.Discretizer | None = None, **overrides):
+                 discretizer: features.Discretizer | None = None, control: ControlConfig | None = None,
+                 **overrides):
         if overrides:
-            sc, cc = split_overrides(**overrides)
-            sfields = {f.name for f in dataclasses.fields(ScenarioConfig)}
-            s_over = {k: v for k, v in overrides.items() if k in sfields}
-            c_over = {k: v for k, v in overrides.items() if k not in sfields}
-            scenario = dataclasses.replace(scenario, **s_over) if scenario else sc
-            community = dataclasses.replace(community, **c_over) if community else cc
+            built = split_overrides(**overrides)
+            given = [scenario, community, control]
+            for i, (cls, cfg) in enumerate(zip((ScenarioConfig, CommunityConfig, ControlConfig), given)):
+                names = {f.name for f in dataclasses.fields(cls)}
+                mine = {k: v for k, v in overrides.items() if k in names}
+                given[i] = dataclasses.replace(cfg, **mine) if cfg is not None else built[i]
+            scenario, community, control = given
         self.scenario = scenario or ScenarioConfig()
         self.community = community or CommunityConfig()
+        self.control = control or ControlConfig()
+        self.control.check_against(self.scenario)
         self.discretizer = discretizer or features.Discretizer()
         cfg = self.scenario
         n = cfg.num_robots
@@ -122,16 +126,15 @@ class CommqNavEnv(Env):
         return data
 
     # ------------------------------------------------------------------ geometry helpers
-    def _nearest_obstacle(self, pos: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
-        """Vector (N, 2) to the nearest obstacle-or-wall surface point and its gap to the robot's
-        surface (N,); then the gap to the nearest wall alone and to the nearest obstacle alone."""
-        L, r = self.scenario.arena_size, self.scenario.robot_radius
+    def _surfaces(self, pos: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """For each robot and each wall (4) then obstacle (M): the vector (N, 4+M, 2) from the robot
+        centre to the nearest surface point, and the signed centre-to-surface distance (N, 4+M)."""
+        L = self.scenario.arena_size
         x, y = pos[:, 0], pos[:, 1]
         zero = jnp.zeros_like(x)
         vecs = [jnp.stack([-x, zero], -1), jnp.stack([L - x, zero], -1),
                 jnp.stack([zero, -y], -1), jnp.stack([zero, L - y], -1)]
         dists = [x, L - x, y, L - y]
-        wall_gap = jnp.min(jnp.stack(dists, -1), -1) - r
         for o in self._obstacles:
             c = jnp.asarray(o.center)
             if o.kind == "box":
@@ -153,10 +156,17 @@ class CommqNavEnv(Env):
                 d = dc - radius
             vecs.append(vec)
             dists.append(d)
-        d = jnp.stack(dists, -1)  # (N, 4 walls + M obstacles)
+        return jnp.stack(vecs, 1), jnp.stack(dists, -1)
+
+    def _nearest_obstacle(self, pos: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+        """Vector (N, 2) to the nearest obstacle-or-wall surface point and its gap to the robot's
+        surface (N,); then the gap to the nearest wall alone and to the nearest obstacle alone."""
+        r = self.scenario.robot_radius
+        vecs, d = self._surfaces(pos)
         i = jnp.argmin(d, axis=-1)
-        vec = jnp.take_along_axis(jnp.stack(vecs, 1), i[:, None, None], 1)[:, 0]
-        obstacle_gap = jnp.min(d[:, 4:], -1) - r if d.shape[1] > 4 else jnp.full_like(x, jnp.inf)
+        vec = jnp.take_along_axis(vecs, i[:, None, None], 1)[:, 0]
+        wall_gap = jnp.min(d[:, :4], -1) - r
+        obstacle_gap = jnp.min(d[:, 4:], -1) - r if d.shape[1] > 4 else jnp.full_like(pos[:, 0], jnp.inf)
         return vec, jnp.min(d, -1) - r, wall_gap, obstacle_gap
 
     def _community_heading(self, labels, pos, goal):
@@ -182,7 +192,7 @@ class CommqNavEnv(Env):
         """On exchange steps (`now`), communities joined by a bridge swap aggregates; otherwise
         and elsewhere they keep what they last received."""
         s = self.num_slots
-        links = network.community_links(adj, labels, s) & now
+        links = network.community_links(adj, labels, s) & now & self.control.exchange
         alive = (counts[:, None] > 0) & (counts[None, :] > 0)
         take = lambda new, old: jnp.where(links.reshape(links.shape + (1,) * (new.ndim - 2)), new, old)
         b = lambda x: jnp.broadcast_to(x[None], (s,) + x.shape)
@@ -260,7 +270,8 @@ class CommqNavEnv(Env):
         _, bridge_robots = network.bridges(adj, labels)
         derived = dict(
             pos=pos, heading=heading, vel=vel, omega=omega, goal_dist=goal_dist, labels=labels,
-            comm_adj=adj, state_index=state_index, conflict=conflict, **rx,
+            comm_adj=adj, state_index=state_index, conflict=conflict, place=centroid[labels] + offsets,
+            community_vel=mean_vel[labels], priority=-mean_gd, **rx,
         )
         events = dict(
             collided=jnp.any(collide, axis=1),
@@ -324,6 +335,7 @@ class CommqNavEnv(Env):
             "rx_centroid": jnp.zeros((s, s, 2)), "rx_vel": jnp.zeros((s, s, 2)),
             "rx_radius": jnp.zeros((s, s)), "rx_priority": jnp.zeros((s, s)),
             "rx_valid": jnp.zeros((s, s), bool),
+            "yield_timer": jnp.zeros((n,), jnp.int32),
         }
         obs, derived, _, step_metrics = self._observe(info, data, k_obs, cold=True)
         zeros = jnp.zeros((n,))
@@ -343,15 +355,42 @@ class CommqNavEnv(Env):
         keys += ["reward/individual", "reward/community", "reward/total"]
         return {k: jnp.zeros(()) for k in keys}
 
+    def _command(self, info: dict, learned: jax.Array, active: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Learned (v, omega) -> formation blend -> parking -> wall guard -> safety filter; also
+        the robots' yield-manoeuvre timers for the next step."""
+        cfg, ctl = self.scenario, self.control
+        pos, heading = info["pos"], info["heading"]
+        cmd = learned
+        if ctl.formation_blend > 0:
+            form = control.formation_command(pos, heading, info["place"], info["community_vel"],
+                                             ctl.formation_gain, ctl.projection_distance,
+                                             cfg.max_speed, cfg.max_turn_rate)
+            cmd = control.blend(cmd, form, ctl.formation_blend)
+        cmd = jnp.where(active[:, None], cmd, 0.0)  # an arrived robot parks
+        r = cfg.robot_radius
+        cmd = control.wall_guard(pos, heading, cmd, cfg.decision_dt, r, cfg.arena_size - r)
+        if ctl.safety_filter:
+            shares = control.pair_shares(info["labels"], info["priority"], info["rx_priority"],
+                                         info["rx_valid"], ctl.yield_share)
+            vecs, dists = self._surfaces(pos)
+            normals = -vecs / jnp.maximum(jnp.linalg.norm(vecs, axis=-1, keepdims=True), 1e-9)
+            timer = info["yield_timer"]
+            cmd, started = control.safety_filter(
+                cmd, pos, heading, shares, normals, dists - r, (timer > 0) & active,
+                dt=cfg.decision_dt, robot_radius=r, margin=ctl.safety_margin, gamma=ctl.barrier_rate,
+                sensing_range=ctl.sensing_range, yield_turn=ctl.yield_turn, max_speed=cfg.max_speed,
+                max_turn_rate=cfg.max_turn_rate)
+            cmd = jnp.where(active[:, None], cmd, 0.0)
+            return cmd, jnp.where(started, ctl.yield_steps, jnp.maximum(timer - 1, 0))
+        return cmd, info["yield_timer"]
+
     def step(self, state: State, action: jax.Array) -> State:
         cfg = self.scenario
         info = dict(state.info)
         arrived = info["arrived"]
         active = ~arrived
-        cmd = control.to_command(action, cfg.max_speed, cfg.max_turn_rate)
-        cmd = jnp.where(active[:, None], cmd, 0.0)  # an arrived robot parks
-        r = cfg.robot_radius
-        cmd = control.wall_guard(info["pos"], info["heading"], cmd, cfg.decision_dt, r, cfg.arena_size - r)
+        cmd, info["yield_timer"] = self._command(
+            info, control.to_command(action, cfg.max_speed, cfg.max_turn_rate), active)
         data = self._physics(state.pipeline_state, cmd)
 
         key, k_obs = jax.random.split(info["rng"])

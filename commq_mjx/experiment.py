@@ -11,7 +11,7 @@ from typing import Literal, Optional
 
 from commq_mjx import agents
 from commq_mjx.agents import dqn, tabular
-from commq_mjx.config import CommunityConfig, ScenarioConfig, _require
+from commq_mjx.config import CommunityConfig, ControlConfig, ScenarioConfig, _require
 from commq_mjx.env import CommqNavEnv
 from commq_mjx.training import Agent
 
@@ -65,6 +65,12 @@ class TrainArgs:
     """'none': no MJX contacts (fast); 'obstacles': robot-obstacle and wall contacts simulated."""
     label_source: Literal["assigned", "detected"] = "assigned"
     """Community labels: task communities, or detected on the communication graph in the loop."""
+    formation_blend: float = 0.0
+    """Weight in [0, 1] of the formation-keeping term blended into the learned command (0 = off)."""
+    safety_filter: bool = False
+    """Pass every command through the barrier safety filter (robots, obstacles, walls)."""
+    exchange: bool = True
+    """Communities exchange aggregates (centroid, velocity, radius, priority) over bridges."""
     tables: Literal["shared", "per_robot"] = "shared"
     """One Q-table for all robots, or one per robot index (Q_i)."""
     alpha: float = 0.1
@@ -119,6 +125,7 @@ class TrainArgs:
         # Building the configs validates every world and learner option now, before any work.
         self.scenario_config()
         self.community_config()
+        self.control_config().check_against(self.scenario_config())
         self.learner_config()
 
     @property
@@ -138,6 +145,10 @@ class TrainArgs:
     def community_config(self) -> CommunityConfig:
         return CommunityConfig(aware=self.agent in COMMUNITY_AWARE, lam=self.lam, label_source=self.label_source)
 
+    def control_config(self) -> ControlConfig:
+        return ControlConfig(formation_blend=self.formation_blend, safety_filter=self.safety_filter,
+                             exchange=self.exchange)
+
     def learner_config(self):
         if self.agent.startswith("dqn"):
             return dqn.DQNConfig(hidden=tuple(self.hidden), lr=self.lr, lr_decay_steps=self.lr_decay_steps,
@@ -155,9 +166,11 @@ class TrainArgs:
 RESUMABLE = ("steps", "checkpoint_every", "keep", "resume", "overwrite", "progress", "out")
 
 
-def build(args: TrainArgs, scenario: ScenarioConfig | None = None) -> tuple[CommqNavEnv, Agent]:
-    """The env and agent a run trains (or, with another `scenario`, is evaluated on)."""
-    env = CommqNavEnv(scenario or args.scenario_config(), args.community_config())
+def build(args: TrainArgs, scenario: ScenarioConfig | None = None,
+          control: ControlConfig | None = None) -> tuple[CommqNavEnv, Agent]:
+    """The env and agent a run trains (or, with another `scenario` or `control`, is evaluated on)."""
+    env = CommqNavEnv(scenario or args.scenario_config(), args.community_config(),
+                      control=control or args.control_config())
     if args.agent.startswith("dqn"):
         return env, agents.make_dqn_agent(args.learner_config(), env)
     return env, agents.make_tabular_agent(args.tabular_config(), env)

@@ -39,10 +39,20 @@ class EvalArgs:
     """Restore the best checkpoint instead of the latest."""
     figures: bool = True
     """Draw the figures and the animation."""
+    formation_blend: Optional[float] = None
+    """Override the run's formation-term weight in [0, 1] (default: as trained)."""
+    safety_filter: Optional[bool] = None
+    """Switch the safety filter on or off (default: as trained)."""
+    exchange: Optional[bool] = None
+    """Switch the exchange of community aggregates on or off (default: as trained)."""
 
     def validate(self) -> None:
         if not isinstance(self.episodes, int) or self.episodes < 1:
             raise ValueError(f"episodes={self.episodes!r} is invalid: allowed an integer >= 1")
+
+    def control_overrides(self) -> dict:
+        names = ("formation_blend", "safety_filter", "exchange")
+        return {k: getattr(self, k) for k in names if getattr(self, k) is not None}
 
 
 class EvalError(RuntimeError):
@@ -150,8 +160,13 @@ def evaluate(args: EvalArgs) -> dict:
     template = training.to_host(training.pack(training.init_carry(env, agent, targs.num_worlds, jax.random.PRNGKey(0))))
     packed, meta = ck.restore(template, best=args.best)
     ck.close()
+    scenario = env.scenario
     if args.scenario and args.scenario != targs.scenario:
-        env, agent = build(targs, dataclasses.replace(env.scenario, scenario=args.scenario))
+        scenario = dataclasses.replace(env.scenario, scenario=args.scenario)
+    control = dataclasses.replace(env.control, **args.control_overrides())
+    if scenario != env.scenario or control != env.control:
+        control.check_against(scenario)
+        env, agent = build(targs, scenario, control)
     first, traj, final = rollout(env, agent, packed["agent"], args.episodes, args.seed)
     result = {
         "agent": targs.agent, "scenario": env.scenario.scenario, "train_scenario": targs.scenario,
@@ -159,6 +174,7 @@ def evaluate(args: EvalArgs) -> dict:
         "lam": env.community.effective_lam, "episodes": args.episodes, "eval_seed": args.seed,
         "train_seed": targs.seed, "checkpoint_step": meta["step"], "best": args.best,
         "code_version": meta.get("code_version"), "device": str(jax.devices()[0]),
+        "control": training.config_dict(env.control),
         **summarize(env, first, traj, final), **learning_summary(run_dir),
     }
     out = args.out or os.path.join(run_dir, "eval")

@@ -47,6 +47,7 @@ def _meta(args: TrainArgs, env, metrics: dict) -> dict:
         "train_args": training.config_dict(args),
         "scenario": training.config_dict(env.scenario),
         "community": training.config_dict(env.community),
+        "control": training.config_dict(env.control),
         "learner": training.config_dict(args.learner_config()),
         "num_states": env.num_states,
         "num_actions": env.num_actions,
@@ -57,6 +58,8 @@ def _meta(args: TrainArgs, env, metrics: dict) -> dict:
 
 def _check_resume(args: TrainArgs, stored: dict) -> None:
     mine = training.config_dict(args)
+    # Options added after a run was written take their defaults (what that run used).
+    stored = {**training.config_dict(TrainArgs()), **stored}
     diff = sorted(k for k in mine if k not in RESUMABLE and stored.get(k) != mine[k])
     if diff:
         detail = ", ".join(f"{k}: checkpoint {stored.get(k)!r} vs now {mine[k]!r}" for k in diff)
