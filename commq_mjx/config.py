@@ -262,9 +262,10 @@ class ControlConfig:
     yield_turn: float = 1.0
     """A robot the filter holds back by a pair turns right at this fraction of max_turn_rate, and
     asks for at least this fraction of max_speed (which the filter then bounds), for a while."""
-    yield_steps: int = 20
-    """Steps a yield manoeuvre lasts once started (hysteresis, so the policy does not steer back
-    into the same deadlock at once); 0 = only while held back."""
+    yield_steps: int = 0
+    """Steps a keep-right manoeuvre lasts after the robot is no longer held back (hysteresis);
+    0 = only while held back. Measured with a goal-seeking policy, 30 robots crossing: 0 lets 81 %
+    arrive in 60 s, 20 only 16 %; 20 unjams more formation assemblies (docs/CONTROL.md)."""
     sensing_range: float = 3.0
     """Metres within which a robot sees another for the filter's pairwise constraints."""
     exchange: bool = True

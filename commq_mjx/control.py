@@ -94,8 +94,7 @@ def blend(learned: jax.Array, formation: jax.Array, beta: float) -> jax.Array:
 
 def _speed_bounds(cmd, pos, heading, shares, pair_mask, normals, gaps, *, dt, pair_distance,
                   margin, gamma):
-    """Per robot, the largest forward speed its barrier constraints allow (N,), and whether a
-    pair (rather than an obstacle or wall) is the tightest."""
+    """Per robot, the largest forward speed its barrier constraints allow (N,)."""
     th = chord_heading(heading, cmd[:, 1], dt)
     e = jnp.stack([jnp.cos(th), jnp.sin(th)], -1)
     delta = pos[:, None, :] - pos[None, :, :]  # p_i - p_j
@@ -105,7 +104,7 @@ def _speed_bounds(cmd, pos, heading, shares, pair_mask, normals, gaps, *, dt, pa
     ao = dt * jnp.sum(normals * e[:, None, :], -1)
     ub_obs = jnp.where(ao < 0, gamma * (gaps - margin) / jnp.maximum(-ao, 1e-12), jnp.inf)
     up, uo = jnp.min(ub_pair, -1, initial=jnp.inf), jnp.min(ub_obs, -1, initial=jnp.inf)
-    return jnp.minimum(up, uo), up <= uo
+    return jnp.minimum(up, uo)
 
 
 def safety_filter(cmd: jax.Array, pos: jax.Array, heading: jax.Array, shares: jax.Array,
@@ -126,8 +125,8 @@ def safety_filter(cmd: jax.Array, pos: jax.Array, heading: jax.Array, shares: ja
     linear in v_i, and with omega_i held each is a bound v_i <= b; the minimal change of the
     command is v_i = clip(min(v_ref, bounds), 0, max_speed), the exact solution of the one-variable
     QP. The priority rule is in the shares: the yielding community's robots brake earlier and
-    harder. Braking alone deadlocks (two robots nose to nose both stop), so a robot held back by a
-    pair, or still in such a manoeuvre (`yielding`, (N,) bool, kept by the caller), turns right at
+    harder. Braking alone deadlocks (two robots nose to nose both stop), so a robot held back
+    (by a robot, an obstacle or a wall), or still in such a manoeuvre (`yielding`, (N,) bool, kept by the caller), turns right at
     `yield_turn` x max_turn_rate and asks for at least `yield_turn` x max_speed: both keep right
     and circle past each other. Its speed bound is then recomputed for the new turn rate, so the
     guarantee covers the manoeuvre. Returns the filtered (N, 2) command and which robots started
@@ -138,13 +137,13 @@ def safety_filter(cmd: jax.Array, pos: jax.Array, heading: jax.Array, shares: ja
     mask = (d2 < sensing_range ** 2) & ~jnp.eye(n, dtype=bool)
     kw = dict(dt=dt, pair_distance=2 * robot_radius + margin, margin=margin, gamma=gamma)
     v_ref = cmd[:, 0]
-    ub, by_pair = _speed_bounds(cmd, pos, heading, shares, mask, surface_normals, surface_gaps, **kw)
-    turn = (ub < v_ref - 1e-6) & by_pair & (yield_turn > 0)
+    ub = _speed_bounds(cmd, pos, heading, shares, mask, surface_normals, surface_gaps, **kw)
+    turn = (ub < v_ref - 1e-6) & (yield_turn > 0)
     hold = turn if yielding is None else turn | yielding
     w = jnp.where(hold, -yield_turn * max_turn_rate, cmd[:, 1])
     v_ref = jnp.where(hold, jnp.maximum(v_ref, yield_turn * max_speed), v_ref)
     cmd = jnp.stack([v_ref, w], -1)
-    ub, _ = _speed_bounds(cmd, pos, heading, shares, mask, surface_normals, surface_gaps, **kw)
+    ub = _speed_bounds(cmd, pos, heading, shares, mask, surface_normals, surface_gaps, **kw)
     v = jnp.clip(jnp.minimum(v_ref, ub), 0.0, max_speed)
     return jnp.stack([v, jnp.clip(w, -max_turn_rate, max_turn_rate)], -1), turn
 
