@@ -92,19 +92,15 @@ def blend(learned: jax.Array, formation: jax.Array, beta: float) -> jax.Array:
 # ----------------------------------------------------------------------------- safety filter
 
 
-def _speed_bounds(cmd, pos, heading, shares, pair_mask, normals, gaps, *, dt, pair_distance,
-                  margin, gamma):
-    """Per robot, the largest forward speed its barrier constraints allow (N,)."""
-    th = chord_heading(heading, cmd[:, 1], dt)
+def _speed_bound(heading, w, dt, delta, pair_budget, normals, obstacle_budget):
+    """Per robot, the largest forward speed its barrier constraints allow (N,) for turn rate w."""
+    th = chord_heading(heading, w, dt)
     e = jnp.stack([jnp.cos(th), jnp.sin(th)], -1)
-    delta = pos[:, None, :] - pos[None, :, :]  # p_i - p_j
-    h = jnp.sum(delta * delta, -1) - pair_distance ** 2
     a = 2.0 * dt * jnp.sum(delta * e[:, None, :], -1)  # d(2 delta . d_i) / dv_i
-    ub_pair = jnp.where(pair_mask & (a < 0), gamma * shares * h / jnp.maximum(-a, 1e-12), jnp.inf)
+    ub_pair = jnp.where(a < 0, pair_budget / jnp.maximum(-a, 1e-12), jnp.inf)
     ao = dt * jnp.sum(normals * e[:, None, :], -1)
-    ub_obs = jnp.where(ao < 0, gamma * (gaps - margin) / jnp.maximum(-ao, 1e-12), jnp.inf)
-    up, uo = jnp.min(ub_pair, -1, initial=jnp.inf), jnp.min(ub_obs, -1, initial=jnp.inf)
-    return jnp.minimum(up, uo)
+    ub_obs = jnp.where(ao < 0, obstacle_budget / jnp.maximum(-ao, 1e-12), jnp.inf)
+    return jnp.minimum(jnp.min(ub_pair, -1, initial=jnp.inf), jnp.min(ub_obs, -1, initial=jnp.inf))
 
 
 def safety_filter(cmd: jax.Array, pos: jax.Array, heading: jax.Array, shares: jax.Array,
@@ -126,25 +122,26 @@ def safety_filter(cmd: jax.Array, pos: jax.Array, heading: jax.Array, shares: ja
     command is v_i = clip(min(v_ref, bounds), 0, max_speed), the exact solution of the one-variable
     QP. The priority rule is in the shares: the yielding community's robots brake earlier and
     harder. Braking alone deadlocks (two robots nose to nose both stop), so a robot held back
-    (by a robot, an obstacle or a wall), or still in such a manoeuvre (`yielding`, (N,) bool, kept by the caller), turns right at
-    `yield_turn` x max_turn_rate and asks for at least `yield_turn` x max_speed: both keep right
-    and circle past each other. Its speed bound is then recomputed for the new turn rate, so the
+    (by a robot, an obstacle or a wall), or still in such a manoeuvre (`yielding`, (N,) bool, kept
+    by the caller), turns right at `yield_turn` x max_turn_rate and asks for at least
+    `yield_turn` x max_speed: both keep right and circle past each other. Its speed bound is then recomputed for the new turn rate, so the
     guarantee covers the manoeuvre. Returns the filtered (N, 2) command and which robots started
     a manoeuvre this step (N,).
     """
     n = pos.shape[0]
-    d2 = jnp.sum((pos[:, None] - pos[None]) ** 2, -1)
-    mask = (d2 < sensing_range ** 2) & ~jnp.eye(n, dtype=bool)
-    kw = dict(dt=dt, pair_distance=2 * robot_radius + margin, margin=margin, gamma=gamma)
-    v_ref = cmd[:, 0]
-    ub = _speed_bounds(cmd, pos, heading, shares, mask, surface_normals, surface_gaps, **kw)
-    turn = (ub < v_ref - 1e-6) & (yield_turn > 0)
+    delta = pos[:, None, :] - pos[None, :, :]  # p_i - p_j
+    d2 = jnp.sum(delta * delta, -1)
+    near = (d2 < sensing_range ** 2) & ~jnp.eye(n, dtype=bool)
+    # gamma sigma h for pairs in range (inf elsewhere), gamma g for surfaces: what each may spend
+    pair_budget = jnp.where(near, gamma * shares * (d2 - (2 * robot_radius + margin) ** 2), jnp.inf)
+    obstacle_budget = gamma * (surface_gaps - margin)
+    bound = lambda w: _speed_bound(heading, w, dt, delta, pair_budget, surface_normals, obstacle_budget)
+    v_ref, w = cmd[:, 0], cmd[:, 1]
+    turn = (bound(w) < v_ref - 1e-6) & (yield_turn > 0)
     hold = turn if yielding is None else turn | yielding
-    w = jnp.where(hold, -yield_turn * max_turn_rate, cmd[:, 1])
+    w = jnp.where(hold, -yield_turn * max_turn_rate, w)
     v_ref = jnp.where(hold, jnp.maximum(v_ref, yield_turn * max_speed), v_ref)
-    cmd = jnp.stack([v_ref, w], -1)
-    ub = _speed_bounds(cmd, pos, heading, shares, mask, surface_normals, surface_gaps, **kw)
-    v = jnp.clip(jnp.minimum(v_ref, ub), 0.0, max_speed)
+    v = jnp.clip(jnp.minimum(v_ref, bound(w)), 0.0, max_speed)
     return jnp.stack([v, jnp.clip(w, -max_turn_rate, max_turn_rate)], -1), turn
 
 
