@@ -3,6 +3,7 @@
   python -m commq_mjx.bench env   [--batch 1024 4096 16384] [--robots 30] [--out docs/bench_env.json]
   python -m commq_mjx.bench train [--batch 4096] [--robots 30] [--out docs/bench_train.json]
   python -m commq_mjx.bench control [--batch 4096] [--robots 30 100] [--out docs/bench_control.json]
+  python -m commq_mjx.bench scaling [--devices 1 2 4 8] [--worlds-per-device 4096] [--out ...]
 
 Robot-decisions/s = worlds x robots x steps / wall time of a jitted `lax.scan` of vmapped steps,
 timed after a warm-up call (compile time reported apart); the median of `--repeats` runs.
@@ -21,6 +22,7 @@ import time
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from mujoco import mjx
 
 from commq_mjx import control
@@ -166,6 +168,47 @@ def bench_train(args) -> list[dict]:
     return rows
 
 
+def run_scaling(args) -> list[dict]:
+    """Weak (fixed worlds per device) and strong (fixed total) scaling of the training chunk over
+    the first n visible devices, plus the largest difference of the learned state from 1 device."""
+    from commq_mjx import training
+    from commq_mjx.experiment import TrainArgs, build
+
+    devices = jax.devices()
+    counts = [n for n in args.devices if n <= len(devices)]
+    rows = []
+    for agent_name in args.agents:
+        ref = {}
+        for mode in ("weak", "strong"):
+            base_rate = None
+            for n in counts:
+                b = args.worlds_per_device * n if mode == "weak" else args.worlds_per_device * max(counts)
+                targs = TrainArgs(agent=agent_name, num_robots=args.robots, num_worlds=b, steps=args.steps,
+                                  chunk=args.steps, checkpoint_every=args.steps)
+                env, agent = build(targs)
+                mesh = training.world_mesh(b, devices[:n])
+                carry = training.shard_carry(training.init_carry(env, agent, b, jax.random.PRNGKey(0)), mesh)
+                chunk = jax.jit(training.make_chunk(env, agent, b, args.steps))
+                compile_s, run_s, out = _timeit(lambda c: chunk(c)[0].agent, carry, repeats=args.repeats)
+                rate = b * args.robots * args.steps / run_s
+                base_rate = base_rate or rate / counts[0]
+                eff = rate / (base_rate * n)
+                diff = None
+                if mode == "strong":
+                    leaves = [np.asarray(jax.device_get(x), np.float64) for x in jax.tree.leaves(out)]
+                    ref.setdefault(agent_name, leaves)
+                    diff = max(float(np.max(np.abs(a - r))) for a, r in zip(leaves, ref[agent_name]))
+                row = {"what": f"scaling {mode} {agent_name}", "layout": env.scenario.mjx_layout,
+                       "contact_mode": env.scenario.contact_mode, "batch": b, "robots": args.robots,
+                       "steps": args.steps, "devices": n, "decisions_per_s": rate, "compile_s": compile_s,
+                       "efficiency": eff, "max_abs_diff_vs_1_device": diff}
+                rows.append(row)
+                print(f"{mode:6s} {agent_name:9s} devices={n} B={b:6d} {rate / 1e6:9.3f} M transitions/s "
+                      f"efficiency {eff:6.1%}" + ("" if diff is None else f"  max |diff| vs 1 device {diff:.2e}"),
+                      flush=True)
+    return rows
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="what", required=True)
@@ -191,8 +234,17 @@ def main(argv=None):
     c.add_argument("--steps", type=int, default=100)
     c.add_argument("--repeats", type=int, default=3)
     c.add_argument("--out", default=None)
+    g = sub.add_parser("scaling", help="training throughput over 1, 2, 4, 8 devices (weak and strong)")
+    g.add_argument("--devices", type=int, nargs="+", default=[1, 2, 4, 8])
+    g.add_argument("--worlds-per-device", type=int, default=4096)
+    g.add_argument("--robots", type=int, default=30)
+    g.add_argument("--steps", type=int, default=100)
+    g.add_argument("--repeats", type=int, default=3)
+    g.add_argument("--agents", nargs="+", default=["community", "dqn"])
+    g.add_argument("--out", default=None)
     args = p.parse_args(argv)
-    rows = {"env": run_env, "train": bench_train, "control": run_control}[args.what](args)
+    run = {"env": run_env, "train": bench_train, "control": run_control, "scaling": run_scaling}
+    rows = run[args.what](args)
     result = {"device": _device_name(), "jax": jax.__version__, "python": platform.python_version(),
               "date": time.strftime("%Y-%m-%d"), "rows": rows}
     print_table(result)

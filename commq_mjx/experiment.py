@@ -94,6 +94,8 @@ class TrainArgs:
     """dqn: steps between target-network updates."""
     progress: bool = True
     """Show a progress bar."""
+    distributed: bool = False
+    """Call jax.distributed.initialize() first, for one process per host of a multi-host run."""
 
     def __post_init__(self):
         if _VALIDATE.get():
@@ -163,7 +165,7 @@ class TrainArgs:
 
 
 # Options that may differ between a run and its resumption.
-RESUMABLE = ("steps", "checkpoint_every", "keep", "resume", "overwrite", "progress", "out")
+RESUMABLE = ("steps", "checkpoint_every", "keep", "resume", "overwrite", "progress", "out", "distributed")
 
 
 def build(args: TrainArgs, scenario: ScenarioConfig | None = None,

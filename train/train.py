@@ -149,6 +149,8 @@ def main(argv=None) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if args.distributed:
+        jax.distributed.initialize()  # coordinator, process count and id from flags or the environment
     try:
         last = train(args)
     except (RunError, CheckpointError, ValueError) as e:
