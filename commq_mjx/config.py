@@ -300,15 +300,20 @@ class ControlConfig:
                  f">= 2*robot_radius + safety_margin + 2*max_speed*decision_dt = {need:.3f}")
 
 
-def split_overrides(**kwargs) -> tuple[ScenarioConfig, CommunityConfig, ControlConfig]:
-    """Builds the three configs from flat keywords (as `brax.envs.get_environment` passes them)."""
+def split_overrides(bases=(None, None, None), **kwargs) -> tuple[ScenarioConfig, CommunityConfig, ControlConfig]:
+    """The three configs from flat keywords (as `brax.envs.get_environment` passes them), each
+    built afresh or, where `bases` gives one, as that config with the keywords' fields replaced."""
     groups = [ScenarioConfig, CommunityConfig, ControlConfig]
     names = [{f.name for f in dataclasses.fields(g)} for g in groups]
     allowed = set().union(*names)
     unknown = sorted(set(kwargs) - allowed)
     if unknown:
         raise ValueError(f"unknown option(s) {unknown}: allowed {sorted(allowed)}")
-    return tuple(g(**{k: v for k, v in kwargs.items() if k in n}) for g, n in zip(groups, names))
+    out = []
+    for g, n, base in zip(groups, names, bases):
+        mine = {k: v for k, v in kwargs.items() if k in n}
+        out.append(g(**mine) if base is None else dataclasses.replace(base, **mine))
+    return tuple(out)
 
 
 # ----------------------------------------------------------------------------- static geometry

@@ -124,9 +124,10 @@ def safety_filter(cmd: jax.Array, pos: jax.Array, heading: jax.Array, shares: ja
     harder. Braking alone deadlocks (two robots nose to nose both stop), so a robot held back
     (by a robot, an obstacle or a wall), or still in such a manoeuvre (`yielding`, (N,) bool, kept
     by the caller), turns right at `yield_turn` x max_turn_rate and asks for at least
-    `yield_turn` x max_speed: both keep right and circle past each other. Its speed bound is then recomputed for the new turn rate, so the
-    guarantee covers the manoeuvre. Returns the filtered (N, 2) command and which robots started
-    a manoeuvre this step (N,).
+    `yield_turn` x max_speed: both keep right and circle past each other. Its speed bound is then
+    recomputed for the new turn rate, so the guarantee covers the manoeuvre. A robot with v_ref = 0
+    (parked) is never held back, so it stays put. Returns the filtered (N, 2) command and which
+    robots started a manoeuvre this step (N,).
     """
     n = pos.shape[0]
     delta = pos[:, None, :] - pos[None, :, :]  # p_i - p_j

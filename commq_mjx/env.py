@@ -9,7 +9,6 @@ Actions are int32 (N,) indices into `control.action_table` or float (N, 2) (v, o
 
 from __future__ import annotations
 
-import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -40,13 +39,7 @@ class CommqNavEnv(Env):
                  discretizer: features.Discretizer | None = None, control: ControlConfig | None = None,
                  **overrides):
         if overrides:
-            built = split_overrides(**overrides)
-            given = [scenario, community, control]
-            for i, (cls, cfg) in enumerate(zip((ScenarioConfig, CommunityConfig, ControlConfig), given)):
-                names = {f.name for f in dataclasses.fields(cls)}
-                mine = {k: v for k, v in overrides.items() if k in names}
-                given[i] = dataclasses.replace(cfg, **mine) if cfg is not None else built[i]
-            scenario, community, control = given
+            scenario, community, control = split_overrides((scenario, community, control), **overrides)
         self.scenario = scenario or ScenarioConfig()
         self.community = community or CommunityConfig()
         self.control = control or ControlConfig()
@@ -380,7 +373,6 @@ class CommqNavEnv(Env):
                 dt=cfg.decision_dt, robot_radius=r, margin=ctl.safety_margin, gamma=ctl.barrier_rate,
                 sensing_range=ctl.sensing_range, yield_turn=ctl.yield_turn, max_speed=cfg.max_speed,
                 max_turn_rate=cfg.max_turn_rate)
-            cmd = jnp.where(active[:, None], cmd, 0.0)
             return cmd, jnp.where(started, ctl.yield_steps, jnp.maximum(timer - 1, 0))
         return cmd, info["yield_timer"]
 

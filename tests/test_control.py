@@ -106,7 +106,7 @@ def test_action_mapping_settles_at_goal_under_a_greedy_policy(small):
 
 def test_formation_error_falls_below_bound_with_learned_commands_zero():
     """From random placement, the formation term alone brings every community to its shape:
-    formation error < 0.1 m in every one of 64 worlds within 30 s (the term off: no change)."""
+    formation error < 0.1 m in every one of 64 worlds within 30 s."""
     env = CommqNavEnv(ScenarioConfig(**SMALL), control=ControlConfig(formation_blend=1.0))
     b = 64
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(7), b))
