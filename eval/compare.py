@@ -56,9 +56,11 @@ class CompareArgs:
 def run_options(args: CompareArgs, agent: str, seed: int) -> dict:
     if args.quick:
         return {**QUICK, "agent": agent, "seed": seed, "lam": args.lam}
+    # One checkpoint at the end: the comparison evaluates only the final policy, and with
+    # thousands of worlds each save of the full carry costs tens of MB.
     return dict(agent=agent, seed=seed, scenario=args.scenario, num_robots=args.num_robots,
                 num_communities=args.num_communities, lam=args.lam, steps=args.steps,
-                num_worlds=args.num_worlds)
+                num_worlds=args.num_worlds, checkpoint_every=args.steps)
 
 
 def _train_or_reuse(opts: dict, run_dir: str) -> None:
@@ -159,6 +161,33 @@ def figure(stats_: dict, agents: list, path: str) -> None:
     plt.close(fig)
 
 
+def curves_figure(results: dict, path: str) -> None:
+    """Training return per episode against env steps: mean over seeds, band = min..max."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.4))
+    for i, (agent, runs) in enumerate(results.items()):
+        curves = [r.get("learning_curve") for r in runs if r.get("learning_curve")]
+        if not curves:
+            continue
+        n = min(len(c["env_steps"]) for c in curves)
+        x = np.asarray(curves[0]["env_steps"][:n], float)
+        y = np.asarray([[np.nan if v is None else v for v in c["episode_return"][:n]] for c in curves], float)
+        ok = np.isfinite(y).all(axis=0)
+        color = plt.get_cmap("tab10").colors[i]
+        ax.plot(x[ok], y[:, ok].mean(axis=0), color=color, label=f"{agent} ({len(curves)} seeds)")
+        ax.fill_between(x[ok], y[:, ok].min(axis=0), y[:, ok].max(axis=0), color=color, alpha=0.2, lw=0)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("training return per episode")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
 def compare(args: CompareArgs) -> dict:
     from eval.evaluate import EvalArgs, evaluate
 
@@ -184,6 +213,7 @@ def compare(args: CompareArgs) -> dict:
     with open(os.path.join(out, "comparison.json"), "w") as f:
         json.dump({"args": dataclasses.asdict(args), "runs": results, **stats_}, f, indent=1, default=str)
     figure(stats_, list(results), os.path.join(out, "comparison.png"))
+    curves_figure(results, os.path.join(out, "learning_curves.png"))
     print(md)
     return stats_
 

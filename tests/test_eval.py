@@ -119,6 +119,7 @@ def test_compare_quick_runs_and_reports_intervals(tmp_path, monkeypatch):
     s = stats["table"]["episode_return"]["community"]
     assert s["n"] == 2 and s["ci95"][0] <= s["mean"] <= s["ci95"][1]
     assert (tmp_path / "cmp" / "comparison.png").stat().st_size > 1000
+    assert (tmp_path / "cmp" / "learning_curves.png").stat().st_size > 1000
     # an existing run with the same options is reused, not trained again
     run = str(tmp_path / "runs_quick" / "community-s0")
     before = _snapshot(os.path.join(run, "latest"))
