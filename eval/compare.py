@@ -51,6 +51,21 @@ class CompareArgs:
     """Where the runs live; an existing run with the same options is reused."""
     out: Optional[str] = None
     """Output folder; default docs/compare (docs/compare_quick with --quick)."""
+    settings: tuple[str, ...] = ()
+    """A sweep over Table 1 settings, each 'ROBOTS,COMMUNITIES,LAMBDA' (e.g. 20,3,0.3 40,5,0.6):
+    one comparison per setting in OUT/n<R>-k<C>-lam<L>/ and a summary in OUT/sweep.md.
+    Overrides --num-robots, --num-communities and --lam."""
+
+    def sweep(self) -> list[tuple[int, int, float]]:
+        parsed = []
+        for text in self.settings:
+            try:
+                n, k, lam = text.split(",")
+                parsed.append((int(n), int(k), float(lam)))
+            except ValueError:
+                raise ValueError(f"settings={text!r} is invalid: allowed 'ROBOTS,COMMUNITIES,LAMBDA', "
+                                 f"e.g. '30,3,0.4'") from None
+        return parsed
 
 
 def run_options(args: CompareArgs, agent: str, seed: int) -> dict:
@@ -115,25 +130,37 @@ def _fmt(s: dict) -> str:
 def report(results: dict, args: CompareArgs) -> tuple[dict, str]:
     agents = [a for a in args.agents if a in results]
     table = {m: {a: summarize([r.get(m) for r in results[a]], i) for i, a in enumerate(agents)} for m in METRICS}
+    from scipy import stats
+
     tests = {}
     for aware, base in PAIRS:
         if aware in results and base in results:
+            pair = {}
             for m in METRICS:
                 p = permutation_p([r.get(m) for r in results[aware]], [r.get(m) for r in results[base]])
                 ma, mb = table[m][aware]["mean"], table[m][base]["mean"]
                 better = None
                 if ma is not None and mb is not None and ma != mb:
                     better = aware if (ma > mb) == (m in HIGHER_IS_BETTER) else base
-                tests[f"{aware} vs {base}: {m}"] = {"p": p, "better": better,
-                                                    "significant": p is not None and p < 0.05}
+                pair[f"{aware} vs {base}: {m}"] = {"p": p, "better": better,
+                                                   "significant": p is not None and p < 0.05}
+            # Benjamini-Hochberg over this pair's metrics: many metrics, few seeds.
+            tested = [k for k, t in pair.items() if t["p"] is not None]
+            if tested:
+                q = stats.false_discovery_control([pair[k]["p"] for k in tested])
+                for k, qk in zip(tested, q):
+                    pair[k]["q"] = float(qk)
+            tests.update(pair)
     lines = ["| metric | " + " | ".join(agents) + " |", "|---|" + "---|" * len(agents)]
     for m in METRICS:
         lines.append(f"| {m} | " + " | ".join(_fmt(table[m][a]) for a in agents) + " |")
     lines += ["", "Mean over seeds (interquartile mean; 95 % bootstrap interval of the mean).", "",
-              "| comparison | better mean | p (permutation) | significant at 0.05 |", "|---|---|---|---|"]
+              "| comparison | better mean | p (permutation) | significant at 0.05 | q (BH over the pair's metrics) |",
+              "|---|---|---|---|---|"]
     for k, t in tests.items():
         p = "n/a" if t["p"] is None else f"{t['p']:.3f}"
-        lines.append(f"| {k} | {t['better'] or 'tie'} | {p} | {'yes' if t['significant'] else 'no'} |")
+        q = f"{t['q']:.3f}" if "q" in t else "n/a"
+        lines.append(f"| {k} | {t['better'] or 'tie'} | {p} | {'yes' if t['significant'] else 'no'} | {q} |")
     return {"table": table, "tests": tests}, "\n".join(lines) + "\n"
 
 
@@ -188,8 +215,59 @@ def curves_figure(results: dict, path: str) -> None:
     plt.close(fig)
 
 
+SWEEP_METRICS = ("success_rate", "robot_arrival_rate", "path_efficiency", "formation_error", "conflict_rate",
+                 "collisions", "episode_return")
+
+
+def sweep(args: CompareArgs) -> dict:
+    """One comparison per Table 1 setting, and a summary table of the pairs across settings."""
+    from commq_mjx.experiment import TrainArgs
+
+    out = args.out or "docs/compare_sweep"
+    runs = {}
+    for n, k, lam in args.sweep():
+        tag = f"n{n}-k{k}-lam{lam:g}"
+        runs[tag] = dataclasses.replace(args, settings=(), num_robots=n, num_communities=k, lam=lam,
+                                        runs_dir=os.path.join(args.runs_dir, tag), out=os.path.join(out, tag))
+        TrainArgs(**run_options(runs[tag], args.agents[0], 0))  # a bad setting fails before any training
+    found = {tag: compare(one) for tag, one in runs.items()}
+    lines = [f"# Sweep over Table 1 settings\n", f"Per setting: {args.seeds} seeds, scenario {args.scenario}, "
+             f"{args.steps} steps x {args.num_worlds} worlds, {args.episodes} greedy episodes per run. "
+             "Cell: community-aware mean vs baseline mean (permutation p); **bold** where p < 0.05, "
+             "saying whether the community-aware learner is better or worse.\n"]
+    for aware, base in PAIRS:
+        tags = [t for t in found if f"{aware} vs {base}: success_rate" in found[t]["tests"]]
+        if not tags:
+            continue
+        lines += [f"## {aware} vs {base}\n", "| setting | " + " | ".join(SWEEP_METRICS) + " |",
+                  "|---|" + "---|" * len(SWEEP_METRICS)]
+        for tag in tags:
+            cells = []
+            for m in SWEEP_METRICS:
+                t = found[tag]["tests"][f"{aware} vs {base}: {m}"]
+                ma, mb = (found[tag]["table"][m][a]["mean"] for a in (aware, base))
+                cell = "n/a" if ma is None or mb is None else f"{ma:.3g} vs {mb:.3g}"
+                cell += "" if t["p"] is None else f" (p {t['p']:.2f})"
+                if t["significant"]:
+                    cell = f"**{cell} {'better' if t['better'] == aware else 'worse'}**"
+                cells.append(cell)
+            lines.append(f"| {tag} | " + " | ".join(cells) + " |")
+        lines.append("")
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, "sweep.md"), "w") as f:
+        f.write("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return found
+
+
 def compare(args: CompareArgs) -> dict:
+    import time
+
+    import jax
+
     from eval.evaluate import EvalArgs, evaluate
+
+    t0 = time.perf_counter()
 
     seeds = 2 if args.quick else args.seeds
     results: dict[str, list] = {}
@@ -206,12 +284,16 @@ def compare(args: CompareArgs) -> dict:
     stats_, md = report(results, args)
     out = args.out or ("docs/compare_quick" if args.quick else "docs/compare")
     os.makedirs(out, exist_ok=True)
+    device = jax.devices()[0].device_kind
+    wall = time.perf_counter() - t0
     header = (f"# Comparison ({'quick' if args.quick else 'full'})\n\n{seeds} seeds per learner; options "
-              f"{json.dumps(run_options(args, '<agent>', '<seed>'))}\n\n")
+              f"{json.dumps(run_options(args, '<agent>', '<seed>'))}; {args.episodes if not args.quick else 4} "
+              f"greedy episodes per run; ran on {device} in {wall:.0f} s (training and evaluation)\n\n")
     with open(os.path.join(out, "comparison.md"), "w") as f:
         f.write(header + md)
     with open(os.path.join(out, "comparison.json"), "w") as f:
-        json.dump({"args": dataclasses.asdict(args), "runs": results, **stats_}, f, indent=1, default=str)
+        json.dump({"args": dataclasses.asdict(args), "device": device, "wall_s": wall, "runs": results, **stats_},
+                  f, indent=1, default=str)
     figure(stats_, list(results), os.path.join(out, "comparison.png"))
     curves_figure(results, os.path.join(out, "learning_curves.png"))
     print(md)
@@ -223,7 +305,19 @@ def main(argv=None) -> int:
     if args.seeds < 1:
         print(f"error: seeds={args.seeds} is invalid: allowed an integer >= 1", file=sys.stderr)
         return 2
-    compare(args)
+    try:
+        settings = args.sweep()
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if settings:
+        try:
+            sweep(args)
+        except ValueError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+    else:
+        compare(args)
     return 0
 
 

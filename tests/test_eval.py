@@ -127,6 +127,39 @@ def test_compare_quick_runs_and_reports_intervals(tmp_path, monkeypatch):
     assert _snapshot(os.path.join(run, "latest")) == before
 
 
+def test_sweep_rejects_bad_settings_before_training(tmp_path, capsys):
+    from eval import compare as cmp
+
+    assert cmp.main(["--settings", "30,3", "--runs-dir", str(tmp_path / "r")]) == 2
+    assert "settings='30,3' is invalid" in capsys.readouterr().err
+    # the second setting is invalid (num_communities > num_robots): nothing is trained
+    assert cmp.main(["--settings", "20,3,0.3", "2,5,0.3", "--runs-dir", str(tmp_path / "r")]) == 2
+    assert "num_communities" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
+def test_sweep_summary_marks_significant_cells(tmp_path, monkeypatch):
+    from eval import compare as cmp
+
+    def fake_compare(one):  # stands in for training: the aware learner wins clearly at n40 only
+        shift = 0.5 if one.num_robots == 40 else 0.0
+        results = {"community": [{m: 0.2 + shift + 0.01 * i for m in cmp.METRICS} for i in range(5)],
+                   "baseline": [{m: 0.2 + 0.01 * i for m in cmp.METRICS} for i in range(5)]}
+        return cmp.report(results, one)[0]
+
+    monkeypatch.setattr(cmp, "compare", fake_compare)
+    args = cmp.CompareArgs(agents=("community", "baseline"), settings=("20,3,0.3", "40,5,0.6"),
+                           out=str(tmp_path / "sw"), runs_dir=str(tmp_path / "r"))
+    found = cmp.sweep(args)
+    assert set(found) == {"n20-k3-lam0.3", "n40-k5-lam0.6"}
+    rows = {line.split(" |")[0]: line for line in (tmp_path / "sw" / "sweep.md").read_text().splitlines()
+            if line.startswith("| n")}
+    assert "**0.72 vs 0.22 (p 0.01) better**" in rows["| n40-k5-lam0.6"] and "**" not in rows["| n20-k3-lam0.3"]
+    assert "**0.72 vs 0.22 (p 0.01) worse**" in rows["| n40-k5-lam0.6"]  # higher collisions are worse
+    t = found["n40-k5-lam0.6"]["tests"]["community vs baseline: success_rate"]
+    assert t["p"] < 0.05 and t["q"] >= t["p"] and t["better"] == "community"
+
+
 def test_bootstrap_summary_by_hand():
     from eval.compare import permutation_p, summarize
 
