@@ -270,15 +270,16 @@ def compare(args: CompareArgs) -> dict:
     t0 = time.perf_counter()
 
     seeds = 2 if args.quick else args.seeds
-    results: dict[str, list] = {}
-    for agent in args.agents:
-        for seed in range(seeds):
+    results: dict[str, list] = {a: [] for a in args.agents}
+    # Seed-major, so that a comparison cut short still holds as many seeds of every learner.
+    for seed in range(seeds):
+        for agent in args.agents:
             opts = run_options(args, agent, seed)
             run_dir = os.path.join(args.runs_dir + ("_quick" if args.quick else ""), f"{agent}-s{seed}")
             _train_or_reuse(opts, run_dir)
             res = evaluate(EvalArgs(run_dir, episodes=4 if args.quick else args.episodes, figures=False,
                                     out=os.path.join(run_dir, "eval")))
-            results.setdefault(agent, []).append(res)
+            results[agent].append(res)
             print(f"{agent} seed {seed}: return {res['episode_return']:.2f} success {res['success_rate']:.2f}",
                   file=sys.stderr)
     stats_, md = report(results, args)
