@@ -18,10 +18,10 @@ from typing import Literal, Optional
 import numpy as np
 import tyro
 
-METRICS = ("episode_return", "success_rate", "robot_arrival_rate", "completion_time", "path_length",
+METRICS = ("episode_return", "individual_return", "success_rate", "robot_arrival_rate", "completion_time", "path_length",
            "path_efficiency", "formation_error", "conflict_rate", "collisions", "min_separation",
            "messages_per_step", "steps_to_convergence")
-HIGHER_IS_BETTER = {"episode_return", "success_rate", "robot_arrival_rate", "path_efficiency", "min_separation"}
+HIGHER_IS_BETTER = {"episode_return", "individual_return", "success_rate", "robot_arrival_rate", "path_efficiency", "min_separation"}
 PAIRS = (("community", "baseline"), ("dqn", "dqn-baseline"))
 QUICK = dict(scenario="formation", num_robots=4, num_communities=2, arena_size=20.0, region_half_size=2.0,
              episode_steps=200, num_worlds=16, steps=600, chunk=100, checkpoint_every=600, eps_decay_steps=300)
@@ -170,7 +170,7 @@ def figure(stats_: dict, agents: list, path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    show = ("episode_return", "path_efficiency", "formation_error", "conflict_rate")
+    show = ("individual_return", "path_efficiency", "formation_error", "conflict_rate")
     fig, axs = plt.subplots(1, len(show), figsize=(3.2 * len(show), 3))
     for ax, m in zip(axs, show):
         means = [stats_["table"][m][a]["mean"] for a in agents]
@@ -216,7 +216,7 @@ def curves_figure(results: dict, path: str) -> None:
 
 
 SWEEP_METRICS = ("success_rate", "robot_arrival_rate", "path_efficiency", "formation_error", "conflict_rate",
-                 "collisions", "episode_return")
+                 "collisions", "individual_return")
 
 
 def sweep(args: CompareArgs) -> dict:

@@ -117,6 +117,8 @@ def summarize(env, first, traj, final) -> dict:
         "min_separation": float(min_sep.mean()),
         "min_separation_overall": float(min_sep.min()),
         "episode_return": float((traj["reward"] * run).sum() / e),
+        # r_ind alone: the part of the reward both methods optimise, so it compares them fairly
+        "individual_return": wsum("reward/individual") / e,
         "messages_per_step": wsum("env/messages_community") / run.sum(),
         "messages_per_step_all_neighbours": wsum("env/messages_all_neighbours") / run.sum(),
         "messages_per_step_all_to_all": wsum("env/messages_all_to_all") / run.sum(),

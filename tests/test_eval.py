@@ -78,6 +78,8 @@ def test_evaluate_in_fresh_process_writes_metrics_and_figures(tiny_run, tmp_path
     assert m["path_efficiency"] is None or 0.0 < m["path_efficiency"] <= 1.0 + 1e-6
     assert m["formation_error"] >= 0.0 and m["min_separation"] > 0.0 and m["collisions"] >= 0.0
     assert 0 < m["messages_per_step"] <= m["messages_per_step_all_to_all"]
+    # the community learner's return adds lambda r_com <= 0 to r_ind; both are recorded
+    assert m["agent"] == "community" and m["individual_return"] >= m["episode_return"] - 1e-4
     assert m["agent"] == "community" and m["episodes"] == 3
     for f in ("layout.png", "trajectories.png", "episode.gif", "learning_curve.png",
               "path_efficiency.png", "cooperation.png"):
@@ -118,6 +120,9 @@ def test_compare_quick_runs_and_reports_intervals(tmp_path, monkeypatch):
     assert "community vs baseline: episode_return" in md and "IQM" in md
     s = stats["table"]["episode_return"]["community"]
     assert s["n"] == 2 and s["ci95"][0] <= s["mean"] <= s["ci95"][1]
+    t = stats["table"]
+    assert t["individual_return"]["baseline"]["mean"] == pytest.approx(t["episode_return"]["baseline"]["mean"],
+                                                                        rel=1e-4, abs=1e-4)  # lambda = 0
     assert (tmp_path / "cmp" / "comparison.png").stat().st_size > 1000
     assert (tmp_path / "cmp" / "learning_curves.png").stat().st_size > 1000
     # an existing run with the same options is reused, not trained again
