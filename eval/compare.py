@@ -189,27 +189,31 @@ def figure(stats_: dict, agents: list, path: str) -> None:
 
 
 def curves_figure(results: dict, path: str) -> None:
-    """Training return per episode against env steps: mean over seeds, band = min..max."""
+    """Learning curves against env steps, mean over seeds with a min..max band: each learner's own
+    training return per episode, and the mean r_ind per robot-step (the part both methods share)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5.5, 3.4))
+    panels = (("episode_return", "own training return per episode"),
+              ("individual_reward", "r_ind per robot-step (comparable)"))
+    fig, axs = plt.subplots(1, 2, figsize=(10, 3.4))
     for i, (agent, runs) in enumerate(results.items()):
         curves = [r.get("learning_curve") for r in runs if r.get("learning_curve")]
         if not curves:
             continue
         n = min(len(c["env_steps"]) for c in curves)
         x = np.asarray(curves[0]["env_steps"][:n], float)
-        y = np.asarray([[np.nan if v is None else v for v in c["episode_return"][:n]] for c in curves], float)
-        ok = np.isfinite(y).all(axis=0)
         color = plt.get_cmap("tab10").colors[i]
-        ax.plot(x[ok], y[:, ok].mean(axis=0), color=color, label=f"{agent} ({len(curves)} seeds)")
-        ax.fill_between(x[ok], y[:, ok].min(axis=0), y[:, ok].max(axis=0), color=color, alpha=0.2, lw=0)
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("training return per episode")
-    ax.legend(fontsize=7)
+        for ax, (key, title) in zip(axs, panels):
+            y = np.asarray([[np.nan if v is None else v for v in c.get(key, [None] * n)[:n]] for c in curves], float)
+            ok = np.isfinite(y).all(axis=0)
+            ax.plot(x[ok], y[:, ok].mean(axis=0), color=color, label=f"{agent} ({len(curves)} seeds)")
+            ax.fill_between(x[ok], y[:, ok].min(axis=0), y[:, ok].max(axis=0), color=color, alpha=0.2, lw=0)
+            ax.set_title(title, fontsize=9)
+            ax.set_xlabel("env steps")
+    axs[0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)

@@ -138,7 +138,8 @@ def learning_summary(run_dir: str) -> dict:
     ret = [r.get("train/episode_return") for r in rows]
     return {"steps_to_convergence": M.steps_to_convergence(ret, steps),
             "learning_curve": {"env_steps": steps, "episode_return": ret,
-                               "mean_reward": [r["train/mean_reward"] for r in rows]}}
+                               "mean_reward": [r["train/mean_reward"] for r in rows],
+                               "individual_reward": [r.get("reward/individual") for r in rows]}}
 
 
 def evaluate(args: EvalArgs) -> dict:
