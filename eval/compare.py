@@ -23,6 +23,8 @@ METRICS = ("episode_return", "individual_return", "success_rate", "robot_arrival
            "messages_per_step", "steps_to_convergence")
 HIGHER_IS_BETTER = {"episode_return", "individual_return", "success_rate", "robot_arrival_rate", "path_efficiency", "min_separation"}
 PAIRS = (("community", "baseline"), ("dqn", "dqn-baseline"))
+# Run options that do not change what a run learns: a run differing only in these is reused.
+NO_EFFECT = ("checkpoint_every", "keep", "resume", "overwrite", "progress", "out", "distributed")
 QUICK = dict(scenario="formation", num_robots=4, num_communities=2, arena_size=20.0, region_half_size=2.0,
              episode_steps=200, num_worlds=16, steps=600, chunk=100, checkpoint_every=600, eps_decay_steps=300)
 
@@ -86,8 +88,13 @@ def _train_or_reuse(opts: dict, run_dir: str) -> None:
 
     targs = TrainArgs(**opts, out=run_dir, progress=False)
     try:
-        stored = RunCheckpoints(run_dir, create=False).read_meta()
-        if stored["train_args"] == {**config_dict(targs), "overwrite": stored["train_args"]["overwrite"]}:
+        ck = RunCheckpoints(run_dir, create=False)
+        finished = ck.latest_step() == targs.steps
+        # options added after a run was written take their defaults (what that run used)
+        stored = {**config_dict(TrainArgs()), **ck.read_meta()["train_args"]}
+        ck.close()
+        same = lambda d: {k: v for k, v in d.items() if k not in NO_EFFECT}
+        if finished and same(stored) == same(config_dict(targs)):
             return
     except (CheckpointError, KeyError):
         pass

@@ -130,6 +130,9 @@ def test_compare_quick_runs_and_reports_intervals(tmp_path, monkeypatch):
     before = _snapshot(os.path.join(run, "latest"))
     cmp._train_or_reuse(cmp.run_options(args, "community", 0), run)
     assert _snapshot(os.path.join(run, "latest")) == before
+    # ... also when it differs only in options that do not change what it learns
+    cmp._train_or_reuse({**cmp.run_options(args, "community", 0), "checkpoint_every": 100, "keep": 1}, run)
+    assert _snapshot(os.path.join(run, "latest")) == before
 
 
 def test_sweep_rejects_bad_settings_before_training(tmp_path, capsys):
