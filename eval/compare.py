@@ -80,7 +80,8 @@ def run_options(args: CompareArgs, agent: str, seed: int) -> dict:
                 num_worlds=args.num_worlds, checkpoint_every=args.steps)
 
 
-def _train_or_reuse(opts: dict, run_dir: str) -> None:
+def _train_or_reuse(opts: dict, run_dir: str) -> bool:
+    """Trains the run unless a finished one with the same options is there; True if it trained."""
     from commq_mjx.checkpoint import CheckpointError, RunCheckpoints
     from commq_mjx.experiment import TrainArgs
     from commq_mjx.training import config_dict
@@ -95,10 +96,11 @@ def _train_or_reuse(opts: dict, run_dir: str) -> None:
         ck.close()
         same = lambda d: {k: v for k, v in d.items() if k not in NO_EFFECT}
         if finished and same(stored) == same(config_dict(targs)):
-            return
+            return False
     except (CheckpointError, KeyError):
         pass
     train(dataclasses.replace(targs, overwrite=os.path.exists(run_dir)))
+    return True
 
 
 def summarize(values: list[float], key: int = 0) -> dict:
@@ -282,12 +284,13 @@ def compare(args: CompareArgs) -> dict:
 
     seeds = 2 if args.quick else args.seeds
     results: dict[str, list] = {a: [] for a in args.agents}
+    trained = 0
     # Seed-major, so that a comparison cut short still holds as many seeds of every learner.
     for seed in range(seeds):
         for agent in args.agents:
             opts = run_options(args, agent, seed)
             run_dir = os.path.join(args.runs_dir + ("_quick" if args.quick else ""), f"{agent}-s{seed}")
-            _train_or_reuse(opts, run_dir)
+            trained += _train_or_reuse(opts, run_dir)
             res = evaluate(EvalArgs(run_dir, episodes=4 if args.quick else args.episodes, figures=False,
                                     out=os.path.join(run_dir, "eval")))
             results[agent].append(res)
@@ -300,7 +303,8 @@ def compare(args: CompareArgs) -> dict:
     wall = time.perf_counter() - t0
     header = (f"# Comparison ({'quick' if args.quick else 'full'})\n\n{seeds} seeds per learner; options "
               f"{json.dumps(run_options(args, '<agent>', '<seed>'))}; {args.episodes if not args.quick else 4} "
-              f"greedy episodes per run; ran on {device} in {wall:.0f} s (training and evaluation)\n\n")
+              f"greedy episodes per run; this invocation ran on {device} in {wall:.0f} s, training "
+              f"{trained} of {seeds * len(args.agents)} runs (the others were reused)\n\n")
     with open(os.path.join(out, "comparison.md"), "w") as f:
         f.write(header + md)
     with open(os.path.join(out, "comparison.json"), "w") as f:
