@@ -170,7 +170,23 @@ def report(results: dict, args: CompareArgs) -> tuple[dict, str]:
         p = "n/a" if t["p"] is None else f"{t['p']:.3f}"
         q = f"{t['q']:.3f}" if "q" in t else "n/a"
         lines.append(f"| {k} | {t['better'] or 'tie'} | {p} | {'yes' if t['significant'] else 'no'} | {q} |")
-    return {"table": table, "tests": tests}, "\n".join(lines) + "\n"
+    floors = {}
+    for aware, base in PAIRS:
+        if aware in results and base in results:
+            floors[f"{aware} vs {base}"] = p_floor(len(results[aware]), len(results[base]))
+            lines.append("")
+            lines.append(f"With {len(results[aware])} and {len(results[base])} seeds the smallest two-sided "
+                         f"permutation p of {aware} vs {base} is {floors[f'{aware} vs {base}']:.3g}"
+                         + (": no difference can reach 0.05 at this seed count." if floors[f"{aware} vs {base}"]
+                            >= 0.05 else "."))
+    return {"table": table, "tests": tests, "p_floor": floors}, "\n".join(lines) + "\n"
+
+
+def p_floor(n_a: int, n_b: int) -> float:
+    """The smallest two-sided p an exact permutation test of the means can give: 2 / C(n_a + n_b, n_a)."""
+    from math import comb
+
+    return min(1.0, 2.0 / comb(n_a + n_b, n_a))
 
 
 def figure(stats_: dict, agents: list, path: str) -> None:
@@ -179,8 +195,9 @@ def figure(stats_: dict, agents: list, path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    show = ("individual_return", "path_efficiency", "formation_error", "conflict_rate")
-    fig, axs = plt.subplots(1, len(show), figsize=(3.2 * len(show), 3))
+    show = ("individual_return", "robot_arrival_rate", "path_efficiency", "formation_error", "conflict_rate",
+            "collisions")
+    fig, axs = plt.subplots(1, len(show), figsize=(2.6 * len(show), 2.9))
     for ax, m in zip(axs, show):
         means = [stats_["table"][m][a]["mean"] for a in agents]
         lo = [stats_["table"][m][a]["ci95"][0] for a in agents]
@@ -197,16 +214,18 @@ def figure(stats_: dict, agents: list, path: str) -> None:
     plt.close(fig)
 
 
-def curves_figure(results: dict, path: str) -> None:
+def curves_figure(results: dict, path: str, episode_steps: int = 600) -> None:
     """Learning curves against env steps, mean over seeds with a min..max band: each learner's own
-    training return per episode, and the mean r_ind per robot-step (the part both methods share)."""
+    training return per episode, and the mean r_ind per robot-step (the part both methods share),
+    averaged over one episode length (worlds start together, so the per-chunk value swings with
+    the episode's phase)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     panels = (("episode_return", "own training return per episode"),
-              ("individual_reward", "r_ind per robot-step (comparable)"))
+              ("individual_reward", "r_ind per robot-step, mean over an episode length (comparable)"))
     fig, axs = plt.subplots(1, 2, figsize=(10, 3.4))
     for i, (agent, runs) in enumerate(results.items()):
         curves = [r.get("learning_curve") for r in runs if r.get("learning_curve")]
@@ -217,6 +236,10 @@ def curves_figure(results: dict, path: str) -> None:
         color = plt.get_cmap("tab10").colors[i]
         for ax, (key, title) in zip(axs, panels):
             y = np.asarray([[np.nan if v is None else v for v in c.get(key, [None] * n)[:n]] for c in curves], float)
+            if key == "individual_reward" and n > 1:
+                w = max(1, min(n, int(round(episode_steps / (x[1] - x[0])))))
+                y = np.stack([np.convolve(r, np.ones(w) / w, mode="full")[:n] for r in y])
+                y[:, : w - 1] = np.nan  # a full window only
             ok = np.isfinite(y).all(axis=0)
             ax.plot(x[ok], y[:, ok].mean(axis=0), color=color, label=f"{agent} ({len(curves)} seeds)")
             ax.fill_between(x[ok], y[:, ok].min(axis=0), y[:, ok].max(axis=0), color=color, alpha=0.2, lw=0)
@@ -265,7 +288,9 @@ def sweep(args: CompareArgs) -> dict:
                     cell = f"**{cell} {'better' if t['better'] == aware else 'worse'}**"
                 cells.append(cell)
             lines.append(f"| {tag} | " + " | ".join(cells) + " |")
-        lines.append("")
+        floor = max(found[t]["p_floor"][f"{aware} vs {base}"] for t in tags)
+        lines += ["", f"Smallest p a setting's seed count allows: {floor:.3g}"
+                  + (" (no difference can reach 0.05)." if floor >= 0.05 else "."), ""]
     os.makedirs(out, exist_ok=True)
     with open(os.path.join(out, "sweep.md"), "w") as f:
         f.write("\n".join(lines) + "\n")
@@ -311,7 +336,10 @@ def compare(args: CompareArgs) -> dict:
         json.dump({"args": dataclasses.asdict(args), "device": device, "wall_s": wall, "runs": results, **stats_},
                   f, indent=1, default=str)
     figure(stats_, list(results), os.path.join(out, "comparison.png"))
-    curves_figure(results, os.path.join(out, "learning_curves.png"))
+    from commq_mjx.experiment import TrainArgs
+
+    episode_steps = TrainArgs(**run_options(args, args.agents[0], 0)).episode_steps
+    curves_figure(results, os.path.join(out, "learning_curves.png"), episode_steps)
     print(md)
     return stats_
 

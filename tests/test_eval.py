@@ -168,6 +168,15 @@ def test_sweep_summary_marks_significant_cells(tmp_path, monkeypatch):
     assert t["p"] < 0.05 and t["q"] >= t["p"] and t["better"] == "community"
 
 
+def test_permutation_p_floor_matches_the_test():
+    from eval.compare import p_floor, permutation_p
+
+    assert p_floor(3, 3) == pytest.approx(0.1) and p_floor(5, 5) == pytest.approx(2 / 252)
+    # fully separated samples reach the floor, and never go below it
+    assert permutation_p([10, 11, 12], [1, 2, 3]) == pytest.approx(p_floor(3, 3), abs=0.01)
+    assert permutation_p([10, 11, 12, 13, 14], [1, 2, 3, 4, 5]) >= p_floor(5, 5) - 1e-9
+
+
 def test_bootstrap_summary_by_hand():
     from eval.compare import permutation_p, summarize
 
