@@ -298,6 +298,34 @@ def sweep(args: CompareArgs) -> dict:
     return found
 
 
+def _write(path: str, text: str) -> None:
+    with open(path + ".tmp", "w") as f:
+        f.write(text)
+    os.replace(path + ".tmp", path)  # a reader never sees a half-written report
+
+
+def write_report(args: CompareArgs, results: dict, out: str, *, seeds_done: int, seeds: int, trained: int,
+                 wall: float, device: str) -> tuple[dict, str]:
+    """comparison.{md,json,png} and learning_curves.png for the seeds finished so far."""
+    from commq_mjx.experiment import TrainArgs
+
+    stats_, md = report(results, args)
+    os.makedirs(out, exist_ok=True)
+    status = "" if seeds_done == seeds else f" (partial: {seeds_done} of {seeds} seeds finished so far)"
+    header = (f"# Comparison ({'quick' if args.quick else 'full'}){status}\n\n{seeds_done} seeds per learner; "
+              f"options {json.dumps(run_options(args, '<agent>', '<seed>'))}; "
+              f"{args.episodes if not args.quick else 4} greedy episodes per run; this invocation ran on {device} "
+              f"for {wall:.0f} s, training {trained} runs and reusing the others\n\n")
+    _write(os.path.join(out, "comparison.md"), header + md)
+    _write(os.path.join(out, "comparison.json"),
+           json.dumps({"args": dataclasses.asdict(args), "device": device, "wall_s": wall, "seeds_done": seeds_done,
+                       "runs": results, **stats_}, indent=1, default=str))
+    figure(stats_, list(results), os.path.join(out, "comparison.png"))
+    episode_steps = TrainArgs(**run_options(args, args.agents[0], 0)).episode_steps
+    curves_figure(results, os.path.join(out, "learning_curves.png"), episode_steps)
+    return stats_, md
+
+
 def compare(args: CompareArgs) -> dict:
     import time
 
@@ -306,11 +334,13 @@ def compare(args: CompareArgs) -> dict:
     from eval.evaluate import EvalArgs, evaluate
 
     t0 = time.perf_counter()
-
     seeds = 2 if args.quick else args.seeds
+    out = args.out or ("docs/compare_quick" if args.quick else "docs/compare")
+    device = jax.devices()[0].device_kind
     results: dict[str, list] = {a: [] for a in args.agents}
     trained = 0
-    # Seed-major, so that a comparison cut short still holds as many seeds of every learner.
+    # Seed-major, with the report rewritten after every seed: a comparison cut short (a time
+    # limit, a lost machine) leaves a valid report of the seeds it finished, every learner alike.
     for seed in range(seeds):
         for agent in args.agents:
             opts = run_options(args, agent, seed)
@@ -321,25 +351,8 @@ def compare(args: CompareArgs) -> dict:
             results[agent].append(res)
             print(f"{agent} seed {seed}: return {res['episode_return']:.2f} success {res['success_rate']:.2f}",
                   file=sys.stderr)
-    stats_, md = report(results, args)
-    out = args.out or ("docs/compare_quick" if args.quick else "docs/compare")
-    os.makedirs(out, exist_ok=True)
-    device = jax.devices()[0].device_kind
-    wall = time.perf_counter() - t0
-    header = (f"# Comparison ({'quick' if args.quick else 'full'})\n\n{seeds} seeds per learner; options "
-              f"{json.dumps(run_options(args, '<agent>', '<seed>'))}; {args.episodes if not args.quick else 4} "
-              f"greedy episodes per run; this invocation ran on {device} in {wall:.0f} s, training "
-              f"{trained} of {seeds * len(args.agents)} runs (the others were reused)\n\n")
-    with open(os.path.join(out, "comparison.md"), "w") as f:
-        f.write(header + md)
-    with open(os.path.join(out, "comparison.json"), "w") as f:
-        json.dump({"args": dataclasses.asdict(args), "device": device, "wall_s": wall, "runs": results, **stats_},
-                  f, indent=1, default=str)
-    figure(stats_, list(results), os.path.join(out, "comparison.png"))
-    from commq_mjx.experiment import TrainArgs
-
-    episode_steps = TrainArgs(**run_options(args, args.agents[0], 0)).episode_steps
-    curves_figure(results, os.path.join(out, "learning_curves.png"), episode_steps)
+        stats_, md = write_report(args, results, out, seeds_done=seed + 1, seeds=seeds, trained=trained,
+                                  wall=time.perf_counter() - t0, device=device)
     print(md)
     return stats_
 

@@ -1,5 +1,6 @@
 """Evaluation: metrics by hand, a tiny run evaluated in a fresh process, and robustness."""
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -133,6 +134,21 @@ def test_compare_quick_runs_and_reports_intervals(tmp_path, monkeypatch):
     # ... also when it differs only in options that do not change what it learns
     cmp._train_or_reuse({**cmp.run_options(args, "community", 0), "checkpoint_every": 100, "keep": 1}, run)
     assert _snapshot(os.path.join(run, "latest")) == before
+    assert "partial" not in md
+    # a comparison cut short leaves a report of the seeds it finished, saying so
+    real = cmp._train_or_reuse
+
+    def cut_at_seed_1(opts, run_dir):
+        if opts["seed"] == 1:
+            raise KeyboardInterrupt
+        return real(opts, run_dir)
+
+    monkeypatch.setattr(cmp, "_train_or_reuse", cut_at_seed_1)
+    with pytest.raises(KeyboardInterrupt):
+        cmp.compare(dataclasses.replace(args, out=str(tmp_path / "cut")))
+    assert "(partial: 1 of 2 seeds finished so far)" in (tmp_path / "cut" / "comparison.md").read_text()
+    cut = json.loads((tmp_path / "cut" / "comparison.json").read_text())
+    assert cut["seeds_done"] == 1 and len(cut["runs"]["community"]) == len(cut["runs"]["baseline"]) == 1
 
 
 def test_sweep_rejects_bad_settings_before_training(tmp_path, capsys):
