@@ -18,10 +18,11 @@ from typing import Literal, Optional
 import numpy as np
 import tyro
 
-METRICS = ("episode_return", "individual_return", "success_rate", "robot_arrival_rate", "completion_time", "path_length",
-           "path_efficiency", "formation_error", "conflict_rate", "collisions", "min_separation",
+METRICS = ("episode_return", "individual_return", "success_rate", "robot_arrival_rate", "completion_time",
+           "path_length", "path_efficiency", "formation_error", "conflict_rate", "collisions", "min_separation",
            "messages_per_step", "steps_to_convergence")
-HIGHER_IS_BETTER = {"episode_return", "individual_return", "success_rate", "robot_arrival_rate", "path_efficiency", "min_separation"}
+HIGHER_IS_BETTER = {"episode_return", "individual_return", "success_rate", "robot_arrival_rate", "path_efficiency",
+                    "min_separation"}
 PAIRS = (("community", "baseline"), ("dqn", "dqn-baseline"))
 # Run options that do not change what a run learns: a run differing only in these is reused.
 NO_EFFECT = ("checkpoint_every", "keep", "resume", "overwrite", "progress", "out", "distributed")
@@ -137,10 +138,10 @@ def _fmt(s: dict) -> str:
 
 
 def report(results: dict, args: CompareArgs) -> tuple[dict, str]:
-    agents = [a for a in args.agents if a in results]
-    table = {m: {a: summarize([r.get(m) for r in results[a]], i) for i, a in enumerate(agents)} for m in METRICS}
     from scipy import stats
 
+    agents = [a for a in args.agents if a in results]
+    table = {m: {a: summarize([r.get(m) for r in results[a]], i) for i, a in enumerate(agents)} for m in METRICS}
     tests = {}
     for aware, base in PAIRS:
         if aware in results and base in results:
@@ -255,8 +256,14 @@ SWEEP_METRICS = ("success_rate", "robot_arrival_rate", "path_efficiency", "forma
                  "collisions", "individual_return")
 
 
-def sweep(args: CompareArgs) -> dict:
-    """One comparison per Table 1 setting, and a summary table of the pairs across settings."""
+def _write(path: str, text: str) -> None:
+    with open(path + ".tmp", "w") as f:
+        f.write(text)
+    os.replace(path + ".tmp", path)  # a reader never sees a half-written report
+
+
+def sweep_plan(args: CompareArgs) -> dict[str, CompareArgs]:
+    """One CompareArgs per Table 1 setting, each validated: a bad setting fails before any training."""
     from commq_mjx.experiment import TrainArgs
 
     out = args.out or "docs/compare_sweep"
@@ -265,7 +272,14 @@ def sweep(args: CompareArgs) -> dict:
         tag = f"n{n}-k{k}-lam{lam:g}"
         runs[tag] = dataclasses.replace(args, settings=(), num_robots=n, num_communities=k, lam=lam,
                                         runs_dir=os.path.join(args.runs_dir, tag), out=os.path.join(out, tag))
-        TrainArgs(**run_options(runs[tag], args.agents[0], 0))  # a bad setting fails before any training
+        TrainArgs(**run_options(runs[tag], args.agents[0], 0))
+    return runs
+
+
+def sweep(args: CompareArgs, runs: dict[str, CompareArgs] | None = None) -> dict:
+    """One comparison per Table 1 setting, and a summary table of the pairs across settings."""
+    out = args.out or "docs/compare_sweep"
+    runs = sweep_plan(args) if runs is None else runs
     found = {tag: compare(one) for tag, one in runs.items()}
     lines = [f"# Sweep over Table 1 settings\n", f"Per setting: {args.seeds} seeds, scenario {args.scenario}, "
              f"{args.steps} steps x {args.num_worlds} worlds, {args.episodes} greedy episodes per run. "
@@ -292,16 +306,9 @@ def sweep(args: CompareArgs) -> dict:
         lines += ["", f"Smallest p a setting's seed count allows: {floor:.3g}"
                   + (" (no difference can reach 0.05)." if floor >= 0.05 else "."), ""]
     os.makedirs(out, exist_ok=True)
-    with open(os.path.join(out, "sweep.md"), "w") as f:
-        f.write("\n".join(lines) + "\n")
+    _write(os.path.join(out, "sweep.md"), "\n".join(lines) + "\n")
     print("\n".join(lines))
     return found
-
-
-def _write(path: str, text: str) -> None:
-    with open(path + ".tmp", "w") as f:
-        f.write(text)
-    os.replace(path + ".tmp", path)  # a reader never sees a half-written report
 
 
 def write_report(args: CompareArgs, results: dict, out: str, *, seeds_done: int, seeds: int, trained: int,
@@ -363,16 +370,12 @@ def main(argv=None) -> int:
         print(f"error: seeds={args.seeds} is invalid: allowed an integer >= 1", file=sys.stderr)
         return 2
     try:
-        settings = args.sweep()
+        plan = sweep_plan(args) if args.settings else None
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    if settings:
-        try:
-            sweep(args)
-        except ValueError as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
+    if plan:
+        sweep(args, plan)
     else:
         compare(args)
     return 0
