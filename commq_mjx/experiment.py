@@ -13,7 +13,7 @@ from commq_mjx import agents
 from commq_mjx.agents import dqn, tabular
 from commq_mjx.config import CommunityConfig, ControlConfig, ScenarioConfig, _require
 from commq_mjx.env import CommqNavEnv
-from commq_mjx.training import Agent
+from commq_mjx.training import Agent, config_dict
 
 AGENTS = ("community", "baseline", "dqn", "dqn-baseline")
 COMMUNITY_AWARE = ("community", "dqn")
@@ -166,6 +166,14 @@ class TrainArgs:
 
 # Options that may differ between a run and its resumption.
 RESUMABLE = ("steps", "checkpoint_every", "keep", "resume", "overwrite", "progress", "out", "distributed")
+
+
+def differing_options(stored: dict, args: TrainArgs, ignore: tuple[str, ...] = ()) -> list[tuple[str, object, object]]:
+    """(name, stored, now) for every option of `args` that differs from a run's stored options.
+    Options added after the run was written take their defaults (what that run used)."""
+    mine = config_dict(args)
+    stored = {**config_dict(TrainArgs()), **stored}
+    return [(k, stored.get(k), mine[k]) for k in sorted(mine) if k not in ignore and stored.get(k) != mine[k]]
 
 
 def build(args: TrainArgs, scenario: ScenarioConfig | None = None,

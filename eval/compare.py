@@ -24,8 +24,6 @@ METRICS = ("episode_return", "individual_return", "success_rate", "robot_arrival
 HIGHER_IS_BETTER = {"episode_return", "individual_return", "success_rate", "robot_arrival_rate", "path_efficiency",
                     "min_separation"}
 PAIRS = (("community", "baseline"), ("dqn", "dqn-baseline"))
-# Run options that do not change what a run learns: a run differing only in these is reused.
-NO_EFFECT = ("checkpoint_every", "keep", "resume", "overwrite", "progress", "out", "distributed")
 QUICK = dict(scenario="formation", num_robots=4, num_communities=2, arena_size=20.0, region_half_size=2.0,
              episode_steps=200, num_worlds=16, steps=600, chunk=100, checkpoint_every=600, eps_decay_steps=300)
 
@@ -84,19 +82,18 @@ def run_options(args: CompareArgs, agent: str, seed: int) -> dict:
 def _train_or_reuse(opts: dict, run_dir: str) -> bool:
     """Trains the run unless a finished one with the same options is there; True if it trained."""
     from commq_mjx.checkpoint import CheckpointError, RunCheckpoints
-    from commq_mjx.experiment import TrainArgs
-    from commq_mjx.training import config_dict
+    from commq_mjx.experiment import RESUMABLE, TrainArgs, differing_options
     from train.train import train
 
     targs = TrainArgs(**opts, out=run_dir, progress=False)
+    # What a run learns depends on every option but those a resumption may change, steps aside.
+    no_effect = tuple(k for k in RESUMABLE if k != "steps")
     try:
         ck = RunCheckpoints(run_dir, create=False)
         finished = ck.latest_step() == targs.steps
-        # options added after a run was written take their defaults (what that run used)
-        stored = {**config_dict(TrainArgs()), **ck.read_meta()["train_args"]}
+        stored = ck.read_meta()["train_args"]
         ck.close()
-        same = lambda d: {k: v for k, v in d.items() if k not in NO_EFFECT}
-        if finished and same(stored) == same(config_dict(targs)):
+        if finished and not differing_options(stored, targs, ignore=no_effect):
             return False
     except (CheckpointError, KeyError):
         pass

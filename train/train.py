@@ -21,7 +21,7 @@ from tqdm import tqdm
 import commq_mjx
 from commq_mjx import training
 from commq_mjx.checkpoint import CheckpointError, RunCheckpoints
-from commq_mjx.experiment import RESUMABLE, TrainArgs, args_from_dict, build
+from commq_mjx.experiment import RESUMABLE, TrainArgs, args_from_dict, build, differing_options
 
 METRICS_FILE = "metrics.jsonl"
 
@@ -57,12 +57,9 @@ def _meta(args: TrainArgs, env, metrics: dict) -> dict:
 
 
 def _check_resume(args: TrainArgs, stored: dict) -> None:
-    mine = training.config_dict(args)
-    # Options added after a run was written take their defaults (what that run used).
-    stored = {**training.config_dict(TrainArgs()), **stored}
-    diff = sorted(k for k in mine if k not in RESUMABLE and stored.get(k) != mine[k])
+    diff = differing_options(stored, args, ignore=RESUMABLE)
     if diff:
-        detail = ", ".join(f"{k}: checkpoint {stored.get(k)!r} vs now {mine[k]!r}" for k in diff)
+        detail = ", ".join(f"{k}: checkpoint {old!r} vs now {new!r}" for k, old, new in diff)
         raise RunError(f"--resume with options that differ from the run's: {detail}")
 
 
