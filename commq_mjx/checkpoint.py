@@ -108,3 +108,16 @@ class RunCheckpoints:
     def close(self) -> None:
         self._latest.close()
         self._best.close()
+
+    def __enter__(self) -> "RunCheckpoints":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def write_text_atomic(path: str, text: str) -> None:
+    """Writes `path` through a temporary file, so a reader never sees it half-written."""
+    with open(path + ".tmp", "w") as f:
+        f.write(text)
+    os.replace(path + ".tmp", path)

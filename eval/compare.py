@@ -57,7 +57,7 @@ class CompareArgs:
     one comparison per setting in OUT/n<R>-k<C>-lam<L>/ and a summary in OUT/sweep.md.
     Overrides --num-robots, --num-communities and --lam."""
 
-    def sweep(self) -> list[tuple[int, int, float]]:
+    def parsed_settings(self) -> list[tuple[int, int, float]]:
         parsed = []
         for text in self.settings:
             try:
@@ -89,10 +89,9 @@ def _train_or_reuse(opts: dict, run_dir: str) -> bool:
     # What a run learns depends on every option but those a resumption may change, steps aside.
     no_effect = tuple(k for k in RESUMABLE if k != "steps")
     try:
-        ck = RunCheckpoints(run_dir, create=False)
-        finished = ck.latest_step() == targs.steps
-        stored = ck.read_meta()["train_args"]
-        ck.close()
+        with RunCheckpoints(run_dir, create=False) as ck:
+            finished = ck.latest_step() == targs.steps
+            stored = ck.read_meta()["train_args"]
         if finished and not differing_options(stored, targs, ignore=no_effect):
             return False
     except (CheckpointError, KeyError):
@@ -253,19 +252,13 @@ SWEEP_METRICS = ("success_rate", "robot_arrival_rate", "path_efficiency", "forma
                  "collisions", "individual_return")
 
 
-def _write(path: str, text: str) -> None:
-    with open(path + ".tmp", "w") as f:
-        f.write(text)
-    os.replace(path + ".tmp", path)  # a reader never sees a half-written report
-
-
 def sweep_plan(args: CompareArgs) -> dict[str, CompareArgs]:
     """One CompareArgs per Table 1 setting, each validated: a bad setting fails before any training."""
     from commq_mjx.experiment import TrainArgs
 
     out = args.out or "docs/compare_sweep"
     runs = {}
-    for n, k, lam in args.sweep():
+    for n, k, lam in args.parsed_settings():
         tag = f"n{n}-k{k}-lam{lam:g}"
         runs[tag] = dataclasses.replace(args, settings=(), num_robots=n, num_communities=k, lam=lam,
                                         runs_dir=os.path.join(args.runs_dir, tag), out=os.path.join(out, tag))
@@ -275,6 +268,8 @@ def sweep_plan(args: CompareArgs) -> dict[str, CompareArgs]:
 
 def sweep(args: CompareArgs, runs: dict[str, CompareArgs] | None = None) -> dict:
     """One comparison per Table 1 setting, and a summary table of the pairs across settings."""
+    from commq_mjx.checkpoint import write_text_atomic
+
     out = args.out or "docs/compare_sweep"
     runs = sweep_plan(args) if runs is None else runs
     found = {tag: compare(one) for tag, one in runs.items()}
@@ -303,7 +298,7 @@ def sweep(args: CompareArgs, runs: dict[str, CompareArgs] | None = None) -> dict
         lines += ["", f"Smallest p a setting's seed count allows: {floor:.3g}"
                   + (" (no difference can reach 0.05)." if floor >= 0.05 else "."), ""]
     os.makedirs(out, exist_ok=True)
-    _write(os.path.join(out, "sweep.md"), "\n".join(lines) + "\n")
+    write_text_atomic(os.path.join(out, "sweep.md"), "\n".join(lines) + "\n")
     print("\n".join(lines))
     return found
 
@@ -311,6 +306,7 @@ def sweep(args: CompareArgs, runs: dict[str, CompareArgs] | None = None) -> dict
 def write_report(args: CompareArgs, results: dict, out: str, *, seeds_done: int, seeds: int, trained: int,
                  wall: float, device: str) -> tuple[dict, str]:
     """comparison.{md,json,png} and learning_curves.png for the seeds finished so far."""
+    from commq_mjx.checkpoint import write_text_atomic
     from commq_mjx.experiment import TrainArgs
 
     stats_, md = report(results, args)
@@ -320,8 +316,8 @@ def write_report(args: CompareArgs, results: dict, out: str, *, seeds_done: int,
               f"options {json.dumps(run_options(args, '<agent>', '<seed>'))}; "
               f"{args.episodes if not args.quick else 4} greedy episodes per run; this invocation ran on {device} "
               f"for {wall:.0f} s, training {trained} runs and reusing the others\n\n")
-    _write(os.path.join(out, "comparison.md"), header + md)
-    _write(os.path.join(out, "comparison.json"),
+    write_text_atomic(os.path.join(out, "comparison.md"), header + md)
+    write_text_atomic(os.path.join(out, "comparison.json"),
            json.dumps({"args": dataclasses.asdict(args), "device": device, "wall_s": wall, "seeds_done": seeds_done,
                        "runs": results, **stats_}, indent=1, default=str))
     figure(stats_, list(results), os.path.join(out, "comparison.png"))

@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 import commq_mjx
 from commq_mjx import training
-from commq_mjx.checkpoint import CheckpointError, RunCheckpoints
+from commq_mjx.checkpoint import CheckpointError, RunCheckpoints, write_text_atomic
 from commq_mjx.experiment import RESUMABLE, TrainArgs, args_from_dict, build, differing_options
 
 METRICS_FILE = "metrics.jsonl"
@@ -82,11 +82,7 @@ def _trim_metrics(path: str, upto: int) -> None:
         return
     with open(path) as f:
         rows = [json.loads(line) for line in f if line.strip()]
-    with open(path + ".tmp", "w") as f:
-        for r in rows:
-            if r["train/env_steps"] <= upto:
-                f.write(json.dumps(r) + "\n")
-    os.replace(path + ".tmp", path)
+    write_text_atomic(path, "".join(json.dumps(r) + "\n" for r in rows if r["train/env_steps"] <= upto))
 
 
 def train(args: TrainArgs) -> dict:
