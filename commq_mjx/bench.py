@@ -20,10 +20,10 @@ import json
 import platform
 import time
 
+from commq_mjx._mjx import mjx  # first: quiets MJX's import
 import jax
 import jax.numpy as jnp
 import numpy as np
-from mujoco import mjx
 
 from commq_mjx import control
 from commq_mjx.config import ControlConfig, ScenarioConfig
@@ -136,22 +136,28 @@ def run_control(args) -> list[dict]:
     return rows
 
 
+def _train_run(agent_name: str, robots: int, worlds: int, steps: int):
+    from commq_mjx.config import AGENT_ALIASES, RunConfig, validate
+
+    name, state = AGENT_ALIASES[agent_name]
+    return validate(RunConfig().replace(**{
+        "learner.name": name, "learner.state": state, "scenario.num_robots": robots, "loop.num_worlds": worlds,
+        "loop.steps": steps, "loop.chunk": steps, "loop.checkpoint_every": steps}))
+
+
 def bench_train(args) -> list[dict]:
     """Training throughput (act + env step + Formula-3 update + resets) and the update's share."""
     from commq_mjx import training
-    from commq_mjx.experiment import TrainArgs, build
 
     rows = []
     for agent_name in args.agents:
         for b in args.batch:
-            targs = TrainArgs(agent=agent_name, num_robots=args.robots, num_worlds=b,
-                              steps=args.steps, chunk=args.steps, checkpoint_every=args.steps)
-            env, agent = build(targs)
+            env, agent = training.build(_train_run(agent_name, args.robots, b, args.steps))
             no_update = agent._replace(update=lambda ts, tr: (ts, {}))
             res = {}
             for what, ag in (("train", agent), ("no_update", no_update)):
-                carry = training.shard_carry(
-                    training.init_carry(env, ag, b, jax.random.PRNGKey(0)), training.world_mesh(b))
+                carry = training.shard_carry(training.init_carry(env, ag, b, training.seed_keys(0, 1)),
+                                             training.make_mesh(1, b))
                 chunk = jax.jit(training.make_chunk(env, ag, b, args.steps))
                 compile_s, run_s, _ = _timeit(lambda c: chunk(c)[1], carry, repeats=args.repeats)
                 res[what] = {"compile_s": compile_s, "run_s": run_s,
@@ -172,7 +178,6 @@ def run_scaling(args) -> list[dict]:
     """Weak (fixed worlds per device) and strong (fixed total) scaling of the training chunk over
     the first n visible devices, plus the largest difference of the learned state from 1 device."""
     from commq_mjx import training
-    from commq_mjx.experiment import TrainArgs, build
 
     devices = jax.devices()
     counts = [n for n in args.devices if n <= len(devices)]
@@ -183,11 +188,9 @@ def run_scaling(args) -> list[dict]:
             base_rate = None
             for n in counts:
                 b = args.worlds_per_device * n if mode == "weak" else args.worlds_per_device * max(counts)
-                targs = TrainArgs(agent=agent_name, num_robots=args.robots, num_worlds=b, steps=args.steps,
-                                  chunk=args.steps, checkpoint_every=args.steps)
-                env, agent = build(targs)
-                mesh = training.world_mesh(b, devices[:n])
-                carry = training.shard_carry(training.init_carry(env, agent, b, jax.random.PRNGKey(0)), mesh)
+                env, agent = training.build(_train_run(agent_name, args.robots, b, args.steps))
+                mesh = training.make_mesh(1, b, devices[:n])
+                carry = training.shard_carry(training.init_carry(env, agent, b, training.seed_keys(0, 1)), mesh)
                 chunk = jax.jit(training.make_chunk(env, agent, b, args.steps))
                 compile_s, run_s, out = _timeit(lambda c: chunk(c)[0].agent, carry, repeats=args.repeats)
                 rate = b * args.robots * args.steps / run_s

@@ -30,8 +30,9 @@ def _abstract(target: Any, device: jax.Device | None = None) -> Any:
 
 
 def _manager(directory: str, keep: int | None, create: bool, best: bool) -> ocp.CheckpointManager:
+    # A writer (create=True) removes the temporary folders a killed or failed save left behind.
     opts = ocp.CheckpointManagerOptions(
-        max_to_keep=keep, create=create, enable_async_checkpointing=False,
+        max_to_keep=keep, create=create, enable_async_checkpointing=False, cleanup_tmp_directories=create,
         best_fn=(lambda m: m["score"]) if best else None, best_mode="max",
     )
     return ocp.CheckpointManager(os.path.abspath(directory), options=opts)
@@ -52,13 +53,25 @@ class RunCheckpoints:
             self._best_score = self.read_meta(b, best=True).get("score")
 
     def save(self, step: int, state: Any, meta: dict, score: float | None = None) -> None:
+        """Saves `step` to best/ (when its score is the best so far) and then to latest/, so a
+        save that fails half way leaves latest/ at an earlier step and a resumed run repeats
+        the lost step, its best score included. A failed save raises CheckpointError and leaves
+        no temporary folder behind."""
         meta = {**meta, "step": int(step), "score": None if score is None else float(score)}
         args = ocp.args.Composite(state=ocp.args.StandardSave(state), meta=ocp.args.JsonSave(meta))
-        self._latest.save(step, args=args, force=True)
-        self._latest.wait_until_finished()
-        if score is not None and (self._best_score is None or score > self._best_score):
-            self._best.save(step, args=args, metrics={"score": float(score)}, force=True)
-            self._best.wait_until_finished()
+        better = score is not None and (self._best_score is None or score > self._best_score)
+        for mgr, what in ((self._best, "best") if better else (None, None), (self._latest, "latest")):
+            if mgr is None:
+                continue
+            try:
+                kw = {"metrics": {"score": float(score)}} if mgr is self._best else {}
+                mgr.save(step, args=args, force=True, **kw)
+                mgr.wait_until_finished()
+            except Exception as e:  # disk full, read-only folder, ...: orbax raises many types
+                _remove_tmp(str(mgr.directory))
+                raise CheckpointError(f"saving checkpoint {step} to {what}/ under {self.run_dir!r} failed: "
+                                      f"{type(e).__name__}: {str(e)[:200]}") from e
+        if better:
             self._best_score = float(score)
 
     def latest_step(self) -> int | None:
@@ -93,6 +106,7 @@ class RunCheckpoints:
         try:
             out = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(_abstract(target))))
         except Exception as e:  # orbax raises many types for a bad tree or a damaged file
+            _drain_failed_reads()
             raise CheckpointError(f"checkpoint {step} under {self.run_dir!r} does not match the "
                                   f"expected state or is damaged: {type(e).__name__}: {str(e)[:300]}") from e
         state = out["state"]
@@ -116,8 +130,43 @@ class RunCheckpoints:
         self.close()
 
 
+def _drain_failed_reads() -> None:
+    """A failed restore leaves reads in flight in tensorstore's threads and orbax's tasks holding
+    their errors. Let the reads finish (their callbacks print tracebacks from those threads, and
+    CPython 3.11 formats tracebacks with one AST state shared by all threads, gh-106905), then
+    collect the tasks with asyncio's "exception was never retrieved" report off: the
+    CheckpointError says it once."""
+    import gc
+    import logging
+    import time
+
+    log = logging.getLogger("asyncio")
+    level = log.level
+    log.setLevel(logging.CRITICAL)
+    try:
+        time.sleep(0.5)
+        gc.collect()
+    finally:
+        log.setLevel(level)
+
+
+def _remove_tmp(directory: str) -> None:
+    import shutil
+
+    if os.path.isdir(directory):
+        for name in os.listdir(directory):
+            if ".orbax-checkpoint-tmp" in name:
+                shutil.rmtree(os.path.join(directory, name), ignore_errors=True)
+
+
 def write_text_atomic(path: str, text: str) -> None:
     """Writes `path` through a temporary file, so a reader never sees it half-written."""
-    with open(path + ".tmp", "w") as f:
-        f.write(text)
-    os.replace(path + ".tmp", path)
+    tmp = path + ".tmp"
+    try:
+        with open(tmp, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise

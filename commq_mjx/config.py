@@ -1,23 +1,45 @@
-"""Scenario and community configuration: frozen, hashable, validated on construction.
+"""The run configuration: one nested, frozen dataclass, the only place a setting is declared.
 
-Defaults follow the paper's Table 1 (50 m x 50 m arena, 30 robots, 3 communities, v <= 1 m/s,
-omega <= 1 rad/s, decisions every 0.1 s, lambda in 0.3-0.6).
+    RunConfig(scenario, community, control, discretizer, learner, loop)
+
+Each part validates its own fields (a bad value raises ValueError naming the field, the value and
+what is allowed); `validate(run)` adds every check that spans parts and runs before any file is
+touched. The training CLI is generated from these classes (tyro: nested flags such as
+`--community.collision-penalty`, with short aliases such as `--num-robots` for the common ones),
+config files (YAML or TOML) load into them, and a checkpoint stores the resolved config as the
+run's identity. Defaults follow the paper's Table 1 (50 m x 50 m arena, 30 robots, 3 communities,
+v <= 1 m/s, omega <= 1 rad/s, decisions every 0.1 s, lambda 0.3-0.6, alpha 0.1, gamma 0.95).
+
+This module needs neither brax nor MuJoCo nor JAX.
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import dataclasses
 import math
-from typing import Any
+from typing import Annotated, Any, Literal, Optional
 
 import numpy as np
+import tyro
+
+from commq_mjx.geometry import Obstacle, default_obstacles, obstacle_clearance
 
 SCENARIOS = ("formation", "crossing", "dense")
 CONTACT_MODES = ("none", "obstacles")
 MJX_LAYOUTS = ("joint", "per_robot")
-OBSTACLE_KINDS = ("box", "sphere", "capsule")
 FORMATION_SHAPES = ("line", "wedge", "grid", "circle")
 LABEL_SOURCES = ("assigned", "detected")
+STATES = ("community", "independent")
+TABLE_MODES = ("shared", "per_robot")
+# The familiar learner names: (learner, state it sees).
+AGENT_ALIASES = {
+    "community": ("tabular", "community"),
+    "baseline": ("tabular", "independent"),
+    "dqn": ("dqn", "community"),
+    "dqn-baseline": ("dqn", "independent"),
+}
 
 
 def _fail(field: str, value: Any, allowed: str) -> None:
@@ -29,52 +51,101 @@ def _require(ok: bool, field: str, value: Any, allowed: str) -> None:
         _fail(field, value, allowed)
 
 
-@dataclasses.dataclass(frozen=True)
-class Obstacle:
-    """A static obstacle in the plane.
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
-    kind: 'box' (axis-aligned, `size` = half extents (hx, hy)), 'sphere' (`size` = (radius,)),
-      or 'capsule' (a horizontal stadium: segment from `center - (hx, 0)` to `center + (hx, 0)`,
-      `size` = (hx, radius)).
-    """
 
-    kind: str
-    center: tuple[float, float]
-    size: tuple[float, ...]
+def _integer(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _short(*flags: str):
+    """A short CLI alias for a nested field (e.g. --num-robots for --scenario.num-robots)."""
+    return tyro.conf.arg(aliases=flags)
+
+
+# Checks are deferred while a CLI builds the configs, so that `validate` reports the first bad
+# value in one line (tyro would wrap a constructor's ValueError in a box of its own).
+_DEFER = contextvars.ContextVar("commq_defer_checks", default=False)
+
+
+@contextlib.contextmanager
+def deferred_checks():
+    token = _DEFER.set(True)
+    try:
+        yield
+    finally:
+        _DEFER.reset(token)
+
+
+class _Part:
+    """A frozen config part: `_normalize` fills derived defaults, `_check` validates the part's
+    own fields; both run on construction (the check is deferred inside `deferred_checks`)."""
 
     def __post_init__(self):
-        _require(self.kind in OBSTACLE_KINDS, "obstacle.kind", self.kind, f"one of {OBSTACLE_KINDS}")
-        _require(len(self.center) == 2, "obstacle.center", self.center, "a pair (x, y)")
-        n = {"box": 2, "sphere": 1, "capsule": 2}[self.kind]
-        _require(
-            len(self.size) == n and all(s > 0 for s in self.size),
-            "obstacle.size",
-            self.size,
-            f"{n} positive number(s) for a {self.kind}",
-        )
-        object.__setattr__(self, "center", tuple(float(c) for c in self.center))
-        object.__setattr__(self, "size", tuple(float(s) for s in self.size))
+        self._normalize()
+        object.__setattr__(self, "_checked", False)
+        if not _DEFER.get():
+            self.check()
+
+    def _normalize(self) -> None:
+        pass
+
+    def _check(self) -> None:
+        pass
+
+    def check(self) -> None:
+        if not self.__dict__.get("_checked"):
+            self._check()
+            object.__setattr__(self, "_checked", True)
 
 
-def default_obstacles(arena_size: float) -> tuple[Obstacle, ...]:
-    """Four boxes around the arena centre, where the default scenarios' paths meet."""
-    c, d, h = arena_size / 2, 0.12 * arena_size, 0.03 * arena_size
-    return tuple(Obstacle("box", (c + sx * d, c + sy * d), (h, h)) for sx in (-1, 1) for sy in (-1, 1))
+def _positive(part, names):
+    for name in names:
+        v = getattr(part, name)
+        _require(_number(v) and v > 0, name, v, "a finite number > 0")
+
+
+def _nonnegative(part, names):
+    for name in names:
+        v = getattr(part, name)
+        _require(_number(v) and v >= 0, name, v, "a finite number >= 0")
+
+
+def _counts(part, names, low=1):
+    for name in names:
+        v = getattr(part, name)
+        _require(_integer(v) and v >= low, name, v, f"an integer >= {low}")
+
+
+def _unit(part, names, lo_open=False, hi_open=False):
+    for name in names:
+        v = getattr(part, name)
+        ok = _number(v) and (v > 0 if lo_open else v >= 0) and (v < 1 if hi_open else v <= 1)
+        _require(ok, name, v, f"in {'(' if lo_open else '['}0, 1{')' if hi_open else ']'}")
+
+
+def _flags(part, names):
+    for name in names:
+        _require(isinstance(getattr(part, name), bool), name, getattr(part, name), "True or False")
+
+
+# ----------------------------------------------------------------------------- the parts
 
 
 @dataclasses.dataclass(frozen=True)
-class ScenarioConfig:
+class ScenarioConfig(_Part):
     """The world: arena, robots, communities' regions, obstacles and physics settings."""
 
-    scenario: str = "crossing"
+    name: Annotated[Literal["formation", "crossing", "dense"], _short("--scenario")] = "crossing"
     """Named layout of deployment and goal regions: 'formation' (parallel paths), 'crossing'
     (every community's path crosses the arena centre; default) or 'dense' (a tighter ring whose
     paths cross pairwise off-centre)."""
-    num_robots: int = 30
+    num_robots: Annotated[int, _short("--num-robots")] = 30
     """Robots in each world (the paper uses 20-40)."""
-    num_communities: int = 3
+    num_communities: Annotated[int, _short("--num-communities")] = 3
     """Task communities (the paper uses 3-5); robots are split between them as evenly as possible."""
-    arena_size: float = 50.0
+    arena_size: Annotated[float, _short("--arena-size")] = 50.0
     """Side of the square arena in metres."""
     max_speed: float = 1.0
     """Largest linear speed |v| in m/s."""
@@ -82,7 +153,7 @@ class ScenarioConfig:
     """Largest angular speed |omega| in rad/s."""
     decision_dt: float = 0.1
     """Seconds between decisions (one env step)."""
-    episode_steps: int = 600
+    episode_steps: Annotated[int, _short("--episode-steps")] = 600
     """Decisions per episode before the time limit truncates it."""
     robot_radius: float = 0.3
     """Robot disc radius in metres; two robots closer than twice this have collided."""
@@ -92,80 +163,73 @@ class ScenarioConfig:
     """Robots of different communities closer than this are in conflict."""
     goal_radius: float = 0.5
     """A robot within this distance of its goal has arrived (and parks)."""
-    region_half_size: float = 5.0
+    region_half_size: Annotated[float, _short("--region-half-size")] = 5.0
     """Half side of each square deployment region, in metres."""
-    formation_shape: str = "grid"
+    formation_shape: Literal["line", "wedge", "grid", "circle"] = "grid"
     """Shape each community keeps: 'line', 'wedge', 'grid' or 'circle'."""
     formation_spacing: float = 2.0
     """Distance between neighbouring places of a formation, in metres."""
-    obstacles: tuple[Obstacle, ...] | None = None
-    """Static obstacles; None gives four boxes around the centre (`default_obstacles`)."""
-    contact_mode: str = "none"
+    obstacles: Annotated[Optional[tuple[Obstacle, ...]], tyro.conf.Suppress] = None
+    """Static obstacles (set them in a config file); None gives four boxes around the centre."""
+    contact_mode: Annotated[Literal["none", "obstacles"], _short("--contact-mode")] = "none"
     """'none': MJX computes no contacts (fast; collisions are measured from distances);
     'obstacles': robot-obstacle and robot-wall contacts are simulated. Robot-robot contacts are
     never simulated."""
-    mjx_layout: str = "per_robot"
+    mjx_layout: Literal["joint", "per_robot"] = "per_robot"
     """'per_robot' (default): N one-robot MJX models vmapped, coupled only through JAX; 'joint':
     one MJX model holding all N robots. Same dynamics; per_robot measured 2.5x faster on an H100
     (docs/BENCHMARKS.md)."""
     substeps: int = 1
     """MJX steps per decision; the unicycle command is re-aimed along the current heading at each."""
 
-    def __post_init__(self):
-        _require(self.scenario in SCENARIOS, "scenario", self.scenario, f"one of {SCENARIOS}")
-        _require(
-            isinstance(self.num_communities, int) and self.num_communities >= 1,
-            "num_communities", self.num_communities, "an integer >= 1",
-        )
-        _require(
-            isinstance(self.num_robots, int) and self.num_robots >= max(2, self.num_communities),
-            "num_robots", self.num_robots,
-            f"an integer >= max(2, num_communities={self.num_communities})",
-        )
-        for name in ("arena_size", "max_speed", "max_turn_rate", "decision_dt", "robot_radius",
-                     "comm_range", "safety_distance", "goal_radius", "region_half_size",
-                     "formation_spacing"):
-            v = getattr(self, name)
-            _require(isinstance(v, (int, float)) and math.isfinite(v) and v > 0, name, v,
-                     "a finite number > 0")
-        _require(isinstance(self.episode_steps, int) and self.episode_steps >= 1,
-                 "episode_steps", self.episode_steps, "an integer >= 1")
-        _require(isinstance(self.substeps, int) and 1 <= self.substeps <= 50,
-                 "substeps", self.substeps, "an integer in [1, 50]")
-        _require(self.contact_mode in CONTACT_MODES, "contact_mode", self.contact_mode,
-                 f"one of {CONTACT_MODES}")
+    def _normalize(self):
+        if self.obstacles is None:
+            arena = self.arena_size if _number(self.arena_size) and self.arena_size > 0 else 50.0
+            object.__setattr__(self, "obstacles", default_obstacles(arena))
+        elif isinstance(self.obstacles, (list, tuple)):
+            object.__setattr__(self, "obstacles", tuple(self.obstacles))
+
+    def _check(self):
+        _require(self.name in SCENARIOS, "name", self.name, f"one of {SCENARIOS}")
+        _counts(self, ("num_communities",))
+        _require(_integer(self.num_robots) and self.num_robots >= max(2, self.num_communities),
+                 "num_robots", self.num_robots, f"an integer >= max(2, num_communities={self.num_communities})")
+        _positive(self, ("arena_size", "max_speed", "max_turn_rate", "decision_dt", "robot_radius",
+                         "comm_range", "safety_distance", "goal_radius", "region_half_size",
+                         "formation_spacing"))
+        _counts(self, ("episode_steps",))
+        _require(_integer(self.substeps) and 1 <= self.substeps <= 50, "substeps", self.substeps,
+                 "an integer in [1, 50]")
+        _require(self.contact_mode in CONTACT_MODES, "contact_mode", self.contact_mode, f"one of {CONTACT_MODES}")
         _require(self.mjx_layout in MJX_LAYOUTS, "mjx_layout", self.mjx_layout, f"one of {MJX_LAYOUTS}")
-        _require(self.formation_shape in FORMATION_SHAPES, "formation_shape",
-                 self.formation_shape, f"one of {FORMATION_SHAPES}")
+        _require(self.formation_shape in FORMATION_SHAPES, "formation_shape", self.formation_shape,
+                 f"one of {FORMATION_SHAPES}")
         _require(self.robot_radius * 4 < self.arena_size, "robot_radius", self.robot_radius,
                  f"< arena_size/4 = {self.arena_size / 4}")
-        _require(self.formation_spacing > 2 * self.robot_radius, "formation_spacing",
-                 self.formation_spacing, f"> 2*robot_radius = {2 * self.robot_radius}")
-        if self.obstacles is None:
-            object.__setattr__(self, "obstacles", default_obstacles(self.arena_size))
-        else:
-            obs = tuple(self.obstacles)
-            _require(all(isinstance(o, Obstacle) for o in obs), "obstacles", self.obstacles,
-                     "a tuple of Obstacle")
-            object.__setattr__(self, "obstacles", obs)
-        # Geometry checks need the derived layout; they raise naming the field at fault.
-        layout = scenario_layout(self)
-        for k, (c, h) in enumerate(zip(layout.deploy_centers, layout.deploy_half)):
-            _require(np.all(c - h >= self.robot_radius) and np.all(c + h <= self.arena_size - self.robot_radius),
-                     "region_half_size", self.region_half_size,
-                     f"small enough that community {k}'s deployment region lies inside the arena")
-        slots = placement_slots(self, layout)
+        _require(self.formation_spacing > 2 * self.robot_radius, "formation_spacing", self.formation_spacing,
+                 f"> 2*robot_radius = {2 * self.robot_radius}")
+        _require(isinstance(self.obstacles, tuple) and all(isinstance(o, Obstacle) for o in self.obstacles),
+                 "obstacles", self.obstacles, "a tuple of Obstacle")
+        self._check_layout()
+
+    def _check_layout(self):
+        """Geometry that needs the derived layout; each failure names the field to change."""
+        from commq_mjx import layout
+
+        lay = layout.scenario_layout(self)
+        r, L = self.robot_radius, self.arena_size
+        for k, (c, h) in enumerate(zip(lay.deploy_centers, lay.deploy_half)):
+            _require(bool(np.all(c - h >= r) and np.all(c + h <= L - r)), "region_half_size",
+                     self.region_half_size, f"small enough that community {k}'s deployment region lies inside the arena")
+        cells = layout.placement_cells(self, lay)
         for k, n in enumerate(self.community_sizes):
-            _require(len(slots[k]) >= n, "num_robots", self.num_robots,
-                     f"at most what the regions hold: community {k} needs {n} places, its "
-                     f"region has {len(slots[k])} clear of obstacles (raise region_half_size or "
-                     f"lower robot_radius)")
-        goals = static_goals(self, layout)
-        clear = obstacle_clearance_np(self, goals)
-        inside = np.all((goals >= self.robot_radius) & (goals <= self.arena_size - self.robot_radius), axis=1)
-        _require(bool(np.all(inside)), "formation_spacing", self.formation_spacing,
+            _require(len(cells[k]) >= n, "num_robots", self.num_robots,
+                     f"at most what the regions hold: community {k} needs {n} places, its region has "
+                     f"{len(cells[k])} clear of obstacles (raise region_half_size or lower robot_radius)")
+        goals = layout.goal_places(self, lay)
+        _require(bool(np.all((goals >= r) & (goals <= L - r))), "formation_spacing", self.formation_spacing,
                  "small enough that every robot's goal lies inside the arena")
-        _require(bool(np.all(clear > self.robot_radius)), "obstacles", "(layout)",
+        _require(bool(np.all(obstacle_clearance(goals, self.obstacles) > r)), "obstacles", "(layout)",
                  "a layout that leaves every robot's goal clear of obstacles")
 
     @property
@@ -179,15 +243,15 @@ class ScenarioConfig:
 
 
 @dataclasses.dataclass(frozen=True)
-class CommunityConfig:
-    """The community-aware layer: communication graph, labels, Formula 1 state and Formula 2 reward."""
+class CommunityConfig(_Part):
+    """The community layer: communication graph, labels, exchange and the Formula 2 reward."""
 
-    aware: bool = True
-    """True: community-aware state and reward. False: the independent baseline (community part of
-    the state dropped and lambda treated as 0), the one switch between the two methods."""
-    lam: float = 0.4
+    lam: Annotated[float, _short("--lam")] = 0.4
     """Community reward weight lambda >= 0 in r = r_ind + lambda * r_com (paper: 0.3-0.6)."""
-    label_source: str = "assigned"
+    community_reward: Optional[bool] = None
+    """Add lambda * r_com to the reward. None (default): exactly when the learner sees the
+    community state, so the independent baseline learns from r_ind alone."""
+    label_source: Annotated[Literal["assigned", "detected"], _short("--label-source")] = "assigned"
     """'assigned': task communities from the scenario; 'detected': modularity-based detection on
     the communication graph inside the jitted step, warm-started from the previous labels."""
     detect_every: int = 10
@@ -198,7 +262,6 @@ class CommunityConfig:
     """Communities exchange aggregates (centroid, velocity, radius, priority) over bridges every k steps."""
     link_drop_prob: float = 0.0
     """Probability that an in-range link is dropped at a step (robustness runs); in [0, 1)."""
-    # Reward weights (Formula 2 terms).
     w_progress: float = 1.0
     """r_ind: reward per metre of progress toward the goal."""
     arrival_bonus: float = 5.0
@@ -218,40 +281,30 @@ class CommunityConfig:
     conflict_penalty: float = 0.2
     """r_com: penalty per step while a robot of another community is within the safety distance."""
 
-    def __post_init__(self):
-        _require(isinstance(self.aware, bool), "aware", self.aware, "True or False")
-        _require(isinstance(self.lam, (int, float)) and math.isfinite(self.lam) and self.lam >= 0,
-                 "lam", self.lam, "a finite number >= 0")
-        _require(self.label_source in LABEL_SOURCES, "label_source", self.label_source,
-                 f"one of {LABEL_SOURCES}")
-        for name in ("detect_every", "detect_iters", "exchange_every"):
-            v = getattr(self, name)
-            _require(isinstance(v, int) and v >= 1, name, v, "an integer >= 1")
-        _require(0.0 <= self.link_drop_prob < 1.0, "link_drop_prob", self.link_drop_prob, "in [0, 1)")
-        for name in ("w_progress", "arrival_bonus", "collision_penalty", "obstacle_penalty",
-                     "time_cost", "w_formation", "w_cohesion", "conflict_penalty"):
-            v = getattr(self, name)
-            _require(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0, name, v,
-                     "a finite number >= 0")
-        _require(self.cohesion_radius > 0, "cohesion_radius", self.cohesion_radius, "a number > 0")
-
-    @property
-    def effective_lam(self) -> float:
-        return float(self.lam) if self.aware else 0.0
+    def _check(self):
+        _nonnegative(self, ("lam",))
+        _require(self.community_reward is None or isinstance(self.community_reward, bool), "community_reward",
+                 self.community_reward, "True, False or None")
+        _require(self.label_source in LABEL_SOURCES, "label_source", self.label_source, f"one of {LABEL_SOURCES}")
+        _counts(self, ("detect_every", "detect_iters", "exchange_every"))
+        _unit(self, ("link_drop_prob",), hi_open=True)
+        _nonnegative(self, ("w_progress", "arrival_bonus", "collision_penalty", "obstacle_penalty", "time_cost",
+                            "w_formation", "w_cohesion", "conflict_penalty"))
+        _positive(self, ("cohesion_radius",))
 
 
 @dataclasses.dataclass(frozen=True)
-class ControlConfig:
+class ControlConfig(_Part):
     """Motion control and coordination (paper section 5): the formation-keeping term, the safety
     filter and the exchange of community aggregates, each switched on and off here."""
 
-    formation_blend: float = 0.0
+    formation_blend: Annotated[float, _short("--formation-blend")] = 0.0
     """beta in [0, 1]: command = (1 - beta) * learned + beta * formation-keeping term; 0 = off."""
     formation_gain: float = 0.5
     """1/s: gain of the formation term on the error between a robot's projected point and its place."""
     projection_distance: float = 0.2
     """Metres ahead of the robot centre of the point the formation term steers (si-to-unicycle map)."""
-    safety_filter: bool = False
+    safety_filter: Annotated[bool, _short("--safety-filter")] = False
     """Discrete-time barrier filter on robot pairs, obstacles and walls (see `control.safety_filter`)."""
     safety_margin: float = 0.1
     """Metres the filter keeps between robot discs (and between a disc and an obstacle or wall)."""
@@ -264,141 +317,400 @@ class ControlConfig:
     asks for at least this fraction of max_speed (which the filter then bounds), for a while."""
     yield_steps: int = 0
     """Steps a keep-right manoeuvre lasts after the robot is no longer held back (hysteresis);
-    0 = only while held back. Measured with a goal-seeking policy, 30 robots crossing: 0 lets 81 %
-    arrive in 60 s, 20 only 16 %; 20 unjams more formation assemblies (docs/CONTROL.md)."""
+    0 = only while held back."""
     sensing_range: float = 3.0
     """Metres within which a robot sees another for the filter's pairwise constraints."""
-    exchange: bool = True
+    exchange: Annotated[bool, _short("--exchange")] = True
     """Communities exchange aggregates over bridges; False: no community ever hears of another."""
 
-    def __post_init__(self):
-        for name in ("formation_blend", "formation_gain", "projection_distance", "safety_margin",
-                     "barrier_rate", "yield_share", "yield_turn", "sensing_range"):
-            v = getattr(self, name)
-            _require(isinstance(v, (int, float)) and math.isfinite(v), name, v, "a finite number")
-        _require(0.0 <= self.formation_blend <= 1.0, "formation_blend", self.formation_blend, "in [0, 1]")
-        _require(self.formation_gain > 0, "formation_gain", self.formation_gain, "a number > 0")
-        _require(self.projection_distance > 0, "projection_distance", self.projection_distance, "a number > 0")
-        _require(self.safety_margin >= 0, "safety_margin", self.safety_margin, "a number >= 0")
-        _require(0.0 < self.barrier_rate <= 1.0, "barrier_rate", self.barrier_rate, "in (0, 1]")
-        _require(0.0 < self.yield_share <= 0.5, "yield_share", self.yield_share, "in (0, 0.5]")
+    def _check(self):
+        _unit(self, ("formation_blend",))
+        _positive(self, ("formation_gain", "projection_distance", "sensing_range"))
+        _nonnegative(self, ("safety_margin",))
+        _unit(self, ("barrier_rate",), lo_open=True)
+        _require(_number(self.yield_share) and 0.0 < self.yield_share <= 0.5, "yield_share", self.yield_share,
+                 "in (0, 0.5]")
         # Two robots may disagree on who yields (stale aggregates); both then take the larger share,
         # and the pair's barrier still cannot go negative while 2 * gamma * (1 - yield_share) <= 1.
         _require(2 * self.barrier_rate * (1 - self.yield_share) <= 1.0, "barrier_rate", self.barrier_rate,
                  f"<= 1 / (2 * (1 - yield_share)) = {1 / (2 * (1 - self.yield_share)):.3f}")
-        _require(0.0 <= self.yield_turn <= 1.0, "yield_turn", self.yield_turn, "in [0, 1]")
-        _require(self.sensing_range > 0, "sensing_range", self.sensing_range, "a number > 0")
-        _require(isinstance(self.yield_steps, int) and self.yield_steps >= 0, "yield_steps",
-                 self.yield_steps, "an integer >= 0")
-        for name in ("safety_filter", "exchange"):
-            _require(isinstance(getattr(self, name), bool), name, getattr(self, name), "True or False")
-
-    def check_against(self, scenario: "ScenarioConfig") -> None:
-        """Pairs farther apart than the sensing range must be unable to touch within one step."""
-        need = 2 * scenario.robot_radius + self.safety_margin + 2 * scenario.max_speed * scenario.decision_dt
-        _require(not self.safety_filter or self.sensing_range >= need, "sensing_range", self.sensing_range,
-                 f">= 2*robot_radius + safety_margin + 2*max_speed*decision_dt = {need:.3f}")
-
-
-def split_overrides(bases=(None, None, None), **kwargs) -> tuple[ScenarioConfig, CommunityConfig, ControlConfig]:
-    """The three configs from flat keywords (as `brax.envs.get_environment` passes them), each
-    built afresh or, where `bases` gives one, as that config with the keywords' fields replaced."""
-    groups = [ScenarioConfig, CommunityConfig, ControlConfig]
-    names = [{f.name for f in dataclasses.fields(g)} for g in groups]
-    allowed = set().union(*names)
-    unknown = sorted(set(kwargs) - allowed)
-    if unknown:
-        raise ValueError(f"unknown option(s) {unknown}: allowed {sorted(allowed)}")
-    out = []
-    for g, n, base in zip(groups, names, bases):
-        mine = {k: v for k, v in kwargs.items() if k in n}
-        out.append(g(**mine) if base is None else dataclasses.replace(base, **mine))
-    return tuple(out)
-
-
-# ----------------------------------------------------------------------------- static geometry
-# Everything below is host-side numpy, computed once per config.
+        _unit(self, ("yield_turn",))
+        _counts(self, ("yield_steps",), low=0)
+        _flags(self, ("safety_filter", "exchange"))
 
 
 @dataclasses.dataclass(frozen=True)
-class Layout:
-    deploy_centers: np.ndarray  # (K, 2)
-    deploy_half: np.ndarray  # (K, 2)
-    goal_centers: np.ndarray  # (K, 2)
-    travel_heading: np.ndarray  # (K,) direction from deployment to goal
+class DiscretizerConfig(_Part):
+    """Bins that turn s_i into one Q-table index (`features.discretize` documents each digit)."""
+
+    goal_sectors: int = 8
+    """Sectors of the goal bearing, centred on straight ahead."""
+    goal_dist_edges: tuple[float, ...] = (1.0, 3.0, 10.0)
+    """Metres at which the goal-distance digit changes (ascending)."""
+    hazard_gap: float = 1.0
+    """Metres: an obstacle, wall or robot closer than this (surface to surface) is a hazard."""
+    place_tolerance: float = 1.0
+    """Metres: a robot nearer its formation place than this is at its place."""
+    alert_margin: float = 3.0
+    """Metres beyond another community's radius within which that community is reported."""
+
+    def _normalize(self):
+        object.__setattr__(self, "goal_dist_edges", tuple(self.goal_dist_edges))
+
+    def _check(self):
+        _counts(self, ("goal_sectors",), low=2)
+        e = self.goal_dist_edges
+        _require(len(e) >= 1 and all(_number(x) and x > 0 for x in e) and list(e) == sorted(set(e)),
+                 "goal_dist_edges", e, "one or more ascending positive distances")
+        _positive(self, ("hazard_gap", "place_tolerance", "alert_margin"))
 
 
-def scenario_layout(cfg: ScenarioConfig) -> Layout:
-    k, L = cfg.num_communities, cfg.arena_size
-    c = np.array([L / 2, L / 2])
-    if cfg.scenario == "formation":
-        ys = L * (np.arange(k) + 0.5) / k
-        deploy = np.stack([np.full(k, 0.14 * L), ys], 1)
-        goal = np.stack([np.full(k, 0.86 * L), ys], 1)
-        half = min(cfg.region_half_size, L / (2 * k) - 2 * cfg.robot_radius)
-    else:
-        radius = 0.36 * L if cfg.scenario == "crossing" else 0.28 * L
-        ang = 2 * np.pi * np.arange(k) / k
-        turn = np.pi if cfg.scenario == "crossing" else np.pi + np.pi / max(k, 2)
-        deploy = c + radius * np.stack([np.cos(ang), np.sin(ang)], 1)
-        goal = c + radius * np.stack([np.cos(ang + turn), np.sin(ang + turn)], 1)
-        half = cfg.region_half_size if cfg.scenario == "crossing" else 0.8 * cfg.region_half_size
-    d = goal - deploy
-    return Layout(deploy, np.full((k, 2), half), goal, np.arctan2(d[:, 1], d[:, 0]))
+@dataclasses.dataclass(frozen=True)
+class TabularConfig(_Part):
+    """Tabular Q-learning (Formula 3)."""
+
+    alpha: Annotated[float, _short("--alpha")] = 0.1
+    """Learning rate alpha in (0, 1] (Table 1: 0.1)."""
+    tables: Annotated[Literal["shared", "per_robot"], _short("--tables")] = "shared"
+    """'shared': one table for all robots; 'per_robot': a table per robot index (the paper's Q_i)."""
+    q_init: float = 0.0
+    """Initial value of every table entry."""
+
+    def _check(self):
+        _require(_number(self.alpha) and 0.0 < self.alpha <= 1.0, "alpha", self.alpha, "in (0, 1]")
+        _require(self.tables in TABLE_MODES, "tables", self.tables, f"one of {TABLE_MODES}")
+        _require(_number(self.q_init), "q_init", self.q_init, "a finite number")
 
 
-def obstacle_clearance_np(cfg: ScenarioConfig, pts: np.ndarray) -> np.ndarray:
-    """Distance from each point (P, 2) to the nearest obstacle surface (inf without obstacles)."""
-    out = np.full(len(pts), np.inf)
-    for o in cfg.obstacles:
-        q = pts - np.asarray(o.center)
-        if o.kind == "box":
-            e = np.abs(q) - np.asarray(o.size)
-            d = np.linalg.norm(np.maximum(e, 0), axis=1) + np.minimum(e.max(1), 0)
-        elif o.kind == "sphere":
-            d = np.linalg.norm(q, axis=1) - o.size[0]
+@dataclasses.dataclass(frozen=True)
+class DQNConfig(_Part):
+    """Deep Q-network (PQN-style parallel Q-learning)."""
+
+    hidden: Annotated[tuple[int, ...], _short("--hidden")] = (128, 128)
+    """Hidden layer widths."""
+    lr: Annotated[float, _short("--lr")] = 1e-3
+    """Initial Adam learning rate."""
+    lr_end_frac: float = 0.1
+    """Learning rate at the end of `lr_decay_steps`, as a fraction of `lr`."""
+    lr_decay_steps: Annotated[int, _short("--lr-decay-steps")] = 5000
+    """Steps of the linear learning-rate decay."""
+    max_grad_norm: float = 10.0
+    """Global gradient-norm clip."""
+    target_every: Annotated[int, _short("--target-every")] = 50
+    """Steps between hard target-network updates."""
+
+    def _normalize(self):
+        object.__setattr__(self, "hidden", tuple(self.hidden))
+
+    def _check(self):
+        _require(len(self.hidden) >= 1 and all(_integer(h) and h >= 1 for h in self.hidden),
+                 "hidden", self.hidden, "one or more positive layer widths")
+        _positive(self, ("lr", "max_grad_norm"))
+        _unit(self, ("lr_end_frac",), lo_open=True)
+        _counts(self, ("lr_decay_steps", "target_every"))
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnerConfig(_Part):
+    """The learner and the state it sees: two separate axes (`agents.LEARNERS` x STATES)."""
+
+    name: str = "tabular"
+    """Registered learner: 'tabular' (Formula 3 on a Q-table) or 'dqn' (a deep Q-network)."""
+    state: Literal["community", "independent"] = "community"
+    """'community': s_i = [x_i, x̄_c(i)] (Formula 1) and, by default, the community reward;
+    'independent': x_i only and r_ind only (the paper's baseline)."""
+    gamma: Annotated[float, _short("--gamma")] = 0.95
+    """Discount factor gamma in [0, 1) (Table 1: 0.95)."""
+    eps_start: Annotated[float, _short("--eps-start")] = 1.0
+    """Exploration rate at step 0."""
+    eps_end: Annotated[float, _short("--eps-end")] = 0.05
+    """Exploration rate after the decay."""
+    eps_decay_steps: Annotated[int, _short("--eps-decay-steps")] = 3000
+    """Env steps over which epsilon falls linearly from eps_start to eps_end (independent of the
+    run's length, so a resumed run that extends it keeps its schedule)."""
+    tabular: TabularConfig = dataclasses.field(default_factory=TabularConfig)
+    dqn: DQNConfig = dataclasses.field(default_factory=DQNConfig)
+
+    def _check(self):
+        from commq_mjx.agents import LEARNERS
+
+        _require(self.name in LEARNERS, "name", self.name, f"one of {tuple(LEARNERS)}")
+        _require(self.state in STATES, "state", self.state, f"one of {STATES}")
+        _require(_number(self.gamma) and 0.0 <= self.gamma < 1.0, "gamma", self.gamma, "in [0, 1)")
+        _unit(self, ("eps_start", "eps_end"))
+        _counts(self, ("eps_decay_steps",))
+        for name in ("tabular", "dqn"):
+            _check_part(getattr(self, name), name)
+
+    @property
+    def agent(self) -> str:
+        """The familiar name of this (learner, state) pair, or 'learner-state'."""
+        for alias, pair in AGENT_ALIASES.items():
+            if pair == (self.name, self.state):
+                return alias
+        return f"{self.name}-{self.state}"
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopConfig(_Part):
+    """The batched training loop."""
+
+    num_worlds: Annotated[int, _short("--num-worlds")] = 32
+    """Worlds simulated in parallel (B); split over all visible devices."""
+    steps: Annotated[int, _short("--steps")] = 8000
+    """Batched env steps to train for (each is B x N robot decisions)."""
+    chunk: Annotated[int, _short("--chunk")] = 50
+    """Env steps per jitted chunk (one lax.scan); steps and checkpoint_every are multiples of it."""
+    seed: Annotated[int, _short("--seed")] = 0
+    """Seed of everything random in the run; seed k of a multi-seed run is `seed + k`."""
+    num_seeds: Annotated[int, _short("--num-seeds")] = 1
+    """Independent seeds trained side by side in one compiled program (each its own learner,
+    RNG and worlds); seed k gives exactly the one-seed run with seed + k."""
+    checkpoint_every: Annotated[int, _short("--checkpoint-every")] = 500
+    """Env steps between checkpoints (the last step is always saved)."""
+    keep: Annotated[int, _short("--keep")] = 3
+    """Latest checkpoints kept (the best, by mean reward, is kept apart)."""
+
+    def _check(self):
+        _counts(self, ("num_worlds", "steps", "chunk", "checkpoint_every", "keep", "num_seeds"))
+        _require(_integer(self.seed) and self.seed >= 0, "seed", self.seed, "an integer >= 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig(_Part):
+    """Everything a training run is: the world, the community layer, the controller, the
+    discretizer, the learner and the loop."""
+
+    scenario: ScenarioConfig = dataclasses.field(default_factory=ScenarioConfig)
+    community: CommunityConfig = dataclasses.field(default_factory=CommunityConfig)
+    control: ControlConfig = dataclasses.field(default_factory=ControlConfig)
+    discretizer: DiscretizerConfig = dataclasses.field(default_factory=DiscretizerConfig)
+    learner: LearnerConfig = dataclasses.field(default_factory=LearnerConfig)
+    loop: LoopConfig = dataclasses.field(default_factory=LoopConfig)
+
+    def _check(self):
+        pass  # parts and cross-part checks run in `validate`
+
+    @property
+    def community_reward(self) -> bool:
+        c = self.community.community_reward
+        return self.learner.state == "community" if c is None else c
+
+    @property
+    def run_name(self) -> str:
+        s = self.scenario
+        return f"{self.learner.agent}-{s.name}-n{s.num_robots}-k{s.num_communities}-s{self.loop.seed}"
+
+    def replace(self, **parts) -> "RunConfig":
+        """This config with whole parts or dotted fields replaced: replace(**{'loop.steps': 100})."""
+        return apply_overrides(self, parts)
+
+
+PARTS = ("scenario", "community", "control", "discretizer", "learner", "loop")
+
+
+def _check_part(part: _Part, name: str) -> None:
+    """part.check(), its error naming the field with the part's name (scenario.num_robots=...)."""
+    try:
+        part.check()
+    except ValueError as e:
+        raise ValueError(f"{name}.{e}") from None
+
+
+def check_control_against(control: ControlConfig, scenario: ScenarioConfig) -> None:
+    """Pairs farther apart than the sensing range must be unable to touch within one step."""
+    need = 2 * scenario.robot_radius + control.safety_margin + 2 * scenario.max_speed * scenario.decision_dt
+    _require(not control.safety_filter or control.sensing_range >= need, "sensing_range", control.sensing_range,
+             f">= 2*robot_radius + safety_margin + 2*max_speed*decision_dt = {need:.3f}")
+
+
+def validate(run: RunConfig, device_count: int | None = None) -> RunConfig:
+    """Every check of a run, before anything touches disk: each part's fields, then what spans
+    parts. `device_count` (when given) checks that the worlds split over the devices."""
+    for name in PARTS:
+        _check_part(getattr(run, name), name)
+    check_control_against(run.control, run.scenario)
+    loop = run.loop
+    _require(loop.steps % loop.chunk == 0, "steps", loop.steps, f"a multiple of chunk={loop.chunk}")
+    _require(loop.checkpoint_every % loop.chunk == 0, "checkpoint_every", loop.checkpoint_every,
+             f"a multiple of chunk={loop.chunk}")
+    if device_count is not None:
+        per_seed_group = device_count // math.gcd(loop.num_seeds, device_count)
+        _require(loop.num_worlds % per_seed_group == 0, "num_worlds", loop.num_worlds,
+                 f"a multiple of {per_seed_group} (the {device_count} devices in use, split first over "
+                 f"the {loop.num_seeds} seeds)")
+    return run
+
+
+# ----------------------------------------------------------------------------- dicts, files, overrides
+
+
+def to_dict(cfg) -> dict:
+    """A config as a JSON- and YAML-safe nested dict (tuples as lists, obstacles as dicts)."""
+    return _plain(dataclasses.asdict(cfg))
+
+
+def _plain(x):
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    return x
+
+
+def from_dict(d: dict, base: RunConfig | None = None) -> RunConfig:
+    """A RunConfig from a nested mapping (a config file, a checkpoint's identity), each given
+    field replacing the one in `base` (default: the defaults). An `agent` key is the alias.
+    Unknown keys and wrong types raise ValueError naming the field."""
+    d = dict(d)
+    agent = d.pop("agent", None)
+    base = RunConfig() if base is None else base
+    flat = flatten(d)
+    if agent is not None:
+        _require(agent in AGENT_ALIASES, "agent", agent, f"one of {tuple(AGENT_ALIASES)}")
+        flat.setdefault("learner.name", AGENT_ALIASES[agent][0])
+        flat.setdefault("learner.state", AGENT_ALIASES[agent][1])
+    return apply_overrides(base, flat)
+
+
+def flatten(d: dict, prefix: str = "") -> dict:
+    """{'scenario': {'num_robots': 30}} -> {'scenario.num_robots': 30}; obstacles stay whole."""
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and k != "obstacles":
+            out.update(flatten(v, key + "."))
         else:
-            q = q.copy()
-            q[:, 0] -= np.clip(q[:, 0], -o.size[0], o.size[0])
-            d = np.linalg.norm(q, axis=1) - o.size[1]
-        out = np.minimum(out, d)
+            out[key] = v
     return out
 
 
-PLACEMENT_GAP = 0.2  # metres between the discs of neighbouring placement cells
+def _convert(current, value, path: str):
+    """A file's value (lists, dicts, YAML numbers) into the type of the field's current value."""
+    if path.endswith("scenario.obstacles") and value is not None:
+        _require(isinstance(value, (list, tuple)), path, value, "a list of {kind, center, size}")
+        try:
+            return tuple(o if isinstance(o, Obstacle) else Obstacle(**o) for o in value)
+        except TypeError as e:
+            raise ValueError(f"{path}={value!r} is invalid: allowed a list of {{kind, center, size}} ({e})") from None
+    if isinstance(value, list):
+        return tuple(value)
+    if isinstance(current, bool) or isinstance(value, bool):
+        return value
+    if isinstance(current, int) and isinstance(value, float) and value.is_integer():
+        return int(value)
+    if isinstance(current, float) and isinstance(value, int):
+        return float(value)
+    return value
 
 
-def placement_jitter(cfg: ScenarioConfig) -> float:
-    """Largest per-axis jitter of a robot inside its placement cell that keeps robots apart."""
-    return PLACEMENT_GAP / 2 - 0.01
+def apply_overrides(cfg, overrides: dict, prefix: str = ""):
+    """`cfg` with dotted fields replaced ({'community.lam': 0.5, 'loop': LoopConfig(...)})."""
+    fields = {f.name: f for f in dataclasses.fields(cfg)}
+    mine, nested = {}, {}
+    for key, value in overrides.items():
+        head, _, rest = key.partition(".")
+        if head not in fields:
+            where = prefix.rstrip(".") or "run config"
+            raise ValueError(f"{prefix}{head} is not an option of the {where}: allowed {sorted(fields)}")
+        if rest:
+            nested.setdefault(head, {})[rest] = value
+        else:
+            mine[head] = _convert(getattr(cfg, head), value, prefix + head)
+    for head, sub in nested.items():
+        mine[head] = apply_overrides(mine.get(head, getattr(cfg, head)), sub, f"{prefix}{head}.")
+    for head, value in mine.items():
+        if dataclasses.is_dataclass(getattr(cfg, head)) and not dataclasses.is_dataclass(value):
+            raise ValueError(f"{prefix}{head}={value!r} is invalid: allowed a mapping of its fields")
+    with deferred_checks():
+        return dataclasses.replace(cfg, **mine)
 
 
-def placement_slots(cfg: ScenarioConfig, layout: Layout) -> list[np.ndarray]:
-    """Per community, grid cells (centres) whose jittered robots can never overlap or touch obstacles."""
-    pitch = 2 * cfg.robot_radius + PLACEMENT_GAP
-    out = []
-    for c, h in zip(layout.deploy_centers, layout.deploy_half):
-        nx = max(int(np.floor(2 * h[0] / pitch)), 1)
-        ny = max(int(np.floor(2 * h[1] / pitch)), 1)
-        xs = c[0] - h[0] + pitch * (np.arange(nx) + 0.5)
-        ys = c[1] - h[1] + pitch * (np.arange(ny) + 0.5)
-        g = np.stack(np.meshgrid(xs, ys, indexing="ij"), -1).reshape(-1, 2)
-        ok = obstacle_clearance_np(cfg, g) > cfg.robot_radius + placement_jitter(cfg) * np.sqrt(2) + 0.05
-        out.append(g[ok])
+def load_file(path: str, base: RunConfig | None = None) -> RunConfig:
+    """A RunConfig from a YAML (.yaml, .yml) or TOML (.toml) file; fields not in it keep `base`'s."""
+    import os
+
+    ext = os.path.splitext(path)[1].lower()
+    _require(ext in (".yaml", ".yml", ".toml"), "config", path, "a .yaml, .yml or .toml file")
+    try:
+        if ext == ".toml":
+            import tomllib
+
+            with open(path, "rb") as f:
+                d = tomllib.load(f)
+        else:
+            import yaml
+
+            with open(path) as f:
+                d = yaml.safe_load(f) or {}
+    except OSError as e:
+        raise ValueError(f"config={path!r} is invalid: allowed a readable file ({e.strerror})") from None
+    except Exception as e:  # a parser's error: the file is not YAML / TOML
+        raise ValueError(f"config={path!r} is invalid: allowed a {ext[1:].upper()} file "
+                         f"({type(e).__name__}: {str(e).splitlines()[0][:200]})") from None
+    _require(isinstance(d, dict), "config", path, "a file holding a mapping of run-config parts")
+    return from_dict(d, base)
+
+
+def dump_yaml(run: RunConfig) -> str:
+    import yaml
+
+    return yaml.safe_dump(to_dict(run), sort_keys=False, default_flow_style=None)
+
+
+def differing(stored: dict, run: RunConfig, ignore: tuple[str, ...] = ()) -> list[tuple[str, Any, Any]]:
+    """(field, stored, now) for every dotted field where `run` differs from a stored identity.
+    Fields the stored config lacks (added after it was written) take their defaults."""
+    mine = flatten(identity(run))
+    theirs = {**flatten(identity(RunConfig())), **flatten(stored)}
+    return [(k, theirs.get(k), mine[k]) for k in sorted(mine)
+            if k not in ignore and theirs.get(k) != mine[k]]
+
+
+def identity(run: RunConfig) -> dict:
+    """The resolved config that makes a run what it is: the run config, with the settings of the
+    learners it does not use left out."""
+    d = to_dict(run)
+    for other in ("tabular", "dqn"):
+        if other != run.learner.name:
+            d["learner"].pop(other, None)
+    return d
+
+
+# Fields that may differ between a run and its resumption (they change how long it runs and what
+# it keeps, not what it learns step by step).
+RESUMABLE = ("loop.steps", "loop.checkpoint_every", "loop.keep")
+
+
+# ----------------------------------------------------------------------------- the env's flat keywords
+
+ENV_PARTS = {"scenario": ScenarioConfig, "community": CommunityConfig, "control": ControlConfig,
+             "discretizer": DiscretizerConfig}
+
+
+def env_field_names() -> dict[str, str]:
+    """Field name -> env part, for the flat keywords `brax.envs.get_environment` passes."""
+    out = {}
+    for part, cls in ENV_PARTS.items():
+        for f in dataclasses.fields(cls):
+            assert f.name not in out, f"field {f.name} is declared in two env parts"
+            out[f.name] = part
     return out
 
 
-def desired_offsets_np(cfg: ScenarioConfig, layout: Layout) -> np.ndarray:
-    """World-frame desired offset d_i* (N, 2) of each robot from its assigned community centroid."""
-    from commq_mjx.features import formation_offsets_np
-
-    return np.concatenate([
-        formation_offsets_np(cfg.formation_shape, n, cfg.formation_spacing, layout.travel_heading[k])
-        for k, n in enumerate(cfg.community_sizes)
-    ], 0)
-
-
-def static_goals(cfg: ScenarioConfig, layout: Layout) -> np.ndarray:
-    """Each robot's goal (N, 2): its community's goal centre plus its formation place."""
-    labels = cfg.assigned_labels
-    return layout.goal_centers[labels] + desired_offsets_np(cfg, layout)
+def split_overrides(parts: dict, **kwargs) -> dict:
+    """The env parts with flat keywords applied ({'num_robots': 40} -> scenario.num_robots);
+    `scenario` may also be a scenario name."""
+    names = env_field_names()
+    unknown = sorted(set(kwargs) - set(names))
+    if unknown:
+        raise ValueError(f"unknown option(s) {unknown}: allowed {sorted(names)}")
+    out = {}
+    for part, cls in ENV_PARTS.items():
+        base = parts.get(part)
+        mine = {k: v for k, v in kwargs.items() if names[k] == part}
+        if base is None:
+            out[part] = cls(**mine)
+        else:
+            out[part] = dataclasses.replace(base, **mine) if mine else base
+    return out

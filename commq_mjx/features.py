@@ -3,6 +3,8 @@ formation places, and the discretizer that turns s_i into a Q-table index.
 
 x_j, the per-robot quantity averaged in Formula 1, is (position, world velocity, distance to
 goal); x̄_c is its mean over community c. The observation expresses both in robot i's own frame.
+Community ids are integers in [0, num_labels): num_labels is the label capacity (the number of
+task communities, or N when communities are detected).
 """
 
 from __future__ import annotations
@@ -11,16 +13,20 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-FORMATION_SHAPE_IDS = {"line": 0, "wedge": 1, "grid": 2, "circle": 3}
+from commq_mjx.config import DiscretizerConfig
+from commq_mjx.layout import formation_places, rotate as _rotate
 
 
-def segment_mean(x: jax.Array, labels: jax.Array, num_slots: int) -> tuple[jax.Array, jax.Array]:
+def rotate(v: jax.Array, angle: jax.Array) -> jax.Array:
+    return _rotate(v, angle, jnp)
+
+
+def segment_mean(x: jax.Array, labels: jax.Array, num_labels: int) -> tuple[jax.Array, jax.Array]:
     """Mean of x (N, ...) per label (empty communities give 0) and the counts (S,)."""
-    counts = jax.ops.segment_sum(jnp.ones_like(labels, jnp.float32), labels, num_slots)
-    sums = jax.ops.segment_sum(x, labels, num_slots)
-    shape = (num_slots,) + (1,) * (x.ndim - 1)
+    counts = jax.ops.segment_sum(jnp.ones_like(labels, jnp.float32), labels, num_labels)
+    sums = jax.ops.segment_sum(x, labels, num_labels)
+    shape = (num_labels,) + (1,) * (x.ndim - 1)
     return sums / jnp.maximum(counts, 1.0).reshape(shape), counts
 
 
@@ -31,47 +37,18 @@ def rank_in_community(labels: jax.Array) -> jax.Array:
     return jnp.sum(same & earlier, axis=1).astype(jnp.int32)
 
 
-def formation_slot(shape: str, rank: jax.Array, size: jax.Array, spacing: float) -> jax.Array:
-    """Un-centred place (…, 2) of member `rank` of a community of `size`, community frame (x = travel)."""
-    rank = jnp.asarray(rank, jnp.float32)
-    size = jnp.maximum(jnp.asarray(size, jnp.float32), 1.0)
-    if shape == "line":
-        return jnp.stack([jnp.zeros_like(rank), spacing * rank], -1)
-    if shape == "wedge":
-        side = jnp.where(jnp.mod(rank, 2) == 1, 1.0, -1.0)
-        step = jnp.floor((rank + 1) / 2)
-        return jnp.stack([-spacing * step, side * spacing * step], -1)
-    if shape == "grid":
-        cols = jnp.ceil(jnp.sqrt(size) - 1e-6)
-        return jnp.stack([-spacing * jnp.floor(rank / cols), spacing * jnp.mod(rank, cols)], -1)
-    radius = jnp.where(size > 1, spacing / (2 * jnp.sin(jnp.pi / size)), 0.0)
-    a = 2 * jnp.pi * rank / size
-    return jnp.stack([radius * jnp.cos(a), radius * jnp.sin(a)], -1)
-
-
-def rotate(v: jax.Array, angle: jax.Array) -> jax.Array:
-    c, s = jnp.cos(angle), jnp.sin(angle)
-    return jnp.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], -1)
-
-
-def desired_offsets(labels: jax.Array, slot: jax.Array, community_heading: jax.Array, shape: str,
-                    spacing: float, num_slots: int) -> jax.Array:
+def desired_offsets(labels: jax.Array, rank: jax.Array, community_heading: jax.Array, shape: str,
+                    spacing: float, num_labels: int) -> jax.Array:
     """d_i* (N, 2): each robot's place relative to its community centroid, world frame.
 
-    `slot` (N,) is each robot's place number in its community (e.g. `rank_in_community`). Places
-    are the shape's slots centred on their mean (so the desired places' centroid is the community
-    centroid) and turned to the community's heading (S,).
+    `rank` (N,) is each robot's place number in its community. Places are the shape's places
+    centred on their mean (so the desired places' centroid is the community centroid) and turned
+    to the community's heading (S,).
     """
-    sizes = jax.ops.segment_sum(jnp.ones_like(labels, jnp.float32), labels, num_slots)
-    raw = formation_slot(shape, slot, sizes[labels], spacing)
-    mean, _ = segment_mean(raw, labels, num_slots)
+    sizes = jax.ops.segment_sum(jnp.ones_like(labels, jnp.float32), labels, num_labels)
+    raw = formation_places(shape, rank, sizes[labels], spacing, jnp)
+    mean, _ = segment_mean(raw, labels, num_labels)
     return rotate(raw - mean[labels], community_heading[labels])
-
-
-def formation_offsets_np(shape: str, n: int, spacing: float, heading: float) -> np.ndarray:
-    """Host-side d* for one community of n robots (used to build static goals)."""
-    labels = jnp.zeros((n,), jnp.int32)
-    return np.asarray(desired_offsets(labels, jnp.arange(n), jnp.full((1,), heading), shape, spacing, 1))
 
 
 # ---------------------------------------------------------------------------- observation
@@ -87,11 +64,6 @@ COM_FEATURES = (
     "other_known", "other_dist", "other_cos", "other_sin", "other_vel_fwd", "other_vel_left",
 )
 SENSE_RANGE = 10.0  # metres at which obstacle/robot distances saturate in the observation
-
-
-def _ego(vec: jax.Array, heading: jax.Array) -> jax.Array:
-    """World vectors (N, 2) into each robot's frame (x forward, y left)."""
-    return rotate(vec, -heading)
 
 
 def _dist_dir(vec_ego: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -125,8 +97,8 @@ jax.tree_util.register_dataclass(Percepts, data_fields=[f.name for f in dataclas
 
 
 def observation(p: Percepts, arena_size: float, max_speed: float, max_turn_rate: float,
-                aware: bool) -> jax.Array:
-    """s_i = [x_i, x̄_c(i)] as a float vector per robot (N, D); the baseline keeps x_i only."""
+                community: bool) -> jax.Array:
+    """s_i = [x_i, x̄_c(i)] as a float vector per robot (N, D); the independent state keeps x_i only."""
     gd, gdir = _dist_dir(p.goal_ego)
     od, odir = _dist_dir(p.obstacle_ego)
     rd, rdir = _dist_dir(p.robot_ego)
@@ -136,7 +108,7 @@ def observation(p: Percepts, arena_size: float, max_speed: float, max_turn_rate:
         (p.turn_rate / max_turn_rate)[:, None],
         sat(p.obstacle_gap), odir, sat(p.robot_gap), rdir,
     ], axis=-1)
-    if not aware:
+    if not community:
         return ind
     cd, cdir = _dist_dir(p.centroid_ego)
     xd, xdir = _dist_dir(p.other_ego)
@@ -149,64 +121,60 @@ def observation(p: Percepts, arena_size: float, max_speed: float, max_turn_rate:
     return jnp.concatenate([ind, com], axis=-1)
 
 
-def observation_size(aware: bool) -> int:
-    return len(IND_FEATURES) + (len(COM_FEATURES) if aware else 0)
+def observation_size(community: bool) -> int:
+    return len(IND_FEATURES) + (len(COM_FEATURES) if community else 0)
 
 
 # ---------------------------------------------------------------------------- discretizer
 
 
-@dataclasses.dataclass(frozen=True)
-class Discretizer:
-    """Bins that turn s_i into one table index.
+def digit_sizes(cfg: DiscretizerConfig, community: bool) -> tuple[int, ...]:
+    """Sizes of the state's digits (see `discretize`)."""
+    ind = (cfg.goal_sectors, len(cfg.goal_dist_edges) + 1, 4)
+    return ind + ((5, 3) if community else ())
 
-    Individual part (the baseline's whole state):
+
+def num_states(cfg: DiscretizerConfig, community: bool) -> int:
+    n = 1
+    for s in digit_sizes(cfg, community):
+        n *= s
+    return n
+
+
+def discretize(p: Percepts, cfg: DiscretizerConfig, community: bool) -> jax.Array:
+    """State index (N,) int32 in [0, num_states): the digits, most significant first.
+
+    Individual part (the independent state's whole state):
       goal bearing: `goal_sectors` sectors centred on straight ahead;
       goal distance: bins split at `goal_dist_edges` metres;
       hazard: nearest obstacle, wall or robot with a gap under `hazard_gap` metres:
         0 clear, 1 ahead-left, 2 ahead-right, 3 behind.
-    Community part (community-aware learner only):
+    Community part:
       formation place: 0 within `place_tolerance` m, else sector 1 ahead, 2 left, 3 behind, 4 right;
       other community: 0 none known or farther than its radius + `alert_margin`, 1 on the left,
         2 on the right.
     """
-
-    goal_sectors: int = 8
-    goal_dist_edges: tuple[float, ...] = (1.0, 3.0, 10.0)
-    hazard_gap: float = 1.0
-    place_tolerance: float = 1.0
-    alert_margin: float = 3.0
-
-    def sizes(self, aware: bool) -> tuple[int, ...]:
-        ind = (self.goal_sectors, len(self.goal_dist_edges) + 1, 4)
-        return ind + ((5, 3) if aware else ())
-
-    def num_states(self, aware: bool) -> int:
-        return int(np.prod(self.sizes(aware)))
-
-    def __call__(self, p: Percepts, aware: bool) -> jax.Array:
-        """State index (N,) int32 in [0, num_states(aware))."""
-        bearing = jnp.arctan2(p.goal_ego[:, 1], p.goal_ego[:, 0])
-        width = 2 * jnp.pi / self.goal_sectors
-        sector = jnp.mod(jnp.round(bearing / width), self.goal_sectors).astype(jnp.int32)
-        gdist = jnp.linalg.norm(p.goal_ego, axis=-1)
-        dbin = jnp.searchsorted(jnp.asarray(self.goal_dist_edges), gdist).astype(jnp.int32)
-        use_robot = p.robot_gap < p.obstacle_gap
-        hz_vec = jnp.where(use_robot[:, None], p.robot_ego, p.obstacle_ego)
-        hz_gap = jnp.minimum(p.robot_gap, p.obstacle_gap)
-        hazard = jnp.where(hz_vec[:, 0] < 0, 3, jnp.where(hz_vec[:, 1] >= 0, 1, 2))
-        hazard = jnp.where(hz_gap < self.hazard_gap, hazard, 0).astype(jnp.int32)
-        digits = [sector, dbin, hazard]
-        if aware:
-            pd = jnp.linalg.norm(p.place_ego, axis=-1)
-            pa = jnp.arctan2(p.place_ego[:, 1], p.place_ego[:, 0])
-            psec = jnp.mod(jnp.round(pa / (jnp.pi / 2)), 4).astype(jnp.int32)
-            place = jnp.where(pd < self.place_tolerance, 0, 1 + psec)
-            od = jnp.linalg.norm(p.other_ego, axis=-1)
-            near = p.other_known & (od < p.other_radius + self.alert_margin)
-            other = jnp.where(near, jnp.where(p.other_ego[:, 1] >= 0, 1, 2), 0)
-            digits += [place.astype(jnp.int32), other.astype(jnp.int32)]
-        idx = jnp.zeros_like(sector)
-        for d, size in zip(digits, self.sizes(aware)):
-            idx = idx * size + d
-        return idx
+    bearing = jnp.arctan2(p.goal_ego[:, 1], p.goal_ego[:, 0])
+    width = 2 * jnp.pi / cfg.goal_sectors
+    sector = jnp.mod(jnp.round(bearing / width), cfg.goal_sectors).astype(jnp.int32)
+    gdist = jnp.linalg.norm(p.goal_ego, axis=-1)
+    dbin = jnp.searchsorted(jnp.asarray(cfg.goal_dist_edges), gdist).astype(jnp.int32)
+    use_robot = p.robot_gap < p.obstacle_gap
+    hz_vec = jnp.where(use_robot[:, None], p.robot_ego, p.obstacle_ego)
+    hz_gap = jnp.minimum(p.robot_gap, p.obstacle_gap)
+    hazard = jnp.where(hz_vec[:, 0] < 0, 3, jnp.where(hz_vec[:, 1] >= 0, 1, 2))
+    hazard = jnp.where(hz_gap < cfg.hazard_gap, hazard, 0).astype(jnp.int32)
+    digits = [sector, dbin, hazard]
+    if community:
+        pd = jnp.linalg.norm(p.place_ego, axis=-1)
+        pa = jnp.arctan2(p.place_ego[:, 1], p.place_ego[:, 0])
+        psec = jnp.mod(jnp.round(pa / (jnp.pi / 2)), 4).astype(jnp.int32)
+        place = jnp.where(pd < cfg.place_tolerance, 0, 1 + psec)
+        od = jnp.linalg.norm(p.other_ego, axis=-1)
+        near = p.other_known & (od < p.other_radius + cfg.alert_margin)
+        other = jnp.where(near, jnp.where(p.other_ego[:, 1] >= 0, 1, 2), 0)
+        digits += [place.astype(jnp.int32), other.astype(jnp.int32)]
+    idx = jnp.zeros_like(sector)
+    for d, size in zip(digits, digit_sizes(cfg, community)):
+        idx = idx * size + d
+    return jnp.clip(idx, 0, num_states(cfg, community) - 1)

@@ -9,14 +9,14 @@ import jax.numpy as jnp
 from commq_mjx.features import segment_mean
 
 
-def formation_error(pos: jax.Array, labels: jax.Array, offsets: jax.Array, num_slots: int) -> jax.Array:
+def formation_error(pos: jax.Array, labels: jax.Array, offsets: jax.Array, num_labels: int) -> jax.Array:
     """Mean over non-empty communities of the RMS over members of ||(p_i - p̄_c) - d_i*||.
 
     Invariant to translating a whole community; 0 when every member sits at its place.
     """
-    centroid, counts = segment_mean(pos, labels, num_slots)
+    centroid, counts = segment_mean(pos, labels, num_labels)
     dev = jnp.sum(((pos - centroid[labels]) - offsets) ** 2, axis=-1)
-    ms, _ = segment_mean(dev, labels, num_slots)
+    ms, _ = segment_mean(dev, labels, num_labels)
     present = counts > 0
     return jnp.sum(jnp.where(present, jnp.sqrt(ms), 0.0)) / jnp.maximum(jnp.sum(present), 1.0)
 

@@ -1,7 +1,7 @@
 """Range-limited communication graph, community detection, modularity, bridges, message counts.
 
 Everything here is pure JAX over one world (robots on the leading axis) and vmaps over worlds.
-Community labels are integer ids in [0, num_slots); a community keeps the id it had, so
+Community labels are integer ids in [0, num_labels); a community keeps the id it had, so
 identities stay stable while detection is warm-started from the previous labels.
 """
 
@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 
 def pairwise_distance(pos: jax.Array) -> jax.Array:
@@ -28,18 +29,18 @@ def comm_graph(dist: jax.Array, comm_range: float, key: jax.Array | None = None,
     return adj
 
 
-def onehot(labels: jax.Array, num_slots: int) -> jax.Array:
-    return jax.nn.one_hot(labels, num_slots, dtype=jnp.float32)
+def onehot(labels: jax.Array, num_labels: int) -> jax.Array:
+    return jax.nn.one_hot(labels, num_labels, dtype=jnp.float32)
 
 
-def modularity(adj: jax.Array, labels: jax.Array, num_slots: int, resolution: float = 1.0) -> jax.Array:
+def modularity(adj: jax.Array, labels: jax.Array, num_labels: int, resolution: float = 1.0) -> jax.Array:
     """Newman modularity of a partition of a (weighted, symmetric) graph; 0 for an empty graph.
 
     Q = sum_c [ e_c / 2m - resolution * (d_c / 2m)^2 ], with e_c the summed weight of ordered
     pairs inside c and d_c the summed degree of c; equals `networkx.community.modularity`.
     """
     a = adj.astype(jnp.float32)
-    h = onehot(labels, num_slots)
+    h = onehot(labels, num_labels)
     two_m = jnp.sum(a)
     e = jnp.sum(h * (a @ h), axis=0)
     d = h.T @ jnp.sum(a, axis=1)
@@ -96,14 +97,14 @@ def bridges(adj: jax.Array, labels: jax.Array) -> tuple[jax.Array, jax.Array]:
     return edges, jnp.any(edges, axis=1)
 
 
-def community_links(adj: jax.Array, labels: jax.Array, num_slots: int) -> jax.Array:
+def community_links(adj: jax.Array, labels: jax.Array, num_labels: int) -> jax.Array:
     """(S, S) bool: communities c != d joined by at least one bridge link."""
-    h = onehot(labels, num_slots)
+    h = onehot(labels, num_labels)
     w = h.T @ adj.astype(jnp.float32) @ h
-    return (w > 0) & ~jnp.eye(num_slots, dtype=bool)
+    return (w > 0) & ~jnp.eye(num_labels, dtype=bool)
 
 
-def message_counts(adj: jax.Array, labels: jax.Array, num_slots: int, exchange_now: jax.Array) -> dict:
+def message_counts(adj: jax.Array, labels: jax.Array, num_labels: int, exchange_now: jax.Array) -> dict:
     """Messages sent in one step under three schemes.
 
     community: each community's aggregate is gathered and broadcast over a spanning tree
@@ -112,7 +113,7 @@ def message_counts(adj: jax.Array, labels: jax.Array, num_slots: int, exchange_n
     all_to_all: every robot sends its state to every other robot (N (N - 1)).
     """
     n = adj.shape[0]
-    sizes = jnp.sum(onehot(labels, num_slots), axis=0)
+    sizes = jnp.sum(onehot(labels, num_labels), axis=0)
     tree = jnp.sum(2.0 * jnp.maximum(sizes - 1.0, 0.0))
     edges, _ = bridges(adj, labels)
     bridge = jnp.where(exchange_now, jnp.sum(edges.astype(jnp.float32)), 0.0)
@@ -121,3 +122,39 @@ def message_counts(adj: jax.Array, labels: jax.Array, num_slots: int, exchange_n
         "all_neighbours": jnp.sum(adj.astype(jnp.float32)),
         "all_to_all": jnp.float32(n * (n - 1)),
     }
+
+
+@struct.dataclass
+class Exchange:
+    """What each community has last heard of every other one over bridges: row c is community
+    c's knowledge, (S, S, ...); `valid[c, d]` says c has heard of d at all."""
+
+    centroid: jax.Array  # (S, S, 2)
+    vel: jax.Array  # (S, S, 2)
+    radius: jax.Array  # (S, S)
+    priority: jax.Array  # (S, S)
+    valid: jax.Array  # (S, S) bool
+
+    @classmethod
+    def empty(cls, num_labels: int) -> "Exchange":
+        s = num_labels
+        return cls(centroid=jnp.zeros((s, s, 2)), vel=jnp.zeros((s, s, 2)), radius=jnp.zeros((s, s)),
+                   priority=jnp.zeros((s, s)), valid=jnp.zeros((s, s), bool))
+
+
+def exchange(prev: Exchange, adj: jax.Array, labels: jax.Array, num_labels: int, centroid: jax.Array,
+             mean_vel: jax.Array, radius: jax.Array, priority: jax.Array, counts: jax.Array,
+             now: jax.Array, enabled: bool) -> Exchange:
+    """On exchange steps (`now`), communities joined by a bridge swap aggregates (S, ...);
+    otherwise, and between communities without a bridge, each keeps what it last received."""
+    links = community_links(adj, labels, num_labels) & now & enabled
+    alive = (counts[:, None] > 0) & (counts[None, :] > 0)
+    s = num_labels
+
+    def take(new, old):
+        new = jnp.broadcast_to(new[None], (s,) + new.shape)
+        return jnp.where(links.reshape(links.shape + (1,) * (new.ndim - 2)), new, old)
+
+    return Exchange(centroid=take(centroid, prev.centroid), vel=take(mean_vel, prev.vel),
+                    radius=take(radius, prev.radius), priority=take(priority, prev.priority),
+                    valid=(prev.valid | links) & alive)

@@ -14,6 +14,7 @@ FORMATION_DEV_CAP = 10.0  # metres; a robot far from its place is penalised no m
 
 def community_reward(
     cfg: CommunityConfig,
+    lam: float,
     *,
     prev_goal_dist: jax.Array,
     goal_dist: jax.Array,
@@ -28,6 +29,7 @@ def community_reward(
     """Per-robot reward (N,) and its terms (each (N,)); robots already parked get 0.
 
     Args:
+      lam: the weight of r_com in this run (0 where the community reward is off).
       active: robots that had not arrived before this step.
       arrived_now: robots that reached their goal in this step.
       collided / touching / in_conflict: bool (N,) events of this step.
@@ -50,5 +52,5 @@ def community_reward(
     terms = {k: v * mask for k, v in {**ind, **com}.items()}
     r_ind = sum(terms[k] for k in IND_TERMS)
     r_com = sum(terms[k] for k in COM_TERMS)
-    total = r_ind + cfg.effective_lam * r_com
+    total = r_ind + lam * r_com
     return total, {**terms, "individual": r_ind, "community": r_com, "total": total}

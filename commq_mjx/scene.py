@@ -52,15 +52,7 @@ def _static_xml(cfg: ScenarioConfig) -> str:
         for n, x, y, sx, sy in walls
     ]
     for k, o in enumerate(cfg.obstacles):
-        x, y = o.center
-        if o.kind == "box":
-            geom = f'type="box" pos="{x} {y} {z}" size="{o.size[0]} {o.size[1]} {h}"'
-        elif o.kind == "sphere":
-            geom = f'type="sphere" pos="{x} {y} {z}" size="{o.size[0]}"'
-        else:
-            hx, r = o.size
-            geom = f'type="capsule" fromto="{x - hx} {y} {z} {x + hx} {y} {z}" size="{r}"'
-        out.append(f'<geom name="obstacle{k}" {geom} contype="2" conaffinity="1" condim="1"/>')
+        out.append(f'<geom name="obstacle{k}" {o.mjcf(z, h)} contype="2" conaffinity="1" condim="1"/>')
     return "\n    ".join(out)
 
 

@@ -1,8 +1,12 @@
-"""Evaluate a trained run: `python -m eval.evaluate RUN_DIR [--episodes 8 --scenario NAME --seed S]`.
+"""Evaluate a trained run: `python -m eval.evaluate RUN_DIR [--episodes 8] [overrides]`.
 
-Restores the run's latest (or best) checkpoint, runs greedy episodes from fresh random layouts,
-and writes `metrics.json` plus figures to RUN_DIR/eval/ (or --out). The checkpoint is only read;
-outputs are written to a temporary folder and moved into place when complete.
+Restores the run's latest (or best) checkpoint, runs greedy episodes from fresh random layouts
+(seeds training never used) for every seed of the run in one program, and writes
+`metrics.json` plus figures to RUN_DIR/eval/ (or --out). The world can be changed from the one
+trained on by the same flags training takes (`--num-robots 40 --num-communities 5`,
+`--scenario dense`, `--control.safety-filter`, `--lam`, ...) where the learner allows it. The
+checkpoint is only read; outputs are written to a temporary folder and moved into place when
+complete, and --out never replaces a folder holding anything but an earlier evaluation.
 """
 
 from __future__ import annotations
@@ -15,8 +19,16 @@ import sys
 import tempfile
 from typing import Literal, Optional
 
-import numpy as np
 import tyro
+
+from commq_mjx import cli
+from commq_mjx.checkpoint import CheckpointError
+from commq_mjx.config import CommunityConfig, ControlConfig, RunConfig, ScenarioConfig, validate
+from commq_mjx.runs import METRICS_FILE, RunError, check_output_dir, read_metrics, stored_run
+
+FIGURES = ("layout.png", "trajectories.png", "episode.gif", "learning_curve.png", "path_efficiency.png",
+           "cooperation.png")
+OUTPUTS = ("metrics.json",) + FIGURES
 
 
 @dataclasses.dataclass(frozen=True)
@@ -26,173 +38,107 @@ class EvalArgs:
     checkpoint: tyro.conf.Positional[str]
     """A run directory written by `python -m train.train`."""
     episodes: int = 8
-    """Greedy episodes, run in parallel from fresh random layouts."""
-    scenario: Optional[Literal["formation", "crossing", "dense"]] = None
-    """Evaluate on another scenario than the one trained on (same robots and communities)."""
+    """Greedy episodes per seed, run in parallel from fresh random layouts."""
     seed: int = 12345
     """Seed of the evaluation layouts (training never used it)."""
     device: Literal["cpu", "gpu"] = "cpu"
-    """Where to run."""
+    """Where to run; 'gpu' fails when JAX sees no GPU."""
     out: Optional[str] = None
     """Output folder; default RUN_DIR/eval."""
     best: bool = False
     """Restore the best checkpoint instead of the latest."""
     figures: bool = True
-    """Draw the figures and the animation."""
-    formation_blend: Optional[float] = None
-    """Override the run's formation-term weight in [0, 1] (default: as trained)."""
-    safety_filter: Optional[bool] = None
-    """Switch the safety filter on or off (default: as trained)."""
-    exchange: Optional[bool] = None
-    """Switch the exchange of community aggregates on or off (default: as trained)."""
+    """Draw the figures and the animation (of the first seed)."""
+    scenario: ScenarioConfig = dataclasses.field(default_factory=ScenarioConfig)
+    """The world to evaluate on (default: the run's); e.g. --num-robots 40 --num-communities 5."""
+    community: CommunityConfig = dataclasses.field(default_factory=CommunityConfig)
+    """The community layer (default: the run's); e.g. --lam 0.6 --label-source detected."""
+    control: ControlConfig = dataclasses.field(default_factory=ControlConfig)
+    """The control layer (default: the run's); e.g. --control.safety-filter --exchange False."""
 
-    def validate(self) -> None:
+    def check(self) -> None:
         if not isinstance(self.episodes, int) or self.episodes < 1:
             raise ValueError(f"episodes={self.episodes!r} is invalid: allowed an integer >= 1")
-
-    def control_overrides(self) -> dict:
-        names = ("formation_blend", "safety_filter", "exchange")
-        return {k: getattr(self, k) for k in names if getattr(self, k) is not None}
 
 
 class EvalError(RuntimeError):
     pass
 
 
-def rollout(env, agent, agent_state, episodes: int, seed: int):
-    """Greedy episodes in parallel; returns per-step arrays (T, E, ...) and the final info."""
-    import jax
-    import jax.numpy as jnp
-
-    vreset, vstep = jax.vmap(env.reset), jax.vmap(env.step)
-    steps = env.scenario.episode_steps
-
-    @jax.jit
-    def run(key):
-        s0 = vreset(jax.random.split(key, episodes))
-
-        def body(s, _):
-            a = agent.act(agent_state, s, key, True)
-            n = vstep(s, a)
-            running = s.done == 0  # the step belongs to the episode (it had not ended before)
-            return n, {"pos": n.info["pos"], "heading": n.info["heading"], "metrics": n.metrics,
-                       "reward": n.reward, "running": running}
-
-        sT, traj = jax.lax.scan(body, s0, None, length=steps)
-        first = {"pos": s0.info["pos"], "heading": s0.info["heading"]}
-        return first, traj, {k: sT.info[k] for k in ("arrived", "arrival_step", "path_length", "start_pos",
-                                                      "goal", "task_labels")}
-
-    out = run(jax.random.PRNGKey(seed))
-    return jax.tree.map(np.asarray, out)
-
-
-def summarize(env, first, traj, final) -> dict:
-    from commq_mjx import metrics as M
-
-    cfg = env.scenario
-    labels = final["task_labels"][0]
-    run = traj["running"].astype(float)  # (T, E)
-    m = traj["metrics"]
-    robot_steps = run.sum() * cfg.num_robots
-    wsum = lambda k: float((m[k] * run).sum())
-    succ = M.community_success(final["arrived"], labels, cfg.num_communities)
-    ctime = M.completion_times(final["arrival_step"], labels, cfg.num_communities, cfg.decision_dt)
-    eff = M.path_efficiency(final["start_pos"], final["goal"], final["path_length"], final["arrived"],
-                            cfg.goal_radius)
-    min_sep = np.where(run > 0, m["env/min_separation"], np.inf).min(axis=0)  # (E,)
-    e = run.shape[1]
-    nanmean = lambda x: float(np.nanmean(x)) if np.isfinite(x).any() else None
-    return {
-        "success_rate": float(succ.mean()),
-        "robot_arrival_rate": float(np.asarray(final["arrived"]).mean()),
-        "completion_time": nanmean(np.where(succ, ctime, np.nan)),
-        "path_length": float(np.mean(final["path_length"])),
-        "path_efficiency": nanmean(eff),
-        "formation_error": wsum("env/formation_error") / run.sum(),
-        "conflict_rate": 1000.0 * wsum("env/conflict_onsets") / robot_steps,
-        "conflict_steps_per_1000": 1000.0 * wsum("env/conflicts") / robot_steps,
-        "collisions": wsum("env/collisions") / e,
-        "obstacle_contacts": (wsum("env/obstacle_contacts") + wsum("env/wall_contacts")) / e,
-        "min_separation": float(min_sep.mean()),
-        "min_separation_overall": float(min_sep.min()),
-        "episode_return": float((traj["reward"] * run).sum() / e),
-        # r_ind alone: the part of the reward both methods optimise, so it compares them fairly
-        "individual_return": wsum("reward/individual") / e,
-        "messages_per_step": wsum("env/messages_community") / run.sum(),
-        "messages_per_step_all_neighbours": wsum("env/messages_all_neighbours") / run.sum(),
-        "messages_per_step_all_to_all": wsum("env/messages_all_to_all") / run.sum(),
-        "episode_steps": float(run.sum(axis=0).mean()),
-    }
+def eval_run(trained: RunConfig, scenario: ScenarioConfig, community: CommunityConfig,
+             control: ControlConfig) -> RunConfig:
+    """The run config to evaluate: the trained one with the world parts replaced, checked
+    against what the learner can take (the same robot count for per-robot Q-tables)."""
+    run = validate(dataclasses.replace(trained, scenario=scenario, community=community, control=control))
+    tables = trained.learner.tabular.tables if trained.learner.name == "tabular" else "shared"
+    if tables == "per_robot" and scenario.num_robots != trained.scenario.num_robots:
+        raise EvalError(f"num_robots={scenario.num_robots} is invalid for this run: its learner keeps one Q-table "
+                        f"per robot, so it evaluates on {trained.scenario.num_robots} robots only")
+    return run
 
 
 def learning_summary(run_dir: str) -> dict:
-    from commq_mjx import metrics as M
-
-    path = os.path.join(run_dir, "metrics.jsonl")
-    if not os.path.exists(path):
-        return {}
-    with open(path) as f:
-        rows = [json.loads(line) for line in f if line.strip()]
-    steps = [r["train/env_steps"] for r in rows]
-    ret = [r.get("train/episode_return") for r in rows]
-    return {"steps_to_convergence": M.steps_to_convergence(ret, steps),
-            "learning_curve": {"env_steps": steps, "episode_return": ret,
-                               "mean_reward": [r["train/mean_reward"] for r in rows],
-                               "individual_reward": [r.get("reward/individual") for r in rows]}}
+    """Training curves from metrics.jsonl (per seed)."""
+    rows = read_metrics(os.path.join(run_dir, METRICS_FILE))
+    curves: dict[int, dict] = {}
+    for r in rows:
+        c = curves.setdefault(r.get("seed", 0), {"env_steps": [], "episode_return": [], "mean_reward": [],
+                                                 "individual_reward": []})
+        c["env_steps"].append(r["train/env_steps"])
+        c["episode_return"].append(r.get("train/episode_return"))
+        c["mean_reward"].append(r.get("train/mean_reward"))
+        c["individual_reward"].append(r.get("reward/individual"))
+    return {"learning_curves": {str(k): v for k, v in curves.items()}} if curves else {}
 
 
-def evaluate(args: EvalArgs) -> dict:
+def evaluate(args: EvalArgs, trained: RunConfig | None = None) -> dict:
+    """Evaluates every seed of the run; returns the mean over seeds with `per_seed` beside it."""
     import jax
 
-    args.validate()
-    from commq_mjx import training
-    from commq_mjx.checkpoint import CheckpointError, RunCheckpoints
-    from commq_mjx.experiment import args_from_dict, build
+    from commq_mjx import evaluation, training
+    from commq_mjx.checkpoint import RunCheckpoints
 
+    args.check()
     run_dir = args.checkpoint
-    if not os.path.isdir(run_dir):
-        raise EvalError(f"no run directory at {run_dir!r}")
-    try:
-        ck = RunCheckpoints(run_dir, create=False)
-        meta = ck.read_meta(best=args.best)
-        targs = args_from_dict(meta["train_args"])
-    except (CheckpointError, KeyError, TypeError, ValueError) as e:
-        raise EvalError(f"{run_dir!r} is not a readable run: {e}") from e
-    env, agent = build(targs)
-    template = training.to_host(training.pack(training.init_carry(env, agent, targs.num_worlds, jax.random.PRNGKey(0))))
-    packed, meta = ck.restore(template, best=args.best)
-    ck.close()
-    scenario = env.scenario
-    if args.scenario and args.scenario != targs.scenario:
-        scenario = dataclasses.replace(env.scenario, scenario=args.scenario)
-    control = dataclasses.replace(env.control, **args.control_overrides())
-    if scenario != env.scenario or control != env.control:
-        control.check_against(scenario)
-        env, agent = build(targs, scenario, control)
-    first, traj, final = rollout(env, agent, packed["agent"], args.episodes, args.seed)
-    result = {
-        "agent": targs.agent, "scenario": env.scenario.scenario, "train_scenario": targs.scenario,
-        "num_robots": env.scenario.num_robots, "num_communities": env.scenario.num_communities,
-        "lam": env.community.effective_lam, "episodes": args.episodes, "eval_seed": args.seed,
-        "train_seed": targs.seed, "checkpoint_step": meta["step"], "best": args.best,
-        "code_version": meta.get("code_version"), "device": str(jax.devices()[0]),
-        "control": training.config_dict(env.control),
-        **summarize(env, first, traj, final), **learning_summary(run_dir),
-    }
+    if trained is None:
+        trained, _ = stored_run(run_dir, best=args.best)
+    run = eval_run(trained, args.scenario, args.community, args.control)
     out = args.out or os.path.join(run_dir, "eval")
+    check_output_dir(out, "out", run_dir=run_dir if args.out else None, replaceable=OUTPUTS)
+
+    env_t, agent_t = training.build(trained)
+    loop = trained.loop
+    template = training.to_host(training.pack(env_t, training.init_carry(
+        env_t, agent_t, loop.num_worlds, training.seed_keys(0, loop.num_seeds))))
+    with RunCheckpoints(run_dir, create=False) as ck:
+        packed, meta = ck.restore(template, best=args.best)
+    env, agent = training.build(run)
+    rollout = evaluation.make_rollout(env, agent, args.episodes, trajectories=args.figures)
+    first, traj, final = rollout(packed["agent"], jax.random.PRNGKey(args.seed))
+    per_seed = evaluation.summarize_seeds(env, traj, final)
+    seeds = [loop.seed + k for k in range(loop.num_seeds)]
+    result = {
+        "agent": trained.learner.agent, "scenario": run.scenario.name, "train_scenario": trained.scenario.name,
+        "num_robots": run.scenario.num_robots, "num_communities": run.scenario.num_communities,
+        "lam": env.lam, "episodes": args.episodes, "eval_seed": args.seed, "train_seeds": seeds,
+        "checkpoint_step": meta["step"], "best": args.best, "code_version": meta.get("code_version"),
+        "device": str(jax.devices()[0]), "control": dataclasses.asdict(run.control),
+        **evaluation.mean_over_seeds(per_seed), "per_seed": per_seed, **learning_summary(run_dir),
+    }
     parent = os.path.dirname(os.path.abspath(out))
     os.makedirs(parent, exist_ok=True)
     tmp = tempfile.mkdtemp(prefix=".eval-", dir=parent)
     try:
+        os.chmod(tmp, 0o755)
         with open(os.path.join(tmp, "metrics.json"), "w") as f:
             json.dump(result, f, indent=1, allow_nan=False, default=lambda x: None)
         if args.figures:
             from eval import figures
 
-            figures.draw_all(env, first, traj, final, result, tmp)
+            one = lambda tree: jax.tree.map(lambda x: x[0], tree)
+            figures.draw_all(env, one(first), one(traj), one(final), result, tmp)
         if os.path.exists(out):
-            shutil.rmtree(out)
+            shutil.rmtree(out)  # an earlier evaluation: check_output_dir allowed nothing else
         os.replace(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -200,26 +146,33 @@ def evaluate(args: EvalArgs) -> dict:
     return result
 
 
-def main(argv=None) -> int:
-    args = tyro.cli(EvalArgs, args=argv)
-    try:
-        args.validate()
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    if args.device == "cpu":
-        os.environ["JAX_PLATFORMS"] = "cpu"
-    from commq_mjx.checkpoint import CheckpointError
+def _parse(argv: list[str]) -> EvalArgs:
+    pre, _ = cli.parse(EvalArgs, argv, known_only=True)
+    trained, _ = stored_run(pre.checkpoint, best=pre.best)
+    default = EvalArgs(checkpoint=pre.checkpoint, scenario=trained.scenario, community=trained.community,
+                       control=trained.control)
+    return cli.parse(EvalArgs, argv, default=default)
 
-    try:
-        result = evaluate(args)
-    except (EvalError, CheckpointError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    keys = ("success_rate", "completion_time", "path_efficiency", "formation_error", "conflict_rate",
-            "collisions", "min_separation", "episode_return", "messages_per_step")
+
+def _main(argv) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if cli.flag_value(argv, "--device") == "cpu" or not cli.has_flag(argv, "--device"):
+        os.environ["JAX_PLATFORMS"] = "cpu"
+    args = _parse(argv)
+    if args.device == "gpu":
+        import jax
+
+        if not any(d.platform == "gpu" for d in jax.devices()):
+            raise EvalError(f"device='gpu' is invalid here: JAX sees only {[str(d) for d in jax.devices()]}")
+    result = evaluate(args)
+    keys = ("success_rate", "robot_arrival_rate", "completion_time", "path_efficiency", "formation_error",
+            "collision_events", "conflict_rate", "min_separation", "individual_return", "messages_per_step")
     print(json.dumps({k: result[k] for k in keys}, indent=1))
     return 0
+
+
+def main(argv=None) -> int:
+    return cli.run_command(lambda: _main(argv), (EvalError, RunError, CheckpointError, ValueError, OSError))
 
 
 if __name__ == "__main__":

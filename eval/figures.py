@@ -11,7 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib import animation, patches  # noqa: E402
 
-from commq_mjx.config import scenario_layout  # noqa: E402
+from commq_mjx.layout import scenario_layout  # noqa: E402
 from commq_mjx.metrics import path_efficiency  # noqa: E402
 
 COLOURS = plt.get_cmap("tab10").colors
@@ -22,17 +22,11 @@ def _arena(ax, cfg, layout=True):
     ax.set_xlim(0, L)
     ax.set_ylim(0, L)
     ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
     ax.add_patch(patches.Rectangle((0, 0), L, L, fill=False, lw=1.5, color="k"))
     for o in cfg.obstacles:
-        if o.kind == "box":
-            ax.add_patch(patches.Rectangle((o.center[0] - o.size[0], o.center[1] - o.size[1]),
-                                           2 * o.size[0], 2 * o.size[1], color="0.35"))
-        elif o.kind == "sphere":
-            ax.add_patch(patches.Circle(o.center, o.size[0], color="0.35"))
-        else:
-            ax.add_patch(patches.FancyBboxPatch((o.center[0] - o.size[0], o.center[1] - o.size[1]),
-                                                2 * o.size[0], 2 * o.size[1],
-                                                boxstyle=f"round,pad=0,rounding_size={o.size[1]}", color="0.35"))
+        ax.add_patch(patches.Polygon(o.outline(), closed=True, color="0.35"))
     if layout:
         lay = scenario_layout(cfg)
         for k, (c, h) in enumerate(zip(lay.deploy_centers, lay.deploy_half)):
@@ -61,13 +55,20 @@ def trajectories(env, first, traj, final, path):
     cfg = env.scenario
     labels = final["task_labels"][0]
     xy = np.concatenate([first["pos"][None, 0], traj["pos"][:, 0]], 0)  # (T+1, N, 2)
+    arrived = np.asarray(final["arrived"][0], bool)
     fig, ax = plt.subplots(figsize=(5.2, 5.2))
     _arena(ax, cfg)
     for i in range(cfg.num_robots):
         c = COLOURS[labels[i] % 10]
-        ax.plot(xy[:, i, 0], xy[:, i, 1], color=c, lw=0.8)
-        ax.scatter(*xy[-1, i], color=c, s=8)
-    ax.set_title("Trajectories of episode 0")
+        ax.plot(xy[:, i, 0], xy[:, i, 1], color=c, lw=0.8, label=f"community {labels[i]}"
+                if i == int(np.argmax(labels == labels[i])) else None)
+        ax.scatter(*xy[-1, i], color=c, s=10, marker="o" if arrived[i] else "x")
+    ax.scatter(final["goal"][0][:, 0], final["goal"][0][:, 1], s=14, facecolors="none", edgecolors="k", lw=0.5,
+               label="goals")
+    ax.scatter([], [], color="k", s=10, marker="o", label="arrived")
+    ax.scatter([], [], color="k", s=10, marker="x", label="not arrived")
+    ax.legend(loc="upper right", fontsize=6)
+    ax.set_title(f"Trajectories of episode 0 ({arrived.mean():.0%} arrived)")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -93,18 +94,17 @@ def episode_animation(env, first, traj, final, path, every: int = 6):
 
 
 def learning_curve(result, path):
-    lc = result.get("learning_curve")
+    curves = result.get("learning_curves", {})
     fig, ax = plt.subplots(figsize=(5, 3.2))
-    if lc:
+    for seed, lc in curves.items():
         x = np.asarray(lc["env_steps"])
         y = np.asarray([np.nan if v is None else v for v in lc["episode_return"]], float)
         ok = ~np.isnan(y)
-        ax.plot(x[ok], y[ok], marker=".", lw=1)
-        if result.get("steps_to_convergence") is not None:
-            ax.axvline(result["steps_to_convergence"], color="0.5", ls="--", label="converged")
-            ax.legend(fontsize=7)
+        ax.plot(x[ok], y[ok], marker=".", lw=1, label=f"seed {seed}")
+    if curves:
+        ax.legend(fontsize=7)
     ax.set_xlabel("training env steps")
-    ax.set_ylabel("episode return")
+    ax.set_ylabel("episode return (training, with exploration)")
     ax.set_title(f"Learning curve ({result['agent']})")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
@@ -149,10 +149,6 @@ def cooperation_figure(env, traj, path):
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
-
-
-FIGURES = ("layout.png", "trajectories.png", "episode.gif", "learning_curve.png", "path_efficiency.png",
-           "cooperation.png")
 
 
 def draw_all(env, first, traj, final, result, out_dir):

@@ -46,3 +46,76 @@ def small_joint():
 @pytest.fixture(scope="session")
 def small_detected():
     return Jitted(CommqNavEnv(ScenarioConfig(**SMALL), CommunityConfig(label_source="detected", detect_every=2)))
+
+
+def learner_config(name: str = "tabular", **kw):
+    """A LearnerConfig from flat keywords: shared fields (gamma, eps_*) and the learner's own."""
+    import dataclasses
+
+    from commq_mjx.config import DQNConfig, LearnerConfig, TabularConfig
+
+    own_cls = TabularConfig if name == "tabular" else DQNConfig
+    own_names = {f.name for f in dataclasses.fields(own_cls)}
+    own = own_cls(**{k: v for k, v in kw.items() if k in own_names})
+    return LearnerConfig(name=name, **{name: own}, **{k: v for k, v in kw.items() if k not in own_names})
+
+
+# ----------------------------------------------------------------------------- training runs
+# The smallest scenario: 4 robots in 2 communities on parallel 14 m paths in a 20 m arena.
+TINY = {"scenario.name": "formation", "scenario.num_robots": 4, "scenario.num_communities": 2,
+        "scenario.arena_size": 20.0, "scenario.region_half_size": 2.0, "scenario.episode_steps": 200,
+        "learner.eps_decay_steps": 750, "loop.num_worlds": 16, "loop.steps": 200, "loop.chunk": 50,
+        "loop.checkpoint_every": 100}
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def tiny_run(agent: str = "community", **overrides):
+    """The tiny run config, with dotted overrides ({'loop.steps': 100})."""
+    from commq_mjx.config import AGENT_ALIASES, RunConfig, validate
+
+    name, state = AGENT_ALIASES[agent]
+    return validate(RunConfig().replace(**{**TINY, "learner.name": name, "learner.state": state, **overrides}))
+
+
+def train_tiny(out, agent: str = "community", **overrides):
+    """Trains the tiny run into `out` (no progress bar, no TensorBoard); returns (run, rows)."""
+    from train.train import train
+
+    run = tiny_run(agent, **overrides)
+    return run, train(run, str(out), progress=False)
+
+
+def rows(run_dir, seed=None):
+    from commq_mjx.runs import read_metrics
+
+    r = read_metrics(os.path.join(str(run_dir), "metrics.jsonl"))
+    return [x for x in r if seed is None or x["seed"] == seed]
+
+
+def restore_final(run, run_dir):
+    """(packed state, meta) of a run directory's latest checkpoint."""
+    from commq_mjx import training
+    from commq_mjx.checkpoint import RunCheckpoints
+
+    env, agent = training.build(run)
+    carry = training.init_carry(env, agent, run.loop.num_worlds, training.seed_keys(0, run.loop.num_seeds))
+    with RunCheckpoints(str(run_dir), create=False) as ck:
+        return ck.restore(training.to_host(training.pack(env, carry)))
+
+
+def snapshot(d):
+    """{path: (size, mtime)} of every file under d: equal snapshots mean nothing was written."""
+    out = {}
+    for root, _, files in os.walk(str(d)):
+        for f in files:
+            p = os.path.join(root, f)
+            out[p] = (os.path.getsize(p), os.path.getmtime(p))
+    return out
+
+
+def returns(run_dir, seed=None):
+    """(first, last) mean episode return: the first chunk that finished episodes, the last 3."""
+    import numpy as np
+
+    r = [x["train/episode_return"] for x in rows(run_dir, seed) if x["train/episode_return"] is not None]
+    return r[0], float(np.mean(r[-3:]))

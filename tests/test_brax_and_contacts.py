@@ -45,7 +45,7 @@ def fresh_auto():
 def _run(stack, steps):
     env, reset, step, b = stack
     s = reset(jax.random.split(KEY, b))
-    first = s.info["pos"]
+    first = s.info["world"].pos
     act = jnp.full((b, env.num_robots), 7, jnp.int32)
     dones = []
     for _ in range(steps):
@@ -67,15 +67,15 @@ def test_brax_episode_and_auto_reset_wrappers_run(brax_auto):
 def test_fresh_auto_reset_draws_new_initial_states(fresh_auto):
     first, s, dones = _run(fresh_auto, 8)
     assert dones[-1].all()
-    after = np.asarray(s.info["pos"])
-    assert int(s.info["step"][0]) == 0 and not np.asarray(s.info["arrived"]).any()
+    after = np.asarray(s.info["world"].pos)
+    assert int(s.info["world"].step[0]) == 0 and not np.asarray(s.info["world"].arrived).any()
     assert not np.allclose(after, np.asarray(first))  # a new layout, not the cached one
     # still a valid initial layout: inside the deployment regions' bounding box, no overlap
     d = np.linalg.norm(after[:, :, None] - after[:, None, :], axis=-1) + np.eye(after.shape[1]) * 1e9
     assert d.min() > 2 * 0.3
     # and the next episode again differs from this one
     _, s2, _ = _run(fresh_auto, 16)
-    assert not np.allclose(np.asarray(s2.info["pos"]), after)
+    assert not np.allclose(np.asarray(s2.info["world"].pos), after)
 
 
 WALL_BOX = (Obstacle("box", (25.0, 25.0), (1.0, 1.0)),)
@@ -94,7 +94,7 @@ def test_contact_modes(mode):
     for _ in range(60):
         s = step(s, act)
         touched += float(s.metrics["env/obstacle_contacts"])
-    x = float(s.info["pos"][0, 0])
+    x = float(s.info["world"].pos[0, 0])
     assert touched > 0  # distance-based contact metric counts in both modes
     if mode == "obstacles":
         # Stopped at the face: at one substep per 0.1 s MuJoCo's contact is soft (time constant

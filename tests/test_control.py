@@ -20,8 +20,8 @@ SAFE_SCENE = ScenarioConfig(num_robots=6, num_communities=2, episode_steps=10_00
 
 def _goal_seeker(state):
     """Hand-written continuous policy: full speed, turn toward the goal."""
-    to = state.info["goal"] - state.info["pos"]
-    err = jnp.arctan2(to[..., 1], to[..., 0]) - state.info["heading"]
+    to = state.info["world"].goal - state.info["world"].pos
+    err = jnp.arctan2(to[..., 1], to[..., 0]) - state.info["world"].heading
     err = jnp.mod(err + jnp.pi, 2 * jnp.pi) - jnp.pi
     return jnp.stack([jnp.ones_like(err), jnp.clip(2.0 * err, -1.0, 1.0)], -1)
 
@@ -34,11 +34,11 @@ def _make_rollout(env, steps, policy):
     def run(states):
         def body(s, _):
             s = vstep(s, policy(s))
-            speed = jnp.linalg.norm(s.info["vel"], axis=-1)
+            speed = jnp.linalg.norm(s.info["world"].vel, axis=-1)
             out = {k: s.metrics[k] for k in ("env/collisions", "env/min_separation", "env/obstacle_contacts",
                                              "env/wall_contacts", "env/formation_error")}
-            out.update(speed=jnp.max(speed), turn=jnp.max(jnp.abs(s.info["omega"])),
-                       rx_any=jnp.any(s.info["rx_valid"]))
+            out.update(speed=jnp.max(speed), turn=jnp.max(jnp.abs(s.info["world"].omega)),
+                       rx_any=jnp.any(s.info["world"].exchange.valid))
             return s, out
 
         return jax.lax.scan(body, states, None, length=steps)
@@ -82,7 +82,7 @@ def test_action_mapping_settles_at_goal_under_a_greedy_policy(small):
     dt = env.dt
     chosen, traj = [], []
     for _ in range(150):
-        p, th = np.asarray(s.info["pos"][0]), float(s.info["heading"][0])
+        p, th = np.asarray(s.info["world"].pos[0]), float(s.info["world"].heading[0])
         # one-step lookahead with the exact unicycle chord, ties broken toward straight and slow
         thc = th + 0.5 * table[:, 1] * dt
         vc = table[:, 0] * np.sinc(0.5 * table[:, 1] * dt / np.pi)
@@ -92,10 +92,10 @@ def test_action_mapping_settles_at_goal_under_a_greedy_policy(small):
         chosen.append(a0)
         traj.append(p)
         s = small.step(s, jnp.asarray([a0] + [2] * (n - 1), jnp.int32))
-    arrival = int(s.info["arrival_step"][0])
+    arrival = int(s.info["world"].arrival_step[0])
     straight = float(np.linalg.norm(np.asarray(goal[0] - pos[0]))) - env.scenario.goal_radius
-    assert bool(s.info["arrived"][0]) and arrival * dt < straight / 1.0 + np.pi / 1.0 + 1.0
-    assert straight / float(s.info["path_length"][0]) > 0.85  # starts 1.5 rad off the goal line
+    assert bool(s.info["world"].arrived[0]) and arrival * dt < straight / 1.0 + np.pi / 1.0 + 1.0
+    assert straight / float(s.info["world"].path_length[0]) > 0.85  # starts 1.5 rad off the goal line
     # no left-right chattering: the turn direction flips at most twice on the way
     turns = np.sign(table[chosen[:arrival], 1])
     turns = turns[turns != 0]
@@ -171,7 +171,7 @@ def test_head_on_crossing_1000_trials(safety_envs):
     res = {}
     for name, (env, reset_to, run) in safety_envs.items():
         final, m = run(reset_to(keys, pos, heading, goal))
-        res[name] = (jax.tree.map(np.asarray, m), np.asarray(final.info["arrived"]))
+        res[name] = (jax.tree.map(np.asarray, m), np.asarray(final.info["world"].arrived))
     m_on, arrived_on = res["on"]
     m_off, _ = res["off"]
     assert m_on["env/collisions"].sum() == 0
@@ -209,7 +209,7 @@ def test_obstacles_and_walls_with_and_without_filter(safety_envs):
     pos, heading = _at_hazards(jax.random.PRNGKey(5), TRIALS)
     goal = pos + 100.0  # unreachable: nobody parks
     keys = jax.random.split(KEY, TRIALS)
-    straight = lambda s: jnp.broadcast_to(jnp.asarray([1.0, 0.0]), s.info["pos"].shape)
+    straight = lambda s: jnp.broadcast_to(jnp.asarray([1.0, 0.0]), s.info["world"].pos.shape)
     out = {}
     for name, (env, reset_to, _) in safety_envs.items():
         s0 = reset_to(keys, pos, heading, goal)

@@ -10,9 +10,10 @@ import pytest
 from commq_mjx import training
 from commq_mjx.agents import dqn
 from commq_mjx.checkpoint import CheckpointError, RunCheckpoints
-from commq_mjx.experiment import build
+from commq_mjx.runs import RunError
+from tests.conftest import learner_config, restore_final, returns, rows, train_tiny
 from tests.test_tabular import chain_mdp, value_iteration
-from tests.test_training import LEARNING_MARGIN, _returns, restore_final, rows, tiny
+from tests.test_training import LEARNING_MARGIN
 from train import train as train_cli
 
 
@@ -27,7 +28,7 @@ def test_greedy_policy_matches_value_iteration_on_chain_features():
     rew[1, 0] = 1.2
     term = term.copy()
     term[1, 0] = True
-    cfg = dqn.DQNConfig(hidden=(32,), lr=3e-3, gamma=0.9, target_every=20, lr_decay_steps=3000)
+    cfg = learner_config("dqn", hidden=(32,), lr=3e-3, gamma=0.9, target_every=20, lr_decay_steps=3000)
     q_star = value_iteration(nxt_left_goal, rew, term, cfg.gamma)
     want = q_star.argmax(1)[1: n - 1]
     feats = jnp.eye(n)
@@ -53,41 +54,41 @@ def test_greedy_policy_matches_value_iteration_on_chain_features():
 
 
 def test_short_dqn_training_beats_a_broken_learner(tmp_path, monkeypatch):
-    kw = dict(num_worlds=64, steps=1600, chunk=100, checkpoint_every=1600, lr_decay_steps=1600)
-    train_cli.train(tiny(tmp_path / "dqn", agent="dqn-baseline", **kw))
-    first, last = _returns(tmp_path / "dqn")
+    kw = {"loop.num_worlds": 64, "loop.steps": 1600, "loop.chunk": 100, "loop.checkpoint_every": 1600,
+          "learner.dqn.lr_decay_steps": 1600}
+    train_tiny(tmp_path / "dqn", "dqn-baseline", **kw)
+    first, last = returns(tmp_path / "dqn")
     monkeypatch.setattr(dqn, "update", lambda cfg, ts, *a: (ts.replace(step=ts.step + 1), {}))
-    train_cli.train(tiny(tmp_path / "broken", agent="dqn-baseline", **kw))
-    _, broken = _returns(tmp_path / "broken")
+    train_tiny(tmp_path / "broken", "dqn-baseline", **kw)
+    _, broken = returns(tmp_path / "broken")
     print(f"\ndqn-baseline episode return first {first:.1f} last {last:.1f}; broken last {broken:.1f}")
     assert last - first > 10.0
     assert last > broken + LEARNING_MARGIN["baseline"]
 
 
 def test_dqn_resume_equals_uninterrupted_and_shape_mismatch_is_clear(tmp_path):
-    full = tiny(tmp_path / "full", agent="dqn")
-    train_cli.train(full)
-    part = tiny(tmp_path / "part", agent="dqn", steps=100)
-    train_cli.train(part)
-    train_cli.train(dataclasses.replace(part, steps=200, resume=True))
-    a, _ = restore_final(full)
-    b, meta = restore_final(dataclasses.replace(part, steps=200))
+    full, _ = train_tiny(tmp_path / "full", "dqn")
+    part, _ = train_tiny(tmp_path / "part", "dqn", **{"loop.steps": 100})
+    train_cli.train(part.replace(**{"loop.steps": 200}), str(tmp_path / "part"), resume=True, progress=False)
+    a, _ = restore_final(full, tmp_path / "full")
+    b, meta = restore_final(full, tmp_path / "part")
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    assert rows(full.run_dir) == rows(part.run_dir)
-    assert meta["learner"]["hidden"] == [128, 128]
+    assert rows(tmp_path / "full") == rows(tmp_path / "part")
+    assert meta["run"]["learner"]["dqn"]["hidden"] == [128, 128] and "tabular" not in meta["run"]["learner"]
     assert type(b["agent"].opt_state) is type(a["agent"].opt_state)  # optax state keeps its types
     # a network of another shape does not restore into this checkpoint
-    other = dataclasses.replace(full, hidden=(64,))
-    env, agent = build(other)
-    target = training.to_host(training.pack(training.init_carry(env, agent, other.num_worlds, jax.random.PRNGKey(0))))
+    other = full.replace(**{"learner.dqn.hidden": (64,)})
+    env, agent = training.build(other)
+    target = training.to_host(training.pack(env, training.init_carry(env, agent, other.loop.num_worlds,
+                                                                     training.seed_keys(0, 1))))
     with pytest.raises(CheckpointError):
-        RunCheckpoints(full.run_dir, create=False).restore(target)
-    with pytest.raises(train_cli.RunError, match="hidden"):
-        train_cli.train(dataclasses.replace(other, steps=300, resume=True))
+        RunCheckpoints(str(tmp_path / "full"), create=False).restore(target)
+    with pytest.raises(RunError, match="hidden"):
+        train_cli.train(other.replace(**{"loop.steps": 300}), str(tmp_path / "full"), resume=True, progress=False)
 
 
 @pytest.mark.parametrize("field,value", [("hidden", ()), ("lr", 0.0), ("gamma", 1.0), ("target_every", 0)])
 def test_invalid_dqn_values_raise(field, value):
     with pytest.raises(ValueError, match=field):
-        dqn.DQNConfig(**{field: value})
+        learner_config("dqn", **{field: value})

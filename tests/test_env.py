@@ -28,12 +28,13 @@ def test_shapes_and_dtypes(small):
     assert s.reward.shape == () and s.done.shape == ()
     s2 = small.step(s, jnp.full((n,), 12, jnp.int32))
     assert s2.obs.shape == s.obs.shape
-    assert s2.info["robot_reward"].shape == (n,)
-    assert s2.info["state_index"].dtype == jnp.int32
-    assert int(jnp.max(s2.info["state_index"])) < env.num_states
+    assert s2.info["world"].robot_reward.shape == (n,)
+    assert s2.info["world"].state_index.dtype == jnp.int32
+    assert int(jnp.max(s2.info["world"].state_index)) < env.num_states
+    w = s2.info["world"]
     for k in ("pos", "heading", "vel", "goal", "labels", "path_length", "arrived", "step"):
-        assert k in s2.info, k
-    assert s2.info["pos"].shape == (n, 2) and s2.info["labels"].shape == (n,)
+        assert hasattr(w, k), k
+    assert s2.info["world"].pos.shape == (n, 2) and s2.info["world"].labels.shape == (n,)
     assert set(s2.metrics) == set(s.metrics)
     for k in ("env/collisions", "env/obstacle_contacts", "env/wall_contacts", "env/mean_goal_distance",
               "env/arrivals"):
@@ -51,8 +52,8 @@ def test_vmapped_batch_and_no_nan_long_rollout(small):
         states = small.vstep(states, a)
         assert bool(jnp.all(jnp.isfinite(states.obs))), f"NaN in obs at step {i}"
         assert bool(jnp.all(jnp.isfinite(states.reward)))
-        assert bool(jnp.all(jnp.isfinite(states.info["pos"])))
-    assert int(states.info["step"][0]) == t
+        assert bool(jnp.all(jnp.isfinite(states.info["world"].pos)))
+    assert int(states.info["world"].step[0]) == t
 
 
 def test_matches_closed_form_unicycle(small):
@@ -69,18 +70,18 @@ def test_matches_closed_form_unicycle(small):
     steps, dt = 40, env.scenario.decision_dt
     lateral = []
     for _ in range(steps):
-        prev_heading = s.info["heading"]
+        prev_heading = s.info["world"].heading
         s = small.step(s, cmd)
         mid = prev_heading + 0.5 * w * dt  # the chord of an arc points along the mean heading
-        vel = s.info["vel"]
+        vel = s.info["world"].vel
         lateral.append(jnp.abs(-jnp.sin(mid) * vel[:, 0] + jnp.cos(mid) * vel[:, 1]))
     t = steps * dt
     th = th0 + w * t
     x = pos0[:, 0] + v / w * (jnp.sin(th) - jnp.sin(th0))
     y = pos0[:, 1] - v / w * (jnp.cos(th) - jnp.cos(th0))
-    err = jnp.linalg.norm(s.info["pos"] - jnp.stack([x, y], -1), axis=-1)
+    err = jnp.linalg.norm(s.info["world"].pos - jnp.stack([x, y], -1), axis=-1)
     assert float(jnp.max(err)) < 5e-3, err  # metres after 4 s of motion
-    dth = jnp.abs(jnp.angle(jnp.exp(1j * (s.info["heading"] - th))))
+    dth = jnp.abs(jnp.angle(jnp.exp(1j * (s.info["world"].heading - th))))
     assert float(jnp.max(dth)) < 1e-3
     assert float(jnp.max(jnp.stack(lateral))) < 1e-3  # m/s of sideways slip
 
@@ -94,9 +95,9 @@ def test_commands_are_clipped_to_limits(small):
     wild = jnp.stack([jnp.linspace(-5.0, 5.0, n), jnp.linspace(-9.0, 9.0, n)], -1)
     for _ in range(5):
         s = small.step(s, wild)
-        speed = jnp.linalg.norm(s.info["vel"], axis=-1)
+        speed = jnp.linalg.norm(s.info["world"].vel, axis=-1)
         assert float(jnp.max(speed)) <= cfg.max_speed * (1 + 1e-3)
-        assert float(jnp.max(jnp.abs(s.info["omega"]))) <= cfg.max_turn_rate * (1 + 1e-3)
+        assert float(jnp.max(jnp.abs(s.info["world"].omega))) <= cfg.max_turn_rate * (1 + 1e-3)
     table = control.action_table(cfg.max_speed, cfg.max_turn_rate)
     assert float(jnp.max(table[:, 0])) == cfg.max_speed and float(jnp.min(table[:, 0])) == 0.0
     assert float(jnp.max(jnp.abs(table[:, 1]))) == cfg.max_turn_rate
@@ -113,7 +114,7 @@ def test_robots_never_leave_the_arena(small):
     s = small.reset_to(KEY, pos0, th0, jnp.full((n, 2), 25.0))
     for _ in range(30):
         s = small.step(s, jnp.full((n,), 12, jnp.int32))
-        p = s.info["pos"]
+        p = s.info["world"].pos
         assert float(jnp.min(p)) >= cfg.robot_radius - 1e-3
         assert float(jnp.max(p)) <= cfg.arena_size - cfg.robot_radius + 1e-3
     # Random policy, many worlds.
@@ -121,7 +122,7 @@ def test_robots_never_leave_the_arena(small):
     for i in range(100):
         a = jax.random.randint(jax.random.fold_in(KEY, i), (8, n), 5, control.NUM_ACTIONS)
         states = small.vstep(states, a)
-    p = states.info["pos"]
+    p = states.info["world"].pos
     assert float(jnp.min(p)) >= cfg.robot_radius - 1e-3
     assert float(jnp.max(p)) <= cfg.arena_size - cfg.robot_radius + 1e-3
 
@@ -130,17 +131,18 @@ def test_initial_placement_never_overlaps_and_stays_in_regions(small):
     env = small.env
     cfg = env.scenario
     states = small.vreset(jax.random.split(jax.random.PRNGKey(11), 64))
-    p = np.asarray(states.info["pos"])
+    p = np.asarray(states.info["world"].pos)
     d = np.linalg.norm(p[:, :, None] - p[:, None, :], axis=-1) + np.eye(cfg.num_robots) * 1e9
     assert d.min() > 2 * cfg.robot_radius
-    from commq_mjx.config import obstacle_clearance_np, scenario_layout
+    from commq_mjx.geometry import obstacle_clearance
+    from commq_mjx.layout import scenario_layout
     lay = scenario_layout(cfg)
     labels = cfg.assigned_labels
     lo = lay.deploy_centers[labels] - lay.deploy_half[labels]
     hi = lay.deploy_centers[labels] + lay.deploy_half[labels]
     assert np.all((p >= lo - 1e-4) & (p <= hi + 1e-4))
-    assert obstacle_clearance_np(cfg, p.reshape(-1, 2)).min() > cfg.robot_radius
-    h = np.asarray(states.info["heading"])
+    assert obstacle_clearance(p.reshape(-1, 2), cfg.obstacles).min() > cfg.robot_radius
+    h = np.asarray(states.info["world"].heading)
     assert h.std() > 1.0  # headings are random, not all equal
 
 
@@ -150,9 +152,9 @@ def test_same_key_same_trajectory_different_keys_differ(small):
     a = _rollout(small, small.reset(jax.random.PRNGKey(7)), acts)
     b = _rollout(small, small.reset(jax.random.PRNGKey(7)), acts)
     c = _rollout(small, small.reset(jax.random.PRNGKey(8)), acts)
-    np.testing.assert_array_equal(np.asarray(a[-1].info["pos"]), np.asarray(b[-1].info["pos"]))
+    np.testing.assert_array_equal(np.asarray(a[-1].info["world"].pos), np.asarray(b[-1].info["world"].pos))
     np.testing.assert_array_equal(np.asarray(a[-1].obs), np.asarray(b[-1].obs))
-    assert not np.allclose(np.asarray(a[-1].info["pos"]), np.asarray(c[-1].info["pos"]))
+    assert not np.allclose(np.asarray(a[-1].info["world"].pos), np.asarray(c[-1].info["world"].pos))
 
 
 def test_joint_and_per_robot_layouts_agree(small, small_joint):
@@ -160,7 +162,7 @@ def test_joint_and_per_robot_layouts_agree(small, small_joint):
     acts = jax.random.randint(jax.random.PRNGKey(4), (15, env.num_robots), 0, control.NUM_ACTIONS)
     a = _rollout(small, small.reset(KEY), acts)[-1]
     b = _rollout(small_joint, small_joint.reset(KEY), acts)[-1]
-    np.testing.assert_allclose(np.asarray(a.info["pos"]), np.asarray(b.info["pos"]), atol=1e-4)
+    np.testing.assert_allclose(np.asarray(a.info["world"].pos), np.asarray(b.info["world"].pos), atol=1e-4)
     np.testing.assert_allclose(np.asarray(a.obs), np.asarray(b.obs), atol=1e-3)
 
 
@@ -172,7 +174,7 @@ def test_done_when_time_is_up(small):
         s = small.step(s, stop)
     assert float(s.done) == 0.0
     s = small.step(s, stop)
-    assert float(s.done) == 1.0 and bool(s.info["time_up"])
+    assert float(s.done) == 1.0 and bool(s.info["world"].time_up)
 
 
 def test_done_when_all_arrived_and_arrived_robots_park(small):
@@ -184,22 +186,22 @@ def test_done_when_all_arrived_and_arrived_robots_park(small):
     arrived_at = None
     for t in range(10):
         s = small.step(s, jnp.full((n,), 12, jnp.int32))
-        if bool(jnp.all(s.info["arrived"])):
+        if bool(jnp.all(s.info["world"].arrived)):
             arrived_at = t
             break
     assert arrived_at is not None and float(s.done) == 1.0
     assert float(s.metrics["env/arrived_fraction"]) == 1.0
-    parked = s.info["pos"]
+    parked = s.info["world"].pos
     s = small.step(s, jnp.full((n,), 12, jnp.int32))
-    np.testing.assert_allclose(np.asarray(s.info["pos"]), np.asarray(parked), atol=2e-3)
-    assert np.all(np.asarray(s.info["arrival_step"]) >= 1)
+    np.testing.assert_allclose(np.asarray(s.info["world"].pos), np.asarray(parked), atol=2e-3)
+    assert np.all(np.asarray(s.info["world"].arrival_step) >= 1)
 
 
 @pytest.mark.parametrize("field,value", [
     ("num_robots", 1), ("num_communities", 0), ("arena_size", -1.0), ("arena_size", 0.0),
     ("max_speed", 0.0), ("max_turn_rate", -1.0), ("comm_range", 0.0), ("robot_radius", 0.0),
     ("safety_distance", -2.0), ("decision_dt", 0.0), ("episode_steps", 0), ("contact_mode", "all"),
-    ("scenario", "Crossing"), ("mjx_layout", "split"), ("formation_shape", "blob"), ("substeps", 0),
+    ("name", "Crossing"), ("mjx_layout", "split"), ("formation_shape", "blob"), ("substeps", 0),
 ])
 def test_invalid_scenario_values_raise_naming_the_field(field, value):
     with pytest.raises(ValueError, match=field):
@@ -217,5 +219,5 @@ def test_scenarios_build_for_paper_ranges():
     for name in ("formation", "crossing", "dense"):
         for k in (3, 4, 5):
             for n in (20, 30, 40):
-                cfg = ScenarioConfig(scenario=name, num_robots=n, num_communities=k)
+                cfg = ScenarioConfig(name=name, num_robots=n, num_communities=k)
                 assert sum(cfg.community_sizes) == n

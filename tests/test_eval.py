@@ -13,8 +13,7 @@ import pytest
 
 from commq_mjx import metrics as M
 from eval import evaluate as ev
-from tests.test_training import ROOT, _snapshot, tiny
-from train import train as train_cli
+from tests.conftest import ROOT, snapshot, train_tiny
 
 KEY = jax.random.PRNGKey(0)
 
@@ -56,38 +55,41 @@ def test_episode_summaries_by_hand():
 
 
 @pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory):
+def trained(tmp_path_factory):
     run = tmp_path_factory.mktemp("evalrun") / "run"
-    train_cli.train(tiny(run, steps=100))
+    train_tiny(run, **{"loop.steps": 100})
     return str(run)
 
 
-def test_evaluate_in_fresh_process_writes_metrics_and_figures(tiny_run, tmp_path):
+def test_evaluate_in_fresh_process_writes_metrics_and_figures(trained, tmp_path):
     out = tmp_path / "ev"
-    before = _snapshot(tiny_run)
+    before = snapshot(trained)
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    p = subprocess.run([sys.executable, "-m", "eval.evaluate", tiny_run, "--episodes", "3", "--out", str(out)],
+    p = subprocess.run([sys.executable, "-m", "eval.evaluate", trained, "--episodes", "3", "--out", str(out)],
                        cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
-    assert _snapshot(tiny_run) == before  # the checkpoint is only read
+    assert "warp" not in p.stdout + p.stderr
+    assert snapshot(trained) == before  # the checkpoint is only read
     m = json.loads((out / "metrics.json").read_text())
-    for k in ("success_rate", "completion_time", "path_length", "path_efficiency", "formation_error",
-              "conflict_rate", "collisions", "min_separation", "episode_return", "messages_per_step",
-              "agent", "scenario", "eval_seed", "train_seed"):
+    for k in ("success_rate", "completion_time", "path_length", "path_efficiency", "path_efficiency_arrived",
+              "formation_error", "collision_events", "collision_pair_steps", "conflict_rate", "min_separation",
+              "episode_return", "messages_per_step", "agent", "scenario", "eval_seed", "train_seeds"):
         assert k in m, k
     assert 0.0 <= m["success_rate"] <= 1.0 and m["path_length"] >= 0.0
-    assert m["path_efficiency"] is None or 0.0 < m["path_efficiency"] <= 1.0 + 1e-6
-    assert m["formation_error"] >= 0.0 and m["min_separation"] > 0.0 and m["collisions"] >= 0.0
+    assert m["path_efficiency_arrived"] is None or 0.0 < m["path_efficiency_arrived"] <= 1.0 + 1e-6
+    assert 0.0 <= m["path_efficiency"] <= (m["path_efficiency_arrived"] or 0.0) + 1e-9
+    assert m["formation_error"] >= 0.0 and m["min_separation"] > 0.0
+    assert 0.0 <= m["collision_events"] <= m["collision_pair_steps"] + 1e-9
     assert 0 < m["messages_per_step"] <= m["messages_per_step_all_to_all"]
     # the community learner's return adds lambda r_com <= 0 to r_ind; both are recorded
     assert m["agent"] == "community" and m["individual_return"] >= m["episode_return"] - 1e-4
-    assert m["agent"] == "community" and m["episodes"] == 3
-    for f in ("layout.png", "trajectories.png", "episode.gif", "learning_curve.png",
-              "path_efficiency.png", "cooperation.png"):
+    assert m["episodes"] == 3 and len(m["per_seed"]) == 1
+    for f in ev.FIGURES:
         assert (out / f).stat().st_size > 1000, f
+    assert oct(os.stat(out).st_mode & 0o777) == "0o755"
 
 
-def test_evaluate_rejects_missing_and_corrupted_runs_writing_nothing(tiny_run, tmp_path, capsys):
+def test_evaluate_rejects_missing_and_corrupted_runs_writing_nothing(trained, tmp_path, capsys):
     out = tmp_path / "none"
     assert ev.main([str(tmp_path / "missing"), "--out", str(out)]) == 2
     assert "no run directory" in capsys.readouterr().err
@@ -97,16 +99,46 @@ def test_evaluate_rejects_missing_and_corrupted_runs_writing_nothing(tiny_run, t
     assert ev.main([str(bogus), "--out", str(out)]) == 2
     assert capsys.readouterr().err.startswith("error:")
     assert not out.exists()
-    assert ev.main([tiny_run, "--episodes", "0"]) == 2
+    assert ev.main([trained, "--episodes", "0"]) == 2
+
+
+def test_evaluate_never_writes_over_the_run_or_a_foreign_folder(trained, tmp_path, capsys):
+    before = snapshot(trained)
+    for out in (trained, os.path.join(trained, "latest"), os.path.dirname(trained)):
+        assert ev.main([trained, "--out", out, "--figures", "False"]) == 2
+        assert "invalid" in capsys.readouterr().err
+    assert snapshot(trained) == before
+    shared = tmp_path / "results"
+    shared.mkdir()
+    (shared / "other.txt").write_text("keep")
+    assert ev.main([trained, "--out", str(shared), "--no-figures"]) == 2
+    assert (shared / "other.txt").read_text() == "keep"
+    # an earlier evaluation folder is replaced
+    again = tmp_path / "again"
+    assert ev.main([trained, "--out", str(again), "--no-figures", "--episodes", "1"]) == 0
+    assert ev.main([trained, "--out", str(again), "--no-figures", "--episodes", "1"]) == 0
+
+
+def test_evaluate_overrides_the_world_where_the_learner_allows(trained, tmp_path, capsys):
+    assert ev.main([trained, "--num-robots", "6", "--num-communities", "3", "--episodes", "2", "--no-figures",
+                    "--out", str(tmp_path / "six")]) == 0
+    m = json.loads((tmp_path / "six" / "metrics.json").read_text())
+    assert m["num_robots"] == 6 and m["num_communities"] == 3
+    assert ev.main([trained, "--safety-filter", "True", "--exchange", "False", "--episodes", "1", "--no-figures",
+                    "--out", str(tmp_path / "f")]) == 0
+    m = json.loads((tmp_path / "f" / "metrics.json").read_text())
+    assert m["control"]["safety_filter"] is True and m["control"]["exchange"] is False
 
 
 def test_shipped_default_checkpoint_evaluates(tmp_path):
-    """checkpoints/default (made by the documented command) restores into this code."""
-    res = ev.evaluate(ev.EvalArgs(os.path.join(ROOT, "checkpoints", "default"), episodes=1,
-                                  figures=False, out=str(tmp_path / "ev")))
+    """checkpoints/default (made by the documented command) restores into this code, also on a
+    larger world than it was trained on."""
+    d = os.path.join(ROOT, "checkpoints", "default")
+    res = ev.evaluate(ev.EvalArgs(d, episodes=1, figures=False, out=str(tmp_path / "ev")))
     assert res["agent"] == "community" and res["num_robots"] == 30 and res["checkpoint_step"] == 8000
-    assert res["path_efficiency"] is not None  # the trained policy gets robots to their goals
     assert res["robot_arrival_rate"] > 0.3
+    assert ev.main([d, "--num-robots", "40", "--num-communities", "5", "--episodes", "1", "--no-figures",
+                    "--out", str(tmp_path / "big")]) == 0
 
 
 def test_compare_quick_runs_and_reports_intervals(tmp_path, monkeypatch):

@@ -41,9 +41,9 @@ def test_formula1_observation_by_hand(small):
     assert np.isclose(o(1, "centroid_dist"), 0.1) and np.isclose(o(1, "centroid_sin"), 1.0)
     # community progress: mean goal distance (10 + 10) / 2 minus own 10 = 0
     assert np.isclose(o(0, "community_progress"), 0.0, atol=1e-6)
-    baseline = CommqNavEnv(env.scenario, CommunityConfig(aware=False))
+    baseline = CommqNavEnv(env.scenario, state="independent")
     assert baseline.observation_size == len(features.IND_FEATURES)
-    assert baseline.num_states < env.num_states and baseline.community.effective_lam == 0.0
+    assert baseline.num_states < env.num_states and baseline.lam == 0.0
 
 
 def test_formula2_reward_by_hand():
@@ -52,7 +52,7 @@ def test_formula2_reward_by_hand():
                           cohesion_radius=6.0, conflict_penalty=0.5)
     b = lambda *v: jnp.asarray(v)
     total, terms = reward.community_reward(
-        cfg, prev_goal_dist=b(10.0, 5.0, 3.0), goal_dist=b(9.5, 5.2, 0.5),
+        cfg, cfg.lam, prev_goal_dist=b(10.0, 5.0, 3.0), goal_dist=b(9.5, 5.2, 0.5),
         active=b(True, True, False), arrived_now=b(False, False, False),
         collided=b(False, True, False), touching=b(True, False, False),
         formation_dev=b(2.0, 0.0, 1.0), centroid_dist=b(8.0, 1.0, 0.0),
@@ -62,9 +62,9 @@ def test_formula2_reward_by_hand():
     r1_ind = -0.2 - 2.0 - 0.01
     np.testing.assert_allclose(np.asarray(total), [r0_ind + 0.5 * r0_com, r1_ind, 0.0], rtol=1e-6)
     np.testing.assert_allclose(np.asarray(terms["community"]), [r0_com, 0.0, 0.0], rtol=1e-6)
-    base = CommunityConfig(lam=0.5, aware=False)
+    base = CommunityConfig(lam=0.5)
     total_b, _ = reward.community_reward(
-        base, prev_goal_dist=b(10.0), goal_dist=b(9.0), active=b(True), arrived_now=b(False),
+        base, 0.0, prev_goal_dist=b(10.0), goal_dist=b(9.0), active=b(True), arrived_now=b(False),
         collided=b(False), touching=b(False), formation_dev=b(3.0), centroid_dist=b(9.0),
         in_conflict=b(True))
     np.testing.assert_allclose(np.asarray(total_b), [1.0 - 0.01], rtol=1e-6)  # lambda counts as 0
@@ -92,17 +92,18 @@ def test_permuting_robots_permutes_every_per_robot_output(small):
     env = small.env
     n = env.num_robots
     s0 = small.reset(jax.random.PRNGKey(4))
-    pos, head, goal = s0.info["pos"], s0.info["heading"], s0.info["goal"]
-    labels, slot = s0.info["task_labels"], s0.info["slot"]
+    pos, head, goal = s0.info["world"].pos, s0.info["world"].heading, s0.info["world"].goal
+    labels, rank = s0.info["world"].task_labels, s0.info["world"].rank
     perm = jnp.asarray(np.random.default_rng(0).permutation(n))
-    a = small.reset_to(KEY, pos, head, goal, labels, slot)
-    b = small.reset_to(KEY, pos[perm], head[perm], goal[perm], labels[perm], slot[perm])
+    a = small.reset_to(KEY, pos, head, goal, labels, rank)
+    b = small.reset_to(KEY, pos[perm], head[perm], goal[perm], labels[perm], rank[perm])
     acts = jax.random.randint(jax.random.PRNGKey(1), (5, n), 0, 15)
     for t in range(5):
         a = small.step(a, acts[t])
         b = small.step(b, acts[t][perm])
     for k in ("robot_reward", "state_index", "pos", "heading", "path_length", "labels"):
-        np.testing.assert_allclose(np.asarray(b.info[k]), np.asarray(a.info[k])[np.asarray(perm)],
+        np.testing.assert_allclose(np.asarray(getattr(b.info["world"], k)),
+                                   np.asarray(getattr(a.info["world"], k))[np.asarray(perm)],
                                    atol=1e-5, err_msg=k)
     np.testing.assert_allclose(np.asarray(b.obs), np.asarray(a.obs)[np.asarray(perm)], atol=1e-5)
     np.testing.assert_allclose(float(b.reward), float(a.reward), rtol=1e-5)
@@ -112,7 +113,7 @@ def test_detected_labels_inside_jitted_vmapped_step_without_retracing(small_dete
     j = small_detected
     env = j.env
     states = j.vreset(jax.random.split(KEY, 4))
-    labels0 = np.asarray(states.info["labels"])
+    labels0 = np.asarray(states.info["world"].labels)
     # The two deployment regions are far apart: detection finds (at least) that split.
     assert all(len(set(l[:3]) & set(l[3:])) == 0 for l in labels0)
     a = jnp.full((4, env.num_robots), 7, jnp.int32)
@@ -123,7 +124,7 @@ def test_detected_labels_inside_jitted_vmapped_step_without_retracing(small_dete
     assert j.vstep._cache_size() == size
     assert float(jnp.min(states.metrics["env/modularity"])) > 0.0
     # robot order inside each assigned community keeps its detected community between detections
-    assert (np.asarray(states.info["labels"])[:, :3] == labels0[:, :3]).mean() > 0.9
+    assert (np.asarray(states.info["world"].labels)[:, :3] == labels0[:, :3]).mean() > 0.9
 
 
 def test_aggregates_travel_only_over_bridges(small):
@@ -136,12 +137,12 @@ def test_aggregates_travel_only_over_bridges(small):
     stop = jnp.full((n,), 2, jnp.int32)
     for _ in range(25):
         s = small.step(s, stop)
-    assert not bool(s.info["rx_valid"][0, 1]) and not bool(s.info["rx_valid"][1, 0])
+    assert not bool(s.info["world"].exchange.valid[0, 1]) and not bool(s.info["world"].exchange.valid[1, 0])
     assert float(s.obs[0, len(features.IND_FEATURES) + features.COM_FEATURES.index("other_known")]) == 0.0
     # Move one robot of community 1 within range of community 0: a bridge forms and, at the next
     # exchange step, each side receives the other's centroid.
     near = far.at[3].set(jnp.asarray([9.0, 5.0]))
     s = small.reset_to(KEY, near, jnp.zeros((n,)), near)
-    assert bool(s.info["rx_valid"][0, 1]) and bool(s.info["rx_valid"][1, 0])
+    assert bool(s.info["world"].exchange.valid[0, 1]) and bool(s.info["world"].exchange.valid[1, 0])
     c1 = np.asarray(near[3:6]).mean(0)
-    np.testing.assert_allclose(np.asarray(s.info["rx_centroid"][0, 1]), c1, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(s.info["world"].exchange.centroid[0, 1]), c1, atol=1e-5)

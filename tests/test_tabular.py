@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 
 from commq_mjx.agents import tabular
+from tests.conftest import learner_config
 
 
 def test_update_by_hand_with_duplicates_in_batch():
-    cfg = tabular.TabularConfig(alpha=0.1, gamma=0.9)
+    cfg = learner_config(alpha=0.1, gamma=0.9)
     ts = tabular.init(cfg, num_states=3, num_actions=2, num_robots=1)
     ts = ts.replace(q=ts.q.at[0, 1].set(jnp.asarray([2.0, 4.0])).at[0, 0, 1].set(1.0))
     # Four transitions (batch of 4 worlds, 1 robot): two hit (s=0, a=1), one (s=2, a=0) is
@@ -31,7 +32,7 @@ def test_update_by_hand_with_duplicates_in_batch():
 
 
 def test_batch_order_does_not_matter():
-    cfg = tabular.TabularConfig()
+    cfg = learner_config()
     key = jax.random.PRNGKey(0)
     ts = tabular.init(cfg, 5, 3, 1)
     ts = ts.replace(q=jax.random.normal(key, ts.q.shape))
@@ -49,7 +50,7 @@ def test_batch_order_does_not_matter():
 
 
 def test_per_robot_tables_are_separate():
-    cfg = tabular.TabularConfig(tables="per_robot")
+    cfg = learner_config(tables="per_robot")
     ts = tabular.init(cfg, 2, 2, num_robots=3)
     assert ts.q.shape == (3, 2, 2)
     s = jnp.zeros((1, 3), jnp.int32)
@@ -75,7 +76,7 @@ def value_iteration(nxt, rew, term, gamma, iters=2000):
 
 
 def test_converges_to_value_iteration_on_chain_mdp():
-    cfg = tabular.TabularConfig(alpha=0.1, gamma=0.95)
+    cfg = learner_config(alpha=0.1, gamma=0.95)
     nxt, rew, term = chain_mdp()
     q_star = value_iteration(nxt, rew, term, cfg.gamma)
     n, b = nxt.shape[0], 128
@@ -100,7 +101,7 @@ def test_converges_to_value_iteration_on_chain_mdp():
 
 
 def test_epsilon_schedule_is_linear_then_constant():
-    cfg = tabular.TabularConfig(eps_start=1.0, eps_end=0.1, eps_decay_steps=100)
+    cfg = learner_config(eps_start=1.0, eps_end=0.1, eps_decay_steps=100)
     e = lambda t: float(tabular.epsilon(cfg, jnp.asarray(t)))
     assert e(0) == 1.0 and np.isclose(e(50), 0.55) and np.isclose(e(100), 0.1) and np.isclose(e(10_000), 0.1)
 
@@ -109,4 +110,4 @@ def test_epsilon_schedule_is_linear_then_constant():
                                          ("eps_end", 2.0), ("eps_decay_steps", 0)])
 def test_invalid_learner_values_raise(field, value):
     with pytest.raises(ValueError, match=field):
-        tabular.TabularConfig(**{field: value})
+        learner_config(**{field: value})

@@ -1,4 +1,5 @@
-"""Training loop, checkpoints, resume, sharding and the CLI's handling of bad input."""
+"""Training loop, checkpoints, resume, seeds in one program, sharding, and the CLI's handling of
+bad input."""
 
 import dataclasses
 import json
@@ -10,56 +11,28 @@ import jax
 import numpy as np
 import pytest
 
-from commq_mjx import training
 from commq_mjx.agents import tabular
 from commq_mjx.checkpoint import CheckpointError, RunCheckpoints
-from commq_mjx.experiment import TrainArgs, build
+from commq_mjx.runs import RunError
+from tests.conftest import ROOT, TINY, restore_final, returns, rows, snapshot, tiny_run, train_tiny
 from train import train as train_cli
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-# The smallest scenario: 4 robots in 2 communities on parallel 14 m paths in a 20 m arena.
-TINY = dict(scenario="formation", num_robots=4, num_communities=2, arena_size=20.0, region_half_size=2.0,
-            episode_steps=200, eps_decay_steps=750, progress=False)
-
-
-def tiny(tmp, **kw):
-    return TrainArgs(**{**TINY, "num_worlds": 16, "steps": 200, "chunk": 50, "checkpoint_every": 100,
-                        "out": str(tmp), **kw})
-
-
-def rows(run_dir):
-    with open(os.path.join(run_dir, "metrics.jsonl")) as f:
-        return [json.loads(line) for line in f]
-
-
-def restore_final(args):
-    env, agent = build(args)
-    template = training.pack(training.init_carry(env, agent, args.num_worlds, jax.random.PRNGKey(0)))
-    ck = RunCheckpoints(args.run_dir, create=False)
-    state, meta = ck.restore(training.to_host(template))
-    ck.close()
-    return state, meta
-
-
-def _returns(run_dir):
-    """(first, last) mean episode return: the first chunk that finished episodes, the last 3."""
-    r = [x["train/episode_return"] for x in rows(run_dir) if x["train/episode_return"] is not None]
-    return r[0], float(np.mean(r[-3:]))
+LEARNING_MARGIN = {"baseline": 5.0, "community": 5.0}  # observed: 14 and 15
 
 
 def test_short_training_improves_over_first_chunk(tmp_path, monkeypatch):
     """Both learners improve the mean episode return, and end well above the same learner with
     its update switched off (whose greedy policy, from an all-zero table, spins in place and so
     also "improves" on random exploration by avoiding penalties)."""
-    kw = dict(num_worlds=64, steps=1600, chunk=100, checkpoint_every=1600)
+    kw = {"loop.num_worlds": 64, "loop.steps": 1600, "loop.chunk": 100, "loop.checkpoint_every": 1600}
     res = {}
     for agent in ("baseline", "community"):
-        train_cli.train(tiny(tmp_path / agent, agent=agent, **kw))
-        res[agent] = _returns(tmp_path / agent)
+        train_tiny(tmp_path / agent, agent, **kw)
+        res[agent] = returns(tmp_path / agent)
     monkeypatch.setattr(tabular, "update", lambda cfg, ts, *a: (ts.replace(step=ts.step + 1), {}))
     for agent in ("baseline", "community"):
-        train_cli.train(tiny(tmp_path / f"broken-{agent}", agent=agent, **kw))
-        res[f"broken-{agent}"] = _returns(tmp_path / f"broken-{agent}")
+        train_tiny(tmp_path / f"broken-{agent}", agent, **kw)
+        res[f"broken-{agent}"] = returns(tmp_path / f"broken-{agent}")
     print("\n(first, last) episode return:", res)
     for agent in ("baseline", "community"):
         first, last = res[agent]
@@ -67,133 +40,243 @@ def test_short_training_improves_over_first_chunk(tmp_path, monkeypatch):
         assert last > res[f"broken-{agent}"][1] + LEARNING_MARGIN[agent], agent
 
 
-LEARNING_MARGIN = {"baseline": 5.0, "community": 5.0}  # observed: 14 and 15
-
-
 def test_resume_equals_uninterrupted(tmp_path):
-    full = tiny(tmp_path / "full")
-    train_cli.train(full)
-    part = tiny(tmp_path / "part", steps=100)
-    train_cli.train(part)
-    train_cli.train(dataclasses.replace(part, steps=200, resume=True))
-    a, ma = restore_final(full)
-    b, mb = restore_final(dataclasses.replace(part, steps=200))
+    full, _ = train_tiny(tmp_path / "full")
+    part, _ = train_tiny(tmp_path / "part", **{"loop.steps": 100})
+    train_cli.train(part.replace(**{"loop.steps": 200}), str(tmp_path / "part"), resume=True, progress=False)
+    a, ma = restore_final(full, tmp_path / "full")
+    b, mb = restore_final(full, tmp_path / "part")
     assert ma["step"] == mb["step"] == 200
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    ra, rb = rows(full.run_dir), rows(part.run_dir)
+    ra, rb = rows(tmp_path / "full"), rows(tmp_path / "part")
     assert [r["train/env_steps"] for r in rb] == [50, 100, 150, 200]
     assert ra == rb
 
 
+def test_seed_k_of_a_multi_seed_program_is_the_run_of_seed_k_alone(tmp_path):
+    """Three seeds in one compiled program; seed 1 of it equals a one-seed run with seed 1,
+    bit for bit, and the seeds differ from each other."""
+    run3, _ = train_tiny(tmp_path / "three", **{"loop.num_seeds": 3, "loop.steps": 100})
+    run1, _ = train_tiny(tmp_path / "one", **{"loop.seed": 1, "loop.steps": 100})
+    many, meta = restore_final(run3, tmp_path / "three")
+    one, _ = restore_final(run1, tmp_path / "one")
+    assert meta["num_seeds"] == 3
+    for x, y in zip(jax.tree.leaves(many["agent"]), jax.tree.leaves(one["agent"])):
+        np.testing.assert_array_equal(np.asarray(x)[1], np.asarray(y)[0])
+    for x, y in zip(jax.tree.leaves(many["env"]), jax.tree.leaves(one["env"])):
+        np.testing.assert_array_equal(np.asarray(x)[1], np.asarray(y)[0])
+    q = np.asarray(many["agent"].q)
+    assert not np.array_equal(q[0], q[1]) and not np.array_equal(q[1], q[2])
+    r3 = {(r["seed"], r["train/env_steps"]): r for r in rows(tmp_path / "three")}
+    for r in rows(tmp_path / "one"):
+        assert r3[(1, r["train/env_steps"])] == r
+
+
 def test_save_restore_round_trip_and_contents(tmp_path):
-    args = tiny(tmp_path / "run", steps=100)
-    train_cli.train(args)
-    state, meta = restore_final(args)
-    assert meta["train_args"]["num_robots"] == 4 and meta["agent"] == "community"
+    from commq_mjx import training
+
+    run, _ = train_tiny(tmp_path / "run", **{"loop.steps": 100})
+    state, meta = restore_final(run, tmp_path / "run")
+    assert meta["run"]["scenario"]["num_robots"] == 4 and meta["agent"] == "community" and meta["format"] == 2
     assert meta["code_version"].startswith("commq_mjx")
     assert {"agent", "env", "key", "env_steps"} <= set(state)
-    assert int(state["env_steps"]) == 100 and int(state["agent"].step) == 100
+    assert int(state["env_steps"]) == 100 and int(state["agent"].step[0]) == 100
+    assert (tmp_path / "run" / "run.yaml").read_text().startswith("scenario:")
     # round trip of a live carry is exact
-    env, agent = build(args)
-    carry = training.init_carry(env, agent, args.num_worlds, jax.random.PRNGKey(3))
-    ck = RunCheckpoints(str(tmp_path / "rt"), keep=2)
-    host = training.to_host(training.pack(carry))
-    ck.save(7, host, {"note": "x"})
-    back, _ = ck.restore(host)
+    env, agent = training.build(run)
+    carry = training.init_carry(env, agent, run.loop.num_worlds, training.seed_keys(3, 1))
+    with RunCheckpoints(str(tmp_path / "rt"), keep=2) as ck:
+        host = training.to_host(training.pack(env, carry))
+        ck.save(7, host, {"note": "x"})
+        back, _ = ck.restore(host)
     for x, y in zip(jax.tree.leaves(host), jax.tree.leaves(back)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert type(back["agent"]) is type(host["agent"])
 
 
-def _snapshot(d):
-    out = {}
-    for root, _, files in os.walk(d):
-        for f in files:
-            p = os.path.join(root, f)
-            out[p] = (os.path.getsize(p), os.path.getmtime(p))
-    return out
-
-
 def test_existing_run_dir_is_never_overwritten_unasked(tmp_path):
-    args = tiny(tmp_path / "run", steps=50, checkpoint_every=50)
-    train_cli.train(args)
-    before = _snapshot(args.run_dir)
-    with pytest.raises(train_cli.RunError, match="already exists"):
-        train_cli.train(args)
-    assert _snapshot(args.run_dir) == before
-    with pytest.raises(train_cli.RunError, match="no run to resume"):
-        train_cli.train(tiny(tmp_path / "nothing", resume=True))
+    run, _ = train_tiny(tmp_path / "run", **{"loop.steps": 50, "loop.checkpoint_every": 50})
+    before = snapshot(tmp_path / "run")
+    with pytest.raises(RunError, match="already exists"):
+        train_cli.train(run, str(tmp_path / "run"), progress=False)
+    assert snapshot(tmp_path / "run") == before
+    with pytest.raises(RunError, match="no run to resume"):
+        train_cli.train(run, str(tmp_path / "nothing"), resume=True, progress=False)
+    # --overwrite never replaces a folder that is not a run directory
+    other = tmp_path / "results"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    with pytest.raises(RunError, match="not a run directory"):
+        train_cli.train(run, str(other), overwrite=True, progress=False)
+    assert (other / "notes.txt").read_text() == "mine"
+
+
+def test_overwrite_swaps_the_new_run_in_only_once_it_has_saved(tmp_path, monkeypatch):
+    """A replacing run that fails before its first checkpoint leaves the old run as it was and
+    no staging folder behind; one that saves replaces it."""
+    from commq_mjx import training
+
+    run, _ = train_tiny(tmp_path / "run", **{"loop.steps": 50, "loop.checkpoint_every": 50})
+    before = snapshot(tmp_path / "run")
+
+    def broken(*a, **k):
+        raise RuntimeError("compile failed")
+
+    monkeypatch.setattr(training, "make_chunk", broken)
+    with pytest.raises(RuntimeError, match="compile failed"):
+        train_cli.train(run, str(tmp_path / "run"), overwrite=True, progress=False)
+    assert snapshot(tmp_path / "run") == before
+    assert sorted(os.listdir(tmp_path)) == ["run"]
+    monkeypatch.undo()
+    train_cli.train(run.replace(**{"loop.steps": 100}), str(tmp_path / "run"), overwrite=True, progress=False)
+    assert [r["train/env_steps"] for r in rows(tmp_path / "run")] == [50, 100]
+    assert sorted(os.listdir(tmp_path)) == ["run"]
 
 
 def test_corrupted_or_mismatched_checkpoint_raises_and_writes_nothing(tmp_path):
-    args = tiny(tmp_path / "run", steps=50, checkpoint_every=50)
-    train_cli.train(args)
-    # mismatched options on resume
-    before = _snapshot(args.run_dir)
-    with pytest.raises(train_cli.RunError, match="num_robots"):
-        train_cli.train(dataclasses.replace(args, num_robots=6, steps=100, resume=True))
-    assert _snapshot(args.run_dir) == before
-    # a target of another shape
-    env, agent = build(dataclasses.replace(args, num_robots=6))
-    other = training.to_host(training.pack(training.init_carry(env, agent, 16, jax.random.PRNGKey(0))))
+    from commq_mjx import training
+
+    run, _ = train_tiny(tmp_path / "run", **{"loop.steps": 50, "loop.checkpoint_every": 50})
+    d = str(tmp_path / "run")
+    before = snapshot(d)
+    with pytest.raises(RunError, match="num_robots"):
+        train_cli.train(run.replace(**{"scenario.num_robots": 6, "loop.steps": 100}), d, resume=True, progress=False)
+    assert snapshot(d) == before
+    env, agent = training.build(run.replace(**{"scenario.num_robots": 6}))
+    other = training.to_host(training.pack(env, training.init_carry(env, agent, 16, training.seed_keys(0, 1))))
     with pytest.raises(CheckpointError):
-        RunCheckpoints(args.run_dir, create=False).restore(other)
-    # damaged array data
-    state_dir = os.path.join(args.run_dir, "latest", "50", "state")
+        RunCheckpoints(d, create=False).restore(other)
+    state_dir = os.path.join(d, "latest", "50", "state")
     for root, _, files in os.walk(state_dir):
         for f in files:
             if f not in ("_METADATA", "commit_success.txt", "_sharding", "manifest.ocdbt"):
                 with open(os.path.join(root, f), "r+b") as fh:
                     fh.truncate(8)
-    before = _snapshot(args.run_dir)
+    before = snapshot(d)
     with pytest.raises(CheckpointError):
-        train_cli.train(dataclasses.replace(args, steps=100, resume=True))
-    assert _snapshot(args.run_dir) == before
+        train_cli.train(run.replace(**{"loop.steps": 100}), d, resume=True, progress=False)
+    assert snapshot(d) == before
     with pytest.raises(CheckpointError, match="no checkpoints"):
         RunCheckpoints(str(tmp_path / "missing"), create=False)
 
 
+def _tiny_flags(out):
+    return ["--scenario", "formation", "--num-robots", "4", "--num-communities", "2", "--arena-size", "20",
+            "--region-half-size", "2", "--episode-steps", "200", "--num-worlds", "16", "--steps", "100",
+            "--chunk", "50", "--checkpoint-every", "50", "--out", str(out), "--no-progress", "--no-tensorboard"]
+
+
 def test_cli_rejects_bad_values_with_one_line(capsys, tmp_path):
     assert train_cli.main(["--num-robots", "1", "--out", str(tmp_path / "x"), "--no-progress"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()[-1]  # earlier tests may leave warnings
-    assert err.startswith("error: num_robots=1 is invalid: allowed")
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: scenario.num_robots=1 is invalid: allowed"), err
     assert train_cli.main(["--steps", "130", "--chunk", "50", "--out", str(tmp_path / "y")]) == 2
     assert "steps=130" in capsys.readouterr().err
+    assert train_cli.main(["--agent", "nonsense"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nonsense" in err[0] and "'baseline'" in err[0], err
     assert not os.path.exists(tmp_path / "x") and not os.path.exists(tmp_path / "y")
-    with pytest.raises(SystemExit) as e:
-        train_cli.main(["--agent", "nonsense"])
-    assert e.value.code != 0
+
+
+@pytest.mark.parametrize("bad", [
+    ["--num-worlds", "0"], ["--steps", "130"], ["--num-robots", "1"], ["--lam", "-1"],
+    ["--control.safety-filter", "--control.sensing-range", "0.5"], ["--learner.name", "sarsa"],
+    ["--control.barrier-rate", "0.9"], ["--discretizer.goal-dist-edges", "3", "1"], ["--resume"],
+])
+def test_overwrite_with_any_invalid_option_touches_nothing(tmp_path, capsys, bad):
+    """Every check runs before the run directory is touched: --overwrite with a bad option
+    leaves the existing run exactly as it was."""
+    out = tmp_path / "run"
+    assert train_cli.main(_tiny_flags(out)) == 0
+    before = snapshot(out)
+    capsys.readouterr()
+    assert train_cli.main(_tiny_flags(out) + ["--overwrite"] + bad) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error:"), err
+    assert snapshot(out) == before
+    assert sorted(os.listdir(tmp_path)) == ["run"]
+
+
+def test_config_file_and_flags_give_the_same_run(tmp_path, capsys):
+    """--print-config shows nested flags; the same values read from YAML or TOML give the same
+    run identity; flags override the file."""
+    import yaml
+
+    from commq_mjx.config import identity, load_file
+
+    argv = ["--community.collision-penalty", "2", "--control.safety-filter", "--print-config"]
+    assert train_cli.main(argv) == 0
+    printed = yaml.safe_load(capsys.readouterr().out)
+    assert printed["community"]["collision_penalty"] == 2.0 and printed["control"]["safety_filter"] is True
+    (tmp_path / "run.yaml").write_text("community:\n  collision_penalty: 2\ncontrol:\n  safety_filter: true\n")
+    (tmp_path / "run.toml").write_text("[community]\ncollision_penalty = 2\n[control]\nsafety_filter = true\n")
+    for f in ("run.yaml", "run.toml"):
+        assert identity(load_file(str(tmp_path / f))) == identity(train_cli._parse(argv[:-1]).run)
+        assert train_cli.main(["--config", str(tmp_path / f), "--print-config"]) == 0
+        assert yaml.safe_load(capsys.readouterr().out) == printed
+    assert train_cli.main(["--config", str(tmp_path / "run.yaml"), "--lam", "0.6", "--print-config"]) == 0
+    assert yaml.safe_load(capsys.readouterr().out)["community"]["lam"] == 0.6
+    (tmp_path / "bad.yaml").write_text("community:\n  collision_penalty: 2\n  nonsense: 1\n")
+    assert train_cli.main(["--config", str(tmp_path / "bad.yaml"), "--print-config"]) == 2
+    assert "nonsense" in capsys.readouterr().err
+
+
+def test_resume_reads_the_options_from_the_run(tmp_path):
+    out = tmp_path / "run"
+    assert train_cli.main(_tiny_flags(out)) == 0
+    assert train_cli.main(["--out", str(out), "--resume", "--steps", "150", "--no-progress", "--no-tensorboard"]) == 0
+    assert [r["train/env_steps"] for r in rows(out)] == [50, 100, 150]
+    assert train_cli.main(["--out", str(out), "--resume", "--steps", "200", "--num-robots", "6"]) == 2
+
+
+def test_old_format_checkpoint_fails_in_one_line(tmp_path, capsys):
+    out = tmp_path / "run"
+    train_tiny(out, **{"loop.steps": 50, "loop.checkpoint_every": 50})
+    meta_path = out / "latest" / "50" / "meta" / "metadata"
+    meta = json.loads(meta_path.read_text())
+    old = {k: v for k, v in meta.items() if k != "run"}
+    meta_path.write_text(json.dumps({**old, "format": 1, "train_args": {"agent": "community"}}))
+    from eval import evaluate as ev
+
+    capsys.readouterr()
+    assert ev.main([str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "format 1" in err[0] and "retrain" in err[0], err
 
 
 _SHARD_SCRIPT = """
-import json, sys, jax, numpy as np
+import json, sys, numpy as np
 sys.path.insert(0, {root!r})
-from commq_mjx.experiment import TrainArgs
+import jax
+from tests.conftest import tiny_run, restore_final
 from train.train import train
-from tests.test_training import restore_final, TINY
-args = TrainArgs(**{{**TINY, "num_worlds": 8, "steps": 100, "chunk": 50, "checkpoint_every": 100,
-                    "out": {out!r}}})
-last = train(args)
-state, _ = restore_final(args)
+run = tiny_run(**{{"loop.num_worlds": 8, "loop.num_seeds": {seeds}, "loop.steps": 100, "loop.checkpoint_every": 100}})
+rows = train(run, {out!r}, progress=False)
+state, _ = restore_final(run, {out!r})
 np.save({out!r} + ".q.npy", np.asarray(state["agent"].q))
-print(json.dumps({{"devices": jax.device_count(), "reward": last["train/mean_reward"]}}))
+print(json.dumps({{"devices": jax.device_count(), "reward": rows[0]["train/mean_reward"]}}))
 """
 
 
-def _run_sharded(tmp_path, n):
-    out = str(tmp_path / f"dev{n}")
+def _run_sharded(tmp_path, n, seeds=1):
+    out = str(tmp_path / f"dev{n}-s{seeds}")
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": f"--xla_force_host_platform_device_count={n}"}
-    p = subprocess.run([sys.executable, "-c", _SHARD_SCRIPT.format(root=ROOT, out=out)], env=env, cwd=ROOT,
-                       capture_output=True, text=True, timeout=600)
+    p = subprocess.run([sys.executable, "-c", _SHARD_SCRIPT.format(root=ROOT, out=out, seeds=seeds)], env=env,
+                       cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
     res = json.loads(p.stdout.strip().splitlines()[-1])
     return res, np.load(out + ".q.npy")
 
 
 def test_two_devices_give_the_same_result_as_one(tmp_path):
+    """Worlds split over two devices (one seed), and two seeds split over two devices."""
     r1, q1 = _run_sharded(tmp_path, 1)
     r2, q2 = _run_sharded(tmp_path, 2)
     assert r1["devices"] == 1 and r2["devices"] == 2
     np.testing.assert_allclose(q2, q1, rtol=1e-5, atol=1e-6)
     assert abs(r1["reward"] - r2["reward"]) < 1e-5
+    _, q1s = _run_sharded(tmp_path, 1, seeds=2)
+    _, q2s = _run_sharded(tmp_path, 2, seeds=2)
+    np.testing.assert_array_equal(q2s, q1s)  # whole seeds per device: nothing is reduced across devices
+    np.testing.assert_array_equal(q1s[0], q1[0])

@@ -1,36 +1,77 @@
-"""Batched training: `python -m train.train --help` lists every option.
+"""Batched training: `python -m train.train --help` (or `commq-train --help`) lists every option.
 
-The jitted chunk (rollout + update in one lax.scan) is built once; this file is the Python outer
-loop around it: progress bar, metrics.jsonl (one row per chunk), checkpoints.
+Every option is a field of the run config (`commq_mjx.config.RunConfig`), nested flags such as
+`--community.collision-penalty 2` or `--control.safety-filter`, with short aliases for the
+common ones (`--agent`, `--num-robots`, `--num-worlds`, `--steps`, `--lam`, `--seed`, ...).
+`--config FILE` loads a YAML or TOML run config (flags override it); `--print-config` prints the
+resolved config and exits; `--resume` continues a run from its own stored config.
+
+The jitted chunk (rollout + update in one lax.scan over seeds x worlds) is built once; this file
+is the Python outer loop around it: progress bar, metrics.jsonl, TensorBoard, checkpoints.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
-import shutil
 import subprocess
 import sys
 import time
+from typing import Annotated, Literal, Optional
 
-import jax
-import numpy as np
-from tqdm import tqdm
+import tyro
 
-import commq_mjx
-from commq_mjx import training
-from commq_mjx.checkpoint import CheckpointError, RunCheckpoints, write_text_atomic
-from commq_mjx.experiment import RESUMABLE, TrainArgs, args_from_dict, build, differing_options
+from commq_mjx import cli
+from commq_mjx.checkpoint import CheckpointError
+from commq_mjx.config import (RESUMABLE, RunConfig, differing, dump_yaml, identity, load_file, validate)
+from commq_mjx.runs import (CONFIG_FILE, FORMAT, METRICS_FILE, RunDir, RunError, plan_run_dir, stored_run,
+                            trim_metrics)
 
-METRICS_FILE = "metrics.jsonl"
+AGENTS = Literal["community", "baseline", "dqn", "dqn-baseline"]
 
 
-class RunError(RuntimeError):
-    """A run cannot start: the message says why and what to pass."""
+@dataclasses.dataclass(frozen=True)
+class TrainArgs:
+    """Train a community-aware (or independent baseline) Q-learner on batched MJX worlds."""
+
+    run: Annotated[RunConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=RunConfig)
+    agent: Optional[AGENTS] = None
+    """Short for a learner and the state it sees: 'community' (tabular, community state and
+    reward), 'baseline' (tabular independent Q-learning), 'dqn' / 'dqn-baseline' (a deep
+    Q-network with / without the community part). Default: --learner.name and --learner.state."""
+    out: Optional[str] = None
+    """Run directory; default checkpoints/<agent>-<scenario>-n<N>-k<K>-s<seed>."""
+    resume: bool = False
+    """Continue the run in `out` from its latest checkpoint, with its stored config (flags may
+    change only loop.steps, loop.checkpoint_every and loop.keep)."""
+    overwrite: bool = False
+    """Replace an existing run directory at `out` (swapped in once the new run has saved)."""
+    config: Optional[str] = None
+    """A YAML or TOML run config to start from; flags override its values."""
+    print_config: bool = False
+    """Print the resolved run config (YAML) and exit without training."""
+    progress: bool = True
+    """Show a progress bar."""
+    tensorboard: bool = True
+    """Write TensorBoard events to RUN_DIR/tb/ beside metrics.jsonl."""
+    distributed: bool = False
+    """Call jax.distributed.initialize() first, for one process per host of a multi-host run."""
+
+
+@dataclasses.dataclass(frozen=True)
+class _Where:
+    """The options that decide where the run config comes from, read before the rest."""
+
+    config: Optional[str] = None
+    out: Optional[str] = None
+    resume: bool = False
 
 
 def code_version() -> str:
+    import commq_mjx
+
     try:
         sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                              cwd=os.path.dirname(os.path.abspath(__file__)), timeout=5).stdout.strip()
@@ -39,120 +80,184 @@ def code_version() -> str:
     return f"commq_mjx {commq_mjx.__version__}" + (f" ({sha})" if sha else "")
 
 
-def _meta(args: TrainArgs, env, metrics: dict) -> dict:
+def default_run_dir(run: RunConfig) -> str:
+    name = run.run_name
+    if run.loop.num_seeds > 1:
+        name += f"-{run.loop.seed + run.loop.num_seeds - 1}"
+    return os.path.join("checkpoints", name)
+
+
+def _meta(run: RunConfig, env, agent, metrics: list[dict]) -> dict:
+    import jax
+
     return {
-        "format": 1,
-        "code_version": code_version(),
-        "agent": args.agent,
-        "train_args": training.config_dict(args),
-        "scenario": training.config_dict(env.scenario),
-        "community": training.config_dict(env.community),
-        "control": training.config_dict(env.control),
-        "learner": training.config_dict(args.learner_config()),
-        "num_states": env.num_states,
-        "num_actions": env.num_actions,
-        "devices": [str(d) for d in jax.devices()],
-        "metrics": metrics,
+        "format": FORMAT, "code_version": code_version(), "agent": run.learner.agent, "run": identity(run),
+        "num_seeds": run.loop.num_seeds, "num_states": env.num_states, "num_actions": env.num_actions,
+        "observation_size": env.observation_size, "learner": agent.describe,
+        "devices": [str(d) for d in jax.devices()], "metrics": metrics,
     }
 
 
-def _check_resume(args: TrainArgs, stored: dict) -> None:
-    diff = differing_options(stored, args, ignore=RESUMABLE)
-    if diff:
-        detail = ", ".join(f"{k}: checkpoint {old!r} vs now {new!r}" for k, old, new in diff)
-        raise RunError(f"--resume with options that differ from the run's: {detail}")
+def _finite(v):
+    return None if isinstance(v, float) and not math.isfinite(v) else v
 
 
-def _prepare_dir(args: TrainArgs) -> None:
-    d = args.run_dir
-    exists = os.path.isdir(d) and bool(os.listdir(d))
-    if args.resume:
-        if not os.path.isdir(os.path.join(d, "latest")):
-            raise RunError(f"--resume: no run to resume at {d!r}")
-    elif exists:
-        if not args.overwrite:
-            raise RunError(f"run directory {d!r} already exists: pass --resume to continue it or "
-                           f"--overwrite to replace it")
-        shutil.rmtree(d)
+class _TensorBoard:
+    """One event file per seed under RUN_DIR/tb/ (tensorboardX), written at each chunk."""
+
+    def __init__(self, run_dir: str, seeds: list[int], on: bool):
+        self.writers = {}
+        if on:
+            from tensorboardX import SummaryWriter
+
+            for s in seeds:
+                self.writers[s] = SummaryWriter(os.path.join(run_dir, "tb", f"seed{s}"))
+
+    def write(self, seed: int, row: dict, step: int) -> None:
+        w = self.writers.get(seed)
+        if w is not None:
+            for k, v in row.items():
+                if isinstance(v, (int, float)) and k != "seed" and math.isfinite(v):
+                    w.add_scalar(k, v, step)
+
+    def close(self) -> None:
+        for w in self.writers.values():
+            w.close()
 
 
-def _trim_metrics(path: str, upto: int) -> None:
-    """On resume, drop rows logged after the checkpoint (they will be produced again)."""
-    if not os.path.exists(path):
-        return
-    with open(path) as f:
-        rows = [json.loads(line) for line in f if line.strip()]
-    write_text_atomic(path, "".join(json.dumps(r) + "\n" for r in rows if r["train/env_steps"] <= upto))
+def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overwrite: bool = False,
+          progress: bool = True, tensorboard: bool = False) -> list[dict]:
+    """Runs (or resumes) a training run of `run.loop.num_seeds` seeds in one program; returns,
+    per seed, the last chunk's metrics with the episode statistics of the last chunk that
+    finished episodes. Every check runs before anything is written."""
+    import jax
+    from tqdm import tqdm
+
+    from commq_mjx import training
+    from commq_mjx.checkpoint import RunCheckpoints, write_text_atomic
+
+    validate(run, jax.device_count())
+    run_dir = out or default_run_dir(run)
+    plan_run_dir(run_dir, resume, overwrite)
+    if resume:
+        stored, _ = stored_run(run_dir)
+        diff = differing(identity(stored), run, ignore=RESUMABLE)
+        if diff:
+            detail = ", ".join(f"{k}: run {a!r} vs now {b!r}" for k, a, b in diff)
+            raise RunError(f"--resume with options that differ from the run's: {detail}")
+    loop = run.loop
+    seeds = [loop.seed + k for k in range(loop.num_seeds)]
+    env, agent = training.build(run)
+    print(f"{run.learner.agent}: {env.describe()}\n  {agent.describe}; {loop.num_seeds} seed(s) x "
+          f"{loop.num_worlds} worlds x {env.num_robots} robots on {jax.device_count()} device(s)", file=sys.stderr)
+    mesh = training.make_mesh(loop.num_seeds, loop.num_worlds)
+    carry = training.init_carry(env, agent, loop.num_worlds, training.seed_keys(loop.seed, loop.num_seeds))
+
+    where = RunDir(run_dir, replace=overwrite)
+    ckpt = tb = None
+    try:
+        ckpt = RunCheckpoints(where.path, keep=loop.keep, create=True)
+        metrics_path = os.path.join(where.path, METRICS_FILE)
+        if resume:
+            packed, meta = ckpt.restore(training.pack(env, carry))
+            carry = training.unpack(env, packed, carry)
+            trim_metrics(metrics_path, int(meta["step"]))
+        write_text_atomic(os.path.join(where.path, CONFIG_FILE), dump_yaml(run))
+        carry = training.shard_carry(carry, mesh)
+        print("compiling the training chunk (once per run)...", file=sys.stderr, end="", flush=True)
+        t0 = time.perf_counter()
+        step_fn = training.compile_chunk(training.make_chunk(env, agent, loop.num_worlds, loop.chunk), carry, mesh)
+        print(f" {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+        tb = _TensorBoard(where.path, seeds, tensorboard)
+
+        start = int(carry.env_steps)
+        last: list[dict] = [{} for _ in seeds]
+        finished: list[dict] = [{} for _ in seeds]  # the last chunk that finished episodes
+        # ---- Python outer loop (not jitted): logging, progress bar, checkpoints.
+        bar = tqdm(total=loop.steps, initial=start, disable=not progress, unit="step", dynamic_ncols=True)
+        t0, done_before = time.perf_counter(), start
+        with open(metrics_path, "a") as log:
+            while int(carry.env_steps) < loop.steps:
+                carry, m = step_fn(carry)
+                steps = int(carry.env_steps)
+                host = jax.device_get(m)
+                for k, seed in enumerate(seeds):
+                    row = {"train/env_steps": steps, "seed": seed,
+                           "train/robot_transitions": steps * loop.num_worlds * env.num_robots}
+                    row.update({name: float(v[k]) for name, v in host.items()})
+                    last[k] = row
+                    if row["train/episodes"] > 0:
+                        finished[k] = row
+                    log.write(json.dumps({a: _finite(b) for a, b in row.items()}) + "\n")
+                    tb.write(seed, row, steps)
+                log.flush()
+                rate = (steps - done_before) / max(time.perf_counter() - t0, 1e-9)
+                bar.update(loop.chunk)
+                bar.set_postfix({"steps/s": f"{rate:.0f}", "reward": f"{last[0]['train/mean_reward']:.3f}",
+                                 "eps": f"{last[0]['train/epsilon']:.2f}"}, refresh=False)
+                if steps % loop.checkpoint_every == 0 or steps >= loop.steps:
+                    score = sum(r["train/mean_reward"] for r in last) / len(last)
+                    rows = [{a: _finite(b) for a, b in r.items()} for r in last]
+                    ckpt.save(steps, training.to_host(training.pack(env, carry)), _meta(run, env, agent, rows),
+                              score=score)
+                    if where.replacing:  # the new run has a checkpoint: swap it in for the old one
+                        ckpt.close()
+                        where.commit()
+                        ckpt = RunCheckpoints(where.path, keep=loop.keep, create=True)
+        bar.close()
+    except BaseException:
+        where.abandon()
+        raise
+    finally:
+        if ckpt is not None:
+            ckpt.close()
+        if tb is not None:
+            tb.close()
+    out_rows = []
+    for row, fin in zip(last, finished):
+        row = dict(row)
+        for key in ("train/episode_return", "train/success_rate", "train/episode_length"):
+            row[key] = fin.get(key)
+        row["train/last_finished_at"] = fin.get("train/env_steps")
+        out_rows.append(row)
+    return out_rows
 
 
-def train(args: TrainArgs) -> dict:
-    """Runs (or resumes) a training run; returns the last chunk's metrics."""
-    _prepare_dir(args)
-    env, agent = build(args)
-    if args.agent.startswith("dqn"):
-        what = f"observation of {env.observation_size} features"
-    else:
-        sizes = " x ".join(map(str, env.discretizer.sizes(env.community.aware)))
-        what = f"{env.num_states} tabular states ({sizes})"
-    print(f"{args.agent}: {what} x {env.num_actions} actions, {args.num_worlds} worlds x "
-          f"{args.num_robots} robots on {jax.device_count()} device(s)", file=sys.stderr)
-    mesh = training.world_mesh(args.num_worlds)
-    carry = training.init_carry(env, agent, args.num_worlds, jax.random.PRNGKey(args.seed))
-    ckpt = RunCheckpoints(args.run_dir, keep=args.keep, create=True)
-    metrics_path = os.path.join(args.run_dir, METRICS_FILE)
-    if args.resume:
-        _check_resume(args, ckpt.read_meta()["train_args"])
-        packed, meta = ckpt.restore(training.pack(carry))
-        carry = training.unpack(packed, carry)
-        _trim_metrics(metrics_path, int(meta["step"]))
-    carry = training.shard_carry(carry, mesh)
-    chunk = jax.jit(training.make_chunk(env, agent, args.num_worlds, args.chunk), donate_argnums=0)
+def _parse(argv: list[str]) -> TrainArgs:
+    where, _ = cli.parse(_Where, argv, known_only=True)
+    base = RunConfig()
+    if where.config:
+        if where.resume:
+            raise cli.UsageError("config is invalid with --resume: a resumed run keeps its own config "
+                                 "(pass the options it may change as flags)")
+        base = load_file(where.config)
+    if where.resume:
+        out = where.out or default_run_dir(cli.parse(TrainArgs, argv).run)
+        base, _ = stored_run(out)
+    args = cli.parse(TrainArgs, argv, default=TrainArgs(run=base))
+    return dataclasses.replace(args, run=validate(cli.apply_agent_alias(args.run, args.agent, argv)))
 
-    start = int(carry.env_steps)
-    last: dict = {}
-    # ---- Python outer loop (not jitted): logging, progress bar, checkpoints.
-    bar = tqdm(total=args.steps, initial=start, disable=not args.progress, unit="step", dynamic_ncols=True)
-    t0, done_before = time.perf_counter(), start
-    with open(metrics_path, "a") as log:
-        while int(carry.env_steps) < args.steps:
-            carry, m = chunk(carry)
-            steps = int(carry.env_steps)
-            last = {k: float(v) for k, v in jax.device_get(m).items()}
-            last["train/env_steps"] = steps
-            last["train/robot_transitions"] = steps * args.num_worlds * args.num_robots
-            log.write(json.dumps({k: (None if isinstance(v, float) and np.isnan(v) else v)
-                                  for k, v in last.items()}) + "\n")
-            log.flush()
-            rate = (steps - done_before) / max(time.perf_counter() - t0, 1e-9)
-            bar.update(args.chunk)
-            bar.set_postfix({"steps/s": f"{rate:.0f}", "reward": f"{last['train/mean_reward']:.3f}",
-                             "episodes": int(last["train/episodes"]),
-                             "eps": f"{last['train/epsilon']:.2f}"}, refresh=False)
-            if steps % args.checkpoint_every == 0 or steps >= args.steps:
-                host = training.to_host(training.pack(carry))
-                ckpt.save(steps, host, _meta(args, env, last), score=last["train/mean_reward"])
-    bar.close()
-    ckpt.close()
-    return last
+
+def _main(argv) -> int:
+    args = _parse(list(sys.argv[1:] if argv is None else argv))
+    if args.print_config:
+        print(dump_yaml(args.run), end="")
+        return 0
+    if args.distributed:
+        import jax
+
+        jax.distributed.initialize()  # coordinator, process count and id from flags or the environment
+    rows = train(args.run, args.out, resume=args.resume, overwrite=args.overwrite, progress=args.progress,
+                 tensorboard=args.tensorboard)
+    keep = ("train/", "env/formation", "env/conf", "env/collision", "seed")
+    summary = [{k: _finite(r[k]) for k in sorted(r) if k.startswith(keep)} for r in rows]
+    print(json.dumps({"run_dir": args.out or default_run_dir(args.run),
+                      "seeds": summary if len(summary) > 1 else summary[0]}, indent=1))
+    return 0
 
 
 def main(argv=None) -> int:
-    try:
-        args = TrainArgs.from_cli(argv)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    if args.distributed:
-        jax.distributed.initialize()  # coordinator, process count and id from flags or the environment
-    try:
-        last = train(args)
-    except (RunError, CheckpointError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    print(json.dumps({"run_dir": args.run_dir, **{k: last[k] for k in sorted(last)
-                                                   if k.startswith(("train/", "env/formation", "env/conf"))}},
-                     indent=1))
-    return 0
+    return cli.run_command(lambda: _main(argv), (RunError, CheckpointError, ValueError, OSError))
 
 
 if __name__ == "__main__":

@@ -1,35 +1,34 @@
-"""Learners behind one interface (`training.Agent`): pure init / act / update functions."""
+"""Learners, registered on two axes: the learner (`LEARNERS`) and the state it sees
+(`config.STATES`: community or independent). A learner is one module with a
+`make(learner_config, spec) -> Agent` factory (protocol in `agents.base`) plus one line here;
+`register` adds one at run time (a test does). Importing this package imports no learner.
+"""
 
 from __future__ import annotations
 
-from commq_mjx.agents import tabular
-from commq_mjx.training import Agent
+import importlib
+from typing import Callable
 
-TABULAR_AGENTS = ("community", "baseline")
-
-
-def make_tabular_agent(cfg: tabular.TabularConfig, env) -> Agent:
-    """Tabular Q-learning on the env's discretized state (community-aware or baseline per env)."""
-    name = "community" if env.community.aware else "baseline"
-    return Agent(
-        name=name,
-        init=lambda key: tabular.init(cfg, env.num_states, env.num_actions, env.num_robots),
-        act=lambda ts, es, key, greedy: tabular.act(cfg, ts, es.info["state_index"], key, greedy),
-        update=lambda ts, tr: tabular.update(cfg, ts, tr.s, tr.a, tr.r, tr.next_s, tr.terminal, tr.mask),
-        epsilon=lambda ts: tabular.epsilon(cfg, ts.step),
-    )
+# name -> "module:factory", imported when first used
+LEARNERS: dict[str, str | Callable] = {
+    "tabular": "commq_mjx.agents.tabular:make",
+    "dqn": "commq_mjx.agents.dqn:make",
+}
 
 
-def make_dqn_agent(cfg, env) -> Agent:
-    """Deep Q-learning on the env's continuous observation (community-aware or baseline per env)."""
-    from commq_mjx.agents import dqn
+def register(name: str, make: Callable) -> None:
+    """Adds a learner: `make(learner_config, spec) -> agents.base.Agent`."""
+    LEARNERS[name] = make
 
-    name = "dqn" if env.community.aware else "dqn-baseline"
-    a = env.num_actions
-    return Agent(
-        name=name,
-        init=lambda key: dqn.init(cfg, env.observation_size, a, key),
-        act=lambda ts, es, key, greedy: dqn.act(cfg, ts, es.obs, key, a, greedy),
-        update=lambda ts, tr: dqn.update(cfg, ts, tr.obs, tr.a, tr.r, tr.next_obs, tr.terminal, tr.mask, a),
-        epsilon=lambda ts: dqn.epsilon(cfg, ts.step),
-    )
+
+def factory(name: str) -> Callable:
+    entry = LEARNERS[name]
+    if isinstance(entry, str):
+        module, attr = entry.split(":")
+        entry = getattr(importlib.import_module(module), attr)
+    return entry
+
+
+def make_agent(learner, spec):
+    """The Agent for a `config.LearnerConfig` acting in a world described by `spec`."""
+    return factory(learner.name)(learner, spec)

@@ -8,7 +8,7 @@ Algorithm: parallel Q-learning in the manner of PQN (arXiv 2407.04811) with one-
   * target y = r + gamma (1 - terminal) Q_target(s', argmax_a Q(s', a)), a hard copy of the online
     parameters every `target_every` steps (Double DQN);
   * an MLP with LayerNorm after every hidden layer (PQN's stabiliser), parameters shared by all
-    robots; optional learned robot-community embedding is left out;
+    robots;
   * Adam with global-norm gradient clipping and a linearly decaying learning rate;
   * epsilon-greedy with the same linear schedule as the tabular learner.
 
@@ -18,7 +18,6 @@ batched discrete-action problem, so it can be checked on a known MDP.
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Sequence
 
 import flax.linen as nn
@@ -27,41 +26,8 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-
-@dataclasses.dataclass(frozen=True)
-class DQNConfig:
-    """Deep Q-network settings."""
-
-    hidden: tuple[int, ...] = (128, 128)
-    """Hidden layer widths."""
-    lr: float = 1e-3
-    """Initial Adam learning rate."""
-    lr_end_frac: float = 0.1
-    """Learning rate at the end of `lr_decay_steps`, as a fraction of `lr`."""
-    lr_decay_steps: int = 5000
-    """Steps of the linear learning-rate decay."""
-    max_grad_norm: float = 10.0
-    """Global gradient-norm clip."""
-    gamma: float = 0.95
-    """Discount factor."""
-    target_every: int = 50
-    """Steps between hard target-network updates."""
-    eps_start: float = 1.0
-    eps_end: float = 0.05
-    eps_decay_steps: int = 2000
-
-    def __post_init__(self):
-        from commq_mjx.config import _require
-
-        _require(len(self.hidden) >= 1 and all(isinstance(h, int) and h >= 1 for h in self.hidden),
-                 "hidden", self.hidden, "one or more positive layer widths")
-        _require(self.lr > 0, "lr", self.lr, "a number > 0")
-        _require(0 < self.lr_end_frac <= 1, "lr_end_frac", self.lr_end_frac, "in (0, 1]")
-        _require(0 <= self.gamma < 1, "gamma", self.gamma, "in [0, 1)")
-        for name in ("lr_decay_steps", "target_every", "eps_decay_steps"):
-            v = getattr(self, name)
-            _require(isinstance(v, int) and v >= 1, name, v, "an integer >= 1")
-        _require(self.max_grad_norm > 0, "max_grad_norm", self.max_grad_norm, "a number > 0")
+from commq_mjx.agents.base import Agent, EnvSpec, epsilon_greedy, linear_epsilon
+from commq_mjx.config import LearnerConfig
 
 
 class QNetwork(nn.Module):
@@ -85,39 +51,37 @@ class DQNState:
     step: jax.Array
 
 
-def _net(cfg: DQNConfig, num_actions: int) -> QNetwork:
-    return QNetwork(tuple(cfg.hidden), num_actions)
+def _net(cfg: LearnerConfig, num_actions: int) -> QNetwork:
+    return QNetwork(tuple(cfg.dqn.hidden), num_actions)
 
 
-def _optimizer(cfg: DQNConfig) -> optax.GradientTransformation:
-    sched = optax.linear_schedule(cfg.lr, cfg.lr * cfg.lr_end_frac, cfg.lr_decay_steps)
-    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), optax.adam(sched))
+def _optimizer(cfg: LearnerConfig) -> optax.GradientTransformation:
+    d = cfg.dqn
+    sched = optax.linear_schedule(d.lr, d.lr * d.lr_end_frac, d.lr_decay_steps)
+    return optax.chain(optax.clip_by_global_norm(d.max_grad_norm), optax.adam(sched))
 
 
-def init(cfg: DQNConfig, obs_size: int, num_actions: int, key: jax.Array) -> DQNState:
+def init(cfg: LearnerConfig, obs_size: int, num_actions: int, key: jax.Array) -> DQNState:
     params = _net(cfg, num_actions).init(key, jnp.zeros((1, obs_size)))
     target = jax.tree.map(jnp.copy, params)  # its own buffers: the training chunk donates its input
     return DQNState(params=params, target_params=target, opt_state=_optimizer(cfg).init(params),
                     step=jnp.zeros((), jnp.int32))
 
 
-def epsilon(cfg: DQNConfig, step: jax.Array) -> jax.Array:
-    frac = jnp.clip(step / cfg.eps_decay_steps, 0.0, 1.0)
-    return cfg.eps_start + frac * (cfg.eps_end - cfg.eps_start)
+def epsilon(cfg: LearnerConfig, step: jax.Array) -> jax.Array:
+    return linear_epsilon(cfg.eps_start, cfg.eps_end, cfg.eps_decay_steps, step)
 
 
-def act(cfg: DQNConfig, ts: DQNState, obs: jax.Array, key: jax.Array, num_actions: int,
+def act(cfg: LearnerConfig, ts: DQNState, obs: jax.Array, key: jax.Array, num_actions: int,
         greedy: bool = False) -> jax.Array:
     """epsilon-greedy (or greedy) actions (…, N) for observations (…, N, D)."""
     best = jnp.argmax(_net(cfg, num_actions).apply(ts.params, obs), axis=-1).astype(jnp.int32)
     if greedy:
         return best
-    k1, k2 = jax.random.split(key)
-    explore = jax.random.uniform(k1, best.shape) < epsilon(cfg, ts.step)
-    return jnp.where(explore, jax.random.randint(k2, best.shape, 0, num_actions, jnp.int32), best)
+    return epsilon_greedy(best, epsilon(cfg, ts.step), num_actions, key)
 
 
-def update(cfg: DQNConfig, ts: DQNState, obs, a, r, next_obs, terminal, mask,
+def update(cfg: LearnerConfig, ts: DQNState, obs, a, r, next_obs, terminal, mask,
            num_actions: int) -> tuple[DQNState, dict]:
     """One gradient step on the masked mean squared TD error of a batch (…, N)."""
     net = _net(cfg, num_actions)
@@ -137,8 +101,23 @@ def update(cfg: DQNConfig, ts: DQNState, obs, a, r, next_obs, terminal, mask,
     updates, opt_state = _optimizer(cfg).update(grads, ts.opt_state, ts.params)
     params = optax.apply_updates(ts.params, updates)
     step = ts.step + 1
-    target_params = jax.tree.map(lambda t, p: jnp.where(step % cfg.target_every == 0, p, t),
+    target_params = jax.tree.map(lambda t, p: jnp.where(step % cfg.dqn.target_every == 0, p, t),
                                  ts.target_params, params)
     metrics = {"train/loss": loss, "train/td_abs": jnp.sum(jnp.abs(td)) / jnp.maximum(jnp.sum(w), 1.0),
-               "train/grad_norm": optax.global_norm(grads), "train/epsilon": epsilon(cfg, ts.step)}
+               "train/grad_norm": optax.global_norm(grads)}
     return DQNState(params=params, target_params=target_params, opt_state=opt_state, step=step), metrics
+
+
+def make(cfg: LearnerConfig, spec: EnvSpec) -> Agent:
+    """Deep Q-learning on the continuous observation `Observation.features`."""
+    a = spec.num_actions
+    width = "x".join(map(str, cfg.dqn.hidden))
+    return Agent(
+        name="dqn",
+        describe=f"deep Q-network {spec.observation_size} -> {width} (LayerNorm) -> {a} actions, shared by all robots",
+        init=lambda key: init(cfg, spec.observation_size, a, key),
+        act=lambda ts, obs, key, greedy: act(cfg, ts, obs.features, key, a, greedy),
+        update=lambda ts, tr: update(cfg, ts, tr.obs.features, tr.a, tr.r, tr.next_obs.features, tr.terminal,
+                                     tr.mask, a),
+        epsilon=lambda ts: epsilon(cfg, ts.step),
+    )

@@ -1,4 +1,4 @@
-"""Tabular Q-learning (Formula 3) over the discretized community-aware (or baseline) state.
+"""Tabular Q-learning (Formula 3) over the discretized community-aware (or independent) state.
 
 Q(s, a) <- (1 - alpha) Q(s, a) + alpha [r + gamma max_a' Q(s', a')]
 
@@ -9,59 +9,25 @@ Q(s, a) <- (1 - alpha) Q(s, a) + alpha [r + gamma max_a' Q(s', a')]
   ONE Formula-3 update toward the mean of its k targets:
       Q(s, a) <- (1 - alpha) Q(s, a) + alpha * mean_k(target_k).
   (Applying k updates in sequence would weight the batch order; averaging makes a step
-  independent of how worlds are ordered or sharded.)
+  independent of how worlds are ordered or sharded.) The mean is taken in two passes (a first
+  mean, then the mean of the targets' deviations from it), so summing thousands of float32
+  targets does not bias it;
 * tables: one shared by all robots (homogeneous robots) or one per robot index (`Q_i` of the
-  paper), shared by that robot across worlds.
+  paper), shared by that robot across worlds;
 * epsilon-greedy with a linear decay from eps_start to eps_end over eps_decay_steps env steps,
   constant afterwards; greedy evaluation takes argmax (first maximal action).
 
-The baseline is this same learner on the baseline state (community digits dropped) and reward
-(lambda = 0): `CommunityConfig(aware=False)`.
+The baseline is this same learner on the independent state and reward (`learner.state`).
 """
 
 from __future__ import annotations
-
-import dataclasses
-import math
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-TABLE_MODES = ("shared", "per_robot")
-
-
-@dataclasses.dataclass(frozen=True)
-class TabularConfig:
-    """Tabular Q-learning settings (paper Table 1: alpha = 0.1, gamma = 0.95)."""
-
-    alpha: float = 0.1
-    """Learning rate alpha in (0, 1]."""
-    gamma: float = 0.95
-    """Discount factor gamma in [0, 1)."""
-    tables: str = "shared"
-    """'shared': one table for all robots; 'per_robot': a table per robot index."""
-    eps_start: float = 1.0
-    """Exploration rate at step 0."""
-    eps_end: float = 0.05
-    """Exploration rate after the decay."""
-    eps_decay_steps: int = 2000
-    """Env steps over which epsilon falls linearly from eps_start to eps_end."""
-    q_init: float = 0.0
-    """Initial value of every table entry."""
-
-    def __post_init__(self):
-        from commq_mjx.config import _require
-
-        _require(0.0 < self.alpha <= 1.0, "alpha", self.alpha, "in (0, 1]")
-        _require(0.0 <= self.gamma < 1.0, "gamma", self.gamma, "in [0, 1)")
-        _require(self.tables in TABLE_MODES, "tables", self.tables, f"one of {TABLE_MODES}")
-        for name in ("eps_start", "eps_end"):
-            v = getattr(self, name)
-            _require(0.0 <= v <= 1.0, name, v, "in [0, 1]")
-        _require(isinstance(self.eps_decay_steps, int) and self.eps_decay_steps >= 1,
-                 "eps_decay_steps", self.eps_decay_steps, "an integer >= 1")
-        _require(math.isfinite(self.q_init), "q_init", self.q_init, "a finite number")
+from commq_mjx.agents.base import Agent, EnvSpec, epsilon_greedy, linear_epsilon
+from commq_mjx.config import LearnerConfig
 
 
 @struct.dataclass
@@ -70,15 +36,14 @@ class TabularState:
     step: jax.Array  # updates applied = env steps taken (int32); drives the epsilon schedule
 
 
-def init(cfg: TabularConfig, num_states: int, num_actions: int, num_robots: int) -> TabularState:
-    t = 1 if cfg.tables == "shared" else num_robots
-    return TabularState(q=jnp.full((t, num_states, num_actions), cfg.q_init, jnp.float32),
+def init(cfg: LearnerConfig, num_states: int, num_actions: int, num_robots: int) -> TabularState:
+    t = 1 if cfg.tabular.tables == "shared" else num_robots
+    return TabularState(q=jnp.full((t, num_states, num_actions), cfg.tabular.q_init, jnp.float32),
                         step=jnp.zeros((), jnp.int32))
 
 
-def epsilon(cfg: TabularConfig, step: jax.Array) -> jax.Array:
-    frac = jnp.clip(step / cfg.eps_decay_steps, 0.0, 1.0)
-    return cfg.eps_start + frac * (cfg.eps_end - cfg.eps_start)
+def epsilon(cfg: LearnerConfig, step: jax.Array) -> jax.Array:
+    return linear_epsilon(cfg.eps_start, cfg.eps_end, cfg.eps_decay_steps, step)
 
 
 def _table_index(q: jax.Array, shape: tuple[int, ...]) -> jax.Array:
@@ -92,23 +57,20 @@ def q_values(ts: TabularState, s: jax.Array) -> jax.Array:
     return ts.q[_table_index(ts.q, s.shape), s]
 
 
-def act(cfg: TabularConfig, ts: TabularState, s: jax.Array, key: jax.Array, greedy: bool = False) -> jax.Array:
+def act(cfg: LearnerConfig, ts: TabularState, s: jax.Array, key: jax.Array, greedy: bool = False) -> jax.Array:
     """epsilon-greedy (or greedy) actions (…, N) int32 for state indices s (…, N)."""
     best = jnp.argmax(q_values(ts, s), axis=-1).astype(jnp.int32)
     if greedy:
         return best
-    k_explore, k_action = jax.random.split(key)
-    explore = jax.random.uniform(k_explore, s.shape) < epsilon(cfg, ts.step)
-    rand = jax.random.randint(k_action, s.shape, 0, ts.q.shape[-1], jnp.int32)
-    return jnp.where(explore, rand, best)
+    return epsilon_greedy(best, epsilon(cfg, ts.step), ts.q.shape[-1], key)
 
 
-def td_targets(cfg: TabularConfig, ts: TabularState, r, s_next, terminal) -> jax.Array:
+def td_targets(cfg: LearnerConfig, ts: TabularState, r, s_next, terminal) -> jax.Array:
     boot = jnp.max(q_values(ts, s_next), axis=-1)
     return r + cfg.gamma * jnp.where(terminal, 0.0, boot)
 
 
-def update(cfg: TabularConfig, ts: TabularState, s, a, r, s_next, terminal, mask) -> tuple[TabularState, dict]:
+def update(cfg: LearnerConfig, ts: TabularState, s, a, r, s_next, terminal, mask) -> tuple[TabularState, dict]:
     """One batched Formula-3 step. All arguments (…, N); `mask` False drops a transition
     (robots parked at their goal). Returns the new state and `train/` metrics."""
     target = td_targets(cfg, ts, r, s_next, terminal)
@@ -116,16 +78,31 @@ def update(cfg: TabularConfig, ts: TabularState, s, a, r, s_next, terminal, mask
     w = mask.astype(jnp.float32)
     flat = lambda x: x.reshape(-1)
     idx = (flat(t), flat(s), flat(a))
-    total = jnp.zeros_like(ts.q).at[idx].add(flat(target * w))
     count = jnp.zeros_like(ts.q).at[idx].add(flat(w))
+    safe = jnp.maximum(count, 1.0)
+    first = jnp.zeros_like(ts.q).at[idx].add(flat(target * w)) / safe
+    dev = jnp.zeros_like(ts.q).at[idx].add(flat((target - first[idx].reshape(target.shape)) * w)) / safe
+    mean_target = first + dev
     hit = count > 0
-    mean_target = total / jnp.maximum(count, 1.0)
-    q = jnp.where(hit, (1.0 - cfg.alpha) * ts.q + cfg.alpha * mean_target, ts.q)
+    alpha = cfg.tabular.alpha
+    q = jnp.where(hit, (1.0 - alpha) * ts.q + alpha * mean_target, ts.q)
     td = (target - ts.q[t, s, a]) * w
     n = jnp.maximum(jnp.sum(w), 1.0)
     metrics = {
         "train/td_abs": jnp.sum(jnp.abs(td)) / n,
-        "train/epsilon": epsilon(cfg, ts.step),
-        "train/table_coverage": jnp.mean(jnp.any(q != cfg.q_init, axis=-1).astype(jnp.float32)),
+        "train/table_coverage": jnp.mean(jnp.any(q != cfg.tabular.q_init, axis=-1).astype(jnp.float32)),
     }
     return ts.replace(q=q, step=ts.step + 1), metrics
+
+
+def make(cfg: LearnerConfig, spec: EnvSpec) -> Agent:
+    """Tabular Q-learning on the discretized state `Observation.state`."""
+    tables = "one table shared by all robots" if cfg.tabular.tables == "shared" else f"{spec.num_robots} tables"
+    return Agent(
+        name="tabular",
+        describe=f"tabular Q-learning: {spec.num_states} states x {spec.num_actions} actions, {tables}",
+        init=lambda key: init(cfg, spec.num_states, spec.num_actions, spec.num_robots),
+        act=lambda ts, obs, key, greedy: act(cfg, ts, obs.state, key, greedy),
+        update=lambda ts, tr: update(cfg, ts, tr.obs.state, tr.a, tr.r, tr.next_obs.state, tr.terminal, tr.mask),
+        epsilon=lambda ts: epsilon(cfg, ts.step),
+    )

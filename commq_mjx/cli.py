@@ -1,0 +1,140 @@
+"""What every command line of the project shares: parsing with tyro into frozen dataclasses,
+bad input reported in one line (`error: ...`, exit status 2, no traceback), and the
+run-config options (`--config FILE`, `--agent` alias).
+
+Host-side only (no JAX work here).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import re
+import sys
+import typing
+from typing import Any, Callable, TypeVar
+
+import tyro
+
+from commq_mjx.config import AGENT_ALIASES, deferred_checks
+
+T = TypeVar("T")
+_RULE = re.compile(r"^\s*[-─━]{6,}\s*$")
+
+
+class UsageError(ValueError):
+    """Bad command-line input; the message is one line."""
+
+
+def _condense(text: str) -> str:
+    """tyro's boxed message -> its one meaningful line."""
+    lines = [ln.strip(" │╭╮╰╯\t") for ln in text.splitlines()]
+    rules = [i for i, ln in enumerate(lines) if _RULE.match(ln)]
+    body = lines[rules[0] + 1: rules[1]] if len(rules) >= 2 else lines
+    msg = " ".join(ln.strip() for ln in body if ln.strip() and not _RULE.match(ln))
+    return re.sub(r"\s+", " ", msg) or "bad command line"
+
+
+def bool_flags(cls, prefix: str = "") -> set[str]:
+    """The flags (with their aliases) of every plain bool field of a dataclass tree."""
+    hints = typing.get_type_hints(cls, include_extras=True)
+    out = set()
+    for f in dataclasses.fields(cls):
+        hint = hints[f.name]
+        base, extras = hint, ()
+        if typing.get_origin(hint) is typing.Annotated:
+            base, *extras = typing.get_args(hint)
+        if dataclasses.is_dataclass(base):
+            name = next((getattr(e, "name", None) for e in extras if getattr(e, "name", None) is not None), f.name)
+            out |= bool_flags(base, f"{prefix}{name}." if name else prefix)
+        elif base is bool:
+            out.add("--" + (prefix + f.name).replace("_", "-"))
+            for e in extras:
+                out |= set(getattr(e, "aliases", None) or ())
+    return out
+
+
+def _explicit_bools(argv: list[str], flags: set[str]) -> list[str]:
+    """`--flag True` / `--flag False` (the form of Optional[bool] options) -> `--flag` / `--no-flag`."""
+    out, i = [], 0
+    while i < len(argv):
+        tok = argv[i]
+        nxt = argv[i + 1] if i + 1 < len(argv) else None
+        if tok in flags and nxt is not None and nxt.lower() in ("true", "false"):
+            if nxt.lower() == "true":
+                out.append(tok)
+            else:
+                head, _, name = tok[2:].rpartition(".")
+                out.append("--" + (head + "." if head else "") + "no-" + name)
+            i += 2
+        else:
+            out.append(tok)
+            i += 1
+    return out
+
+
+def parse(cls: Callable[..., T], argv: list[str] | None, default: T | None = None, prog: str | None = None,
+          known_only: bool = False) -> Any:
+    """tyro.cli with the configs' own checks deferred (`config.validate` runs them after) and
+    tyro's usage errors turned into UsageError; --help prints and exits 0. A bool option also
+    takes an explicit value (`--safety-filter True`, `--exchange False`).
+    With `known_only`, returns (parsed, unknown argv)."""
+    argv = _explicit_bools(list(sys.argv[1:] if argv is None else argv), bool_flags(cls))
+    for attempt in range(3):
+        buf = io.StringIO()
+        try:
+            with deferred_checks(), contextlib.redirect_stderr(buf), contextlib.redirect_stdout(buf):
+                return tyro.cli(cls, args=argv, default=default, prog=prog, return_unknown_args=known_only,
+                                add_help=not known_only)
+        except SystemExit as e:
+            if e.code in (0, None):
+                sys.stdout.write(buf.getvalue())
+                raise
+            raise UsageError(_condense(buf.getvalue())) from None
+        except SystemError as e:
+            # CPython 3.11 shares one AST recursion counter between threads (gh-106905): tyro's
+            # docstring parsing can collide with a traceback another thread formats. Retry.
+            if "recursion depth mismatch" not in str(e) or attempt == 2:
+                raise
+
+
+def flag_value(argv: list[str], flag: str) -> str | None:
+    """The value given to `flag` in argv (`--flag V` or `--flag=V`), without parsing the rest."""
+    for i, tok in enumerate(argv):
+        if tok == flag and i + 1 < len(argv):
+            return argv[i + 1]
+        if tok.startswith(flag + "="):
+            return tok.split("=", 1)[1]
+    return None
+
+
+def has_flag(argv: list[str], *flags: str) -> bool:
+    return any(tok == f or tok.startswith(f + "=") for tok in argv for f in flags)
+
+
+def apply_agent_alias(run, agent: str | None, argv: list[str]):
+    """`--agent NAME` is short for `--learner.name L --learner.state S`; both at once must agree."""
+    if agent is None:
+        return run
+    if agent not in AGENT_ALIASES:
+        raise UsageError(f"agent={agent!r} is invalid: allowed one of {tuple(AGENT_ALIASES)}")
+    name, state = AGENT_ALIASES[agent]
+    for flag, want, got in (("--learner.name", name, run.learner.name), ("--learner.state", state, run.learner.state)):
+        if has_flag(argv, flag) and got != want:
+            raise UsageError(f"agent={agent!r} is invalid with {flag} {got}: --agent {agent} means {flag} {want}")
+    return run.replace(**{"learner.name": name, "learner.state": state})
+
+
+def run_command(main: Callable[[], int], errors: tuple[type, ...]) -> int:
+    """Runs a command's body; an expected error (bad input, unreadable run) prints one line
+    and returns 2."""
+    try:
+        return main()
+    except UsageError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except errors as e:
+        msg = " ".join(str(e).split())
+        print(f"error: {msg}", file=sys.stderr)
+        return 2

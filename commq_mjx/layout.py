@@ -1,0 +1,101 @@
+"""Host-side layout of a scenario (numpy, computed once per config): deployment regions, goal
+regions, the placement cells robots start in, and formation places.
+
+`formation_places` is written once for numpy and JAX (`xp`), so the static goals computed here
+and the formation places the jitted step computes are the same function.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from commq_mjx.geometry import obstacle_clearance
+
+if TYPE_CHECKING:
+    from commq_mjx.config import ScenarioConfig
+
+PLACEMENT_GAP = 0.2  # metres between the discs of neighbouring placement cells
+PLACEMENT_JITTER = PLACEMENT_GAP / 2 - 0.01  # largest per-axis jitter that keeps robots apart
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    deploy_centers: np.ndarray  # (K, 2)
+    deploy_half: np.ndarray  # (K, 2)
+    goal_centers: np.ndarray  # (K, 2)
+    travel_heading: np.ndarray  # (K,) direction from deployment to goal
+
+
+def scenario_layout(cfg: ScenarioConfig) -> Layout:
+    k, L = cfg.num_communities, cfg.arena_size
+    c = np.array([L / 2, L / 2])
+    if cfg.name == "formation":
+        ys = L * (np.arange(k) + 0.5) / k
+        deploy = np.stack([np.full(k, 0.14 * L), ys], 1)
+        goal = np.stack([np.full(k, 0.86 * L), ys], 1)
+        half = min(cfg.region_half_size, L / (2 * k) - 2 * cfg.robot_radius)
+    else:
+        radius = 0.36 * L if cfg.name == "crossing" else 0.28 * L
+        ang = 2 * np.pi * np.arange(k) / k
+        turn = np.pi if cfg.name == "crossing" else np.pi + np.pi / max(k, 2)
+        deploy = c + radius * np.stack([np.cos(ang), np.sin(ang)], 1)
+        goal = c + radius * np.stack([np.cos(ang + turn), np.sin(ang + turn)], 1)
+        half = cfg.region_half_size if cfg.name == "crossing" else 0.8 * cfg.region_half_size
+    d = goal - deploy
+    return Layout(deploy, np.full((k, 2), half), goal, np.arctan2(d[:, 1], d[:, 0]))
+
+
+def placement_cells(cfg: ScenarioConfig, layout: Layout) -> list[np.ndarray]:
+    """Per community, grid cells (centres) whose jittered robots can never overlap or touch obstacles."""
+    pitch = 2 * cfg.robot_radius + PLACEMENT_GAP
+    out = []
+    for c, h in zip(layout.deploy_centers, layout.deploy_half):
+        nx = max(int(np.floor(2 * h[0] / pitch)), 1)
+        ny = max(int(np.floor(2 * h[1] / pitch)), 1)
+        xs = c[0] - h[0] + pitch * (np.arange(nx) + 0.5)
+        ys = c[1] - h[1] + pitch * (np.arange(ny) + 0.5)
+        g = np.stack(np.meshgrid(xs, ys, indexing="ij"), -1).reshape(-1, 2)
+        ok = obstacle_clearance(g, cfg.obstacles) > cfg.robot_radius + PLACEMENT_JITTER * np.sqrt(2) + 0.05
+        out.append(g[ok])
+    return out
+
+
+def formation_places(shape: str, rank, size, spacing: float, xp=np):
+    """Un-centred place (..., 2) of member `rank` of a community of `size`, in the community's
+    frame (x = direction of travel)."""
+    rank = xp.asarray(rank, xp.float32)
+    size = xp.maximum(xp.asarray(size, xp.float32), 1.0)
+    if shape == "line":
+        return xp.stack([xp.zeros_like(rank), spacing * rank], -1)
+    if shape == "wedge":
+        side = xp.where(xp.mod(rank, 2) == 1, 1.0, -1.0)
+        step = xp.floor((rank + 1) / 2)
+        return xp.stack([-spacing * step, side * spacing * step], -1)
+    if shape == "grid":
+        cols = xp.ceil(xp.sqrt(size) - 1e-6)
+        return xp.stack([-spacing * xp.floor(rank / cols), spacing * xp.mod(rank, cols)], -1)
+    radius = xp.where(size > 1, spacing / (2 * xp.sin(np.pi / size)), 0.0)
+    a = 2 * np.pi * rank / size
+    return xp.stack([radius * xp.cos(a), radius * xp.sin(a)], -1)
+
+
+def rotate(v, angle, xp=np):
+    c, s = xp.cos(angle), xp.sin(angle)
+    return xp.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], -1)
+
+
+def community_offsets(cfg: ScenarioConfig, k: int, heading: float) -> np.ndarray:
+    """Centred formation places (n_k, 2) of community k's members by rank, turned to `heading`."""
+    n = cfg.community_sizes[k]
+    raw = formation_places(cfg.formation_shape, np.arange(n), n, cfg.formation_spacing)
+    return rotate(raw - raw.mean(0), heading)
+
+
+def goal_places(cfg: ScenarioConfig, layout: Layout) -> np.ndarray:
+    """The goal places (N, 2), grouped by community and in rank order within it: each community's
+    goal centre plus its formation places, turned to its direction of travel."""
+    return np.concatenate([layout.goal_centers[k] + community_offsets(cfg, k, layout.travel_heading[k])
+                           for k in range(cfg.num_communities)], 0)
