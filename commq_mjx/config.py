@@ -470,9 +470,18 @@ class LoopConfig(_Part):
     """Env steps between checkpoints (the last step is always saved)."""
     keep: Annotated[int, _short("--keep")] = 3
     """Latest checkpoints kept (the best, by mean reward, is kept apart)."""
+    eval_every: Annotated[int, _short("--eval-every")] = 1000
+    """Env steps between greedy evaluations on held-out layouts during training (the learning
+    curve of success, arrival, collisions and formation error; 0 = none). A multiple of chunk."""
+    eval_episodes: int = 8
+    """Held-out layouts (episodes) of each greedy evaluation during training; the same for every
+    seed, learner and evaluation (drawn from `eval_layout_seed`)."""
+    eval_layout_seed: int = 2_000_003
+    """Seed of those held-out layouts (no training world is drawn from it)."""
 
     def _check(self):
-        _counts(self, ("num_worlds", "steps", "chunk", "checkpoint_every", "keep", "num_seeds"))
+        _counts(self, ("num_worlds", "steps", "chunk", "checkpoint_every", "keep", "num_seeds", "eval_episodes"))
+        _counts(self, ("eval_every", "eval_layout_seed"), low=0)
         _require(_integer(self.seed) and self.seed >= 0, "seed", self.seed, "an integer >= 0")
 
 
@@ -534,6 +543,7 @@ def validate(run: RunConfig, device_count: int | None = None) -> RunConfig:
     _require(loop.steps % loop.chunk == 0, "steps", loop.steps, f"a multiple of chunk={loop.chunk}")
     _require(loop.checkpoint_every % loop.chunk == 0, "checkpoint_every", loop.checkpoint_every,
              f"a multiple of chunk={loop.chunk}")
+    _require(loop.eval_every % loop.chunk == 0, "eval_every", loop.eval_every, f"0 or a multiple of chunk={loop.chunk}")
     if device_count is not None:
         per_seed_group = device_count // math.gcd(loop.num_seeds, device_count)
         _require(loop.num_worlds % per_seed_group == 0, "num_worlds", loop.num_worlds,
@@ -626,8 +636,8 @@ def apply_overrides(cfg, overrides: dict, prefix: str = ""):
         return dataclasses.replace(cfg, **mine)
 
 
-def load_file(path: str, base: RunConfig | None = None) -> RunConfig:
-    """A RunConfig from a YAML (.yaml, .yml) or TOML (.toml) file; fields not in it keep `base`'s."""
+def read_file(path: str) -> dict:
+    """The mapping in a YAML (.yaml, .yml) or TOML (.toml) file."""
     import os
 
     ext = os.path.splitext(path)[1].lower()
@@ -649,7 +659,12 @@ def load_file(path: str, base: RunConfig | None = None) -> RunConfig:
         raise ValueError(f"config={path!r} is invalid: allowed a {ext[1:].upper()} file "
                          f"({type(e).__name__}: {str(e).splitlines()[0][:200]})") from None
     _require(isinstance(d, dict), "config", path, "a file holding a mapping of run-config parts")
-    return from_dict(d, base)
+    return d
+
+
+def load_file(path: str, base: RunConfig | None = None) -> RunConfig:
+    """A RunConfig from a YAML or TOML file; fields not in it keep `base`'s."""
+    return from_dict(read_file(path), base)
 
 
 def dump_yaml(run: RunConfig) -> str:
@@ -680,6 +695,9 @@ def identity(run: RunConfig) -> dict:
 # Fields that may differ between a run and its resumption (they change how long it runs and what
 # it keeps, not what it learns step by step).
 RESUMABLE = ("loop.steps", "loop.checkpoint_every", "loop.keep")
+# Fields that change what a run records, not what it learns: a finished run that differs from
+# a requested one only in these (and loop.steps equal) is the same run.
+RECORDING = ("loop.checkpoint_every", "loop.keep")
 
 
 # ----------------------------------------------------------------------------- the env's flat keywords

@@ -90,21 +90,29 @@ def path_efficiency(start, goal, path_length, arrived, goal_radius):
     return np.where(ok, straight / np.maximum(np.asarray(path_length), 1e-6), np.nan)
 
 
-def steps_to_convergence(values, steps, window: int = 5, band: float = 0.05):
-    """First x in `steps` after which the moving average of `values` (window chunks) stays within
-    `band` x (range of the moving average) of its final value; None for too short a curve."""
+def convergence(values, steps, plateau_frac: float = 0.2, level: float = 0.9) -> dict:
+    """Convergence of a learning curve (greedy evaluations `values` at training `steps`).
+
+    plateau: the mean of the last `plateau_frac` of the evaluations (at least one);
+    steps_to_convergence: the first step at which the curve has covered `level` (90 %) of the way
+      from its first value to that plateau (None when it never rises, or falls, toward it);
+    auc: the curve's time-average, the trapezoid area over the training steps divided by their span.
+    """
     import numpy as np
 
     v = np.asarray([np.nan if x is None else x for x in values], float)
-    ok = ~np.isnan(v)
-    v, s = v[ok], np.asarray(steps)[ok]
-    if len(v) < window + 1:
-        return None
-    ma = np.convolve(v, np.ones(window) / window, mode="valid")
-    s = s[window - 1:]
-    tol = band * max(ma.max() - ma.min(), 1e-12)
-    outside = np.abs(ma - ma[-1]) > tol
-    if not outside.any():
-        return int(s[0])
-    last_out = np.nonzero(outside)[0].max()
-    return int(s[min(last_out + 1, len(s) - 1)])
+    s = np.asarray(steps, float)
+    ok = np.isfinite(v)
+    v, s = v[ok], s[ok]
+    if len(v) < 2:
+        return {"plateau": float(v[-1]) if len(v) else None, "steps_to_convergence": None, "auc": None}
+    tail = max(1, int(round(plateau_frac * len(v))))
+    plateau = float(v[-tail:].mean())
+    rise = plateau - v[0]
+    if abs(rise) < 1e-9:
+        first = None
+    else:
+        reached = (v - v[0]) / rise >= level
+        first = int(s[np.argmax(reached)]) if reached.any() else None
+    auc = float(np.trapezoid(v, s) / (s[-1] - s[0]))
+    return {"plateau": plateau, "steps_to_convergence": first, "auc": auc}

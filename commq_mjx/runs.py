@@ -3,6 +3,7 @@ before touching anything, whether it may write where it was asked to.
 
     RUN_DIR/run.yaml        the resolved run config (also stored in every checkpoint's meta)
     RUN_DIR/metrics.jsonl   one row per (chunk, seed)
+    RUN_DIR/curve.jsonl     greedy evaluations on held-out layouts, one row per (step, seed)
     RUN_DIR/latest/<step>/  the last `keep` checkpoints;  RUN_DIR/best/<step>/  the best one
     RUN_DIR/tb/             TensorBoard events (when on)
 
@@ -23,8 +24,9 @@ from commq_mjx.config import RunConfig, from_dict, validate
 
 FORMAT = 2  # of a checkpoint's meta; 1 = written before the run config (no 'run' key)
 METRICS_FILE = "metrics.jsonl"
+CURVE_FILE = "curve.jsonl"
 CONFIG_FILE = "run.yaml"
-RUN_MARKERS = ("latest", METRICS_FILE, CONFIG_FILE)
+RUN_MARKERS = ("latest", METRICS_FILE, CURVE_FILE, CONFIG_FILE)
 
 
 class RunError(RuntimeError):

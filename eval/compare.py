@@ -1,10 +1,17 @@
-"""Compare learners over seeds: `python -m eval.compare [--quick] [--agents ...] [--seeds 5]`.
+"""Compare learners and whole systems over seeds:
+`python -m eval.compare [--quick] [--arms learners full] [--num-seeds 10] [--settings 20,3,0.3 ...]`.
 
-Trains (or reuses, when a run of the same options already exists) every agent for every seed,
-evaluates each run's latest checkpoint with greedy episodes, and writes `comparison.md`,
-`comparison.json` and `comparison.png` with, per metric and agent, the mean over seeds, the
-interquartile mean, a 95 % bootstrap confidence interval of the mean, and a permutation test of
-each community-aware learner against its baseline.
+An arm is a named set of overrides of the run config (`ARMS`; more with `--arm NAME:k=v,k=v`
+or an `arms:` section of the `--config` file). Every arm trains its seeds in ONE compiled
+program (`loop.num_seeds`), reusing a finished run of the same identity under `--runs-dir`, and
+is evaluated with greedy episodes on layouts training never saw, all seeds in one program.
+Pairs (community-aware arm vs its baseline) are compared per metric with the mean, the
+interquartile mean, a 95 % bootstrap interval of the mean, a permutation test of the means
+(exact when the seed counts allow, Monte-Carlo otherwise) and Benjamini-Hochberg q over the
+pair's metrics; convergence (steps to 90 % of the greedy-success and r_ind plateaus, and the
+area under each curve) comes from the greedy evaluations during training. Outputs go to
+`runs/compare/report/` by default: comparison.{md,json,png}, learning_curves.png per setting and
+summary.md across settings.
 """
 
 from __future__ import annotations
@@ -13,94 +20,251 @@ import dataclasses
 import json
 import os
 import sys
-from typing import Literal, Optional
+import time
+from typing import Annotated, Optional
 
 import numpy as np
 import tyro
 
-METRICS = ("episode_return", "individual_return", "success_rate", "robot_arrival_rate", "completion_time",
-           "path_length", "path_efficiency", "formation_error", "conflict_rate", "collisions", "min_separation",
-           "messages_per_step", "steps_to_convergence")
-HIGHER_IS_BETTER = {"episode_return", "individual_return", "success_rate", "robot_arrival_rate", "path_efficiency",
-                    "min_separation"}
-PAIRS = (("community", "baseline"), ("dqn", "dqn-baseline"))
-QUICK = dict(scenario="formation", num_robots=4, num_communities=2, arena_size=20.0, region_half_size=2.0,
-             episode_steps=200, num_worlds=16, steps=600, chunk=100, checkpoint_every=600, eps_decay_steps=300)
+from commq_mjx import cli
+from commq_mjx.checkpoint import CheckpointError
+from commq_mjx.config import (RECORDING, RunConfig, apply_overrides, differing, from_dict, identity, read_file,
+                              validate)
+from commq_mjx.runs import CURVE_FILE, RunError, check_output_dir, read_metrics
+
+CONTROL_OFF = {"control.formation_blend": 0.0, "control.safety_filter": False, "control.exchange": True}
+# The community system: community learner + formation term + safety filter with community priority
+# + exchange; the baseline system: the independent learner + the same filter without community
+# information (no exchange, hence no priority and no knowledge of other communities; no formation term).
+COMMUNITY_SYSTEM = {"control.formation_blend": 0.3, "control.safety_filter": True, "control.exchange": True}
+BASELINE_SYSTEM = {"control.formation_blend": 0.0, "control.safety_filter": True, "control.exchange": False}
+TABULAR = {"learner.name": "tabular"}
+DQN = {"learner.name": "dqn"}
+COMMUNITY = {"learner.state": "community"}
+INDEPENDENT = {"learner.state": "independent"}
+ARMS: dict[str, dict] = {
+    "community": {**TABULAR, **COMMUNITY, **CONTROL_OFF},
+    "baseline": {**TABULAR, **INDEPENDENT, **CONTROL_OFF},
+    "dqn": {**DQN, **COMMUNITY, **CONTROL_OFF},
+    "dqn-baseline": {**DQN, **INDEPENDENT, **CONTROL_OFF},
+    "community-system": {**TABULAR, **COMMUNITY, **COMMUNITY_SYSTEM},
+    "baseline-system": {**TABULAR, **INDEPENDENT, **BASELINE_SYSTEM},
+    "dqn-system": {**DQN, **COMMUNITY, **COMMUNITY_SYSTEM},
+    "dqn-baseline-system": {**DQN, **INDEPENDENT, **BASELINE_SYSTEM},
+}
+GROUPS = {
+    "learners": ("community", "baseline", "dqn", "dqn-baseline"),
+    "full": ("community-system", "baseline-system", "dqn-system", "dqn-baseline-system"),
+    "tabular": ("community", "baseline"),
+    "deep": ("dqn", "dqn-baseline"),
+}
+PAIRS = (("community", "baseline"), ("dqn", "dqn-baseline"), ("community-system", "baseline-system"),
+         ("dqn-system", "dqn-baseline-system"))
+METRICS = ("success_rate", "robot_arrival_rate", "completion_time", "path_efficiency", "path_efficiency_arrived",
+           "formation_error", "collision_events", "collision_events_within", "collision_events_between",
+           "collision_pair_steps", "conflict_events", "conflict_rate", "min_separation", "individual_return",
+           "episode_return", "messages_per_step", "steps_to_convergence_success", "auc_success",
+           "steps_to_convergence_r_ind", "auc_r_ind")
+HIGHER_IS_BETTER = {"success_rate", "robot_arrival_rate", "path_efficiency", "path_efficiency_arrived",
+                    "min_separation", "individual_return", "episode_return", "auc_success", "auc_r_ind"}
+# The --quick form: a tiny world and budget, set before the command line (which can change any of it).
+QUICK = {"scenario.name": "formation", "scenario.num_robots": 4, "scenario.num_communities": 2,
+         "scenario.arena_size": 20.0, "scenario.region_half_size": 2.0, "scenario.episode_steps": 200,
+         "loop.num_worlds": 16, "loop.steps": 600, "loop.chunk": 100, "loop.checkpoint_every": 600,
+         "loop.eval_every": 200, "loop.eval_episodes": 4, "loop.num_seeds": 2, "learner.eps_decay_steps": 300}
+FULL_DEFAULTS = {"loop.num_seeds": 10, "loop.checkpoint_every": 8000, "loop.eval_every": 500}
 
 
 @dataclasses.dataclass(frozen=True)
 class CompareArgs:
-    """Train and evaluate several learners over seeds and compare them with confidence intervals."""
+    """Train and evaluate several arms over seeds and compare them with confidence intervals."""
 
-    agents: tuple[Literal["community", "baseline", "dqn", "dqn-baseline"], ...] = (
-        "community", "baseline", "dqn", "dqn-baseline")
-    """Learners to compare."""
-    seeds: int = 5
-    """Seeds per learner (0 .. seeds-1)."""
-    quick: bool = False
-    """A few-minute CPU form: 4 robots, 2 communities, a 20 m arena, 600 training steps, 2 seeds."""
-    scenario: Literal["formation", "crossing", "dense"] = "crossing"
-    num_robots: int = 30
-    num_communities: int = 3
-    lam: float = 0.4
-    """Community reward weight (paper: 0.3-0.6)."""
-    steps: int = 8000
-    num_worlds: int = 32
-    episodes: int = 16
-    """Greedy evaluation episodes per run."""
-    runs_dir: str = "runs/compare"
-    """Where the runs live; an existing run with the same options is reused."""
-    out: Optional[str] = None
-    """Output folder; default docs/compare (docs/compare_quick with --quick)."""
+    run: Annotated[RunConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=RunConfig)
+    arms: tuple[str, ...] = ("learners",)
+    """Arms or groups of arms to compare: learners (community, baseline, dqn, dqn-baseline; control
+    layer off), full (community-system, baseline-system, dqn-system, dqn-baseline-system), tabular,
+    deep, or any single arm name."""
+    arm: tuple[str, ...] = ()
+    """Extra arms, each 'NAME:field=value,field=value' (e.g. 'lam6:community.lam=0.6')."""
+    pair: tuple[str, ...] = ()
+    """Extra pairs to test, each 'AWARE:BASELINE' (the built-in pairs are tested when present)."""
     settings: tuple[str, ...] = ()
-    """A sweep over Table 1 settings, each 'ROBOTS,COMMUNITIES,LAMBDA' (e.g. 20,3,0.3 40,5,0.6):
-    one comparison per setting in OUT/n<R>-k<C>-lam<L>/ and a summary in OUT/sweep.md.
-    Overrides --num-robots, --num-communities and --lam."""
+    """Table 1 settings, each 'ROBOTS,COMMUNITIES,LAMBDA' (e.g. 20,3,0.3 30,3,0.4 40,5,0.6): one
+    comparison per setting and a summary across them. Default: the run config's own."""
+    episodes: int = 16
+    """Greedy evaluation episodes per seed of each arm."""
+    eval_seed: int = 12345
+    """Seed of the evaluation layouts (no training or learning-curve world is drawn from it)."""
+    quick: bool = False
+    """A few-minute CPU form (4 robots, 2 communities, 20 m arena, 600 steps, 2 seeds); any option
+    given on the command line is honoured on top of it."""
+    runs_dir: str = "runs/compare"
+    """Where the arms' runs live; a finished run of the same identity is reused."""
+    out: Optional[str] = None
+    """Report folder; default RUNS_DIR/report."""
+    config: Optional[str] = None
+    """A YAML or TOML run config for every arm; it may hold an `arms:` mapping of NAME: {field: value}."""
 
-    def parsed_settings(self) -> list[tuple[int, int, float]]:
-        parsed = []
-        for text in self.settings:
+
+@dataclasses.dataclass(frozen=True)
+class _Where:
+    config: Optional[str] = None
+    quick: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """What a comparison will do, fully checked before any training: per setting tag, per arm,
+    the run config and its run directory."""
+
+    args: CompareArgs
+    arms: dict[str, dict]
+    pairs: tuple[tuple[str, str], ...]
+    settings: dict[str, dict[str, tuple[RunConfig, str]]]
+    out: str
+
+
+def _parse_arm(text: str) -> tuple[str, dict]:
+    name, sep, body = text.partition(":")
+    if not sep or not name:
+        raise ValueError(f"arm={text!r} is invalid: allowed 'NAME:field=value,field=value'")
+    overrides = {}
+    for item in filter(None, body.split(",")):
+        k, eq, v = item.partition("=")
+        if not eq:
+            raise ValueError(f"arm={text!r} is invalid: '{item}' is not field=value")
+        import yaml
+
+        overrides[k.strip()] = yaml.safe_load(v)
+    return name, overrides
+
+
+def parse_settings(settings: tuple[str, ...]) -> list[tuple[int, int, float]]:
+    parsed = []
+    for text in settings:
+        try:
+            n, k, lam = text.split(",")
+            parsed.append((int(n), int(k), float(lam)))
+        except ValueError:
+            raise ValueError(f"settings={text!r} is invalid: allowed 'ROBOTS,COMMUNITIES,LAMBDA', "
+                             f"e.g. '30,3,0.4'") from None
+    return parsed
+
+
+def make_plan(args: CompareArgs, file_arms: dict | None = None) -> Plan:
+    """Every arm's run config for every setting, each validated: a bad option fails here,
+    before any training."""
+    import jax
+
+    arms = dict(ARMS)
+    arms.update({k: dict(v) for k, v in (file_arms or {}).items()})
+    for text in args.arm:
+        name, overrides = _parse_arm(text)
+        arms[name] = overrides
+    chosen = []
+    for a in args.arms + tuple(_parse_arm(t)[0] for t in args.arm):
+        names = GROUPS.get(a, (a,))
+        for n in names:
+            if n not in arms:
+                raise ValueError(f"arms={a!r} is invalid: allowed one of {sorted(set(arms) | set(GROUPS))}")
+            if n not in chosen:
+                chosen.append(n)
+    pairs = [p for p in PAIRS if p[0] in chosen and p[1] in chosen]
+    for text in args.pair:
+        a, sep, b = text.partition(":")
+        if not sep or a not in chosen or b not in chosen:
+            raise ValueError(f"pair={text!r} is invalid: allowed 'AWARE:BASELINE' of two compared arms {chosen}")
+        pairs.append((a, b))
+    if not isinstance(args.episodes, int) or args.episodes < 1:
+        raise ValueError(f"episodes={args.episodes!r} is invalid: allowed an integer >= 1")
+    settings = parse_settings(args.settings)
+    if not settings:
+        s = args.run.scenario
+        settings = [(s.num_robots, s.num_communities, args.run.community.lam)]
+    out = args.out or os.path.join(args.runs_dir, "report")
+    check_output_dir(out, "out", replaceable=_REPORT_NAMES + tuple(_tag(*x) for x in settings))
+    plan: dict[str, dict[str, tuple[RunConfig, str]]] = {}
+    for n, k, lam in settings:
+        tag = _tag(n, k, lam)
+        base = args.run.replace(**{"scenario.num_robots": n, "scenario.num_communities": k, "community.lam": lam})
+        plan[tag] = {}
+        for name in chosen:
             try:
-                n, k, lam = text.split(",")
-                parsed.append((int(n), int(k), float(lam)))
-            except ValueError:
-                raise ValueError(f"settings={text!r} is invalid: allowed 'ROBOTS,COMMUNITIES,LAMBDA', "
-                                 f"e.g. '30,3,0.4'") from None
-        return parsed
+                run = validate(apply_overrides(base, arms[name]), jax.device_count())
+            except ValueError as e:
+                raise ValueError(f"arm {name!r} at setting {tag}: {e}") from None
+            plan[tag][name] = (run, os.path.join(args.runs_dir, tag, name))
+    return Plan(args=args, arms={a: arms[a] for a in chosen}, pairs=tuple(pairs), settings=plan, out=out)
 
 
-def run_options(args: CompareArgs, agent: str, seed: int) -> dict:
-    if args.quick:
-        return {**QUICK, "agent": agent, "seed": seed, "lam": args.lam}
-    # One checkpoint at the end: the comparison evaluates only the final policy, and with
-    # thousands of worlds each save of the full carry costs tens of MB.
-    return dict(agent=agent, seed=seed, scenario=args.scenario, num_robots=args.num_robots,
-                num_communities=args.num_communities, lam=args.lam, steps=args.steps,
-                num_worlds=args.num_worlds, checkpoint_every=args.steps)
+def _tag(n, k, lam) -> str:
+    return f"n{n}-k{k}-lam{lam:g}"
 
 
-def _train_or_reuse(opts: dict, run_dir: str) -> bool:
-    """Trains the run unless a finished one with the same options is there; True if it trained."""
-    from commq_mjx.checkpoint import CheckpointError, RunCheckpoints
-    from commq_mjx.experiment import RESUMABLE, TrainArgs, differing_options
+_REPORT_NAMES = ("comparison.md", "comparison.json", "comparison.png", "learning_curves.png", "summary.md")
+
+
+def _finished(run: RunConfig, run_dir: str) -> bool:
+    """A finished run of the same identity (what it records aside) is already there."""
+    from commq_mjx.checkpoint import RunCheckpoints
+    from commq_mjx.runs import stored_run
+
+    try:
+        stored, meta = stored_run(run_dir)
+        with RunCheckpoints(run_dir, create=False) as ck:
+            done = ck.latest_step() == run.loop.steps
+    except (RunError, CheckpointError, KeyError):
+        return False
+    return done and not differing(identity(stored), run, ignore=RECORDING)
+
+
+def train_or_reuse(run: RunConfig, run_dir: str) -> bool:
+    """Trains the arm's run (all its seeds in one program) unless it is finished; True if it trained."""
     from train.train import train
 
-    targs = TrainArgs(**opts, out=run_dir, progress=False)
-    # What a run learns depends on every option but those a resumption may change, steps aside.
-    no_effect = tuple(k for k in RESUMABLE if k != "steps")
-    try:
-        with RunCheckpoints(run_dir, create=False) as ck:
-            finished = ck.latest_step() == targs.steps
-            stored = ck.read_meta()["train_args"]
-        if finished and not differing_options(stored, targs, ignore=no_effect):
-            return False
-    except (CheckpointError, KeyError):
-        pass
-    train(dataclasses.replace(targs, overwrite=os.path.exists(run_dir)))
+    if _finished(run, run_dir):
+        return False
+    train(run, run_dir, overwrite=os.path.exists(run_dir), progress=False)
     return True
 
 
-def summarize(values: list[float], key: int = 0) -> dict:
+def convergence_of(run_dir: str, seeds: list[int]) -> list[dict]:
+    """Per seed: steps to 90 % of the greedy-success and r_ind plateaus, and each curve's AUC."""
+    from commq_mjx.metrics import convergence
+
+    rows = read_metrics(os.path.join(run_dir, CURVE_FILE))
+    out = []
+    for seed in seeds:
+        mine = sorted((r for r in rows if r["seed"] == seed), key=lambda r: r["train/env_steps"])
+        steps = [r["train/env_steps"] for r in mine]
+        res = {}
+        for key, name in (("eval/success_rate", "success"), ("eval/individual_return", "r_ind")):
+            c = convergence([r[key] for r in mine], steps)
+            res[f"steps_to_convergence_{name}"] = c["steps_to_convergence"]
+            res[f"auc_{name}"] = c["auc"]
+            res[f"plateau_{name}"] = c["plateau"]
+        res["curve"] = {"env_steps": steps, **{k: [r[k] for r in mine] for k in mine[0] if k.startswith("eval/")}} \
+            if mine else {}
+        out.append(res)
+    return out
+
+
+def run_arm(run: RunConfig, run_dir: str, episodes: int, eval_seed: int) -> tuple[list[dict], bool]:
+    """Trains (or reuses) and evaluates one arm; per-seed results (metrics, convergence, curve)."""
+    from eval.evaluate import EvalArgs, evaluate
+
+    trained = train_or_reuse(run, run_dir)
+    res = evaluate(EvalArgs(run_dir, episodes=episodes, seed=eval_seed, figures=False,
+                            out=os.path.join(run_dir, "eval")), trained=run)
+    seeds = res["train_seeds"]
+    per_seed = [{**m, **c, "seed": s} for m, c, s in zip(res["per_seed"], convergence_of(run_dir, seeds), seeds)]
+    return per_seed, trained
+
+
+# ----------------------------------------------------------------------------- statistics
+
+
+def summarize(values: list, key: int = 0) -> dict:
     """Mean, IQM and a 95 % percentile-bootstrap interval of the mean over seeds."""
     from scipy import stats
 
@@ -115,68 +279,21 @@ def summarize(values: list[float], key: int = 0) -> dict:
             "ci95": [float(ci.low), float(ci.high)]}
 
 
+PERMUTATIONS = 20000  # Monte-Carlo resamples when the exact test would need more relabellings
+
+
 def permutation_p(a: list, b: list) -> Optional[float]:
+    """Two-sided permutation test of the difference of means: exact when C(n_a + n_b, n_a) <=
+    PERMUTATIONS, Monte-Carlo (fixed seed) otherwise."""
     from scipy import stats
 
     a = np.asarray([v for v in a if v is not None and np.isfinite(v)], float)
     b = np.asarray([v for v in b if v is not None and np.isfinite(v)], float)
     if len(a) < 2 or len(b) < 2:
         return None
-    res = stats.permutation_test((a, b), lambda x, y: np.mean(x) - np.mean(y), n_resamples=4000,
+    res = stats.permutation_test((a, b), lambda x, y: np.mean(x) - np.mean(y), n_resamples=PERMUTATIONS,
                                  alternative="two-sided", random_state=np.random.default_rng(0))
     return float(res.pvalue)
-
-
-def _fmt(s: dict) -> str:
-    if s["mean"] is None:
-        return "n/a"
-    return f"{s['mean']:.3g} (IQM {s['iqm']:.3g}; [{s['ci95'][0]:.3g}, {s['ci95'][1]:.3g}])"
-
-
-def report(results: dict, args: CompareArgs) -> tuple[dict, str]:
-    from scipy import stats
-
-    agents = [a for a in args.agents if a in results]
-    table = {m: {a: summarize([r.get(m) for r in results[a]], i) for i, a in enumerate(agents)} for m in METRICS}
-    tests = {}
-    for aware, base in PAIRS:
-        if aware in results and base in results:
-            pair = {}
-            for m in METRICS:
-                p = permutation_p([r.get(m) for r in results[aware]], [r.get(m) for r in results[base]])
-                ma, mb = table[m][aware]["mean"], table[m][base]["mean"]
-                better = None
-                if ma is not None and mb is not None and ma != mb:
-                    better = aware if (ma > mb) == (m in HIGHER_IS_BETTER) else base
-                pair[f"{aware} vs {base}: {m}"] = {"p": p, "better": better,
-                                                   "significant": p is not None and p < 0.05}
-            # Benjamini-Hochberg over this pair's metrics: many metrics, few seeds.
-            tested = [k for k, t in pair.items() if t["p"] is not None]
-            if tested:
-                q = stats.false_discovery_control([pair[k]["p"] for k in tested])
-                for k, qk in zip(tested, q):
-                    pair[k]["q"] = float(qk)
-            tests.update(pair)
-    lines = ["| metric | " + " | ".join(agents) + " |", "|---|" + "---|" * len(agents)]
-    for m in METRICS:
-        lines.append(f"| {m} | " + " | ".join(_fmt(table[m][a]) for a in agents) + " |")
-    lines += ["", "Mean over seeds (interquartile mean; 95 % bootstrap interval of the mean).", "",
-              "| comparison | better mean | p (permutation) | significant at 0.05 | q (BH over the pair's metrics) |",
-              "|---|---|---|---|---|"]
-    for k, t in tests.items():
-        p = "n/a" if t["p"] is None else f"{t['p']:.3f}"
-        q = f"{t['q']:.3f}" if "q" in t else "n/a"
-        lines.append(f"| {k} | {t['better'] or 'tie'} | {p} | {'yes' if t['significant'] else 'no'} | {q} |")
-    floors = {}
-    for aware, base in PAIRS:
-        if aware in results and base in results:
-            floors[f"{aware} vs {base}"] = p_floor(len(results[aware]), len(results[base]))
-            lines.append("")
-            lines.append(f"With {len(results[aware])} and {len(results[base])} seeds the smallest two-sided "
-                         f"permutation p of {aware} vs {base} is {floors[f'{aware} vs {base}']:.3g}"
-                         + (": no difference can reach 0.05 at this seed count." if floors[f"{aware} vs {base}"]
-                            >= 0.05 else "."))
-    return {"table": table, "tests": tests, "p_floor": floors}, "\n".join(lines) + "\n"
 
 
 def p_floor(n_a: int, n_b: int) -> float:
@@ -186,192 +303,230 @@ def p_floor(n_a: int, n_b: int) -> float:
     return min(1.0, 2.0 / comb(n_a + n_b, n_a))
 
 
-def figure(stats_: dict, agents: list, path: str) -> None:
+def report(results: dict[str, list[dict]], pairs) -> tuple[dict, str]:
+    from scipy import stats
+
+    arms = list(results)
+    table = {m: {a: summarize([r.get(m) for r in results[a]], i) for i, a in enumerate(arms)} for m in METRICS}
+    tests, floors = {}, {}
+    for aware, base in pairs:
+        if aware not in results or base not in results:
+            continue
+        pair = {}
+        for m in METRICS:
+            p = permutation_p([r.get(m) for r in results[aware]], [r.get(m) for r in results[base]])
+            ma, mb = table[m][aware]["mean"], table[m][base]["mean"]
+            better = None
+            if ma is not None and mb is not None and ma != mb:
+                better = aware if (ma > mb) == (m in HIGHER_IS_BETTER) else base
+            pair[f"{aware} vs {base}: {m}"] = {"p": p, "better": better, "significant": p is not None and p < 0.05}
+        tested = [k for k, t in pair.items() if t["p"] is not None]
+        if tested:  # Benjamini-Hochberg over this pair's metrics: many metrics, few seeds
+            for k, qk in zip(tested, stats.false_discovery_control([pair[k]["p"] for k in tested])):
+                pair[k]["q"] = float(qk)
+        tests.update(pair)
+        floors[f"{aware} vs {base}"] = p_floor(len(results[aware]), len(results[base]))
+    lines = ["| metric | " + " | ".join(arms) + " |", "|---|" + "---|" * len(arms)]
+    for m in METRICS:
+        lines.append(f"| {m} | " + " | ".join(_fmt(table[m][a]) for a in arms) + " |")
+    lines += ["", "Mean over seeds (interquartile mean; 95 % bootstrap interval of the mean).", "",
+              "| comparison | better mean | p (permutation) | significant at 0.05 | q (BH over the pair's metrics) |",
+              "|---|---|---|---|---|"]
+    for k, t in tests.items():
+        p = "n/a" if t["p"] is None else f"{t['p']:.3g}"
+        q = f"{t['q']:.3g}" if "q" in t else "n/a"
+        lines.append(f"| {k} | {t['better'] or 'tie'} | {p} | {'yes' if t['significant'] else 'no'} | {q} |")
+    for name, floor in floors.items():
+        lines += ["", f"Smallest two-sided permutation p of {name} at these seed counts: {floor:.3g}"
+                  + (" (no difference can reach 0.05)." if floor >= 0.05 else ".")]
+    return {"table": table, "tests": tests, "p_floor": floors}, "\n".join(lines) + "\n"
+
+
+def _fmt(s: dict) -> str:
+    if s["mean"] is None:
+        return "n/a"
+    return f"{s['mean']:.3g} (IQM {s['iqm']:.3g}; [{s['ci95'][0]:.3g}, {s['ci95'][1]:.3g}])"
+
+
+# ----------------------------------------------------------------------------- figures
+
+BAR_METRICS = ("success_rate", "robot_arrival_rate", "path_efficiency", "formation_error", "collision_events",
+               "conflict_rate")
+CURVE_PANELS = (("eval/success_rate", "greedy success"), ("eval/individual_return", "greedy r_ind per episode"),
+                ("eval/collision_events", "collision events per episode"), ("eval/formation_error",
+                                                                              "formation error (m)"))
+
+
+def _plt():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    show = ("individual_return", "robot_arrival_rate", "path_efficiency", "formation_error", "conflict_rate",
-            "collisions")
-    fig, axs = plt.subplots(1, len(show), figsize=(2.6 * len(show), 2.9))
-    for ax, m in zip(axs, show):
-        means = [stats_["table"][m][a]["mean"] for a in agents]
-        lo = [stats_["table"][m][a]["ci95"][0] for a in agents]
-        hi = [stats_["table"][m][a]["ci95"][1] for a in agents]
-        ok = [v is not None for v in means]
-        x = np.arange(len(agents))[ok]
-        mv = np.asarray([v for v in means if v is not None])
-        err = np.asarray([[v - l, h - v] for v, l, h, o in zip(means, lo, hi, ok) if o]).T
-        ax.bar(x, mv, yerr=err if len(mv) else None, capsize=3, color=plt.get_cmap("tab10").colors[: len(mv)])
-        ax.set_xticks(np.arange(len(agents)), agents, rotation=30, fontsize=7)
-        ax.set_title(m, fontsize=9)
+    return plt
+
+
+def figure(stats_: dict, arms: list, path: str) -> None:
+    plt = _plt()
+    fig, axs = plt.subplots(1, len(BAR_METRICS), figsize=(2.7 * len(BAR_METRICS), 3.1))
+    for ax, m in zip(axs, BAR_METRICS):
+        cells = [(i, stats_["table"][m][a]) for i, a in enumerate(arms) if stats_["table"][m][a]["mean"] is not None]
+        x = np.asarray([i for i, _ in cells])
+        mv = np.asarray([c["mean"] for _, c in cells])
+        err = np.asarray([[c["mean"] - c["ci95"][0], c["ci95"][1] - c["mean"]] for _, c in cells]).T
+        ax.bar(x, mv, yerr=err if len(mv) else None, capsize=3, color=[plt.get_cmap("tab10").colors[i % 10] for i in x])
+        ax.set_xticks(np.arange(len(arms)), arms, rotation=40, fontsize=6, ha="right")
+        ax.set_title(m, fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
 
-def curves_figure(results: dict, path: str, episode_steps: int = 600) -> None:
-    """Learning curves against env steps, mean over seeds with a min..max band: each learner's own
-    training return per episode, and the mean r_ind per robot-step (the part both methods share),
-    averaged over one episode length (worlds start together, so the per-chunk value swings with
-    the episode's phase)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    panels = (("episode_return", "own training return per episode"),
-              ("individual_reward", "r_ind per robot-step, mean over an episode length (comparable)"))
-    fig, axs = plt.subplots(1, 2, figsize=(10, 3.4))
-    for i, (agent, runs) in enumerate(results.items()):
-        curves = [r.get("learning_curve") for r in runs if r.get("learning_curve")]
+def curves_figure(results: dict[str, list[dict]], path: str) -> None:
+    """Greedy learning curves on the held-out layouts: mean over seeds with a 95 % bootstrap band."""
+    plt = _plt()
+    fig, axs = plt.subplots(1, len(CURVE_PANELS), figsize=(4 * len(CURVE_PANELS), 3.3))
+    for i, (arm, runs) in enumerate(results.items()):
+        curves = [r["curve"] for r in runs if r.get("curve")]
         if not curves:
             continue
         n = min(len(c["env_steps"]) for c in curves)
         x = np.asarray(curves[0]["env_steps"][:n], float)
-        color = plt.get_cmap("tab10").colors[i]
-        for ax, (key, title) in zip(axs, panels):
-            y = np.asarray([[np.nan if v is None else v for v in c.get(key, [None] * n)[:n]] for c in curves], float)
-            if key == "individual_reward" and n > 1:
-                w = max(1, min(n, int(round(episode_steps / (x[1] - x[0])))))
-                y = np.stack([np.convolve(r, np.ones(w) / w, mode="full")[:n] for r in y])
-                y[:, : w - 1] = np.nan  # a full window only
-            ok = np.isfinite(y).all(axis=0)
-            ax.plot(x[ok], y[:, ok].mean(axis=0), color=color, label=f"{agent} ({len(curves)} seeds)")
-            ax.fill_between(x[ok], y[:, ok].min(axis=0), y[:, ok].max(axis=0), color=color, alpha=0.2, lw=0)
+        color = plt.get_cmap("tab10").colors[i % 10]
+        for ax, (key, title) in zip(axs, CURVE_PANELS):
+            y = np.asarray([[np.nan if v is None else v for v in c[key][:n]] for c in curves], float)
+            mean = np.nanmean(y, axis=0)
+            lo, hi = _band(y)
+            ax.plot(x, mean, color=color, label=f"{arm} ({len(curves)} seeds)")
+            ax.fill_between(x, lo, hi, color=color, alpha=0.18, lw=0)
             ax.set_title(title, fontsize=9)
-            ax.set_xlabel("env steps")
-    axs[0].legend(fontsize=7)
+            ax.set_xlabel("training env steps")
+    axs[0].legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
 
-SWEEP_METRICS = ("success_rate", "robot_arrival_rate", "path_efficiency", "formation_error", "conflict_rate",
-                 "collisions", "individual_return")
+def _band(y: np.ndarray, resamples: int = 1000) -> tuple[np.ndarray, np.ndarray]:
+    """95 % percentile-bootstrap band of the mean over seeds (rows), per column."""
+    rng = np.random.default_rng(0)
+    idx = rng.integers(0, len(y), (resamples, len(y)))
+    means = np.nanmean(y[idx], axis=1)
+    return np.nanpercentile(means, 2.5, axis=0), np.nanpercentile(means, 97.5, axis=0)
 
 
-def sweep_plan(args: CompareArgs) -> dict[str, CompareArgs]:
-    """One CompareArgs per Table 1 setting, each validated: a bad setting fails before any training."""
-    from commq_mjx.experiment import TrainArgs
-
-    out = args.out or "docs/compare_sweep"
-    runs = {}
-    for n, k, lam in args.parsed_settings():
-        tag = f"n{n}-k{k}-lam{lam:g}"
-        runs[tag] = dataclasses.replace(args, settings=(), num_robots=n, num_communities=k, lam=lam,
-                                        runs_dir=os.path.join(args.runs_dir, tag), out=os.path.join(out, tag))
-        TrainArgs(**run_options(runs[tag], args.agents[0], 0))
-    return runs
+# ----------------------------------------------------------------------------- the comparison
 
 
-def sweep(args: CompareArgs, runs: dict[str, CompareArgs] | None = None) -> dict:
-    """One comparison per Table 1 setting, and a summary table of the pairs across settings."""
+def write_setting(plan: Plan, tag: str, results: dict, out: str, status: str, wall: float, trained: int) -> dict:
+    from commq_mjx.checkpoint import write_text_atomic
+    import jax
+
+    stats_, md = report(results, plan.pairs)
+    os.makedirs(out, exist_ok=True)
+    run0 = next(iter(plan.settings[tag].values()))[0]
+    budget = (f"{run0.loop.num_seeds} seeds per arm in one program each; {run0.loop.num_worlds} worlds x "
+              f"{run0.loop.steps} steps; {plan.args.episodes} greedy episodes per seed; scenario "
+              f"{run0.scenario.name}, {run0.scenario.num_robots} robots, {run0.scenario.num_communities} "
+              f"communities, lambda {run0.community.lam:g}")
+    header = (f"# Comparison {tag}{status}\n\n{budget}. This invocation ran on {jax.devices()[0].device_kind} for "
+              f"{wall:.0f} s, training {trained} arm(s) and reusing the others. Arms (overrides of the run "
+              f"config): " + "; ".join(f"**{a}** {json.dumps(plan.arms[a])}" for a in results) + "\n\n")
+    write_text_atomic(os.path.join(out, "comparison.md"), header + md)
+    runs = {a: [{k: v for k, v in r.items() if k != "curve"} for r in rs] for a, rs in results.items()}
+    write_text_atomic(os.path.join(out, "comparison.json"), json.dumps(
+        {"setting": tag, "budget": budget, "arms": {a: plan.arms[a] for a in results},
+         "run_config": identity(run0), "device": jax.devices()[0].device_kind, "wall_s": wall, "runs": runs,
+         "curves": {a: [r.get("curve") for r in rs] for a, rs in results.items()}, **stats_}, indent=1, default=str))
+    figure(stats_, list(results), os.path.join(out, "comparison.png"))
+    curves_figure(results, os.path.join(out, "learning_curves.png"))
+    return stats_
+
+
+SUMMARY_METRICS = ("success_rate", "robot_arrival_rate", "path_efficiency", "formation_error", "collision_events",
+                   "conflict_rate", "individual_return", "steps_to_convergence_success")
+
+
+def write_summary(plan: Plan, found: dict[str, dict]) -> str:
     from commq_mjx.checkpoint import write_text_atomic
 
-    out = args.out or "docs/compare_sweep"
-    runs = sweep_plan(args) if runs is None else runs
-    found = {tag: compare(one) for tag, one in runs.items()}
-    lines = [f"# Sweep over Table 1 settings\n", f"Per setting: {args.seeds} seeds, scenario {args.scenario}, "
-             f"{args.steps} steps x {args.num_worlds} worlds, {args.episodes} greedy episodes per run. "
-             "Cell: community-aware mean vs baseline mean (permutation p); **bold** where p < 0.05, "
-             "saying whether the community-aware learner is better or worse.\n"]
-    for aware, base in PAIRS:
+    lines = ["# Summary across settings\n",
+             "Cell: community-aware mean vs baseline mean (permutation p); **bold** where p < 0.05, saying "
+             "whether the community-aware arm is better or worse.\n"]
+    for aware, base in plan.pairs:
         tags = [t for t in found if f"{aware} vs {base}: success_rate" in found[t]["tests"]]
         if not tags:
             continue
-        lines += [f"## {aware} vs {base}\n", "| setting | " + " | ".join(SWEEP_METRICS) + " |",
-                  "|---|" + "---|" * len(SWEEP_METRICS)]
+        lines += [f"## {aware} vs {base}\n", "| setting | " + " | ".join(SUMMARY_METRICS) + " |",
+                  "|---|" + "---|" * len(SUMMARY_METRICS)]
         for tag in tags:
             cells = []
-            for m in SWEEP_METRICS:
+            for m in SUMMARY_METRICS:
                 t = found[tag]["tests"][f"{aware} vs {base}: {m}"]
                 ma, mb = (found[tag]["table"][m][a]["mean"] for a in (aware, base))
                 cell = "n/a" if ma is None or mb is None else f"{ma:.3g} vs {mb:.3g}"
-                cell += "" if t["p"] is None else f" (p {t['p']:.2f})"
+                cell += "" if t["p"] is None else f" (p {t['p']:.2g})"
                 if t["significant"]:
                     cell = f"**{cell} {'better' if t['better'] == aware else 'worse'}**"
                 cells.append(cell)
             lines.append(f"| {tag} | " + " | ".join(cells) + " |")
         floor = max(found[t]["p_floor"][f"{aware} vs {base}"] for t in tags)
-        lines += ["", f"Smallest p a setting's seed count allows: {floor:.3g}"
+        lines += ["", f"Smallest p the seed counts allow: {floor:.3g}"
                   + (" (no difference can reach 0.05)." if floor >= 0.05 else "."), ""]
-    os.makedirs(out, exist_ok=True)
-    write_text_atomic(os.path.join(out, "sweep.md"), "\n".join(lines) + "\n")
-    print("\n".join(lines))
+    text = "\n".join(lines) + "\n"
+    write_text_atomic(os.path.join(plan.out, "summary.md"), text)
+    return text
+
+
+def compare(plan: Plan) -> dict[str, dict]:
+    """Runs the plan setting by setting, arm by arm; every setting's report is rewritten after
+    each arm (marked partial until all arms finish), so a comparison cut short leaves valid
+    reports of the arms it finished."""
+    t0 = time.perf_counter()
+    found = {}
+    for tag, arms in plan.settings.items():
+        out = os.path.join(plan.out, tag) if len(plan.settings) > 1 else plan.out
+        results: dict[str, list[dict]] = {}
+        trained = 0
+        for i, (name, (run, run_dir)) in enumerate(arms.items()):
+            per_seed, t = run_arm(run, run_dir, plan.args.episodes, plan.args.eval_seed)
+            trained += t
+            results[name] = per_seed
+            s = np.mean([r["success_rate"] for r in per_seed])
+            print(f"{tag} {name}: {len(per_seed)} seeds, success {s:.2f}", file=sys.stderr)
+            status = "" if i == len(arms) - 1 else f" (partial: {i + 1} of {len(arms)} arms so far)"
+            found[tag] = write_setting(plan, tag, results, out, status, time.perf_counter() - t0, trained)
+    if len(plan.settings) > 1:
+        print(write_summary(plan, found))
     return found
 
 
-def write_report(args: CompareArgs, results: dict, out: str, *, seeds_done: int, seeds: int, trained: int,
-                 wall: float, device: str) -> tuple[dict, str]:
-    """comparison.{md,json,png} and learning_curves.png for the seeds finished so far."""
-    from commq_mjx.checkpoint import write_text_atomic
-    from commq_mjx.experiment import TrainArgs
-
-    stats_, md = report(results, args)
-    os.makedirs(out, exist_ok=True)
-    status = "" if seeds_done == seeds else f" (partial: {seeds_done} of {seeds} seeds finished so far)"
-    header = (f"# Comparison ({'quick' if args.quick else 'full'}){status}\n\n{seeds_done} seeds per learner; "
-              f"options {json.dumps(run_options(args, '<agent>', '<seed>'))}; "
-              f"{args.episodes if not args.quick else 4} greedy episodes per run; this invocation ran on {device} "
-              f"for {wall:.0f} s, training {trained} runs and reusing the others\n\n")
-    write_text_atomic(os.path.join(out, "comparison.md"), header + md)
-    write_text_atomic(os.path.join(out, "comparison.json"),
-           json.dumps({"args": dataclasses.asdict(args), "device": device, "wall_s": wall, "seeds_done": seeds_done,
-                       "runs": results, **stats_}, indent=1, default=str))
-    figure(stats_, list(results), os.path.join(out, "comparison.png"))
-    episode_steps = TrainArgs(**run_options(args, args.agents[0], 0)).episode_steps
-    curves_figure(results, os.path.join(out, "learning_curves.png"), episode_steps)
-    return stats_, md
+def _parse(argv: list[str]) -> tuple[CompareArgs, dict]:
+    argv = ["--num-seeds" if t == "--seeds" else t for t in argv]
+    where, _ = cli.parse(_Where, argv, known_only=True)
+    base = RunConfig().replace(**FULL_DEFAULTS)
+    if where.quick:
+        base = base.replace(**QUICK)
+    file_arms = {}
+    if where.config:
+        raw = read_file(where.config)
+        file_arms = raw.pop("arms", {})
+        if not isinstance(file_arms, dict):
+            raise ValueError(f"arms={file_arms!r} in {where.config} is invalid: allowed a mapping NAME: {{field: value}}")
+        base = from_dict(raw, base)
+    default = CompareArgs(run=base, episodes=4 if where.quick else CompareArgs.episodes)
+    args = cli.parse(CompareArgs, argv, default=default)
+    return dataclasses.replace(args, run=validate(args.run)), file_arms
 
 
-def compare(args: CompareArgs) -> dict:
-    import time
-
-    import jax
-
-    from eval.evaluate import EvalArgs, evaluate
-
-    t0 = time.perf_counter()
-    seeds = 2 if args.quick else args.seeds
-    out = args.out or ("docs/compare_quick" if args.quick else "docs/compare")
-    device = jax.devices()[0].device_kind
-    results: dict[str, list] = {a: [] for a in args.agents}
-    trained = 0
-    # Seed-major, with the report rewritten after every seed: a comparison cut short (a time
-    # limit, a lost machine) leaves a valid report of the seeds it finished, every learner alike.
-    for seed in range(seeds):
-        for agent in args.agents:
-            opts = run_options(args, agent, seed)
-            run_dir = os.path.join(args.runs_dir + ("_quick" if args.quick else ""), f"{agent}-s{seed}")
-            trained += _train_or_reuse(opts, run_dir)
-            res = evaluate(EvalArgs(run_dir, episodes=4 if args.quick else args.episodes, figures=False,
-                                    out=os.path.join(run_dir, "eval")))
-            results[agent].append(res)
-            print(f"{agent} seed {seed}: return {res['episode_return']:.2f} success {res['success_rate']:.2f}",
-                  file=sys.stderr)
-        stats_, md = write_report(args, results, out, seeds_done=seed + 1, seeds=seeds, trained=trained,
-                                  wall=time.perf_counter() - t0, device=device)
-    print(md)
-    return stats_
+def _main(argv) -> int:
+    args, file_arms = _parse(list(sys.argv[1:] if argv is None else argv))
+    compare(make_plan(args, file_arms))
+    return 0
 
 
 def main(argv=None) -> int:
-    args = tyro.cli(CompareArgs, args=argv)
-    if args.seeds < 1:
-        print(f"error: seeds={args.seeds} is invalid: allowed an integer >= 1", file=sys.stderr)
-        return 2
-    try:
-        plan = sweep_plan(args) if args.settings else None
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    if plan:
-        sweep(args, plan)
-    else:
-        compare(args)
-    return 0
+    return cli.run_command(lambda: _main(argv), (RunError, CheckpointError, ValueError, OSError))
 
 
 if __name__ == "__main__":

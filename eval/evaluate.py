@@ -17,13 +17,13 @@ import os
 import shutil
 import sys
 import tempfile
-from typing import Literal, Optional
+from typing import Annotated, Literal, Optional
 
 import tyro
 
 from commq_mjx import cli
 from commq_mjx.checkpoint import CheckpointError
-from commq_mjx.config import CommunityConfig, ControlConfig, RunConfig, ScenarioConfig, validate
+from commq_mjx.config import CommunityConfig, ControlConfig, RunConfig, ScenarioConfig, apply_overrides, validate
 from commq_mjx.runs import METRICS_FILE, RunError, check_output_dir, read_metrics, stored_run
 
 FIGURES = ("layout.png", "trajectories.png", "episode.gif", "learning_curve.png", "path_efficiency.png",
@@ -49,31 +49,44 @@ class EvalArgs:
     """Restore the best checkpoint instead of the latest."""
     figures: bool = True
     """Draw the figures and the animation (of the first seed)."""
-    scenario: ScenarioConfig = dataclasses.field(default_factory=ScenarioConfig)
-    """The world to evaluate on (default: the run's); e.g. --num-robots 40 --num-communities 5."""
-    community: CommunityConfig = dataclasses.field(default_factory=CommunityConfig)
-    """The community layer (default: the run's); e.g. --lam 0.6 --label-source detected."""
-    control: ControlConfig = dataclasses.field(default_factory=ControlConfig)
-    """The control layer (default: the run's); e.g. --control.safety-filter --exchange False."""
+    overrides: Annotated[dict, tyro.conf.Suppress] = dataclasses.field(default_factory=dict)
+    """Fields (dotted, e.g. {'scenario.num_robots': 40}) or whole parts of the run config to
+    change for the evaluation; the run's config otherwise."""
 
     def check(self) -> None:
         if not isinstance(self.episodes, int) or self.episodes < 1:
             raise ValueError(f"episodes={self.episodes!r} is invalid: allowed an integer >= 1")
 
 
+@dataclasses.dataclass(frozen=True)
+class EvalCLI:
+    """Evaluate a checkpoint with greedy episodes, on the world it was trained on or another."""
+
+    args: Annotated[EvalArgs, tyro.conf.arg(name="")]
+    scenario: ScenarioConfig = dataclasses.field(default_factory=ScenarioConfig)
+    """The world (default: the run's); e.g. --num-robots 40 --num-communities 5 --scenario dense."""
+    community: CommunityConfig = dataclasses.field(default_factory=CommunityConfig)
+    """The community layer (default: the run's); e.g. --lam 0.6 --label-source detected."""
+    control: ControlConfig = dataclasses.field(default_factory=ControlConfig)
+    """The control layer (default: the run's); e.g. --control.safety-filter --exchange False."""
+
+
 class EvalError(RuntimeError):
     pass
 
 
-def eval_run(trained: RunConfig, scenario: ScenarioConfig, community: CommunityConfig,
-             control: ControlConfig) -> RunConfig:
-    """The run config to evaluate: the trained one with the world parts replaced, checked
-    against what the learner can take (the same robot count for per-robot Q-tables)."""
-    run = validate(dataclasses.replace(trained, scenario=scenario, community=community, control=control))
+def eval_run(trained: RunConfig, overrides: dict) -> RunConfig:
+    """The run config to evaluate: the trained one with world fields replaced, checked against
+    what the learner can take (its state and discretizer fixed; the same robot count for
+    per-robot Q-tables)."""
+    fixed = [k for k in overrides if k.split(".")[0] not in ("scenario", "community", "control")]
+    if fixed:
+        raise EvalError(f"{fixed[0]} cannot change at evaluation: allowed fields of scenario, community, control")
+    run = validate(apply_overrides(trained, overrides))
     tables = trained.learner.tabular.tables if trained.learner.name == "tabular" else "shared"
-    if tables == "per_robot" and scenario.num_robots != trained.scenario.num_robots:
-        raise EvalError(f"num_robots={scenario.num_robots} is invalid for this run: its learner keeps one Q-table "
-                        f"per robot, so it evaluates on {trained.scenario.num_robots} robots only")
+    if tables == "per_robot" and run.scenario.num_robots != trained.scenario.num_robots:
+        raise EvalError(f"num_robots={run.scenario.num_robots} is invalid for this run: its learner keeps one "
+                        f"Q-table per robot, so it evaluates on {trained.scenario.num_robots} robots only")
     return run
 
 
@@ -102,7 +115,7 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None) -> dict:
     run_dir = args.checkpoint
     if trained is None:
         trained, _ = stored_run(run_dir, best=args.best)
-    run = eval_run(trained, args.scenario, args.community, args.control)
+    run = eval_run(trained, args.overrides)
     out = args.out or os.path.join(run_dir, "eval")
     check_output_dir(out, "out", run_dir=run_dir if args.out else None, replaceable=OUTPUTS)
 
@@ -147,11 +160,13 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None) -> dict:
 
 
 def _parse(argv: list[str]) -> EvalArgs:
-    pre, _ = cli.parse(EvalArgs, argv, known_only=True)
-    trained, _ = stored_run(pre.checkpoint, best=pre.best)
-    default = EvalArgs(checkpoint=pre.checkpoint, scenario=trained.scenario, community=trained.community,
-                       control=trained.control)
-    return cli.parse(EvalArgs, argv, default=default)
+    pre, _ = cli.parse(EvalCLI, argv, known_only=True)
+    trained, _ = stored_run(pre.args.checkpoint, best=pre.args.best)
+    default = EvalCLI(args=EvalArgs(pre.args.checkpoint), scenario=trained.scenario, community=trained.community,
+                      control=trained.control)
+    parsed = cli.parse(EvalCLI, argv, default=default)
+    parts = {p: getattr(parsed, p) for p in ("scenario", "community", "control")}
+    return dataclasses.replace(parsed.args, overrides=parts)
 
 
 def _main(argv) -> int:

@@ -50,8 +50,6 @@ def test_episode_summaries_by_hand():
     eff = M.path_efficiency(np.zeros((1, 2, 2)), np.asarray([[[10.5, 0.0], [0.0, 5.5]]]),
                             np.asarray([[10.0, 20.0]]), np.asarray([[True, True]]), 0.5)
     np.testing.assert_allclose(eff, [[1.0, 0.25]])
-    curve = [0, 5, 9, 10, 10, 10, 10, 10, 10, 10, 10, 10]
-    assert M.steps_to_convergence(curve, list(range(100, 1300, 100)), window=2, band=0.05) == 500
 
 
 @pytest.fixture(scope="module")
@@ -141,77 +139,124 @@ def test_shipped_default_checkpoint_evaluates(tmp_path):
                     "--out", str(tmp_path / "big")]) == 0
 
 
-def test_compare_quick_runs_and_reports_intervals(tmp_path, monkeypatch):
+QUICKER = ["--quick", "--steps", "200", "--checkpoint-every", "200", "--eval-every", "100", "--episode-steps", "100"]
+
+
+def test_compare_quick_runs_reuses_and_reports(tmp_path, monkeypatch):
+    """The quick form (shortened further by flags, which it honours) trains each arm's seeds in
+    one program, reports intervals, convergence and curves, reuses finished runs, and a
+    comparison cut short leaves a report of the arms it finished."""
     from eval import compare as cmp
 
-    # the --quick form, shortened further to keep the suite fast
-    monkeypatch.setattr(cmp, "QUICK", {**cmp.QUICK, "steps": 200, "checkpoint_every": 200, "episode_steps": 100})
-    args = cmp.CompareArgs(agents=("community", "baseline"), quick=True, runs_dir=str(tmp_path / "runs"),
-                           out=str(tmp_path / "cmp"))
-    stats = cmp.compare(args)
-    md = (tmp_path / "cmp" / "comparison.md").read_text()
-    assert "community vs baseline: episode_return" in md and "IQM" in md
-    s = stats["table"]["episode_return"]["community"]
+    argv = QUICKER + ["--arms", "tabular", "--runs-dir", str(tmp_path / "runs")]
+    args, arms = cmp._parse(argv)
+    assert args.run.loop.steps == 200 and args.run.loop.num_seeds == 2 and args.episodes == 4
+    plan = cmp.make_plan(args, arms)
+    assert plan.out == str(tmp_path / "runs" / "report") and plan.pairs == (("community", "baseline"),)
+    found = cmp.compare(plan)
+    out = tmp_path / "runs" / "report"
+    md = (out / "comparison.md").read_text()
+    assert "community vs baseline: collision_events" in md and "IQM" in md and "partial" not in md
+    st = found[next(iter(found))]
+    s = st["table"]["individual_return"]["community"]
     assert s["n"] == 2 and s["ci95"][0] <= s["mean"] <= s["ci95"][1]
-    t = stats["table"]
+    t = st["table"]
     assert t["individual_return"]["baseline"]["mean"] == pytest.approx(t["episode_return"]["baseline"]["mean"],
                                                                         rel=1e-4, abs=1e-4)  # lambda = 0
-    assert (tmp_path / "cmp" / "comparison.png").stat().st_size > 1000
-    assert (tmp_path / "cmp" / "learning_curves.png").stat().st_size > 1000
-    # an existing run with the same options is reused, not trained again
-    run = str(tmp_path / "runs_quick" / "community-s0")
-    before = _snapshot(os.path.join(run, "latest"))
-    cmp._train_or_reuse(cmp.run_options(args, "community", 0), run)
-    assert _snapshot(os.path.join(run, "latest")) == before
-    # ... also when it differs only in options that do not change what it learns
-    cmp._train_or_reuse({**cmp.run_options(args, "community", 0), "checkpoint_every": 100, "keep": 1}, run)
-    assert _snapshot(os.path.join(run, "latest")) == before
-    assert "partial" not in md
-    # a comparison cut short leaves a report of the seeds it finished, saying so
-    real = cmp._train_or_reuse
+    rec = json.loads((out / "comparison.json").read_text())
+    assert len(rec["runs"]["community"]) == 2 and rec["runs"]["community"][0]["auc_r_ind"] is not None
+    assert len(rec["curves"]["community"][0]["env_steps"]) == 3  # greedy evaluations at 0, 100, 200
+    for f in ("comparison.png", "learning_curves.png"):
+        assert (out / f).stat().st_size > 1000
+    # finished runs are reused, also when they differ only in what they record
+    tag = next(iter(plan.settings))
+    run, run_dir = plan.settings[tag]["community"]
+    before = snapshot(os.path.join(run_dir, "latest"))
+    assert not cmp.train_or_reuse(run, run_dir)
+    assert not cmp.train_or_reuse(run.replace(**{"loop.keep": 1}), run_dir)
+    assert snapshot(os.path.join(run_dir, "latest")) == before
+    # cut short after the first arm: a valid report of that arm, marked partial
+    real = cmp.run_arm
 
-    def cut_at_seed_1(opts, run_dir):
-        if opts["seed"] == 1:
+    def cut(run, run_dir, *a):
+        if run.learner.state == "independent":
             raise KeyboardInterrupt
-        return real(opts, run_dir)
+        return real(run, run_dir, *a)
 
-    monkeypatch.setattr(cmp, "_train_or_reuse", cut_at_seed_1)
+    monkeypatch.setattr(cmp, "run_arm", cut)
+    cut_args, _ = cmp._parse(argv + ["--out", str(tmp_path / "cut")])
     with pytest.raises(KeyboardInterrupt):
-        cmp.compare(dataclasses.replace(args, out=str(tmp_path / "cut")))
-    assert "(partial: 1 of 2 seeds finished so far)" in (tmp_path / "cut" / "comparison.md").read_text()
-    cut = json.loads((tmp_path / "cut" / "comparison.json").read_text())
-    assert cut["seeds_done"] == 1 and len(cut["runs"]["community"]) == len(cut["runs"]["baseline"]) == 1
+        cmp.compare(cmp.make_plan(cut_args))
+    assert "(partial: 1 of 2 arms so far)" in (tmp_path / "cut" / "comparison.md").read_text()
+    assert list(json.loads((tmp_path / "cut" / "comparison.json").read_text())["runs"]) == ["community"]
 
 
-def test_sweep_rejects_bad_settings_before_training(tmp_path, capsys):
+def test_compare_rejects_bad_options_before_training(tmp_path, capsys):
     from eval import compare as cmp
 
-    assert cmp.main(["--settings", "30,3", "--runs-dir", str(tmp_path / "r")]) == 2
-    assert "settings='30,3' is invalid" in capsys.readouterr().err
-    # the second setting is invalid (num_communities > num_robots): nothing is trained
-    assert cmp.main(["--settings", "20,3,0.3", "2,5,0.3", "--runs-dir", str(tmp_path / "r")]) == 2
-    assert "num_communities" in capsys.readouterr().err
+    r = ["--runs-dir", str(tmp_path / "r")]
+    for bad, word in ((["--settings", "30,3"], "settings='30,3' is invalid"),
+                      (["--settings", "20,3,0.3", "2,5,0.3"], "num_communities"),
+                      (["--arms", "nonsense"], "arms='nonsense' is invalid"),
+                      (["--steps", "30"], "steps=30"), (["--episodes", "0"], "episodes=0"),
+                      (["--arm", "x:learner.nonsense=1"], "nonsense"), (["--pair", "community:nope"], "pair=")):
+        assert cmp.main(bad + r) == 2, bad
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and word in err[0], (bad, err)
     assert not (tmp_path / "r").exists()
 
 
-def test_sweep_summary_marks_significant_cells(tmp_path, monkeypatch):
+def test_arms_are_run_config_overrides(tmp_path):
+    """Built-in arms and groups, an arm from the command line and one from a config file."""
     from eval import compare as cmp
 
-    def fake_compare(one):  # stands in for training: the aware learner wins clearly at n40 only
-        shift = 0.5 if one.num_robots == 40 else 0.0
+    (tmp_path / "c.yaml").write_text("loop:\n  steps: 400\narms:\n  lam6: {community.lam: 0.6}\n")
+    args, arms = cmp._parse(["--arms", "full", "lam6", "--arm", "tight:control.safety_margin=0.3",
+                             "--pair", "lam6:tight", "--config", str(tmp_path / "c.yaml"),
+                             "--runs-dir", str(tmp_path / "r"), "--settings", "20,3,0.3", "40,5,0.6"])
+    plan = cmp.make_plan(args, arms)
+    assert set(plan.settings) == {"n20-k3-lam0.3", "n40-k5-lam0.6"}
+    runs = plan.settings["n40-k5-lam0.6"]
+    assert list(runs) == ["community-system", "baseline-system", "dqn-system", "dqn-baseline-system", "lam6", "tight"]
+    sysc, sysb = runs["community-system"][0], runs["baseline-system"][0]
+    assert sysc.control.safety_filter and sysb.control.safety_filter
+    assert sysc.control.exchange and not sysb.control.exchange and sysb.control.formation_blend == 0.0
+    assert sysc.learner.state == "community" and sysb.learner.state == "independent"
+    assert runs["lam6"][0].community.lam == 0.6 and runs["tight"][0].control.safety_margin == 0.3
+    assert all(r.loop.steps == 400 and r.loop.num_seeds == 10 for r, _ in runs.values())
+    assert runs["tight"][0].scenario.num_robots == 40
+    assert ("lam6", "tight") in plan.pairs and ("community-system", "baseline-system") in plan.pairs
+
+
+def test_convergence_finds_a_plateau_at_40_percent():
+    from commq_mjx.metrics import convergence
+
+    steps = np.arange(0, 10001, 250)
+    curve = np.minimum(steps / 4000.0, 1.0) * 0.8 + 0.1  # rises linearly, flat from 40 % of training
+    rng = np.random.default_rng(0)
+    c = convergence(curve + rng.normal(0, 0.005, len(steps)), steps)
+    assert 3000 <= c["steps_to_convergence"] <= 4000 and c["plateau"] == pytest.approx(0.9, abs=0.01)
+    assert c["auc"] == pytest.approx(np.trapezoid(curve, steps) / 10000, abs=0.01)
+    assert convergence([0.5] * 10, range(10))["steps_to_convergence"] is None  # nothing to converge to
+    late = np.minimum(steps / 9500.0, 1.0)
+    assert convergence(late, steps)["steps_to_convergence"] >= 8000  # a late rise is found late
+
+
+def test_sweep_summary_marks_significant_cells(tmp_path):
+    from eval import compare as cmp
+
+    args, _ = cmp._parse(["--arms", "tabular", "--settings", "20,3,0.3", "40,5,0.6", "--runs-dir", str(tmp_path)])
+    plan = cmp.make_plan(args)
+    found = {}
+    for tag in plan.settings:  # stands in for training: the aware arm wins clearly at n40 only
+        shift = 0.5 if tag.startswith("n40") else 0.0
         results = {"community": [{m: 0.2 + shift + 0.01 * i for m in cmp.METRICS} for i in range(5)],
                    "baseline": [{m: 0.2 + 0.01 * i for m in cmp.METRICS} for i in range(5)]}
-        return cmp.report(results, one)[0]
-
-    monkeypatch.setattr(cmp, "compare", fake_compare)
-    args = cmp.CompareArgs(agents=("community", "baseline"), settings=("20,3,0.3", "40,5,0.6"),
-                           out=str(tmp_path / "sw"), runs_dir=str(tmp_path / "r"))
-    found = cmp.sweep(args)
-    assert set(found) == {"n20-k3-lam0.3", "n40-k5-lam0.6"}
-    rows = {line.split(" |")[0]: line for line in (tmp_path / "sw" / "sweep.md").read_text().splitlines()
-            if line.startswith("| n")}
-    assert "**0.72 vs 0.22 (p 0.01) better**" in rows["| n40-k5-lam0.6"] and "**" not in rows["| n20-k3-lam0.3"]
-    assert "**0.72 vs 0.22 (p 0.01) worse**" in rows["| n40-k5-lam0.6"]  # higher collisions are worse
+        found[tag] = cmp.report(results, plan.pairs)[0]
+    text = cmp.write_summary(plan, found)
+    rows = {line.split(" |")[0]: line for line in text.splitlines() if line.startswith("| n")}
+    assert "**0.72 vs 0.22 (p 0.0079) better**" in rows["| n40-k5-lam0.6"] and "**" not in rows["| n20-k3-lam0.3"]
+    assert "**0.72 vs 0.22 (p 0.0079) worse**" in rows["| n40-k5-lam0.6"]  # more collision events are worse
     t = found["n40-k5-lam0.6"]["tests"]["community vs baseline: success_rate"]
     assert t["p"] < 0.05 and t["q"] >= t["p"] and t["better"] == "community"
 

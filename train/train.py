@@ -26,8 +26,8 @@ import tyro
 from commq_mjx import cli
 from commq_mjx.checkpoint import CheckpointError
 from commq_mjx.config import (RESUMABLE, RunConfig, differing, dump_yaml, identity, load_file, validate)
-from commq_mjx.runs import (CONFIG_FILE, FORMAT, METRICS_FILE, RunDir, RunError, plan_run_dir, stored_run,
-                            trim_metrics)
+from commq_mjx.runs import (CONFIG_FILE, CURVE_FILE, FORMAT, METRICS_FILE, RunDir, RunError, plan_run_dir,
+                            stored_run, trim_metrics)
 
 AGENTS = Literal["community", "baseline", "dqn", "dqn-baseline"]
 
@@ -102,6 +102,41 @@ def _finite(v):
     return None if isinstance(v, float) and not math.isfinite(v) else v
 
 
+CURVE_KEYS = ("success_rate", "robot_arrival_rate", "collision_events", "formation_error", "individual_return",
+              "path_efficiency", "conflict_events")
+
+
+class _GreedyCurve:
+    """Greedy evaluations of every seed on the same held-out layouts, every `eval_every` steps
+    (and before the first step): one row per (step, seed) in curve.jsonl."""
+
+    def __init__(self, env, agent, run: RunConfig, path: str):
+        import jax
+
+        from commq_mjx import evaluation
+
+        self.loop, self.path, self.env = run.loop, path, env
+        self.on = run.loop.eval_every > 0
+        if self.on:
+            self.rollout = evaluation.make_rollout(env, agent, run.loop.eval_episodes, trajectories=False)
+            self.key = jax.random.PRNGKey(run.loop.eval_layout_seed)
+
+    def due(self, steps: int) -> bool:
+        return self.on and steps % self.loop.eval_every == 0
+
+    def __call__(self, agent_states, steps: int, seeds: list[int]) -> list[dict]:
+        from commq_mjx import evaluation
+
+        _, traj, final = self.rollout(agent_states, self.key)
+        rows = []
+        with open(self.path, "a") as f:
+            for seed, summary in zip(seeds, evaluation.summarize_seeds(self.env, traj, final)):
+                row = {"train/env_steps": steps, "seed": seed, **{f"eval/{k}": summary[k] for k in CURVE_KEYS}}
+                f.write(json.dumps({a: _finite(b) for a, b in row.items()}) + "\n")
+                rows.append(row)
+        return rows
+
+
 class _TensorBoard:
     """One event file per seed under RUN_DIR/tb/ (tensorboardX), written at each chunk."""
 
@@ -158,10 +193,12 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
     try:
         ckpt = RunCheckpoints(where.path, keep=loop.keep, create=True)
         metrics_path = os.path.join(where.path, METRICS_FILE)
+        curve = _GreedyCurve(env, agent, run, os.path.join(where.path, CURVE_FILE))
         if resume:
             packed, meta = ckpt.restore(training.pack(env, carry))
             carry = training.unpack(env, packed, carry)
-            trim_metrics(metrics_path, int(meta["step"]))
+            for path in (metrics_path, curve.path):
+                trim_metrics(path, int(meta["step"]))
         write_text_atomic(os.path.join(where.path, CONFIG_FILE), dump_yaml(run))
         carry = training.shard_carry(carry, mesh)
         print("compiling the training chunk (once per run)...", file=sys.stderr, end="", flush=True)
@@ -171,6 +208,9 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
         tb = _TensorBoard(where.path, seeds, tensorboard)
 
         start = int(carry.env_steps)
+        if start == 0 and curve.due(0):
+            for row in curve(carry.agent, 0, seeds):
+                tb.write(row["seed"], row, 0)
         last: list[dict] = [{} for _ in seeds]
         finished: list[dict] = [{} for _ in seeds]  # the last chunk that finished episodes
         # ---- Python outer loop (not jitted): logging, progress bar, checkpoints.
@@ -191,6 +231,9 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
                     log.write(json.dumps({a: _finite(b) for a, b in row.items()}) + "\n")
                     tb.write(seed, row, steps)
                 log.flush()
+                if curve.due(steps):
+                    for row in curve(carry.agent, steps, seeds):
+                        tb.write(row["seed"], row, steps)
                 rate = (steps - done_before) / max(time.perf_counter() - t0, 1e-9)
                 bar.update(loop.chunk)
                 bar.set_postfix({"steps/s": f"{rate:.0f}", "reward": f"{last[0]['train/mean_reward']:.3f}",
