@@ -64,6 +64,24 @@ def _tree_where(mask: jax.Array, new, old):
     return jax.tree.map(f, new, old)
 
 
+def per_seed(fn: Callable) -> Callable:
+    """`fn` over the leading seed axis of all its arguments. On accelerators the seeds are
+    vmapped (one batched computation); on the CPU they run one after another inside the program
+    (lax.map), where batching gains nothing (XLA's CPU matmuls even run slower with a batch
+    axis) and each seed then computes bit for bit what it computes alone."""
+    vfn = jax.vmap(fn)
+
+    def call(*args):
+        s = jax.tree.leaves(args)[0].shape[0]
+        if s == 1:
+            return jax.tree.map(lambda x: x[None], fn(*jax.tree.map(lambda x: x[0], args)))
+        if jax.default_backend() == "cpu":
+            return jax.lax.map(lambda a: fn(*a), args)
+        return vfn(*args)
+
+    return call
+
+
 SUM_KEYS = ("train/episodes", "train/return_sum", "train/success_sum", "train/length_sum")
 
 
@@ -71,15 +89,15 @@ def make_chunk(env: CommqNavEnv, agent: Agent, num_worlds: int, chunk_len: int) 
     """(carry) -> (carry, metrics (S,) each): `chunk_len` steps of act, env.step, update, resets."""
     vstep = jax.vmap(jax.vmap(env.step))
     vreset = jax.vmap(jax.vmap(env.reset))
-    act = jax.vmap(agent.act, in_axes=(0, 0, 0, None))
-    update = jax.vmap(agent.update)
+    act = per_seed(lambda st, obs, key: agent.act(st, obs, key, False))
+    update = per_seed(agent.update)
 
     def one_step(c: Carry, _):
         keys = jax.vmap(lambda k: jax.random.split(k, 3))(c.key)
         key, k_act, k_reset = keys[:, 0], keys[:, 1], keys[:, 2]
         es = c.env
         w = es.info["world"]
-        a = act(c.agent, observation(es), k_act, False)
+        a = act(c.agent, observation(es), k_act)
         nxt = vstep(es, a)
         nw = nxt.info["world"]
         active = ~w.arrived
@@ -113,7 +131,7 @@ def make_chunk(env: CommqNavEnv, agent: Agent, num_worlds: int, chunk_len: int) 
         out["train/episode_return"] = jnp.where(some, out["train/return_sum"] / eps, jnp.nan)
         out["train/success_rate"] = jnp.where(some, out["train/success_sum"] / eps, jnp.nan)
         out["train/episode_length"] = jnp.where(some, out["train/length_sum"] / eps, jnp.nan)
-        out["train/epsilon"] = jax.vmap(agent.epsilon)(c.agent)
+        out["train/epsilon"] = per_seed(agent.epsilon)(c.agent)
         return c, out
 
     return chunk

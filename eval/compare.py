@@ -474,6 +474,7 @@ def write_summary(plan: Plan, found: dict[str, dict]) -> str:
         lines += ["", f"Smallest p the seed counts allow: {floor:.3g}"
                   + (" (no difference can reach 0.05)." if floor >= 0.05 else "."), ""]
     text = "\n".join(lines) + "\n"
+    os.makedirs(plan.out, exist_ok=True)
     write_text_atomic(os.path.join(plan.out, "summary.md"), text)
     return text
 

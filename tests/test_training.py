@@ -54,11 +54,12 @@ def test_resume_equals_uninterrupted(tmp_path):
     assert ra == rb
 
 
-def test_seed_k_of_a_multi_seed_program_is_the_run_of_seed_k_alone(tmp_path):
+@pytest.mark.parametrize("agent", ["community", "dqn"])
+def test_seed_k_of_a_multi_seed_program_is_the_run_of_seed_k_alone(tmp_path, agent):
     """Three seeds in one compiled program; seed 1 of it equals a one-seed run with seed 1,
     bit for bit, and the seeds differ from each other."""
-    run3, _ = train_tiny(tmp_path / "three", **{"loop.num_seeds": 3, "loop.steps": 100})
-    run1, _ = train_tiny(tmp_path / "one", **{"loop.seed": 1, "loop.steps": 100})
+    run3, _ = train_tiny(tmp_path / "three", agent, **{"loop.num_seeds": 3, "loop.steps": 100})
+    run1, _ = train_tiny(tmp_path / "one", agent, **{"loop.seed": 1, "loop.steps": 100})
     many, meta = restore_final(run3, tmp_path / "three")
     one, _ = restore_final(run1, tmp_path / "one")
     assert meta["num_seeds"] == 3
@@ -66,7 +67,7 @@ def test_seed_k_of_a_multi_seed_program_is_the_run_of_seed_k_alone(tmp_path):
         np.testing.assert_array_equal(np.asarray(x)[1], np.asarray(y)[0])
     for x, y in zip(jax.tree.leaves(many["env"]), jax.tree.leaves(one["env"])):
         np.testing.assert_array_equal(np.asarray(x)[1], np.asarray(y)[0])
-    q = np.asarray(many["agent"].q)
+    q = np.asarray(jax.tree.leaves(many["agent"])[0])
     assert not np.array_equal(q[0], q[1]) and not np.array_equal(q[1], q[2])
     r3 = {(r["seed"], r["train/env_steps"]): r for r in rows(tmp_path / "three")}
     for r in rows(tmp_path / "one"):
