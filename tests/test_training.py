@@ -180,23 +180,25 @@ def test_cli_rejects_bad_values_with_one_line(capsys, tmp_path):
     assert not os.path.exists(tmp_path / "x") and not os.path.exists(tmp_path / "y")
 
 
-@pytest.mark.parametrize("bad", [
-    ["--num-worlds", "0"], ["--steps", "130"], ["--num-robots", "1"], ["--lam", "-1"],
-    ["--control.safety-filter", "--control.sensing-range", "0.5"], ["--learner.name", "sarsa"],
-    ["--control.barrier-rate", "0.9"], ["--discretizer.goal-dist-edges", "3", "1"], ["--resume"],
-])
-def test_overwrite_with_any_invalid_option_touches_nothing(tmp_path, capsys, bad):
+BAD_OPTIONS = (["--num-worlds", "0"], ["--steps", "130"], ["--num-robots", "1"], ["--lam", "-1"],
+               ["--control.safety-filter", "--control.sensing-range", "0.5"], ["--learner.name", "sarsa"],
+               ["--control.barrier-rate", "0.9"], ["--discretizer.goal-dist-edges", "3", "1"], ["--resume"],
+               ["--num-seeds", "0"], ["--eval-every", "30"])
+
+
+def test_overwrite_with_any_invalid_option_touches_nothing(tmp_path, capsys):
     """Every check runs before the run directory is touched: --overwrite with a bad option
     leaves the existing run exactly as it was."""
     out = tmp_path / "run"
     assert train_cli.main(_tiny_flags(out)) == 0
     before = snapshot(out)
-    capsys.readouterr()
-    assert train_cli.main(_tiny_flags(out) + ["--overwrite"] + bad) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error:"), err
-    assert snapshot(out) == before
-    assert sorted(os.listdir(tmp_path)) == ["run"]
+    for bad in BAD_OPTIONS:
+        capsys.readouterr()
+        assert train_cli.main(_tiny_flags(out) + ["--overwrite"] + bad) == 2, bad
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("error:"), (bad, err)
+        assert snapshot(out) == before, bad
+        assert sorted(os.listdir(tmp_path)) == ["run"], bad
 
 
 def test_config_file_and_flags_give_the_same_run(tmp_path, capsys):
@@ -252,32 +254,35 @@ sys.path.insert(0, {root!r})
 import jax
 from tests.conftest import tiny_run, restore_final
 from train.train import train
-run = tiny_run(**{{"loop.num_worlds": 8, "loop.num_seeds": {seeds}, "loop.steps": 100, "loop.checkpoint_every": 100}})
-rows = train(run, {out!r}, progress=False)
-state, _ = restore_final(run, {out!r})
-np.save({out!r} + ".q.npy", np.asarray(state["agent"].q))
-print(json.dumps({{"devices": jax.device_count(), "reward": rows[0]["train/mean_reward"]}}))
+out = {{"devices": jax.device_count()}}
+for seeds in (1, 2):
+    run = tiny_run(**{{"loop.num_worlds": 8, "loop.num_seeds": seeds, "loop.steps": 100, "loop.checkpoint_every": 100,
+                      "loop.eval_every": 0}})
+    d = {out!r} + f"-s{{seeds}}"
+    rows = train(run, d, progress=False)
+    state, _ = restore_final(run, d)
+    np.save(d + ".q.npy", np.asarray(state["agent"].q))
+    out[seeds] = rows[0]["train/mean_reward"]
+print(json.dumps(out))
 """
 
 
-def _run_sharded(tmp_path, n, seeds=1):
-    out = str(tmp_path / f"dev{n}-s{seeds}")
+def _run_sharded(tmp_path, n):
+    out = str(tmp_path / f"dev{n}")
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": f"--xla_force_host_platform_device_count={n}"}
-    p = subprocess.run([sys.executable, "-c", _SHARD_SCRIPT.format(root=ROOT, out=out, seeds=seeds)], env=env,
+    p = subprocess.run([sys.executable, "-c", _SHARD_SCRIPT.format(root=ROOT, out=out)], env=env,
                        cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
     res = json.loads(p.stdout.strip().splitlines()[-1])
-    return res, np.load(out + ".q.npy")
+    return res, np.load(out + "-s1.q.npy"), np.load(out + "-s2.q.npy")
 
 
 def test_two_devices_give_the_same_result_as_one(tmp_path):
     """Worlds split over two devices (one seed), and two seeds split over two devices."""
-    r1, q1 = _run_sharded(tmp_path, 1)
-    r2, q2 = _run_sharded(tmp_path, 2)
+    r1, q1, q1s = _run_sharded(tmp_path, 1)
+    r2, q2, q2s = _run_sharded(tmp_path, 2)
     assert r1["devices"] == 1 and r2["devices"] == 2
     np.testing.assert_allclose(q2, q1, rtol=1e-5, atol=1e-6)
-    assert abs(r1["reward"] - r2["reward"]) < 1e-5
-    _, q1s = _run_sharded(tmp_path, 1, seeds=2)
-    _, q2s = _run_sharded(tmp_path, 2, seeds=2)
+    assert abs(r1["1"] - r2["1"]) < 1e-5
     np.testing.assert_array_equal(q2s, q1s)  # whole seeds per device: nothing is reduced across devices
     np.testing.assert_array_equal(q1s[0], q1[0])
