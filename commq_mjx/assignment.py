@@ -3,8 +3,10 @@
 Costs are batched square blocks (..., n, n): cost[i, j] of giving robot i place j; `inf` marks
 padding (a block smaller than n) and forbidden pairs. `assign` is greedy (take the cheapest
 remaining pair, n times), then improved by pairwise swaps (each swap that lowers the total is
-taken, best first: for Euclidean costs this uncrosses paths), and finally never worse than the
-identity assignment (index order), which it is checked against.
+taken, best first), and finally never worse than the identity assignment (index order), which
+it is checked against. With squared distances as the cost, a community that translates keeps its
+arrangement (the robots in front take the places in front), so no robot has to pass through
+members already parked at their goals.
 """
 
 from __future__ import annotations
@@ -50,15 +52,19 @@ def _swaps(cost: jax.Array, perm: jax.Array, iters: int) -> jax.Array:
     return perm
 
 
-def assign(cost: jax.Array, swap_iters: int | None = None) -> jax.Array:
-    """perm (..., n): robot i of each block takes place perm[i]; total cost never above index order."""
+def assign(cost: jax.Array, swap_iters: int | None = None, guard: jax.Array | None = None) -> jax.Array:
+    """perm (..., n): robot i of each block takes place perm[i]. Its total `cost` (and total
+    `guard`, when given: e.g. the travelled distance when `cost` is its square) is never above
+    that of index order: where it would be, index order is kept."""
     n = cost.shape[-1]
     iters = n if swap_iters is None else swap_iters
+    guard = cost if guard is None else guard
 
-    def one(c):
+    def one(c, g):
         perm = _swaps(c, _greedy(c), iters)
         ident = jnp.arange(n)
-        return jnp.where(total_cost(c, perm) <= total_cost(c, ident), perm, ident)
+        ok = (total_cost(c, perm) <= total_cost(c, ident)) & (total_cost(g, perm) <= total_cost(g, ident))
+        return jnp.where(ok, perm, ident)
 
-    flat = cost.reshape((-1, n, n))
-    return jax.vmap(one)(flat).reshape(cost.shape[:-1])
+    flat = lambda x: x.reshape((-1, n, n))
+    return jax.vmap(one)(flat(cost), flat(guard)).reshape(cost.shape[:-1])

@@ -92,21 +92,28 @@ def blend(learned: jax.Array, formation: jax.Array, beta: float) -> jax.Array:
 # ----------------------------------------------------------------------------- safety filter
 
 
-def _speed_bound(heading, w, dt, delta, pair_budget, normals, obstacle_budget):
-    """Per robot, the largest forward speed its barrier constraints allow (N,) for turn rate w."""
+def _speed_bounds(heading, w, dt, delta, pair_budget, normals, obstacle_budget):
+    """Per robot, the largest forward speed each pair (N, N) and each surface (N, M) constraint
+    allows for turn rate w (inf where a constraint does not bind at any speed)."""
     th = chord_heading(heading, w, dt)
     e = jnp.stack([jnp.cos(th), jnp.sin(th)], -1)
     a = 2.0 * dt * jnp.sum(delta * e[:, None, :], -1)  # d(2 delta . d_i) / dv_i
     ub_pair = jnp.where(a < 0, pair_budget / jnp.maximum(-a, 1e-12), jnp.inf)
     ao = dt * jnp.sum(normals * e[:, None, :], -1)
     ub_obs = jnp.where(ao < 0, obstacle_budget / jnp.maximum(-ao, 1e-12), jnp.inf)
+    return ub_pair, ub_obs
+
+
+def _speed_bound(*args):
+    ub_pair, ub_obs = _speed_bounds(*args)
     return jnp.minimum(jnp.min(ub_pair, -1, initial=jnp.inf), jnp.min(ub_obs, -1, initial=jnp.inf))
 
 
 def safety_filter(cmd: jax.Array, pos: jax.Array, heading: jax.Array, shares: jax.Array,
                   surface_normals: jax.Array, surface_gaps: jax.Array, yielding: jax.Array | None = None,
-                  *, dt: float, robot_radius: float, margin: float, gamma: float, sensing_range: float,
-                  yield_turn: float, max_speed: float, max_turn_rate: float) -> tuple[jax.Array, jax.Array]:
+                  waited: jax.Array | None = None, *, dt: float, robot_radius: float, margin: float,
+                  gamma: float, sensing_range: float, yield_turn: float, max_speed: float, max_turn_rate: float,
+                  max_wait: int = 0) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Closed-form discrete-time barrier filter for unicycles (section 5.3); one world.
 
     Barriers: h_ij = |p_i - p_j|^2 - D^2 with D = 2 r + margin for robot pairs within
@@ -120,14 +127,21 @@ def safety_filter(cmd: jax.Array, pos: jax.Array, heading: jax.Array, shares: ja
     state the world stays safe for any commands the robots' policies pick. Every constraint is
     linear in v_i, and with omega_i held each is a bound v_i <= b; the minimal change of the
     command is v_i = clip(min(v_ref, bounds), 0, max_speed), the exact solution of the one-variable
-    QP. The priority rule is in the shares: the yielding community's robots brake earlier and
-    harder. Braking alone deadlocks (two robots nose to nose both stop), so a robot held back
-    (by a robot, an obstacle or a wall), or still in such a manoeuvre (`yielding`, (N,) bool, kept
-    by the caller), turns right at `yield_turn` x max_turn_rate and asks for at least
-    `yield_turn` x max_speed: both keep right and circle past each other. Its speed bound is then
-    recomputed for the new turn rate, so the guarantee covers the manoeuvre. A robot with v_ref = 0
-    (parked) is never held back, so it stays put. Returns the filtered (N, 2) command and which
-    robots started a manoeuvre this step (N,).
+    QP. Whatever the manoeuvre below picks, its speed is bounded the same way, so the guarantee
+    covers it.
+
+    Liveness (braking alone deadlocks: two robots nose to nose both stop):
+      * priority: the shares come from the priority rule (`pair_shares`); a robot held back by a
+        pair in which it yields (its share < 1/2) WAITS: it keeps its turn rate and takes the
+        bounded speed, so the priority robot passes first; for at most `max_wait` steps in a row
+        (`waited` counts them, kept by the caller: a bounded hold);
+      * keep right: a robot held back by a pair of equals, by a pair in which it has priority, by
+        an obstacle or a wall, or waiting for longer than `max_wait`, turns right at
+        `yield_turn` x max_turn_rate and asks for at least `yield_turn` x max_speed, so that two
+        robots circle past each other; so does a robot still in such a manoeuvre (`yielding`,
+        kept by the caller).
+    A robot with v_ref = 0 (parked) is never held back, so it stays put. Returns the filtered
+    (N, 2) command, which robots started a keep-right manoeuvre, and which are waiting (N,).
     """
     n = pos.shape[0]
     delta = pos[:, None, :] - pos[None, :, :]  # p_i - p_j
@@ -136,14 +150,45 @@ def safety_filter(cmd: jax.Array, pos: jax.Array, heading: jax.Array, shares: ja
     # gamma sigma h for pairs in range (inf elsewhere), gamma g for surfaces: what each may spend
     pair_budget = jnp.where(near, gamma * shares * (d2 - (2 * robot_radius + margin) ** 2), jnp.inf)
     obstacle_budget = gamma * (surface_gaps - margin)
-    bound = lambda w: _speed_bound(heading, w, dt, delta, pair_budget, surface_normals, obstacle_budget)
+    bounds = lambda w: _speed_bounds(heading, w, dt, delta, pair_budget, surface_normals, obstacle_budget)
     v_ref, w = cmd[:, 0], cmd[:, 1]
-    turn = (bound(w) < v_ref - 1e-6) & (yield_turn > 0)
-    hold = turn if yielding is None else turn | yielding
+    ub_pair, ub_obs = bounds(w)
+    pair_min, obs_min = jnp.min(ub_pair, -1, initial=jnp.inf), jnp.min(ub_obs, -1, initial=jnp.inf)
+    held = jnp.minimum(pair_min, obs_min) < v_ref - 1e-6
+    binding = jnp.argmin(ub_pair, -1)
+    yields_there = jnp.take_along_axis(shares, binding[:, None], 1)[:, 0] < 0.5 - 1e-6
+    waited = jnp.zeros((n,), jnp.int32) if waited is None else waited
+    wait = held & (pair_min <= obs_min) & yields_there & (waited < max_wait)
+    turn = held & ~wait & (yield_turn > 0)
+    hold = turn if yielding is None else turn | (yielding & ~wait)
     w = jnp.where(hold, -yield_turn * max_turn_rate, w)
     v_ref = jnp.where(hold, jnp.maximum(v_ref, yield_turn * max_speed), v_ref)
-    v = jnp.clip(jnp.minimum(v_ref, bound(w)), 0.0, max_speed)
-    return jnp.stack([v, jnp.clip(w, -max_turn_rate, max_turn_rate)], -1), turn
+    ub_pair, ub_obs = bounds(w)
+    bound = jnp.minimum(jnp.min(ub_pair, -1, initial=jnp.inf), jnp.min(ub_obs, -1, initial=jnp.inf))
+    v = jnp.clip(jnp.minimum(v_ref, bound), 0.0, max_speed)
+    return jnp.stack([v, jnp.clip(w, -max_turn_rate, max_turn_rate)], -1), turn, wait
+
+
+def avoid_steering(cmd: jax.Array, pos: jax.Array, heading: jax.Array, robot_radius: float, steer_range: float,
+                   gain: float, max_turn_rate: float, ignore: jax.Array | None = None) -> jax.Array:
+    """Turn each moving robot away from the robots ahead of it before the barrier filter has to
+    brake: omega += gain * sum_j w_j * side_j, side_j = +1 (turn left) for a robot j ahead on the
+    right and -1 for one on the left or dead ahead (keep right), w_j = (1 - gap_j / steer_range)
+    * cos(bearing_j) for robots ahead within `steer_range` (surface gap); robots in `ignore`
+    (N,) bool are not steered around. Only omega changes: the filter's speed bound still applies."""
+    n = pos.shape[0]
+    d = pos[None, :, :] - pos[:, None, :]  # p_j - p_i
+    c, s = jnp.cos(heading)[:, None], jnp.sin(heading)[:, None]
+    fwd = c * d[..., 0] + s * d[..., 1]
+    left = -s * d[..., 0] + c * d[..., 1]
+    dist = jnp.sqrt(fwd ** 2 + left ** 2 + 1e-12)
+    w = jnp.clip(1.0 - (dist - 2 * robot_radius) / steer_range, 0.0, 1.0) * jnp.clip(fwd / dist, 0.0, 1.0)
+    w = jnp.where(jnp.eye(n, dtype=bool), 0.0, w)
+    if ignore is not None:
+        w = jnp.where(ignore[None, :], 0.0, w)
+    turn = gain * jnp.sum(w * jnp.where(left >= 0, -1.0, 1.0), -1)
+    om = jnp.clip(cmd[:, 1] + turn, -max_turn_rate, max_turn_rate)
+    return jnp.stack([cmd[:, 0], jnp.where(cmd[:, 0] > 0, om, cmd[:, 1])], -1)
 
 
 def pair_shares(labels: jax.Array, own_priority: jax.Array, rx_priority: jax.Array, rx_valid: jax.Array,

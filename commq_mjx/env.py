@@ -25,7 +25,7 @@ from brax import envs as _brax_envs
 from brax.envs.base import Env, State
 from flax import struct
 
-from commq_mjx import control, features, geometry, layout, metrics, network, reward, scene
+from commq_mjx import assignment, control, features, geometry, layout, metrics, network, reward, scene
 from commq_mjx.config import (STATES, CommunityConfig, ControlConfig, DiscretizerConfig, ScenarioConfig,
                               check_control_against, split_overrides)
 
@@ -65,6 +65,8 @@ class World:
     conflict: jax.Array  # (N, N) bool: pairs in conflict at this step (for onsets)
     collide: jax.Array  # (N, N) bool: pairs whose discs overlap at this step (for onsets)
     yield_timer: jax.Array  # (N,) int32 steps left of a keep-right manoeuvre
+    waited: jax.Array  # (N,) int32 steps the robot has waited in a row for a robot with priority
+    held: jax.Array  # (N,) bool: the safety filter changed the robot's command at the last step
     # the episode so far
     path_length: jax.Array  # (N,)
     arrived: jax.Array  # (N,) bool
@@ -142,6 +144,12 @@ class CommqNavEnv(Env):
         self._cell_count = jnp.asarray([len(c) for c in cells])
         self._task_labels = jnp.asarray(cfg.assigned_labels)
         self._goals = jnp.asarray(layout.goal_places(cfg, lay), jnp.float32)
+        # members[k] = robot indices of task community k (padded with -1), for per-community assignment
+        sizes = cfg.community_sizes
+        members = -np.ones((cfg.num_communities, max(sizes)), np.int32)
+        for k, start in enumerate(np.cumsum((0,) + sizes[:-1])):
+            members[k, :sizes[k]] = np.arange(start, start + sizes[k])
+        self._members = jnp.asarray(members)
         self._travel_heading = jnp.asarray(lay.travel_heading, jnp.float32)
 
         self._per_robot = cfg.mjx_layout == "per_robot"
@@ -189,9 +197,10 @@ class CommqNavEnv(Env):
         return state.info["world"]
 
     # ------------------------------------------------------------------ stage: commands
-    def _commands(self, w: World, action: jax.Array) -> tuple[jax.Array, jax.Array, dict]:
+    def _commands(self, w: World, action: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, dict]:
         """Action -> (v, omega) -> formation blend -> parking -> wall guard -> safety filter;
-        also the robots' yield-manoeuvre timers for the next step and the stage's metrics.
+        also the robots' yield-manoeuvre timers for the next step, which robots the filter held
+        back (changed their command), and the stage's metrics.
         A command with a non-finite entry is replaced by stop (0, 0) and counted."""
         cfg, ctl = self.scenario, self.control
         learned = control.to_command(action, cfg.max_speed, cfg.max_turn_rate)
@@ -206,19 +215,29 @@ class CommqNavEnv(Env):
         cmd = jnp.where(active[:, None], cmd, 0.0)  # an arrived robot parks
         r = cfg.robot_radius
         cmd = control.wall_guard(w.pos, w.heading, cmd, cfg.decision_dt, r, cfg.arena_size - r)
-        timer = w.yield_timer
+        timer, waited = w.yield_timer, w.waited
+        held = jnp.zeros_like(active)
+        if ctl.safety_filter and ctl.steer_gain > 0:
+            cmd = control.avoid_steering(cmd, w.pos, w.heading, r, ctl.steer_range, ctl.steer_gain, cfg.max_turn_rate)
         if ctl.safety_filter:
             shares = control.pair_shares(w.labels, w.priority, w.exchange.priority, w.exchange.valid,
                                          ctl.yield_share)
             vecs, dists = geometry.surfaces(w.pos, cfg.obstacles, cfg.arena_size, jnp)
             normals = -vecs / jnp.maximum(jnp.linalg.norm(vecs, axis=-1, keepdims=True), 1e-9)
-            cmd, started = control.safety_filter(
-                cmd, w.pos, w.heading, shares, normals, dists - r, (timer > 0) & active,
+            ref = cmd
+            cmd, started, wait = control.safety_filter(
+                cmd, w.pos, w.heading, shares, normals, dists - r, (timer > 0) & active, w.waited,
                 dt=cfg.decision_dt, robot_radius=r, margin=ctl.safety_margin, gamma=ctl.barrier_rate,
                 sensing_range=ctl.sensing_range, yield_turn=ctl.yield_turn, max_speed=cfg.max_speed,
-                max_turn_rate=cfg.max_turn_rate)
+                max_turn_rate=cfg.max_turn_rate, max_wait=ctl.max_wait)
             timer = jnp.where(started, ctl.yield_steps, jnp.maximum(timer - 1, 0))
-        return cmd, timer, m
+            waited = jnp.where(wait, w.waited + 1, 0)
+            m["env/filter_waiting"] = jnp.sum(wait).astype(jnp.float32)
+            cut = jnp.maximum(ref[:, 0] - cmd[:, 0], 0.0) / cfg.max_speed
+            held = active & ((cut > 1e-3) | (jnp.abs(ref[:, 1] - cmd[:, 1]) > 1e-3))
+            m["env/filter_interventions"] = jnp.sum(held).astype(jnp.float32)
+            m["env/filter_speed_cut"] = jnp.sum(cut)
+        return cmd, (timer, waited), held, m
 
     # ------------------------------------------------------------------ stage: physics
     def _physics(self, data: mjx.Data, cmd: jax.Array) -> mjx.Data:
@@ -395,7 +414,27 @@ class CommqNavEnv(Env):
         jit = layout.PLACEMENT_JITTER
         pos = pos + jax.random.uniform(k_jit, pos.shape, minval=-jit, maxval=jit)
         heading = jax.random.uniform(k_head, (self.num_robots,), minval=-jnp.pi, maxval=jnp.pi)
-        return self.reset_to(k_rest, pos, heading)
+        if cfg.goal_assignment == "index":
+            return self.reset_to(k_rest, pos, heading)
+        goal, rank = self.assign_goals(pos)
+        return self.reset_to(k_rest, pos, heading, goal=goal, rank=rank)
+
+    def assign_goals(self, pos: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Each robot's goal place (N, 2) and formation rank (N,): within each task community,
+        the assignment of its goal places with the least total squared travel (so the community
+        keeps its arrangement: the robots in front take the places in front), never more total
+        travel than index order."""
+        m = self._members  # (K, n)
+        real = m >= 0
+        start = pos[jnp.maximum(m, 0)]  # (K, n, 2)
+        places = self._goals[jnp.maximum(m, 0)]  # goal places by rank within the community
+        both = real[:, :, None] & real[:, None, :]
+        dist = jnp.where(both, jnp.linalg.norm(start[:, :, None] - places[:, None, :], axis=-1), jnp.inf)
+        perm = assignment.assign(dist ** 2, guard=dist)  # (K, n): member p takes rank perm[p]
+        idx = jnp.where(real, m, self.num_robots)  # padding scatters out of range (dropped)
+        goal = jnp.zeros_like(self._goals).at[idx].set(jnp.take_along_axis(places, perm[..., None], 1), mode="drop")
+        rank = jnp.zeros((self.num_robots,), jnp.int32).at[idx].set(perm.astype(jnp.int32), mode="drop")
+        return goal, rank
 
     def reset_to(self, rng: jax.Array, pos: jax.Array, heading: jax.Array, goal: jax.Array | None = None,
                  task_labels: jax.Array | None = None, rank: jax.Array | None = None) -> State:
@@ -415,7 +454,7 @@ class CommqNavEnv(Env):
             labels=task_labels if self.community.label_source == "assigned" else jnp.arange(n, dtype=jnp.int32),
             priority=jnp.zeros((s,)), place=pos, community_vel=jnp.zeros((n, 2)),
             exchange=network.Exchange.empty(s), conflict=jnp.zeros((n, n), bool), collide=jnp.zeros((n, n), bool),
-            yield_timer=jnp.zeros((n,), jnp.int32), path_length=zeros, arrived=false,
+            yield_timer=jnp.zeros((n,), jnp.int32), waited=jnp.zeros((n,), jnp.int32), held=false, path_length=zeros, arrived=false,
             arrival_step=jnp.full((n,), -1, jnp.int32), time_up=jnp.zeros((), bool), robot_reward=zeros,
             state_index=jnp.zeros((n,), jnp.int32), rng=k_next)
         prev = w
@@ -428,6 +467,8 @@ class CommqNavEnv(Env):
     def _zero_step_metrics(self) -> dict:
         keys = ["env/obstacle_contacts", "env/wall_contacts", "env/arrivals", "env/arrived_fraction",
                 "env/nonfinite_commands"]
+        if self.control.safety_filter:
+            keys += ["env/filter_interventions", "env/filter_speed_cut", "env/filter_waiting"]
         keys += [f"reward/{t}" for t in reward.IND_TERMS + reward.COM_TERMS]
         keys += ["reward/individual", "reward/community", "reward/total"]
         return {k: jnp.zeros(()) for k in keys}
@@ -436,10 +477,10 @@ class CommqNavEnv(Env):
     def step(self, state: State, action: jax.Array) -> State:
         cfg = self.scenario
         prev = self.world(state)
-        cmd, yield_timer, m_cmd = self._commands(prev, action)
+        cmd, (yield_timer, waited), held, m_cmd = self._commands(prev, action)
         data = self._physics(state.pipeline_state, cmd)
         key, k_obs = jax.random.split(prev.rng)
-        w = prev.replace(step=prev.step + 1, yield_timer=yield_timer, rng=key)
+        w = prev.replace(step=prev.step + 1, yield_timer=yield_timer, waited=waited, held=held, rng=key)
         w, obs, c, exchange_now, ev = self._observe(w, self._kinematics(data, w.goal), k_obs, cold=False)
 
         active = ~prev.arrived

@@ -29,21 +29,25 @@ class ControllerArgs:
     run: Annotated[RunConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=RunConfig)
     episodes: int = 16
     """Random layouts (episodes) run in parallel."""
-    seed: int = 12345
+    layout_seed: int = 12345
     """Seed of the layouts."""
     out: Optional[str] = None
     """Write the result as JSON here."""
 
 
 def goal_seeking(state):
-    """(..., N, 2) commands: full speed, turn toward the goal at up to the turn-rate limit."""
+    """(..., N, 2) commands: turn toward the goal (omega = 2 x heading error, clipped) at full
+    speed, slowing down (to half the distance to the goal, per second) when the goal is closer
+    than the turning circle lets the robot reach it (so that it does not orbit its goal)."""
     import jax.numpy as jnp
 
     w = state.info["world"]
     to = w.goal - w.pos
     err = jnp.arctan2(to[..., 1], to[..., 0]) - w.heading
     err = jnp.mod(err + jnp.pi, 2 * jnp.pi) - jnp.pi
-    return jnp.stack([jnp.ones_like(err), jnp.clip(2.0 * err, -1.0, 1.0)], -1)
+    dist = jnp.linalg.norm(to, axis=-1)
+    v = jnp.where(jnp.abs(err) < 0.5, 1.0, jnp.clip(0.5 * dist, 0.2, 1.0))
+    return jnp.stack([v, jnp.clip(2.0 * err, -1.0, 1.0)], -1)
 
 
 def measure(run: RunConfig, episodes: int, seed: int) -> dict:
@@ -98,7 +102,7 @@ def measure(run: RunConfig, episodes: int, seed: int) -> dict:
 def _main(argv) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = cli.parse(ControllerArgs, argv)
-    res = measure(validate(args.run), args.episodes, args.seed)
+    res = measure(validate(args.run), args.episodes, args.layout_seed)
     text = json.dumps(res, indent=1)
     if args.out:
         with open(args.out, "w") as f:
