@@ -272,19 +272,37 @@ class CommunityConfig(_Part):
     """r_ind: reward per metre of progress toward the goal."""
     arrival_bonus: float = 5.0
     """r_ind: one-off reward when the robot reaches its goal."""
-    collision_penalty: float = 0.5
+    collision_penalty: float = 2.0
+    """r_ind: penalty at each collision onset (the step the robot's disc starts to overlap
+    another's): 20 steps of full-speed progress."""
+    overlap_penalty: float = 0.1
     """r_ind: penalty per step while the robot overlaps another robot."""
+    near_miss_penalty: float = 0.05
+    """r_ind: penalty per step, graded: near_miss_penalty * (1 - gap / near_miss_gap) for the nearest
+    robot within near_miss_gap (surface gap), of any community."""
+    near_miss_gap: float = 0.5
+    """Metres (surface gap) within which a neighbour counts as a near miss."""
     obstacle_penalty: float = 0.5
     """r_ind: penalty per step while the robot touches an obstacle or a wall."""
     time_cost: float = 0.01
     """r_ind: cost per step until the robot arrives."""
-    w_formation: float = 0.05
-    """r_com: penalty per metre of deviation from the robot's formation place."""
+    filter_penalty: float = 0.05
+    """r_ind: penalty per step per unit of speed the safety filter took away (fraction of
+    max_speed), when the filter is on."""
+    formation_reward: Literal["shaping", "penalty"] = "shaping"
+    """r_com formation term: 'shaping' = gamma Phi(s') - Phi(s) with Phi = -w_formation * deviation
+    (potential-based, so it cannot change which policy reaches goals best); 'penalty' =
+    -w_formation * deviation every step (the earlier form)."""
+    w_formation: float = 1.0
+    """r_com: weight per metre of deviation from the robot's formation place (capped at 10 m)."""
     cohesion_radius: float = 6.0
     """r_com: robots farther than this from their community centroid are penalised."""
     w_cohesion: float = 0.05
-    """r_com: penalty per metre beyond cohesion_radius."""
-    conflict_penalty: float = 0.2
+    """r_com: penalty per step per metre beyond cohesion_radius."""
+    conflict_penalty: float = 0.5
+    """r_com: penalty at each conflict onset (a robot of another community comes within the
+    safety distance)."""
+    conflict_step_penalty: float = 0.0
     """r_com: penalty per step while a robot of another community is within the safety distance."""
 
     def _check(self):
@@ -294,9 +312,12 @@ class CommunityConfig(_Part):
         _require(self.label_source in LABEL_SOURCES, "label_source", self.label_source, f"one of {LABEL_SOURCES}")
         _counts(self, ("detect_every", "detect_iters", "exchange_every"))
         _unit(self, ("link_drop_prob",), hi_open=True)
-        _nonnegative(self, ("w_progress", "arrival_bonus", "collision_penalty", "obstacle_penalty", "time_cost",
-                            "w_formation", "w_cohesion", "conflict_penalty"))
-        _positive(self, ("cohesion_radius",))
+        _nonnegative(self, ("w_progress", "arrival_bonus", "collision_penalty", "overlap_penalty",
+                            "near_miss_penalty", "obstacle_penalty", "time_cost", "filter_penalty", "w_formation",
+                            "w_cohesion", "conflict_penalty", "conflict_step_penalty"))
+        _positive(self, ("cohesion_radius", "near_miss_gap"))
+        _require(self.formation_reward in ("shaping", "penalty"), "formation_reward", self.formation_reward,
+                 "one of ('shaping', 'penalty')")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -310,6 +331,11 @@ class ControlConfig(_Part):
     """1/s: gain of the formation term on the error between a robot's projected point and its place."""
     projection_distance: float = 0.2
     """Metres ahead of the robot centre of the point the formation term steers (si-to-unicycle map)."""
+    formation_repulsion: float = 0.5
+    """m/s: the formation term's push away from members of the robot's community closer than
+    repulsion_range (0 = none), so that keeping formation never drives two members together."""
+    repulsion_range: float = 1.0
+    """Metres (surface gap) within which the formation term repels community members."""
     safety_filter: Annotated[bool, _short("--safety-filter")] = False
     """Discrete-time barrier filter on robot pairs, obstacles and walls (see `control.safety_filter`)."""
     safety_margin: float = 0.1
@@ -341,7 +367,8 @@ class ControlConfig(_Part):
 
     def _check(self):
         _unit(self, ("formation_blend",))
-        _positive(self, ("formation_gain", "projection_distance", "sensing_range", "steer_range"))
+        _positive(self, ("formation_gain", "projection_distance", "sensing_range", "steer_range", "repulsion_range"))
+        _nonnegative(self, ("formation_repulsion",))
         _nonnegative(self, ("steer_gain",))
         _nonnegative(self, ("safety_margin",))
         _unit(self, ("barrier_rate",), lo_open=True)
@@ -360,12 +387,22 @@ class ControlConfig(_Part):
 class DiscretizerConfig(_Part):
     """Bins that turn s_i into one Q-table index (`features.discretize` documents each digit)."""
 
+    scheme: Literal["danger", "basic"] = "danger"
+    """'danger' (default): goal bearing and distance, a hazard digit that grades the gap to the
+    nearest robot or obstacle and says whether that robot is closing in, whether the safety
+    filter is holding the robot back, and (community state) one compact community cue.
+    'basic': the earlier state (goal bearing and distance, hazard side; formation-place sector
+    and other-community side), kept for ablations."""
     goal_sectors: int = 8
     """Sectors of the goal bearing, centred on straight ahead."""
     goal_dist_edges: tuple[float, ...] = (1.0, 3.0, 10.0)
     """Metres at which the goal-distance digit changes (ascending)."""
     hazard_gap: float = 1.0
     """Metres: an obstacle, wall or robot closer than this (surface to surface) is a hazard."""
+    close_gap: float = 0.3
+    """danger: metres below which a hazard is 'close' rather than 'near' (the graded gap)."""
+    closing_speed: float = 0.1
+    """danger: m/s at which the nearest robot counts as closing in (relative speed along the line)."""
     place_tolerance: float = 1.0
     """Metres: a robot nearer its formation place than this is at its place."""
     alert_margin: float = 3.0
@@ -375,11 +412,13 @@ class DiscretizerConfig(_Part):
         object.__setattr__(self, "goal_dist_edges", tuple(self.goal_dist_edges))
 
     def _check(self):
+        _require(self.scheme in ("danger", "basic"), "scheme", self.scheme, "one of ('danger', 'basic')")
         _counts(self, ("goal_sectors",), low=2)
         e = self.goal_dist_edges
         _require(len(e) >= 1 and all(_number(x) and x > 0 for x in e) and list(e) == sorted(set(e)),
                  "goal_dist_edges", e, "one or more ascending positive distances")
-        _positive(self, ("hazard_gap", "place_tolerance", "alert_margin"))
+        _positive(self, ("hazard_gap", "close_gap", "closing_speed", "place_tolerance", "alert_margin"))
+        _require(self.close_gap < self.hazard_gap, "close_gap", self.close_gap, f"< hazard_gap={self.hazard_gap}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -65,20 +65,30 @@ def wall_guard(pos: jax.Array, heading: jax.Array, cmd: jax.Array, dt: float, lo
 
 
 def formation_command(pos: jax.Array, heading: jax.Array, place: jax.Array, feedforward: jax.Array,
-                      gain: float, projection_distance: float, max_speed: float,
-                      max_turn_rate: float) -> jax.Array:
+                      gain: float, projection_distance: float, max_speed: float, max_turn_rate: float,
+                      labels: jax.Array | None = None, repulsion: float = 0.0, repulsion_range: float = 1.0,
+                      robot_radius: float = 0.3) -> jax.Array:
     """(N, 2) (v, omega) that drives each robot to its formation place (section 5.2).
 
     The desired velocity u = gain * (place - p) + feedforward (the community's mean velocity, so the
-    term follows the community instead of holding it back) is mapped to the unicycle through a
-    point `projection_distance` ahead of the robot: v = u . e, omega = (u . e_perp) / l, clipped
-    to the limits (v >= 0: a place behind the robot makes it turn on the spot). Along this map
-    d/dt |place - p|^2 / 2 = -v (u . e) <= 0 at a fixed place, so the distance never grows. It reads
-    the robot's own state and its community's aggregate only: no central controller.
+    term follows the community instead of holding it back) + repulsion from the members of the
+    robot's own community closer than `repulsion_range` (surface gap): repulsion * (1 - gap /
+    repulsion_range) along the unit vector away from each, so keeping formation never pushes two
+    members into each other. u is mapped to the unicycle through a point `projection_distance`
+    ahead of the robot: v = u . e, omega = (u . e_perp) / l, clipped to the limits (v >= 0: a place
+    behind the robot makes it turn on the spot). Without repulsion, along this map
+    d/dt |place - p|^2 / 2 = -v (u . e) <= 0 at a fixed place, so the distance never grows. It
+    reads the robot's own state, its community's aggregate and (for repulsion) its neighbours.
     """
     e = jnp.stack([jnp.cos(heading), jnp.sin(heading)], -1)
     n = jnp.stack([-jnp.sin(heading), jnp.cos(heading)], -1)
     u = gain * (place - pos) + feedforward
+    if repulsion > 0 and labels is not None:
+        d = pos[:, None, :] - pos[None, :, :]  # p_i - p_j
+        dist = jnp.sqrt(jnp.sum(d * d, -1) + 1e-12)
+        same = (labels[:, None] == labels[None, :]) & ~jnp.eye(pos.shape[0], dtype=bool)
+        push = jnp.where(same, jnp.clip(1.0 - (dist - 2 * robot_radius) / repulsion_range, 0.0, 1.0), 0.0)
+        u = u + repulsion * jnp.sum(push[..., None] * d / dist[..., None], 1)
     v = jnp.clip(jnp.sum(u * e, -1), 0.0, max_speed)
     w = jnp.clip(jnp.sum(u * n, -1) / projection_distance, -max_turn_rate, max_turn_rate)
     return jnp.stack([v, w], -1)

@@ -73,6 +73,7 @@ class World:
     arrival_step: jax.Array  # (N,) int32, -1 until arrival
     time_up: jax.Array  # () bool: the episode ended on the time limit
     # what the learners read
+    potential: jax.Array  # (N,) formation potential Phi of the robots now (for the shaping term)
     robot_reward: jax.Array  # (N,) r_ind + lambda r_com of the last step
     state_index: jax.Array  # (N,) int32 tabular state
     rng: jax.Array
@@ -115,7 +116,7 @@ class CommqNavEnv(Env):
 
     def __init__(self, scenario: ScenarioConfig | str | None = None, community: CommunityConfig | None = None,
                  control: ControlConfig | None = None, discretizer: DiscretizerConfig | None = None,
-                 state: str = "community", **overrides):
+                 state: str = "community", discount: float = 0.95, **overrides):
         if isinstance(scenario, str):
             overrides["name"] = scenario
             scenario = None
@@ -129,6 +130,7 @@ class CommqNavEnv(Env):
         self.control, self.discretizer = parts["control"], parts["discretizer"]
         check_control_against(self.control, self.scenario)
         self.state_kind = state
+        self.discount = float(discount)
         self.community_state = state == "community"
         on = self.community.community_reward
         self.lam = float(self.community.lam) if (self.community_state if on is None else on) else 0.0
@@ -176,7 +178,7 @@ class CommqNavEnv(Env):
 
     @property
     def num_states(self) -> int:
-        return features.num_states(self.discretizer, self.community_state)
+        return features.num_states(self.discretizer, self.community_state, self.control.safety_filter)
 
     @property
     def backend(self) -> str:
@@ -188,7 +190,8 @@ class CommqNavEnv(Env):
 
     def describe(self) -> str:
         """One line: the state the learners see."""
-        sizes = " x ".join(map(str, features.digit_sizes(self.discretizer, self.community_state)))
+        sizes = " x ".join(map(str, features.digit_sizes(self.discretizer, self.community_state,
+                                                          self.control.safety_filter)))
         return (f"{self.state_kind} state: {self.num_states} tabular states ({sizes}) or "
                 f"{self.observation_size} features; {self.num_actions} actions; lambda {self.lam:g}")
 
@@ -209,14 +212,15 @@ class CommqNavEnv(Env):
         m = {"env/nonfinite_commands": jnp.sum(~finite).astype(jnp.float32)}
         if ctl.formation_blend > 0:
             form = control.formation_command(w.pos, w.heading, w.place, w.community_vel, ctl.formation_gain,
-                                             ctl.projection_distance, cfg.max_speed, cfg.max_turn_rate)
+                                             ctl.projection_distance, cfg.max_speed, cfg.max_turn_rate, w.labels,
+                                             ctl.formation_repulsion, ctl.repulsion_range, cfg.robot_radius)
             cmd = control.blend(cmd, form, ctl.formation_blend)
         active = ~w.arrived
         cmd = jnp.where(active[:, None], cmd, 0.0)  # an arrived robot parks
         r = cfg.robot_radius
         cmd = control.wall_guard(w.pos, w.heading, cmd, cfg.decision_dt, r, cfg.arena_size - r)
         timer, waited = w.yield_timer, w.waited
-        held = jnp.zeros_like(active)
+        held, cut = jnp.zeros_like(active), jnp.zeros(active.shape)
         if ctl.safety_filter and ctl.steer_gain > 0:
             cmd = control.avoid_steering(cmd, w.pos, w.heading, r, ctl.steer_range, ctl.steer_gain, cfg.max_turn_rate)
         if ctl.safety_filter:
@@ -237,7 +241,7 @@ class CommqNavEnv(Env):
             held = active & ((cut > 1e-3) | (jnp.abs(ref[:, 1] - cmd[:, 1]) > 1e-3))
             m["env/filter_interventions"] = jnp.sum(held).astype(jnp.float32)
             m["env/filter_speed_cut"] = jnp.sum(cut)
-        return cmd, (timer, waited), held, m
+        return cmd, (timer, waited), (held, cut), m
 
     # ------------------------------------------------------------------ stage: physics
     def _physics(self, data: mjx.Data, cmd: jax.Array) -> mjx.Data:
@@ -310,7 +314,7 @@ class CommqNavEnv(Env):
                                 -c.mean_goal_dist, c.counts, now, self.control.exchange)
 
     # ------------------------------------------------------------------ stage: percepts and features
-    def _percepts(self, kin: Kinematics, goal: jax.Array, c: Communities, rx: network.Exchange):
+    def _percepts(self, kin: Kinematics, goal: jax.Array, c: Communities, rx: network.Exchange, held: jax.Array):
         """Each robot's percepts, its observation (Formula 1) and its tabular state index."""
         cfg, s = self.scenario, self.num_labels
         own = c.labels
@@ -326,6 +330,8 @@ class CommqNavEnv(Env):
         obst_vec = jnp.take_along_axis(vecs, nearest[:, None, None], 1)[:, 0]
         rdist = jnp.where(jnp.eye(self.num_robots, dtype=bool), jnp.inf, c.dist)
         near = jnp.argmin(rdist, axis=-1)
+        to_near = kin.pos[near] - kin.pos
+        closing = -jnp.sum(to_near * (kin.vel[near] - kin.vel), -1) / jnp.maximum(jnp.linalg.norm(to_near, axis=-1), 1e-6)
         ego = lambda v: features.rotate(v, -kin.heading)
         place = c.centroid[own] + c.offsets
         p = features.Percepts(
@@ -334,8 +340,11 @@ class CommqNavEnv(Env):
             turn_rate=kin.omega,
             obstacle_ego=ego(obst_vec),
             obstacle_gap=jnp.min(dists, -1) - cfg.robot_radius,
-            robot_ego=ego(kin.pos[near] - kin.pos),
+            robot_ego=ego(to_near),
             robot_gap=jnp.min(rdist, axis=-1) - 2 * cfg.robot_radius,
+            robot_closing=closing,
+            robot_same=own[near] == own,
+            held=held,
             centroid_ego=ego(c.centroid[own] - kin.pos),
             community_vel_ego=ego(c.mean_vel[own]),
             community_progress=c.mean_goal_dist[own] - kin.goal_dist,
@@ -346,12 +355,12 @@ class CommqNavEnv(Env):
             other_vel_ego=jnp.where(other_known[:, None], ego(pick(rv) - kin.vel), 0.0),
         )
         obs = features.observation(p, cfg.arena_size, cfg.max_speed, cfg.max_turn_rate, self.community_state)
-        state_index = features.discretize(p, self.discretizer, self.community_state)
+        state_index = features.discretize(p, self.discretizer, self.community_state, self.control.safety_filter)
         # surface gaps: walls first (geometry.NUM_WALLS), then obstacles
         wall_gap = jnp.min(dists[:, :geometry.NUM_WALLS], -1) - cfg.robot_radius
         obstacle_gap = (jnp.min(dists[:, geometry.NUM_WALLS:], -1) - cfg.robot_radius
                         if dists.shape[1] > geometry.NUM_WALLS else jnp.full_like(wall_gap, jnp.inf))
-        return obs, state_index, place, wall_gap, obstacle_gap
+        return obs, state_index, place, wall_gap, obstacle_gap, p.robot_gap
 
     # ------------------------------------------------------------------ the shared observe path
     def _observe(self, w: World, kin: Kinematics, key: jax.Array, cold: bool):
@@ -360,17 +369,19 @@ class CommqNavEnv(Env):
         c = self._communities(w, kin, key, cold)
         exchange_now = jnp.asarray(cold) | (jnp.mod(w.step, self.community.exchange_every) == 0)
         rx = self._exchange(w, c, exchange_now)
-        obs, state_index, place, wall_gap, obstacle_gap = self._percepts(kin, w.goal, c, rx)
+        obs, state_index, place, wall_gap, obstacle_gap, robot_gap = self._percepts(kin, w.goal, c, rx, w.held)
         collide = metrics.collision_matrix(c.dist, cfg.robot_radius)
         conflict = metrics.conflict_matrix(c.dist, c.labels, cfg.safety_distance)
+        formation_dev = jnp.linalg.norm((kin.pos - c.centroid[c.labels]) - c.offsets, axis=-1)
+        prev = w
         w = w.replace(pos=kin.pos, heading=kin.heading, vel=kin.vel, omega=kin.omega, goal_dist=kin.goal_dist,
                       labels=c.labels, priority=-c.mean_goal_dist, place=place,
                       community_vel=c.mean_vel[c.labels], exchange=rx, conflict=conflict, collide=collide,
-                      state_index=state_index)
-        events = dict(collided=jnp.any(collide, axis=1), touching_obstacle=obstacle_gap < CONTACT_TOL,
-                      touching_wall=wall_gap < CONTACT_TOL,
-                      formation_dev=jnp.linalg.norm((kin.pos - c.centroid[c.labels]) - c.offsets, axis=-1),
-                      centroid_dist=c.spread, in_conflict=jnp.any(conflict, axis=1))
+                      state_index=state_index, potential=reward.formation_potential(self.community, formation_dev))
+        events = dict(overlapping=jnp.any(collide, axis=1), collision_onset=jnp.any(collide & ~prev.collide, axis=1),
+                      touching_obstacle=obstacle_gap < CONTACT_TOL, touching_wall=wall_gap < CONTACT_TOL,
+                      near_gap=robot_gap, centroid_dist=c.spread, in_conflict=jnp.any(conflict, axis=1),
+                      conflict_onset=jnp.any(conflict & ~prev.conflict, axis=1))
         return w, obs, c, exchange_now, events
 
     def _pair_metrics(self, prev: World, w: World, c: Communities, exchange_now) -> dict:
@@ -455,7 +466,7 @@ class CommqNavEnv(Env):
             priority=jnp.zeros((s,)), place=pos, community_vel=jnp.zeros((n, 2)),
             exchange=network.Exchange.empty(s), conflict=jnp.zeros((n, n), bool), collide=jnp.zeros((n, n), bool),
             yield_timer=jnp.zeros((n,), jnp.int32), waited=jnp.zeros((n,), jnp.int32), held=false, path_length=zeros, arrived=false,
-            arrival_step=jnp.full((n,), -1, jnp.int32), time_up=jnp.zeros((), bool), robot_reward=zeros,
+            arrival_step=jnp.full((n,), -1, jnp.int32), time_up=jnp.zeros((), bool), potential=zeros, robot_reward=zeros,
             state_index=jnp.zeros((n,), jnp.int32), rng=k_next)
         prev = w
         w, obs, c, exchange_now, _ = self._observe(w, self._kinematics(data, goal), k_obs, cold=True)
@@ -477,7 +488,7 @@ class CommqNavEnv(Env):
     def step(self, state: State, action: jax.Array) -> State:
         cfg = self.scenario
         prev = self.world(state)
-        cmd, (yield_timer, waited), held, m_cmd = self._commands(prev, action)
+        cmd, (yield_timer, waited), (held, filter_cut), m_cmd = self._commands(prev, action)
         data = self._physics(state.pipeline_state, cmd)
         key, k_obs = jax.random.split(prev.rng)
         w = prev.replace(step=prev.step + 1, yield_timer=yield_timer, waited=waited, held=held, rng=key)
@@ -486,9 +497,12 @@ class CommqNavEnv(Env):
         active = ~prev.arrived
         arrived_now = active & (w.goal_dist < cfg.goal_radius)
         robot_reward, terms = reward.community_reward(
-            self.community, self.lam, prev_goal_dist=prev.goal_dist, goal_dist=w.goal_dist, active=active,
-            arrived_now=arrived_now, collided=ev["collided"], touching=ev["touching_obstacle"] | ev["touching_wall"],
-            formation_dev=ev["formation_dev"], centroid_dist=ev["centroid_dist"], in_conflict=ev["in_conflict"])
+            self.community, self.lam, discount=self.discount, prev_goal_dist=prev.goal_dist, goal_dist=w.goal_dist,
+            active=active, arrived_now=arrived_now, collision_onset=ev["collision_onset"],
+            overlapping=ev["overlapping"], near_gap=ev["near_gap"],
+            touching=ev["touching_obstacle"] | ev["touching_wall"], filter_cut=filter_cut,
+            prev_potential=prev.potential, potential=w.potential, centroid_dist=ev["centroid_dist"],
+            conflict_onset=ev["conflict_onset"], in_conflict=ev["in_conflict"])
 
         arrived = prev.arrived | arrived_now
         all_arrived = jnp.all(arrived)

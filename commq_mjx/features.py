@@ -56,12 +56,13 @@ def desired_offsets(labels: jax.Array, rank: jax.Array, community_heading: jax.A
 IND_FEATURES = (
     "goal_dist", "goal_cos", "goal_sin", "speed", "turn_rate",
     "hazard_obstacle_dist", "hazard_obstacle_cos", "hazard_obstacle_sin",
-    "hazard_robot_dist", "hazard_robot_cos", "hazard_robot_sin",
+    "hazard_robot_dist", "hazard_robot_cos", "hazard_robot_sin", "hazard_robot_closing", "held",
 )
 COM_FEATURES = (
     "centroid_dist", "centroid_cos", "centroid_sin", "community_vel_fwd", "community_vel_left",
     "community_progress", "place_fwd", "place_left",
     "other_known", "other_dist", "other_cos", "other_sin", "other_vel_fwd", "other_vel_left",
+    "hazard_robot_same_community",
 )
 SENSE_RANGE = 10.0  # metres at which obstacle/robot distances saturate in the observation
 
@@ -82,6 +83,9 @@ class Percepts:
     obstacle_gap: jax.Array  # (N,) clearance to it (surface to robot surface)
     robot_ego: jax.Array  # (N, 2) nearest other robot, robot frame
     robot_gap: jax.Array  # (N,) surface-to-surface gap to it
+    robot_closing: jax.Array  # (N,) m/s at which it closes in (relative speed along the line; < 0 apart)
+    robot_same: jax.Array  # (N,) bool: it belongs to my community
+    held: jax.Array  # (N,) bool: the safety filter changed my command at the last step
     centroid_ego: jax.Array  # (N, 2)
     community_vel_ego: jax.Array  # (N, 2)
     community_progress: jax.Array  # (N,) mean community goal distance minus own
@@ -107,6 +111,7 @@ def observation(p: Percepts, arena_size: float, max_speed: float, max_turn_rate:
         (gd / arena_size)[:, None], gdir, (p.speed / max_speed)[:, None],
         (p.turn_rate / max_turn_rate)[:, None],
         sat(p.obstacle_gap), odir, sat(p.robot_gap), rdir,
+        jnp.clip(p.robot_closing / (2 * max_speed), -1.0, 1.0)[:, None], p.held.astype(jnp.float32)[:, None],
     ], axis=-1)
     if not community:
         return ind
@@ -117,6 +122,7 @@ def observation(p: Percepts, arena_size: float, max_speed: float, max_turn_rate:
         sat(cd), cdir, p.community_vel_ego / max_speed, (p.community_progress / arena_size)[:, None],
         jnp.clip(p.place_ego / SENSE_RANGE, -1.0, 1.0),
         known, known * (xd / arena_size)[:, None], known * xdir, known * p.other_vel_ego / max_speed,
+        p.robot_same.astype(jnp.float32)[:, None],
     ], axis=-1)
     return jnp.concatenate([ind, com], axis=-1)
 
@@ -128,31 +134,48 @@ def observation_size(community: bool) -> int:
 # ---------------------------------------------------------------------------- discretizer
 
 
-def digit_sizes(cfg: DiscretizerConfig, community: bool) -> tuple[int, ...]:
-    """Sizes of the state's digits (see `discretize`)."""
-    ind = (cfg.goal_sectors, len(cfg.goal_dist_edges) + 1, 4)
-    return ind + ((5, 3) if community else ())
+def digit_sizes(cfg: DiscretizerConfig, community: bool, held: bool = False) -> tuple[int, ...]:
+    """Sizes of the state's digits (see `discretize`); `held` adds the filter digit."""
+    goal = (cfg.goal_sectors, len(cfg.goal_dist_edges) + 1)
+    if cfg.scheme == "basic":
+        return goal + (4,) + ((5, 3) if community else ())
+    return goal + (HAZARD_VALUES,) + ((2,) if held else ()) + ((4,) if community else ())
 
 
-def num_states(cfg: DiscretizerConfig, community: bool) -> int:
+HAZARD_VALUES = 1 + 3 * 2 + 3 * 2 * 2  # clear; obstacle side x grade; robot side x grade x closing
+
+
+def num_states(cfg: DiscretizerConfig, community: bool, held: bool = False) -> int:
     n = 1
-    for s in digit_sizes(cfg, community):
+    for s in digit_sizes(cfg, community, held):
         n *= s
     return n
 
 
-def discretize(p: Percepts, cfg: DiscretizerConfig, community: bool) -> jax.Array:
+def _side(vec_ego: jax.Array) -> jax.Array:
+    """0 ahead-left, 1 ahead-right, 2 behind."""
+    return jnp.where(vec_ego[:, 0] < 0, 2, jnp.where(vec_ego[:, 1] >= 0, 0, 1))
+
+
+def discretize(p: Percepts, cfg: DiscretizerConfig, community: bool, held: bool = False) -> jax.Array:
     """State index (N,) int32 in [0, num_states): the digits, most significant first.
 
-    Individual part (the independent state's whole state):
-      goal bearing: `goal_sectors` sectors centred on straight ahead;
-      goal distance: bins split at `goal_dist_edges` metres;
-      hazard: nearest obstacle, wall or robot with a gap under `hazard_gap` metres:
-        0 clear, 1 ahead-left, 2 ahead-right, 3 behind.
-    Community part:
-      formation place: 0 within `place_tolerance` m, else sector 1 ahead, 2 left, 3 behind, 4 right;
-      other community: 0 none known or farther than its radius + `alert_margin`, 1 on the left,
-        2 on the right.
+    Both schemes begin with the goal: its bearing in `goal_sectors` sectors centred on straight
+    ahead, and its distance in bins split at `goal_dist_edges` metres.
+
+    'danger' (default), then:
+      hazard (19 values): 0 when no obstacle, wall or robot is within `hazard_gap` (surface
+        gap); else for the nearest one its side (ahead-left, ahead-right, behind) x its grade
+        (close: gap < `close_gap`, near) and, for a robot, whether it is closing in (relative
+        speed along the line > `closing_speed`): 1-6 obstacle or wall, 7-18 robot;
+      held (2 values, only when the safety filter is on): the filter changed my command;
+      community cue (4 values, community state only): 0 at my formation place (within
+        `place_tolerance`) and nothing of another community near; 1 my place is ahead of me;
+        2 it is beside or behind me; 3 another community is near (a known community within its
+        radius + `alert_margin`) or the nearest robot hazard is not of my community.
+    'basic', then: hazard side (0 clear, 1 ahead-left, 2 ahead-right, 3 behind); community state:
+      formation place (0 at it, else sector 1 ahead, 2 left, 3 behind, 4 right) x other community
+      (0 none near, 1 on the left, 2 on the right).
     """
     bearing = jnp.arctan2(p.goal_ego[:, 1], p.goal_ego[:, 0])
     width = 2 * jnp.pi / cfg.goal_sectors
@@ -162,19 +185,32 @@ def discretize(p: Percepts, cfg: DiscretizerConfig, community: bool) -> jax.Arra
     use_robot = p.robot_gap < p.obstacle_gap
     hz_vec = jnp.where(use_robot[:, None], p.robot_ego, p.obstacle_ego)
     hz_gap = jnp.minimum(p.robot_gap, p.obstacle_gap)
-    hazard = jnp.where(hz_vec[:, 0] < 0, 3, jnp.where(hz_vec[:, 1] >= 0, 1, 2))
-    hazard = jnp.where(hz_gap < cfg.hazard_gap, hazard, 0).astype(jnp.int32)
-    digits = [sector, dbin, hazard]
-    if community:
-        pd = jnp.linalg.norm(p.place_ego, axis=-1)
-        pa = jnp.arctan2(p.place_ego[:, 1], p.place_ego[:, 0])
-        psec = jnp.mod(jnp.round(pa / (jnp.pi / 2)), 4).astype(jnp.int32)
-        place = jnp.where(pd < cfg.place_tolerance, 0, 1 + psec)
-        od = jnp.linalg.norm(p.other_ego, axis=-1)
-        near = p.other_known & (od < p.other_radius + cfg.alert_margin)
-        other = jnp.where(near, jnp.where(p.other_ego[:, 1] >= 0, 1, 2), 0)
-        digits += [place.astype(jnp.int32), other.astype(jnp.int32)]
+    hazardous = hz_gap < cfg.hazard_gap
+    od = jnp.linalg.norm(p.other_ego, axis=-1)
+    other_near = p.other_known & (od < p.other_radius + cfg.alert_margin)
+    digits = [sector, dbin]
+    if cfg.scheme == "basic":
+        digits.append(jnp.where(hazardous, 1 + _side(hz_vec), 0))
+        if community:
+            pd = jnp.linalg.norm(p.place_ego, axis=-1)
+            pa = jnp.arctan2(p.place_ego[:, 1], p.place_ego[:, 0])
+            psec = jnp.mod(jnp.round(pa / (jnp.pi / 2)), 4).astype(jnp.int32)
+            digits.append(jnp.where(pd < cfg.place_tolerance, 0, 1 + psec))
+            digits.append(jnp.where(other_near, jnp.where(p.other_ego[:, 1] >= 0, 1, 2), 0))
+    else:
+        grade = (hz_gap >= cfg.close_gap).astype(jnp.int32)
+        closing = (p.robot_closing > cfg.closing_speed).astype(jnp.int32)
+        side = _side(hz_vec)
+        hazard = jnp.where(use_robot, 7 + (side * 2 + grade) * 2 + closing, 1 + side * 2 + grade)
+        digits.append(jnp.where(hazardous, hazard, 0))
+        if held:
+            digits.append(p.held.astype(jnp.int32))
+        if community:
+            at_place = jnp.linalg.norm(p.place_ego, axis=-1) < cfg.place_tolerance
+            cue = jnp.where(at_place, 0, jnp.where(p.place_ego[:, 0] > 0.5 * cfg.place_tolerance, 1, 2))
+            other_hazard = hazardous & use_robot & ~p.robot_same
+            digits.append(jnp.where(other_near | other_hazard, 3, cue))
     idx = jnp.zeros_like(sector)
-    for d, size in zip(digits, digit_sizes(cfg, community)):
-        idx = idx * size + d
-    return jnp.clip(idx, 0, num_states(cfg, community) - 1)
+    for d, size in zip(digits, digit_sizes(cfg, community, held)):
+        idx = idx * size + d.astype(jnp.int32)
+    return jnp.clip(idx, 0, num_states(cfg, community, held) - 1)

@@ -43,7 +43,7 @@ class Carry:
 def build(run: RunConfig, scenario=None, community=None, control=None) -> tuple[CommqNavEnv, Agent]:
     """The env and agent a run trains (or, with other parts, is evaluated on)."""
     env = CommqNavEnv(scenario or run.scenario, community or run.community, control or run.control,
-                      run.discretizer, state=run.learner.state)
+                      run.discretizer, state=run.learner.state, discount=run.learner.gamma)
     spec = EnvSpec(num_robots=env.num_robots, num_actions=env.num_actions, num_states=env.num_states,
                    observation_size=env.observation_size)
     return env, agents.make_agent(run.learner, spec)
