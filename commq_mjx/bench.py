@@ -48,7 +48,15 @@ def _timeit(fn, *args, repeats: int = 3):
     return compile_s, times[len(times) // 2], out
 
 
-def bench_env_step(env: CommqNavEnv, batch: int, steps: int, repeats: int) -> dict:
+def _checksum(tree) -> jax.Array:
+    """One float from every leaf of a (batched) pytree, so that nothing computed is dead code."""
+    return sum(jnp.sum(jnp.asarray(x, jnp.float32)) for x in jax.tree.leaves(tree))
+
+
+def bench_env_step(env: CommqNavEnv, batch: int, steps: int, repeats: int, consume: str = "all") -> dict:
+    """`consume`: 'all' reads every leaf of every step's state (obs, reward, done, metrics, the
+    whole World) into a checksum, so XLA cannot drop any of it; 'obs' reads only obs and reward
+    (the earlier form, which lets XLA drop every metric and info leaf nothing reads)."""
     n = env.num_robots
     keys = jax.random.split(jax.random.PRNGKey(1), batch)
     state = jax.jit(jax.vmap(env.reset))(keys)
@@ -60,12 +68,41 @@ def bench_env_step(env: CommqNavEnv, batch: int, steps: int, repeats: int) -> di
         def body(s, t):
             a = jnp.mod(base + t, control.NUM_ACTIONS)
             s = step(s, a)
-            return s, s.reward
+            if consume == "all":
+                return s, _checksum((s.obs, s.reward, s.done, s.metrics, s.info))
+            return s, jnp.sum(s.reward)
         s, r = jax.lax.scan(body, state, jnp.arange(steps))
         return s.obs, r
 
     compile_s, run_s, _ = _timeit(rollout, state, repeats=repeats)
     return {"compile_s": compile_s, "run_s": run_s, "decisions_per_s": batch * n * steps / run_s}
+
+
+def bench_jaxmarl(robots: int, batch: int, steps: int, repeats: int) -> dict | None:
+    """JaxMARL's MPE simple_spread with `robots` agents, its obs, reward and done consumed the same
+    way; None when jaxmarl is not installed (the `bench` extra)."""
+    try:
+        import jaxmarl
+    except ImportError:
+        return None
+    env = jaxmarl.make("MPE_simple_spread_v3", num_agents=robots, num_landmarks=robots)
+    keys = jax.random.split(jax.random.PRNGKey(1), batch)
+    obs, state = jax.vmap(env.reset)(keys)
+    agents = env.agents
+
+    @jax.jit
+    def rollout(state):
+        def body(c, t):
+            st, key = c
+            key, k = jax.random.split(key)
+            acts = {a: jax.random.randint(jax.random.fold_in(k, i), (batch,), 0, 5) for i, a in enumerate(agents)}
+            obs, st, rew, done, _ = jax.vmap(env.step)(jax.random.split(k, batch), st, acts)
+            return (st, key), _checksum((obs, rew, done))
+        (st, _), r = jax.lax.scan(body, (state, jax.random.PRNGKey(2)), jnp.arange(steps))
+        return r
+
+    compile_s, run_s, _ = _timeit(rollout, state, repeats=repeats)
+    return {"compile_s": compile_s, "run_s": run_s, "decisions_per_s": batch * robots * steps / run_s}
 
 
 def bench_raw_mjx(env: CommqNavEnv, batch: int, steps: int, repeats: int) -> dict:
@@ -88,23 +125,46 @@ def bench_raw_mjx(env: CommqNavEnv, batch: int, steps: int, repeats: int) -> dic
     return {"compile_s": compile_s, "run_s": run_s, "decisions_per_s": batch * n * steps / run_s}
 
 
+def _scenario(robots: int, **kw) -> ScenarioConfig:
+    """The default crossing at this robot count; beyond 40 robots 5 communities (the arena and
+    regions grow with the robot count, ScenarioConfig's defaults)."""
+    return ScenarioConfig(num_robots=robots, num_communities=3 if robots <= 30 else 5, **kw)
+
+
 def run_env(args) -> list[dict]:
     rows = []
-    for layout in args.layouts:
-        for contact in args.contacts:
-            cfg = ScenarioConfig(num_robots=args.robots, contact_mode=contact, mjx_layout=layout)
-            env = CommqNavEnv(cfg)
-            for b in args.batch:
-                for what, fn in (("env.step", bench_env_step), ("raw mjx.step", bench_raw_mjx)):
-                    if what == "raw mjx.step" and not args.raw:
-                        continue
-                    r = fn(env, b, args.steps, args.repeats)
-                    row = {"what": what, "layout": layout, "contact_mode": contact, "batch": b,
-                           "robots": args.robots, "steps": args.steps, **r}
-                    rows.append(row)
-                    print(f"{what:13s} {layout:9s} {contact:9s} B={b:6d} N={args.robots:3d} "
-                          f"{r['decisions_per_s'] / 1e6:9.2f} M dec/s  compile {r['compile_s']:6.1f} s",
-                          flush=True)
+    for robots in args.robots:
+        for layout in args.layouts:
+            for contact in args.contacts:
+                for filt in args.filter:
+                    cfg = _scenario(robots, contact_mode=contact, mjx_layout=layout)
+                    env = CommqNavEnv(cfg, control=ControlConfig(safety_filter=filt == "on"))
+                    for b in args.batch:
+                        jobs = [(f"env.step (consume {c})", lambda e, bb, c=c: bench_env_step(e, bb, args.steps,
+                                                                                              args.repeats, c))
+                                for c in args.consume]
+                        if args.raw and filt == "off":
+                            jobs.append(("raw mjx.step", lambda e, bb: bench_raw_mjx(e, bb, args.steps, args.repeats)))
+                        for what, fn in jobs:
+                            r = fn(env, b)
+                            row = {"what": what, "layout": layout, "contact_mode": contact, "filter": filt,
+                                   "batch": b, "robots": robots, "steps": args.steps, **r}
+                            rows.append(row)
+                            print(f"{what:22s} {layout:9s} {contact:9s} filter {filt:3s} B={b:6d} N={robots:4d} "
+                                  f"{r['decisions_per_s'] / 1e6:9.3f} M dec/s  compile {r['compile_s']:6.1f} s",
+                                  flush=True)
+    if args.jaxmarl:
+        for b in args.batch:
+            r = bench_jaxmarl(30, b, args.steps, args.repeats)
+            row = {"what": "JaxMARL MPE_simple_spread_v3 (consume all)", "layout": "-", "contact_mode": "-",
+                   "filter": "-", "batch": b, "robots": 30, "steps": args.steps}
+            if r is None:
+                print("JaxMARL peer row: missing (jaxmarl is not installed; pip install '.[bench]')", flush=True)
+                row.update(missing="jaxmarl not installed", decisions_per_s=float("nan"), compile_s=float("nan"))
+            else:
+                row.update(r)
+                print(f"JaxMARL simple_spread N=30 B={b} {r['decisions_per_s'] / 1e6:9.3f} M dec/s", flush=True)
+            rows.append(row)
     return rows
 
 
@@ -212,17 +272,28 @@ def run_scaling(args) -> list[dict]:
     return rows
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a bad option reported in one line (`error: ...`, exit status 2)."""
+
+    def error(self, message):
+        self.exit(2, f"error: {message}\n")
+
+
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = p.add_subparsers(dest="what", required=True)
+    p = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="what", required=True, parser_class=_Parser)
     e = sub.add_parser("env", help="env step throughput")
     e.add_argument("--batch", type=int, nargs="+", default=[1024, 4096, 16384])
-    e.add_argument("--robots", type=int, default=30)
+    e.add_argument("--robots", type=int, nargs="+", default=[30])
     e.add_argument("--steps", type=int, default=100)
     e.add_argument("--repeats", type=int, default=3)
-    e.add_argument("--contacts", nargs="+", default=["none", "obstacles"])
-    e.add_argument("--layouts", nargs="+", default=["joint", "per_robot"])
+    e.add_argument("--contacts", nargs="+", default=["none", "obstacles"], choices=["none", "obstacles"])
+    e.add_argument("--layouts", nargs="+", default=["per_robot"], choices=["joint", "per_robot"])
+    e.add_argument("--filter", nargs="+", default=["off"], choices=["off", "on"])
+    e.add_argument("--consume", nargs="+", default=["all", "obs"], choices=["all", "obs"],
+                   help="all: every leaf of every step is read (honest); obs: obs and reward only")
     e.add_argument("--no-raw", dest="raw", action="store_false", help="skip the bare mjx.step rows")
+    e.add_argument("--no-jaxmarl", dest="jaxmarl", action="store_false", help="skip the JaxMARL peer row")
     e.add_argument("--out", default=None)
     t = sub.add_parser("train", help="training throughput and the update's share of a step")
     t.add_argument("--batch", type=int, nargs="+", default=[4096])
@@ -245,7 +316,22 @@ def main(argv=None):
     g.add_argument("--repeats", type=int, default=3)
     g.add_argument("--agents", nargs="+", default=["community", "dqn"])
     g.add_argument("--out", default=None)
-    args = p.parse_args(argv)
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as e:  # --help, or a bad option already reported in one line
+        return e.code
+    from commq_mjx import cli
+
+    return cli.run_command(lambda: _run(args), (ValueError, OSError))
+
+
+def _run(args) -> int:
+    for name in ("batch", "steps", "repeats", "worlds_per_device", "devices"):
+        values = getattr(args, name, None)
+        values = values if isinstance(values, list) else [values] if values is not None else []
+        for v in values:
+            if v < 1:
+                raise ValueError(f"{name}={v} is invalid: allowed integers >= 1")
     run = {"env": run_env, "train": bench_train, "control": run_control, "scaling": run_scaling}
     rows = run[args.what](args)
     result = {"device": _device_name(), "jax": jax.__version__, "python": platform.python_version(),
@@ -254,6 +340,7 @@ def main(argv=None):
     if args.out:
         with open(args.out, "w") as f:
             json.dump(result, f, indent=1)
+    return 0
 
 
 def print_table(result: dict) -> None:
@@ -266,4 +353,6 @@ def print_table(result: dict) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    sys.exit(main())

@@ -145,8 +145,9 @@ class ScenarioConfig(_Part):
     """Robots in each world (the paper uses 20-40)."""
     num_communities: Annotated[int, _short("--num-communities")] = 3
     """Task communities (the paper uses 3-5); robots are split between them as evenly as possible."""
-    arena_size: Annotated[float, _short("--arena-size")] = 50.0
-    """Side of the square arena in metres."""
+    arena_size: Annotated[Optional[float], _short("--arena-size")] = None
+    """Side of the square arena in metres; None: 50 m (Table 1) up to 40 robots, and
+    50 * sqrt(num_robots / 40) beyond, so the density stays that of the paper's largest setting."""
     max_speed: float = 1.0
     """Largest linear speed |v| in m/s."""
     max_turn_rate: float = 1.0
@@ -163,8 +164,9 @@ class ScenarioConfig(_Part):
     """Robots of different communities closer than this are in conflict."""
     goal_radius: float = 0.5
     """A robot within this distance of its goal has arrived (and parks)."""
-    region_half_size: Annotated[float, _short("--region-half-size")] = 5.0
-    """Half side of each square deployment region, in metres."""
+    region_half_size: Annotated[Optional[float], _short("--region-half-size")] = None
+    """Half side of each square deployment region, in metres; None: 5 m, grown with
+    sqrt(robots per community / 14) beyond 14 robots per community."""
     formation_shape: Literal["line", "wedge", "grid", "circle"] = "grid"
     """Shape each community keeps: 'line', 'wedge', 'grid' or 'circle'."""
     formation_spacing: float = 2.0
@@ -187,20 +189,42 @@ class ScenarioConfig(_Part):
     """MJX steps per decision; the unicycle command is re-aimed along the current heading at each."""
 
     def _normalize(self):
-        if self.obstacles is None:
-            arena = self.arena_size if _number(self.arena_size) and self.arena_size > 0 else 50.0
-            object.__setattr__(self, "obstacles", default_obstacles(arena))
-        elif isinstance(self.obstacles, (list, tuple)):
+        if isinstance(self.obstacles, list):
             object.__setattr__(self, "obstacles", tuple(self.obstacles))
+
+    # Sizes left at None scale with the robot count; these are the values in use.
+    @property
+    def arena(self) -> float:
+        """The arena side in metres (arena_size, or its default for this many robots)."""
+        if self.arena_size is not None:
+            return float(self.arena_size)
+        n = self.num_robots if _integer(self.num_robots) and self.num_robots > 0 else 40
+        return 50.0 * max(1.0, math.sqrt(n / 40))
+
+    @property
+    def region_half(self) -> float:
+        """Half side of the deployment regions in metres (region_half_size, or its default)."""
+        if self.region_half_size is not None:
+            return float(self.region_half_size)
+        ok = _integer(self.num_robots) and _integer(self.num_communities) and self.num_communities > 0
+        per = math.ceil(self.num_robots / self.num_communities) if ok else 14
+        return 5.0 * max(1.0, math.sqrt(per / 14))
+
+    @property
+    def obstacle_set(self) -> tuple[Obstacle, ...]:
+        """The obstacles in use (obstacles, or four boxes around the arena centre)."""
+        return default_obstacles(self.arena) if self.obstacles is None else self.obstacles
 
     def _check(self):
         _require(self.name in SCENARIOS, "name", self.name, f"one of {SCENARIOS}")
         _counts(self, ("num_communities",))
         _require(_integer(self.num_robots) and self.num_robots >= max(2, self.num_communities),
                  "num_robots", self.num_robots, f"an integer >= max(2, num_communities={self.num_communities})")
-        _positive(self, ("arena_size", "max_speed", "max_turn_rate", "decision_dt", "robot_radius",
-                         "comm_range", "safety_distance", "goal_radius", "region_half_size",
-                         "formation_spacing"))
+        for name in ("arena_size", "region_half_size"):
+            v = getattr(self, name)
+            _require(v is None or (_number(v) and v > 0), name, v, "None or a finite number > 0")
+        _positive(self, ("max_speed", "max_turn_rate", "decision_dt", "robot_radius", "comm_range",
+                         "safety_distance", "goal_radius", "formation_spacing"))
         _counts(self, ("episode_steps",))
         _require(_integer(self.substeps) and 1 <= self.substeps <= 50, "substeps", self.substeps,
                  "an integer in [1, 50]")
@@ -210,12 +234,13 @@ class ScenarioConfig(_Part):
                  f"one of {FORMATION_SHAPES}")
         _require(self.goal_assignment in ("nearest", "index"), "goal_assignment", self.goal_assignment,
                  "one of ('nearest', 'index')")
-        _require(self.robot_radius * 4 < self.arena_size, "robot_radius", self.robot_radius,
-                 f"< arena_size/4 = {self.arena_size / 4}")
+        _require(self.robot_radius * 4 < self.arena, "robot_radius", self.robot_radius,
+                 f"< arena_size/4 = {self.arena / 4}")
         _require(self.formation_spacing > 2 * self.robot_radius, "formation_spacing", self.formation_spacing,
                  f"> 2*robot_radius = {2 * self.robot_radius}")
-        _require(isinstance(self.obstacles, tuple) and all(isinstance(o, Obstacle) for o in self.obstacles),
-                 "obstacles", self.obstacles, "a tuple of Obstacle")
+        _require(self.obstacles is None or (isinstance(self.obstacles, tuple)
+                                            and all(isinstance(o, Obstacle) for o in self.obstacles)),
+                 "obstacles", self.obstacles, "None or a tuple of Obstacle")
         self._check_layout()
 
     def _check_layout(self):
@@ -223,10 +248,10 @@ class ScenarioConfig(_Part):
         from commq_mjx import layout
 
         lay = layout.scenario_layout(self)
-        r, L = self.robot_radius, self.arena_size
+        r, L = self.robot_radius, self.arena
         for k, (c, h) in enumerate(zip(lay.deploy_centers, lay.deploy_half)):
             _require(bool(np.all(c - h >= r) and np.all(c + h <= L - r)), "region_half_size",
-                     self.region_half_size, f"small enough that community {k}'s deployment region lies inside the arena")
+                     self.region_half, f"small enough that community {k}'s deployment region lies inside the arena")
         cells = layout.placement_cells(self, lay)
         for k, n in enumerate(self.community_sizes):
             _require(len(cells[k]) >= n, "num_robots", self.num_robots,
@@ -235,7 +260,7 @@ class ScenarioConfig(_Part):
         goals = layout.goal_places(self, lay)
         _require(bool(np.all((goals >= r) & (goals <= L - r))), "formation_spacing", self.formation_spacing,
                  "small enough that every robot's goal lies inside the arena")
-        _require(bool(np.all(obstacle_clearance(goals, self.obstacles) > r)), "obstacles", "(layout)",
+        _require(bool(np.all(obstacle_clearance(goals, self.obstacle_set) > r)), "obstacles", "(layout)",
                  "a layout that leaves every robot's goal clear of obstacles")
 
     @property
@@ -293,8 +318,10 @@ class CommunityConfig(_Part):
     """r_com formation term: 'shaping' = gamma Phi(s') - Phi(s) with Phi = -w_formation * deviation
     (potential-based, so it cannot change which policy reaches goals best); 'penalty' =
     -w_formation * deviation every step (the earlier form)."""
-    w_formation: float = 1.0
-    """r_com: weight per metre of deviation from the robot's formation place (capped at 10 m)."""
+    w_formation: float = 0.05
+    """r_com: weight per metre of deviation from the robot's formation place (capped at 10 m).
+    Measured (community tabular, filter on, 1 seed, 8000 steps x 32 worlds): arrival 0.12 at 1.0,
+    0.43 at 0.2, 0.50 at 0.05 (docs/ABLATIONS.md)."""
     cohesion_radius: float = 6.0
     """r_com: robots farther than this from their community centroid are penalised."""
     w_cohesion: float = 0.05

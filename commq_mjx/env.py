@@ -206,9 +206,10 @@ class CommqNavEnv(Env):
         back (changed their command), and the stage's metrics.
         A command with a non-finite entry is replaced by stop (0, 0) and counted."""
         cfg, ctl = self.scenario, self.control
-        learned = control.to_command(action, cfg.max_speed, cfg.max_turn_rate)
-        finite = jnp.all(jnp.isfinite(learned), axis=-1)
-        cmd = jnp.where(finite[:, None], learned, 0.0)
+        finite = jnp.all(jnp.isfinite(action), axis=-1) if action.ndim == 2 else jnp.ones(action.shape, bool)
+        learned = control.to_command(jnp.where(finite[:, None], action, 0.0) if action.ndim == 2 else action,
+                                     cfg.max_speed, cfg.max_turn_rate)
+        cmd = learned
         m = {"env/nonfinite_commands": jnp.sum(~finite).astype(jnp.float32)}
         if ctl.formation_blend > 0:
             form = control.formation_command(w.pos, w.heading, w.place, w.community_vel, ctl.formation_gain,
@@ -218,7 +219,7 @@ class CommqNavEnv(Env):
         active = ~w.arrived
         cmd = jnp.where(active[:, None], cmd, 0.0)  # an arrived robot parks
         r = cfg.robot_radius
-        cmd = control.wall_guard(w.pos, w.heading, cmd, cfg.decision_dt, r, cfg.arena_size - r)
+        cmd = control.wall_guard(w.pos, w.heading, cmd, cfg.decision_dt, r, cfg.arena - r)
         timer, waited = w.yield_timer, w.waited
         held, cut = jnp.zeros_like(active), jnp.zeros(active.shape)
         if ctl.safety_filter and ctl.steer_gain > 0:
@@ -226,7 +227,7 @@ class CommqNavEnv(Env):
         if ctl.safety_filter:
             shares = control.pair_shares(w.labels, w.priority, w.exchange.priority, w.exchange.valid,
                                          ctl.yield_share)
-            vecs, dists = geometry.surfaces(w.pos, cfg.obstacles, cfg.arena_size, jnp)
+            vecs, dists = geometry.surfaces(w.pos, cfg.obstacle_set, cfg.arena, jnp)
             normals = -vecs / jnp.maximum(jnp.linalg.norm(vecs, axis=-1, keepdims=True), 1e-9)
             ref = cmd
             cmd, started, wait = control.safety_filter(
@@ -325,7 +326,7 @@ class CommqNavEnv(Env):
         pick = lambda a: jnp.take_along_axis(a, j.reshape((-1, 1) + (1,) * (a.ndim - 2)), 1)[:, 0]
         other_known = jnp.any(valid, axis=-1)
 
-        vecs, dists = geometry.surfaces(kin.pos, cfg.obstacles, cfg.arena_size, jnp)
+        vecs, dists = geometry.surfaces(kin.pos, cfg.obstacle_set, cfg.arena, jnp)
         nearest = jnp.argmin(dists, axis=-1)
         obst_vec = jnp.take_along_axis(vecs, nearest[:, None, None], 1)[:, 0]
         rdist = jnp.where(jnp.eye(self.num_robots, dtype=bool), jnp.inf, c.dist)
@@ -354,7 +355,7 @@ class CommqNavEnv(Env):
             other_radius=jnp.where(other_known, pick(rx.radius[own]), 0.0),
             other_vel_ego=jnp.where(other_known[:, None], ego(pick(rv) - kin.vel), 0.0),
         )
-        obs = features.observation(p, cfg.arena_size, cfg.max_speed, cfg.max_turn_rate, self.community_state)
+        obs = features.observation(p, cfg.arena, cfg.max_speed, cfg.max_turn_rate, self.community_state)
         state_index = features.discretize(p, self.discretizer, self.community_state, self.control.safety_filter)
         # surface gaps: walls first (geometry.NUM_WALLS), then obstacles
         wall_gap = jnp.min(dists[:, :geometry.NUM_WALLS], -1) - cfg.robot_radius
@@ -486,6 +487,15 @@ class CommqNavEnv(Env):
 
     # ------------------------------------------------------------------ step
     def step(self, state: State, action: jax.Array) -> State:
+        """One decision of every robot: `action` int (N,) indices into `control.action_table`
+        (clipped into range) or float (N, 2) (v, omega) commands (clipped to the limits; a
+        non-finite command is replaced by stop and counted in env/nonfinite_commands)."""
+        action = jnp.asarray(action)
+        n = self.num_robots
+        ok = action.shape == (n,) if jnp.issubdtype(action.dtype, jnp.integer) else action.shape == (n, 2)
+        if not ok or action.dtype == jnp.bool_:
+            raise ValueError(f"action of shape {action.shape} and dtype {action.dtype} is invalid: allowed int ({n},) "
+                             f"action indices or float ({n}, 2) (v, omega) commands for one world")
         cfg = self.scenario
         prev = self.world(state)
         cmd, (yield_timer, waited), (held, filter_cut), m_cmd = self._commands(prev, action)

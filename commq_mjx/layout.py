@@ -30,20 +30,20 @@ class Layout:
 
 
 def scenario_layout(cfg: ScenarioConfig) -> Layout:
-    k, L = cfg.num_communities, cfg.arena_size
+    k, L = cfg.num_communities, cfg.arena
     c = np.array([L / 2, L / 2])
     if cfg.name == "formation":
         ys = L * (np.arange(k) + 0.5) / k
         deploy = np.stack([np.full(k, 0.14 * L), ys], 1)
         goal = np.stack([np.full(k, 0.86 * L), ys], 1)
-        half = min(cfg.region_half_size, L / (2 * k) - 2 * cfg.robot_radius)
+        half = min(cfg.region_half, L / (2 * k) - 2 * cfg.robot_radius)
     else:
         radius = 0.36 * L if cfg.name == "crossing" else 0.28 * L
         ang = 2 * np.pi * np.arange(k) / k
         turn = np.pi if cfg.name == "crossing" else np.pi + np.pi / max(k, 2)
         deploy = c + radius * np.stack([np.cos(ang), np.sin(ang)], 1)
         goal = c + radius * np.stack([np.cos(ang + turn), np.sin(ang + turn)], 1)
-        half = cfg.region_half_size if cfg.name == "crossing" else 0.8 * cfg.region_half_size
+        half = cfg.region_half if cfg.name == "crossing" else 0.8 * cfg.region_half
     d = goal - deploy
     return Layout(deploy, np.full((k, 2), half), goal, np.arctan2(d[:, 1], d[:, 0]))
 
@@ -58,7 +58,7 @@ def placement_cells(cfg: ScenarioConfig, layout: Layout) -> list[np.ndarray]:
         xs = c[0] - h[0] + pitch * (np.arange(nx) + 0.5)
         ys = c[1] - h[1] + pitch * (np.arange(ny) + 0.5)
         g = np.stack(np.meshgrid(xs, ys, indexing="ij"), -1).reshape(-1, 2)
-        ok = obstacle_clearance(g, cfg.obstacles) > cfg.robot_radius + PLACEMENT_JITTER * np.sqrt(2) + 0.05
+        ok = obstacle_clearance(g, cfg.obstacle_set) > cfg.robot_radius + PLACEMENT_JITTER * np.sqrt(2) + 0.05
         out.append(g[ok])
     return out
 

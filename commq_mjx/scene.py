@@ -39,7 +39,7 @@ def _robot_xml(i: int, cfg: ScenarioConfig) -> str:
 
 
 def _static_xml(cfg: ScenarioConfig) -> str:
-    L, t, z = cfg.arena_size, WALL_THICKNESS, ROBOT_Z
+    L, t, z = cfg.arena, WALL_THICKNESS, ROBOT_Z
     h = 2 * z
     walls = [
         ("wall_w", -t, L / 2, t, L / 2 + 2 * t),
@@ -51,7 +51,7 @@ def _static_xml(cfg: ScenarioConfig) -> str:
         f'<geom name="{n}" type="box" pos="{x} {y} {z}" size="{sx} {sy} {h}" contype="2" conaffinity="1" condim="1"/>'
         for n, x, y, sx, sy in walls
     ]
-    for k, o in enumerate(cfg.obstacles):
+    for k, o in enumerate(cfg.obstacle_set):
         out.append(f'<geom name="obstacle{k}" {o.mjcf(z, h)} contype="2" conaffinity="1" condim="1"/>')
     return "\n    ".join(out)
 

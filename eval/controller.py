@@ -102,6 +102,8 @@ def measure(run: RunConfig, episodes: int, seed: int) -> dict:
 def _main(argv) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = cli.parse(ControllerArgs, argv)
+    if not isinstance(args.episodes, int) or args.episodes < 1:
+        raise ValueError(f"episodes={args.episodes!r} is invalid: allowed an integer >= 1")
     res = measure(validate(args.run), args.episodes, args.layout_seed)
     text = json.dumps(res, indent=1)
     if args.out:

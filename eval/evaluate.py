@@ -160,6 +160,8 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None) -> dict:
 
 
 def _parse(argv: list[str]) -> EvalArgs:
+    if cli.has_flag(argv, "-h", "--help"):
+        cli.parse(EvalCLI, argv)  # prints the help and exits
     pre, _ = cli.parse(EvalCLI, argv, known_only=True)
     trained, _ = stored_run(pre.args.checkpoint, best=pre.args.best)
     default = EvalCLI(args=EvalArgs(pre.args.checkpoint), scenario=trained.scenario, community=trained.community,

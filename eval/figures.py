@@ -18,14 +18,14 @@ COLOURS = plt.get_cmap("tab10").colors
 
 
 def _arena(ax, cfg, layout=True):
-    L = cfg.arena_size
+    L = cfg.arena
     ax.set_xlim(0, L)
     ax.set_ylim(0, L)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.add_patch(patches.Rectangle((0, 0), L, L, fill=False, lw=1.5, color="k"))
-    for o in cfg.obstacles:
+    for o in cfg.obstacle_set:
         ax.add_patch(patches.Polygon(o.outline(), closed=True, color="0.35"))
     if layout:
         lay = scenario_layout(cfg)

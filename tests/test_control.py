@@ -137,7 +137,7 @@ def test_filter_by_hand():
     no_walls = (jnp.zeros((2, 0, 2)), jnp.zeros((2, 0)))
     kw = dict(dt=0.1, robot_radius=0.3, margin=0.1, gamma=0.5, sensing_range=3.0, yield_turn=0.0,
               max_speed=1.0, max_turn_rate=1.0)
-    out, started = control.safety_filter(cmd, pos, heading, shares, *no_walls, **kw)
+    out, started, _ = control.safety_filter(cmd, pos, heading, shares, *no_walls, **kw)
     # h = 1 - 0.7^2 = 0.51; a = 2 dt (delta . e) = -0.2; v <= gamma sigma h / -a = 0.5*0.5*0.51/0.2
     np.testing.assert_allclose(np.asarray(out[:, 0]), [0.5 * 0.5 * 0.51 / 0.2] * 2, rtol=1e-5)
     np.testing.assert_allclose(np.asarray(out[:, 1]), [0.0, 0.0])

@@ -116,7 +116,7 @@ def test_robots_never_leave_the_arena(small):
         s = small.step(s, jnp.full((n,), 12, jnp.int32))
         p = s.info["world"].pos
         assert float(jnp.min(p)) >= cfg.robot_radius - 1e-3
-        assert float(jnp.max(p)) <= cfg.arena_size - cfg.robot_radius + 1e-3
+        assert float(jnp.max(p)) <= cfg.arena - cfg.robot_radius + 1e-3
     # Random policy, many worlds.
     states = small.vreset(jax.random.split(jax.random.PRNGKey(5), 8))
     for i in range(100):
@@ -124,7 +124,7 @@ def test_robots_never_leave_the_arena(small):
         states = small.vstep(states, a)
     p = states.info["world"].pos
     assert float(jnp.min(p)) >= cfg.robot_radius - 1e-3
-    assert float(jnp.max(p)) <= cfg.arena_size - cfg.robot_radius + 1e-3
+    assert float(jnp.max(p)) <= cfg.arena - cfg.robot_radius + 1e-3
 
 
 def test_initial_placement_never_overlaps_and_stays_in_regions(small):
@@ -141,7 +141,7 @@ def test_initial_placement_never_overlaps_and_stays_in_regions(small):
     lo = lay.deploy_centers[labels] - lay.deploy_half[labels]
     hi = lay.deploy_centers[labels] + lay.deploy_half[labels]
     assert np.all((p >= lo - 1e-4) & (p <= hi + 1e-4))
-    assert obstacle_clearance(p.reshape(-1, 2), cfg.obstacles).min() > cfg.robot_radius
+    assert obstacle_clearance(p.reshape(-1, 2), cfg.obstacle_set).min() > cfg.robot_radius
     h = np.asarray(states.info["world"].heading)
     assert h.std() > 1.0  # headings are random, not all equal
 

@@ -34,7 +34,7 @@ def test_formula1_observation_by_hand(small):
     obs = np.asarray(s.obs)
     names = features.IND_FEATURES + features.COM_FEATURES
     o = lambda i, f: obs[i, names.index(f)]
-    L = env.scenario.arena_size
+    L = env.scenario.arena
     assert np.isclose(o(0, "goal_dist"), 10.0 / L) and np.isclose(o(0, "goal_cos"), 1.0)
     # centroid (21, 20): 1 m ahead of robot 0, and 1 m to the left of robot 1 (which faces +y)
     assert np.isclose(o(0, "centroid_dist"), 0.1) and np.isclose(o(0, "centroid_cos"), 1.0)
@@ -47,27 +47,33 @@ def test_formula1_observation_by_hand(small):
 
 
 def test_formula2_reward_by_hand():
-    cfg = CommunityConfig(lam=0.5, w_progress=1.0, arrival_bonus=5.0, collision_penalty=2.0,
-                          obstacle_penalty=2.0, time_cost=0.01, w_formation=0.1, w_cohesion=0.05,
-                          cohesion_radius=6.0, conflict_penalty=0.5)
+    cfg = CommunityConfig(lam=0.5, w_progress=1.0, arrival_bonus=5.0, collision_penalty=2.0, overlap_penalty=0.1,
+                          near_miss_penalty=0.2, near_miss_gap=0.5, obstacle_penalty=2.0, time_cost=0.01,
+                          filter_penalty=0.1, w_formation=0.1, w_cohesion=0.05, cohesion_radius=6.0,
+                          conflict_penalty=0.5, conflict_step_penalty=0.1)
     b = lambda *v: jnp.asarray(v)
-    total, terms = reward.community_reward(
-        cfg, cfg.lam, prev_goal_dist=b(10.0, 5.0, 3.0), goal_dist=b(9.5, 5.2, 0.5),
-        active=b(True, True, False), arrived_now=b(False, False, False),
-        collided=b(False, True, False), touching=b(True, False, False),
-        formation_dev=b(2.0, 0.0, 1.0), centroid_dist=b(8.0, 1.0, 0.0),
-        in_conflict=b(True, False, False))
-    r0_ind = 0.5 - 2.0 - 0.01
-    r0_com = -0.2 - 0.05 * 2.0 - 0.5
-    r1_ind = -0.2 - 2.0 - 0.01
-    np.testing.assert_allclose(np.asarray(total), [r0_ind + 0.5 * r0_com, r1_ind, 0.0], rtol=1e-6)
-    np.testing.assert_allclose(np.asarray(terms["community"]), [r0_com, 0.0, 0.0], rtol=1e-6)
-    base = CommunityConfig(lam=0.5)
-    total_b, _ = reward.community_reward(
-        base, 0.0, prev_goal_dist=b(10.0), goal_dist=b(9.0), active=b(True), arrived_now=b(False),
-        collided=b(False), touching=b(False), formation_dev=b(3.0), centroid_dist=b(9.0),
-        in_conflict=b(True))
-    np.testing.assert_allclose(np.asarray(total_b), [1.0 - 0.01], rtol=1e-6)  # lambda counts as 0
+    kw = dict(discount=0.9, prev_goal_dist=b(10.0, 5.0, 3.0), goal_dist=b(9.5, 5.2, 0.5),
+              active=b(True, True, False), arrived_now=b(False, False, False),
+              collision_onset=b(False, True, False), overlapping=b(False, True, False), near_gap=b(0.25, 0.0, 1.0),
+              touching=b(True, False, False), filter_cut=b(0.5, 0.0, 0.0), prev_potential=b(-0.3, 0.0, 0.0),
+              potential=b(-0.2, -0.1, 0.0), centroid_dist=b(8.0, 1.0, 0.0), conflict_onset=b(True, False, False),
+              in_conflict=b(True, False, False))
+    total, terms = reward.community_reward(cfg, cfg.lam, **kw)
+    r0_ind = 0.5 - 0.2 * 0.5 - 2.0 - 0.01 - 0.1 * 0.5
+    r0_com = (0.9 * -0.2 + 0.3) - 0.05 * 2.0 - 0.5 - 0.1
+    r1_ind = -0.2 - 2.0 - 0.1 - 0.2 * 1.0 - 0.01
+    r1_com = 0.9 * -0.1
+    np.testing.assert_allclose(np.asarray(total), [r0_ind + 0.5 * r0_com, r1_ind + 0.5 * r1_com, 0.0], rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(terms["community"]), [r0_com, r1_com, 0.0], rtol=1e-5, atol=1e-7)
+    # arriving ends the potential (Phi = 0 after): the shaping pays back the deviation
+    arrive = {**kw, "arrived_now": b(True, False, False)}
+    np.testing.assert_allclose(float(reward.community_reward(cfg, cfg.lam, **arrive)[1]["formation"][0]), 0.3,
+                               rtol=1e-6)
+    # the per-step penalty form, and lambda = 0 (the community reward off)
+    pen = CommunityConfig(formation_reward="penalty", w_formation=0.1)
+    np.testing.assert_allclose(float(reward.community_reward(pen, 0.5, **kw)[1]["formation"][0]), -0.2, rtol=1e-6)
+    total0, _ = reward.community_reward(cfg, 0.0, **kw)
+    np.testing.assert_allclose(np.asarray(total0), [r0_ind, r1_ind, 0.0], rtol=1e-5)
 
 
 def test_every_reward_term_is_logged(small):
