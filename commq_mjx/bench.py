@@ -205,32 +205,53 @@ def _train_run(agent_name: str, robots: int, worlds: int, steps: int):
         "loop.steps": steps, "loop.chunk": steps, "loop.checkpoint_every": steps}))
 
 
+TRAIN_VARIANTS = {
+    # name: (learner update on, reset mode, env metrics reduced per step)
+    "train": (True, "pool", True),
+    "no update": (False, "pool", True),
+    "no env metrics": (True, "pool", False),
+    "reset every step (cond)": (True, "cond", True),
+}
+
+
 def bench_train(args) -> list[dict]:
-    """Training throughput (act + env step + Formula-3 update + resets) and the update's share."""
+    """Training throughput (act + env step + update + resets) against the honest env step of the
+    same worlds, with stages switched off one at a time to show where the time goes."""
     from commq_mjx import training
 
     rows = []
     for agent_name in args.agents:
         for b in args.batch:
             env, agent = training.build(_train_run(agent_name, args.robots, b, args.steps))
-            no_update = agent._replace(update=lambda ts, tr: (ts, {}))
+            env_rate = bench_env_step(env, b, args.steps, args.repeats, "all")["decisions_per_s"]
             res = {}
-            for what, ag in (("train", agent), ("no_update", no_update)):
+            print(f"train {agent_name} B={b} N={args.robots}: timing {len(args.variants)} variants", flush=True)
+            for what in args.variants:
+                update_on, reset, env_metrics = TRAIN_VARIANTS[what]
+                ag = agent if update_on else agent._replace(update=lambda ts, tr: (ts, {}))
                 carry = training.shard_carry(training.init_carry(env, ag, b, training.seed_keys(0, 1)),
                                              training.make_mesh(1, b))
-                chunk = jax.jit(training.make_chunk(env, ag, b, args.steps))
+                chunk = jax.jit(training.make_chunk(env, ag, b, args.steps, reset=reset, metrics=env_metrics))
                 compile_s, run_s, _ = _timeit(lambda c: chunk(c)[1], carry, repeats=args.repeats)
                 res[what] = {"compile_s": compile_s, "run_s": run_s,
                              "transitions_per_s": b * args.robots * args.steps / run_s}
-            share = 1.0 - res["no_update"]["run_s"] / res["train"]["run_s"]
+            full = res[args.variants[0]]
             row = {"what": f"train {agent_name}", "layout": env.scenario.mjx_layout, "contact_mode":
                    env.scenario.contact_mode, "batch": b, "robots": args.robots, "steps": args.steps,
-                   "decisions_per_s": res["train"]["transitions_per_s"], "compile_s": res["train"]["compile_s"],
-                   "no_update_decisions_per_s": res["no_update"]["transitions_per_s"], "update_share": share}
+                   "decisions_per_s": full["transitions_per_s"], "compile_s": full["compile_s"],
+                   "env_decisions_per_s": env_rate, "ratio_to_env": full["transitions_per_s"] / env_rate,
+                   "variants": {k: {**v, "share_of_train_step": 1.0 - v["run_s"] / full["run_s"]}
+                                for k, v in res.items()}}
+            if "no update" in res:
+                row["update_share"] = row["variants"]["no update"]["share_of_train_step"]
             rows.append(row)
-            print(f"train {agent_name:9s} B={b:6d} N={args.robots:3d} "
-                  f"{row['decisions_per_s'] / 1e6:9.2f} M transitions/s  without update "
-                  f"{row['no_update_decisions_per_s'] / 1e6:9.2f} M/s  update share {share:5.1%}", flush=True)
+            print(f"train {agent_name:12s} B={b:6d} N={args.robots:3d} {row['decisions_per_s'] / 1e6:9.3f} M "
+                  f"transitions/s = {row['ratio_to_env']:.2f} x the env step ({env_rate / 1e6:.3f} M, every leaf read)",
+                  flush=True)
+            for k, v in row["variants"].items():
+                if k != args.variants[0]:
+                    print(f"    {k:26s} {v['transitions_per_s'] / 1e6:9.3f} M/s  (time {v['run_s'] / full['run_s']:.2f} x "
+                          f"the training step's)", flush=True)
     return rows
 
 
@@ -300,7 +321,9 @@ def main(argv=None):
     t.add_argument("--robots", type=int, default=30)
     t.add_argument("--steps", type=int, default=100)
     t.add_argument("--repeats", type=int, default=3)
-    t.add_argument("--agents", nargs="+", default=["community", "baseline"])
+    t.add_argument("--agents", nargs="+", default=["community", "baseline"],
+                   choices=["community", "baseline", "dqn", "dqn-baseline"])
+    t.add_argument("--variants", nargs="+", default=list(TRAIN_VARIANTS), choices=list(TRAIN_VARIANTS))
     t.add_argument("--out", default=None)
     c = sub.add_parser("control", help="cost of the safety filter and the formation term")
     c.add_argument("--batch", type=int, nargs="+", default=[4096])
@@ -345,11 +368,11 @@ def _run(args) -> int:
 
 def print_table(result: dict) -> None:
     print(f"\ndevice {result['device']}  jax {result['jax']}  {result['date']}")
-    print("| what | layout | contacts | B | N | M robot-decisions/s | compile s |")
-    print("|---|---|---|---|---|---|---|")
+    print("| what | layout | contacts | filter | B | N | M robot-decisions/s | compile s |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in result["rows"]:
-        print(f"| {r['what']} | {r['layout']} | {r['contact_mode']} | {r['batch']} | {r['robots']} | "
-              f"{r['decisions_per_s'] / 1e6:.1f} | {r['compile_s']:.1f} |")
+        print(f"| {r['what']} | {r['layout']} | {r['contact_mode']} | {r.get('filter', '-')} | {r['batch']} | "
+              f"{r['robots']} | {r['decisions_per_s'] / 1e6:.2f} | {r['compile_s']:.1f} |")
 
 
 if __name__ == "__main__":

@@ -85,15 +85,26 @@ def per_seed(fn: Callable) -> Callable:
 SUM_KEYS = ("train/episodes", "train/return_sum", "train/success_sum", "train/length_sum")
 
 
-def make_chunk(env: CommqNavEnv, agent: Agent, num_worlds: int, chunk_len: int) -> Callable[[Carry], tuple[Carry, dict]]:
-    """(carry) -> (carry, metrics (S,) each): `chunk_len` steps of act, env.step, update, resets."""
+def make_chunk(env: CommqNavEnv, agent: Agent, num_worlds: int, chunk_len: int, *, reset: str = "pool",
+               metrics: bool = True) -> Callable[[Carry], tuple[Carry, dict]]:
+    """(carry) -> (carry, metrics (S,) each): `chunk_len` steps of act, env.step, update, resets.
+
+    A world whose episode ends restarts from a fresh random layout. `reset='pool'` (default)
+    draws one fresh layout per world at the start of the chunk, so the reset is computed once
+    per chunk rather than at every step some world finishes (with thousands of worlds, that is
+    nearly every step); a world that finished twice within one chunk (an episode shorter than
+    the chunk) would start its third episode from the same layout as its second. `reset='cond'`
+    computes a reset of every world at each step some world finished. `metrics=False` returns
+    the training metrics only (benchmarks: the env's own metric reductions switched off).
+    """
     vstep = jax.vmap(jax.vmap(env.step))
     vreset = jax.vmap(jax.vmap(env.reset))
     act = per_seed(lambda st, obs, key: agent.act(st, obs, key, False))
     update = per_seed(agent.update)
+    split = lambda keys, n: jax.vmap(lambda k: jax.random.split(k, n))(keys)
 
-    def one_step(c: Carry, _):
-        keys = jax.vmap(lambda k: jax.random.split(k, 3))(c.key)
+    def one_step(c: Carry, pool):
+        keys = split(c.key, 3)
         key, k_act, k_reset = keys[:, 0], keys[:, 1], keys[:, 2]
         es = c.env
         w = es.info["world"]
@@ -109,10 +120,12 @@ def make_chunk(env: CommqNavEnv, agent: Agent, num_worlds: int, chunk_len: int) 
         done = nxt.done > 0  # (S, B)
         fdone = done.astype(jnp.float32)
         success = jnp.all(nw.arrived, axis=-1) & done
-        # Only pay for a reset when some world finished (a real branch: the predicate is global).
-        reset_keys = jax.vmap(lambda k: jax.random.split(k, num_worlds))(k_reset)
-        es_next = jax.lax.cond(jnp.any(done), lambda: _tree_where(done, vreset(reset_keys), nxt), lambda: nxt)
-        step_m = {k: jnp.mean(v, axis=1) for k, v in nxt.metrics.items()}
+        if pool is not None:
+            es_next = _tree_where(done, pool, nxt)
+        else:  # a real branch: the predicate is global, so the reset is only paid when some world finished
+            es_next = jax.lax.cond(jnp.any(done), lambda: _tree_where(done, vreset(split(k_reset, num_worlds)), nxt),
+                                   lambda: nxt)
+        step_m = {k: jnp.mean(v, axis=1) for k, v in nxt.metrics.items()} if metrics else {}
         step_m.update(m)
         step_m["train/mean_reward"] = jnp.mean(nxt.reward, axis=1)
         step_m["train/episodes"] = jnp.sum(fdone, axis=1)
@@ -124,7 +137,12 @@ def make_chunk(env: CommqNavEnv, agent: Agent, num_worlds: int, chunk_len: int) 
         return c, step_m
 
     def chunk(c: Carry):
-        c, ms = jax.lax.scan(one_step, c, None, length=chunk_len)
+        pool = None
+        if reset == "pool":
+            keys = split(c.key, 2)
+            c = c.replace(key=keys[:, 0])
+            pool = vreset(split(keys[:, 1], num_worlds))
+        c, ms = jax.lax.scan(lambda cc, _: one_step(cc, pool), c, None, length=chunk_len)
         out = {k: (jnp.sum(v, 0) if k in SUM_KEYS else jnp.mean(v, 0)) for k, v in ms.items()}
         eps = jnp.maximum(out["train/episodes"], 1.0)
         some = out["train/episodes"] > 0

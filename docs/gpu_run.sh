@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# One device call: install the carried wheels, then run the given benchmark or comparison step,
+# copying its JSON / reports to $OUT as soon as each finishes. Usage: bash docs/gpu_run.sh STEP
+set -uo pipefail
+python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$HOME/site" .whl/*.whl \
+  && export PYTHONPATH=$PWD:$HOME/site || exit 1
+export PYTHONUNBUFFERED=1
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt" 2>&1
+case "$1" in
+  bench)
+    python -m commq_mjx.bench env --batch 4096 --robots 30 --contacts none --filter off on --steps 100 \
+      --out "$OUT/bench_env.json" 2>&1 | tee "$OUT/bench_env.log"
+    python -m commq_mjx.bench train --batch 4096 --robots 30 --steps 100 --agents community baseline dqn \
+      --out "$OUT/bench_train.json" 2>&1 | tee "$OUT/bench_train.log"
+    python -m commq_mjx.bench env --batch 1024 --robots 100 200 500 --contacts none --filter off on --steps 50 \
+      --consume all --no-raw --no-jaxmarl --out "$OUT/bench_env_n.json" 2>&1 | tee "$OUT/bench_env_n.log"
+    ;;
+  compare)
+    shift
+    python -m eval.compare --num-worlds 1024 --steps 10000 --episodes 64 --runs-dir runs/gpu "$@" 2>&1 | tee "$OUT/compare.log"
+    tar czf "$OUT/reports.tgz" runs/gpu/report $(ls -d runs/gpu/*/*/eval runs/gpu/*/*/curve.jsonl runs/gpu/*/*/metrics.jsonl 2>/dev/null)
+    ;;
+esac
