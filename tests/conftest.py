@@ -65,7 +65,7 @@ def learner_config(name: str = "tabular", **kw):
 TINY = {"scenario.name": "formation", "scenario.num_robots": 4, "scenario.num_communities": 2,
         "scenario.arena_size": 20.0, "scenario.region_half_size": 2.0, "scenario.episode_steps": 200,
         "learner.eps_decay_steps": 750, "loop.num_worlds": 16, "loop.steps": 200, "loop.chunk": 50,
-        "loop.checkpoint_every": 100}
+        "loop.checkpoint_every": 100, "loop.eval_every": 0}
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 

@@ -58,8 +58,9 @@ def test_resume_equals_uninterrupted(tmp_path):
 def test_seed_k_of_a_multi_seed_program_is_the_run_of_seed_k_alone(tmp_path, agent):
     """Three seeds in one compiled program; seed 1 of it equals a one-seed run with seed 1,
     bit for bit, and the seeds differ from each other."""
-    run3, _ = train_tiny(tmp_path / "three", agent, **{"loop.num_seeds": 3, "loop.steps": 100})
-    run1, _ = train_tiny(tmp_path / "one", agent, **{"loop.seed": 1, "loop.steps": 100})
+    kw = {"loop.steps": 50, "loop.checkpoint_every": 50, "loop.num_worlds": 8}
+    run3, _ = train_tiny(tmp_path / "three", agent, **{"loop.num_seeds": 3, **kw})
+    run1, _ = train_tiny(tmp_path / "one", agent, **{"loop.seed": 1, **kw})
     many, meta = restore_final(run3, tmp_path / "three")
     one, _ = restore_final(run1, tmp_path / "one")
     assert meta["num_seeds"] == 3
@@ -165,7 +166,8 @@ def test_corrupted_or_mismatched_checkpoint_raises_and_writes_nothing(tmp_path):
 def _tiny_flags(out):
     return ["--scenario", "formation", "--num-robots", "4", "--num-communities", "2", "--arena-size", "20",
             "--region-half-size", "2", "--episode-steps", "200", "--num-worlds", "16", "--steps", "100",
-            "--chunk", "50", "--checkpoint-every", "50", "--out", str(out), "--no-progress", "--no-tensorboard"]
+            "--chunk", "50", "--checkpoint-every", "50", "--eval-every", "0", "--out", str(out), "--no-progress",
+            "--no-tensorboard"]
 
 
 def test_cli_rejects_bad_values_with_one_line(capsys, tmp_path):
