@@ -25,15 +25,19 @@ class CheckpointError(RuntimeError):
 
 
 def _abstract(target: Any, device: jax.Device | None = None) -> Any:
-    sharding = jax.sharding.SingleDeviceSharding(device or jax.devices()[0])
+    sharding = jax.sharding.SingleDeviceSharding(device or jax.local_devices()[0])
     return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), target)
 
 
 def _manager(directory: str, keep: int | None, create: bool, best: bool) -> ocp.CheckpointManager:
     # A writer (create=True) removes the temporary folders a killed or failed save left behind.
+    # The state is saved from host arrays by this process alone (in a multi-host run, process 0),
+    # so no other process takes part in the save.
+    me = jax.process_index()
     opts = ocp.CheckpointManagerOptions(
         max_to_keep=keep, create=create, enable_async_checkpointing=False, cleanup_tmp_directories=create,
         best_fn=(lambda m: m["score"]) if best else None, best_mode="max",
+        multiprocessing_options=ocp.options.MultiprocessingOptions(primary_host=me, active_processes={me}),
     )
     return ocp.CheckpointManager(os.path.abspath(directory), options=opts)
 

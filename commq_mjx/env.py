@@ -156,8 +156,11 @@ class CommqNavEnv(Env):
 
         self._per_robot = cfg.mjx_layout == "per_robot"
         self.mj_model: mujoco.MjModel = scene.build_model(cfg, 1 if self._per_robot else n)
-        self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
-        data0 = mjx.make_data(self.mj_model, impl="jax")
+        # On this process's own device: MJX otherwise takes jax.devices()[0], which in a
+        # multi-process run belongs to process 0 only.
+        device = jax.local_devices()[0]
+        self.mjx_model = mjx.put_model(self.mj_model, device=device, impl="jax")
+        data0 = mjx.make_data(self.mj_model, device=device, impl="jax")
         if self._per_robot:
             data0 = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), data0)
         self._data0 = data0

@@ -50,7 +50,9 @@ def make_rollout(env, agent, episodes: int, trajectories: bool = True):
         return first, traj, {k: getattr(wT, k) for k in FINAL_KEYS}
 
     run = jax.jit(jax.vmap(one_seed, in_axes=(0, None)))
-    return lambda agent_states, key: jax.tree.map(np.asarray, run(agent_states, key))
+    from commq_mjx.training import to_host
+
+    return lambda agent_states, key: to_host(run(agent_states, key))
 
 
 def summarize(env, traj: dict, final: dict) -> dict:

@@ -172,9 +172,17 @@ def make_mesh(num_seeds: int, num_worlds: int, devices=None) -> Mesh:
 
 def shard_carry(carry: Carry, mesh: Mesh) -> Carry:
     """Seeds (and worlds) split over the mesh; the step count replicated."""
+    import numpy as np
+
     seeds = NamedSharding(mesh, P("seeds"))
     worlds = NamedSharding(mesh, P("seeds", "worlds"))
-    put = lambda tree, s: jax.tree.map(lambda x: jax.device_put(x, s), tree)
+    # From host values (the same in every process of a multi-host run: each takes its own shards).
+    def put(tree, sharding):
+        def one(x):
+            x = np.asarray(jax.device_get(x))
+            return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
+        return jax.tree.map(one, tree)
+
     return carry.replace(agent=put(carry.agent, seeds), env=put(carry.env, worlds), key=put(carry.key, seeds),
                          ep_return=put(carry.ep_return, worlds), ep_len=put(carry.ep_len, worlds),
                          env_steps=put(carry.env_steps, NamedSharding(mesh, P())))
@@ -217,5 +225,32 @@ def seed_slice(tree, k: int):
     return jax.tree.map(lambda x: x[k], tree)
 
 
+_SYNCS = [0]
+
+
+def _wait_for_all_processes() -> None:
+    """A barrier of the coordination service (minutes of patience): processes reach a gather
+    after compiling at different speeds, and the CPU collectives (gloo) give up after 30 s."""
+    from jax._src import distributed
+
+    _SYNCS[0] += 1
+    distributed.global_state.client.wait_at_barrier(f"commq_mjx_gather_{_SYNCS[0]}", 30 * 60 * 1000)
+
+
 def to_host(tree):
-    return jax.tree.map(lambda x: jax.device_get(x), tree)
+    """A pytree of (possibly sharded) arrays as host numpy arrays. Arrays spread over several
+    processes (multi-host runs) are gathered, a collective every process must join."""
+    import numpy as np
+
+    spread = any(isinstance(x, jax.Array) and not x.is_fully_addressable for x in jax.tree.leaves(tree))
+    if spread:
+        _wait_for_all_processes()
+
+    def one(x):
+        if isinstance(x, jax.Array) and not x.is_fully_addressable:
+            from jax.experimental import multihost_utils
+
+            return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+        return np.asarray(jax.device_get(x))
+
+    return jax.tree.map(one, tree)

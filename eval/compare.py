@@ -104,6 +104,9 @@ class CompareArgs:
     """Report folder; default RUNS_DIR/report."""
     config: Optional[str] = None
     """A YAML or TOML run config for every arm; it may hold an `arms:` mapping of NAME: {field: value}."""
+    merge: tuple[str, ...] = ()
+    """Instead of running: merge the comparison.json reports in these folders (e.g. arms run in
+    separate device calls) into one report per setting in --out; nothing is trained."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -520,8 +523,55 @@ def _parse(argv: list[str]) -> tuple[CompareArgs, dict]:
     return dataclasses.replace(args, run=validate(args.run)), file_arms
 
 
+def merge_reports(folders: tuple[str, ...], out: str, pairs=PAIRS) -> dict[str, dict]:
+    """One report per setting from the comparison.json files of several runs of eval.compare."""
+    from commq_mjx.checkpoint import write_text_atomic
+
+    settings: dict[str, dict] = {}
+    for folder in folders:
+        found = [os.path.join(r, "comparison.json") for r, _, files in os.walk(folder) if "comparison.json" in files]
+        if not found:
+            raise ValueError(f"merge={folder!r} is invalid: allowed folders holding comparison.json reports")
+        for path in found:
+            with open(path) as f:
+                rec = json.load(f)
+            tag = rec["setting"]
+            s = settings.setdefault(tag, {"runs": {}, "curves": {}, "arms": {}, "budget": rec["budget"],
+                                          "device": rec["device"], "sources": []})
+            for arm, runs in rec["runs"].items():
+                s["runs"][arm] = runs
+                s["curves"][arm] = rec["curves"][arm]
+                s["arms"][arm] = rec["arms"][arm]
+            s["sources"].append(path)
+    found_stats = {}
+    for tag, s in settings.items():
+        results = {a: [{**r, "curve": c} for r, c in zip(s["runs"][a], s["curves"][a])] for a in s["runs"]}
+        stats_, md = report(results, [p for p in pairs if p[0] in results and p[1] in results])
+        d = os.path.join(out, tag) if len(settings) > 1 else out
+        os.makedirs(d, exist_ok=True)
+        header = (f"# Comparison {tag} (merged)\n\n{s['budget']}. Run on {s['device']}; merged from "
+                  f"{len(s['sources'])} report(s). Arms: " + "; ".join(f"**{a}** {json.dumps(v)}"
+                                                                   for a, v in s["arms"].items()) + "\n\n")
+        write_text_atomic(os.path.join(d, "comparison.md"), header + md)
+        write_text_atomic(os.path.join(d, "comparison.json"), json.dumps(
+            {"setting": tag, "budget": s["budget"], "arms": s["arms"], "device": s["device"], "runs": s["runs"],
+             "curves": s["curves"], "merged_from": s["sources"], **stats_}, indent=1, default=str))
+        figure(stats_, list(results), os.path.join(d, "comparison.png"))
+        curves_figure(results, os.path.join(d, "learning_curves.png"))
+        found_stats[tag] = stats_
+    return found_stats
+
+
 def _main(argv) -> int:
     args, file_arms = _parse(list(sys.argv[1:] if argv is None else argv))
+    if args.merge:
+        out = args.out or os.path.join(args.runs_dir, "report")
+        import re
+
+        tags = tuple(n for n in (os.listdir(out) if os.path.isdir(out) else ()) if re.fullmatch(r"n\d+-k\d+-lam[\d.]+", n))
+        check_output_dir(out, "out", replaceable=_REPORT_NAMES + tags)
+        merge_reports(args.merge, out)
+        return 0
     compare(make_plan(args, file_arms))
     return 0
 

@@ -56,23 +56,32 @@ def test_resume_equals_uninterrupted(tmp_path):
 
 @pytest.mark.parametrize("agent", ["community", "dqn"])
 def test_seed_k_of_a_multi_seed_program_is_the_run_of_seed_k_alone(tmp_path, agent):
-    """Three seeds in one compiled program; seed 1 of it equals a one-seed run with seed 1,
-    bit for bit, and the seeds differ from each other."""
+    """Three seeds in one compiled program; seed 1 of it equals a one-seed run with seed 1 (to
+    float rounding: the two are different XLA programs, fused differently on some CPUs), and
+    the seeds differ from each other."""
     kw = {"loop.steps": 50, "loop.checkpoint_every": 50, "loop.num_worlds": 8}
     run3, _ = train_tiny(tmp_path / "three", agent, **{"loop.num_seeds": 3, **kw})
     run1, _ = train_tiny(tmp_path / "one", agent, **{"loop.seed": 1, **kw})
     many, meta = restore_final(run3, tmp_path / "three")
     one, _ = restore_final(run1, tmp_path / "one")
     assert meta["num_seeds"] == 3
-    for x, y in zip(jax.tree.leaves(many["agent"]), jax.tree.leaves(one["agent"])):
-        np.testing.assert_array_equal(np.asarray(x)[1], np.asarray(y)[0])
-    for x, y in zip(jax.tree.leaves(many["env"]), jax.tree.leaves(one["env"])):
-        np.testing.assert_array_equal(np.asarray(x)[1], np.asarray(y)[0])
+    for x, y in zip(jax.tree.leaves((many["agent"], many["env"])), jax.tree.leaves((one["agent"], one["env"]))):
+        x, y = np.asarray(x)[1], np.asarray(y)[0]
+        if np.issubdtype(x.dtype, np.floating):
+            np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
+        else:
+            np.testing.assert_array_equal(x, y)
     q = np.asarray(jax.tree.leaves(many["agent"])[0])
-    assert not np.array_equal(q[0], q[1]) and not np.array_equal(q[1], q[2])
+    assert np.abs(q[0] - q[1]).max() > 1e-3 and np.abs(q[1] - q[2]).max() > 1e-3
     r3 = {(r["seed"], r["train/env_steps"]): r for r in rows(tmp_path / "three")}
     for r in rows(tmp_path / "one"):
-        assert r3[(1, r["train/env_steps"])] == r
+        other = r3[(1, r["train/env_steps"])]
+        assert other.keys() == r.keys()
+        for k, v in r.items():
+            if isinstance(v, float):
+                assert v == pytest.approx(other[k], rel=1e-5, abs=1e-6), k
+            else:
+                assert v == other[k], k
 
 
 def test_save_restore_round_trip_and_contents(tmp_path):
@@ -131,8 +140,12 @@ def test_overwrite_swaps_the_new_run_in_only_once_it_has_saved(tmp_path, monkeyp
     assert snapshot(tmp_path / "run") == before
     assert sorted(os.listdir(tmp_path)) == ["run"]
     monkeypatch.undo()
-    train_cli.train(run.replace(**{"loop.steps": 100}), str(tmp_path / "run"), overwrite=True, progress=False)
+    # greedy evaluations before and after the swap (at steps 50 and 100) land in the new run
+    new = run.replace(**{"loop.steps": 100, "loop.eval_every": 50, "loop.eval_episodes": 1})
+    train_cli.train(new, str(tmp_path / "run"), overwrite=True, progress=False, tensorboard=True)
     assert [r["train/env_steps"] for r in rows(tmp_path / "run")] == [50, 100]
+    assert [json.loads(x)["train/env_steps"] for x in (tmp_path / "run" / "curve.jsonl").read_text().splitlines()] == [0, 50, 100]
+    assert os.listdir(tmp_path / "run" / "tb" / "seed0")
     assert sorted(os.listdir(tmp_path)) == ["run"]
 
 
@@ -288,3 +301,57 @@ def test_two_devices_give_the_same_result_as_one(tmp_path):
     assert abs(r1["1"] - r2["1"]) < 1e-5
     np.testing.assert_array_equal(q2s, q1s)  # whole seeds per device: nothing is reduced across devices
     np.testing.assert_array_equal(q1s[0], q1[0])
+
+
+_MP_SCRIPT = """
+import sys
+sys.path.insert(0, {root!r})
+from train.train import main
+sys.exit(main({argv!r}))
+"""
+
+
+def _free_port():
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_processes_learn_what_one_process_with_four_devices_learns(tmp_path):
+    """--distributed, really run: two processes on this machine (coordinator on 127.0.0.1, two
+    forced CPU devices each) train the same run as one process with four devices."""
+    from tests.conftest import restore_final, tiny_run
+
+    flags = ["--scenario", "formation", "--num-robots", "4", "--num-communities", "2", "--arena-size", "20",
+             "--region-half-size", "2", "--episode-steps", "200", "--num-worlds", "8", "--steps", "100", "--chunk", "50",
+             "--checkpoint-every", "50", "--eval-every", "50", "--no-progress", "--no-tensorboard"]
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    port = _free_port()
+    procs = []
+    for pid in range(2):
+        argv = flags + ["--out", str(tmp_path / "two"), "--distributed", "--coordinator", f"127.0.0.1:{port}",
+                        "--num-processes", "2", "--process-id", str(pid)]
+        procs.append(subprocess.Popen([sys.executable, "-c", _MP_SCRIPT.format(root=ROOT, argv=argv)], cwd=ROOT,
+                                      env={**env, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"},
+                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+    outs = [p.communicate(timeout=600) for p in procs]
+    one = subprocess.run([sys.executable, "-c", _MP_SCRIPT.format(root=ROOT, argv=flags + ["--out", str(tmp_path / "one")])],
+                         cwd=ROOT, env={**env, "XLA_FLAGS": "--xla_force_host_platform_device_count=4"},
+                         capture_output=True, text=True, timeout=600)
+    assert one.returncode == 0, one.stderr[-2000:]
+    for p, (_, err) in zip(procs, outs):
+        assert p.returncode == 0, err[-3000:]
+    assert sorted(os.listdir(tmp_path)) == ["one", "two"]  # the second process wrote nothing of its own
+    run = tiny_run(**{"loop.num_worlds": 8, "loop.steps": 100, "loop.checkpoint_every": 50, "loop.eval_every": 50})
+    a, ma = restore_final(run, tmp_path / "two")
+    b, mb = restore_final(run, tmp_path / "one")
+    assert len(ma["devices"]) == len(mb["devices"]) == 4
+    np.testing.assert_allclose(np.asarray(a["agent"].q), np.asarray(b["agent"].q), rtol=1e-5, atol=1e-6)
+    r2, r1 = rows(tmp_path / "two"), rows(tmp_path / "one")
+    assert [r["train/env_steps"] for r in r2] == [r["train/env_steps"] for r in r1] == [50, 100]
+    for x, y in zip(r2, r1):
+        assert abs(x["train/mean_reward"] - y["train/mean_reward"]) < 1e-5
+    c2, c1 = ((tmp_path / d / "curve.jsonl").read_text() for d in ("two", "one"))
+    assert c2.count("\n") == c1.count("\n") == 3  # the greedy evaluations ran across both processes

@@ -57,7 +57,14 @@ class TrainArgs:
     tensorboard: bool = True
     """Write TensorBoard events to RUN_DIR/tb/ beside metrics.jsonl."""
     distributed: bool = False
-    """Call jax.distributed.initialize() first, for one process per host of a multi-host run."""
+    """Call jax.distributed.initialize() first, for one process per host of a multi-host run
+    (under SLURM, Open MPI and the other clusters JAX knows, it finds the rest itself)."""
+    coordinator: Optional[str] = None
+    """With --distributed: host:port of process 0 (default: found by JAX or JAX_COORDINATOR_ADDRESS)."""
+    num_processes: Optional[int] = None
+    """With --distributed: the number of processes (default: found by JAX)."""
+    process_id: Optional[int] = None
+    """With --distributed: this process's index (default: found by JAX)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,7 +180,8 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
 
     validate(run, jax.device_count())
     run_dir = out or default_run_dir(run)
-    plan_run_dir(run_dir, resume, overwrite)
+    if jax.process_index() == 0:
+        plan_run_dir(run_dir, resume, overwrite)
     if resume:
         stored, _ = stored_run(run_dir)
         diff = differing(identity(stored), run, ignore=RESUMABLE)
@@ -188,26 +196,33 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
     mesh = training.make_mesh(loop.num_seeds, loop.num_worlds)
     carry = training.init_carry(env, agent, loop.num_worlds, training.seed_keys(loop.seed, loop.num_seeds))
 
-    where = RunDir(run_dir, replace=overwrite)
+    # In a multi-host run every process computes; process 0 alone writes the run directory.
+    primary = jax.process_index() == 0
+    where = RunDir(run_dir, replace=overwrite) if primary else None
     ckpt = tb = None
     try:
-        ckpt = RunCheckpoints(where.path, keep=loop.keep, create=True)
-        metrics_path = os.path.join(where.path, METRICS_FILE)
-        curve = _GreedyCurve(env, agent, run, os.path.join(where.path, CURVE_FILE))
+        out_dir = where.path if primary else run_dir
         if resume:
-            packed, meta = ckpt.restore(training.pack(env, carry))
+            with RunCheckpoints(out_dir, create=False) as reader:
+                packed, meta = reader.restore(training.pack(env, carry))
             carry = training.unpack(env, packed, carry)
+        if primary:
+            ckpt = RunCheckpoints(where.path, keep=loop.keep, create=True)
+        metrics_path = os.path.join(out_dir, METRICS_FILE) if primary else os.devnull
+        curve = _GreedyCurve(env, agent, run, os.path.join(out_dir, CURVE_FILE) if primary else os.devnull)
+        if resume and primary:
             for path in (metrics_path, curve.path):
                 trim_metrics(path, int(meta["step"]))
-        write_text_atomic(os.path.join(where.path, CONFIG_FILE), dump_yaml(run))
+        if primary:
+            write_text_atomic(os.path.join(where.path, CONFIG_FILE), dump_yaml(run))
         carry = training.shard_carry(carry, mesh)
         print("compiling the training chunk (once per run)...", file=sys.stderr, end="", flush=True)
         t0 = time.perf_counter()
         step_fn = training.compile_chunk(training.make_chunk(env, agent, loop.num_worlds, loop.chunk), carry, mesh)
         print(f" {time.perf_counter() - t0:.1f} s", file=sys.stderr)
-        tb = _TensorBoard(where.path, seeds, tensorboard)
+        tb = _TensorBoard(out_dir, seeds, tensorboard and primary)
 
-        start = int(carry.env_steps)
+        start = int(training.to_host(carry.env_steps))
         if start == 0 and curve.due(0):
             for row in curve(carry.agent, 0, seeds):
                 tb.write(row["seed"], row, 0)
@@ -217,10 +232,10 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
         bar = tqdm(total=loop.steps, initial=start, disable=not progress, unit="step", dynamic_ncols=True)
         t0, done_before = time.perf_counter(), start
         with open(metrics_path, "a") as log:
-            while int(carry.env_steps) < loop.steps:
+            while int(training.to_host(carry.env_steps)) < loop.steps:
                 carry, m = step_fn(carry)
-                steps = int(carry.env_steps)
-                host = jax.device_get(m)
+                steps = int(training.to_host(carry.env_steps))
+                host = training.to_host(m)
                 for k, seed in enumerate(seeds):
                     row = {"train/env_steps": steps, "seed": seed,
                            "train/robot_transitions": steps * loop.num_worlds * env.num_robots}
@@ -241,15 +256,19 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
                 if steps % loop.checkpoint_every == 0 or steps >= loop.steps:
                     score = sum(r["train/mean_reward"] for r in last) / len(last)
                     rows = [{a: _finite(b) for a, b in r.items()} for r in last]
-                    ckpt.save(steps, training.to_host(training.pack(env, carry)), _meta(run, env, agent, rows),
-                              score=score)
+                    state = training.to_host(training.pack(env, carry))  # every process gathers
+                    if not primary:
+                        continue
+                    ckpt.save(steps, state, _meta(run, env, agent, rows), score=score)
                     if where.replacing:  # the new run has a checkpoint: swap it in for the old one
                         ckpt.close()
                         where.commit()
                         ckpt = RunCheckpoints(where.path, keep=loop.keep, create=True)
+                        curve.path = os.path.join(where.path, CURVE_FILE)  # open files moved with it
         bar.close()
     except BaseException:
-        where.abandon()
+        if where is not None:
+            where.abandon()
         raise
     finally:
         if ckpt is not None:
@@ -289,7 +308,9 @@ def _main(argv) -> int:
     if args.distributed:
         import jax
 
-        jax.distributed.initialize()  # coordinator, process count and id from flags or the environment
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")  # CPU devices across processes
+        jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
+        jax.config.update("jax_default_device", jax.local_devices()[0])  # constants stay process-local
     rows = train(args.run, args.out, resume=args.resume, overwrite=args.overwrite, progress=args.progress,
                  tensorboard=args.tensorboard)
     keep = ("train/", "env/formation", "env/conf", "env/collision", "seed")
