@@ -4,6 +4,7 @@
   python -m commq_mjx.bench train [--batch 4096] [--robots 30] [--out docs/bench_train.json]
   python -m commq_mjx.bench control [--batch 4096] [--robots 30 100] [--out docs/bench_control.json]
   python -m commq_mjx.bench scaling [--devices 1 2 4 8] [--worlds-per-device 4096] [--out ...]
+  python -m commq_mjx.bench solution [--arm community-system] [--robots 40] [--communities 5] [--seeds 10]
 
 Robot-decisions/s = worlds x robots x steps / wall time of a jitted `lax.scan` of vmapped steps,
 timed after a warm-up call (compile time reported apart); the median of `--repeats` runs.
@@ -293,6 +294,59 @@ def run_scaling(args) -> list[dict]:
     return rows
 
 
+def run_solution(args) -> list[dict]:
+    """Time to solution: wall clock from the start of training (compilation included) until the
+    mean greedy success over the seeds reaches `target`, or else 90 % of the way to its plateau,
+    read from the periodic greedy evaluations of one run of `seeds` seeds in one program."""
+    import os
+    import shutil
+    import tempfile
+
+    from commq_mjx import metrics
+    from commq_mjx.config import RunConfig, apply_overrides, validate
+    from commq_mjx.runs import CURVE_FILE, read_metrics
+    from eval.compare import ARMS
+    from train.train import train
+
+    if args.arm not in ARMS:
+        raise ValueError(f"arm={args.arm!r} is invalid: allowed one of {sorted(ARMS)}")
+    run = validate(apply_overrides(RunConfig(), {
+        **ARMS[args.arm], "scenario.num_robots": args.robots, "scenario.num_communities": args.communities,
+        "community.lam": args.lam, "loop.num_seeds": args.seeds, "loop.num_worlds": args.worlds,
+        "loop.steps": args.steps, "loop.eval_every": args.eval_every, "loop.eval_episodes": args.eval_episodes,
+        "loop.checkpoint_every": args.steps}), jax.device_count())
+    where = tempfile.mkdtemp(prefix="commq-solution-")  # this command's own folder, removed after
+    try:
+        t0 = time.perf_counter()
+        train(run, os.path.join(where, "run"), progress=False)
+        total = time.perf_counter() - t0
+        curve = read_metrics(os.path.join(where, "run", CURVE_FILE))
+    finally:
+        shutil.rmtree(where, ignore_errors=True)
+    steps = sorted({r["train/env_steps"] for r in curve})
+    mean = [float(np.mean([r["eval/success_rate"] for r in curve if r["train/env_steps"] == s])) for s in steps]
+    wall = [max(r["time/wall_s"] for r in curve if r["train/env_steps"] == s) for s in steps]
+    conv = metrics.convergence(mean, steps)
+    hit = next((i for i, m in enumerate(mean) if m >= args.target), None)
+    how = f"success >= {args.target}"
+    if hit is None and conv["steps_to_convergence"] is not None:
+        hit, how = steps.index(conv["steps_to_convergence"]), "90 % of the plateau"
+    row = {"what": f"time to solution {args.arm}", "layout": run.scenario.mjx_layout,
+           "contact_mode": run.scenario.contact_mode, "batch": args.worlds, "robots": args.robots,
+           "communities": args.communities, "lam": args.lam, "seeds": args.seeds, "steps": args.steps,
+           "decisions_per_s": args.seeds * args.worlds * args.robots * args.steps / total, "compile_s": float("nan"),
+           "reached": how if hit is not None else "never", "at_step": steps[hit] if hit is not None else None,
+           "wall_s_to_solution": wall[hit] if hit is not None else None, "success_there": mean[hit] if hit is not None else None,
+           "plateau_success": conv["plateau"], "wall_s_total": total, "curve_steps": steps, "curve_success": mean,
+           "curve_wall_s": wall}
+    print(f"{row['what']}: {args.robots} robots / {args.communities} communities / lambda {args.lam}, "
+          f"{args.seeds} seeds x {args.worlds} worlds: " + (
+              f"{how} (mean success {row['success_there']:.2f}) at step {row['at_step']}, "
+              f"{row['wall_s_to_solution']:.1f} s after launch" if hit is not None else "success never rose")
+          + f"; plateau {conv['plateau']:.2f}; whole run {total:.1f} s", flush=True)
+    return [row]
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse, with a bad option reported in one line (`error: ...`, exit status 2)."""
 
@@ -339,6 +393,18 @@ def main(argv=None):
     g.add_argument("--repeats", type=int, default=3)
     g.add_argument("--agents", nargs="+", default=["community", "dqn"])
     g.add_argument("--out", default=None)
+    o = sub.add_parser("solution", help="wall clock until the greedy success of one arm reaches a target")
+    o.add_argument("--arm", default="community-system")
+    o.add_argument("--robots", type=int, default=40)
+    o.add_argument("--communities", type=int, default=5)
+    o.add_argument("--lam", type=float, default=0.6)
+    o.add_argument("--seeds", type=int, default=10)
+    o.add_argument("--worlds", type=int, default=1024)
+    o.add_argument("--steps", type=int, default=10000)
+    o.add_argument("--eval-every", type=int, default=500)
+    o.add_argument("--eval-episodes", type=int, default=8)
+    o.add_argument("--target", type=float, default=0.95)
+    o.add_argument("--out", default=None)
     try:
         args = p.parse_args(argv)
     except SystemExit as e:  # --help, or a bad option already reported in one line
@@ -349,13 +415,14 @@ def main(argv=None):
 
 
 def _run(args) -> int:
-    for name in ("batch", "steps", "repeats", "worlds_per_device", "devices"):
+    for name in ("batch", "steps", "repeats", "worlds_per_device", "devices", "seeds", "worlds", "eval_episodes"):
         values = getattr(args, name, None)
         values = values if isinstance(values, list) else [values] if values is not None else []
         for v in values:
             if v < 1:
                 raise ValueError(f"{name}={v} is invalid: allowed integers >= 1")
-    run = {"env": run_env, "train": bench_train, "control": run_control, "scaling": run_scaling}
+    run = {"env": run_env, "train": bench_train, "control": run_control, "scaling": run_scaling,
+           "solution": run_solution}
     rows = run[args.what](args)
     result = {"device": _device_name(), "jax": jax.__version__, "python": platform.python_version(),
               "date": time.strftime("%Y-%m-%d"), "rows": rows}

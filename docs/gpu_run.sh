@@ -12,8 +12,14 @@ case "$1" in
       --out "$OUT/bench_env.json" 2>&1 | tee "$OUT/bench_env.log"
     python -m commq_mjx.bench train --batch 4096 --robots 30 --steps 100 --agents community baseline dqn \
       --out "$OUT/bench_train.json" 2>&1 | tee "$OUT/bench_train.log"
-    python -m commq_mjx.bench env --batch 1024 --robots 100 200 500 --contacts none --filter off on --steps 50 \
+    ;;
+  scale)
+    python -m commq_mjx.bench env --batch 1024 --robots 30 100 200 500 --contacts none --filter off on --steps 50 \
       --consume all --no-raw --no-jaxmarl --out "$OUT/bench_env_n.json" 2>&1 | tee "$OUT/bench_env_n.log"
+    ;;
+  solution)
+    shift
+    python -m commq_mjx.bench solution "$@" --out "$OUT/bench_solution.json" 2>&1 | tee "$OUT/bench_solution.log"
     ;;
   compare)
     shift

@@ -117,12 +117,12 @@ class _GreedyCurve:
     """Greedy evaluations of every seed on the same held-out layouts, every `eval_every` steps
     (and before the first step): one row per (step, seed) in curve.jsonl."""
 
-    def __init__(self, env, agent, run: RunConfig, path: str):
+    def __init__(self, env, agent, run: RunConfig, path: str, started: float):
         import jax
 
         from commq_mjx import evaluation
 
-        self.loop, self.path, self.env = run.loop, path, env
+        self.loop, self.path, self.env, self.started = run.loop, path, env, started
         self.on = run.loop.eval_every > 0
         if self.on:
             self.rollout = evaluation.make_rollout(env, agent, run.loop.eval_episodes, trajectories=False)
@@ -135,10 +135,12 @@ class _GreedyCurve:
         from commq_mjx import evaluation
 
         _, traj, final = self.rollout(agent_states, self.key)
+        wall = time.perf_counter() - self.started  # since train() began, compilation included
         rows = []
         with open(self.path, "a") as f:
             for seed, summary in zip(seeds, evaluation.summarize_seeds(self.env, traj, final)):
-                row = {"train/env_steps": steps, "seed": seed, **{f"eval/{k}": summary[k] for k in CURVE_KEYS}}
+                row = {"train/env_steps": steps, "seed": seed, **{f"eval/{k}": summary[k] for k in CURVE_KEYS},
+                       "time/wall_s": wall}
                 f.write(json.dumps({a: _finite(b) for a, b in row.items()}) + "\n")
                 rows.append(row)
         return rows
@@ -178,6 +180,7 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
     from commq_mjx import training
     from commq_mjx.checkpoint import RunCheckpoints, write_text_atomic
 
+    started = time.perf_counter()
     validate(run, jax.device_count())
     run_dir = out or default_run_dir(run)
     if jax.process_index() == 0:
@@ -209,7 +212,7 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
         if primary:
             ckpt = RunCheckpoints(where.path, keep=loop.keep, create=True)
         metrics_path = os.path.join(out_dir, METRICS_FILE) if primary else os.devnull
-        curve = _GreedyCurve(env, agent, run, os.path.join(out_dir, CURVE_FILE) if primary else os.devnull)
+        curve = _GreedyCurve(env, agent, run, os.path.join(out_dir, CURVE_FILE) if primary else os.devnull, started)
         if resume and primary:
             for path in (metrics_path, curve.path):
                 trim_metrics(path, int(meta["step"]))
