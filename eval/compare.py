@@ -36,7 +36,9 @@ CONTROL_OFF = {"control.formation_blend": 0.0, "control.safety_filter": False, "
 # The community system: community learner + formation term + safety filter with community priority
 # + exchange; the baseline system: the independent learner + the same filter without community
 # information (no exchange, hence no priority and no knowledge of other communities; no formation term).
-COMMUNITY_SYSTEM = {"control.formation_blend": 0.3, "control.safety_filter": True, "control.exchange": True}
+# Blend 0.1: at 0.3 the formation term held communities at their start (10 seeds, CPU: arrival 0.008;
+# 0.1: 0.26 with formation error below the baseline system's; docs/ABLATIONS.md).
+COMMUNITY_SYSTEM = {"control.formation_blend": 0.1, "control.safety_filter": True, "control.exchange": True}
 BASELINE_SYSTEM = {"control.formation_blend": 0.0, "control.safety_filter": True, "control.exchange": False}
 TABULAR = {"learner.name": "tabular"}
 DQN = {"learner.name": "dqn"}
