@@ -294,15 +294,39 @@ def run_scaling(args) -> list[dict]:
     return rows
 
 
+def solution_point(curve: list[dict], target: float, min_rise: float = 0.05) -> dict:
+    """Where a run's greedy curve (curve.jsonl rows, one per (step, seed)) first reaches a
+    solution: the mean success over the seeds at each evaluation step, the first step at which it
+    is >= `target`; else, if the curve rises by at least `min_rise` to its plateau, the first step
+    90 % of the way there (`metrics.convergence`); else none. `wall_s` is the time since training
+    began (compilation and every greedy evaluation before it included)."""
+    from commq_mjx import metrics
+
+    steps = sorted({r["train/env_steps"] for r in curve})
+    mean = [float(np.mean([r["eval/success_rate"] for r in curve if r["train/env_steps"] == s])) for s in steps]
+    wall = [max(r["time/wall_s"] for r in curve if r["train/env_steps"] == s) for s in steps]
+    conv = metrics.convergence(mean, steps)
+    out = {"curve_steps": steps, "curve_success": mean, "curve_wall_s": wall, "plateau_success": conv["plateau"],
+           "reached": "never", "at_step": None, "wall_s_to_solution": None, "success_there": None}
+    hit = next((i for i, m in enumerate(mean) if m >= target), None)
+    how = f"success >= {target}"
+    rises = conv["plateau"] is not None and conv["plateau"] - mean[0] >= min_rise
+    if hit is None and rises and conv["steps_to_convergence"] is not None:
+        hit, how = steps.index(conv["steps_to_convergence"]), "90 % of the plateau"
+    if hit is not None:
+        out.update(reached=how, at_step=steps[hit], wall_s_to_solution=wall[hit], success_there=mean[hit])
+    return out
+
+
 def run_solution(args) -> list[dict]:
-    """Time to solution: wall clock from the start of training (compilation included) until the
-    mean greedy success over the seeds reaches `target`, or else 90 % of the way to its plateau,
-    read from the periodic greedy evaluations of one run of `seeds` seeds in one program."""
+    """Time to solution: train one arm of `seeds` seeds in one program with periodic greedy
+    evaluations, then read from its curve when the mean greedy success reached `target`
+    (`solution_point`). The wall clock includes compilation and the evaluations themselves, so
+    it depends on --eval-every and --eval-episodes."""
     import os
     import shutil
     import tempfile
 
-    from commq_mjx import metrics
     from commq_mjx.config import RunConfig, apply_overrides, validate
     from commq_mjx.runs import CURVE_FILE, read_metrics
     from eval.compare import ARMS
@@ -310,40 +334,38 @@ def run_solution(args) -> list[dict]:
 
     if args.arm not in ARMS:
         raise ValueError(f"arm={args.arm!r} is invalid: allowed one of {sorted(ARMS)}")
+    if not 0.0 < args.target <= 1.0:
+        raise ValueError(f"target={args.target} is invalid: allowed a success rate in (0, 1]")
     run = validate(apply_overrides(RunConfig(), {
         **ARMS[args.arm], "scenario.num_robots": args.robots, "scenario.num_communities": args.communities,
         "community.lam": args.lam, "loop.num_seeds": args.seeds, "loop.num_worlds": args.worlds,
         "loop.steps": args.steps, "loop.eval_every": args.eval_every, "loop.eval_episodes": args.eval_episodes,
         "loop.checkpoint_every": args.steps}), jax.device_count())
+    if args.out:
+        with open(args.out, "a"):  # fail now, not after the run
+            pass
     where = tempfile.mkdtemp(prefix="commq-solution-")  # this command's own folder, removed after
     try:
         t0 = time.perf_counter()
         train(run, os.path.join(where, "run"), progress=False)
         total = time.perf_counter() - t0
-        curve = read_metrics(os.path.join(where, "run", CURVE_FILE))
+        point = solution_point(read_metrics(os.path.join(where, "run", CURVE_FILE)), args.target)
     finally:
         shutil.rmtree(where, ignore_errors=True)
-    steps = sorted({r["train/env_steps"] for r in curve})
-    mean = [float(np.mean([r["eval/success_rate"] for r in curve if r["train/env_steps"] == s])) for s in steps]
-    wall = [max(r["time/wall_s"] for r in curve if r["train/env_steps"] == s) for s in steps]
-    conv = metrics.convergence(mean, steps)
-    hit = next((i for i, m in enumerate(mean) if m >= args.target), None)
-    how = f"success >= {args.target}"
-    if hit is None and conv["steps_to_convergence"] is not None:
-        hit, how = steps.index(conv["steps_to_convergence"]), "90 % of the plateau"
     row = {"what": f"time to solution {args.arm}", "layout": run.scenario.mjx_layout,
            "contact_mode": run.scenario.contact_mode, "batch": args.worlds, "robots": args.robots,
            "communities": args.communities, "lam": args.lam, "seeds": args.seeds, "steps": args.steps,
-           "decisions_per_s": args.seeds * args.worlds * args.robots * args.steps / total, "compile_s": float("nan"),
-           "reached": how if hit is not None else "never", "at_step": steps[hit] if hit is not None else None,
-           "wall_s_to_solution": wall[hit] if hit is not None else None, "success_there": mean[hit] if hit is not None else None,
-           "plateau_success": conv["plateau"], "wall_s_total": total, "curve_steps": steps, "curve_success": mean,
-           "curve_wall_s": wall}
+           "eval_every": args.eval_every, "eval_episodes": args.eval_episodes, "target": args.target,
+           # not a steady-state rate: the whole run, compilation and greedy evaluations included
+           "decisions_per_s": float("nan"), "compile_s": float("nan"),
+           "decisions_per_s_incl_compile_eval": args.seeds * args.worlds * args.robots * args.steps / total,
+           "wall_s_total": total, **point}
+    hit = point["at_step"] is not None
     print(f"{row['what']}: {args.robots} robots / {args.communities} communities / lambda {args.lam}, "
           f"{args.seeds} seeds x {args.worlds} worlds: " + (
-              f"{how} (mean success {row['success_there']:.2f}) at step {row['at_step']}, "
-              f"{row['wall_s_to_solution']:.1f} s after launch" if hit is not None else "success never rose")
-          + f"; plateau {conv['plateau']:.2f}; whole run {total:.1f} s", flush=True)
+              f"{point['reached']} (mean success {point['success_there']:.2f}) at step {point['at_step']}, "
+              f"{point['wall_s_to_solution']:.1f} s after launch" if hit else "no solution reached")
+          + f"; plateau {point['plateau_success']:.2f}; whole run {total:.1f} s", flush=True)
     return [row]
 
 
@@ -411,11 +433,15 @@ def main(argv=None):
         return e.code
     from commq_mjx import cli
 
-    return cli.run_command(lambda: _run(args), (ValueError, OSError))
+    from commq_mjx.checkpoint import CheckpointError
+    from commq_mjx.runs import RunError
+
+    return cli.run_command(lambda: _run(args), (ValueError, OSError, RunError, CheckpointError))
 
 
 def _run(args) -> int:
-    for name in ("batch", "steps", "repeats", "worlds_per_device", "devices", "seeds", "worlds", "eval_episodes"):
+    for name in ("batch", "steps", "repeats", "worlds_per_device", "devices", "seeds", "worlds", "eval_episodes",
+                 "eval_every"):
         values = getattr(args, name, None)
         values = values if isinstance(values, list) else [values] if values is not None else []
         for v in values:

@@ -237,6 +237,15 @@ def _wait_for_all_processes() -> None:
     distributed.global_state.client.wait_at_barrier(f"commq_mjx_gather_{_SYNCS[0]}", 30 * 60 * 1000)
 
 
+def step_count(carry: Carry) -> int:
+    """The env step count, replicated on every device: read from this process's own copy (no
+    collective, so it costs nothing in a multi-process run)."""
+    x = carry.env_steps
+    if isinstance(x, jax.Array):
+        x = x.addressable_data(0)
+    return int(jax.device_get(x))
+
+
 def to_host(tree):
     """A pytree of (possibly sharded) arrays as host numpy arrays. Arrays spread over several
     processes (multi-host runs) are gathered, a collective every process must join."""

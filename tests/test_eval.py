@@ -278,3 +278,24 @@ def test_bootstrap_summary_by_hand():
     assert summarize([None, float("nan")])["n"] == 0
     assert permutation_p([0.0, 0.1, 0.2, 0.1], [5.0, 5.1, 5.2, 5.0]) < 0.05
     assert permutation_p([1.0, 2.0, 3.0], [1.5, 2.5, 2.0]) > 0.2
+
+
+def test_time_to_solution_reads_the_mean_curve_and_never_counts_a_decline():
+    from commq_mjx.bench import solution_point
+
+    def curve(success_by_seed):  # {step: [success of each seed]}, wall clock 10 s per evaluation
+        return [{"train/env_steps": s, "seed": k, "eval/success_rate": v, "time/wall_s": 30.0 + 10 * i + k}
+                for i, (s, vs) in enumerate(sorted(success_by_seed.items())) for k, v in enumerate(vs)]
+
+    up = curve({0: [0, 0], 100: [0.5, 0.7], 200: [0.9, 1.0], 300: [1.0, 1.0]})
+    p = solution_point(up, 0.95)
+    assert p["at_step"] == 200 and p["success_there"] == pytest.approx(0.95) and p["wall_s_to_solution"] == 51.0
+    assert p["curve_success"] == pytest.approx([0, 0.6, 0.95, 1.0])
+    # never reaching the target: 90 % of the way to the plateau (mean of the last 20 %, here the last point)
+    mid = curve({0: [0.0], 100: [0.2], 200: [0.5], 300: [0.55], 400: [0.6]})
+    p = solution_point(mid, 0.95)
+    assert p["reached"] == "90 % of the plateau" and p["at_step"] == 300
+    for flat_or_down in ({0: [0.5], 100: [0.4], 200: [0.2], 300: [0.1], 400: [0.1]},
+                         {0: [0.0], 100: [0.0], 200: [0.02], 300: [0.02], 400: [0.02]}):
+        p = solution_point(curve(flat_or_down), 0.95)
+        assert p["reached"] == "never" and p["at_step"] is None

@@ -336,7 +336,11 @@ def test_two_processes_learn_what_one_process_with_four_devices_learns(tmp_path)
         procs.append(subprocess.Popen([sys.executable, "-c", _MP_SCRIPT.format(root=ROOT, argv=argv)], cwd=ROOT,
                                       env={**env, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"},
                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
-    outs = [p.communicate(timeout=600) for p in procs]
+    try:
+        outs = [p.communicate(timeout=600) for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
     one = subprocess.run([sys.executable, "-c", _MP_SCRIPT.format(root=ROOT, argv=flags + ["--out", str(tmp_path / "one")])],
                          cwd=ROOT, env={**env, "XLA_FLAGS": "--xla_force_host_platform_device_count=4"},
                          capture_output=True, text=True, timeout=600)
@@ -353,5 +357,8 @@ def test_two_processes_learn_what_one_process_with_four_devices_learns(tmp_path)
     assert [r["train/env_steps"] for r in r2] == [r["train/env_steps"] for r in r1] == [50, 100]
     for x, y in zip(r2, r1):
         assert abs(x["train/mean_reward"] - y["train/mean_reward"]) < 1e-5
-    c2, c1 = ((tmp_path / d / "curve.jsonl").read_text() for d in ("two", "one"))
-    assert c2.count("\n") == c1.count("\n") == 3  # the greedy evaluations ran across both processes
+    c2, c1 = ([json.loads(x) for x in (tmp_path / d / "curve.jsonl").read_text().splitlines()] for d in ("two", "one"))
+    assert [r["train/env_steps"] for r in c2] == [r["train/env_steps"] for r in c1] == [0, 50, 100]
+    for x, y in zip(c2, c1):  # the greedy evaluations ran across both processes, to the same result
+        for k in ("eval/success_rate", "eval/robot_arrival_rate", "eval/formation_error", "eval/individual_return"):
+            assert x[k] == pytest.approx(y[k], rel=1e-4, abs=1e-5), k

@@ -225,7 +225,7 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
         print(f" {time.perf_counter() - t0:.1f} s", file=sys.stderr)
         tb = _TensorBoard(out_dir, seeds, tensorboard and primary)
 
-        start = int(training.to_host(carry.env_steps))
+        start = training.step_count(carry)
         if start == 0 and curve.due(0):
             for row in curve(carry.agent, 0, seeds):
                 tb.write(row["seed"], row, 0)
@@ -235,9 +235,10 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
         bar = tqdm(total=loop.steps, initial=start, disable=not progress, unit="step", dynamic_ncols=True)
         t0, done_before = time.perf_counter(), start
         with open(metrics_path, "a") as log:
-            while int(training.to_host(carry.env_steps)) < loop.steps:
+            steps = start
+            while steps < loop.steps:
                 carry, m = step_fn(carry)
-                steps = int(training.to_host(carry.env_steps))
+                steps = training.step_count(carry)
                 host = training.to_host(m)
                 for k, seed in enumerate(seeds):
                     row = {"train/env_steps": steps, "seed": seed,
