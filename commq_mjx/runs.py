@@ -116,6 +116,24 @@ def plan_run_dir(run_dir: str, resume: bool, overwrite: bool) -> None:
     _writable_parent(run_dir, "out")
 
 
+def swap_in(staged: str, final: str) -> None:
+    """Puts the folder `staged` at `final`, replacing what is there: the old folder is renamed
+    aside first and removed only once the new one is in place, so no failure loses both."""
+    if not os.path.exists(final):
+        os.replace(staged, final)
+        return
+    old = tempfile.mkdtemp(prefix=f".{os.path.basename(os.path.abspath(final))}.old-",
+                           dir=os.path.dirname(os.path.abspath(final)))
+    os.rmdir(old)
+    os.replace(final, old)
+    try:
+        os.replace(staged, final)
+    except BaseException:
+        os.replace(old, final)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
 class RunDir:
     """Where a run writes: the run directory itself, or (when it replaces an existing run) a
     staging folder beside it that `commit` swaps in."""
@@ -135,12 +153,7 @@ class RunDir:
         """Swaps the staged run in for the old one (once; a no-op otherwise)."""
         if not self.replacing:
             return
-        old = tempfile.mkdtemp(prefix=f".{os.path.basename(os.path.abspath(self.final))}.old-",
-                               dir=os.path.dirname(os.path.abspath(self.final)))
-        os.rmdir(old)
-        os.replace(self.final, old)
-        os.replace(self.path, self.final)
-        shutil.rmtree(old, ignore_errors=True)
+        swap_in(self.path, self.final)
         self.path, self.replacing = self.final, False
 
     def abandon(self) -> None:

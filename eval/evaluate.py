@@ -24,7 +24,7 @@ import tyro
 from commq_mjx import cli
 from commq_mjx.checkpoint import CheckpointError
 from commq_mjx.config import CommunityConfig, ControlConfig, RunConfig, ScenarioConfig, apply_overrides, validate
-from commq_mjx.runs import METRICS_FILE, RunError, check_output_dir, read_metrics, stored_run
+from commq_mjx.runs import METRICS_FILE, RunError, check_output_dir, read_metrics, stored_run, swap_in
 
 FIGURES = ("layout.png", "trajectories.png", "episode.gif", "learning_curve.png", "path_efficiency.png",
            "cooperation.png")
@@ -150,9 +150,7 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None) -> dict:
 
             one = lambda tree: jax.tree.map(lambda x: x[0], tree)
             figures.draw_all(env, one(first), one(traj), one(final), result, tmp)
-        if os.path.exists(out):
-            shutil.rmtree(out)  # an earlier evaluation: check_output_dir allowed nothing else
-        os.replace(tmp, out)
+        swap_in(tmp, out)  # over an earlier evaluation at most: check_output_dir allowed nothing else
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
