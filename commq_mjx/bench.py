@@ -329,7 +329,7 @@ def run_solution(args) -> list[dict]:
 
     from commq_mjx.config import RunConfig, apply_overrides, validate
     from commq_mjx.runs import CURVE_FILE, read_metrics
-    from eval.compare import ARMS
+    from commq_mjx.experiments import ARMS
     from train.train import train
 
     if args.arm not in ARMS:

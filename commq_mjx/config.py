@@ -24,8 +24,11 @@ from typing import Annotated, Any, Literal, Optional
 import numpy as np
 import tyro
 
+from commq_mjx import experiments
+from commq_mjx.experiments import FULL_CONTROL
 from commq_mjx.geometry import Obstacle, default_obstacles, obstacle_clearance
 
+INT32_MAX = 2**31 - 1  # step and episode counters are int32 on the device
 SCENARIOS = ("formation", "crossing", "dense")
 CONTACT_MODES = ("none", "obstacles")
 MJX_LAYOUTS = ("joint", "per_robot")
@@ -39,6 +42,7 @@ AGENT_ALIASES = {
     "baseline": ("tabular", "independent"),
     "dqn": ("dqn", "community"),
     "dqn-baseline": ("dqn", "independent"),
+    "controller": ("scripted", "community"),
 }
 
 
@@ -154,8 +158,14 @@ class ScenarioConfig(_Part):
     """Largest angular speed |omega| in rad/s."""
     decision_dt: float = 0.1
     """Seconds between decisions (one env step)."""
-    episode_steps: Annotated[int, _short("--episode-steps")] = 600
-    """Decisions per episode before the time limit truncates it."""
+    episode_steps: Annotated[Optional[int], _short("--episode-steps")] = None
+    """Decisions per episode before the time limit truncates it; None (default): derived from the
+    layout, ceil(time_limit_factor * longest start-to-goal distance / max_speed / decision_dt)
+    (`layout.episode_limit`; 1571 decisions = 157 s at 40 robots / 5 communities crossing)."""
+    time_limit_factor: float = 3.5
+    """c of the derived time limit: the episode lasts c times the longest straight-line travel at
+    full speed. Chosen so that a goal-seeking policy under the full control layer completes >= 0.95
+    of communities at every Table 1 setting and scenario (docs/CONTROL.md, "Episode length")."""
     robot_radius: float = 0.3
     """Robot disc radius in metres; two robots closer than twice this have collided."""
     comm_range: float = 8.0
@@ -225,7 +235,9 @@ class ScenarioConfig(_Part):
             _require(v is None or (_number(v) and v > 0), name, v, "None or a finite number > 0")
         _positive(self, ("max_speed", "max_turn_rate", "decision_dt", "robot_radius", "comm_range",
                          "safety_distance", "goal_radius", "formation_spacing"))
-        _counts(self, ("episode_steps",))
+        _require(self.episode_steps is None or (_integer(self.episode_steps) and 1 <= self.episode_steps <= INT32_MAX),
+                 "episode_steps", self.episode_steps, f"None (derived from the layout) or an integer in [1, {INT32_MAX}]")
+        _positive(self, ("time_limit_factor",))
         _require(_integer(self.substeps) and 1 <= self.substeps <= 50, "substeps", self.substeps,
                  "an integer in [1, 50]")
         _require(self.contact_mode in CONTACT_MODES, "contact_mode", self.contact_mode, f"one of {CONTACT_MODES}")
@@ -498,19 +510,24 @@ class LearnerConfig(_Part):
     """The learner and the state it sees: two separate axes (`agents.LEARNERS` x STATES)."""
 
     name: str = "tabular"
-    """Registered learner: 'tabular' (Formula 3 on a Q-table) or 'dqn' (a deep Q-network)."""
+    """Registered learner: 'tabular' (Formula 3 on a Q-table), 'dqn' (a deep Q-network) or
+    'scripted' (the goal-seeking reference policy; learns nothing)."""
     state: Literal["community", "independent"] = "community"
     """'community': s_i = [x_i, x̄_c(i)] (Formula 1) and, by default, the community reward;
     'independent': x_i only and r_ind only (the paper's baseline)."""
-    gamma: Annotated[float, _short("--gamma")] = 0.95
-    """Discount factor gamma in [0, 1) (Table 1: 0.95)."""
+    gamma: Annotated[float, _short("--gamma")] = 0.99
+    """Discount factor gamma in [0, 1). Default 0.99 (a 10 s horizon at 0.1 s per decision);
+    Table 1's 0.95 is a 2 s horizon, shorter than waiting at the filter (`--preset table1`)."""
     eps_start: Annotated[float, _short("--eps-start")] = 1.0
     """Exploration rate at step 0."""
     eps_end: Annotated[float, _short("--eps-end")] = 0.05
     """Exploration rate after the decay."""
-    eps_decay_steps: Annotated[int, _short("--eps-decay-steps")] = 3000
-    """Env steps over which epsilon falls linearly from eps_start to eps_end (independent of the
-    run's length, so a resumed run that extends it keeps its schedule)."""
+    eps_decay_frac: float = 0.4
+    """Fraction of the run's env steps (loop.steps) over which epsilon falls linearly from
+    eps_start to eps_end, when eps_decay_steps is None. Resolved into eps_decay_steps when the run
+    starts (`config.resolve`), so a resumed run that extends loop.steps keeps its schedule."""
+    eps_decay_steps: Annotated[Optional[int], _short("--eps-decay-steps")] = None
+    """Env steps of that decay; None (default): eps_decay_frac * loop.steps."""
     tabular: TabularConfig = dataclasses.field(default_factory=TabularConfig)
     dqn: DQNConfig = dataclasses.field(default_factory=DQNConfig)
 
@@ -521,7 +538,9 @@ class LearnerConfig(_Part):
         _require(self.state in STATES, "state", self.state, f"one of {STATES}")
         _require(_number(self.gamma) and 0.0 <= self.gamma < 1.0, "gamma", self.gamma, "in [0, 1)")
         _unit(self, ("eps_start", "eps_end"))
-        _counts(self, ("eps_decay_steps",))
+        _unit(self, ("eps_decay_frac",), lo_open=True)
+        _require(self.eps_decay_steps is None or (_integer(self.eps_decay_steps) and self.eps_decay_steps >= 1),
+                 "eps_decay_steps", self.eps_decay_steps, "None (eps_decay_frac of the run) or an integer >= 1")
         for name in ("tabular", "dqn"):
             _check_part(getattr(self, name), name)
 
@@ -564,6 +583,7 @@ class LoopConfig(_Part):
 
     def _check(self):
         _counts(self, ("num_worlds", "steps", "chunk", "checkpoint_every", "keep", "num_seeds", "eval_episodes"))
+        _require(self.steps <= INT32_MAX, "steps", self.steps, f"an integer in [1, {INT32_MAX}] (the step counter is int32)")
         _counts(self, ("eval_every", "eval_layout_seed"), low=0)
         _require(_integer(self.seed) and self.seed >= 0, "seed", self.seed, "an integer >= 0")
 
@@ -575,7 +595,10 @@ class RunConfig(_Part):
 
     scenario: ScenarioConfig = dataclasses.field(default_factory=ScenarioConfig)
     community: CommunityConfig = dataclasses.field(default_factory=CommunityConfig)
-    control: ControlConfig = dataclasses.field(default_factory=ControlConfig)
+    control: ControlConfig = dataclasses.field(default_factory=lambda: ControlConfig(**FULL_CONTROL))
+    """The control layer; a run has the full one by default (formation term, safety filter with
+    community priority, exchange: the paper's method is the learner with it), a bare
+    ControlConfig() none."""
     discretizer: DiscretizerConfig = dataclasses.field(default_factory=DiscretizerConfig)
     learner: LearnerConfig = dataclasses.field(default_factory=LearnerConfig)
     loop: LoopConfig = dataclasses.field(default_factory=LoopConfig)
@@ -614,6 +637,16 @@ def check_control_against(control: ControlConfig, scenario: ScenarioConfig) -> N
     need = 2 * scenario.robot_radius + control.safety_margin + 2 * scenario.max_speed * scenario.decision_dt
     _require(not control.safety_filter or control.sensing_range >= need, "sensing_range", control.sensing_range,
              f">= 2*robot_radius + safety_margin + 2*max_speed*decision_dt = {need:.3f}")
+
+
+def resolve(run: RunConfig) -> RunConfig:
+    """The run with what it derives from its own length fixed: eps_decay_steps (None ->
+    eps_decay_frac * loop.steps). Training stores the resolved config, so resuming with a longer
+    loop.steps keeps the schedule the run started with."""
+    if run.learner.eps_decay_steps is None:
+        steps = max(1, round(run.learner.eps_decay_frac * run.loop.steps))
+        run = run.replace(**{"learner.eps_decay_steps": steps})
+    return run
 
 
 def validate(run: RunConfig, device_count: int | None = None) -> RunConfig:
@@ -720,11 +753,18 @@ def apply_overrides(cfg, overrides: dict, prefix: str = ""):
 
 
 def read_file(path: str) -> dict:
-    """The mapping in a YAML (.yaml, .yml) or TOML (.toml) file."""
+    """The mapping in a YAML (.yaml, .yml) or TOML (.toml) file, or in a shipped preset named
+    without extension (`table1`: `experiments.presets()`)."""
     import os
 
     ext = os.path.splitext(path)[1].lower()
-    _require(ext in (".yaml", ".yml", ".toml"), "config", path, "a .yaml, .yml or .toml file")
+    if not ext and not os.path.exists(path):
+        preset = experiments.preset_path(path)
+        _require(preset is not None, "config", path,
+                 f"a .yaml, .yml or .toml file or a preset: one of {experiments.presets()}")
+        path, ext = preset, ".yaml"
+    _require(ext in (".yaml", ".yml", ".toml"), "config", path,
+             f"a .yaml, .yml or .toml file or a preset: one of {experiments.presets()}")
     try:
         if ext == ".toml":
             import tomllib
@@ -759,7 +799,7 @@ def dump_yaml(run: RunConfig) -> str:
 def differing(stored: dict, run: RunConfig, ignore: tuple[str, ...] = ()) -> list[tuple[str, Any, Any]]:
     """(field, stored, now) for every dotted field where `run` differs from a stored identity.
     Fields the stored config lacks (added after it was written) take their defaults."""
-    mine = flatten(identity(run))
+    mine = flatten(identity(resolve(run)))
     theirs = {**flatten(identity(RunConfig())), **flatten(stored)}
     return [(k, theirs.get(k), mine[k]) for k in sorted(mine)
             if k not in ignore and theirs.get(k) != mine[k]]

@@ -140,6 +140,7 @@ class CommqNavEnv(Env):
         self.num_robots = n
         self.num_labels = cfg.num_communities if self.community.label_source == "assigned" else n
         lay = layout.scenario_layout(cfg)
+        self.episode_steps = layout.episode_limit(cfg)  # the time limit in decisions
         cells = layout.placement_cells(cfg, lay)
         width = max(len(c) for c in cells)
         self._cells = jnp.asarray(np.stack([np.pad(c, ((0, width - len(c)), (0, 0))) for c in cells]), jnp.float32)
@@ -519,7 +520,7 @@ class CommqNavEnv(Env):
 
         arrived = prev.arrived | arrived_now
         all_arrived = jnp.all(arrived)
-        time_up = w.step >= cfg.episode_steps
+        time_up = w.step >= self.episode_steps
         w = w.replace(path_length=prev.path_length + jnp.linalg.norm(w.pos - prev.pos, axis=-1), arrived=arrived,
                       arrival_step=jnp.where(arrived_now, w.step, prev.arrival_step),
                       time_up=time_up & ~all_arrived, robot_reward=robot_reward)

@@ -21,6 +21,7 @@ STEP_KEYS = ("env/formation_error", "env/conflicts", "env/conflict_onsets", "env
              "env/collision_onsets_within", "env/collision_onsets_between", "env/obstacle_contacts",
              "env/wall_contacts", "env/min_separation", "env/messages_community", "env/messages_all_neighbours",
              "env/messages_all_to_all", "env/nonfinite_commands", "reward/individual")
+FILTER_KEYS = ("env/filter_interventions", "env/filter_speed_cut", "env/filter_waiting")  # with the filter on
 FINAL_KEYS = ("arrived", "arrival_step", "path_length", "start_pos", "goal", "task_labels")
 
 
@@ -28,8 +29,9 @@ def make_rollout(env, agent, episodes: int, trajectories: bool = True):
     """A jitted (agent_states (S, ...), key) -> (first, traj, final): `episodes` greedy episodes
     per seed on the layouts drawn from `key`; traj holds per-step metrics (S, T, E) and, with
     `trajectories`, positions and headings (S, T, E, N, ...)."""
-    steps = env.scenario.episode_steps
+    steps = env.episode_steps
     vreset, vstep = jax.vmap(env.reset), jax.vmap(env.step)
+    keys = STEP_KEYS + (FILTER_KEYS if env.control.safety_filter else ())
 
     def one_seed(agent_state, key):
         s0 = vreset(jax.random.split(key, episodes))
@@ -38,7 +40,7 @@ def make_rollout(env, agent, episodes: int, trajectories: bool = True):
             a = agent.act(agent_state, observation(s), key, True)
             n = vstep(s, a)
             w = n.info["world"]
-            out = {"metrics": {k: n.metrics[k] for k in STEP_KEYS}, "reward": n.reward,
+            out = {"metrics": {k: n.metrics[k] for k in keys}, "reward": n.reward,
                    "running": s.done == 0}  # the step belongs to the episode (it had not ended before)
             if trajectories:
                 out.update(pos=w.pos, heading=w.heading)
@@ -70,6 +72,12 @@ def summarize(env, traj: dict, final: dict) -> dict:
     eff = M.path_efficiency(final["start_pos"], final["goal"], final["path_length"], arrived, cfg.goal_radius)
     min_sep = np.where(run > 0, m["env/min_separation"], np.inf).min(axis=0)  # (E,)
     nanmean = lambda x: float(np.nanmean(x)) if np.isfinite(x).any() else None
+    t_arrive = np.where(np.asarray(final["arrival_step"]) >= 0, final["arrival_step"], np.nan) * cfg.decision_dt
+    extra = {}
+    if "env/filter_interventions" in m:
+        extra = {"filter_interventions_per_robot_step": wsum("env/filter_interventions") / robot_steps,
+                 "filter_speed_cut_per_robot_step": wsum("env/filter_speed_cut") / robot_steps,
+                 "filter_waiting_per_robot_step": wsum("env/filter_waiting") / robot_steps}
     return {
         "success_rate": float(succ.mean()),
         "robot_arrival_rate": float(arrived.mean()),
@@ -97,7 +105,11 @@ def summarize(env, traj: dict, final: dict) -> dict:
         "messages_per_step_all_neighbours": wsum("env/messages_all_neighbours") / run.sum(),
         "messages_per_step_all_to_all": wsum("env/messages_all_to_all") / run.sum(),
         "nonfinite_commands": wsum("env/nonfinite_commands") / e,
-        "episode_steps": float(run.sum(axis=0).mean()),
+        "mean_episode_steps": float(run.sum(axis=0).mean()),
+        "episode_limit": int(run.shape[0]),
+        "mean_arrival_time_s": nanmean(t_arrive),
+        "last_arrival_time_s": float(np.nanmax(t_arrive)) if np.isfinite(t_arrive).any() else None,
+        **extra,
     }
 
 

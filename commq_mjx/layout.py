@@ -48,6 +48,29 @@ def scenario_layout(cfg: ScenarioConfig) -> Layout:
     return Layout(deploy, np.full((k, 2), half), goal, np.arctan2(d[:, 1], d[:, 0]))
 
 
+def longest_travel(cfg: ScenarioConfig, layout: Layout | None = None) -> float:
+    """Metres: the longest straight line from any point of a community's deployment region (its
+    corners bound it) to any of that community's goal places."""
+    layout = scenario_layout(cfg) if layout is None else layout
+    goals = goal_places(cfg, layout)
+    labels = np.repeat(np.arange(cfg.num_communities), cfg.community_sizes)
+    corners = np.array([[-1, -1], [-1, 1], [1, -1], [1, 1]], float)
+    far = 0.0
+    for k, (c, h) in enumerate(zip(layout.deploy_centers, layout.deploy_half)):
+        starts = c + corners * h  # (4, 2)
+        d = np.linalg.norm(starts[:, None] - goals[labels == k][None], axis=-1)
+        far = max(far, float(d.max()))
+    return far
+
+
+def episode_limit(cfg: ScenarioConfig) -> int:
+    """Decisions per episode: `episode_steps` when set, else
+    ceil(time_limit_factor * longest_travel / (max_speed * decision_dt))."""
+    if cfg.episode_steps is not None:
+        return int(cfg.episode_steps)
+    return int(np.ceil(cfg.time_limit_factor * longest_travel(cfg) / (cfg.max_speed * cfg.decision_dt) - 1e-9))
+
+
 def placement_cells(cfg: ScenarioConfig, layout: Layout) -> list[np.ndarray]:
     """Per community, grid cells (centres) whose jittered robots can never overlap or touch obstacles."""
     pitch = 2 * cfg.robot_radius + PLACEMENT_GAP

@@ -96,7 +96,9 @@ def convergence(values, steps, plateau_frac: float = 0.2, level: float = 0.9) ->
     plateau: the mean of the last `plateau_frac` of the evaluations (at least one);
     steps_to_convergence: the first step at which the curve has covered `level` (90 %) of the way
       from its first value to that plateau (None when it never rises, or falls, toward it);
-    auc: the curve's time-average, the trapezoid area over the training steps divided by their span.
+    auc: the curve's time-average, the trapezoid area over the training steps divided by their span;
+    spread_last: max - min of the evaluations in the last `plateau_frac` of the training steps (at
+      least two evaluations): a learner that solves and then forgets has a large spread.
     """
     import numpy as np
 
@@ -105,7 +107,11 @@ def convergence(values, steps, plateau_frac: float = 0.2, level: float = 0.9) ->
     ok = np.isfinite(v)
     v, s = v[ok], s[ok]
     if len(v) < 2:
-        return {"plateau": float(v[-1]) if len(v) else None, "steps_to_convergence": None, "auc": None}
+        return {"plateau": float(v[-1]) if len(v) else None, "steps_to_convergence": None, "auc": None,
+                "spread_last": None}
+    late = s >= s[-1] - plateau_frac * (s[-1] - s[0]) - 1e-9
+    late[-2:] = True
+    spread = float(v[late].max() - v[late].min())
     tail = max(1, int(round(plateau_frac * len(v))))
     plateau = float(v[-tail:].mean())
     rise = plateau - v[0]
@@ -115,4 +121,4 @@ def convergence(values, steps, plateau_frac: float = 0.2, level: float = 0.9) ->
         reached = (v - v[0]) / rise >= level
         first = int(s[np.argmax(reached)]) if reached.any() else None
     auc = float(np.trapezoid(v, s) / (s[-1] - s[0]))
-    return {"plateau": plateau, "steps_to_convergence": first, "auc": auc}
+    return {"plateau": plateau, "steps_to_convergence": first, "auc": auc, "spread_last": spread}

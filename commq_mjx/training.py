@@ -26,7 +26,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from commq_mjx import agents
 from commq_mjx.agents.base import Agent, EnvSpec, Observation, Transition
-from commq_mjx.config import RunConfig
+from commq_mjx.config import RunConfig, resolve
 from commq_mjx.env import CommqNavEnv
 
 
@@ -42,10 +42,13 @@ class Carry:
 
 def build(run: RunConfig, scenario=None, community=None, control=None) -> tuple[CommqNavEnv, Agent]:
     """The env and agent a run trains (or, with other parts, is evaluated on)."""
+    run = resolve(run)
     env = CommqNavEnv(scenario or run.scenario, community or run.community, control or run.control,
                       run.discretizer, state=run.learner.state, discount=run.learner.gamma)
+    cfg = env.scenario
     spec = EnvSpec(num_robots=env.num_robots, num_actions=env.num_actions, num_states=env.num_states,
-                   observation_size=env.observation_size)
+                   observation_size=env.observation_size, arena_size=cfg.arena, max_speed=cfg.max_speed,
+                   max_turn_rate=cfg.max_turn_rate)
     return env, agents.make_agent(run.learner, spec)
 
 

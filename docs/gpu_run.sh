@@ -22,8 +22,15 @@ case "$1" in
     python -m commq_mjx.bench solution "$@" --out "$OUT/bench_solution.json" 2>&1 | tee "$OUT/bench_solution.log"
     ;;
   compare)
-    shift
-    python -m eval.compare --num-worlds 1024 --steps 10000 --episodes 64 --runs-dir runs/gpu "$@" 2>&1 | tee "$OUT/compare.log"
-    tar czf "$OUT/reports.tgz" runs/gpu/report $(ls -d runs/gpu/*/*/eval runs/gpu/*/*/curve.jsonl runs/gpu/*/*/metrics.jsonl 2>/dev/null)
+    # bash docs/gpu_run.sh compare SETTING ARM [ARM...]: each arm's 10 seeds in one program, one
+    # report per arm (merged later with eval.compare --merge), copied out after every arm.
+    shift; setting=$1; shift
+    for arm in "$@"; do
+      python -m eval.compare --num-worlds 1024 --steps 10000 --episodes 64 --runs-dir runs/gpu --settings "$setting" \
+        --arms "$arm" --out "runs/gpu/report-$setting-$arm" 2>&1 | tee "$OUT/compare-$arm.log"
+      tag=$(ls runs/gpu | grep -E '^n[0-9]+-k' | head -1)
+      tar czf "$OUT/report-$arm.tgz" "runs/gpu/report-$setting-$arm" \
+        $(ls -d runs/gpu/*/"$arm"/eval/metrics.json runs/gpu/*/"$arm"/curve.jsonl runs/gpu/*/"$arm"/run.yaml 2>/dev/null)
+    done
     ;;
 esac

@@ -30,51 +30,16 @@ from commq_mjx import cli
 from commq_mjx.checkpoint import CheckpointError
 from commq_mjx.config import (RECORDING, RunConfig, apply_overrides, differing, from_dict, identity, read_file,
                               validate)
+from commq_mjx.experiments import ARMS, FULL_DEFAULTS, GROUPS, PAIRS, QUICK, fixed_policy_loop
 from commq_mjx.runs import CURVE_FILE, RunError, check_output_dir, read_metrics
 
-CONTROL_OFF = {"control.formation_blend": 0.0, "control.safety_filter": False, "control.exchange": True}
-# The community system: community learner + formation term + safety filter with community priority
-# + exchange; the baseline system: the independent learner + the same filter without community
-# information (no exchange, hence no priority and no knowledge of other communities; no formation term).
-# Blend 0.1: at 0.3 the formation term held communities at their start (10 seeds, CPU: arrival 0.008;
-# 0.1: 0.26 with formation error below the baseline system's; docs/ABLATIONS.md).
-COMMUNITY_SYSTEM = {"control.formation_blend": 0.1, "control.safety_filter": True, "control.exchange": True}
-BASELINE_SYSTEM = {"control.formation_blend": 0.0, "control.safety_filter": True, "control.exchange": False}
-TABULAR = {"learner.name": "tabular"}
-DQN = {"learner.name": "dqn"}
-COMMUNITY = {"learner.state": "community"}
-INDEPENDENT = {"learner.state": "independent"}
-ARMS: dict[str, dict] = {
-    "community": {**TABULAR, **COMMUNITY, **CONTROL_OFF},
-    "baseline": {**TABULAR, **INDEPENDENT, **CONTROL_OFF},
-    "dqn": {**DQN, **COMMUNITY, **CONTROL_OFF},
-    "dqn-baseline": {**DQN, **INDEPENDENT, **CONTROL_OFF},
-    "community-system": {**TABULAR, **COMMUNITY, **COMMUNITY_SYSTEM},
-    "baseline-system": {**TABULAR, **INDEPENDENT, **BASELINE_SYSTEM},
-    "dqn-system": {**DQN, **COMMUNITY, **COMMUNITY_SYSTEM},
-    "dqn-baseline-system": {**DQN, **INDEPENDENT, **BASELINE_SYSTEM},
-}
-GROUPS = {
-    "learners": ("community", "baseline", "dqn", "dqn-baseline"),
-    "full": ("community-system", "baseline-system", "dqn-system", "dqn-baseline-system"),
-    "tabular": ("community", "baseline"),
-    "deep": ("dqn", "dqn-baseline"),
-}
-PAIRS = (("community", "baseline"), ("dqn", "dqn-baseline"), ("community-system", "baseline-system"),
-         ("dqn-system", "dqn-baseline-system"))
 METRICS = ("success_rate", "robot_arrival_rate", "completion_time", "path_efficiency", "path_efficiency_arrived",
            "formation_error", "collision_events", "collision_events_within", "collision_events_between",
            "collision_pair_steps", "conflict_events", "conflict_rate", "min_separation", "individual_return",
            "episode_return", "messages_per_step", "steps_to_convergence_success", "auc_success",
-           "steps_to_convergence_r_ind", "auc_r_ind")
+           "steps_to_convergence_r_ind", "auc_r_ind", "spread_last20_success")
 HIGHER_IS_BETTER = {"success_rate", "robot_arrival_rate", "path_efficiency", "path_efficiency_arrived",
                     "min_separation", "individual_return", "episode_return", "auc_success", "auc_r_ind"}
-# The --quick form: a tiny world and budget, set before the command line (which can change any of it).
-QUICK = {"scenario.name": "formation", "scenario.num_robots": 4, "scenario.num_communities": 2,
-         "scenario.arena_size": 20.0, "scenario.region_half_size": 2.0, "scenario.episode_steps": 200,
-         "loop.num_worlds": 16, "loop.steps": 600, "loop.chunk": 100, "loop.checkpoint_every": 600,
-         "loop.eval_every": 200, "loop.eval_episodes": 4, "loop.num_seeds": 2, "learner.eps_decay_steps": 300}
-FULL_DEFAULTS = {"loop.num_seeds": 10, "loop.checkpoint_every": 8000, "loop.eval_every": 500}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,10 +47,11 @@ class CompareArgs:
     """Train and evaluate several arms over seeds and compare them with confidence intervals."""
 
     run: Annotated[RunConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=RunConfig)
-    arms: tuple[str, ...] = ("learners",)
-    """Arms or groups of arms to compare: learners (community, baseline, dqn, dqn-baseline; control
-    layer off), full (community-system, baseline-system, dqn-system, dqn-baseline-system), tabular,
-    deep, or any single arm name."""
+    arms: tuple[str, ...] = ("full",)
+    """Arms or groups of arms to compare (`commq_mjx.experiments`): full (controller,
+    community-system, fair-baseline-system, baseline-system and their DQN twins), learners
+    (community, baseline, dqn, dqn-baseline; control layer off), paper (both), tabular, deep,
+    tabular-systems, deep-systems, or any single arm name."""
     arm: tuple[str, ...] = ()
     """Extra arms, each 'NAME:field=value,field=value' (e.g. 'lam6:community.lam=0.6')."""
     pair: tuple[str, ...] = ()
@@ -161,6 +127,8 @@ def make_plan(args: CompareArgs, file_arms: dict | None = None) -> Plan:
     before any training."""
     import jax
 
+    from commq_mjx import agents
+
     arms = dict(ARMS)
     arms.update({k: dict(v) for k, v in (file_arms or {}).items()})
     for text in args.arm:
@@ -196,6 +164,8 @@ def make_plan(args: CompareArgs, file_arms: dict | None = None) -> Plan:
         for name in chosen:
             try:
                 run = validate(apply_overrides(base, arms[name]), jax.device_count())
+                if not agents.learns(run.learner.name):
+                    run = validate(fixed_policy_loop(run))
             except ValueError as e:
                 raise ValueError(f"arm {name!r} at setting {tag}: {e}") from None
             plan[tag][name] = (run, os.path.join(args.runs_dir, tag, name))
@@ -248,6 +218,7 @@ def convergence_of(run_dir: str, seeds: list[int]) -> list[dict]:
             res[f"steps_to_convergence_{name}"] = c["steps_to_convergence"]
             res[f"auc_{name}"] = c["auc"]
             res[f"plateau_{name}"] = c["plateau"]
+            res[f"spread_last20_{name}"] = c["spread_last"]
         res["curve"] = {"env_steps": steps, **{k: [r[k] for r in mine] for k in mine[0] if k.startswith("eval/")}} \
             if mine else {}
         out.append(res)
@@ -449,7 +420,7 @@ def write_setting(plan: Plan, tag: str, results: dict, out: str, status: str, wa
 
 
 SUMMARY_METRICS = ("success_rate", "robot_arrival_rate", "path_efficiency", "formation_error", "collision_events",
-                   "conflict_rate", "individual_return", "steps_to_convergence_success")
+                   "conflict_rate", "individual_return", "steps_to_convergence_success", "spread_last20_success")
 
 
 def write_summary(plan: Plan, found: dict[str, dict]) -> str:

@@ -1,12 +1,14 @@
-"""The control layer alone, under a hand-written goal-seeking policy (no learner):
-`python -m eval.controller [--num-robots 40 --num-communities 5] [--episodes 16] [--control.safety-filter]`.
+"""The control layer alone, under the scripted goal-seeking policy (no learner):
+`python -m eval.controller [--num-robots 40 --num-communities 5] [--episodes 64] [--factors 2 2.5 3]`.
 
-Every robot drives at full speed and turns toward its goal; the commands then pass through the
-configured control layer (formation term, wall guard, safety filter with its deadlock breaking).
-Reports, over `episodes` random layouts: the share of robots that arrive within the episode, the
-share of (episode, community) pairs that all arrive, collision events and pair-steps, the
-smallest separation, and the filter's interventions. This is how docs/CONTROL.md measures
-liveness and safety of the controller itself.
+The policy is the registered learner `scripted` (`commq_mjx.agents.scripted`): every robot
+turns toward its goal at full speed; its commands then pass through the configured control
+layer. The episodes are the evaluation's own (`commq_mjx.evaluation`: the same rollout and
+summary as for a trained learner), on `episodes` random layouts. This is how docs/CONTROL.md
+measures liveness and safety of the controller itself, and how the time-limit factor c of
+`scenario.time_limit_factor` was chosen: `--factors` runs the episodes once with the longest
+limit asked for and reports, for each c, the share of (episode, community) pairs whose every
+member arrives within ceil(c * longest travel / (max_speed * decision_dt)) decisions.
 """
 
 from __future__ import annotations
@@ -24,79 +26,61 @@ from commq_mjx.config import RunConfig, validate
 
 @dataclasses.dataclass(frozen=True)
 class ControllerArgs:
-    """Measure the control layer under a goal-seeking policy."""
+    """Measure the control layer under the scripted goal-seeking policy."""
 
     run: Annotated[RunConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=RunConfig)
     episodes: int = 16
     """Random layouts (episodes) run in parallel."""
     layout_seed: int = 12345
     """Seed of the layouts."""
+    factors: tuple[float, ...] = ()
+    """Time-limit factors c to report success for (one rollout at the largest; empty: the run's
+    own time limit only)."""
     out: Optional[str] = None
     """Write the result as JSON here."""
 
 
-def goal_seeking(state):
-    """(..., N, 2) commands: turn toward the goal (omega = 2 x heading error, clipped) at full
-    speed, slowing down (to half the distance to the goal, per second) when the goal is closer
-    than the turning circle lets the robot reach it (so that it does not orbit its goal)."""
-    import jax.numpy as jnp
-
-    w = state.info["world"]
-    to = w.goal - w.pos
-    err = jnp.arctan2(to[..., 1], to[..., 0]) - w.heading
-    err = jnp.mod(err + jnp.pi, 2 * jnp.pi) - jnp.pi
-    dist = jnp.linalg.norm(to, axis=-1)
-    v = jnp.where(jnp.abs(err) < 0.5, 1.0, jnp.clip(0.5 * dist, 0.2, 1.0))
-    return jnp.stack([v, jnp.clip(2.0 * err, -1.0, 1.0)], -1)
+def controller_run(run: RunConfig) -> RunConfig:
+    """`run` with the scripted policy as its learner (the world and control layer kept)."""
+    return run.replace(**{"learner.name": "scripted"})
 
 
-def measure(run: RunConfig, episodes: int, seed: int) -> dict:
-    import jax
-    import jax.numpy as jnp
+def success_within(arrival_step, labels, num_communities: int, limit: int) -> float:
+    """Share of (episode, community) pairs whose every member arrived within `limit` decisions
+    (arrival_step (E, N), -1 = never)."""
     import numpy as np
 
     from commq_mjx import metrics as M
-    from commq_mjx.env import CommqNavEnv
 
-    env = CommqNavEnv(run.scenario, run.community, run.control, run.discretizer, state=run.learner.state)
-    keys = ("env/collision_onsets", "env/collisions", "env/min_separation", "env/filter_interventions",
-            "env/filter_speed_cut", "env/obstacle_contacts", "env/wall_contacts")
-    vstep = jax.vmap(env.step)
+    arrived = (np.asarray(arrival_step) >= 0) & (np.asarray(arrival_step) <= limit)
+    return float(M.community_success(arrived, np.asarray(labels), num_communities).mean())
 
-    @jax.jit
-    def roll(key):
-        s0 = jax.vmap(env.reset)(jax.random.split(key, episodes))
 
-        def body(s, _):
-            n = vstep(s, goal_seeking(s))
-            out = {k: n.metrics.get(k, jnp.zeros(episodes)) for k in keys}
-            out["running"] = s.done == 0
-            return n, out
+def measure(run: RunConfig, episodes: int, seed: int, factors: tuple[float, ...] = ()) -> dict:
+    import math
 
-        sT, m = jax.lax.scan(body, s0, None, length=env.scenario.episode_steps)
-        w = sT.info["world"]
-        return m, w.arrived, w.arrival_step, w.task_labels
+    import jax
 
-    m, arrived, arrival_step, labels = jax.tree.map(np.asarray, roll(jax.random.PRNGKey(seed)))
-    run_mask = m["running"].astype(float)
-    tot = lambda k: float((m[k] * run_mask).sum())
-    succ = M.community_success(arrived, labels[0], env.scenario.num_communities)
-    robot_steps = run_mask.sum() * env.num_robots
-    t = np.where(arrival_step >= 0, arrival_step, np.nan) * env.dt
-    return {
-        "num_robots": env.num_robots, "num_communities": env.scenario.num_communities, "episodes": episodes,
-        "control": dataclasses.asdict(env.control),
-        "robot_arrival_rate": float(arrived.mean()),
-        "success_rate": float(succ.mean()),
-        "mean_arrival_time_s": float(np.nanmean(t)) if np.isfinite(t).any() else None,
-        "last_arrival_time_s": float(np.nanmax(t)) if np.isfinite(t).any() else None,
-        "collision_events": tot("env/collision_onsets") / episodes,
-        "collision_pair_steps": tot("env/collisions") / episodes,
-        "obstacle_contacts": (tot("env/obstacle_contacts") + tot("env/wall_contacts")) / episodes,
-        "min_separation": float(np.where(run_mask > 0, m["env/min_separation"], np.inf).min()),
-        "filter_interventions_per_robot_step": tot("env/filter_interventions") / max(robot_steps, 1),
-        "filter_speed_cut_per_robot_step": tot("env/filter_speed_cut") / max(robot_steps, 1),
-    }
+    from commq_mjx import evaluation, layout, training
+
+    run = controller_run(run)
+    scen = run.scenario
+    travel = layout.longest_travel(scen)
+    limits = {c: int(math.ceil(c * travel / (scen.max_speed * scen.decision_dt) - 1e-9)) for c in factors}
+    if limits:  # one rollout long enough for every factor asked for
+        run = run.replace(**{"scenario.episode_steps": max(max(limits.values()), layout.episode_limit(scen))})
+    env, agent = training.build(run)
+    rollout = evaluation.make_rollout(env, agent, episodes, trajectories=False)
+    states = jax.tree.map(lambda x: x[None], agent.init(jax.random.PRNGKey(0)))
+    _, traj, final = rollout(states, jax.random.PRNGKey(seed))
+    one = lambda tree: jax.tree.map(lambda x: x[0], tree)
+    res = {"num_robots": env.num_robots, "num_communities": scen.num_communities, "scenario": scen.name,
+           "episodes": episodes, "longest_travel_m": travel, "control": dataclasses.asdict(env.control),
+           **evaluation.summarize(env, one(traj), one(final))}
+    labels = final["task_labels"][0, 0]
+    res["success_by_factor"] = {f"{c:g}": {"episode_steps": n, "success_rate": success_within(
+        final["arrival_step"][0], labels, scen.num_communities, n)} for c, n in limits.items()}
+    return res
 
 
 def _main(argv) -> int:
@@ -104,11 +88,15 @@ def _main(argv) -> int:
     args = cli.parse(ControllerArgs, argv)
     if not isinstance(args.episodes, int) or args.episodes < 1:
         raise ValueError(f"episodes={args.episodes!r} is invalid: allowed an integer >= 1")
-    res = measure(validate(args.run), args.episodes, args.layout_seed)
+    if any(not (isinstance(c, (int, float)) and c > 0) for c in args.factors):
+        raise ValueError(f"factors={args.factors!r} is invalid: allowed numbers > 0")
+    res = measure(validate(args.run), args.episodes, args.layout_seed, tuple(args.factors))
     text = json.dumps(res, indent=1)
     if args.out:
-        with open(args.out, "w") as f:
-            f.write(text + "\n")
+        from commq_mjx.checkpoint import write_text_atomic
+
+        write_text_atomic(args.out, text + "\n")
+        print(f"wrote {args.out}", file=sys.stderr)
     print(text)
     return 0
 

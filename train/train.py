@@ -23,13 +23,14 @@ from typing import Annotated, Literal, Optional
 
 import tyro
 
-from commq_mjx import cli
+from commq_mjx import cli, layout
 from commq_mjx.checkpoint import CheckpointError
-from commq_mjx.config import (RESUMABLE, RunConfig, differing, dump_yaml, identity, load_file, validate)
+from commq_mjx.config import (AGENT_ALIASES, RESUMABLE, RunConfig, differing, dump_yaml, identity, load_file, resolve,
+                              validate)
 from commq_mjx.runs import (CONFIG_FILE, CURVE_FILE, FORMAT, METRICS_FILE, RunDir, RunError, plan_run_dir,
                             stored_run, trim_metrics)
 
-AGENTS = Literal["community", "baseline", "dqn", "dqn-baseline"]
+AGENTS = Literal[tuple(AGENT_ALIASES)]  # type: ignore[valid-type]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,11 +95,20 @@ def default_run_dir(run: RunConfig) -> str:
     return os.path.join("checkpoints", name)
 
 
+def episode_line(run: RunConfig, env) -> str:
+    """The time limit in use, and where it comes from."""
+    s = run.scenario
+    how = (f"derived: {s.time_limit_factor:g} x {layout.longest_travel(s):.1f} m longest travel at {s.max_speed:g} m/s"
+           if s.episode_steps is None else "scenario.episode_steps")
+    return f"episode limit {env.episode_steps} decisions = {env.episode_steps * s.decision_dt:.1f} s ({how})"
+
+
 def _meta(run: RunConfig, env, agent, metrics: list[dict]) -> dict:
     import jax
 
     return {
         "format": FORMAT, "code_version": code_version(), "agent": run.learner.agent, "run": identity(run),
+        "episode_steps": env.episode_steps,
         "num_seeds": run.loop.num_seeds, "num_states": env.num_states, "num_actions": env.num_actions,
         "observation_size": env.observation_size, "learner": agent.describe,
         "devices": [str(d) for d in jax.devices()], "metrics": metrics,
@@ -181,7 +191,7 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
     from commq_mjx.checkpoint import RunCheckpoints, write_text_atomic
 
     started = time.perf_counter()
-    validate(run, jax.device_count())
+    run = resolve(validate(run, jax.device_count()))
     run_dir = out or default_run_dir(run)
     if jax.process_index() == 0:
         plan_run_dir(run_dir, resume, overwrite)
@@ -195,7 +205,9 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
     seeds = [loop.seed + k for k in range(loop.num_seeds)]
     env, agent = training.build(run)
     print(f"{run.learner.agent}: {env.describe()}\n  {agent.describe}; {loop.num_seeds} seed(s) x "
-          f"{loop.num_worlds} worlds x {env.num_robots} robots on {jax.device_count()} device(s)", file=sys.stderr)
+          f"{loop.num_worlds} worlds x {env.num_robots} robots on {jax.device_count()} device(s)\n"
+          f"  {episode_line(run, env)}; gamma {run.learner.gamma:g}; epsilon {run.learner.eps_start:g} -> "
+          f"{run.learner.eps_end:g} over {run.learner.eps_decay_steps} steps", file=sys.stderr)
     mesh = training.make_mesh(loop.num_seeds, loop.num_worlds)
     carry = training.init_carry(env, agent, loop.num_worlds, training.seed_keys(loop.seed, loop.num_seeds))
 

@@ -13,6 +13,7 @@ from typing import Callable
 LEARNERS: dict[str, str | Callable] = {
     "tabular": "commq_mjx.agents.tabular:make",
     "dqn": "commq_mjx.agents.dqn:make",
+    "scripted": "commq_mjx.agents.scripted:make",
 }
 
 
@@ -27,6 +28,14 @@ def factory(name: str) -> Callable:
         module, attr = entry.split(":")
         entry = getattr(importlib.import_module(module), attr)
     return entry
+
+
+def learns(name: str) -> bool:
+    """False for a registered fixed policy (its module sets LEARNS = False)."""
+    entry = LEARNERS[name]
+    if isinstance(entry, str):
+        return getattr(importlib.import_module(entry.split(":")[0]), "LEARNS", True)
+    return getattr(entry, "learns", True)
 
 
 def make_agent(learner, spec):

@@ -20,6 +20,9 @@ class EnvSpec(NamedTuple):
     num_actions: int
     num_states: int  # size of the discrete state (tabular index range)
     observation_size: int  # length of the continuous observation
+    arena_size: float = 50.0  # metres (the observation's distance scale)
+    max_speed: float = 1.0  # m/s
+    max_turn_rate: float = 1.0  # rad/s
 
 
 class Observation(NamedTuple):
@@ -46,15 +49,20 @@ class Agent(NamedTuple):
     name: str
     describe: str  # one line for the start of a run: what the learner sees and holds
     init: Callable[[jax.Array], Any]  # key -> learner state
-    act: Callable[[Any, Observation, jax.Array, bool], jax.Array]  # (state, obs, key, greedy) -> (..., N) int32
+    # (state, obs, key, greedy) -> (..., N) int32 action indices, or (..., N, 2) float (v, omega)
+    # commands (a scripted policy); the env takes either
+    act: Callable[[Any, Observation, jax.Array, bool], jax.Array]
     update: Callable[[Any, Transition], tuple[Any, dict]]  # -> (state, metrics)
     epsilon: Callable[[Any], jax.Array]  # state -> current exploration rate
+    learns: bool = True  # False: a fixed policy (its training run is one chunk, for the record)
 
 
 def linear_epsilon(start: float, end: float, decay_steps: int, step: jax.Array) -> jax.Array:
     """Linear decay from `start` to `end` over `decay_steps`, constant afterwards."""
     import jax.numpy as jnp
 
+    if decay_steps is None:
+        raise ValueError("learner.eps_decay_steps is unresolved: build the learner from config.resolve(run)")
     frac = jnp.clip(step / decay_steps, 0.0, 1.0)
     return start + frac * (end - start)
 

@@ -1,0 +1,18 @@
+# The paper's Table 1, exactly where it gives a value (`--config table1`). Table 1 gives no
+# episode length: the derived time limit stays (`table1-60s` is the 60 s episode of earlier rounds).
+# Where the defaults depart from it and why: README, "Defaults and Table 1".
+scenario:
+  arena_size: 50.0      # 50 m x 50 m
+  num_robots: 30        # 20-40
+  num_communities: 3    # 3-5
+  max_speed: 1.0        # m/s
+  max_turn_rate: 1.0    # rad/s
+  decision_dt: 0.1      # s
+community:
+  lam: 0.4              # 0.3-0.6
+learner:
+  gamma: 0.95           # discount factor
+  tabular:
+    alpha: 0.1          # learning rate
+loop:
+  steps: 10000          # 5,000-10,000
