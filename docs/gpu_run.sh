@@ -2,7 +2,8 @@
 # One device call: install the carried wheels, then run the given benchmark or comparison step,
 # copying its JSON / reports to $OUT as soon as each finishes. Usage: bash docs/gpu_run.sh STEP
 set -uo pipefail
-python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$HOME/site" .whl/*.whl \
+# WHL: the carried wheels (default .whl; a snapshot of the tree under .gpu/ passes ../../.whl)
+python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$HOME/site" "${WHL:-.whl}"/*.whl \
   && export PYTHONPATH=$PWD:$HOME/site || exit 1
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt" 2>&1
