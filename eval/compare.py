@@ -349,7 +349,8 @@ def figure(stats_: dict, arms: list, path: str) -> None:
         cells = [(i, stats_["table"][m][a]) for i, a in enumerate(arms) if stats_["table"][m][a]["mean"] is not None]
         x = np.asarray([i for i, _ in cells])
         mv = np.asarray([c["mean"] for _, c in cells])
-        err = np.asarray([[c["mean"] - c["ci95"][0], c["ci95"][1] - c["mean"]] for _, c in cells]).T
+        # an interval of identical seeds (a fixed policy) can sit a rounding error off its mean
+        err = np.maximum(np.asarray([[c["mean"] - c["ci95"][0], c["ci95"][1] - c["mean"]] for _, c in cells]).T, 0.0)
         ax.bar(x, mv, yerr=err if len(mv) else None, capsize=3, color=[plt.get_cmap("tab10").colors[i % 10] for i in x])
         ax.set_xticks(np.arange(len(arms)), arms, rotation=40, fontsize=6, ha="right")
         ax.set_title(m, fontsize=8)
