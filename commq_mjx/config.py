@@ -509,8 +509,9 @@ class DQNConfig(_Part):
 class LearnerConfig(_Part):
     """The learner and the state it sees: two separate axes (`agents.LEARNERS` x STATES)."""
 
-    name: str = "tabular"
-    """Registered learner: 'tabular' (Formula 3 on a Q-table), 'dqn' (a deep Q-network) or
+    name: str = "dqn"
+    """Registered learner (default 'dqn': on the default run it brings every community in within a
+    few CPU minutes, README "Set-up"): 'tabular' (Formula 3 on a Q-table), 'dqn' (a deep Q-network) or
     'scripted' (the goal-seeking reference policy; learns nothing)."""
     state: Literal["community", "independent"] = "community"
     """'community': s_i = [x_i, x̄_c(i)] (Formula 1) and, by default, the community reward;
@@ -557,9 +558,9 @@ class LearnerConfig(_Part):
 class LoopConfig(_Part):
     """The batched training loop."""
 
-    num_worlds: Annotated[int, _short("--num-worlds")] = 32
+    num_worlds: Annotated[int, _short("--num-worlds")] = 64
     """Worlds simulated in parallel (B); split over all visible devices."""
-    steps: Annotated[int, _short("--steps")] = 8000
+    steps: Annotated[int, _short("--steps")] = 5000
     """Batched env steps to train for (each is B x N robot decisions)."""
     chunk: Annotated[int, _short("--chunk")] = 50
     """Env steps per jitted chunk (one lax.scan); steps and checkpoint_every are multiples of it."""
@@ -568,7 +569,7 @@ class LoopConfig(_Part):
     num_seeds: Annotated[int, _short("--num-seeds")] = 1
     """Independent seeds trained side by side in one compiled program (each its own learner,
     RNG and worlds); seed k gives exactly the one-seed run with seed + k."""
-    checkpoint_every: Annotated[int, _short("--checkpoint-every")] = 500
+    checkpoint_every: Annotated[int, _short("--checkpoint-every")] = 1000
     """Env steps between checkpoints (the last step is always saved)."""
     keep: Annotated[int, _short("--keep")] = 3
     """Latest checkpoints kept (the best, by mean reward, is kept apart)."""

@@ -203,8 +203,9 @@ def train_or_reuse(run: RunConfig, run_dir: str) -> bool:
     return True
 
 
-def convergence_of(run_dir: str, seeds: list[int]) -> list[dict]:
-    """Per seed: steps to 90 % of the greedy-success and r_ind plateaus, and each curve's AUC."""
+def convergence_of(run_dir: str, seeds: list[int], learns: bool = True) -> list[dict]:
+    """Per seed: steps to 90 % of the greedy-success and r_ind plateaus, each curve's AUC and the
+    spread of its last 20 % (for a policy that learns nothing only the spread: it converges at 0)."""
     from commq_mjx.metrics import convergence
 
     rows = read_metrics(os.path.join(run_dir, CURVE_FILE))
@@ -219,6 +220,8 @@ def convergence_of(run_dir: str, seeds: list[int]) -> list[dict]:
             res[f"auc_{name}"] = c["auc"]
             res[f"plateau_{name}"] = c["plateau"]
             res[f"spread_last20_{name}"] = c["spread_last"]
+            if not learns:
+                res[f"steps_to_convergence_{name}"] = res[f"auc_{name}"] = None
         res["curve"] = {"env_steps": steps, **{k: [r[k] for r in mine] for k in mine[0] if k.startswith("eval/")}} \
             if mine else {}
         out.append(res)
@@ -233,7 +236,10 @@ def run_arm(run: RunConfig, run_dir: str, episodes: int, eval_seed: int) -> tupl
     res = evaluate(EvalArgs(run_dir, episodes=episodes, seed=eval_seed, figures=False,
                             out=os.path.join(run_dir, "eval")), trained=run)
     seeds = res["train_seeds"]
-    per_seed = [{**m, **c, "seed": s} for m, c, s in zip(res["per_seed"], convergence_of(run_dir, seeds), seeds)]
+    from commq_mjx import agents
+
+    conv = convergence_of(run_dir, seeds, agents.learns(run.learner.name))
+    per_seed = [{**m, **c, "seed": s} for m, c, s in zip(res["per_seed"], conv, seeds)]
     return per_seed, trained
 
 
@@ -363,6 +369,8 @@ def curves_figure(results: dict[str, list[dict]], path: str) -> None:
     """Greedy learning curves on the held-out layouts: mean over seeds with a 95 % bootstrap band."""
     plt = _plt()
     fig, axs = plt.subplots(1, len(CURVE_PANELS), figsize=(4 * len(CURVE_PANELS), 3.3))
+    span = max((max(r["curve"]["env_steps"]) for rs in results.values() for r in rs
+                if r.get("curve") and r["curve"].get("env_steps")), default=0)
     for i, (arm, runs) in enumerate(results.items()):
         curves = [r["curve"] for r in runs if r.get("curve")]
         if not curves:
@@ -370,9 +378,14 @@ def curves_figure(results: dict[str, list[dict]], path: str) -> None:
         n = min(len(c["env_steps"]) for c in curves)
         x = np.asarray(curves[0]["env_steps"][:n], float)
         color = plt.get_cmap("tab10").colors[i % 10]
+        fixed = x[-1] < 0.1 * span  # a policy that learns nothing ran one chunk: a level, not a curve
         for ax, (key, title) in zip(axs, CURVE_PANELS):
             y = np.asarray([[np.nan if v is None else v for v in c[key][:n]] for c in curves], float)
             mean = np.nanmean(y, axis=0)
+            if fixed:
+                ax.axhline(float(np.nanmean(mean)), color=color, ls="--", lw=1, label=f"{arm} (fixed policy)")
+                ax.set_title(title, fontsize=9)
+                continue
             lo, hi = _band(y)
             ax.plot(x, mean, color=color, label=f"{arm} ({len(curves)} seeds)")
             ax.fill_between(x, lo, hi, color=color, alpha=0.18, lw=0)
@@ -401,7 +414,7 @@ def write_setting(plan: Plan, tag: str, results: dict, out: str, status: str, wa
 
     stats_, md = report(results, plan.pairs)
     os.makedirs(out, exist_ok=True)
-    run0 = next(iter(plan.settings[tag].values()))[0]
+    run0 = max((r for r, _ in plan.settings[tag].values()), key=lambda r: r.loop.steps)  # a fixed policy runs one chunk
     budget = (f"{run0.loop.num_seeds} seeds per arm in one program each; {run0.loop.num_worlds} worlds x "
               f"{run0.loop.steps} steps; {plan.args.episodes} greedy episodes per seed; scenario "
               f"{run0.scenario.name}, {run0.scenario.num_robots} robots, {run0.scenario.num_communities} "
@@ -511,7 +524,10 @@ def merge_reports(folders: tuple[str, ...], out: str, pairs=PAIRS) -> dict[str, 
                 rec = json.load(f)
             tag = rec["setting"]
             s = settings.setdefault(tag, {"runs": {}, "curves": {}, "arms": {}, "budget": rec["budget"],
-                                          "device": rec["device"], "sources": []})
+                                          "device": rec["device"], "sources": [], "steps": -1})
+            steps = rec.get("run_config", {}).get("loop", {}).get("steps", 0)
+            if steps > s["steps"]:  # the budget line of the longest-trained arm (a fixed policy runs one chunk)
+                s["budget"], s["steps"] = rec["budget"], steps
             for arm, runs in rec["runs"].items():
                 s["runs"][arm] = runs
                 s["curves"][arm] = rec["curves"][arm]

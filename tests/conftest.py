@@ -57,14 +57,17 @@ def learner_config(name: str = "tabular", **kw):
     own_cls = TabularConfig if name == "tabular" else DQNConfig
     own_names = {f.name for f in dataclasses.fields(own_cls)}
     own = own_cls(**{k: v for k, v in kw.items() if k in own_names})
-    return LearnerConfig(name=name, **{name: own}, **{k: v for k, v in kw.items() if k not in own_names})
+    shared = {"eps_decay_steps": 3000, **{k: v for k, v in kw.items() if k not in own_names}}
+    return LearnerConfig(name=name, **{name: own}, **shared)
 
 
 # ----------------------------------------------------------------------------- training runs
-# The smallest scenario: 4 robots in 2 communities on parallel 14 m paths in a 20 m arena.
+# The smallest scenario: 4 robots in 2 communities on parallel 14 m paths in a 20 m arena, the
+# control layer off (tests of the control layer switch it on themselves).
 TINY = {"scenario.name": "formation", "scenario.num_robots": 4, "scenario.num_communities": 2,
         "scenario.arena_size": 20.0, "scenario.region_half_size": 2.0, "scenario.episode_steps": 200,
-        "learner.eps_decay_steps": 750, "loop.num_worlds": 16, "loop.steps": 200, "loop.chunk": 50,
+        "learner.eps_decay_steps": 750, "control.formation_blend": 0.0, "control.safety_filter": False,
+        "loop.num_worlds": 16, "loop.steps": 200, "loop.chunk": 50,
         "loop.checkpoint_every": 100, "loop.eval_every": 0}
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

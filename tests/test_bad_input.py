@@ -16,7 +16,7 @@ from commq_mjx.config import ScenarioConfig
 from commq_mjx.env import CommqNavEnv
 from tests.conftest import ROOT, SMALL, snapshot, train_tiny
 
-TRAIN_BASE = ["--scenario", "formation", "--num-robots", "4", "--num-communities", "2", "--arena-size", "20",
+TRAIN_BASE = ["--agent", "community", "--formation-blend", "0", "--safety-filter", "False", "--scenario", "formation", "--num-robots", "4", "--num-communities", "2", "--arena-size", "20",
               "--region-half-size", "2", "--episode-steps", "100", "--num-worlds", "4", "--steps", "50",
               "--chunk", "50", "--checkpoint-every", "50", "--eval-every", "0", "--no-progress", "--no-tensorboard"]
 

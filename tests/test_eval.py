@@ -217,13 +217,15 @@ def test_arms_are_run_config_overrides(tmp_path):
     plan = cmp.make_plan(args, arms)
     assert set(plan.settings) == {"n20-k3-lam0.3", "n40-k5-lam0.6"}
     runs = plan.settings["n40-k5-lam0.6"]
-    assert list(runs) == ["community-system", "baseline-system", "dqn-system", "dqn-baseline-system", "lam6", "tight"]
+    assert list(runs) == ["controller", "community-system", "fair-baseline-system", "baseline-system", "dqn-system",
+                          "dqn-fair-baseline-system", "dqn-baseline-system", "lam6", "tight"]
     sysc, sysb = runs["community-system"][0], runs["baseline-system"][0]
     assert sysc.control.safety_filter and sysb.control.safety_filter
     assert sysc.control.exchange and not sysb.control.exchange and sysb.control.formation_blend == 0.0
     assert sysc.learner.state == "community" and sysb.learner.state == "independent"
     assert runs["lam6"][0].community.lam == 0.6 and runs["tight"][0].control.safety_margin == 0.3
-    assert all(r.loop.steps == 400 and r.loop.num_seeds == 10 for r, _ in runs.values())
+    assert all(r.loop.steps == 400 and r.loop.num_seeds == 10 for a, (r, _) in runs.items() if a != "controller")
+    assert runs["controller"][0].loop.steps == runs["controller"][0].loop.chunk  # learns nothing: one chunk
     assert runs["tight"][0].scenario.num_robots == 40
     assert ("lam6", "tight") in plan.pairs and ("community-system", "baseline-system") in plan.pairs
 

@@ -177,7 +177,7 @@ def test_corrupted_or_mismatched_checkpoint_raises_and_writes_nothing(tmp_path):
 
 
 def _tiny_flags(out):
-    return ["--scenario", "formation", "--num-robots", "4", "--num-communities", "2", "--arena-size", "20",
+    return ["--agent", "community", "--formation-blend", "0", "--safety-filter", "False", "--scenario", "formation", "--num-robots", "4", "--num-communities", "2", "--arena-size", "20",
             "--region-half-size", "2", "--episode-steps", "200", "--num-worlds", "16", "--steps", "100",
             "--chunk", "50", "--checkpoint-every", "50", "--eval-every", "0", "--out", str(out), "--no-progress",
             "--no-tensorboard"]
@@ -324,7 +324,8 @@ def test_two_processes_learn_what_one_process_with_four_devices_learns(tmp_path)
     forced CPU devices each) train the same run as one process with four devices."""
     from tests.conftest import restore_final, tiny_run
 
-    flags = ["--scenario", "formation", "--num-robots", "4", "--num-communities", "2", "--arena-size", "20",
+    flags = ["--agent", "community", "--formation-blend", "0", "--safety-filter", "False",
+             "--scenario", "formation", "--num-robots", "4", "--num-communities", "2", "--arena-size", "20",
              "--region-half-size", "2", "--episode-steps", "200", "--num-worlds", "8", "--steps", "100", "--chunk", "50",
              "--checkpoint-every", "50", "--eval-every", "50", "--no-progress", "--no-tensorboard"]
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
