@@ -81,6 +81,10 @@ class RunCheckpoints:
     def latest_step(self) -> int | None:
         return self._latest.latest_step()
 
+    def steps(self) -> list[int]:
+        """The steps kept under latest/, in order."""
+        return sorted(self._latest.all_steps())
+
     def best_step(self) -> int | None:
         return self._best.best_step() if self._best.all_steps() else None
 

@@ -126,9 +126,38 @@ def apply_agent_alias(run, agent: str | None, argv: list[str]):
     return run.replace(**{"learner.name": name, "learner.state": state})
 
 
+CACHE_ENV = "COMMQ_COMPILE_CACHE"  # a folder, or "off"
+
+
+def compilation_cache_dir() -> str | None:
+    """Where the commands keep JAX's persistent compilation cache: $COMMQ_COMPILE_CACHE, else
+    $JAX_COMPILATION_CACHE_DIR, else ~/.cache/commq_mjx/jax; None when $COMMQ_COMPILE_CACHE=off."""
+    import os
+
+    mine = os.environ.get(CACHE_ENV)
+    if mine is not None and mine.lower() in ("off", "0", "none", ""):
+        return None
+    return mine or os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.path.join(
+        os.path.expanduser("~"), ".cache", "commq_mjx", "jax")
+
+
+def enable_compilation_cache() -> str | None:
+    """Turns JAX's persistent compilation cache on (a second run of the same shapes loads its
+    programs instead of compiling them: the training chunk alone takes 20-45 s to compile)."""
+    path = compilation_cache_dir()
+    if path is None:
+        return None
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    return path
+
+
 def run_command(main: Callable[[], int], errors: tuple[type, ...]) -> int:
-    """Runs a command's body; an expected error (bad input, unreadable run) prints one line
-    and returns 2."""
+    """Runs a command's body with the compilation cache on; an expected error (bad input,
+    unreadable run) prints one line and returns 2."""
+    enable_compilation_cache()
     try:
         return main()
     except UsageError as e:

@@ -401,6 +401,10 @@ class ControlConfig(_Part):
     Measured with a goal-seeking policy, 30 robots crossing: 83 % arrive in 60 s without, 92 % with."""
     steer_range: float = 1.5
     """Metres (surface gap) within which robots ahead are steered away from."""
+    action_frame: Annotated[Literal["robot", "goal"], _short("--action-frame")] = "robot"
+    """Frame of the discrete turn levels: 'robot' (default): turn rates (-1, -0.5, 0, 0.5, 1) x
+    max_turn_rate; 'goal': heading targets 0, +-45 and +-90 degrees off the goal bearing, tracked
+    at 2 rad/s per rad (`control.goal_frame_command`). The speed levels are the same."""
     exchange: Annotated[bool, _short("--exchange")] = True
     """Communities exchange aggregates over bridges; False: no community ever hears of another."""
 
@@ -420,6 +424,7 @@ class ControlConfig(_Part):
         _unit(self, ("yield_turn",))
         _counts(self, ("yield_steps", "max_wait"), low=0)
         _flags(self, ("safety_filter", "exchange"))
+        _require(self.action_frame in ("robot", "goal"), "action_frame", self.action_frame, "one of ('robot', 'goal')")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -470,9 +475,18 @@ class TabularConfig(_Part):
     """'shared': one table for all robots; 'per_robot': a table per robot index (the paper's Q_i)."""
     q_init: float = 0.0
     """Initial value of every table entry."""
+    step_size: Literal["constant", "visits"] = "constant"
+    """'constant': every updated entry moves alpha of the way to the mean of its batch's targets
+    (Formula 3); 'visits': it moves max(alpha_min, k / (n + k)) of the way, n the transitions it
+    has averaged so far and k this step's (a running mean of all its targets, Robbins-Monro,
+    floored so that later targets still count)."""
+    alpha_min: float = 0.01
+    """The floor of the 'visits' step size."""
 
     def _check(self):
         _require(_number(self.alpha) and 0.0 < self.alpha <= 1.0, "alpha", self.alpha, "in (0, 1]")
+        _require(self.step_size in ("constant", "visits"), "step_size", self.step_size, "one of ('constant', 'visits')")
+        _unit(self, ("alpha_min",), lo_open=True)
         _require(self.tables in TABLE_MODES, "tables", self.tables, f"one of {TABLE_MODES}")
         _require(_number(self.q_init), "q_init", self.q_init, "a finite number")
 

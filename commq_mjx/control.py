@@ -41,6 +41,22 @@ def to_command(actions: jax.Array, max_speed: float, max_turn_rate: float) -> ja
     return jnp.stack([v, w], -1)
 
 
+def goal_frame_command(actions: jax.Array, pos: jax.Array, heading: jax.Array, goal: jax.Array, max_speed: float,
+                       max_turn_rate: float, gain: float = 2.0) -> jax.Array:
+    """int (N,) actions -> (N, 2) (v, omega) in the goal frame: the speed level as in
+    `to_command`; the turn level picks a heading target offset from the bearing of the goal by
+    TURN_LEVELS x 90 degrees (0 = at the goal; +-45, +-90 degrees to the left / right), tracked
+    with omega = clip(gain x heading error). Action 12 is then full speed toward the goal, the
+    scripted policy's command, and a table need not learn the bearing-to-turn map sector by sector."""
+    a = jnp.clip(actions, 0, NUM_ACTIONS - 1)
+    v = jnp.asarray(SPEED_LEVELS)[a // len(TURN_LEVELS)] * max_speed
+    offset = jnp.asarray(TURN_LEVELS)[a % len(TURN_LEVELS)] * (jnp.pi / 2)
+    to = goal - pos
+    err = jnp.arctan2(to[:, 1], to[:, 0]) + offset - heading
+    err = jnp.mod(err + jnp.pi, 2 * jnp.pi) - jnp.pi
+    return jnp.stack([v, jnp.clip(gain * err, -max_turn_rate, max_turn_rate)], -1)
+
+
 def chord_heading(heading: jax.Array, omega: jax.Array, dt: float) -> jax.Array:
     """Direction of the chord of a unicycle arc held for dt: the exact mean heading."""
     return heading + 0.5 * omega * dt

@@ -211,8 +211,11 @@ class CommqNavEnv(Env):
         A command with a non-finite entry is replaced by stop (0, 0) and counted."""
         cfg, ctl = self.scenario, self.control
         finite = jnp.all(jnp.isfinite(action), axis=-1) if action.ndim == 2 else jnp.ones(action.shape, bool)
-        learned = control.to_command(jnp.where(finite[:, None], action, 0.0) if action.ndim == 2 else action,
-                                     cfg.max_speed, cfg.max_turn_rate)
+        if action.ndim == 1 and ctl.action_frame == "goal":
+            learned = control.goal_frame_command(action, w.pos, w.heading, w.goal, cfg.max_speed, cfg.max_turn_rate)
+        else:
+            learned = control.to_command(jnp.where(finite[:, None], action, 0.0) if action.ndim == 2 else action,
+                                         cfg.max_speed, cfg.max_turn_rate)
         cmd = learned
         m = {"env/nonfinite_commands": jnp.sum(~finite).astype(jnp.float32)}
         if ctl.formation_blend > 0:

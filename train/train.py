@@ -19,6 +19,8 @@ import os
 import subprocess
 import sys
 import time
+
+LAUNCH = time.perf_counter()  # as early as this module is imported: "launch" in the start-up timings
 from typing import Annotated, Literal, Optional
 
 import tyro
@@ -251,6 +253,9 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
             while steps < loop.steps:
                 carry, m = step_fn(carry)
                 steps = training.step_count(carry)
+                if steps == start + loop.chunk:
+                    print(f"first training chunk done {time.perf_counter() - LAUNCH:.1f} s after launch",
+                          file=sys.stderr)
                 host = training.to_host(m)
                 for k, seed in enumerate(seeds):
                     row = {"train/env_steps": steps, "seed": seed,

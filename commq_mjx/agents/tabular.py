@@ -7,7 +7,9 @@ Q(s, a) <- (1 - alpha) Q(s, a) + alpha [r + gamma max_a' Q(s', a')]
 * thousands of worlds update the same table(s) in one step. All targets are computed from the
   table before the step; then every distinct (table, s, a) hit k >= 1 times in the batch gets
   ONE Formula-3 update toward the mean of its k targets:
-      Q(s, a) <- (1 - alpha) Q(s, a) + alpha * mean_k(target_k).
+      Q(s, a) <- (1 - alpha) Q(s, a) + alpha * mean_k(target_k),
+  alpha fixed (Table 1: 0.1) or, with `step_size='visits'`, max(alpha_min, k / (n + k)) after n
+  earlier transitions of that entry: the running mean of all its targets, floored.
   (Applying k updates in sequence would weight the batch order; averaging makes a step
   independent of how worlds are ordered or sharded.) The mean is taken in two passes (a first
   mean, then the mean of the targets' deviations from it), so summing thousands of float32
@@ -36,10 +38,27 @@ class TabularState:
     step: jax.Array  # updates applied = env steps taken (int32); drives the epsilon schedule
 
 
+@struct.dataclass
+class CountedTabularState(TabularState):
+    """With the 'visits' step size: how many transitions each entry has averaged."""
+
+    visits: jax.Array  # (T, S, A) float32
+
+
 def init(cfg: LearnerConfig, num_states: int, num_actions: int, num_robots: int) -> TabularState:
     t = 1 if cfg.tabular.tables == "shared" else num_robots
-    return TabularState(q=jnp.full((t, num_states, num_actions), cfg.tabular.q_init, jnp.float32),
-                        step=jnp.zeros((), jnp.int32))
+    q = jnp.full((t, num_states, num_actions), cfg.tabular.q_init, jnp.float32)
+    step = jnp.zeros((), jnp.int32)
+    if cfg.tabular.step_size == "visits":
+        return CountedTabularState(q=q, step=step, visits=jnp.zeros_like(q))
+    return TabularState(q=q, step=step)
+
+
+def step_sizes(cfg: LearnerConfig, ts: TabularState, count: jax.Array) -> jax.Array:
+    """The step size of every entry this update (T, S, A), given this step's counts."""
+    if cfg.tabular.step_size == "visits":
+        return jnp.maximum(cfg.tabular.alpha_min, count / jnp.maximum(ts.visits + count, 1.0))
+    return jnp.full_like(count, cfg.tabular.alpha)
 
 
 def epsilon(cfg: LearnerConfig, step: jax.Array) -> jax.Array:
@@ -84,14 +103,22 @@ def update(cfg: LearnerConfig, ts: TabularState, s, a, r, s_next, terminal, mask
     dev = jnp.zeros_like(ts.q).at[idx].add(flat((target - first[idx].reshape(target.shape)) * w)) / safe
     mean_target = first + dev
     hit = count > 0
-    alpha = cfg.tabular.alpha
+    alpha = step_sizes(cfg, ts, count)
     q = jnp.where(hit, (1.0 - alpha) * ts.q + alpha * mean_target, ts.q)
     td = (target - ts.q[t, s, a]) * w
     n = jnp.maximum(jnp.sum(w), 1.0)
+    entries = jnp.sum(hit).astype(jnp.float32)
     metrics = {
         "train/td_abs": jnp.sum(jnp.abs(td)) / n,
         "train/table_coverage": jnp.mean(jnp.any(q != cfg.tabular.q_init, axis=-1).astype(jnp.float32)),
+        # how the batch falls on the table: entries updated this step, transitions averaged per entry
+        "train/entries_updated": entries,
+        "train/transitions_per_entry": jnp.sum(w) / jnp.maximum(entries, 1.0),
+        "train/max_transitions_per_entry": jnp.max(count),
     }
+    if isinstance(ts, CountedTabularState):
+        ts = ts.replace(visits=ts.visits + count)
+        metrics["train/step_size_mean"] = jnp.sum(jnp.where(hit, alpha, 0.0)) / jnp.maximum(entries, 1.0)
     return ts.replace(q=q, step=ts.step + 1), metrics
 
 
