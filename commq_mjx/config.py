@@ -32,6 +32,7 @@ INT32_MAX = 2**31 - 1  # step and episode counters are int32 on the device
 SCENARIOS = ("formation", "crossing", "dense")
 CONTACT_MODES = ("none", "obstacles")
 MJX_LAYOUTS = ("joint", "per_robot")
+NEIGHBOR_MODES = ("all_pairs", "grid")
 FORMATION_SHAPES = ("line", "wedge", "grid", "circle")
 LABEL_SOURCES = ("assigned", "detected")
 STATES = ("community", "independent")
@@ -197,6 +198,18 @@ class ScenarioConfig(_Part):
     (docs/BENCHMARKS.md)."""
     substeps: int = 1
     """MJX steps per decision; the unicycle command is re-aimed along the current heading at each."""
+    neighbors: Annotated[Literal["all_pairs", "grid"], _short("--neighbors")] = "all_pairs"
+    """How pairwise quantities (graph, percepts, conflicts, collisions, safety filter, steering,
+    formation repulsion) find their pairs: 'all_pairs' (every pair, O(N^2): the reference) or
+    'grid' (uniform grids whose cells are at least as wide as the ranges they serve, O(N K): the
+    same results while no cell overflows; env/grid_overflow counts robots left out). On the grid
+    the nearest-robot percept and env/min_separation see robots within the communication range."""
+    grid_cell_capacity: int = 16
+    """grid: robots one cell of the communication-range grid holds (a robot's candidates are the
+    9 cells around it: 9x this many slots)."""
+    grid_near_capacity: int = 8
+    """grid: robots one cell of the short-range grid (filter, steering, repulsion, collisions,
+    conflicts; cells as wide as the longest of those ranges) holds."""
 
     def _normalize(self):
         if isinstance(self.obstacles, list):
@@ -242,6 +255,8 @@ class ScenarioConfig(_Part):
                  "an integer in [1, 50]")
         _require(self.contact_mode in CONTACT_MODES, "contact_mode", self.contact_mode, f"one of {CONTACT_MODES}")
         _require(self.mjx_layout in MJX_LAYOUTS, "mjx_layout", self.mjx_layout, f"one of {MJX_LAYOUTS}")
+        _require(self.neighbors in NEIGHBOR_MODES, "neighbors", self.neighbors, f"one of {NEIGHBOR_MODES}")
+        _counts(self, ("grid_cell_capacity", "grid_near_capacity"))
         _require(self.formation_shape in FORMATION_SHAPES, "formation_shape", self.formation_shape,
                  f"one of {FORMATION_SHAPES}")
         _require(self.goal_assignment in ("nearest", "index"), "goal_assignment", self.goal_assignment,

@@ -16,6 +16,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from commq_mjx.neighbors import Candidates, take
+
 SPEED_LEVELS = (0.0, 0.5, 1.0)
 TURN_LEVELS = (-1.0, -0.5, 0.0, 0.5, 1.0)
 NUM_ACTIONS = len(SPEED_LEVELS) * len(TURN_LEVELS)
@@ -77,20 +79,38 @@ def wall_guard(pos: jax.Array, heading: jax.Array, cmd: jax.Array, dt: float, lo
     return jnp.stack([jnp.where(inside, v, 0.0), w], -1)
 
 
+# ----------------------------------------------------------------------------- the pair axis
+# Pairwise terms run over a pair axis: all robots (N, N), or a neighbour list (N, K) of
+# `neighbors.Candidates`; the formulas are the same, so both paths compute the same terms.
+
+
+def pair_vectors(pos: jax.Array, pairs: Candidates | None) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """p_i - p_j as x and y arrays over the pair axis, and the mask of real pairs (not i itself,
+    not padding). x / y arrays rather than (N, K, 2): several times faster on the CPU."""
+    if pairs is None:
+        return pos[:, 0, None] - pos[None, :, 0], pos[:, 1, None] - pos[None, :, 1], ~jnp.eye(pos.shape[0], dtype=bool)
+    return pairs.dx, pairs.dy, pairs.valid
+
+
+def other(x: jax.Array, pairs: Candidates | None, fill) -> jax.Array:
+    """x_j over the pair axis: (1, N) for all robots, (N, K) on a neighbour list."""
+    return x[None, :] if pairs is None else take(pairs, x, fill)
+
+
 # ----------------------------------------------------------------------------- formation keeping
 
 
 def formation_command(pos: jax.Array, heading: jax.Array, place: jax.Array, feedforward: jax.Array,
                       gain: float, projection_distance: float, max_speed: float, max_turn_rate: float,
                       labels: jax.Array | None = None, repulsion: float = 0.0, repulsion_range: float = 1.0,
-                      robot_radius: float = 0.3) -> jax.Array:
+                      robot_radius: float = 0.3, pairs: Candidates | None = None) -> jax.Array:
     """(N, 2) (v, omega) that drives each robot to its formation place (section 5.2).
 
     The desired velocity u = gain * (place - p) + feedforward (the community's mean velocity, so the
     term follows the community instead of holding it back) + repulsion from the members of the
     robot's own community closer than `repulsion_range` (surface gap): repulsion * (1 - gap /
     repulsion_range) along the unit vector away from each, so keeping formation never pushes two
-    members into each other. u is mapped to the unicycle through a point `projection_distance`
+    members into each other (`pairs`: the neighbour lists to look in; None: all robots). u is mapped to the unicycle through a point `projection_distance`
     ahead of the robot: v = u . e, omega = (u . e_perp) / l, clipped to the limits (v >= 0: a place
     behind the robot makes it turn on the spot). Without repulsion, along this map
     d/dt |place - p|^2 / 2 = -v (u . e) <= 0 at a fixed place, so the distance never grows. It
@@ -100,11 +120,11 @@ def formation_command(pos: jax.Array, heading: jax.Array, place: jax.Array, feed
     n = jnp.stack([-jnp.sin(heading), jnp.cos(heading)], -1)
     u = gain * (place - pos) + feedforward
     if repulsion > 0 and labels is not None:
-        d = pos[:, None, :] - pos[None, :, :]  # p_i - p_j
-        dist = jnp.sqrt(jnp.sum(d * d, -1) + 1e-12)
-        same = (labels[:, None] == labels[None, :]) & ~jnp.eye(pos.shape[0], dtype=bool)
+        dx, dy, real = pair_vectors(pos, pairs)  # p_i - p_j
+        dist = jnp.sqrt(dx * dx + dy * dy + 1e-12)
+        same = real & (labels[:, None] == other(labels, pairs, -1))
         push = jnp.where(same, jnp.clip(1.0 - (dist - 2 * robot_radius) / repulsion_range, 0.0, 1.0), 0.0)
-        u = u + repulsion * jnp.sum(push[..., None] * d / dist[..., None], 1)
+        u = u + repulsion * jnp.stack([jnp.sum(push * dx / dist, 1), jnp.sum(push * dy / dist, 1)], -1)
     v = jnp.clip(jnp.sum(u * e, -1), 0.0, max_speed)
     w = jnp.clip(jnp.sum(u * n, -1) / projection_distance, -max_turn_rate, max_turn_rate)
     return jnp.stack([v, w], -1)
@@ -119,11 +139,12 @@ def blend(learned: jax.Array, formation: jax.Array, beta: float) -> jax.Array:
 
 
 def _speed_bounds(heading, w, dt, delta, pair_budget, normals, obstacle_budget):
-    """Per robot, the largest forward speed each pair (N, N) and each surface (N, M) constraint
-    allows for turn rate w (inf where a constraint does not bind at any speed)."""
+    """Per robot, the largest forward speed each pair (N, K) and each surface (N, M) constraint
+    allows for turn rate w (inf where a constraint does not bind at any speed); `delta` is
+    p_i - p_j as (x, y) arrays."""
     th = chord_heading(heading, w, dt)
     e = jnp.stack([jnp.cos(th), jnp.sin(th)], -1)
-    a = 2.0 * dt * jnp.sum(delta * e[:, None, :], -1)  # d(2 delta . d_i) / dv_i
+    a = 2.0 * dt * (delta[0] * e[:, 0, None] + delta[1] * e[:, 1, None])  # d(2 delta . d_i) / dv_i
     ub_pair = jnp.where(a < 0, pair_budget / jnp.maximum(-a, 1e-12), jnp.inf)
     ao = dt * jnp.sum(normals * e[:, None, :], -1)
     ub_obs = jnp.where(ao < 0, obstacle_budget / jnp.maximum(-ao, 1e-12), jnp.inf)
@@ -139,7 +160,7 @@ def safety_filter(cmd: jax.Array, pos: jax.Array, heading: jax.Array, shares: ja
                   surface_normals: jax.Array, surface_gaps: jax.Array, yielding: jax.Array | None = None,
                   waited: jax.Array | None = None, *, dt: float, robot_radius: float, margin: float,
                   gamma: float, sensing_range: float, yield_turn: float, max_speed: float, max_turn_rate: float,
-                  max_wait: int = 0) -> tuple[jax.Array, jax.Array, jax.Array]:
+                  max_wait: int = 0, pairs: Candidates | None = None) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Closed-form discrete-time barrier filter for unicycles (section 5.3); one world.
 
     Barriers: h_ij = |p_i - p_j|^2 - D^2 with D = 2 r + margin for robot pairs within
@@ -166,13 +187,16 @@ def safety_filter(cmd: jax.Array, pos: jax.Array, heading: jax.Array, shares: ja
         `yield_turn` x max_turn_rate and asks for at least `yield_turn` x max_speed, so that two
         robots circle past each other; so does a robot still in such a manoeuvre (`yielding`,
         kept by the caller).
-    A robot with v_ref = 0 (parked) is never held back, so it stays put. Returns the filtered
-    (N, 2) command, which robots started a keep-right manoeuvre, and which are waiting (N,).
+    A robot with v_ref = 0 (parked) is never held back, so it stays put. `pairs`: the neighbour
+    lists the pair constraints come from (None: all robots), with `shares` (N, K) on the same
+    slots. Returns the filtered (N, 2) command, which robots started a keep-right manoeuvre, and
+    which are waiting (N,).
     """
     n = pos.shape[0]
-    delta = pos[:, None, :] - pos[None, :, :]  # p_i - p_j
-    d2 = jnp.sum(delta * delta, -1)
-    near = (d2 < sensing_range ** 2) & ~jnp.eye(n, dtype=bool)
+    dx, dy, real = pair_vectors(pos, pairs)  # p_i - p_j
+    delta = (dx, dy)
+    d2 = dx * dx + dy * dy
+    near = (d2 < sensing_range ** 2) & real
     # gamma sigma h for pairs in range (inf elsewhere), gamma g for surfaces: what each may spend
     pair_budget = jnp.where(near, gamma * shares * (d2 - (2 * robot_radius + margin) ** 2), jnp.inf)
     obstacle_budget = gamma * (surface_gaps - margin)
@@ -196,36 +220,39 @@ def safety_filter(cmd: jax.Array, pos: jax.Array, heading: jax.Array, shares: ja
 
 
 def avoid_steering(cmd: jax.Array, pos: jax.Array, heading: jax.Array, robot_radius: float, steer_range: float,
-                   gain: float, max_turn_rate: float, ignore: jax.Array | None = None) -> jax.Array:
+                   gain: float, max_turn_rate: float, ignore: jax.Array | None = None,
+                   pairs: Candidates | None = None) -> jax.Array:
     """Turn each moving robot away from the robots ahead of it before the barrier filter has to
     brake: omega += gain * sum_j w_j * side_j, side_j = +1 (turn left) for a robot j ahead on the
     right and -1 for one on the left or dead ahead (keep right), w_j = (1 - gap_j / steer_range)
     * cos(bearing_j) for robots ahead within `steer_range` (surface gap); robots in `ignore`
-    (N,) bool are not steered around. Only omega changes: the filter's speed bound still applies."""
-    n = pos.shape[0]
-    d = pos[None, :, :] - pos[:, None, :]  # p_j - p_i
+    (N,) bool are not steered around; `pairs`: the neighbour lists to look in (None: all robots).
+    Only omega changes: the filter's speed bound still applies."""
+    dx, dy, real = pair_vectors(pos, pairs)
+    dx, dy = -dx, -dy  # p_j - p_i
     c, s = jnp.cos(heading)[:, None], jnp.sin(heading)[:, None]
-    fwd = c * d[..., 0] + s * d[..., 1]
-    left = -s * d[..., 0] + c * d[..., 1]
+    fwd = c * dx + s * dy
+    left = -s * dx + c * dy
     dist = jnp.sqrt(fwd ** 2 + left ** 2 + 1e-12)
     w = jnp.clip(1.0 - (dist - 2 * robot_radius) / steer_range, 0.0, 1.0) * jnp.clip(fwd / dist, 0.0, 1.0)
-    w = jnp.where(jnp.eye(n, dtype=bool), 0.0, w)
+    w = jnp.where(real, w, 0.0)
     if ignore is not None:
-        w = jnp.where(ignore[None, :], 0.0, w)
+        w = jnp.where(other(ignore, pairs, True), 0.0, w)
     turn = gain * jnp.sum(w * jnp.where(left >= 0, -1.0, 1.0), -1)
     om = jnp.clip(cmd[:, 1] + turn, -max_turn_rate, max_turn_rate)
     return jnp.stack([cmd[:, 0], jnp.where(cmd[:, 0] > 0, om, cmd[:, 1])], -1)
 
 
 def pair_shares(labels: jax.Array, own_priority: jax.Array, rx_priority: jax.Array, rx_valid: jax.Array,
-                yield_share: float) -> jax.Array:
-    """sigma_ij (N, N): robot i's share of the pair (i, j)'s barrier budget (the priority rule).
+                yield_share: float, pairs: Candidates | None = None) -> jax.Array:
+    """sigma_ij (N, N), or (N, K) on the slots of `pairs`: robot i's share of the pair (i, j)'s
+    barrier budget (the priority rule).
 
     Robots of one community, or of communities that have not heard of each other, split evenly.
     Otherwise the community with the lower priority (as known to it: its own value against the
     latest one received over a bridge; ties go to the lower index) yields and takes `yield_share`.
     """
-    ci, cj = labels[:, None], labels[None, :]
+    ci, cj = labels[:, None], other(labels, pairs, 0)
     known = rx_valid[ci, cj] & (ci != cj)
     mine, theirs = own_priority[ci], rx_priority[ci, cj]
     i_yields = (mine < theirs) | ((mine == theirs) & (ci > cj))

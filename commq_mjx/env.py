@@ -25,7 +25,7 @@ from brax import envs as _brax_envs
 from brax.envs.base import Env, State
 from flax import struct
 
-from commq_mjx import assignment, control, features, geometry, layout, metrics, network, reward, scene
+from commq_mjx import assignment, control, features, geometry, layout, metrics, neighbors, network, reward, scene
 from commq_mjx.config import (STATES, CommunityConfig, ControlConfig, DiscretizerConfig, ScenarioConfig,
                               check_control_against, split_overrides)
 
@@ -62,8 +62,10 @@ class World:
     place: jax.Array  # (N, 2) each robot's formation place (community centroid + its offset)
     community_vel: jax.Array  # (N, 2) its community's mean velocity
     exchange: network.Exchange  # what each community has heard of the others
-    conflict: jax.Array  # (N, N) bool: pairs in conflict at this step (for onsets)
-    collide: jax.Array  # (N, N) bool: pairs whose discs overlap at this step (for onsets)
+    # all_pairs: (N, N) bool pairs in conflict / whose discs overlap at this step (for onsets);
+    # grid: (N,) bool robots in any such pair (onsets recompute the last step's pairs from pos)
+    conflict: jax.Array
+    collide: jax.Array
     yield_timer: jax.Array  # (N,) int32 steps left of a keep-right manoeuvre
     waited: jax.Array  # (N,) int32 steps the robot has waited in a row for a robot with priority
     held: jax.Array  # (N,) bool: the safety filter changed the robot's command at the last step
@@ -80,6 +82,20 @@ class World:
 
 
 @struct.dataclass
+class PairEvents:
+    """The step's robot pairs in contact and in conflict, and which began this step: (N, N) over
+    all pairs, or (N, K) on the short-range grid's slots (`pairs`, with `same` their community
+    test)."""
+
+    collide: jax.Array
+    conflict: jax.Array
+    collide_onset: jax.Array
+    conflict_onset: jax.Array
+    pairs: neighbors.Candidates | None
+    same: jax.Array  # bool: the pair's robots are of one community
+
+
+@struct.dataclass
 class Kinematics:
     pos: jax.Array
     heading: jax.Array
@@ -90,10 +106,13 @@ class Kinematics:
 
 @struct.dataclass
 class Communities:
-    """The communication graph and what each community looks like (S, ...)."""
+    """The communication graph and what each community looks like (S, ...). The graph is over
+    all pairs (N, N), or on the communication-range grid's candidate slots (N, M)."""
 
-    dist: jax.Array  # (N, N)
-    adj: jax.Array  # (N, N) bool
+    dist: jax.Array  # (N, N) or (N, M)
+    adj: jax.Array  # (N, N) or (N, M) bool
+    pairs: neighbors.Candidates | None  # grid: the slots of dist and adj
+    nbr_labels: jax.Array | None  # grid: (N, M) the community of each slot's robot
     labels: jax.Array  # (N,)
     counts: jax.Array  # (S,)
     centroid: jax.Array  # (S, 2)
@@ -154,6 +173,8 @@ class CommqNavEnv(Env):
             members[k, :sizes[k]] = np.arange(start, start + sizes[k])
         self._members = jnp.asarray(members)
         self._travel_heading = jnp.asarray(lay.travel_heading, jnp.float32)
+        self._grid = cfg.neighbors == "grid"
+        self._far_range, self._near_grid, self._far_grid = self._grids()
 
         self._per_robot = cfg.mjx_layout == "per_robot"
         self.mj_model: mujoco.MjModel = scene.build_model(cfg, 1 if self._per_robot else n)
@@ -165,6 +186,25 @@ class CommqNavEnv(Env):
         if self._per_robot:
             data0 = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), data0)
         self._data0 = data0
+
+    def _grids(self) -> tuple[float, neighbors.Grid | None, neighbors.Grid | None]:
+        """The range the grid's far list serves, and the short-range and communication-range grids
+        (None for all_pairs). Each cell is at least as wide as the longest range its pairs are
+        read at, so no pair in range is missed while no cell overflows."""
+        cfg, ctl = self.scenario, self.control
+        r = cfg.robot_radius
+        near = [2 * r, cfg.safety_distance]
+        if ctl.safety_filter:
+            near.append(ctl.sensing_range)
+            if ctl.steer_gain > 0:
+                near.append(ctl.steer_range + 2 * r)
+        if ctl.formation_blend > 0 and ctl.formation_repulsion > 0:
+            near.append(ctl.repulsion_range + 2 * r)
+        far = max(cfg.comm_range, *near)
+        if not self._grid:
+            return far, None, None
+        return (far, neighbors.Grid.covering(cfg.arena, max(near), cfg.grid_near_capacity),
+                neighbors.Grid.covering(cfg.arena, far, cfg.grid_cell_capacity))
 
     # ------------------------------------------------------------------ Brax Env interface
     @property
@@ -218,10 +258,11 @@ class CommqNavEnv(Env):
                                          cfg.max_speed, cfg.max_turn_rate)
         cmd = learned
         m = {"env/nonfinite_commands": jnp.sum(~finite).astype(jnp.float32)}
+        pairs = neighbors.candidates(w.pos, self._near_grid) if self._grid else None
         if ctl.formation_blend > 0:
             form = control.formation_command(w.pos, w.heading, w.place, w.community_vel, ctl.formation_gain,
                                              ctl.projection_distance, cfg.max_speed, cfg.max_turn_rate, w.labels,
-                                             ctl.formation_repulsion, ctl.repulsion_range, cfg.robot_radius)
+                                             ctl.formation_repulsion, ctl.repulsion_range, cfg.robot_radius, pairs)
             cmd = control.blend(cmd, form, ctl.formation_blend)
         active = ~w.arrived
         cmd = jnp.where(active[:, None], cmd, 0.0)  # an arrived robot parks
@@ -230,10 +271,11 @@ class CommqNavEnv(Env):
         timer, waited = w.yield_timer, w.waited
         held, cut = jnp.zeros_like(active), jnp.zeros(active.shape)
         if ctl.safety_filter and ctl.steer_gain > 0:
-            cmd = control.avoid_steering(cmd, w.pos, w.heading, r, ctl.steer_range, ctl.steer_gain, cfg.max_turn_rate)
+            cmd = control.avoid_steering(cmd, w.pos, w.heading, r, ctl.steer_range, ctl.steer_gain, cfg.max_turn_rate,
+                                         pairs=pairs)
         if ctl.safety_filter:
             shares = control.pair_shares(w.labels, w.priority, w.exchange.priority, w.exchange.valid,
-                                         ctl.yield_share)
+                                         ctl.yield_share, pairs)
             vecs, dists = geometry.surfaces(w.pos, cfg.obstacle_set, cfg.arena, jnp)
             normals = -vecs / jnp.maximum(jnp.linalg.norm(vecs, axis=-1, keepdims=True), 1e-9)
             ref = cmd
@@ -241,7 +283,7 @@ class CommqNavEnv(Env):
                 cmd, w.pos, w.heading, shares, normals, dists - r, (timer > 0) & active, w.waited,
                 dt=cfg.decision_dt, robot_radius=r, margin=ctl.safety_margin, gamma=ctl.barrier_rate,
                 sensing_range=ctl.sensing_range, yield_turn=ctl.yield_turn, max_speed=cfg.max_speed,
-                max_turn_rate=cfg.max_turn_rate, max_wait=ctl.max_wait)
+                max_turn_rate=cfg.max_turn_rate, max_wait=ctl.max_wait, pairs=pairs)
             timer = jnp.where(started, ctl.yield_steps, jnp.maximum(timer - 1, 0))
             waited = jnp.where(wait, w.waited + 1, 0)
             m["env/filter_waiting"] = jnp.sum(wait).astype(jnp.float32)
@@ -280,15 +322,18 @@ class CommqNavEnv(Env):
                           goal_dist=jnp.linalg.norm(goal - pos, axis=-1))
 
     # ------------------------------------------------------------------ stage: graph and communities
-    def _labels(self, w: World, adj: jax.Array, key: jax.Array, cold: bool) -> jax.Array:
+    def _labels(self, w: World, adj: jax.Array, pairs, key: jax.Array, cold: bool) -> jax.Array:
         if self.community.label_source == "assigned":
             return w.task_labels
         sweeps = self.community.detect_iters * (3 if cold else 1)
+        if pairs is None:
+            detect = lambda prev: network.detect_communities(adj, prev, key, sweeps)
+        else:
+            detect = lambda prev: network.detect_communities_list(pairs.idx, adj, prev, key, sweeps)
         if cold:
-            return network.detect_communities(adj, jnp.arange(self.num_robots, dtype=jnp.int32), key, sweeps)
+            return detect(jnp.arange(self.num_robots, dtype=jnp.int32))
         due = jnp.mod(w.step, self.community.detect_every) == 0
-        return jax.lax.cond(due, lambda: network.detect_communities(adj, w.labels, key, sweeps),
-                            lambda: w.labels)
+        return jax.lax.cond(due, lambda: detect(w.labels), lambda: w.labels)
 
     def _community_heading(self, labels, kin: Kinematics, goal) -> jax.Array:
         """(S,) direction each community travels: the task's, or its members' mean goal direction."""
@@ -302,9 +347,15 @@ class CommqNavEnv(Env):
     def _communities(self, w: World, kin: Kinematics, key: jax.Array, cold: bool) -> Communities:
         cfg, s = self.scenario, self.num_labels
         k_drop, k_detect = jax.random.split(key)
-        dist = network.pairwise_distance(kin.pos)
-        adj = network.comm_graph(dist, cfg.comm_range, k_drop, self.community.link_drop_prob)
-        labels = self._labels(w, adj, k_detect, cold)
+        drop = self.community.link_drop_prob
+        if self._grid:
+            pairs = neighbors.candidates(kin.pos, self._far_grid)
+            dist = pairs.dist
+            adj = network.comm_graph_list(pairs.idx, dist, cfg.comm_range, k_drop, drop)
+        else:
+            pairs, dist = None, network.pairwise_distance(kin.pos)
+            adj = network.comm_graph(dist, cfg.comm_range, k_drop, drop)
+        labels = self._labels(w, adj, pairs, k_detect, cold)
         centroid, counts = features.segment_mean(kin.pos, labels, s)
         mean_vel, _ = features.segment_mean(kin.vel, labels, s)
         mean_gd, _ = features.segment_mean(kin.goal_dist, labels, s)
@@ -313,13 +364,19 @@ class CommqNavEnv(Env):
         rank = w.rank if self.community.label_source == "assigned" else features.rank_in_community(labels)
         offsets = features.desired_offsets(labels, rank, self._community_heading(labels, kin, w.goal),
                                            cfg.formation_shape, cfg.formation_spacing, s)
-        return Communities(dist=dist, adj=adj, labels=labels, counts=counts, centroid=centroid, mean_vel=mean_vel,
-                           mean_goal_dist=mean_gd, radius=radius, spread=spread, offsets=offsets)
+        nbr_labels = None if pairs is None else neighbors.take(pairs, labels, -1)
+        return Communities(dist=dist, adj=adj, pairs=pairs, nbr_labels=nbr_labels, labels=labels, counts=counts,
+                           centroid=centroid, mean_vel=mean_vel, mean_goal_dist=mean_gd, radius=radius, spread=spread,
+                           offsets=offsets)
 
     # ------------------------------------------------------------------ stage: exchange
     def _exchange(self, w: World, c: Communities, now: jax.Array) -> network.Exchange:
-        return network.exchange(w.exchange, c.adj, c.labels, self.num_labels, c.centroid, c.mean_vel, c.radius,
-                                -c.mean_goal_dist, c.counts, now, self.control.exchange)
+        if c.pairs is None:
+            links = network.community_links(c.adj, c.labels, self.num_labels)
+        else:
+            links = network.community_links_list(c.adj, c.labels, c.nbr_labels, self.num_labels)
+        return network.exchange_over(w.exchange, links, c.centroid, c.mean_vel, c.radius, -c.mean_goal_dist,
+                                     c.counts, now, self.control.exchange)
 
     # ------------------------------------------------------------------ stage: percepts and features
     def _percepts(self, kin: Kinematics, goal: jax.Array, c: Communities, rx: network.Exchange, held: jax.Array):
@@ -336,10 +393,8 @@ class CommqNavEnv(Env):
         vecs, dists = geometry.surfaces(kin.pos, cfg.obstacle_set, cfg.arena, jnp)
         nearest = jnp.argmin(dists, axis=-1)
         obst_vec = jnp.take_along_axis(vecs, nearest[:, None, None], 1)[:, 0]
-        rdist = jnp.where(jnp.eye(self.num_robots, dtype=bool), jnp.inf, c.dist)
-        near = jnp.argmin(rdist, axis=-1)
-        to_near = kin.pos[near] - kin.pos
-        closing = -jnp.sum(to_near * (kin.vel[near] - kin.vel), -1) / jnp.maximum(jnp.linalg.norm(to_near, axis=-1), 1e-6)
+        to_near, near_dist, near_same, near_vel = self._nearest_robot(kin, c)
+        closing = -jnp.sum(to_near * (near_vel - kin.vel), -1) / jnp.maximum(jnp.linalg.norm(to_near, axis=-1), 1e-6)
         ego = lambda v: features.rotate(v, -kin.heading)
         place = c.centroid[own] + c.offsets
         p = features.Percepts(
@@ -349,9 +404,9 @@ class CommqNavEnv(Env):
             obstacle_ego=ego(obst_vec),
             obstacle_gap=jnp.min(dists, -1) - cfg.robot_radius,
             robot_ego=ego(to_near),
-            robot_gap=jnp.min(rdist, axis=-1) - 2 * cfg.robot_radius,
+            robot_gap=near_dist - 2 * cfg.robot_radius,
             robot_closing=closing,
-            robot_same=own[near] == own,
+            robot_same=near_same,
             held=held,
             centroid_ego=ego(c.centroid[own] - kin.pos),
             community_vel_ego=ego(c.mean_vel[own]),
@@ -370,52 +425,114 @@ class CommqNavEnv(Env):
                         if dists.shape[1] > geometry.NUM_WALLS else jnp.full_like(wall_gap, jnp.inf))
         return obs, state_index, place, wall_gap, obstacle_gap, p.robot_gap
 
+    def _nearest_robot(self, kin: Kinematics, c: Communities):
+        """Per robot the vector to its nearest other robot, their distance, whether it is of the
+        robot's community and its velocity. On the grid only robots within the far range count;
+        a robot with none there sees none (vector 0, distance inf)."""
+        if c.pairs is None:
+            rdist = jnp.where(jnp.eye(self.num_robots, dtype=bool), jnp.inf, c.dist)
+            near = jnp.argmin(rdist, axis=-1)
+            return kin.pos[near] - kin.pos, jnp.min(rdist, axis=-1), c.labels[near] == c.labels, kin.vel[near]
+        d = jnp.where(c.dist < self._far_range, c.dist, jnp.inf)
+        slot = jnp.argmin(d, axis=-1)[:, None]
+        at = lambda a: jnp.take_along_axis(a, slot, 1)[:, 0]
+        dist = at(d)
+        found = jnp.isfinite(dist)
+        j = jnp.where(found, at(c.pairs.idx), 0)
+        to_near = jnp.where(found[:, None], -jnp.stack([at(c.pairs.dx), at(c.pairs.dy)], -1), 0.0)
+        return to_near, dist, found & (c.labels[j] == c.labels), jnp.where(found[:, None], kin.vel[j], kin.vel)
+
+    def _pair_events(self, prev: World, kin: Kinematics, labels: jax.Array, c: Communities, cold: bool) -> PairEvents:
+        """Contacts and conflicts now, and their onsets against the last step's (none at reset).
+        On the grid the last step's pairs are recomputed from its positions and communities
+        (`prev`), so no (N, N) state is kept: the same pairs the all-pairs path stores."""
+        cfg = self.scenario
+        r2, safe = 2 * cfg.robot_radius, cfg.safety_distance
+        if not self._grid:
+            collide = metrics.collision_matrix(c.dist, cfg.robot_radius)
+            conflict = metrics.conflict_matrix(c.dist, labels, safe)
+            was_collide, was_conflict, p = prev.collide, prev.conflict, None
+            same = labels[:, None] == labels[None, :]
+        else:
+            p = neighbors.candidates(kin.pos, self._near_grid)
+            same = neighbors.take(p, labels, -1) == labels[:, None]
+            collide = p.valid & (p.dist < r2)
+            conflict = p.valid & (p.dist < safe) & ~same
+            pdx = prev.pos[:, 0, None] - neighbors.take(p, prev.pos[:, 0], 0.0)
+            pdy = prev.pos[:, 1, None] - neighbors.take(p, prev.pos[:, 1], 0.0)
+            pd = jnp.sqrt(pdx * pdx + pdy * pdy + 1e-12)
+            was_collide = pd < r2
+            was_conflict = (pd < safe) & (neighbors.take(p, prev.labels, -1) != prev.labels[:, None])
+        if cold:
+            was_collide, was_conflict = collide, conflict
+        return PairEvents(collide=collide, conflict=conflict, collide_onset=collide & ~was_collide,
+                          conflict_onset=conflict & ~was_conflict, pairs=p, same=same)
+
     # ------------------------------------------------------------------ the shared observe path
     def _observe(self, w: World, kin: Kinematics, key: jax.Array, cold: bool):
         """Graph and communities -> exchange -> percepts, and the step's pairwise events."""
-        cfg = self.scenario
         c = self._communities(w, kin, key, cold)
         exchange_now = jnp.asarray(cold) | (jnp.mod(w.step, self.community.exchange_every) == 0)
         rx = self._exchange(w, c, exchange_now)
         obs, state_index, place, wall_gap, obstacle_gap, robot_gap = self._percepts(kin, w.goal, c, rx, w.held)
-        collide = metrics.collision_matrix(c.dist, cfg.robot_radius)
-        conflict = metrics.conflict_matrix(c.dist, c.labels, cfg.safety_distance)
+        pe = self._pair_events(w, kin, c.labels, c, cold)
         formation_dev = jnp.linalg.norm((kin.pos - c.centroid[c.labels]) - c.offsets, axis=-1)
-        prev = w
+        keep = (lambda a: a) if not self._grid else (lambda a: jnp.any(a, axis=1))
         w = w.replace(pos=kin.pos, heading=kin.heading, vel=kin.vel, omega=kin.omega, goal_dist=kin.goal_dist,
                       labels=c.labels, priority=-c.mean_goal_dist, place=place,
-                      community_vel=c.mean_vel[c.labels], exchange=rx, conflict=conflict, collide=collide,
-                      state_index=state_index, potential=reward.formation_potential(self.community, formation_dev))
-        events = dict(overlapping=jnp.any(collide, axis=1), collision_onset=jnp.any(collide & ~prev.collide, axis=1),
+                      community_vel=c.mean_vel[c.labels], exchange=rx, conflict=keep(pe.conflict),
+                      collide=keep(pe.collide), state_index=state_index,
+                      potential=reward.formation_potential(self.community, formation_dev))
+        events = dict(overlapping=jnp.any(pe.collide, axis=1), collision_onset=jnp.any(pe.collide_onset, axis=1),
                       touching_obstacle=obstacle_gap < CONTACT_TOL, touching_wall=wall_gap < CONTACT_TOL,
-                      near_gap=robot_gap, centroid_dist=c.spread, in_conflict=jnp.any(conflict, axis=1),
-                      conflict_onset=jnp.any(conflict & ~prev.conflict, axis=1))
-        return w, obs, c, exchange_now, events
+                      near_gap=robot_gap, centroid_dist=c.spread, in_conflict=jnp.any(pe.conflict, axis=1),
+                      conflict_onset=jnp.any(pe.conflict_onset, axis=1))
+        return w, obs, c, exchange_now, events, pe
 
-    def _pair_metrics(self, prev: World, w: World, c: Communities, exchange_now) -> dict:
+    def _graph_metrics(self, c: Communities, exchange_now) -> dict:
         s = self.num_labels
-        same = c.labels[:, None] == c.labels[None, :]
-        onset = w.collide & ~prev.collide
-        msgs = network.message_counts(c.adj, c.labels, s, exchange_now)
-        _, bridge_robots = network.bridges(c.adj, c.labels)
+        if c.pairs is None:
+            msgs = network.message_counts(c.adj, c.labels, s, exchange_now)
+            _, bridge_robots = network.bridges(c.adj, c.labels)
+            q = network.modularity(c.adj, c.labels, s)
+            min_sep = metrics.min_separation(c.dist)
+        else:
+            msgs = network.message_counts_list(c.adj, c.labels, c.nbr_labels, s, exchange_now)
+            _, bridge_robots = network.bridges_list(c.adj, c.labels, c.nbr_labels)
+            q = network.modularity_list(c.adj, c.labels, c.nbr_labels, s)
+            min_sep = metrics.min_separation_list(c.dist, self._far_range)
         return {
-            "env/collisions": metrics.upper_pairs(w.collide),
-            "env/collisions_within": metrics.upper_pairs(w.collide & same),
-            "env/collisions_between": metrics.upper_pairs(w.collide & ~same),
-            "env/collision_onsets": metrics.upper_pairs(onset),
-            "env/collision_onsets_within": metrics.upper_pairs(onset & same),
-            "env/collision_onsets_between": metrics.upper_pairs(onset & ~same),
-            "env/conflicts": metrics.upper_pairs(w.conflict),
-            "env/conflict_onsets": metrics.upper_pairs(w.conflict & ~prev.conflict),
-            "env/min_separation": metrics.min_separation(c.dist),
-            "env/formation_error": metrics.formation_error(w.pos, c.labels, c.offsets, s),
-            "env/mean_goal_distance": jnp.mean(w.goal_dist),
-            "env/modularity": network.modularity(c.adj, c.labels, s),
+            "env/min_separation": min_sep,
+            "env/modularity": q,
             "env/num_communities": jnp.sum(c.counts > 0).astype(jnp.float32),
             "env/bridge_robots": jnp.sum(bridge_robots).astype(jnp.float32),
             "env/messages_community": msgs["community"],
             "env/messages_all_neighbours": msgs["all_neighbours"],
             "env/messages_all_to_all": msgs["all_to_all"],
+        }
+
+    def _pair_metrics(self, w: World, c: Communities, pe: PairEvents, exchange_now) -> dict:
+        s = self.num_labels
+        if pe.pairs is None:
+            up = metrics.upper_pairs
+            overflow = jnp.zeros(())
+        else:
+            up = lambda mask: metrics.upper_pairs_list(mask, pe.pairs.idx)
+            overflow = (pe.pairs.overflow + c.pairs.overflow).astype(jnp.float32)
+        same, onset = pe.same, pe.collide_onset
+        return {
+            "env/collisions": up(pe.collide),
+            "env/collisions_within": up(pe.collide & same),
+            "env/collisions_between": up(pe.collide & ~same),
+            "env/collision_onsets": up(onset),
+            "env/collision_onsets_within": up(onset & same),
+            "env/collision_onsets_between": up(onset & ~same),
+            "env/conflicts": up(pe.conflict),
+            "env/conflict_onsets": up(pe.conflict_onset),
+            "env/formation_error": metrics.formation_error(w.pos, c.labels, c.offsets, s),
+            "env/mean_goal_distance": jnp.mean(w.goal_dist),
+            "env/grid_overflow": overflow,
+            **self._graph_metrics(c, exchange_now),
         }
 
     # ------------------------------------------------------------------ reset
@@ -467,19 +584,18 @@ class CommqNavEnv(Env):
         qpos = jnp.concatenate([pos, heading[:, None]], -1)
         data = self._data0.replace(qpos=qpos.reshape(self._data0.qpos.shape))
         zeros, false = jnp.zeros((n,)), jnp.zeros((n,), bool)
+        pair_shape = (n,) if self._grid else (n, n)
         w = World(
             goal=goal, task_labels=task_labels, rank=rank, start_pos=pos, step=jnp.zeros((), jnp.int32),
             pos=pos, heading=heading, vel=jnp.zeros((n, 2)), omega=zeros, goal_dist=zeros,
             labels=task_labels if self.community.label_source == "assigned" else jnp.arange(n, dtype=jnp.int32),
             priority=jnp.zeros((s,)), place=pos, community_vel=jnp.zeros((n, 2)),
-            exchange=network.Exchange.empty(s), conflict=jnp.zeros((n, n), bool), collide=jnp.zeros((n, n), bool),
+            exchange=network.Exchange.empty(s), conflict=jnp.zeros(pair_shape, bool), collide=jnp.zeros(pair_shape, bool),
             yield_timer=jnp.zeros((n,), jnp.int32), waited=jnp.zeros((n,), jnp.int32), held=false, path_length=zeros, arrived=false,
             arrival_step=jnp.full((n,), -1, jnp.int32), time_up=jnp.zeros((), bool), potential=zeros, robot_reward=zeros,
             state_index=jnp.zeros((n,), jnp.int32), rng=k_next)
-        prev = w
-        w, obs, c, exchange_now, _ = self._observe(w, self._kinematics(data, goal), k_obs, cold=True)
-        m = {**self._pair_metrics(prev.replace(collide=w.collide, conflict=w.conflict), w, c, exchange_now),
-             **self._zero_step_metrics()}
+        w, obs, c, exchange_now, _, pe = self._observe(w, self._kinematics(data, goal), k_obs, cold=True)
+        m = {**self._pair_metrics(w, c, pe, exchange_now), **self._zero_step_metrics()}
         return State(pipeline_state=data, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()), metrics=m,
                      info={"world": w})
 
@@ -509,7 +625,7 @@ class CommqNavEnv(Env):
         data = self._physics(state.pipeline_state, cmd)
         key, k_obs = jax.random.split(prev.rng)
         w = prev.replace(step=prev.step + 1, yield_timer=yield_timer, waited=waited, held=held, rng=key)
-        w, obs, c, exchange_now, ev = self._observe(w, self._kinematics(data, w.goal), k_obs, cold=False)
+        w, obs, c, exchange_now, ev, pe = self._observe(w, self._kinematics(data, w.goal), k_obs, cold=False)
 
         active = ~prev.arrived
         arrived_now = active & (w.goal_dist < cfg.goal_radius)
@@ -527,7 +643,7 @@ class CommqNavEnv(Env):
         w = w.replace(path_length=prev.path_length + jnp.linalg.norm(w.pos - prev.pos, axis=-1), arrived=arrived,
                       arrival_step=jnp.where(arrived_now, w.step, prev.arrival_step),
                       time_up=time_up & ~all_arrived, robot_reward=robot_reward)
-        m = self._pair_metrics(prev, w, c, exchange_now)
+        m = self._pair_metrics(w, c, pe, exchange_now)
         m.update(m_cmd)
         m.update({
             "env/obstacle_contacts": jnp.sum(ev["touching_obstacle"]).astype(jnp.float32),

@@ -42,6 +42,17 @@ def min_separation(dist: jax.Array) -> jax.Array:
     return jnp.min(jnp.where(jnp.eye(n, dtype=bool), jnp.inf, dist))
 
 
+def upper_pairs_list(mask: jax.Array, idx: jax.Array) -> jax.Array:
+    """`upper_pairs` of a mask on neighbour-list slots (N, K) whose robots are `idx`: each
+    unordered pair counted once, from its lower-index robot's list."""
+    return jnp.sum((mask & (idx > jnp.arange(idx.shape[0])[:, None])).astype(jnp.float32))
+
+
+def min_separation_list(dist: jax.Array, within: float) -> jax.Array:
+    """`min_separation` over neighbour-list slots (N, K) closer than `within` (inf if none)."""
+    return jnp.min(jnp.where(dist < within, dist, jnp.inf))
+
+
 def adjusted_rand_index(a, b) -> float:
     """Adjusted Rand index of two labelings (host-side numpy; 1 = same partition, ~0 = chance)."""
     import numpy as np

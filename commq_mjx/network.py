@@ -147,9 +147,16 @@ def exchange(prev: Exchange, adj: jax.Array, labels: jax.Array, num_labels: int,
              now: jax.Array, enabled: bool) -> Exchange:
     """On exchange steps (`now`), communities joined by a bridge swap aggregates (S, ...);
     otherwise, and between communities without a bridge, each keeps what it last received."""
-    links = community_links(adj, labels, num_labels) & now & enabled
+    return exchange_over(prev, community_links(adj, labels, num_labels), centroid, mean_vel, radius, priority,
+                         counts, now, enabled)
+
+
+def exchange_over(prev: Exchange, links: jax.Array, centroid: jax.Array, mean_vel: jax.Array, radius: jax.Array,
+                  priority: jax.Array, counts: jax.Array, now: jax.Array, enabled: bool) -> Exchange:
+    """`exchange` given the (S, S) bridged community pairs `links`."""
+    links = links & now & enabled
     alive = (counts[:, None] > 0) & (counts[None, :] > 0)
-    s = num_labels
+    s = links.shape[0]
 
     def take(new, old):
         new = jnp.broadcast_to(new[None], (s,) + new.shape)
@@ -158,3 +165,122 @@ def exchange(prev: Exchange, adj: jax.Array, labels: jax.Array, num_labels: int,
     return Exchange(centroid=take(centroid, prev.centroid), vel=take(mean_vel, prev.vel),
                     radius=take(radius, prev.radius), priority=take(priority, prev.priority),
                     valid=(prev.valid | links) & alive)
+
+
+# ----------------------------------------------------------------------------- neighbour lists
+# The same quantities on a graph given per robot as (N, M) slots (`neighbors.Candidates`): `nbr`
+# the other robot (N at padding), `adj` whether that slot is a link, `nbr_labels` the other
+# robot's community. Counts are sums of 0/1 floats, exact in float32, so each equals its
+# all-pairs form above bit for bit when the lists hold every link.
+
+
+def comm_graph_list(nbr: jax.Array, dist: jax.Array, comm_range: float, key: jax.Array | None = None,
+                    drop_prob: float = 0.0) -> jax.Array:
+    """(N, M) bool links: slots within range; each link drops with `drop_prob` (one draw per
+    unordered pair, so the graph stays symmetric)."""
+    n = nbr.shape[0]
+    adj = (nbr < n) & (dist < comm_range)
+    if drop_prob > 0.0:
+        from commq_mjx.neighbors import pair_uniform
+
+        adj = adj & (pair_uniform(key, jnp.arange(n)[:, None], nbr, n) >= drop_prob)
+    return adj
+
+
+def modularity_list(adj: jax.Array, labels: jax.Array, nbr_labels: jax.Array, num_labels: int,
+                    resolution: float = 1.0) -> jax.Array:
+    """`modularity` of the graph held in neighbour lists."""
+    a = adj.astype(jnp.float32)
+    two_m = jnp.sum(a)
+    inside = jnp.sum(jnp.where(nbr_labels == labels[:, None], a, 0.0), axis=1)
+    e = jax.ops.segment_sum(inside, labels, num_labels)
+    d = jax.ops.segment_sum(jnp.sum(a, axis=1), labels, num_labels)
+    safe = jnp.maximum(two_m, 1e-12)
+    q = jnp.sum(e / safe - resolution * (d / safe) ** 2)
+    return jnp.where(two_m > 0, q, 0.0)
+
+
+def bridges_list(adj: jax.Array, labels: jax.Array, nbr_labels: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """`bridges` on neighbour lists: bridge slots (N, M) and bridge robots (N,)."""
+    edges = adj & (nbr_labels != labels[:, None])
+    return edges, jnp.any(edges, axis=1)
+
+
+def community_links_list(adj: jax.Array, labels: jax.Array, nbr_labels: jax.Array, num_labels: int) -> jax.Array:
+    """`community_links` on neighbour lists: (S, S) bool."""
+    s = num_labels
+    edges, _ = bridges_list(adj, labels, nbr_labels)
+    rows = jnp.broadcast_to(labels[:, None], adj.shape)
+    cols = jnp.where(edges, nbr_labels, s)  # non-bridges scatter out of range (dropped)
+    return jnp.zeros((s, s), bool).at[rows, cols].set(True, mode="drop")
+
+
+def message_counts_list(adj: jax.Array, labels: jax.Array, nbr_labels: jax.Array, num_labels: int,
+                        exchange_now: jax.Array) -> dict:
+    """`message_counts` on neighbour lists."""
+    n = adj.shape[0]
+    sizes = jnp.sum(onehot(labels, num_labels), axis=0)
+    tree = jnp.sum(2.0 * jnp.maximum(sizes - 1.0, 0.0))
+    edges, _ = bridges_list(adj, labels, nbr_labels)
+    bridge = jnp.where(exchange_now, jnp.sum(edges.astype(jnp.float32)), 0.0)
+    return {
+        "community": tree + bridge,
+        "all_neighbours": jnp.sum(adj.astype(jnp.float32)),
+        "all_to_all": jnp.float32(n * (n - 1)),
+    }
+
+
+def _group_sum(k1: jax.Array, k2: jax.Array, v: jax.Array) -> jax.Array:
+    """For each element e (E,), the sum of v over all elements with the same key (k1, k2): one
+    sort, O(E log E) time and O(E) memory (no table over all key pairs)."""
+    e = v.shape[0]
+    s1, s2, vs, perm = jax.lax.sort((k1, k2, v, jnp.arange(e, dtype=jnp.int32)), num_keys=2)
+    new = jnp.concatenate([jnp.ones((1,), bool), (s1[1:] != s1[:-1]) | (s2[1:] != s2[:-1])])
+    seg = jnp.cumsum(new) - 1
+    sums = jax.ops.segment_sum(vs, seg, e)[seg]
+    return jnp.zeros_like(v).at[perm].set(sums)
+
+
+def _local_moving_edges(src: jax.Array, dst: jax.Array, w: jax.Array, labels: jax.Array, key: jax.Array,
+                        sweeps: int) -> jax.Array:
+    """`_local_moving` on a weighted graph given as directed edges (E,) over nodes [0, n), both
+    directions present, self-loops allowed (they count in a node's degree, not in its links).
+    Same arithmetic and tie rule (the lowest community id among the best), so the same moves."""
+    n = labels.shape[0]
+    k = jax.ops.segment_sum(w, src, n)
+    two_m = jnp.maximum(jnp.sum(w), 1e-12)
+    off = jnp.where(src != dst, w, 0.0)
+    link = off > 0
+
+    def sweep(labels, key):
+        c, own = labels[dst], labels[src]
+        tot = jax.ops.segment_sum(k, labels, n)
+        k_in = _group_sum(src, jnp.where(link, c, n), off)  # weight from src into community c
+        k_src = k[src]
+        score = jnp.where(link, k_in - k_src * (tot[c] - k_src * (c == own)) / two_m, -jnp.inf)
+        k_in_own = jax.ops.segment_sum(jnp.where(c == own, off, 0.0), src, n)
+        score_own = k_in_own - k * (tot[labels] - k) / two_m
+        best = jnp.maximum(jax.ops.segment_max(score, src, n), score_own)
+        best_c = jax.ops.segment_min(jnp.where(link & (score == best[src]), c, n), src, n)
+        best_c = jnp.where((score_own == best) & (labels < best_c), labels, best_c).astype(labels.dtype)
+        move = (best - score_own > 1e-6) & jax.random.bernoulli(key, 0.5, (n,))
+        return jnp.where(move, best_c, labels), None
+
+    labels, _ = jax.lax.scan(sweep, labels, jax.random.split(key, sweeps))
+    return labels
+
+
+def detect_communities_list(nbr: jax.Array, adj: jax.Array, prev_labels: jax.Array, key: jax.Array,
+                            sweeps: int = 8) -> jax.Array:
+    """`detect_communities` on neighbour lists (N, M): the same two Louvain levels and refinement,
+    on the edge list (level 2's community graph is the robots' edges with both ends relabelled,
+    self-loops included, as the dense h^T A h has them). O(N M log(N M)) per sweep."""
+    n, m = nbr.shape
+    src = jnp.repeat(jnp.arange(n, dtype=jnp.int32), m)
+    dst = jnp.where(adj, nbr, 0).ravel()  # padding points at node 0 with weight 0
+    w = adj.ravel().astype(jnp.float32)
+    k1, k2, k3 = jax.random.split(key, 3)
+    labels = _local_moving_edges(src, dst, w, prev_labels, k1, sweeps)
+    merged = _local_moving_edges(labels[src], labels[dst], w, jnp.arange(n, dtype=labels.dtype), k2, sweeps)
+    labels = merged[labels]
+    return _local_moving_edges(src, dst, w, labels, k3, sweeps)
