@@ -1,6 +1,6 @@
 """Benchmarks (not tests): print a table and write JSON.
 
-  python -m commq_mjx.bench env   [--batch 1024 4096 16384] [--robots 30] [--out docs/bench_env.json]
+  python -m commq_mjx.bench env   [--batch 1024 4096 16384] [--robots 30] [--neighbors all_pairs grid] [--out ...]
   python -m commq_mjx.bench train [--batch 4096] [--robots 30] [--out docs/bench_train.json]
   python -m commq_mjx.bench control [--batch 4096] [--robots 30 100] [--out docs/bench_control.json]
   python -m commq_mjx.bench scaling [--devices 1 2 4 8] [--worlds-per-device 4096] [--out ...]
@@ -132,28 +132,34 @@ def _scenario(robots: int, **kw) -> ScenarioConfig:
     return ScenarioConfig(num_robots=robots, num_communities=3 if robots <= 30 else 5, **kw)
 
 
-def run_env(args) -> list[dict]:
-    rows = []
+def _env_settings(args):
+    """Every (robots, layout, contacts, filter, neighbours) the env benchmark times."""
     for robots in args.robots:
         for layout in args.layouts:
             for contact in args.contacts:
                 for filt in args.filter:
-                    cfg = _scenario(robots, contact_mode=contact, mjx_layout=layout)
-                    env = CommqNavEnv(cfg, control=ControlConfig(safety_filter=filt == "on"))
-                    for b in args.batch:
-                        jobs = [(f"env.step (consume {c})", lambda e, bb, c=c: bench_env_step(e, bb, args.steps,
-                                                                                              args.repeats, c))
-                                for c in args.consume]
-                        if args.raw and filt == "off":
-                            jobs.append(("raw mjx.step", lambda e, bb: bench_raw_mjx(e, bb, args.steps, args.repeats)))
-                        for what, fn in jobs:
-                            r = fn(env, b)
-                            row = {"what": what, "layout": layout, "contact_mode": contact, "filter": filt,
-                                   "batch": b, "robots": robots, "steps": args.steps, **r}
-                            rows.append(row)
-                            print(f"{what:22s} {layout:9s} {contact:9s} filter {filt:3s} B={b:6d} N={robots:4d} "
-                                  f"{r['decisions_per_s'] / 1e6:9.3f} M dec/s  compile {r['compile_s']:6.1f} s",
-                                  flush=True)
+                    for pairs in args.neighbors:
+                        yield robots, layout, contact, filt, pairs
+
+
+def run_env(args) -> list[dict]:
+    rows = []
+    for robots, layout, contact, filt, pairs in _env_settings(args):
+        cfg = _scenario(robots, contact_mode=contact, mjx_layout=layout, neighbors=pairs)
+        env = CommqNavEnv(cfg, control=ControlConfig(safety_filter=filt == "on"))
+        for b in args.batch:
+            jobs = [(f"env.step (consume {c})", lambda e, bb, c=c: bench_env_step(e, bb, args.steps, args.repeats, c))
+                    for c in args.consume]
+            if args.raw and filt == "off" and pairs == args.neighbors[0]:
+                jobs.append(("raw mjx.step", lambda e, bb: bench_raw_mjx(e, bb, args.steps, args.repeats)))
+            for what, fn in jobs:
+                r = fn(env, b)
+                row = {"what": what, "layout": layout, "contact_mode": contact, "filter": filt,
+                       "neighbors": pairs if what.startswith("env") else "-", "batch": b, "robots": robots,
+                       "steps": args.steps, **r}
+                rows.append(row)
+                print(f"{what:22s} {layout:9s} {contact:9s} filter {filt:3s} {pairs:9s} B={b:6d} N={robots:4d} "
+                      f"{r['decisions_per_s'] / 1e6:9.3f} M dec/s  compile {r['compile_s']:6.1f} s", flush=True)
     if args.jaxmarl:
         for b in args.batch:
             r = bench_jaxmarl(30, b, args.steps, args.repeats)
@@ -387,6 +393,8 @@ def main(argv=None):
     e.add_argument("--contacts", nargs="+", default=["none", "obstacles"], choices=["none", "obstacles"])
     e.add_argument("--layouts", nargs="+", default=["per_robot"], choices=["joint", "per_robot"])
     e.add_argument("--filter", nargs="+", default=["off"], choices=["off", "on"])
+    e.add_argument("--neighbors", nargs="+", default=["all_pairs"], choices=["all_pairs", "grid"],
+                   help="how pairwise quantities find pairs (scenario.neighbors)")
     e.add_argument("--consume", nargs="+", default=["all", "obs"], choices=["all", "obs"],
                    help="all: every leaf of every step is read (honest); obs: obs and reward only")
     e.add_argument("--no-raw", dest="raw", action="store_false", help="skip the bare mjx.step rows")
@@ -461,11 +469,12 @@ def _run(args) -> int:
 
 def print_table(result: dict) -> None:
     print(f"\ndevice {result['device']}  jax {result['jax']}  {result['date']}")
-    print("| what | layout | contacts | filter | B | N | M robot-decisions/s | compile s |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| what | layout | contacts | filter | pairs | B | N | M robot-decisions/s | compile s |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in result["rows"]:
-        print(f"| {r['what']} | {r['layout']} | {r['contact_mode']} | {r.get('filter', '-')} | {r['batch']} | "
-              f"{r['robots']} | {r['decisions_per_s'] / 1e6:.2f} | {r['compile_s']:.1f} |")
+        print(f"| {r['what']} | {r['layout']} | {r['contact_mode']} | {r.get('filter', '-')} | "
+              f"{r.get('neighbors', '-')} | {r['batch']} | {r['robots']} | {r['decisions_per_s'] / 1e6:.3f} | "
+              f"{r['compile_s']:.1f} |")
 
 
 if __name__ == "__main__":

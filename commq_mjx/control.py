@@ -103,14 +103,16 @@ def other(x: jax.Array, pairs: Candidates | None, fill) -> jax.Array:
 def formation_command(pos: jax.Array, heading: jax.Array, place: jax.Array, feedforward: jax.Array,
                       gain: float, projection_distance: float, max_speed: float, max_turn_rate: float,
                       labels: jax.Array | None = None, repulsion: float = 0.0, repulsion_range: float = 1.0,
-                      robot_radius: float = 0.3, pairs: Candidates | None = None) -> jax.Array:
+                      robot_radius: float = 0.3, pairs: Candidates | None = None,
+                      labels_j: jax.Array | None = None) -> jax.Array:
     """(N, 2) (v, omega) that drives each robot to its formation place (section 5.2).
 
     The desired velocity u = gain * (place - p) + feedforward (the community's mean velocity, so the
     term follows the community instead of holding it back) + repulsion from the members of the
     robot's own community closer than `repulsion_range` (surface gap): repulsion * (1 - gap /
     repulsion_range) along the unit vector away from each, so keeping formation never pushes two
-    members into each other (`pairs`: the neighbour lists to look in; None: all robots). u is mapped to the unicycle through a point `projection_distance`
+    members into each other (`pairs`: the neighbour lists to look in, None: all robots; `labels_j`:
+    the community on each of their slots, if already gathered). u is mapped to the unicycle through a point `projection_distance`
     ahead of the robot: v = u . e, omega = (u . e_perp) / l, clipped to the limits (v >= 0: a place
     behind the robot makes it turn on the spot). Without repulsion, along this map
     d/dt |place - p|^2 / 2 = -v (u . e) <= 0 at a fixed place, so the distance never grows. It
@@ -122,7 +124,7 @@ def formation_command(pos: jax.Array, heading: jax.Array, place: jax.Array, feed
     if repulsion > 0 and labels is not None:
         dx, dy, real = pair_vectors(pos, pairs)  # p_i - p_j
         dist = jnp.sqrt(dx * dx + dy * dy + 1e-12)
-        same = real & (labels[:, None] == other(labels, pairs, -1))
+        same = real & (labels[:, None] == (other(labels, pairs, -1) if labels_j is None else labels_j))
         push = jnp.where(same, jnp.clip(1.0 - (dist - 2 * robot_radius) / repulsion_range, 0.0, 1.0), 0.0)
         u = u + repulsion * jnp.stack([jnp.sum(push * dx / dist, 1), jnp.sum(push * dy / dist, 1)], -1)
     v = jnp.clip(jnp.sum(u * e, -1), 0.0, max_speed)
@@ -244,7 +246,7 @@ def avoid_steering(cmd: jax.Array, pos: jax.Array, heading: jax.Array, robot_rad
 
 
 def pair_shares(labels: jax.Array, own_priority: jax.Array, rx_priority: jax.Array, rx_valid: jax.Array,
-                yield_share: float, pairs: Candidates | None = None) -> jax.Array:
+                yield_share: float, pairs: Candidates | None = None, labels_j: jax.Array | None = None) -> jax.Array:
     """sigma_ij (N, N), or (N, K) on the slots of `pairs`: robot i's share of the pair (i, j)'s
     barrier budget (the priority rule).
 
@@ -252,7 +254,7 @@ def pair_shares(labels: jax.Array, own_priority: jax.Array, rx_priority: jax.Arr
     Otherwise the community with the lower priority (as known to it: its own value against the
     latest one received over a bridge; ties go to the lower index) yields and takes `yield_share`.
     """
-    ci, cj = labels[:, None], other(labels, pairs, 0)
+    ci, cj = labels[:, None], other(labels, pairs, 0) if labels_j is None else jnp.maximum(labels_j, 0)
     known = rx_valid[ci, cj] & (ci != cj)
     mine, theirs = own_priority[ci], rx_priority[ci, cj]
     i_yields = (mine < theirs) | ((mine == theirs) & (ci > cj))

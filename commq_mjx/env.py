@@ -258,11 +258,13 @@ class CommqNavEnv(Env):
                                          cfg.max_speed, cfg.max_turn_rate)
         cmd = learned
         m = {"env/nonfinite_commands": jnp.sum(~finite).astype(jnp.float32)}
-        pairs = neighbors.candidates(w.pos, self._near_grid) if self._grid else None
+        pairs = neighbors.candidates(w.pos, self._near_grid, ((w.labels, -1),)) if self._grid else None
+        labels_j = pairs.extra[0] if self._grid else None
         if ctl.formation_blend > 0:
             form = control.formation_command(w.pos, w.heading, w.place, w.community_vel, ctl.formation_gain,
                                              ctl.projection_distance, cfg.max_speed, cfg.max_turn_rate, w.labels,
-                                             ctl.formation_repulsion, ctl.repulsion_range, cfg.robot_radius, pairs)
+                                             ctl.formation_repulsion, ctl.repulsion_range, cfg.robot_radius, pairs,
+                                             labels_j)
             cmd = control.blend(cmd, form, ctl.formation_blend)
         active = ~w.arrived
         cmd = jnp.where(active[:, None], cmd, 0.0)  # an arrived robot parks
@@ -275,7 +277,7 @@ class CommqNavEnv(Env):
                                          pairs=pairs)
         if ctl.safety_filter:
             shares = control.pair_shares(w.labels, w.priority, w.exchange.priority, w.exchange.valid,
-                                         ctl.yield_share, pairs)
+                                         ctl.yield_share, pairs, labels_j)
             vecs, dists = geometry.surfaces(w.pos, cfg.obstacle_set, cfg.arena, jnp)
             normals = -vecs / jnp.maximum(jnp.linalg.norm(vecs, axis=-1, keepdims=True), 1e-9)
             ref = cmd
@@ -348,10 +350,11 @@ class CommqNavEnv(Env):
         cfg, s = self.scenario, self.num_labels
         k_drop, k_detect = jax.random.split(key)
         drop = self.community.link_drop_prob
-        if self._grid:
-            pairs = neighbors.candidates(kin.pos, self._far_grid)
+        assigned = self.community.label_source == "assigned"
+        if self._grid:  # assigned labels are known now: gathered with the positions
+            pairs = neighbors.candidates(kin.pos, self._far_grid, ((w.task_labels, -1),) if assigned else ())
             dist = pairs.dist
-            adj = network.comm_graph_list(pairs.idx, dist, cfg.comm_range, k_drop, drop)
+            adj = network.comm_graph_list(pairs, cfg.comm_range, k_drop, drop)
         else:
             pairs, dist = None, network.pairwise_distance(kin.pos)
             adj = network.comm_graph(dist, cfg.comm_range, k_drop, drop)
@@ -364,7 +367,7 @@ class CommqNavEnv(Env):
         rank = w.rank if self.community.label_source == "assigned" else features.rank_in_community(labels)
         offsets = features.desired_offsets(labels, rank, self._community_heading(labels, kin, w.goal),
                                            cfg.formation_shape, cfg.formation_spacing, s)
-        nbr_labels = None if pairs is None else neighbors.take(pairs, labels, -1)
+        nbr_labels = None if pairs is None else pairs.extra[0] if assigned else neighbors.take(pairs, labels, -1)
         return Communities(dist=dist, adj=adj, pairs=pairs, nbr_labels=nbr_labels, labels=labels, counts=counts,
                            centroid=centroid, mean_vel=mean_vel, mean_goal_dist=mean_gd, radius=radius, spread=spread,
                            offsets=offsets)
@@ -434,11 +437,14 @@ class CommqNavEnv(Env):
             near = jnp.argmin(rdist, axis=-1)
             return kin.pos[near] - kin.pos, jnp.min(rdist, axis=-1), c.labels[near] == c.labels, kin.vel[near]
         d = jnp.where(c.dist < self._far_range, c.dist, jnp.inf)
-        slot = jnp.argmin(d, axis=-1)[:, None]
-        at = lambda a: jnp.take_along_axis(a, slot, 1)[:, 0]
-        dist = at(d)
+        dist = jnp.min(d, axis=-1)
         found = jnp.isfinite(dist)
-        j = jnp.where(found, at(c.pairs.idx), 0)
+        # the first slot at the minimum: two plain reductions (a variadic argmin is slow on the CPU)
+        m = d.shape[1]
+        slot = jnp.min(jnp.where(d == dist[:, None], jnp.arange(m), m), axis=-1)[:, None]
+        slot = jnp.minimum(slot, m - 1)
+        at = lambda a: jnp.take_along_axis(a, slot, 1)[:, 0]
+        j = jnp.where(found, c.pairs.robot(at(c.pairs.src)), 0)
         to_near = jnp.where(found[:, None], -jnp.stack([at(c.pairs.dx), at(c.pairs.dy)], -1), 0.0)
         return to_near, dist, found & (c.labels[j] == c.labels), jnp.where(found[:, None], kin.vel[j], kin.vel)
 
@@ -454,15 +460,17 @@ class CommqNavEnv(Env):
             was_collide, was_conflict, p = prev.collide, prev.conflict, None
             same = labels[:, None] == labels[None, :]
         else:
-            p = neighbors.candidates(kin.pos, self._near_grid)
-            same = neighbors.take(p, labels, -1) == labels[:, None]
+            far = neighbors.FAR
+            p = neighbors.candidates(kin.pos, self._near_grid, ((labels, -1), (prev.pos[:, 0], far),
+                                                                (prev.pos[:, 1], far), (prev.labels, -1)))
+            lab_j, px_j, py_j, plab_j = p.extra
+            same = lab_j == labels[:, None]
             collide = p.valid & (p.dist < r2)
             conflict = p.valid & (p.dist < safe) & ~same
-            pdx = prev.pos[:, 0, None] - neighbors.take(p, prev.pos[:, 0], 0.0)
-            pdy = prev.pos[:, 1, None] - neighbors.take(p, prev.pos[:, 1], 0.0)
+            pdx, pdy = prev.pos[:, 0, None] - px_j, prev.pos[:, 1, None] - py_j
             pd = jnp.sqrt(pdx * pdx + pdy * pdy + 1e-12)
             was_collide = pd < r2
-            was_conflict = (pd < safe) & (neighbors.take(p, prev.labels, -1) != prev.labels[:, None])
+            was_conflict = (pd < safe) & (plab_j != prev.labels[:, None])
         if cold:
             was_collide, was_conflict = collide, conflict
         return PairEvents(collide=collide, conflict=conflict, collide_onset=collide & ~was_collide,
@@ -517,7 +525,7 @@ class CommqNavEnv(Env):
             up = metrics.upper_pairs
             overflow = jnp.zeros(())
         else:
-            up = lambda mask: metrics.upper_pairs_list(mask, pe.pairs.idx)
+            up = lambda mask: metrics.upper_pairs_list(mask, pe.pairs.later)
             overflow = (pe.pairs.overflow + c.pairs.overflow).astype(jnp.float32)
         same, onset = pe.same, pe.collide_onset
         return {

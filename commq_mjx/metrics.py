@@ -42,10 +42,10 @@ def min_separation(dist: jax.Array) -> jax.Array:
     return jnp.min(jnp.where(jnp.eye(n, dtype=bool), jnp.inf, dist))
 
 
-def upper_pairs_list(mask: jax.Array, idx: jax.Array) -> jax.Array:
-    """`upper_pairs` of a mask on neighbour-list slots (N, K) whose robots are `idx`: each
-    unordered pair counted once, from its lower-index robot's list."""
-    return jnp.sum((mask & (idx > jnp.arange(idx.shape[0])[:, None])).astype(jnp.float32))
+def upper_pairs_list(mask: jax.Array, later: jax.Array) -> jax.Array:
+    """`upper_pairs` of a mask on neighbour-list slots (N, K): each unordered pair counted once,
+    from the list of the robot it is `later` than (`neighbors.Candidates.later`)."""
+    return jnp.sum((mask & later).astype(jnp.float32))
 
 
 def min_separation_list(dist: jax.Array, within: float) -> jax.Array:

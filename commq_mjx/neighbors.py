@@ -6,11 +6,11 @@ lies in i's cell or one of the 8 around it. Robots are sorted by cell; a cell ho
 `capacity` of them (the lowest robot indices first), and any beyond that are left out of every
 robot's candidates and counted in `Candidates.overflow`. Robot i's candidates are the (N, M =
 9 * capacity) slots of those 9 cells: robot indices padded with N (one past the last robot), with
-p_i - p_j and the distance (inf at padding and at i itself).
+p_i - p_j and the distance (padding sits FAR away, beyond every range).
 
-Candidate attributes are gathered as 9 contiguous slices per robot from the cell-sorted arrays
-(`take`), and pair geometry is kept as separate x / y arrays: on the CPU both are several times
-faster than element gathers and (N, M, 2) arrays. Everything is pure JAX over one world.
+Every slot holds one index into the cell-sorted robots (`src`), so each candidate attribute is a
+single gather (`take`); pair geometry is kept as separate x / y arrays, several times faster on
+the CPU than (N, M, 2) arrays. Everything is pure JAX over one world.
 """
 
 from __future__ import annotations
@@ -57,17 +57,36 @@ class Grid:
 class Candidates:
     """Per robot the robots of its cell and the 8 around it, (N, M) slots."""
 
-    idx: jax.Array  # (N, M) int32 robot index, N at padding and at the robot itself
-    dx: jax.Array  # (N, M) x_i - x_j (0 at padding)
+    dx: jax.Array  # (N, M) x_i - x_j (x_i - FAR at padding)
     dy: jax.Array  # (N, M) y_i - y_j
-    dist: jax.Array  # (N, M) |p_i - p_j| (inf at padding)
-    start: jax.Array  # (N, 9) offset of each of the 9 cells in the cell-sorted robot order
+    dist: jax.Array  # (N, M) |p_i - p_j|, beyond any range at padding
+    src: jax.Array  # (N, M) int32 each slot's place in the cell-sorted order, N at padding and at i
     order: jax.Array  # (N,) robot indices sorted by cell
+    rank: jax.Array  # (N,) each robot's place in that order
+    extra: tuple  # the (N, M) attributes asked for with the positions (`candidates`)
     overflow: jax.Array  # () int32 robots beyond their cell's capacity
 
     @property
     def valid(self) -> jax.Array:
-        return self.idx < self.idx.shape[0]
+        return self.src < self.src.shape[0]
+
+    @property
+    def idx(self) -> jax.Array:
+        """(N, M) int32 robot index of each slot, N at padding (one more gather)."""
+        return take(self, jnp.arange(self.src.shape[0], dtype=jnp.int32), self.src.shape[0])
+
+    def robot(self, src: jax.Array) -> jax.Array:
+        """The robot index at places `src` of the cell order (N at padding)."""
+        return jnp.concatenate([self.order, jnp.full((1,), self.order.shape[0], jnp.int32)])[src]
+
+    @property
+    def later(self) -> jax.Array:
+        """(N, M) bool: the slot's robot comes after i in the cell order, so that counting only
+        these counts each unordered pair once."""
+        return self.valid & (self.src > self.rank[:, None])
+
+
+FAR = 1e6  # metres: where padding slots sit, beyond every range (finite, so no inf - inf)
 
 
 def _cells(pos: jax.Array, grid: Grid) -> jax.Array:
@@ -78,48 +97,53 @@ def _cells(pos: jax.Array, grid: Grid) -> jax.Array:
     return jnp.clip(c, 0, grid.cells - 1).astype(jnp.int32)
 
 
-def _slices(sorted_x: jax.Array, start: jax.Array, width: int) -> jax.Array:
-    """(N, 9, width, ...) slices of `sorted_x` (padded by `width` at its end) at `start` (N, 9)."""
-    take = lambda s: jax.lax.dynamic_slice_in_dim(sorted_x, s, width, 0)
-    return jax.vmap(jax.vmap(take))(start)
+def take(c: Candidates, *xs_and_fills):
+    """Attributes of every candidate: take(c, x, fill) -> (N, M, ...), `fill` at padding slots;
+    take(c, x1, fill1, x2, fill2, ...) gathers several (N,) arrays in one gather (packed as
+    float32 columns: integers below 2^24 are exact) and returns a tuple. Padding slots point at
+    one extra entry holding the fill."""
+    xs, fills = xs_and_fills[0::2], xs_and_fills[1::2]
+    if len(xs) == 1:
+        x, fill = xs[0], fills[0]
+        table = jnp.concatenate([x[c.order], jnp.full((1,) + x.shape[1:], fill, x.dtype)], 0)
+        return table[c.src]
+    cols = [jnp.concatenate([x[c.order].astype(jnp.float32), jnp.full((1,), fill, jnp.float32)]) for x, fill in
+            zip(xs, fills)]
+    got = jnp.stack(cols, -1)[c.src]  # one gather of rows: about the cost of one column on the CPU
+    return tuple(got[..., k].astype(x.dtype) for k, x in enumerate(xs))
 
 
-def take(c: Candidates, x: jax.Array, fill) -> jax.Array:
-    """x (N, ...) of every candidate: (N, M, ...), `fill` at padding slots."""
-    n, cap = x.shape[0], c.idx.shape[1] // NEIGHBOURHOOD
-    xs = jnp.concatenate([x[c.order], jnp.full((cap,) + x.shape[1:], fill, x.dtype)], 0)
-    out = _slices(xs, c.start, cap).reshape((n, c.idx.shape[1]) + x.shape[1:])
-    mask = c.valid.reshape(c.valid.shape + (1,) * (x.ndim - 1))
-    return jnp.where(mask, out, jnp.asarray(fill, x.dtype))
-
-
-def candidates(pos: jax.Array, grid: Grid) -> Candidates:
-    """Every robot's candidate neighbours on `grid` (see the module docstring)."""
-    n, cap, g = pos.shape[0], grid.capacity, grid.cells
-    xy = _cells(pos, grid)
+def _sources(xy: jax.Array, grid: Grid):
+    """The cell-sorted order, each robot's rank in it, each slot's place in it (N, M) (N at
+    padding and at the robot itself) and the overflow: slot r of neighbour cell k is that
+    cell's r-th robot."""
+    n, cap, g = xy.shape[0], grid.capacity, grid.cells
     cell = xy[:, 0] * g + xy[:, 1]
     order = jnp.argsort(cell, stable=True).astype(jnp.int32)
-    first = jnp.searchsorted(cell[order], jnp.arange(g * g + 1), side="left").astype(jnp.int32)
-    count = first[1:] - first[:-1]
+    count = jax.ops.segment_sum(jnp.ones((n,), jnp.int32), cell, g * g)
+    first = jnp.cumsum(count) - count  # a cumulative sum, not a search: O(cells) with no loop
     d = jnp.arange(-1, 2)
     nx, ny = xy[:, 0, None, None] + d[None, :, None], xy[:, 1, None, None] + d[None, None, :]
     inside = ((nx >= 0) & (nx < g) & (ny >= 0) & (ny < g)).reshape(n, NEIGHBOURHOOD)
     nbr = jnp.clip(nx * g + ny, 0, g * g - 1).reshape(n, NEIGHBOURHOOD)
-    start = first[nbr]
     held = jnp.where(inside, jnp.minimum(count[nbr], cap), 0)  # (N, 9) robots each cell shows
-    slot_ok = (jnp.arange(cap)[None, None, :] < held[:, :, None]).reshape(n, grid.width)
-    pad = lambda a, v: jnp.concatenate([a[order], jnp.full((cap,), v, a.dtype)])
-    idx = _slices(pad(jnp.arange(n, dtype=jnp.int32), n), start, cap).reshape(n, grid.width)
-    idx = jnp.where(slot_ok & (idx != jnp.arange(n)[:, None]), idx, n)
-    ok = idx < n
-    xj = _slices(pad(pos[:, 0], 0.0), start, cap).reshape(n, grid.width)
-    yj = _slices(pad(pos[:, 1], 0.0), start, cap).reshape(n, grid.width)
-    dx = jnp.where(ok, pos[:, 0, None] - xj, 0.0)
-    dy = jnp.where(ok, pos[:, 1, None] - yj, 0.0)
+    r = jnp.arange(cap)
+    src = jnp.where(r < held[:, :, None], first[nbr][:, :, None] + r, n).reshape(n, grid.width)
+    rank = jnp.zeros((n,), jnp.int32).at[order].set(jnp.arange(n, dtype=jnp.int32))
+    src = jnp.where(src == rank[:, None], n, src)
+    return order, rank, src, jnp.sum(jnp.maximum(count - cap, 0))
+
+
+def candidates(pos: jax.Array, grid: Grid, extra: tuple = ()) -> Candidates:
+    """Every robot's candidate neighbours on `grid` (see the module docstring); `extra`: pairs
+    (x (N,), fill) of attributes gathered in the same gather as the positions (`Candidates.extra`)."""
+    order, rank, src, overflow = _sources(_cells(pos, grid), grid)
+    c = Candidates(dx=src, dy=src, dist=src, src=src, order=order, rank=rank, extra=(), overflow=overflow)
+    got = take(c, pos[:, 0], FAR, pos[:, 1], FAR, *[v for pair in extra for v in pair])
+    dx, dy = pos[:, 0, None] - got[0], pos[:, 1, None] - got[1]
     # the all-pairs distance's formula (network.pairwise_distance), so both paths agree bit for bit
-    dist = jnp.where(ok, jnp.sqrt(dx * dx + dy * dy + 1e-12), jnp.inf)
-    overflow = jnp.sum(jnp.maximum(count - cap, 0))
-    return Candidates(idx=idx, dx=dx, dy=dy, dist=dist, start=start, order=order, overflow=overflow)
+    dist = jnp.sqrt(dx * dx + dy * dy + 1e-12)
+    return c.replace(dx=dx, dy=dy, dist=dist, extra=tuple(got[2:]))
 
 
 def pair_uniform(key: jax.Array, i: jax.Array, j: jax.Array, n: int) -> jax.Array:

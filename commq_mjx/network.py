@@ -11,6 +11,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from commq_mjx.neighbors import Candidates, pair_uniform
+
 
 def pairwise_distance(pos: jax.Array) -> jax.Array:
     """(N, 2) -> (N, N) Euclidean distances."""
@@ -168,22 +170,21 @@ def exchange_over(prev: Exchange, links: jax.Array, centroid: jax.Array, mean_ve
 
 
 # ----------------------------------------------------------------------------- neighbour lists
+ONEHOT_LABELS = 64  # up to this many community ids, per-label reductions beat scatters
 # The same quantities on a graph given per robot as (N, M) slots (`neighbors.Candidates`): `nbr`
 # the other robot (N at padding), `adj` whether that slot is a link, `nbr_labels` the other
 # robot's community. Counts are sums of 0/1 floats, exact in float32, so each equals its
 # all-pairs form above bit for bit when the lists hold every link.
 
 
-def comm_graph_list(nbr: jax.Array, dist: jax.Array, comm_range: float, key: jax.Array | None = None,
+def comm_graph_list(pairs: Candidates, comm_range: float, key: jax.Array | None = None,
                     drop_prob: float = 0.0) -> jax.Array:
-    """(N, M) bool links: slots within range; each link drops with `drop_prob` (one draw per
-    unordered pair, so the graph stays symmetric)."""
-    n = nbr.shape[0]
-    adj = (nbr < n) & (dist < comm_range)
+    """(N, M) bool links on the slots of `pairs`: those within range; each link drops with
+    `drop_prob` (one draw per unordered pair, so the graph stays symmetric)."""
+    adj = pairs.valid & (pairs.dist < comm_range)
     if drop_prob > 0.0:
-        from commq_mjx.neighbors import pair_uniform
-
-        adj = adj & (pair_uniform(key, jnp.arange(n)[:, None], nbr, n) >= drop_prob)
+        n = adj.shape[0]
+        adj = adj & (pair_uniform(key, jnp.arange(n)[:, None], pairs.idx, n) >= drop_prob)
     return adj
 
 
@@ -210,6 +211,9 @@ def community_links_list(adj: jax.Array, labels: jax.Array, nbr_labels: jax.Arra
     """`community_links` on neighbour lists: (S, S) bool."""
     s = num_labels
     edges, _ = bridges_list(adj, labels, nbr_labels)
+    if s <= ONEHOT_LABELS:  # few labels: (N, M, S) reduce; a scatter of N M updates is far slower
+        reach = jnp.any(edges[:, :, None] & (nbr_labels[:, :, None] == jnp.arange(s)), axis=1)  # (N, S)
+        return ((onehot(labels, s).T @ reach.astype(jnp.float32)) > 0) & ~jnp.eye(s, dtype=bool)
     rows = jnp.broadcast_to(labels[:, None], adj.shape)
     cols = jnp.where(edges, nbr_labels, s)  # non-bridges scatter out of range (dropped)
     return jnp.zeros((s, s), bool).at[rows, cols].set(True, mode="drop")
