@@ -16,7 +16,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from commq_mjx.neighbors import Candidates, take
+from commq_mjx.neighbors import Candidates, argmin_last, take
 
 SPEED_LEVELS = (0.0, 0.5, 1.0)
 TURN_LEVELS = (-1.0, -0.5, 0.0, 0.5, 1.0)
@@ -205,9 +205,9 @@ def safety_filter(cmd: jax.Array, pos: jax.Array, heading: jax.Array, shares: ja
     bounds = lambda w: _speed_bounds(heading, w, dt, delta, pair_budget, surface_normals, obstacle_budget)
     v_ref, w = cmd[:, 0], cmd[:, 1]
     ub_pair, ub_obs = bounds(w)
-    pair_min, obs_min = jnp.min(ub_pair, -1, initial=jnp.inf), jnp.min(ub_obs, -1, initial=jnp.inf)
+    pair_min, binding = argmin_last(ub_pair)
+    obs_min = jnp.min(ub_obs, -1, initial=jnp.inf)
     held = jnp.minimum(pair_min, obs_min) < v_ref - 1e-6
-    binding = jnp.argmin(ub_pair, -1)
     yields_there = jnp.take_along_axis(shares, binding[:, None], 1)[:, 0] < 0.5 - 1e-6
     waited = jnp.zeros((n,), jnp.int32) if waited is None else waited
     wait = held & (pair_min <= obs_min) & yields_there & (waited < max_wait)
@@ -255,7 +255,15 @@ def pair_shares(labels: jax.Array, own_priority: jax.Array, rx_priority: jax.Arr
     latest one received over a bridge; ties go to the lower index) yields and takes `yield_share`.
     """
     ci, cj = labels[:, None], other(labels, pairs, 0) if labels_j is None else jnp.maximum(labels_j, 0)
-    known = rx_valid[ci, cj] & (ci != cj)
-    mine, theirs = own_priority[ci], rx_priority[ci, cj]
-    i_yields = (mine < theirs) | ((mine == theirs) & (ci > cj))
-    return jnp.where(known, jnp.where(i_yields, yield_share, 1.0 - yield_share), 0.5)
+    s = rx_valid.shape[0]
+    c, d = jnp.arange(s)[:, None], jnp.arange(s)[None, :]
+    known = rx_valid & (c != d)  # (S, S): community c has heard of d
+    yields = known & ((own_priority[:, None] < rx_priority) | ((own_priority[:, None] == rx_priority) & (c > d)))
+    if s <= 31:  # each robot's row as the bits of one word: pure elementwise work on the pair axis,
+        # no (N, K) gather of (S, S) entries (whose index tuples cost more than the rest on the CPU)
+        word = lambda m: jnp.sum(m.astype(jnp.int32) << jnp.arange(s, dtype=jnp.int32), axis=1)[labels][:, None]
+        bit = lambda m: ((word(m) >> cj) & 1).astype(bool)
+        known_ij, yields_ij = bit(known), bit(yields)
+    else:
+        known_ij, yields_ij = known[ci, cj], yields[ci, cj]
+    return jnp.where(known_ij, jnp.where(yields_ij, yield_share, 1.0 - yield_share), 0.5)

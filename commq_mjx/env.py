@@ -93,6 +93,25 @@ class PairEvents:
     conflict_onset: jax.Array
     pairs: neighbors.Candidates | None
     same: jax.Array  # bool: the pair's robots are of one community
+    counts: dict | None = None  # PAIR_COUNTS -> (N,) int32, from `pair_counts`
+
+    def pair_counts(self) -> "PairEvents":
+        """Per robot: its pairs of each kind (collide, ...) and, for the pair totals, those it
+        counts (upper_*: each unordered pair once). On the grid all in a few packed reductions."""
+        if self.pairs is None:
+            later = jnp.triu(jnp.ones(self.collide.shape, bool), 1)
+            count = lambda *m: jnp.stack([jnp.sum(x, axis=1, dtype=jnp.int32) for x in m], -1)
+        else:
+            later, count = self.pairs.later, neighbors.slot_counts
+        on, same = self.collide_onset, self.same
+        c = count(self.collide, on, self.conflict, self.conflict_onset, self.collide & later,
+                  self.collide & same & later, on & later, on & same & later, self.conflict & later,
+                  self.conflict_onset & later)
+        return self.replace(counts=dict(zip(PAIR_COUNTS, c.T)))
+
+
+PAIR_COUNTS = ("collide", "collide_onset", "conflict", "conflict_onset", "upper_collide", "upper_collide_within",
+               "upper_onset", "upper_onset_within", "upper_conflict", "upper_conflict_onset")
 
 
 @struct.dataclass
@@ -436,14 +455,9 @@ class CommqNavEnv(Env):
             rdist = jnp.where(jnp.eye(self.num_robots, dtype=bool), jnp.inf, c.dist)
             near = jnp.argmin(rdist, axis=-1)
             return kin.pos[near] - kin.pos, jnp.min(rdist, axis=-1), c.labels[near] == c.labels, kin.vel[near]
-        d = jnp.where(c.dist < self._far_range, c.dist, jnp.inf)
-        dist = jnp.min(d, axis=-1)
+        dist, slot = neighbors.argmin_last(jnp.where(c.dist < self._far_range, c.dist, jnp.inf))
         found = jnp.isfinite(dist)
-        # the first slot at the minimum: two plain reductions (a variadic argmin is slow on the CPU)
-        m = d.shape[1]
-        slot = jnp.min(jnp.where(d == dist[:, None], jnp.arange(m), m), axis=-1)[:, None]
-        slot = jnp.minimum(slot, m - 1)
-        at = lambda a: jnp.take_along_axis(a, slot, 1)[:, 0]
+        at = lambda a: jnp.take_along_axis(a, slot[:, None], 1)[:, 0]
         j = jnp.where(found, c.pairs.robot(at(c.pairs.src)), 0)
         to_near = jnp.where(found[:, None], -jnp.stack([at(c.pairs.dx), at(c.pairs.dy)], -1), 0.0)
         return to_near, dist, found & (c.labels[j] == c.labels), jnp.where(found[:, None], kin.vel[j], kin.vel)
@@ -483,18 +497,20 @@ class CommqNavEnv(Env):
         exchange_now = jnp.asarray(cold) | (jnp.mod(w.step, self.community.exchange_every) == 0)
         rx = self._exchange(w, c, exchange_now)
         obs, state_index, place, wall_gap, obstacle_gap, robot_gap = self._percepts(kin, w.goal, c, rx, w.held)
-        pe = self._pair_events(w, kin, c.labels, c, cold)
+        pe = self._pair_events(w, kin, c.labels, c, cold).pair_counts()
+        n_of = pe.counts
         formation_dev = jnp.linalg.norm((kin.pos - c.centroid[c.labels]) - c.offsets, axis=-1)
-        keep = (lambda a: a) if not self._grid else (lambda a: jnp.any(a, axis=1))
+        grid = self._grid
         w = w.replace(pos=kin.pos, heading=kin.heading, vel=kin.vel, omega=kin.omega, goal_dist=kin.goal_dist,
                       labels=c.labels, priority=-c.mean_goal_dist, place=place,
-                      community_vel=c.mean_vel[c.labels], exchange=rx, conflict=keep(pe.conflict),
-                      collide=keep(pe.collide), state_index=state_index,
+                      community_vel=c.mean_vel[c.labels], exchange=rx,
+                      conflict=n_of["conflict"] > 0 if grid else pe.conflict,
+                      collide=n_of["collide"] > 0 if grid else pe.collide, state_index=state_index,
                       potential=reward.formation_potential(self.community, formation_dev))
-        events = dict(overlapping=jnp.any(pe.collide, axis=1), collision_onset=jnp.any(pe.collide_onset, axis=1),
+        events = dict(overlapping=n_of["collide"] > 0, collision_onset=n_of["collide_onset"] > 0,
                       touching_obstacle=obstacle_gap < CONTACT_TOL, touching_wall=wall_gap < CONTACT_TOL,
-                      near_gap=robot_gap, centroid_dist=c.spread, in_conflict=jnp.any(pe.conflict, axis=1),
-                      conflict_onset=jnp.any(pe.conflict_onset, axis=1))
+                      near_gap=robot_gap, centroid_dist=c.spread, in_conflict=n_of["conflict"] > 0,
+                      conflict_onset=n_of["conflict_onset"] > 0)
         return w, obs, c, exchange_now, events, pe
 
     def _graph_metrics(self, c: Communities, exchange_now) -> dict:
@@ -521,22 +537,18 @@ class CommqNavEnv(Env):
 
     def _pair_metrics(self, w: World, c: Communities, pe: PairEvents, exchange_now) -> dict:
         s = self.num_labels
-        if pe.pairs is None:
-            up = metrics.upper_pairs
-            overflow = jnp.zeros(())
-        else:
-            up = lambda mask: metrics.upper_pairs_list(mask, pe.pairs.later)
-            overflow = (pe.pairs.overflow + c.pairs.overflow).astype(jnp.float32)
-        same, onset = pe.same, pe.collide_onset
+        no_grid = pe.pairs is None
+        overflow = jnp.zeros(()) if no_grid else (pe.pairs.overflow + c.pairs.overflow).astype(jnp.float32)
+        up = lambda k: jnp.sum(pe.counts[f"upper_{k}"]).astype(jnp.float32)  # exact: integer counts
         return {
-            "env/collisions": up(pe.collide),
-            "env/collisions_within": up(pe.collide & same),
-            "env/collisions_between": up(pe.collide & ~same),
-            "env/collision_onsets": up(onset),
-            "env/collision_onsets_within": up(onset & same),
-            "env/collision_onsets_between": up(onset & ~same),
-            "env/conflicts": up(pe.conflict),
-            "env/conflict_onsets": up(pe.conflict_onset),
+            "env/collisions": up("collide"),
+            "env/collisions_within": up("collide_within"),
+            "env/collisions_between": up("collide") - up("collide_within"),
+            "env/collision_onsets": up("onset"),
+            "env/collision_onsets_within": up("onset_within"),
+            "env/collision_onsets_between": up("onset") - up("onset_within"),
+            "env/conflicts": up("conflict"),
+            "env/conflict_onsets": up("conflict_onset"),
             "env/formation_error": metrics.formation_error(w.pos, c.labels, c.offsets, s),
             "env/mean_goal_distance": jnp.mean(w.goal_dist),
             "env/grid_overflow": overflow,

@@ -42,12 +42,6 @@ def min_separation(dist: jax.Array) -> jax.Array:
     return jnp.min(jnp.where(jnp.eye(n, dtype=bool), jnp.inf, dist))
 
 
-def upper_pairs_list(mask: jax.Array, later: jax.Array) -> jax.Array:
-    """`upper_pairs` of a mask on neighbour-list slots (N, K): each unordered pair counted once,
-    from the list of the robot it is `later` than (`neighbors.Candidates.later`)."""
-    return jnp.sum((mask & later).astype(jnp.float32))
-
-
 def min_separation_list(dist: jax.Array, within: float) -> jax.Array:
     """`min_separation` over neighbour-list slots (N, K) closer than `within` (inf if none)."""
     return jnp.min(jnp.where(dist < within, dist, jnp.inf))

@@ -146,6 +146,32 @@ def candidates(pos: jax.Array, grid: Grid, extra: tuple = ()) -> Candidates:
     return c.replace(dx=dx, dy=dy, dist=dist, extra=tuple(got[2:]))
 
 
+def argmin_last(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(min, first index of it) over the last axis, as jnp.argmin picks it, by two plain
+    reductions: the variadic (value, index) reduce of jnp.argmin is several times slower on
+    the CPU."""
+    low = jnp.min(x, axis=-1)
+    m = x.shape[-1]
+    first = jnp.min(jnp.where(x == low[..., None], jnp.arange(m, dtype=jnp.int32), m), axis=-1)
+    return low, jnp.minimum(first, m - 1)  # an all-NaN row: index m - 1
+
+
+def slot_counts(*masks: jax.Array) -> jax.Array:
+    """Per robot the count of true slots of each (N, M) bool mask: (N, len(masks)) int32. The
+    masks are packed into the bit fields of int32 words (each field wide enough for M), so that
+    several counts cost one reduction over the slots instead of one each."""
+    n, m = masks[0].shape
+    bits = max(int(m).bit_length(), 1)
+    per_word = max(31 // bits, 1)
+    out = []
+    for w in range(0, len(masks), per_word):
+        group = masks[w:w + per_word]
+        word = sum(g.astype(jnp.int32) << (bits * k) for k, g in enumerate(group))
+        total = jnp.sum(word, axis=1)
+        out += [(total >> (bits * k)) & ((1 << bits) - 1) for k in range(len(group))]
+    return jnp.stack(out, -1)
+
+
 def pair_uniform(key: jax.Array, i: jax.Array, j: jax.Array, n: int) -> jax.Array:
     """A uniform draw per unordered pair {i, j} (any shape): the same for (i, j) and (j, i), so a
     per-pair random event (a dropped link) is symmetric without an (N, N) array of draws."""

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from commq_mjx.neighbors import Candidates, pair_uniform
+from commq_mjx.neighbors import Candidates, pair_uniform, slot_counts
 
 
 def pairwise_distance(pos: jax.Array) -> jax.Array:
@@ -170,7 +170,6 @@ def exchange_over(prev: Exchange, links: jax.Array, centroid: jax.Array, mean_ve
 
 
 # ----------------------------------------------------------------------------- neighbour lists
-ONEHOT_LABELS = 64  # up to this many community ids, per-label reductions beat scatters
 # The same quantities on a graph given per robot as (N, M) slots (`neighbors.Candidates`): `nbr`
 # the other robot (N at padding), `adj` whether that slot is a link, `nbr_labels` the other
 # robot's community. Counts are sums of 0/1 floats, exact in float32, so each equals its
@@ -188,14 +187,20 @@ def comm_graph_list(pairs: Candidates, comm_range: float, key: jax.Array | None 
     return adj
 
 
+def link_counts(adj: jax.Array, labels: jax.Array, nbr_labels: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Per robot its links and those inside its community, (N,) float32 each: one packed
+    reduction over the slots (`neighbors.slot_counts`)."""
+    c = slot_counts(adj, adj & (nbr_labels == labels[:, None])).astype(jnp.float32)
+    return c[:, 0], c[:, 1]
+
+
 def modularity_list(adj: jax.Array, labels: jax.Array, nbr_labels: jax.Array, num_labels: int,
                     resolution: float = 1.0) -> jax.Array:
     """`modularity` of the graph held in neighbour lists."""
-    a = adj.astype(jnp.float32)
-    two_m = jnp.sum(a)
-    inside = jnp.sum(jnp.where(nbr_labels == labels[:, None], a, 0.0), axis=1)
+    deg, inside = link_counts(adj, labels, nbr_labels)
+    two_m = jnp.sum(deg)
     e = jax.ops.segment_sum(inside, labels, num_labels)
-    d = jax.ops.segment_sum(jnp.sum(a, axis=1), labels, num_labels)
+    d = jax.ops.segment_sum(deg, labels, num_labels)
     safe = jnp.maximum(two_m, 1e-12)
     q = jnp.sum(e / safe - resolution * (d / safe) ** 2)
     return jnp.where(two_m > 0, q, 0.0)
@@ -203,17 +208,19 @@ def modularity_list(adj: jax.Array, labels: jax.Array, nbr_labels: jax.Array, nu
 
 def bridges_list(adj: jax.Array, labels: jax.Array, nbr_labels: jax.Array) -> tuple[jax.Array, jax.Array]:
     """`bridges` on neighbour lists: bridge slots (N, M) and bridge robots (N,)."""
-    edges = adj & (nbr_labels != labels[:, None])
-    return edges, jnp.any(edges, axis=1)
+    deg, inside = link_counts(adj, labels, nbr_labels)
+    return adj & (nbr_labels != labels[:, None]), deg > inside
 
 
 def community_links_list(adj: jax.Array, labels: jax.Array, nbr_labels: jax.Array, num_labels: int) -> jax.Array:
     """`community_links` on neighbour lists: (S, S) bool."""
     s = num_labels
-    edges, _ = bridges_list(adj, labels, nbr_labels)
-    if s <= ONEHOT_LABELS:  # few labels: (N, M, S) reduce; a scatter of N M updates is far slower
-        reach = jnp.any(edges[:, :, None] & (nbr_labels[:, :, None] == jnp.arange(s)), axis=1)  # (N, S)
-        return ((onehot(labels, s).T @ reach.astype(jnp.float32)) > 0) & ~jnp.eye(s, dtype=bool)
+    edges = adj & (nbr_labels != labels[:, None])
+    if s <= 31:  # each robot's reachable communities as the bits of one word: one OR-reduction
+        bit = jnp.where(edges, jnp.left_shift(1, jnp.maximum(nbr_labels, 0)), 0).astype(jnp.int32)
+        reach = jax.lax.reduce(bit, jnp.int32(0), jax.lax.bitwise_or, (1,))
+        reach = ((reach[:, None] >> jnp.arange(s)) & 1).astype(jnp.float32)  # (N, S)
+        return ((onehot(labels, s).T @ reach) > 0) & ~jnp.eye(s, dtype=bool)
     rows = jnp.broadcast_to(labels[:, None], adj.shape)
     cols = jnp.where(edges, nbr_labels, s)  # non-bridges scatter out of range (dropped)
     return jnp.zeros((s, s), bool).at[rows, cols].set(True, mode="drop")
@@ -225,11 +232,11 @@ def message_counts_list(adj: jax.Array, labels: jax.Array, nbr_labels: jax.Array
     n = adj.shape[0]
     sizes = jnp.sum(onehot(labels, num_labels), axis=0)
     tree = jnp.sum(2.0 * jnp.maximum(sizes - 1.0, 0.0))
-    edges, _ = bridges_list(adj, labels, nbr_labels)
-    bridge = jnp.where(exchange_now, jnp.sum(edges.astype(jnp.float32)), 0.0)
+    deg, inside = link_counts(adj, labels, nbr_labels)
+    bridge = jnp.where(exchange_now, jnp.sum(deg - inside), 0.0)
     return {
         "community": tree + bridge,
-        "all_neighbours": jnp.sum(adj.astype(jnp.float32)),
+        "all_neighbours": jnp.sum(deg),
         "all_to_all": jnp.float32(n * (n - 1)),
     }
 
