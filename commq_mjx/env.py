@@ -455,8 +455,9 @@ class CommqNavEnv(Env):
             rdist = jnp.where(jnp.eye(self.num_robots, dtype=bool), jnp.inf, c.dist)
             near = jnp.argmin(rdist, axis=-1)
             return kin.pos[near] - kin.pos, jnp.min(rdist, axis=-1), c.labels[near] == c.labels, kin.vel[near]
-        dist, slot = neighbors.argmin_last(jnp.where(c.dist < self._far_range, c.dist, jnp.inf))
-        found = jnp.isfinite(dist)
+        dist, slot = neighbors.argmin_last(c.dist)  # padding and i itself sit FAR away
+        found = dist < self._far_range
+        dist = jnp.where(found, dist, jnp.inf)
         at = lambda a: jnp.take_along_axis(a, slot[:, None], 1)[:, 0]
         j = jnp.where(found, c.pairs.robot(at(c.pairs.src)), 0)
         to_near = jnp.where(found[:, None], -jnp.stack([at(c.pairs.dx), at(c.pairs.dy)], -1), 0.0)

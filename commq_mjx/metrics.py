@@ -44,7 +44,8 @@ def min_separation(dist: jax.Array) -> jax.Array:
 
 def min_separation_list(dist: jax.Array, within: float) -> jax.Array:
     """`min_separation` over neighbour-list slots (N, K) closer than `within` (inf if none)."""
-    return jnp.min(jnp.where(dist < within, dist, jnp.inf))
+    low = jnp.min(jnp.min(dist, axis=1))  # the per-robot minima the nearest-robot percept takes too
+    return jnp.where(low < within, low, jnp.inf)
 
 
 def adjusted_rand_index(a, b) -> float:

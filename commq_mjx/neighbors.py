@@ -141,7 +141,7 @@ def candidates(pos: jax.Array, grid: Grid, extra: tuple = ()) -> Candidates:
     c = Candidates(dx=src, dy=src, dist=src, src=src, order=order, rank=rank, extra=(), overflow=overflow)
     got = take(c, pos[:, 0], FAR, pos[:, 1], FAR, *[v for pair in extra for v in pair])
     dx, dy = pos[:, 0, None] - got[0], pos[:, 1, None] - got[1]
-    # the all-pairs distance's formula (network.pairwise_distance), so both paths agree bit for bit
+    # the all-pairs distance's formula (network.pairwise_distance): both paths agree to rounding
     dist = jnp.sqrt(dx * dx + dy * dy + 1e-12)
     return c.replace(dx=dx, dy=dy, dist=dist, extra=tuple(got[2:]))
 
