@@ -160,6 +160,7 @@ def run_env(args) -> list[dict]:
                 rows.append(row)
                 print(f"{what:22s} {layout:9s} {contact:9s} filter {filt:3s} {pairs:9s} B={b:6d} N={robots:4d} "
                       f"{r['decisions_per_s'] / 1e6:9.3f} M dec/s  compile {r['compile_s']:6.1f} s", flush=True)
+    _print_scaling(rows)
     if args.jaxmarl:
         for b in args.batch:
             r = bench_jaxmarl(30, b, args.steps, args.repeats)
@@ -173,6 +174,23 @@ def run_env(args) -> list[dict]:
                 print(f"JaxMARL simple_spread N=30 B={b} {r['decisions_per_s'] / 1e6:9.3f} M dec/s", flush=True)
             rows.append(row)
     return rows
+
+
+def _print_scaling(rows: list[dict]) -> None:
+    """Per-robot rate of each env row against the same setting's smallest robot count (the issue's
+    'N = 500 per-robot rate >= 0.5x N = 30'); rows are already per robot-decision."""
+    groups = {}
+    for r in rows:
+        if r["what"].startswith("env.step"):
+            key = (r["what"], r["layout"], r["contact_mode"], r["filter"], r["neighbors"], r["batch"])
+            groups.setdefault(key, []).append(r)
+    for key, rs in groups.items():
+        base = min(rs, key=lambda r: r["robots"])
+        for r in rs:
+            r["rate_vs_smallest_n"] = r["decisions_per_s"] / base["decisions_per_s"]
+        if len(rs) > 1:
+            print(f"per-robot rate vs N={base['robots']} ({key[3]} filter, {key[4]}, B={key[5]}): " +
+                  ", ".join(f"N={r['robots']} {r['rate_vs_smallest_n']:.2f}" for r in rs), flush=True)
 
 
 CONTROL_VARIANTS = {

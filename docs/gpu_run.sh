@@ -16,7 +16,8 @@ case "$1" in
     ;;
   scale)
     python -m commq_mjx.bench env --batch 1024 --robots 30 100 200 500 --contacts none --filter off on --steps 50 \
-      --consume all --no-raw --no-jaxmarl --out "$OUT/bench_env_n.json" 2>&1 | tee "$OUT/bench_env_n.log"
+      --neighbors all_pairs grid --consume all --no-raw --no-jaxmarl --out "$OUT/bench_env_n.json" 2>&1 \
+      | tee "$OUT/bench_env_n.log"
     ;;
   solution)
     shift

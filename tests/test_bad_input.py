@@ -183,6 +183,7 @@ def test_other_commands_reject_bad_values_in_one_line(tmp_path, capsys):
         (bench.main, ["env", "--batch", "x"], "invalid int"),
         (bench.main, ["env", "--batch", "0"], "batch"),
         (bench.main, ["env", "--robots", "1"], "num_robots=1"),
+        (bench.main, ["env", "--neighbors", "kdtree"], "invalid choice"),
         (bench.main, ["solution", "--arm", "bogus"], "arm='bogus'"),
         (bench.main, ["solution", "--seeds", "0"], "seeds=0"),
         (bench.main, ["solution", "--robots", "1"], "num_robots=1"),
