@@ -36,16 +36,23 @@ def _device_name() -> str:
     return f"{d.platform}:{getattr(d, 'device_kind', '?')} x{jax.device_count()}"
 
 
+_LAST_CPU_S = [float("nan")]  # process CPU seconds of the fastest timed call of the last `_timeit`
+
+
 def _timeit(fn, *args, repeats: int = 3):
+    """(compile s, median wall s of `repeats` calls, output); the least process CPU time of those
+    calls goes to _LAST_CPU_S (on a shared machine it moves less than the wall clock)."""
     t0 = time.perf_counter()
     out = jax.block_until_ready(fn(*args))
     compile_s = time.perf_counter() - t0
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         out = jax.block_until_ready(fn(*args))
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     times.sort()
+    _LAST_CPU_S[0] = min(cpu)
     return compile_s, times[len(times) // 2], out
 
 
@@ -76,7 +83,8 @@ def bench_env_step(env: CommqNavEnv, batch: int, steps: int, repeats: int, consu
         return s.obs, r
 
     compile_s, run_s, _ = _timeit(rollout, state, repeats=repeats)
-    return {"compile_s": compile_s, "run_s": run_s, "decisions_per_s": batch * n * steps / run_s}
+    return {"compile_s": compile_s, "run_s": run_s, "decisions_per_s": batch * n * steps / run_s,
+            "cpu_s": _LAST_CPU_S[0], "decisions_per_cpu_s": batch * n * steps / _LAST_CPU_S[0]}
 
 
 def bench_jaxmarl(robots: int, batch: int, steps: int, repeats: int) -> dict | None:
@@ -177,20 +185,29 @@ def run_env(args) -> list[dict]:
 
 
 def _print_scaling(rows: list[dict]) -> None:
-    """Per-robot rate of each env row against the same setting's smallest robot count (the issue's
-    'N = 500 per-robot rate >= 0.5x N = 30'); rows are already per robot-decision."""
+    """Per-robot rate of each env row against the smallest robot count of the same setting, on its
+    own neighbour path and on all_pairs (the default there): the issue's 'N = 500 per-robot rate
+    >= 0.5x N = 30'. Rows are already per robot-decision; wall clock and process CPU time."""
     groups = {}
     for r in rows:
         if r["what"].startswith("env.step"):
-            key = (r["what"], r["layout"], r["contact_mode"], r["filter"], r["neighbors"], r["batch"])
-            groups.setdefault(key, []).append(r)
+            groups.setdefault((r["what"], r["layout"], r["contact_mode"], r["filter"], r["batch"]), []).append(r)
     for key, rs in groups.items():
-        base = min(rs, key=lambda r: r["robots"])
+        small = min(r["robots"] for r in rs)
+        base = {r["neighbors"]: r for r in rs if r["robots"] == small}
         for r in rs:
-            r["rate_vs_smallest_n"] = r["decisions_per_s"] / base["decisions_per_s"]
-        if len(rs) > 1:
-            print(f"per-robot rate vs N={base['robots']} ({key[3]} filter, {key[4]}, B={key[5]}): " +
-                  ", ".join(f"N={r['robots']} {r['rate_vs_smallest_n']:.2f}" for r in rs), flush=True)
+            for name, b in (("", base[r["neighbors"]]), ("_all_pairs", base.get("all_pairs"))):
+                if b is not None:
+                    r[f"rate_vs_n{small}{name}"] = r["decisions_per_s"] / b["decisions_per_s"]
+                    r[f"cpu_rate_vs_n{small}{name}"] = r["decisions_per_cpu_s"] / b["decisions_per_cpu_s"]
+        for pairs in sorted({r["neighbors"] for r in rs}):
+            mine = [r for r in rs if r["neighbors"] == pairs and r["robots"] > small]
+            for name in [""] + (["_all_pairs"] if pairs != "all_pairs" and "all_pairs" in base else []):
+                if mine:
+                    print(f"per-robot rate vs N={small} {pairs if not name else 'all_pairs'} ({pairs}, filter {key[3]}, "
+                          f"B={key[4]}; wall / CPU time): " + ", ".join(
+                              f"N={r['robots']} {r[f'rate_vs_n{small}{name}']:.2f} / "
+                              f"{r[f'cpu_rate_vs_n{small}{name}']:.2f}" for r in mine), flush=True)
 
 
 CONTROL_VARIANTS = {
