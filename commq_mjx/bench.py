@@ -65,6 +65,15 @@ def bench_env_step(env: CommqNavEnv, batch: int, steps: int, repeats: int, consu
     """`consume`: 'all' reads every leaf of every step's state (obs, reward, done, metrics, the
     whole World) into a checksum, so XLA cannot drop any of it; 'obs' reads only obs and reward
     (the earlier form, which lets XLA drop every metric and info leaf nothing reads)."""
+    rollout, state = _env_rollout(env, batch, steps, consume)
+    compile_s, run_s, _ = _timeit(rollout, state, repeats=repeats)
+    n = env.num_robots
+    return {"compile_s": compile_s, "run_s": run_s, "decisions_per_s": batch * n * steps / run_s,
+            "cpu_s": _LAST_CPU_S[0], "decisions_per_cpu_s": batch * n * steps / _LAST_CPU_S[0]}
+
+
+def _env_rollout(env: CommqNavEnv, batch: int, steps: int, consume: str):
+    """The jitted rollout `bench_env_step` times, and its start state."""
     n = env.num_robots
     keys = jax.random.split(jax.random.PRNGKey(1), batch)
     state = jax.jit(jax.vmap(env.reset))(keys)
@@ -82,9 +91,34 @@ def bench_env_step(env: CommqNavEnv, batch: int, steps: int, repeats: int, consu
         s, r = jax.lax.scan(body, state, jnp.arange(steps))
         return s.obs, r
 
-    compile_s, run_s, _ = _timeit(rollout, state, repeats=repeats)
-    return {"compile_s": compile_s, "run_s": run_s, "decisions_per_s": batch * n * steps / run_s,
-            "cpu_s": _LAST_CPU_S[0], "decisions_per_cpu_s": batch * n * steps / _LAST_CPU_S[0]}
+    return rollout, state
+
+
+def bench_env_interleaved(jobs: list[tuple[dict, CommqNavEnv]], steps: int, repeats: int) -> list[dict]:
+    """`bench_env_step` for several settings at once: all compiled first, then timed in
+    `repeats` rounds, one call of each per round, so that a shared machine's load falls on every
+    setting alike. Rate: the median call (and, as `*_best`, the fastest one)."""
+    ready = []
+    for meta, env in jobs:
+        rollout, state = _env_rollout(env, meta["batch"], steps, meta["consume"])
+        t0 = time.perf_counter()
+        jax.block_until_ready(rollout(state))
+        ready.append((meta, rollout, state, time.perf_counter() - t0))
+        print(f"compiled N={meta['robots']} filter {meta['filter']} {meta['neighbors']} in {ready[-1][3]:.1f} s",
+              flush=True)
+    wall, cpu = [[] for _ in ready], [[] for _ in ready]
+    for _ in range(repeats):
+        for k, (_, rollout, state, _) in enumerate(ready):
+            c0, t0 = time.process_time(), time.perf_counter()
+            jax.block_until_ready(rollout(state))
+            wall[k].append(time.perf_counter() - t0)
+            cpu[k].append(time.process_time() - c0)
+    out = []
+    for (meta, _, _, compile_s), w, c in zip(ready, wall, cpu):
+        work = meta["batch"] * meta["robots"] * steps
+        out.append({**meta, "compile_s": compile_s, "run_s": float(np.median(w)), "decisions_per_s": work / np.median(w),
+                    "decisions_per_s_best": work / min(w), "cpu_s": min(c), "decisions_per_cpu_s": work / min(c)})
+    return out
 
 
 def bench_jaxmarl(robots: int, batch: int, steps: int, repeats: int) -> dict | None:
@@ -151,8 +185,8 @@ def _env_settings(args):
 
 
 def run_env(args) -> list[dict]:
-    rows = []
-    for robots, layout, contact, filt, pairs in _env_settings(args):
+    rows = _run_env_interleaved(args) if args.interleave else []
+    for robots, layout, contact, filt, pairs in ([] if args.interleave else _env_settings(args)):
         cfg = _scenario(robots, contact_mode=contact, mjx_layout=layout, neighbors=pairs)
         env = CommqNavEnv(cfg, control=ControlConfig(safety_filter=filt == "on"))
         for b in args.batch:
@@ -169,7 +203,7 @@ def run_env(args) -> list[dict]:
                 print(f"{what:22s} {layout:9s} {contact:9s} filter {filt:3s} {pairs:9s} B={b:6d} N={robots:4d} "
                       f"{r['decisions_per_s'] / 1e6:9.3f} M dec/s  compile {r['compile_s']:6.1f} s", flush=True)
     _print_scaling(rows)
-    if args.jaxmarl:
+    if args.jaxmarl and not args.interleave:
         for b in args.batch:
             r = bench_jaxmarl(30, b, args.steps, args.repeats)
             row = {"what": "JaxMARL MPE_simple_spread_v3 (consume all)", "layout": "-", "contact_mode": "-",
@@ -208,6 +242,25 @@ def _print_scaling(rows: list[dict]) -> None:
                           f"B={key[4]}; wall / CPU time): " + ", ".join(
                               f"N={r['robots']} {r[f'rate_vs_n{small}{name}']:.2f} / "
                               f"{r[f'cpu_rate_vs_n{small}{name}']:.2f}" for r in mine), flush=True)
+
+
+def _run_env_interleaved(args) -> list[dict]:
+    """`run_env`'s env.step rows, timed by `bench_env_interleaved` (no raw or peer rows)."""
+    jobs = []
+    for robots, layout, contact, filt, pairs in _env_settings(args):
+        env = CommqNavEnv(_scenario(robots, contact_mode=contact, mjx_layout=layout, neighbors=pairs),
+                          control=ControlConfig(safety_filter=filt == "on"))
+        for b in args.batch:
+            for c in args.consume:
+                jobs.append(({"what": f"env.step (consume {c})", "layout": layout, "contact_mode": contact,
+                              "filter": filt, "neighbors": pairs, "batch": b, "robots": robots, "steps": args.steps,
+                              "consume": c}, env))
+    rows = bench_env_interleaved(jobs, args.steps, args.repeats)
+    for r in rows:
+        print(f"{r['what']:22s} {r['layout']:9s} {r['contact_mode']:9s} filter {r['filter']:3s} {r['neighbors']:9s} "
+              f"B={r['batch']:6d} N={r['robots']:4d} {r['decisions_per_s'] / 1e6:9.3f} M dec/s (median; best "
+              f"{r['decisions_per_s_best'] / 1e6:.3f}, CPU time {r['decisions_per_cpu_s'] / 1e6:.3f})", flush=True)
+    return rows
 
 
 CONTROL_VARIANTS = {
@@ -433,6 +486,9 @@ def main(argv=None):
     e.add_argument("--consume", nargs="+", default=["all", "obs"], choices=["all", "obs"],
                    help="all: every leaf of every step is read (honest); obs: obs and reward only")
     e.add_argument("--no-raw", dest="raw", action="store_false", help="skip the bare mjx.step rows")
+    e.add_argument("--interleave", action="store_true",
+                   help="compile every env setting first, then time them in rounds (steadier on a shared machine; "
+                        "env.step rows only)")
     e.add_argument("--no-jaxmarl", dest="jaxmarl", action="store_false", help="skip the JaxMARL peer row")
     e.add_argument("--out", default=None)
     t = sub.add_parser("train", help="training throughput and the update's share of a step")
