@@ -206,10 +206,15 @@ class ScenarioConfig(_Part):
     the nearest-robot percept and env/min_separation see robots within the communication range."""
     grid_cell_capacity: int = 16
     """grid: robots one cell of the communication-range grid holds (a robot's candidates are the
-    9 cells around it: 9x this many slots)."""
-    grid_near_capacity: int = 8
-    """grid: robots one cell of the short-range grid (filter, steering, repulsion, collisions,
-    conflicts; cells as wide as the longest of those ranges) holds."""
+    9 cells around it: 9x this many slots). Robots beyond it drop out of the graph, its metrics,
+    the exchange and the nearest-robot percept beyond the short range (not out of the filter);
+    at 500 robots a deployment region's fullest cell holds 14-24 (median 16 over 256 resets)."""
+    grid_near_capacity: int = 12
+    """grid: robots one cell of the short-range grid holds (filter, steering, repulsion,
+    collisions, conflicts, nearest robot; cells as wide as the longest of those ranges, the
+    filter's counted up to where a pair can bind it, 2.22 m by default). A robot beyond it is
+    invisible to its neighbours' safety filter: keep env/grid_overflow_near at 0. Discs kept
+    2r + margin apart fit at most 16 in such a cell; crossing jams of 100-200 robots filled 10."""
 
     def _normalize(self):
         if isinstance(self.obstacles, list):

@@ -158,6 +158,19 @@ def _speed_bound(*args):
     return jnp.minimum(jnp.min(ub_pair, -1, initial=jnp.inf), jnp.min(ub_obs, -1, initial=jnp.inf))
 
 
+def filter_reach(*, dt: float, robot_radius: float, margin: float, gamma: float, yield_share: float,
+                 max_speed: float, sensing_range: float) -> float:
+    """Metres beyond which no robot pair can bind the filter: a pair's bound on v_i is
+    gamma sigma (d^2 - D^2) / |2 dt delta . e_i| >= gamma sigma (d^2 - D^2) / (2 dt d), which is at
+    least max_speed (no command asks for more) once gamma sigma d^2 - 2 dt max_speed d - gamma sigma
+    D^2 >= 0, sigma >= yield_share. So pairs farther apart change no command, no hold and no wait:
+    a neighbour structure need only hold pairs within this (or the sensing range, if shorter)."""
+    k, d = gamma * yield_share, 2 * robot_radius + margin
+    v = dt * max_speed
+    reach = (v + (v * v + k * k * d * d) ** 0.5) / k
+    return min(sensing_range, reach * (1 + 1e-3) + 1e-3)  # a margin for rounding at the boundary
+
+
 def safety_filter(cmd: jax.Array, pos: jax.Array, heading: jax.Array, shares: jax.Array,
                   surface_normals: jax.Array, surface_gaps: jax.Array, yielding: jax.Array | None = None,
                   waited: jax.Array | None = None, *, dt: float, robot_radius: float, margin: float,

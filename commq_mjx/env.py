@@ -94,6 +94,7 @@ class PairEvents:
     pairs: neighbors.Candidates | None
     same: jax.Array  # bool: the pair's robots are of one community
     counts: dict | None = None  # PAIR_COUNTS -> (N,) int32, from `pair_counts`
+    nearest: jax.Array | None = None  # (N,) each robot's distance to its nearest robot (inf: none seen)
 
     def pair_counts(self) -> "PairEvents":
         """Per robot: its pairs of each kind (collide, ...) and, for the pair totals, those it
@@ -193,7 +194,7 @@ class CommqNavEnv(Env):
         self._members = jnp.asarray(members)
         self._travel_heading = jnp.asarray(lay.travel_heading, jnp.float32)
         self._grid = cfg.neighbors == "grid"
-        self._far_range, self._near_grid, self._far_grid = self._grids()
+        self._near_range, self._far_range, self._near_grid, self._far_grid = self._grids()
 
         self._per_robot = cfg.mjx_layout == "per_robot"
         self.mj_model: mujoco.MjModel = scene.build_model(cfg, 1 if self._per_robot else n)
@@ -206,23 +207,25 @@ class CommqNavEnv(Env):
             data0 = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), data0)
         self._data0 = data0
 
-    def _grids(self) -> tuple[float, neighbors.Grid | None, neighbors.Grid | None]:
-        """The range the grid's far list serves, and the short-range and communication-range grids
+    def _grids(self) -> tuple[float, float, neighbors.Grid | None, neighbors.Grid | None]:
+        """The ranges the short-range and the communication-range grid serve, and those grids
         (None for all_pairs). Each cell is at least as wide as the longest range its pairs are
         read at, so no pair in range is missed while no cell overflows."""
         cfg, ctl = self.scenario, self.control
         r = cfg.robot_radius
         near = [2 * r, cfg.safety_distance]
-        if ctl.safety_filter:
-            near.append(ctl.sensing_range)
+        if ctl.safety_filter:  # pairs beyond the filter's reach can never bind it
+            near.append(control.filter_reach(dt=cfg.decision_dt, robot_radius=r, margin=ctl.safety_margin,
+                                             gamma=ctl.barrier_rate, yield_share=ctl.yield_share,
+                                             max_speed=cfg.max_speed, sensing_range=ctl.sensing_range))
             if ctl.steer_gain > 0:
                 near.append(ctl.steer_range + 2 * r)
         if ctl.formation_blend > 0 and ctl.formation_repulsion > 0:
             near.append(ctl.repulsion_range + 2 * r)
         far = max(cfg.comm_range, *near)
         if not self._grid:
-            return far, None, None
-        return (far, neighbors.Grid.covering(cfg.arena, max(near), cfg.grid_near_capacity),
+            return max(near), far, None, None
+        return (max(near), far, neighbors.Grid.covering(cfg.arena, max(near), cfg.grid_near_capacity),
                 neighbors.Grid.covering(cfg.arena, far, cfg.grid_cell_capacity))
 
     # ------------------------------------------------------------------ Brax Env interface
@@ -401,8 +404,10 @@ class CommqNavEnv(Env):
                                      c.counts, now, self.control.exchange)
 
     # ------------------------------------------------------------------ stage: percepts and features
-    def _percepts(self, kin: Kinematics, goal: jax.Array, c: Communities, rx: network.Exchange, held: jax.Array):
-        """Each robot's percepts, its observation (Formula 1) and its tabular state index."""
+    def _percepts(self, kin: Kinematics, goal: jax.Array, c: Communities, rx: network.Exchange, held: jax.Array,
+                  near: neighbors.Candidates | None):
+        """Each robot's percepts, its observation (Formula 1) and its tabular state index; also
+        the surface gaps and each robot's distance to its nearest robot."""
         cfg, s = self.scenario, self.num_labels
         own = c.labels
         rc, rv = rx.centroid[own], rx.vel[own]  # (N, S, 2): what my community knows of each other one
@@ -415,7 +420,7 @@ class CommqNavEnv(Env):
         vecs, dists = geometry.surfaces(kin.pos, cfg.obstacle_set, cfg.arena, jnp)
         nearest = jnp.argmin(dists, axis=-1)
         obst_vec = jnp.take_along_axis(vecs, nearest[:, None, None], 1)[:, 0]
-        to_near, near_dist, near_same, near_vel = self._nearest_robot(kin, c)
+        to_near, near_dist, near_same, near_vel = self._nearest_robot(kin, c, near)
         closing = -jnp.sum(to_near * (near_vel - kin.vel), -1) / jnp.maximum(jnp.linalg.norm(to_near, axis=-1), 1e-6)
         ego = lambda v: features.rotate(v, -kin.heading)
         place = c.centroid[own] + c.offsets
@@ -445,25 +450,42 @@ class CommqNavEnv(Env):
         wall_gap = jnp.min(dists[:, :geometry.NUM_WALLS], -1) - cfg.robot_radius
         obstacle_gap = (jnp.min(dists[:, geometry.NUM_WALLS:], -1) - cfg.robot_radius
                         if dists.shape[1] > geometry.NUM_WALLS else jnp.full_like(wall_gap, jnp.inf))
-        return obs, state_index, place, wall_gap, obstacle_gap, p.robot_gap
+        return obs, state_index, place, wall_gap, obstacle_gap, p.robot_gap, near_dist
 
-    def _nearest_robot(self, kin: Kinematics, c: Communities):
+    def _nearest_robot(self, kin: Kinematics, c: Communities, near: neighbors.Candidates | None):
         """Per robot the vector to its nearest other robot, their distance, whether it is of the
-        robot's community and its velocity. On the grid only robots within the far range count;
-        a robot with none there sees none (vector 0, distance inf)."""
+        robot's community and its velocity. On the grid the nearer of the short-range list's and
+        the communication-range list's nearest, so that a full far cell (a jam) cannot hide a
+        close robot; a robot with none within the communication range sees none (vector 0,
+        distance inf)."""
         if c.pairs is None:
             rdist = jnp.where(jnp.eye(self.num_robots, dtype=bool), jnp.inf, c.dist)
-            near = jnp.argmin(rdist, axis=-1)
-            return kin.pos[near] - kin.pos, jnp.min(rdist, axis=-1), c.labels[near] == c.labels, kin.vel[near]
-        dist, slot = neighbors.argmin_last(c.dist)  # padding and i itself sit FAR away
-        found = dist < self._far_range
-        dist = jnp.where(found, dist, jnp.inf)
-        at = lambda a: jnp.take_along_axis(a, slot[:, None], 1)[:, 0]
-        j = jnp.where(found, c.pairs.robot(at(c.pairs.src)), 0)
-        to_near = jnp.where(found[:, None], -jnp.stack([at(c.pairs.dx), at(c.pairs.dy)], -1), 0.0)
+            at = jnp.argmin(rdist, axis=-1)
+            return kin.pos[at] - kin.pos, jnp.min(rdist, axis=-1), c.labels[at] == c.labels, kin.vel[at]
+
+        def nearest(p: neighbors.Candidates, within: float):
+            dist, slot = neighbors.argmin_last(p.dist)  # padding and i itself sit FAR away
+            at = lambda a: jnp.take_along_axis(a, slot[:, None], 1)[:, 0]
+            vec = -jnp.stack([at(p.dx), at(p.dy)], -1)  # p_j - p_i
+            return jnp.where(dist < within, dist, jnp.inf), p.robot(at(p.src)), vec
+
+        (dn, jn, vn), (df, jf, vf) = nearest(near, self._near_range), nearest(c.pairs, self._far_range)
+        by_near = dn <= df
+        dist = jnp.where(by_near, dn, df)
+        found = jnp.isfinite(dist)
+        j = jnp.where(found, jnp.where(by_near, jn, jf), 0)
+        to_near = jnp.where(found[:, None], jnp.where(by_near[:, None], vn, vf), 0.0)
         return to_near, dist, found & (c.labels[j] == c.labels), jnp.where(found[:, None], kin.vel[j], kin.vel)
 
-    def _pair_events(self, prev: World, kin: Kinematics, labels: jax.Array, c: Communities, cold: bool) -> PairEvents:
+    def _near_pairs(self, prev: World, kin: Kinematics, labels: jax.Array) -> neighbors.Candidates:
+        """The short-range grid's candidates now, with each slot's community and its robot's
+        position and community at the last step (for the onsets), in one gather."""
+        far = neighbors.FAR
+        return neighbors.candidates(kin.pos, self._near_grid, ((labels, -1), (prev.pos[:, 0], far),
+                                                               (prev.pos[:, 1], far), (prev.labels, -1)))
+
+    def _pair_events(self, prev: World, labels: jax.Array, c: Communities, p: neighbors.Candidates | None,
+                     cold: bool) -> PairEvents:
         """Contacts and conflicts now, and their onsets against the last step's (none at reset).
         On the grid the last step's pairs are recomputed from its positions and communities
         (`prev`), so no (N, N) state is kept: the same pairs the all-pairs path stores."""
@@ -475,9 +497,6 @@ class CommqNavEnv(Env):
             was_collide, was_conflict, p = prev.collide, prev.conflict, None
             same = labels[:, None] == labels[None, :]
         else:
-            far = neighbors.FAR
-            p = neighbors.candidates(kin.pos, self._near_grid, ((labels, -1), (prev.pos[:, 0], far),
-                                                                (prev.pos[:, 1], far), (prev.labels, -1)))
             lab_j, px_j, py_j, plab_j = p.extra
             same = lab_j == labels[:, None]
             collide = p.valid & (p.dist < r2)
@@ -497,8 +516,10 @@ class CommqNavEnv(Env):
         c = self._communities(w, kin, key, cold)
         exchange_now = jnp.asarray(cold) | (jnp.mod(w.step, self.community.exchange_every) == 0)
         rx = self._exchange(w, c, exchange_now)
-        obs, state_index, place, wall_gap, obstacle_gap, robot_gap = self._percepts(kin, w.goal, c, rx, w.held)
-        pe = self._pair_events(w, kin, c.labels, c, cold).pair_counts()
+        near = self._near_pairs(w, kin, c.labels) if self._grid else None
+        obs, state_index, place, wall_gap, obstacle_gap, robot_gap, near_dist = self._percepts(
+            kin, w.goal, c, rx, w.held, near)
+        pe = self._pair_events(w, c.labels, c, near, cold).pair_counts().replace(nearest=near_dist)
         n_of = pe.counts
         formation_dev = jnp.linalg.norm((kin.pos - c.centroid[c.labels]) - c.offsets, axis=-1)
         grid = self._grid
@@ -514,7 +535,7 @@ class CommqNavEnv(Env):
                       conflict_onset=n_of["conflict_onset"] > 0)
         return w, obs, c, exchange_now, events, pe
 
-    def _graph_metrics(self, c: Communities, exchange_now) -> dict:
+    def _graph_metrics(self, c: Communities, pe: PairEvents, exchange_now) -> dict:
         s = self.num_labels
         if c.pairs is None:
             msgs = network.message_counts(c.adj, c.labels, s, exchange_now)
@@ -525,7 +546,7 @@ class CommqNavEnv(Env):
             msgs = network.message_counts_list(c.adj, c.labels, c.nbr_labels, s, exchange_now)
             _, bridge_robots = network.bridges_list(c.adj, c.labels, c.nbr_labels)
             q = network.modularity_list(c.adj, c.labels, c.nbr_labels, s)
-            min_sep = metrics.min_separation_list(c.dist, self._far_range)
+            min_sep = jnp.min(pe.nearest)  # the nearest-robot distances: within range, from both lists
         return {
             "env/min_separation": min_sep,
             "env/modularity": q,
@@ -539,7 +560,8 @@ class CommqNavEnv(Env):
     def _pair_metrics(self, w: World, c: Communities, pe: PairEvents, exchange_now) -> dict:
         s = self.num_labels
         no_grid = pe.pairs is None
-        overflow = jnp.zeros(()) if no_grid else (pe.pairs.overflow + c.pairs.overflow).astype(jnp.float32)
+        near_over = jnp.zeros(()) if no_grid else pe.pairs.overflow.astype(jnp.float32)
+        overflow = near_over if no_grid else near_over + c.pairs.overflow.astype(jnp.float32)
         up = lambda k: jnp.sum(pe.counts[f"upper_{k}"]).astype(jnp.float32)  # exact: integer counts
         return {
             "env/collisions": up("collide"),
@@ -553,7 +575,8 @@ class CommqNavEnv(Env):
             "env/formation_error": metrics.formation_error(w.pos, c.labels, c.offsets, s),
             "env/mean_goal_distance": jnp.mean(w.goal_dist),
             "env/grid_overflow": overflow,
-            **self._graph_metrics(c, exchange_now),
+            "env/grid_overflow_near": near_over,
+            **self._graph_metrics(c, pe, exchange_now),
         }
 
     # ------------------------------------------------------------------ reset

@@ -42,12 +42,6 @@ def min_separation(dist: jax.Array) -> jax.Array:
     return jnp.min(jnp.where(jnp.eye(n, dtype=bool), jnp.inf, dist))
 
 
-def min_separation_list(dist: jax.Array, within: float) -> jax.Array:
-    """`min_separation` over neighbour-list slots (N, K) closer than `within` (inf if none)."""
-    low = jnp.min(jnp.min(dist, axis=1))  # the per-robot minima the nearest-robot percept takes too
-    return jnp.where(low < within, low, jnp.inf)
-
-
 def adjusted_rand_index(a, b) -> float:
     """Adjusted Rand index of two labelings (host-side numpy; 1 = same partition, ~0 = chance)."""
     import numpy as np

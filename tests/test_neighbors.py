@@ -272,3 +272,33 @@ def test_grid_nearest_robot_is_limited_to_the_communication_range():
 def test_invalid_neighbour_settings_raise_naming_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         ScenarioConfig(**{field: value})
+
+
+def test_pairs_beyond_the_filter_reach_never_change_its_output():
+    """The short-range grid only holds pairs within `control.filter_reach`: cutting the sensing
+    range there leaves every command, manoeuvre and wait as it was."""
+    rng = np.random.default_rng(8)
+    kw = dict(dt=0.1, robot_radius=0.3, margin=0.1, gamma=0.5, yield_turn=1.0, max_speed=1.0, max_turn_rate=1.0,
+              max_wait=30)
+    reach = control.filter_reach(dt=0.1, robot_radius=0.3, margin=0.1, gamma=0.5, yield_share=0.2, max_speed=1.0,
+                                 sensing_range=3.0)
+    assert 2.0 < reach < 3.0
+    n = 120
+    for trial in range(5):
+        pos = jnp.asarray(rng.uniform(0, 9, (n, 2)), jnp.float32)  # dense: many pairs between reach and 3 m
+        head = jnp.asarray(rng.uniform(-np.pi, np.pi, n), jnp.float32)
+        cmd = jnp.asarray(np.stack([rng.uniform(0, 1, n), rng.uniform(-1, 1, n)], 1), jnp.float32)
+        shares = jnp.asarray(rng.choice([0.2, 0.5, 0.8], (n, n)), jnp.float32)
+        walls = (jnp.zeros((n, 0, 2)), jnp.zeros((n, 0)))
+        full = control.safety_filter(cmd, pos, head, shares, *walls, sensing_range=3.0, **kw)
+        cut = control.safety_filter(cmd, pos, head, shares, *walls, sensing_range=reach, **kw)
+        for a, b in zip(full, cut):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        assert int(jnp.sum(full[0][:, 0] < cmd[:, 0] - 1e-3)) > n // 4  # the filter binds
+    # Not much shorter: two robots head on at 0.9 x the reach, the yielding one at full speed, bind.
+    d = 0.9 * reach
+    pos, head = jnp.asarray([[0.0, 0.0], [d, 0.0]]), jnp.asarray([0.0, jnp.pi])
+    cmd, shares = jnp.asarray([[1.0, 0.0], [1.0, 0.0]]), jnp.asarray([[0.5, 0.2], [0.8, 0.5]])
+    walls = (jnp.zeros((2, 0, 2)), jnp.zeros((2, 0)))
+    seen = control.safety_filter(cmd, pos, head, shares, *walls, sensing_range=reach, **kw)[0]
+    assert float(seen[0, 0]) < 0.99
