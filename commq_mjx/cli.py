@@ -99,6 +99,35 @@ def parse(cls: Callable[..., T], argv: list[str] | None, default: T | None = Non
                 raise
 
 
+def merge_repeated(argv: list[str], flags: tuple[str, ...]) -> list[str]:
+    """`--arm A --arm B` -> `--arm A B` for options that take several values (tyro keeps only the
+    last occurrence of a repeated flag, which would drop A without a word)."""
+    out: list[str] = []
+    at: dict[str, int] = {}
+    i = 0
+    while i < len(argv):
+        tok = argv[i]
+        if tok in flags:
+            j = i + 1
+            while j < len(argv) and not argv[j].startswith("--"):
+                j += 1
+            if tok in at:
+                pos = at[tok]
+                out[pos:pos] = argv[i + 1:j]
+                for f in at:
+                    if at[f] >= pos and f != tok:
+                        at[f] += j - i - 1
+                at[tok] += j - i - 1
+            else:
+                out += argv[i:j]
+                at[tok] = len(out)
+            i = j
+        else:
+            out.append(tok)
+            i += 1
+    return out
+
+
 def flag_value(argv: list[str], flag: str) -> str | None:
     """The value given to `flag` in argv (`--flag V` or `--flag=V`), without parsing the rest."""
     for i, tok in enumerate(argv):

@@ -475,17 +475,24 @@ class TabularConfig(_Part):
     """'shared': one table for all robots; 'per_robot': a table per robot index (the paper's Q_i)."""
     q_init: float = 0.0
     """Initial value of every table entry."""
-    step_size: Literal["constant", "visits"] = "constant"
-    """'constant': every updated entry moves alpha of the way to the mean of its batch's targets
-    (Formula 3); 'visits': it moves max(alpha_min, k / (n + k)) of the way, n the transitions it
-    has averaged so far and k this step's (a running mean of all its targets, Robbins-Monro,
-    floored so that later targets still count)."""
+    step_size: Literal["constant", "decay", "per_transition", "visits"] = "constant"
+    """How far an entry hit by k transitions in one step moves toward the mean of their targets:
+    'constant': alpha, whatever k; 'decay': alpha falling linearly to alpha_min over the run
+    (alpha_decay_steps); 'per_transition': 1 - (1 - alpha)^k, what k Formula-3 updates
+    of alpha toward that mean give (so a step's data counts by its amount); 'visits':
+    max(alpha_min, k / (n + k)), n the transitions the entry has averaged so far (a running mean
+    of all its targets, Robbins-Monro, floored so that later targets still count)."""
     alpha_min: float = 0.01
-    """The floor of the 'visits' step size."""
+    """The floor of the 'visits' step size and the end of the 'decay' one."""
+    alpha_decay_steps: Optional[int] = None
+    """Env steps of the 'decay' step size; None: the run's loop.steps (resolved when it starts)."""
 
     def _check(self):
         _require(_number(self.alpha) and 0.0 < self.alpha <= 1.0, "alpha", self.alpha, "in (0, 1]")
-        _require(self.step_size in ("constant", "visits"), "step_size", self.step_size, "one of ('constant', 'visits')")
+        _require(self.step_size in ("constant", "decay", "per_transition", "visits"), "step_size", self.step_size,
+                 "one of ('constant', 'decay', 'per_transition', 'visits')")
+        _require(self.alpha_decay_steps is None or (_integer(self.alpha_decay_steps) and self.alpha_decay_steps >= 1),
+                 "alpha_decay_steps", self.alpha_decay_steps, "None (the run's loop.steps) or an integer >= 1")
         _unit(self, ("alpha_min",), lo_open=True)
         _require(self.tables in TABLE_MODES, "tables", self.tables, f"one of {TABLE_MODES}")
         _require(_number(self.q_init), "q_init", self.q_init, "a finite number")
@@ -656,11 +663,14 @@ def check_control_against(control: ControlConfig, scenario: ScenarioConfig) -> N
 
 def resolve(run: RunConfig) -> RunConfig:
     """The run with what it derives from its own length fixed: eps_decay_steps (None ->
-    eps_decay_frac * loop.steps). Training stores the resolved config, so resuming with a longer
+    eps_decay_frac * loop.steps) and, with the 'decay' step size, alpha_decay_steps (None -> loop.steps). Training stores the resolved config, so resuming with a longer
     loop.steps keeps the schedule the run started with."""
     if run.learner.eps_decay_steps is None:
         steps = max(1, round(run.learner.eps_decay_frac * run.loop.steps))
         run = run.replace(**{"learner.eps_decay_steps": steps})
+    tab = run.learner.tabular
+    if tab.step_size == "decay" and tab.alpha_decay_steps is None:  # only where it is used: old runs stay equal
+        run = run.replace(**{"learner.tabular.alpha_decay_steps": run.loop.steps})
     return run
 
 

@@ -493,7 +493,8 @@ def compare(plan: Plan) -> dict[str, dict]:
 
 
 def _parse(argv: list[str]) -> tuple[CompareArgs, dict]:
-    argv = ["--num-seeds" if t == "--seeds" else t for t in argv]
+    argv = cli.merge_repeated(["--num-seeds" if t == "--seeds" else t for t in argv],
+                              ("--arms", "--arm", "--pair", "--settings", "--merge"))
     where, _ = cli.parse(_Where, argv, known_only=True)
     base = RunConfig().replace(**FULL_DEFAULTS)
     if where.quick:

@@ -230,6 +230,20 @@ def test_arms_are_run_config_overrides(tmp_path):
     assert ("lam6", "tight") in plan.pairs and ("community-system", "baseline-system") in plan.pairs
 
 
+def test_repeated_list_options_add_up_instead_of_replacing(tmp_path):
+    """`--arm A --arm B` (and --pair, --arms) keep both: the parser alone would keep the last."""
+    from eval import compare as cmp
+
+    args, arms = cmp._parse(["--arms", "controller", "--arms", "dqn-system", "--arm", "g95:learner.gamma=0.95",
+                             "--steps", "400", "--arm", "e60:scenario.episode_steps=600", "--pair", "dqn-system:g95",
+                             "--pair", "dqn-system:e60", "--runs-dir", str(tmp_path)])
+    plan = cmp.make_plan(args, arms)
+    runs = plan.settings[next(iter(plan.settings))]
+    assert list(runs) == ["controller", "dqn-system", "g95", "e60"] and args.run.loop.steps == 400
+    assert ("dqn-system", "g95") in plan.pairs and ("dqn-system", "e60") in plan.pairs
+    assert runs["g95"][0].learner.gamma == 0.95 and runs["e60"][0].scenario.episode_steps == 600
+
+
 def test_convergence_finds_a_plateau_at_40_percent():
     from commq_mjx.metrics import convergence
 

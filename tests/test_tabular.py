@@ -111,3 +111,23 @@ def test_epsilon_schedule_is_linear_then_constant():
 def test_invalid_learner_values_raise(field, value):
     with pytest.raises(ValueError, match=field):
         learner_config(**{field: value})
+
+
+@pytest.mark.parametrize("rule", ["constant", "per_transition", "visits"])
+def test_step_size_rules_by_hand(rule):
+    """One entry hit by 4 transitions (targets 1..4, mean 2.5), then by 2 (targets 0): the value
+    moves alpha (constant), 1 - (1 - alpha)^k (per transition) or k / (n + k) floored at
+    alpha_min (visits: the running mean of every target) of the way to each step's mean."""
+    cfg = learner_config(alpha=0.1, gamma=0.0, step_size=rule, alpha_min=0.05)
+    ts = tabular.init(cfg, 3, 2, 4)
+    s = jnp.zeros((4,), jnp.int32)
+    r1 = jnp.array([1.0, 2.0, 3.0, 4.0])
+    ts, _ = tabular.update(cfg, ts, s, s, r1, s, jnp.zeros(4, bool), jnp.ones(4, bool))
+    first = {"constant": 0.25, "per_transition": (1 - 0.9 ** 4) * 2.5, "visits": 2.5}[rule]
+    assert float(ts.q[0, 0, 0]) == pytest.approx(first, rel=1e-5)
+    mask = jnp.array([True, True, False, False])
+    ts, m = tabular.update(cfg, ts, s, s, jnp.zeros(4), s, jnp.zeros(4, bool), mask)
+    a2 = {"constant": 0.1, "per_transition": 1 - 0.9 ** 2, "visits": 2 / 6}[rule]
+    assert float(ts.q[0, 0, 0]) == pytest.approx((1 - a2) * first, rel=1e-5)
+    assert float(m["train/entries_updated"]) == 1.0 and float(m["train/transitions_per_entry"]) == 2.0
+    assert ts.q[0, 1:].sum() == 0.0  # no other entry moved

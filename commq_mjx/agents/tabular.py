@@ -8,8 +8,9 @@ Q(s, a) <- (1 - alpha) Q(s, a) + alpha [r + gamma max_a' Q(s', a')]
   table before the step; then every distinct (table, s, a) hit k >= 1 times in the batch gets
   ONE Formula-3 update toward the mean of its k targets:
       Q(s, a) <- (1 - alpha) Q(s, a) + alpha * mean_k(target_k),
-  alpha fixed (Table 1: 0.1) or, with `step_size='visits'`, max(alpha_min, k / (n + k)) after n
-  earlier transitions of that entry: the running mean of all its targets, floored.
+  alpha fixed (Table 1: 0.1), or falling linearly to alpha_min over the run ('decay'), or 1 - (1 - alpha)^k (`step_size='per_transition'`: k updates of
+  alpha toward that mean), or max(alpha_min, k / (n + k)) after n earlier transitions of that
+  entry (`'visits'`: the running mean of all its targets, floored).
   (Applying k updates in sequence would weight the batch order; averaging makes a step
   independent of how worlds are ordered or sharded.) The mean is taken in two passes (a first
   mean, then the mean of the targets' deviations from it), so summing thousands of float32
@@ -58,6 +59,14 @@ def step_sizes(cfg: LearnerConfig, ts: TabularState, count: jax.Array) -> jax.Ar
     """The step size of every entry this update (T, S, A), given this step's counts."""
     if cfg.tabular.step_size == "visits":
         return jnp.maximum(cfg.tabular.alpha_min, count / jnp.maximum(ts.visits + count, 1.0))
+    if cfg.tabular.step_size == "decay":
+        t = cfg.tabular
+        if t.alpha_decay_steps is None:
+            raise ValueError("learner.tabular.alpha_decay_steps is unresolved: build the learner from config.resolve(run)")
+        frac = jnp.clip(ts.step / t.alpha_decay_steps, 0.0, 1.0)
+        return jnp.full_like(count, t.alpha + frac * (t.alpha_min - t.alpha))
+    if cfg.tabular.step_size == "per_transition":
+        return 1.0 - (1.0 - cfg.tabular.alpha) ** count
     return jnp.full_like(count, cfg.tabular.alpha)
 
 
