@@ -3,7 +3,11 @@
 A run directory holds `latest/` (the last `keep` checkpoints) and `best/` (the best one by a
 scalar metric), each step a folder with the full train pytree and a JSON `meta` (configs, code
 version, metrics). Orbax writes each step to a temporary folder and renames it when complete,
-so a killed save leaves the earlier checkpoints restorable.
+so a killed save leaves the earlier checkpoints restorable. Once orbax has finished, each step
+folder gets a list of its files with their sizes and SHA-256 (`FILE_LIST`); a restore checks it
+first, so a damaged file is named in one line with the steps that are still intact (orbax itself
+reads a truncated array file with a flood of asyncio tracebacks, and a damaged `manifest.ocdbt`
+it may not notice at all). A step written before the list existed is read as it was.
 
 Restores always go against an abstract target (shapes, dtypes, pytree types) placed on a device
 of this process, so optax NamedTuples stay NamedTuples and a checkpoint written on a GPU
@@ -12,6 +16,7 @@ restores on a CPU-only machine.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from typing import Any
@@ -22,6 +27,66 @@ import orbax.checkpoint as ocp
 
 class CheckpointError(RuntimeError):
     """A checkpoint is missing, unreadable, or does not match what it is restored into."""
+
+
+class DamagedCheckpoint(CheckpointError):
+    """A checkpoint's files are not what was written. `latest` (the intact steps of latest/)
+    and `best` (the intact best step, or None) say what can be used instead."""
+
+    def __init__(self, message: str, step: int, latest: list[int], best: int | None):
+        super().__init__(message)
+        self.step, self.latest, self.best = step, latest, best
+
+    def with_hint(self, hint: str) -> "DamagedCheckpoint":
+        return DamagedCheckpoint(f"{self}; {hint}", self.step, self.latest, self.best)
+
+
+FILE_LIST = "commq_files.json"  # in a step folder: {relative path: [size, sha256]} of orbax's files
+
+
+def _digest(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _files(step_dir: str) -> dict[str, list]:
+    out = {}
+    for root, _, names in os.walk(step_dir):
+        for name in names:
+            path = os.path.join(root, name)
+            rel = os.path.relpath(path, step_dir)
+            if rel != FILE_LIST:
+                out[rel] = [os.path.getsize(path), _digest(path)]
+    return out
+
+
+def write_file_list(step_dir: str) -> None:
+    write_text_atomic(os.path.join(step_dir, FILE_LIST), json.dumps(_files(step_dir), sort_keys=True))
+
+
+def damage(step_dir: str) -> str | None:
+    """Why the step folder differs from what was written (None: intact, or written before file
+    lists existed)."""
+    path = os.path.join(step_dir, FILE_LIST)
+    if not os.path.exists(path):
+        return None
+    try:
+        with open(path) as f:
+            written = json.load(f)
+    except (OSError, json.JSONDecodeError):
+        return f"its file list {FILE_LIST} is unreadable"
+    for rel, (size, sha) in sorted(written.items()):
+        full = os.path.join(step_dir, rel)
+        if not os.path.isfile(full):
+            return f"{rel} is missing"
+        if os.path.getsize(full) != size:
+            return f"{rel} has {os.path.getsize(full)} bytes where {size} were written"
+        if _digest(full) != sha:
+            return f"{rel} differs from what was written"
+    return None
 
 
 def _abstract(target: Any, device: jax.Device | None = None) -> Any:
@@ -71,6 +136,7 @@ class RunCheckpoints:
                 kw = {"metrics": {"score": float(score)}} if mgr is self._best else {}
                 mgr.save(step, args=args, force=True, **kw)
                 mgr.wait_until_finished()
+                write_file_list(self._step_dir(mgr, step))
             except Exception as e:  # disk full, read-only folder, ...: orbax raises many types
                 _remove_tmp(str(mgr.directory))
                 raise CheckpointError(f"saving checkpoint {step} to {what}/ under {self.run_dir!r} failed: "
@@ -87,12 +153,30 @@ class RunCheckpoints:
     def read_meta(self, step: int | None = None, best: bool = False) -> dict:
         mgr = self._best if best else self._latest
         step = self._pick(mgr, step, best)
-        path = os.path.join(str(mgr.directory), str(step), "meta", "metadata")
+        path = os.path.join(self._step_dir(mgr, step), "meta", "metadata")
         try:
             with open(path) as f:
                 return json.load(f)
         except (OSError, json.JSONDecodeError) as e:
-            raise CheckpointError(f"checkpoint {step} under {self.run_dir!r} has no readable meta: {e}") from e
+            raise self.damaged(step, best, f"meta/metadata is unreadable: {e}") from None
+
+    @staticmethod
+    def _step_dir(mgr, step: int) -> str:
+        return os.path.join(str(mgr.directory), str(step))
+
+    def intact(self) -> tuple[list[int], int | None]:
+        """(intact steps of latest/, the best step if intact)."""
+        latest = [s for s in sorted(self._latest.all_steps()) if damage(self._step_dir(self._latest, s)) is None]
+        b = self.best_step()
+        return latest, b if b is not None and damage(self._step_dir(self._best, b)) is None else None
+
+    def damaged(self, step: int, best: bool, reason: str) -> DamagedCheckpoint:
+        latest, b = self.intact()
+        latest = [s for s in latest if best or s != step]
+        b = None if best else b
+        where = f"{'best' if best else 'latest'}/{step}"
+        return DamagedCheckpoint(f"checkpoint {where} under {self.run_dir!r} is damaged ({reason}); intact: "
+                                 f"latest {latest or 'none'}, best {'none' if b is None else b}", step, latest, b)
 
     def _pick(self, mgr, step, best):
         if step is None:
@@ -102,10 +186,20 @@ class RunCheckpoints:
                                   f"have {sorted(mgr.all_steps())}")
         return step
 
+    def verify(self, step: int | None = None, best: bool = False) -> int:
+        """The step (default: the latest, or the best), once its files are found as written;
+        DamagedCheckpoint otherwise."""
+        mgr = self._best if best else self._latest
+        step = self._pick(mgr, step, best)
+        reason = damage(self._step_dir(mgr, step))
+        if reason is not None:
+            raise self.damaged(step, best, reason)
+        return step
+
     def restore(self, target: Any, step: int | None = None, best: bool = False) -> tuple[Any, dict]:
         """Restores (state, meta) into the structure of `target` (arrays or ShapeDtypeStructs)."""
         mgr = self._best if best else self._latest
-        step = self._pick(mgr, step, best)
+        step = self.verify(step, best)
         meta = self.read_meta(step, best)
         try:
             out = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(_abstract(target))))

@@ -1,6 +1,6 @@
 """What every command line of the project shares: parsing with tyro into frozen dataclasses,
-bad input reported in one line (`error: ...`, exit status 2, no traceback), and the
-run-config options (`--config FILE`, `--agent` alias).
+bad input reported in one line (`error: ...`, exit status 2, no traceback), Ctrl-C reported in
+one line (exit status 130), and the run-config options (`--config FILE`, `--agent` alias).
 
 Host-side only (no JAX work here).
 """
@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import io
 import re
+import signal
 import sys
+import threading
 import typing
 from typing import Any, Callable, TypeVar
 
@@ -21,6 +24,34 @@ from commq_mjx.config import AGENT_ALIASES, deferred_checks
 
 T = TypeVar("T")
 _RULE = re.compile(r"^\s*[-─━]{6,}\s*$")
+_PARAGRAPH = re.compile(r"\n\s*\n")
+
+
+def _one_paragraph_per_line(text: str) -> str:
+    return "\n\n".join(" ".join(p.split()) for p in _PARAGRAPH.split(text))
+
+
+def _join_docstring_lines() -> None:
+    """tyro keeps a docstring's line break wherever the next line starts with anything but a
+    letter, and a continuation line of a field docstring starts with its indentation: every
+    source line break then survives into --help, which rewraps the pieces mid-sentence. Joining
+    the lines of each paragraph where tyro reads field docstrings (its one private hook for them)
+    leaves the wrapping to tyro alone."""
+    from tyro import _docstrings
+
+    original = getattr(_docstrings, "parse_docstring_from_object", None)
+    if original is None or getattr(original, "_commq_joined", False):
+        return  # another tyro version: its help keeps the line breaks, nothing fails
+
+    @functools.lru_cache(maxsize=1024)
+    def joined(obj):
+        return {k: _one_paragraph_per_line(v) for k, v in original(obj).items()}
+
+    joined._commq_joined = True
+    _docstrings.parse_docstring_from_object = joined
+
+
+_join_docstring_lines()
 
 
 class UsageError(ValueError):
@@ -52,6 +83,23 @@ def bool_flags(cls, prefix: str = "") -> set[str]:
             out.add("--" + (prefix + f.name).replace("_", "-"))
             for e in extras:
                 out |= set(getattr(e, "aliases", None) or ())
+    return out
+
+
+def option_fields(cls, prefix: str = "") -> dict[str, str]:
+    """Every flag of a dataclass tree (aliases included) -> its dotted field name."""
+    hints = typing.get_type_hints(cls, include_extras=True)
+    out = {}
+    for f in dataclasses.fields(cls):
+        base, extras = hints[f.name], ()
+        if typing.get_origin(base) is typing.Annotated:
+            base, *extras = typing.get_args(base)
+        if dataclasses.is_dataclass(base):
+            out.update(option_fields(base, f"{prefix}{f.name}."))
+            continue
+        out["--" + (prefix + f.name).replace("_", "-")] = prefix + f.name
+        for e in extras:
+            out.update({alias: prefix + f.name for alias in getattr(e, "aliases", None) or ()})
     return out
 
 
@@ -126,15 +174,85 @@ def apply_agent_alias(run, agent: str | None, argv: list[str]):
     return run.replace(**{"learner.name": name, "learner.state": state})
 
 
+# ----------------------------------------------------------------------------- Ctrl-C
+
+INTERRUPTED = 130  # the exit status of a command stopped by SIGINT (128 + 2)
+
+
+class Interrupted(RuntimeError):
+    """Ctrl-C stopped a command; the message (one line) says what was kept and how to go on."""
+
+
+_REQUEST = threading.Event()
+_DEPTH = [0]
+
+
+def _on_sigint(signum, frame):
+    _REQUEST.set()
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def interruptible():
+    """Within it, Ctrl-C is recorded before KeyboardInterrupt is raised: while XLA compiles it
+    calls back into Python (its gc callback), and an exception raised there is printed and
+    dropped, so the request must outlive the exception (`check_interrupt`). Outside the main
+    thread signals cannot be handled, and the default handler stays."""
+    outer = _DEPTH[0] == 0
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    if outer:
+        _REQUEST.clear()
+        previous = signal.signal(signal.SIGINT, _on_sigint), sys.unraisablehook
+        sys.unraisablehook = _quiet_interrupts(previous[1])
+    _DEPTH[0] += 1
+    try:
+        yield
+    finally:
+        _DEPTH[0] -= 1
+        if outer:
+            signal.signal(signal.SIGINT, previous[0])
+            sys.unraisablehook = previous[1]
+            _REQUEST.clear()
+
+
+def _quiet_interrupts(hook):
+    """The "Exception ignored in ..." report of a KeyboardInterrupt that a callback swallowed is
+    dropped: the request is recorded, and the command reports it in its own line."""
+
+    def quiet(unraisable):
+        if not isinstance(unraisable.exc_value, KeyboardInterrupt):
+            hook(unraisable)
+
+    return quiet
+
+
+def check_interrupt() -> None:
+    """Raises KeyboardInterrupt if Ctrl-C was pressed, even when its exception was swallowed."""
+    if _REQUEST.is_set():
+        raise KeyboardInterrupt
+
+
 def run_command(main: Callable[[], int], errors: tuple[type, ...]) -> int:
     """Runs a command's body; an expected error (bad input, unreadable run) prints one line
-    and returns 2."""
+    and returns 2, Ctrl-C one line and returns 130."""
     try:
-        return main()
+        with interruptible():
+            return main()
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except Interrupted as e:
+        print(f"error: {_one_line(e)}", file=sys.stderr)
+        return INTERRUPTED
+    except KeyboardInterrupt:
+        print("error: interrupted (Ctrl-C); this command's output was not written", file=sys.stderr)
+        return INTERRUPTED
     except errors as e:
-        msg = " ".join(str(e).split())
-        print(f"error: {msg}", file=sys.stderr)
+        print(f"error: {_one_line(e)}", file=sys.stderr)
         return 2
+
+
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split())

@@ -9,7 +9,8 @@ before touching anything, whether it may write where it was asked to.
 
 A command that replaces a run (`--overwrite`) builds the new one beside it and swaps it in only
 once the new run has written its first checkpoint, so a run that fails early loses nothing; it
-never replaces a directory that is not a run directory.
+never replaces a directory that is not a run directory. A new run that stops before its first
+checkpoint (an error, Ctrl-C) removes what it wrote, so the same command can simply run again.
 """
 
 from __future__ import annotations
@@ -26,7 +27,9 @@ FORMAT = 2  # of a checkpoint's meta; 1 = written before the run config (no 'run
 METRICS_FILE = "metrics.jsonl"
 CURVE_FILE = "curve.jsonl"
 CONFIG_FILE = "run.yaml"
+SUMMARY_FILE = "summary.json"
 RUN_MARKERS = ("latest", METRICS_FILE, CURVE_FILE, CONFIG_FILE)
+RUN_FILES = RUN_MARKERS + ("best", "tb", SUMMARY_FILE)  # every name a run writes in its folder
 
 
 class RunError(RuntimeError):
@@ -46,12 +49,13 @@ def check_format(meta: dict, where: str) -> None:
             f"and the options it was made with")
 
 
-def stored_run(run_dir: str, best: bool = False) -> tuple[RunConfig, dict]:
-    """The run config and checkpoint meta of a run directory (latest, or best, checkpoint)."""
+def stored_run(run_dir: str, best: bool = False, step: int | None = None) -> tuple[RunConfig, dict]:
+    """The run config and checkpoint meta of a run directory (latest, or best, checkpoint; or
+    checkpoint `step` of latest/)."""
     if not os.path.isdir(run_dir):
         raise RunError(f"no run directory at {run_dir!r}")
     with RunCheckpoints(run_dir, create=False) as ck:
-        meta = ck.read_meta(best=best)
+        meta = ck.read_meta(step, best=best)
     check_format(meta, run_dir)
     try:
         return validate(from_dict(meta["run"])), meta
@@ -81,7 +85,7 @@ def check_output_dir(path: str, field: str = "out", run_dir: str | None = None,
         b = os.path.abspath(run_dir)
         rel = os.path.relpath(a, b)
         inside = not rel.startswith("..") and rel != "."
-        if a == b or b.startswith(a + os.sep) or (inside and rel.split(os.sep)[0] in RUN_MARKERS + ("best", "tb")):
+        if a == b or b.startswith(a + os.sep) or (inside and rel.split(os.sep)[0] in RUN_FILES):
             raise RunError(f"{field}={path!r} is invalid: it would write over the run {run_dir!r} or its "
                            f"checkpoints; choose another folder")
     if os.path.isdir(a):
@@ -107,6 +111,8 @@ def plan_run_dir(run_dir: str, resume: bool, overwrite: bool) -> None:
             raise RunError(f"out={run_dir!r} is invalid: the run folder is read-only")
         return
     exists = os.path.isdir(run_dir) and bool(os.listdir(run_dir))
+    if os.path.isdir(run_dir) and not exists and not os.access(run_dir, os.W_OK | os.X_OK):
+        raise RunError(f"out={run_dir!r} is invalid: the folder is read-only; allowed a folder this user can write")
     if exists and not overwrite:
         raise RunError(f"run directory {run_dir!r} already exists: pass --resume to continue it or "
                        f"--overwrite to replace it")
@@ -136,11 +142,14 @@ def swap_in(staged: str, final: str) -> None:
 
 class RunDir:
     """Where a run writes: the run directory itself, or (when it replaces an existing run) a
-    staging folder beside it that `commit` swaps in."""
+    staging folder beside it that `commit` swaps in once the run has saved a checkpoint."""
 
     def __init__(self, run_dir: str, replace: bool):
         self.final = run_dir
         self.replacing = replace and os.path.isdir(run_dir) and bool(os.listdir(run_dir))
+        self.created = not os.path.exists(run_dir)
+        self.was_empty = os.path.isdir(run_dir) and not os.listdir(run_dir)
+        self.saved = False
         if self.replacing:
             parent = os.path.dirname(os.path.abspath(run_dir))
             self.path = tempfile.mkdtemp(prefix=f".{os.path.basename(os.path.abspath(run_dir))}.new-", dir=parent)
@@ -150,16 +159,31 @@ class RunDir:
             self.path = run_dir
 
     def commit(self) -> None:
-        """Swaps the staged run in for the old one (once; a no-op otherwise)."""
+        """Marks the run as saved and swaps the staged run in for the old one (once)."""
+        self.saved = True
         if not self.replacing:
             return
         swap_in(self.path, self.final)
         self.path, self.replacing = self.final, False
 
     def abandon(self) -> None:
-        """Removes a staging folder that was never swapped in."""
-        if self.replacing:
+        """Removes what a run that never saved a checkpoint wrote: its staging folder, the run
+        folder if this run created it, or the run's files in a folder that was empty before.
+        Without a checkpoint they cannot be resumed, and they would block the same command."""
+        if self.saved:
+            return
+        if self.replacing or self.created:
             shutil.rmtree(self.path, ignore_errors=True)
+        elif self.was_empty:
+            for name in RUN_FILES:
+                _remove(os.path.join(self.path, name))
+
+
+def _remove(path: str) -> None:
+    if os.path.isdir(path):
+        shutil.rmtree(path, ignore_errors=True)
+    elif os.path.exists(path):
+        os.remove(path)
 
 
 def read_metrics(path: str) -> list[dict]:

@@ -28,8 +28,8 @@ import tyro
 
 from commq_mjx import cli
 from commq_mjx.checkpoint import CheckpointError
-from commq_mjx.config import (RECORDING, RunConfig, apply_overrides, differing, from_dict, identity, read_file,
-                              validate)
+from commq_mjx.config import (INT32_MAX, RECORDING, RunConfig, apply_overrides, check_eval_memory, differing,
+                              from_dict, identity, read_file, validate)
 from commq_mjx.experiments import ARMS, FULL_DEFAULTS, GROUPS, PAIRS, QUICK, fixed_policy_loop
 from commq_mjx.runs import CURVE_FILE, RunError, check_output_dir, read_metrics
 
@@ -127,7 +127,7 @@ def make_plan(args: CompareArgs, file_arms: dict | None = None) -> Plan:
     before any training."""
     import jax
 
-    from commq_mjx import agents
+    from commq_mjx import agents, devices
 
     arms = dict(ARMS)
     arms.update({k: dict(v) for k, v in (file_arms or {}).items()})
@@ -148,8 +148,8 @@ def make_plan(args: CompareArgs, file_arms: dict | None = None) -> Plan:
         if not sep or a not in chosen or b not in chosen:
             raise ValueError(f"pair={text!r} is invalid: allowed 'AWARE:BASELINE' of two compared arms {chosen}")
         pairs.append((a, b))
-    if not isinstance(args.episodes, int) or args.episodes < 1:
-        raise ValueError(f"episodes={args.episodes!r} is invalid: allowed an integer >= 1")
+    if not isinstance(args.episodes, int) or not 1 <= args.episodes <= INT32_MAX:
+        raise ValueError(f"episodes={args.episodes!r} is invalid: allowed an integer in [1, {INT32_MAX}]")
     settings = parse_settings(args.settings)
     if not settings:
         s = args.run.scenario
@@ -157,15 +157,17 @@ def make_plan(args: CompareArgs, file_arms: dict | None = None) -> Plan:
     out = args.out or os.path.join(args.runs_dir, "report")
     check_output_dir(out, "out", replaceable=_REPORT_NAMES + tuple(_tag(*x) for x in settings))
     plan: dict[str, dict[str, tuple[RunConfig, str]]] = {}
+    memory = devices.memory()
     for n, k, lam in settings:
         tag = _tag(n, k, lam)
         base = args.run.replace(**{"scenario.num_robots": n, "scenario.num_communities": k, "community.lam": lam})
         plan[tag] = {}
         for name in chosen:
             try:
-                run = validate(apply_overrides(base, arms[name]), jax.device_count())
+                run = validate(apply_overrides(base, arms[name]), jax.device_count(), memory)
                 if not agents.learns(run.learner.name):
-                    run = validate(fixed_policy_loop(run))
+                    run = validate(fixed_policy_loop(run), jax.device_count(), memory)
+                check_eval_memory(run, args.episodes, run.loop.num_seeds, False, *memory)
             except ValueError as e:
                 raise ValueError(f"arm {name!r} at setting {tag}: {e}") from None
             plan[tag][name] = (run, os.path.join(args.runs_dir, tag, name))
@@ -469,6 +471,19 @@ def write_summary(plan: Plan, found: dict[str, dict]) -> str:
     return text
 
 
+def report_dir(out: str, tag: str, tags) -> str:
+    """Where the report of setting `tag` goes: `out` itself, or out/TAG when there are several."""
+    return os.path.join(out, tag) if len(tags) > 1 else out
+
+
+def wrote(out: str, tags) -> str:
+    """The line saying where the reports are."""
+    paths = [os.path.join(report_dir(out, t, tags), "comparison.md") for t in tags]
+    if len(tags) > 1:
+        paths.append(os.path.join(out, "summary.md"))
+    return "wrote " + ", ".join(paths)
+
+
 def compare(plan: Plan) -> dict[str, dict]:
     """Runs the plan setting by setting, arm by arm; every setting's report is rewritten after
     each arm (marked partial until all arms finish), so a comparison cut short leaves valid
@@ -476,7 +491,7 @@ def compare(plan: Plan) -> dict[str, dict]:
     t0 = time.perf_counter()
     found = {}
     for tag, arms in plan.settings.items():
-        out = os.path.join(plan.out, tag) if len(plan.settings) > 1 else plan.out
+        out = report_dir(plan.out, tag, plan.settings)
         results: dict[str, list[dict]] = {}
         trained = 0
         for i, (name, (run, run_dir)) in enumerate(arms.items()):
@@ -537,7 +552,7 @@ def merge_reports(folders: tuple[str, ...], out: str, pairs=PAIRS) -> dict[str, 
     for tag, s in settings.items():
         results = {a: [{**r, "curve": c} for r, c in zip(s["runs"][a], s["curves"][a])] for a in s["runs"]}
         stats_, md = report(results, [p for p in pairs if p[0] in results and p[1] in results])
-        d = os.path.join(out, tag) if len(settings) > 1 else out
+        d = report_dir(out, tag, settings)
         os.makedirs(d, exist_ok=True)
         header = (f"# Comparison {tag} (merged)\n\n{s['budget']}. Run on {s['device']}; merged from "
                   f"{len(s['sources'])} report(s). Arms: " + "; ".join(f"**{a}** {json.dumps(v)}"
@@ -560,9 +575,11 @@ def _main(argv) -> int:
 
         tags = tuple(n for n in (os.listdir(out) if os.path.isdir(out) else ()) if re.fullmatch(r"n\d+-k\d+-lam[\d.]+", n))
         check_output_dir(out, "out", replaceable=_REPORT_NAMES + tags)
-        merge_reports(args.merge, out)
+        print(wrote(out, list(merge_reports(args.merge, out))), file=sys.stderr)
         return 0
-    compare(make_plan(args, file_arms))
+    plan = make_plan(args, file_arms)
+    compare(plan)
+    print(wrote(plan.out, list(plan.settings)), file=sys.stderr)
     return 0
 
 

@@ -1,6 +1,6 @@
 """Evaluate a trained run: `python -m eval.evaluate RUN_DIR [--episodes 8] [overrides]`.
 
-Restores the run's latest (or best) checkpoint, runs greedy episodes from fresh random layouts
+Restores the run's latest (or best, or `--step N`) checkpoint, runs greedy episodes from fresh random layouts
 (seeds training never used) for every seed of the run in one program, and writes
 `metrics.json` plus figures to RUN_DIR/eval/ (or --out). The world can be changed from the one
 trained on by the same flags training takes (`--num-robots 40 --num-communities 5`,
@@ -22,8 +22,9 @@ from typing import Annotated, Literal, Optional
 import tyro
 
 from commq_mjx import cli
-from commq_mjx.checkpoint import CheckpointError
-from commq_mjx.config import CommunityConfig, ControlConfig, RunConfig, ScenarioConfig, apply_overrides, validate
+from commq_mjx.checkpoint import CheckpointError, DamagedCheckpoint
+from commq_mjx.config import (INT32_MAX, CommunityConfig, ControlConfig, RunConfig, ScenarioConfig, apply_overrides,
+                              check_eval_memory, validate)
 from commq_mjx.runs import METRICS_FILE, RunError, check_output_dir, read_metrics, stored_run, swap_in
 
 FIGURES = ("layout.png", "trajectories.png", "episode.gif", "learning_curve.png", "path_efficiency.png",
@@ -47,6 +48,9 @@ class EvalArgs:
     """Output folder; default RUN_DIR/eval."""
     best: bool = False
     """Restore the best checkpoint instead of the latest."""
+    step: Optional[int] = None
+    """Restore the checkpoint of this step in RUN_DIR/latest/ (one of the last `keep` kept)
+    instead of the latest."""
     figures: bool = True
     """Draw the figures and the animation (of the first seed)."""
     overrides: Annotated[dict, tyro.conf.Suppress] = dataclasses.field(default_factory=dict)
@@ -54,8 +58,12 @@ class EvalArgs:
     change for the evaluation; the run's config otherwise."""
 
     def check(self) -> None:
-        if not isinstance(self.episodes, int) or self.episodes < 1:
-            raise ValueError(f"episodes={self.episodes!r} is invalid: allowed an integer >= 1")
+        if not isinstance(self.episodes, int) or not 1 <= self.episodes <= INT32_MAX:
+            raise ValueError(f"episodes={self.episodes!r} is invalid: allowed an integer in [1, {INT32_MAX}] "
+                             f"(the episode counter is int32)")
+        if self.step is not None and (not isinstance(self.step, int) or self.step < 0 or self.best):
+            raise ValueError(f"step={self.step!r} is invalid{' with --best' if self.best else ''}: allowed one "
+                             f"step of RUN_DIR/latest/ (an integer >= 0), without --best")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,23 +116,23 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None) -> dict:
     """Evaluates every seed of the run; returns the mean over seeds with `per_seed` beside it."""
     import jax
 
-    from commq_mjx import evaluation, training
-    from commq_mjx.checkpoint import RunCheckpoints
+    from commq_mjx import devices, evaluation, training
 
     args.check()
     run_dir = args.checkpoint
     if trained is None:
-        trained, _ = stored_run(run_dir, best=args.best)
+        trained, _ = stored_run(run_dir, best=args.best, step=args.step)
     run = eval_run(trained, args.overrides)
+    check_eval_memory(run, args.episodes, trained.loop.num_seeds, args.figures, *devices.memory())
     out = args.out or os.path.join(run_dir, "eval")
     check_output_dir(out, "out", run_dir=run_dir if args.out else None, replaceable=OUTPUTS)
+    _restore(run_dir, None, args)  # a damaged checkpoint is named before the env is built
 
     env_t, agent_t = training.build(trained)
     loop = trained.loop
     template = training.to_host(training.pack(env_t, training.init_carry(
         env_t, agent_t, loop.num_worlds, training.seed_keys(0, loop.num_seeds))))
-    with RunCheckpoints(run_dir, create=False) as ck:
-        packed, meta = ck.restore(template, best=args.best)
+    packed, meta = _restore(run_dir, template, args)
     env, agent = training.build(run)
     rollout = evaluation.make_rollout(env, agent, args.episodes, trajectories=args.figures)
     first, traj, final = rollout(packed["agent"], jax.random.PRNGKey(args.seed))
@@ -157,11 +165,44 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None) -> dict:
     return result
 
 
+def _restore(run_dir: str, template, args: EvalArgs):
+    """(state, meta) of the checkpoint `args` name, restored into `template`; with no template,
+    only its files are checked."""
+    from commq_mjx.checkpoint import RunCheckpoints
+
+    try:
+        with RunCheckpoints(run_dir, create=False) as ck:
+            if template is None:
+                return ck.verify(args.step, args.best)
+            return ck.restore(template, step=args.step, best=args.best)
+    except DamagedCheckpoint as e:
+        some = e.latest[-1] if e.latest else "N"
+        raise e.with_hint(f"evaluate an intact one with --step {some} (of latest/) or --best") from None
+
+
+# Parts of the run config the checkpoint fixes: the learner's and its training's.
+FIXED_PARTS = {"discretizer": "a learner option", "learner": "a learner option", "loop": "a training-loop option"}
+
+
+def _refuse_fixed_options(unknown: list[str], trained: RunConfig) -> None:
+    fields = cli.option_fields(RunConfig)
+    for tok in unknown:
+        flag = tok.split("=", 1)[0]
+        field = fields.get(flag)
+        if field is not None and field.split(".")[0] in FIXED_PARTS:
+            value = trained
+            for name in field.split("."):
+                value = getattr(value, name)
+            raise EvalError(f"{flag} is {FIXED_PARTS[field.split('.')[0]]} ({field}={value!r} in this run) and "
+                            f"cannot be overridden at evaluation: allowed options of scenario, community and control")
+
+
 def _parse(argv: list[str]) -> EvalArgs:
     if cli.has_flag(argv, "-h", "--help"):
         cli.parse(EvalCLI, argv)  # prints the help and exits
-    pre, _ = cli.parse(EvalCLI, argv, known_only=True)
-    trained, _ = stored_run(pre.args.checkpoint, best=pre.args.best)
+    pre, unknown = cli.parse(EvalCLI, argv, known_only=True)
+    trained, _ = stored_run(pre.args.checkpoint, best=pre.args.best, step=pre.args.step)
+    _refuse_fixed_options(unknown, trained)
     default = EvalCLI(args=EvalArgs(pre.args.checkpoint), scenario=trained.scenario, community=trained.community,
                       control=trained.control)
     parsed = cli.parse(EvalCLI, argv, default=default)
@@ -183,6 +224,9 @@ def _main(argv) -> int:
     keys = ("success_rate", "robot_arrival_rate", "completion_time", "path_efficiency", "formation_error",
             "collision_events", "conflict_rate", "min_separation", "individual_return", "messages_per_step")
     print(json.dumps({k: result[k] for k in keys}, indent=1))
+    out = args.out or os.path.join(args.checkpoint, "eval")
+    print(f"wrote {out} (metrics.json{', figures' if args.figures else ''}; checkpoint step "
+          f"{result['checkpoint_step']})", file=sys.stderr)
     return 0
 
 

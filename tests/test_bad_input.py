@@ -14,7 +14,7 @@ import pytest
 
 from commq_mjx.config import ScenarioConfig
 from commq_mjx.env import CommqNavEnv
-from tests.conftest import ROOT, SMALL, snapshot, train_tiny
+from tests.conftest import ROOT, SMALL, rows, snapshot, train_tiny
 
 TRAIN_BASE = ["--agent", "community", "--formation-blend", "0", "--safety-filter", "False", "--scenario", "formation", "--num-robots", "4", "--num-communities", "2", "--arena-size", "20",
               "--region-half-size", "2", "--episode-steps", "100", "--num-worlds", "4", "--steps", "50",
@@ -236,3 +236,376 @@ def test_commands_run_from_any_folder(tmp_path):
                            timeout=300, env={**os.environ, "JAX_PLATFORMS": "cpu"})
         assert p.returncode == 0 and "usage" in p.stdout.lower(), (module, p.stderr[-500:])
         assert "warp" not in p.stdout + p.stderr
+
+
+# ----------------------------------------------------------------------------- huge sizes, Ctrl-C, damage (issue 25)
+# Training tests below share one compiled chunk (and with the failed-save test above): TRAIN_BASE
+# with its exploration decay fixed, so that --steps does not change the program.
+FIXED_DECAY = ["--eps-decay-steps", "40"]
+
+
+@pytest.fixture(scope="module")
+def run100(tmp_path_factory):
+    """A run with checkpoints at steps 50 and 100 (the best kept apart)."""
+    d = tmp_path_factory.mktemp("r100") / "run"
+    train_tiny(d, **{"loop.steps": 100, "loop.checkpoint_every": 50, "loop.eval_every": 0, "loop.num_worlds": 4})
+    return str(d)
+
+
+def test_huge_sizes_are_refused_in_one_line_before_any_work(tmp_path, capsys, run_dir):
+    """A billion robots (numpy ran out of memory), a trillion worlds (XLA ran out after 14 s),
+    10^21 steps, 10^11 episodes (a hang at 0 % CPU) and 10^9 episodes: one line naming the fields
+    and the bound, within seconds, nothing written."""
+    import time
+
+    from commq_mjx.config import INT32_MAX, MAX_ROBOTS
+    from eval import evaluate as ev
+    from train import train as train_cli
+
+    before = snapshot(os.path.dirname(run_dir))
+    t0 = time.perf_counter()
+    for argv, words in (
+        (["--num-robots", "1000000000"], ("num_robots=1000000000", str(MAX_ROBOTS))),
+        (["--num-worlds", "1000000000000"], ("loop.num_worlds x loop.num_seeds x scenario.num_robots", "GiB")),
+        (["--num-worlds", "100000", "--num-seeds", "100000"], ("100000 x 100000 x 4", "physical RAM")),
+        (["--steps", "1000000000000000000000"], ("steps=", str(INT32_MAX))),
+    ):
+        line = _one_line_error(train_cli.main, TRAIN_BASE + ["--out", str(tmp_path / "run")] + argv, capsys)
+        assert all(w in line for w in words), (argv, line)
+    for argv, words in (
+        (["--num-robots", "1000000000"], ("num_robots=1000000000", str(MAX_ROBOTS))),
+        (["--episodes", "100000000000"], ("episodes=100000000000", str(INT32_MAX))),
+        (["--episodes", "1000000000"], ("episodes x seeds x scenario.num_robots = 1000000000 x 1 x 4", "GiB")),
+    ):
+        line = _one_line_error(ev.main, [run_dir, "--no-figures"] + argv, capsys)
+        assert all(w in line for w in words), (argv, line)
+    assert time.perf_counter() - t0 < 30
+    assert not (tmp_path / "run").exists() and snapshot(os.path.dirname(run_dir)) == before
+
+
+def test_the_memory_bound_is_the_devices(run_dir):
+    """The estimate scales with worlds x seeds x robots and is checked against what it is given."""
+    from commq_mjx import config, devices
+    from commq_mjx.config import RunConfig, validate
+
+    run = RunConfig()
+    need = run.loop.num_worlds * config.world_bytes(run) + run.loop.eval_episodes * config.episode_bytes(run, False)
+    with pytest.raises(ValueError, match=r"64 x 1 x 30 is invalid: allowed what fits in the .* of a small device"):
+        validate(run, memory=(int(need) - 1, "a small device"))
+    validate(run, memory=(int(need) + 1, "a small device"))
+    bigger = run.replace(**{"scenario.num_robots": 60})
+    assert config.world_bytes(bigger) > 2 * config.world_bytes(run)  # pairs grow as N^2
+    limit, what = devices.memory()
+    assert limit > 2**28 and what == "physical RAM"  # the CPU devices of the tests
+
+
+def _train_process(out, *extra):
+    import subprocess
+    import sys
+
+    return subprocess.Popen([sys.executable, "-m", "train.train", *TRAIN_BASE, *FIXED_DECAY, "--out", str(out), *extra],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "JAX_PLATFORMS": "cpu"})
+
+
+def _until_compiling(p):
+    """Reads the process's stderr up to "compiling" (that line ends only once it compiled)."""
+    seen = ""
+    while not seen.endswith("compiling"):
+        ch = p.stderr.read(1)
+        assert ch, seen
+        seen += ch
+    return seen
+
+
+def _ctrl_c(p, seen=""):
+    """Sends SIGINT (Ctrl-C) to the process; (exit status, its stderr lines)."""
+    import signal
+
+    p.send_signal(signal.SIGINT)
+    rest = p.stderr.read()  # through the text buffer that _until_compiling filled (communicate would skip it)
+    p.stdout.read()
+    p.wait(timeout=120)
+    return p.returncode, [ln for ln in (seen + rest).splitlines() if ln.strip()]
+
+
+def test_ctrl_c_while_training_says_where_it_stopped_and_how_to_continue(tmp_path, capsys):
+    import re
+    import shlex
+    import time
+
+    from commq_mjx.checkpoint import FILE_LIST
+    from train import train as train_cli
+
+    out = tmp_path / "run"
+    p = _train_process(out, "--steps", "1000", "--checkpoint-every", "50")
+    deadline = time.time() + 120
+    while not (out / "latest" / "50" / FILE_LIST).exists() and p.poll() is None and time.time() < deadline:
+        time.sleep(0.05)
+    code, err = _ctrl_c(p)
+    assert code == 130 and err[-1].startswith("error: interrupted (Ctrl-C) at step"), err
+    assert not any("Traceback" in ln or "Exception ignored" in ln for ln in err), err
+    m = re.search(r"the last checkpoint is step (\d+) in (\S+); continue with: (.+)$", err[-1])
+    assert m and m[2] == str(out / "latest" / m[1]) and os.path.isdir(m[2]), err[-1]
+    cmd = shlex.split(m[3])
+    assert cmd[:4] == ["python", "-m", "train.train", "--out"] and cmd[-1] == "--resume"
+    assert train_cli.main(cmd[3:]) == 0  # exactly the command it printed
+    steps = [r["train/env_steps"] for r in rows(out)]
+    assert steps == list(range(50, 1001, 50))
+
+
+def test_ctrl_c_before_the_first_checkpoint_leaves_nothing_in_the_way(tmp_path, run_dir):
+    """Ctrl-C while compiling: one line and exit 130; the run folder it created is gone (so the
+    same command runs again), and a run it was to replace (--overwrite) is exactly as it was."""
+    import shutil
+
+    from commq_mjx.runs import plan_run_dir
+
+    old = tmp_path / "old"
+    shutil.copytree(run_dir, old)
+    before = snapshot(old)
+    far = ["--steps", "1000", "--checkpoint-every", "1000"]  # Ctrl-C reaches it long before its first save
+    new = _train_process(tmp_path / "new", *far)
+    over = _train_process(old, *far, "--overwrite")
+    for p, kept in ((new, f"nothing was kept in {tmp_path / 'new'}"), (over, f"the run in {old} is as it was")):
+        code, err = _ctrl_c(p, _until_compiling(p))
+        assert code == 130 and err[-1].startswith("error: interrupted (Ctrl-C) at step 0 of 1000, before the first "
+                                                   "checkpoint (step 1000)") and kept in err[-1], err
+        assert not any("Traceback" in ln or "Exception ignored" in ln for ln in err), err
+    assert sorted(os.listdir(tmp_path)) == ["old"] and snapshot(old) == before
+    plan_run_dir(str(tmp_path / "new"), resume=False, overwrite=False)
+
+
+def test_ctrl_c_swallowed_while_compiling_still_stops_an_overwrite(tmp_path, monkeypatch, capsys, run_dir):
+    """XLA calls back into Python while it compiles, and a KeyboardInterrupt raised there is
+    printed and dropped: the run went on and replaced the old one. Here SIGINT is handled inside
+    such a callback (a __del__) during compilation: exit 130, one line, the old run as it was."""
+    import shutil
+    import signal
+
+    from commq_mjx import training
+    from train import train as train_cli
+
+    old = tmp_path / "old"
+    shutil.copytree(run_dir, old)
+    before = snapshot(old)
+    real = training.compile_chunk
+
+    class Callback:
+        def __del__(self):
+            signal.raise_signal(signal.SIGINT)  # its handler runs here, where exceptions are dropped
+
+    def compile_chunk(*a, **k):
+        Callback()
+        return real(*a, **k)
+
+    monkeypatch.setattr(training, "compile_chunk", compile_chunk)
+    capsys.readouterr()
+    code = train_cli.main(TRAIN_BASE + FIXED_DECAY + ["--out", str(old), "--overwrite", "--steps", "100"])
+    err = capsys.readouterr().err
+    assert code == 130 and err.strip().splitlines()[-1].startswith("error: interrupted (Ctrl-C) at step 0"), err
+    assert "Traceback" not in err and "Exception ignored" not in err
+    assert snapshot(old) == before and sorted(os.listdir(tmp_path)) == ["old"]
+
+
+def test_ctrl_c_before_the_first_checkpoint_empties_a_folder_it_did_not_create(tmp_path, monkeypatch, capsys):
+    from commq_mjx import training
+    from train import train as train_cli
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(training, "compile_chunk", interrupted)
+    capsys.readouterr()
+    assert train_cli.main(TRAIN_BASE + ["--out", str(empty)]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("error: interrupted (Ctrl-C) at step 0 of 50, before the first checkpoint"), err
+    assert empty.is_dir() and os.listdir(empty) == []
+
+
+def _cut(path, size):
+    with open(path, "r+b") as f:
+        f.truncate(size)
+
+
+def _alter(path):
+    with open(path, "r+b") as f:
+        data = f.read()
+        f.seek(len(data) // 2)
+        f.write(bytes([data[len(data) // 2] ^ 0xFF]))
+
+
+DAMAGE = {
+    "data-file-cut-short": lambda step: _cut(sorted((step / "state" / "ocdbt.process_0" / "d").iterdir())[0], 8),
+    "manifest-cut-short": lambda step: _cut(step / "state" / "manifest.ocdbt", 10),
+    "manifest-altered": lambda step: _alter(step / "state" / "ocdbt.process_0" / "manifest.ocdbt"),
+}
+
+
+@pytest.mark.parametrize("damage", sorted(DAMAGE))
+def test_a_damaged_checkpoint_is_named_with_the_intact_steps(tmp_path, capsys, run100, damage):
+    """A truncated array file (900-3200 lines of asyncio and orbax tracebacks), a truncated or
+    altered manifest.ocdbt (unnoticed): evaluation and --resume name the damaged step, the
+    intact ones and how to use them, in one line, and write nothing; the step named works."""
+    import shutil
+
+    from eval import evaluate as ev
+    from train import train as train_cli
+
+    d = tmp_path / "run"
+    shutil.copytree(run100, d)
+    DAMAGE[damage](d / "latest" / "100")
+    before = snapshot(d)
+    ev_out = ["--no-figures", "--episodes", "1", "--out", str(tmp_path / "ev")]
+    line = _one_line_error(ev.main, [str(d)] + ev_out, capsys, "checkpoint latest/100 under")
+    assert "is damaged" in line and "intact: latest [50], best " in line and "--step 50" in line and "--best" in line
+    line = _one_line_error(train_cli.main, ["--out", str(d), "--resume", "--steps", "150", "--no-progress"], capsys,
+                           "checkpoint latest/100 under")
+    assert "intact: latest [50]" in line and "to resume from step 50" in line and "--resume" in line
+    assert snapshot(d) == before and not (tmp_path / "ev").exists()
+    if damage == "data-file-cut-short":
+        _one_line_error(ev.main, [str(d), "--step", "70"] + ev_out, capsys, "have [50, 100]")
+        _one_line_error(ev.main, [str(d), "--step", "50", "--best"] + ev_out, capsys, "step=50 is invalid with --best")
+        capsys.readouterr()
+        assert ev.main([str(d), "--step", "50"] + ev_out) == 0
+        assert json.loads((tmp_path / "ev" / "metrics.json").read_text())["checkpoint_step"] == 50
+
+
+def test_resume_to_fewer_steps_than_reached_is_refused_before_any_work(tmp_path, capsys, run100):
+    import shutil
+
+    from train import train as train_cli
+
+    d = tmp_path / "run"
+    shutil.copytree(run100, d)
+    before = snapshot(d)
+    capsys.readouterr()
+    assert train_cli.main(["--out", str(d), "--resume", "--steps", "50", "--no-progress"]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and err[0].startswith("error: loop.steps=50 is invalid with --resume: allowed >= 100"), err
+    assert snapshot(d) == before  # run.yaml included
+
+
+def _read_only(path, monkeypatch):
+    """Makes the folder read-only for this process: chmod, and (as root, whom modes do not stop)
+    the immutable attribute where the file system has one, else os.access answering so. Returns
+    the undo."""
+    import subprocess
+
+    os.chmod(path, 0o555)
+    immutable = False
+    if os.access(path, os.W_OK):
+        try:
+            immutable = subprocess.run(["chattr", "+i", str(path)], capture_output=True).returncode == 0
+        except OSError:
+            pass
+    if os.access(path, os.W_OK):
+        real = os.access
+        monkeypatch.setattr(os, "access", lambda p, mode, *a, **k:
+                            False if os.path.abspath(p) == str(path) and mode & os.W_OK else real(p, mode, *a, **k))
+
+    def undo():
+        if immutable:
+            subprocess.run(["chattr", "-i", str(path)], check=True)
+        os.chmod(path, 0o755)
+
+    return undo
+
+
+def test_a_read_only_out_folder_is_refused_before_any_work(tmp_path, capsys, monkeypatch):
+    from train import train as train_cli
+
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    undo = _read_only(ro, monkeypatch)
+    try:
+        capsys.readouterr()
+        code = train_cli.main(TRAIN_BASE + ["--out", str(ro)])
+        err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    finally:
+        undo()
+    assert code == 2 and len(err) == 1, err  # before the env was built (it prints what it built)
+    assert err[0].startswith(f"error: out={str(ro)!r} is invalid: the folder is read-only"), err
+    assert os.listdir(ro) == []
+
+
+def test_training_closes_with_a_short_table_and_writes_summary_json(tmp_path, capsys):
+    from train import train as train_cli
+
+    out = tmp_path / "run"
+    capsys.readouterr()
+    assert train_cli.main(TRAIN_BASE + FIXED_DECAY + ["--out", str(out), "--steps", "100", "--eval-every", "50",
+                                                      "--loop.eval-episodes", "1"]) == 0
+    table = capsys.readouterr().out.strip().splitlines()
+    s = json.loads((out / "summary.json").read_text())
+    greedy = [json.loads(x) for x in (out / "curve.jsonl").read_text().splitlines()][-1]
+    seed = s["seeds"][0]
+    assert greedy["train/env_steps"] == seed["greedy_at_step"] == seed["steps"] == 100
+    assert seed["greedy_success_rate"] == greedy["eval/success_rate"]
+    assert seed["greedy_collision_events"] == greedy["eval/collision_events"]
+    assert seed["episodes"] == sum(r["train/episodes"] for r in rows(out)) > 0
+    assert 3 <= len(table) <= 6 and "greedy success" in table[0] and "collision events" in table[0], table
+    cells = table[1].split()
+    assert cells[:3] == ["0", "100", str(seed["episodes"])] and cells[4] == f"{greedy['eval/success_rate']:.2f}"
+    assert "at step 100" in table[-2] and table[-1].startswith(f"wrote {out} (summary.json")
+
+
+def test_evaluate_and_compare_say_where_they_wrote(tmp_path, capsys, monkeypatch, run_dir):
+    from eval import compare
+    from eval import evaluate as ev
+
+    capsys.readouterr()
+    assert ev.main([run_dir, "--no-figures", "--episodes", "1", "--out", str(tmp_path / "ev")]) == 0
+    assert f"wrote {tmp_path / 'ev'} (metrics.json;" in capsys.readouterr().err
+    src = os.path.join(ROOT, "docs", "results", "cpu-n30-k3-10seeds")
+    assert compare.main(["--merge", src, "--out", str(tmp_path / "merged")]) == 0
+    assert f"wrote {tmp_path / 'merged' / 'comparison.md'}" in capsys.readouterr().err
+    monkeypatch.setattr(compare, "compare", lambda plan: {})  # what --quick reports, without the training
+    assert compare.main(["--quick", "--runs-dir", str(tmp_path / "q"), "--settings", "4,2,0.4", "6,2,0.4"]) == 0
+    report = tmp_path / "q" / "report"
+    assert (f"wrote {report / 'n4-k2-lam0.4' / 'comparison.md'}, {report / 'n6-k2-lam0.4' / 'comparison.md'}, "
+            f"{report / 'summary.md'}") in capsys.readouterr().err
+
+
+def _mid_sentence_breaks(text: str) -> list[tuple[str, str]]:
+    """Pairs of help-text lines where the next line's first word would have fitted on the first."""
+    import re
+
+    lines = [ln.rstrip() for ln in text.splitlines()]
+    desc = {ln for ln in lines if re.match(r"^ {6,}\S", ln) and not ln.lstrip().startswith("-")}
+    width = max(len(ln) for ln in desc)
+    return [(a, b) for a, b in zip(lines, lines[1:]) if a in desc and b in desc
+            and len(a) + 1 + len(b.split()[0]) < width]
+
+
+def test_help_is_wrapped_by_the_terminal_not_by_the_source_lines(monkeypatch, capsys):
+    from commq_mjx import cli
+    from eval.compare import CompareArgs
+    from eval.evaluate import EvalCLI
+    from train.train import TrainArgs
+
+    monkeypatch.setenv("COLUMNS", "80")
+    for cls in (TrainArgs, EvalCLI, CompareArgs):
+        with pytest.raises(SystemExit):
+            cli.parse(cls, ["--help"])
+        text = capsys.readouterr().out
+        assert "usage" in text and _mid_sentence_breaks(text) == [], (cls.__name__, _mid_sentence_breaks(text)[:3])
+
+
+def test_evaluation_says_a_learner_option_cannot_be_overridden(capsys, run_dir):
+    from eval import evaluate as ev
+
+    for argv, field in ((["--discretizer.goal-sectors", "4"], "a learner option (discretizer.goal_sectors=8 "),
+                        (["--learner.dqn.lr=0.1"], "a learner option (learner.dqn.lr="),
+                        (["--steps", "100"], "a training-loop option (loop.steps=50 ")):
+        line = _one_line_error(ev.main, [run_dir] + argv, capsys, "cannot be overridden at evaluation")
+        assert field in line and line.startswith(f"error: {argv[0].split('=')[0]} is "), line
+
+
+def test_gitignore_names_only_files_that_exist():
+    with open(os.path.join(ROOT, ".gitignore")) as f:
+        kept = [ln[1:].strip().strip("/") for ln in f if ln.startswith("!")]
+    assert kept and all(os.path.exists(os.path.join(ROOT, k)) for k in kept), kept
