@@ -222,7 +222,9 @@ def _quiet_interrupts(hook):
     dropped: the request is recorded, and the command reports it in its own line."""
 
     def quiet(unraisable):
-        if not isinstance(unraisable.exc_value, KeyboardInterrupt):
+        if isinstance(unraisable.exc_value, KeyboardInterrupt):
+            _REQUEST.set()
+        else:
             hook(unraisable)
 
     return quiet

@@ -6,6 +6,7 @@ before touching anything, whether it may write where it was asked to.
     RUN_DIR/curve.jsonl     greedy evaluations on held-out layouts, one row per (step, seed)
     RUN_DIR/latest/<step>/  the last `keep` checkpoints;  RUN_DIR/best/<step>/  the best one
     RUN_DIR/tb/             TensorBoard events (when on)
+    RUN_DIR/summary.json    per seed: steps, episodes, training success, the last greedy evaluation
 
 A command that replaces a run (`--overwrite`) builds the new one beside it and swaps it in only
 once the new run has written its first checkpoint, so a run that fails early loses nothing; it

@@ -1,7 +1,7 @@
 """Evaluate a trained run: `python -m eval.evaluate RUN_DIR [--episodes 8] [overrides]`.
 
-Restores the run's latest (or best, or `--step N`) checkpoint, runs greedy episodes from fresh random layouts
-(seeds training never used) for every seed of the run in one program, and writes
+Restores the run's latest (or best, or `--step N`) checkpoint, runs greedy episodes from fresh
+random layouts (seeds training never used) for every seed of the run in one program, and writes
 `metrics.json` plus figures to RUN_DIR/eval/ (or --out). The world can be changed from the one
 trained on by the same flags training takes (`--num-robots 40 --num-communities 5`,
 `--scenario dense`, `--control.safety-filter`, `--lam`, ...) where the learner allows it. The

@@ -259,6 +259,7 @@ def test_huge_sizes_are_refused_in_one_line_before_any_work(tmp_path, capsys, ru
     import time
 
     from commq_mjx.config import INT32_MAX, MAX_ROBOTS
+    from eval import compare
     from eval import evaluate as ev
     from train import train as train_cli
 
@@ -279,8 +280,11 @@ def test_huge_sizes_are_refused_in_one_line_before_any_work(tmp_path, capsys, ru
     ):
         line = _one_line_error(ev.main, [run_dir, "--no-figures"] + argv, capsys)
         assert all(w in line for w in words), (argv, line)
+    for argv, word in ((["--num-worlds", "1000000000000"], "loop.num_worlds x loop.num_seeds"),
+                       (["--episodes", "100000000000"], "episodes=100000000000")):
+        _one_line_error(compare.main, ["--quick", "--runs-dir", str(tmp_path / "cmp")] + argv, capsys, word)
     assert time.perf_counter() - t0 < 30
-    assert not (tmp_path / "run").exists() and snapshot(os.path.dirname(run_dir)) == before
+    assert os.listdir(tmp_path) == [] and snapshot(os.path.dirname(run_dir)) == before
 
 
 def test_the_memory_bound_is_the_devices(run_dir):
@@ -420,7 +424,11 @@ def test_ctrl_c_before_the_first_checkpoint_empties_a_folder_it_did_not_create(t
 
     monkeypatch.setattr(training, "compile_chunk", interrupted)
     capsys.readouterr()
-    assert train_cli.main(TRAIN_BASE + ["--out", str(empty)]) == 130
+    try:
+        code = train_cli.main(TRAIN_BASE + ["--out", str(empty)])
+    except KeyboardInterrupt:  # not handled: it would end the test session
+        code = "KeyboardInterrupt raised"
+    assert code == 130
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("error: interrupted (Ctrl-C) at step 0 of 50, before the first checkpoint"), err
     assert empty.is_dir() and os.listdir(empty) == []
