@@ -11,6 +11,7 @@ import contextlib
 import dataclasses
 import functools
 import io
+import os
 import re
 import signal
 import sys
@@ -236,6 +237,22 @@ def check_interrupt() -> None:
         raise KeyboardInterrupt
 
 
+# Interrupts are kept with their tracebacks: when Ctrl-C came while XLA compiled, freeing the
+# frames it unwound can crash in XLA's destructors (a segfault once the line is printed).
+_KEPT: list[BaseException] = []
+
+
+def exit_process(code: int) -> None:
+    """Ends a command's process with `code`. After Ctrl-C the interpreter's teardown, which
+    would free what `_KEPT` holds, is skipped: the command has closed and removed what it had
+    open by then."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    if code == INTERRUPTED:
+        os._exit(code)
+    sys.exit(code)
+
+
 def run_command(main: Callable[[], int], errors: tuple[type, ...]) -> int:
     """Runs a command's body; an expected error (bad input, unreadable run) prints one line
     and returns 2, Ctrl-C one line and returns 130."""
@@ -246,9 +263,11 @@ def run_command(main: Callable[[], int], errors: tuple[type, ...]) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except Interrupted as e:
+        _KEPT.append(e)
         print(f"error: {_one_line(e)}", file=sys.stderr)
         return INTERRUPTED
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
+        _KEPT.append(e)
         print("error: interrupted (Ctrl-C); this command's output was not written", file=sys.stderr)
         return INTERRUPTED
     except errors as e:

@@ -234,5 +234,10 @@ def main(argv=None) -> int:
     return cli.run_command(lambda: _main(argv), (EvalError, RunError, CheckpointError, ValueError, OSError))
 
 
+def command() -> None:
+    """The console command: main() with the process's exit status."""
+    cli.exit_process(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    command()
