@@ -137,6 +137,9 @@ class RunCheckpoints:
                 mgr.save(step, args=args, force=True, **kw)
                 mgr.wait_until_finished()
                 write_file_list(self._step_dir(mgr, step))
+            except KeyboardInterrupt:  # Ctrl-C: the earlier checkpoints stand, the half-written one goes
+                _remove_tmp(str(mgr.directory))
+                raise
             except Exception as e:  # disk full, read-only folder, ...: orbax raises many types
                 _remove_tmp(str(mgr.directory))
                 raise CheckpointError(f"saving checkpoint {step} to {what}/ under {self.run_dir!r} failed: "
