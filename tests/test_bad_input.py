@@ -568,7 +568,7 @@ def test_evaluate_and_compare_say_where_they_wrote(tmp_path, capsys, monkeypatch
     capsys.readouterr()
     assert ev.main([run_dir, "--no-figures", "--episodes", "1", "--out", str(tmp_path / "ev")]) == 0
     assert f"wrote {tmp_path / 'ev'} (metrics.json;" in capsys.readouterr().err
-    src = os.path.join(ROOT, "docs", "results", "cpu-n30-k3-10seeds")
+    src = os.path.join(ROOT, "docs", "results", "cpu-n20-k3-lam0.3-regime")
     assert compare.main(["--merge", src, "--out", str(tmp_path / "merged")]) == 0
     assert f"wrote {tmp_path / 'merged' / 'comparison.md'}" in capsys.readouterr().err
     monkeypatch.setattr(compare, "compare", lambda plan: {})  # what --quick reports, without the training

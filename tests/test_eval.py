@@ -148,29 +148,42 @@ def test_compare_quick_runs_reuses_and_reports(tmp_path, monkeypatch):
     comparison cut short leaves a report of the arms it finished."""
     from eval import compare as cmp
 
-    argv = QUICKER + ["--arms", "tabular", "--runs-dir", str(tmp_path / "runs")]
+    argv = QUICKER + ["--arms", "controller", "community-system", "fair-baseline-system",
+                      "--runs-dir", str(tmp_path / "runs")]
     args, arms = cmp._parse(argv)
     assert args.run.loop.steps == 200 and args.run.loop.num_seeds == 2 and args.episodes == 4
     plan = cmp.make_plan(args, arms)
-    assert plan.out == str(tmp_path / "runs" / "report") and plan.pairs == (("community", "baseline"),)
+    assert plan.out == str(tmp_path / "runs" / "report")
+    assert set(plan.pairs) == {("community-system", "fair-baseline-system"), ("community-system", "controller")}
+    runs = plan.settings[next(iter(plan.settings))]
+    ctl, sysc, fair = (runs[a][0] for a in ("controller", "community-system", "fair-baseline-system"))
+    assert ctl.learner.name == "scripted" and ctl.loop.steps == ctl.loop.chunk == 100  # learns nothing: one chunk
+    assert sysc.control == fair.control == ctl.control and sysc.control.safety_filter  # the fair pair
+    assert sysc.learner.state == "community" and fair.learner.state == "independent"
     found = cmp.compare(plan)
     out = tmp_path / "runs" / "report"
     md = (out / "comparison.md").read_text()
-    assert "community vs baseline: collision_events" in md and "IQM" in md and "partial" not in md
+    assert "community-system vs fair-baseline-system: collision_events" in md and "IQM" in md
+    assert "partial" not in md
     st = found[next(iter(found))]
-    s = st["table"]["individual_return"]["community"]
+    s = st["table"]["individual_return"]["community-system"]
     assert s["n"] == 2 and s["ci95"][0] <= s["mean"] <= s["ci95"][1]
     t = st["table"]
-    assert t["individual_return"]["baseline"]["mean"] == pytest.approx(t["episode_return"]["baseline"]["mean"],
-                                                                        rel=1e-4, abs=1e-4)  # lambda = 0
+    assert t["individual_return"]["fair-baseline-system"]["mean"] == pytest.approx(
+        t["episode_return"]["fair-baseline-system"]["mean"], rel=1e-4, abs=1e-4)  # lambda = 0
+    assert t["spread_last20_success"]["controller"]["mean"] == 0.0
     rec = json.loads((out / "comparison.json").read_text())
-    assert len(rec["runs"]["community"]) == 2 and rec["runs"]["community"][0]["auc_r_ind"] is not None
-    assert len(rec["curves"]["community"][0]["env_steps"]) == 3  # greedy evaluations at 0, 100, 200
+    assert set(rec["runs"]) == {"controller", "community-system", "fair-baseline-system"}
+    ctl_runs = rec["runs"]["controller"]
+    assert ctl_runs[0]["success_rate"] == ctl_runs[1]["success_rate"]  # deterministic
+    assert ctl_runs[0]["steps_to_convergence_success"] is None  # nothing to converge
+    assert len(rec["runs"]["community-system"]) == 2 and rec["runs"]["community-system"][0]["auc_r_ind"] is not None
+    assert len(rec["curves"]["community-system"][0]["env_steps"]) == 3  # greedy evaluations at 0, 100, 200
     for f in ("comparison.png", "learning_curves.png"):
         assert (out / f).stat().st_size > 1000
     # finished runs are reused, also when they differ only in what they record
     tag = next(iter(plan.settings))
-    run, run_dir = plan.settings[tag]["community"]
+    run, run_dir = plan.settings[tag]["community-system"]
     before = snapshot(os.path.join(run_dir, "latest"))
     assert not cmp.train_or_reuse(run, run_dir)
     assert not cmp.train_or_reuse(run.replace(**{"loop.keep": 1}), run_dir)
@@ -187,8 +200,9 @@ def test_compare_quick_runs_reuses_and_reports(tmp_path, monkeypatch):
     cut_args, _ = cmp._parse(argv + ["--out", str(tmp_path / "cut")])
     with pytest.raises(KeyboardInterrupt):
         cmp.compare(cmp.make_plan(cut_args))
-    assert "(partial: 1 of 2 arms so far)" in (tmp_path / "cut" / "comparison.md").read_text()
-    assert list(json.loads((tmp_path / "cut" / "comparison.json").read_text())["runs"]) == ["community"]
+    assert "(partial: 2 of 3 arms so far)" in (tmp_path / "cut" / "comparison.md").read_text()
+    assert list(json.loads((tmp_path / "cut" / "comparison.json").read_text())["runs"]) == ["controller",
+                                                                                           "community-system"]
 
 
 def test_compare_rejects_bad_options_before_training(tmp_path, capsys):

@@ -1,8 +1,7 @@
 """The regime the method works in: the time limit derived from the layout, the defaults against
-Table 1 (a preset away), the epsilon schedule as a fraction of the run, the scripted controller
-and the fair baseline arms."""
+Table 1 (a preset away), the epsilon schedule as a fraction of the run and the scripted controller.
+The controller arm and the fair pair in a quick comparison: tests/test_eval.py."""
 
-import json
 import math
 import os
 
@@ -128,31 +127,6 @@ def test_scripted_policy_turns_toward_the_goal_and_slows_near_it():
     st = agent.init(jax.random.PRNGKey(0))
     a = agent.act(st, Observation(features=jnp.asarray(f), state=jnp.zeros(3, jnp.int32)), None, True)
     assert a.shape == (3, 2) and a.dtype == jnp.float32
-
-
-def test_controller_arm_and_the_fair_pair_in_a_quick_comparison(tmp_path):
-    """The controller (one chunk, nothing learned) and the fair pair (the same control layer for
-    the community learner and its baseline) run in --quick and are reported and tested."""
-    from eval import compare as cmp
-
-    argv = ["--quick", "--steps", "200", "--checkpoint-every", "200", "--eval-every", "100", "--episode-steps", "100",
-            "--arms", "controller", "community-system", "fair-baseline-system", "--runs-dir", str(tmp_path / "runs")]
-    args, arms = cmp._parse(argv)
-    plan = cmp.make_plan(args, arms)
-    runs = plan.settings[next(iter(plan.settings))]
-    ctl, sysc, fair = (runs[a][0] for a in ("controller", "community-system", "fair-baseline-system"))
-    assert ctl.learner.name == "scripted" and ctl.loop.steps == ctl.loop.chunk == 100
-    assert sysc.control == fair.control == ctl.control and sysc.control.safety_filter
-    assert sysc.learner.state == "community" and fair.learner.state == "independent"
-    assert ("community-system", "fair-baseline-system") in plan.pairs and ("community-system", "controller") in plan.pairs
-    found = cmp.compare(plan)
-    rec = json.loads((tmp_path / "runs" / "report" / "comparison.json").read_text())
-    assert set(rec["runs"]) == {"controller", "community-system", "fair-baseline-system"}
-    assert "community-system vs fair-baseline-system: success_rate" in rec["tests"]
-    ctl_runs = rec["runs"]["controller"]
-    assert len(ctl_runs) == 2 and ctl_runs[0]["success_rate"] == ctl_runs[1]["success_rate"]  # deterministic
-    assert found[next(iter(found))]["table"]["spread_last20_success"]["controller"]["mean"] == 0.0
-    assert (tmp_path / "runs" / "report" / "comparison.png").stat().st_size > 1000
 
 
 def test_a_run_directory_of_the_previous_version_still_evaluates(tmp_path):
