@@ -207,7 +207,7 @@ def init_carry(env: CommqNavEnv, agent: Agent, num_worlds: int, keys: jax.Array)
     k_agent, k_env, k_loop = split[:, 0], split[:, 1], split[:, 2]
     env_keys = jax.vmap(lambda k: jax.random.split(k, num_worlds))(k_env)
     es = jax.jit(jax.vmap(jax.vmap(env.reset)))(env_keys)
-    return Carry(agent=jax.vmap(agent.init)(k_agent), env=es, key=k_loop, ep_return=jnp.zeros((s, num_worlds)),
+    return Carry(agent=jax.jit(jax.vmap(agent.init))(k_agent), env=es, key=k_loop, ep_return=jnp.zeros((s, num_worlds)),
                  ep_len=jnp.zeros((s, num_worlds), jnp.int32), env_steps=jnp.zeros((), jnp.int32))
 
 

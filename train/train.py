@@ -313,18 +313,25 @@ class _Trainer:
         return training.unpack(self.env, packed, self.carry)
 
     def loop(self, progress: bool) -> None:
+        import jax
+        import jax.numpy as jnp
         from tqdm import tqdm
 
         from commq_mjx import training
 
         loop = self.run.loop
-        if self.steps == 0 and self.curve.due(0):
-            self._greedy(0)
+        initial = None
+        if self.steps == 0 and self.curve.due(0):  # the untrained policy, copied before the chunk donates it
+            initial = jax.tree.map(jnp.copy, self.carry.agent)
         self.bar = tqdm(total=loop.steps, initial=self.steps, disable=not progress, unit="step", dynamic_ncols=True)
         t0, done_before = time.perf_counter(), self.steps
+        print(f"training from step {self.steps}, {t0 - LAUNCH:.1f} s after launch", file=sys.stderr)
         while self.steps < loop.steps:
             cli.check_interrupt()
-            self.carry, m = self.step_fn(self.carry)
+            self.carry, m = self.step_fn(self.carry)  # dispatched: runs while the step-0 evaluation compiles
+            if initial is not None:
+                self._greedy(0, initial)
+                initial = None
             self.steps = training.step_count(self.carry)
             if self.steps == done_before + loop.chunk:
                 print(f"first training chunk done {time.perf_counter() - LAUNCH:.1f} s after launch", file=sys.stderr)
@@ -351,8 +358,9 @@ class _Trainer:
             self.tb.write(seed, row, steps)
         self.log.flush()
 
-    def _greedy(self, steps: int) -> None:
-        for row in self.curve(self.carry.agent, steps, self.seeds):
+    def _greedy(self, steps: int, agent_states=None) -> None:
+        agent_states = self.carry.agent if agent_states is None else agent_states
+        for row in self.curve(agent_states, steps, self.seeds):
             self.tb.write(row["seed"], row, steps)
 
     def _save(self) -> None:

@@ -1,18 +1,18 @@
 scenario: {name: crossing, num_robots: 30, num_communities: 3, arena_size: null, max_speed: 1.0,
-  max_turn_rate: 1.0, decision_dt: 0.1, episode_steps: 600, robot_radius: 0.3, comm_range: 8.0,
-  safety_distance: 1.5, goal_radius: 0.5, region_half_size: null, formation_shape: grid,
-  formation_spacing: 2.0, goal_assignment: nearest, obstacles: null, contact_mode: none,
-  mjx_layout: per_robot, substeps: 1}
+  max_turn_rate: 1.0, decision_dt: 0.1, episode_steps: null, time_limit_factor: 3.5,
+  robot_radius: 0.3, comm_range: 8.0, safety_distance: 1.5, goal_radius: 0.5, region_half_size: null,
+  formation_shape: grid, formation_spacing: 2.0, goal_assignment: nearest, obstacles: null,
+  contact_mode: none, mjx_layout: per_robot, substeps: 1}
 community: {lam: 0.4, community_reward: null, label_source: assigned, detect_every: 10,
   detect_iters: 8, exchange_every: 10, link_drop_prob: 0.0, w_progress: 1.0, arrival_bonus: 5.0,
   collision_penalty: 2.0, overlap_penalty: 0.1, near_miss_penalty: 0.05, near_miss_gap: 0.5,
   obstacle_penalty: 0.5, time_cost: 0.01, filter_penalty: 0.05, formation_reward: shaping,
   w_formation: 0.05, cohesion_radius: 6.0, w_cohesion: 0.05, conflict_penalty: 0.5,
   conflict_step_penalty: 0.0}
-control: {formation_blend: 0.0, formation_gain: 0.5, projection_distance: 0.2, formation_repulsion: 0.5,
-  repulsion_range: 1.0, safety_filter: false, safety_margin: 0.1, barrier_rate: 0.5,
+control: {formation_blend: 0.1, formation_gain: 0.5, projection_distance: 0.2, formation_repulsion: 0.5,
+  repulsion_range: 1.0, safety_filter: true, safety_margin: 0.1, barrier_rate: 0.5,
   yield_share: 0.2, yield_turn: 1.0, yield_steps: 0, sensing_range: 3.0, max_wait: 30,
-  steer_gain: 1.0, steer_range: 1.5, exchange: true}
+  steer_gain: 1.0, steer_range: 1.5, action_frame: robot, exchange: true}
 discretizer:
   scheme: danger
   goal_sectors: 8
@@ -23,13 +23,15 @@ discretizer:
   place_tolerance: 1.0
   alert_margin: 3.0
 learner:
-  name: tabular
+  name: dqn
   state: community
-  gamma: 0.95
+  gamma: 0.99
   eps_start: 1.0
   eps_end: 0.05
-  eps_decay_steps: 3000
-  tabular: {alpha: 0.1, tables: shared, q_init: 0.0}
+  eps_decay_frac: 0.4
+  eps_decay_steps: 2000
+  tabular: {alpha: 0.1, tables: shared, q_init: 0.0, step_size: constant, alpha_min: 0.01,
+    alpha_decay_steps: null}
   dqn:
     hidden: [128, 128]
     lr: 0.001
@@ -37,5 +39,5 @@ learner:
     lr_decay_steps: 5000
     max_grad_norm: 10.0
     target_every: 50
-loop: {num_worlds: 32, steps: 8000, chunk: 50, seed: 0, num_seeds: 1, checkpoint_every: 500,
+loop: {num_worlds: 64, steps: 5000, chunk: 50, seed: 0, num_seeds: 1, checkpoint_every: 1000,
   keep: 1, eval_every: 1000, eval_episodes: 8, eval_layout_seed: 2000003}
