@@ -133,8 +133,8 @@ def test_shipped_default_checkpoint_evaluates(tmp_path):
     larger world than it was trained on."""
     d = os.path.join(ROOT, "checkpoints", "default")
     res = ev.evaluate(ev.EvalArgs(d, episodes=1, figures=False, out=str(tmp_path / "ev")))
-    assert res["agent"] == "community" and res["num_robots"] == 30 and res["checkpoint_step"] == 8000
-    assert res["robot_arrival_rate"] > 0.3
+    assert res["agent"] == "dqn" and res["num_robots"] == 30 and res["checkpoint_step"] == 5000
+    assert res["robot_arrival_rate"] > 0.9
     assert ev.main([d, "--num-robots", "40", "--num-communities", "5", "--episodes", "1", "--no-figures",
                     "--out", str(tmp_path / "big")]) == 0
 
