@@ -1,6 +1,6 @@
 """Benchmarks (not tests): print a table and write JSON.
 
-  python -m commq_mjx.bench env   [--batch 1024 4096 16384] [--robots 30] [--out docs/bench_env.json]
+  python -m commq_mjx.bench env   [--batch 1024 4096 16384] [--robots 30] [--neighbors all_pairs grid] [--out ...]
   python -m commq_mjx.bench train [--batch 4096] [--robots 30] [--out docs/bench_train.json]
   python -m commq_mjx.bench control [--batch 4096] [--robots 30 100] [--out docs/bench_control.json]
   python -m commq_mjx.bench scaling [--devices 1 2 4 8] [--worlds-per-device 4096] [--out ...]
@@ -36,16 +36,23 @@ def _device_name() -> str:
     return f"{d.platform}:{getattr(d, 'device_kind', '?')} x{jax.device_count()}"
 
 
+_LAST_CPU_S = [float("nan")]  # process CPU seconds of the fastest timed call of the last `_timeit`
+
+
 def _timeit(fn, *args, repeats: int = 3):
+    """(compile s, median wall s of `repeats` calls, output); the least process CPU time of those
+    calls goes to _LAST_CPU_S (on a shared machine it moves less than the wall clock)."""
     t0 = time.perf_counter()
     out = jax.block_until_ready(fn(*args))
     compile_s = time.perf_counter() - t0
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         out = jax.block_until_ready(fn(*args))
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     times.sort()
+    _LAST_CPU_S[0] = min(cpu)
     return compile_s, times[len(times) // 2], out
 
 
@@ -58,6 +65,15 @@ def bench_env_step(env: CommqNavEnv, batch: int, steps: int, repeats: int, consu
     """`consume`: 'all' reads every leaf of every step's state (obs, reward, done, metrics, the
     whole World) into a checksum, so XLA cannot drop any of it; 'obs' reads only obs and reward
     (the earlier form, which lets XLA drop every metric and info leaf nothing reads)."""
+    rollout, state = _env_rollout(env, batch, steps, consume)
+    compile_s, run_s, _ = _timeit(rollout, state, repeats=repeats)
+    n = env.num_robots
+    return {"compile_s": compile_s, "run_s": run_s, "decisions_per_s": batch * n * steps / run_s,
+            "cpu_s": _LAST_CPU_S[0], "decisions_per_cpu_s": batch * n * steps / _LAST_CPU_S[0]}
+
+
+def _env_rollout(env: CommqNavEnv, batch: int, steps: int, consume: str):
+    """The jitted rollout `bench_env_step` times, and its start state."""
     n = env.num_robots
     keys = jax.random.split(jax.random.PRNGKey(1), batch)
     state = jax.jit(jax.vmap(env.reset))(keys)
@@ -75,8 +91,34 @@ def bench_env_step(env: CommqNavEnv, batch: int, steps: int, repeats: int, consu
         s, r = jax.lax.scan(body, state, jnp.arange(steps))
         return s.obs, r
 
-    compile_s, run_s, _ = _timeit(rollout, state, repeats=repeats)
-    return {"compile_s": compile_s, "run_s": run_s, "decisions_per_s": batch * n * steps / run_s}
+    return rollout, state
+
+
+def bench_env_interleaved(jobs: list[tuple[dict, CommqNavEnv]], steps: int, repeats: int) -> list[dict]:
+    """`bench_env_step` for several settings at once: all compiled first, then timed in
+    `repeats` rounds, one call of each per round, so that a shared machine's load falls on every
+    setting alike. Rate: the median call (and, as `*_best`, the fastest one)."""
+    ready = []
+    for meta, env in jobs:
+        rollout, state = _env_rollout(env, meta["batch"], steps, meta["consume"])
+        t0 = time.perf_counter()
+        jax.block_until_ready(rollout(state))
+        ready.append((meta, rollout, state, time.perf_counter() - t0))
+        print(f"compiled N={meta['robots']} filter {meta['filter']} {meta['neighbors']} in {ready[-1][3]:.1f} s",
+              flush=True)
+    wall, cpu = [[] for _ in ready], [[] for _ in ready]
+    for _ in range(repeats):
+        for k, (_, rollout, state, _) in enumerate(ready):
+            c0, t0 = time.process_time(), time.perf_counter()
+            jax.block_until_ready(rollout(state))
+            wall[k].append(time.perf_counter() - t0)
+            cpu[k].append(time.process_time() - c0)
+    out = []
+    for (meta, _, _, compile_s), w, c in zip(ready, wall, cpu):
+        work = meta["batch"] * meta["robots"] * steps
+        out.append({**meta, "compile_s": compile_s, "run_s": float(np.median(w)), "decisions_per_s": work / np.median(w),
+                    "decisions_per_s_best": work / min(w), "cpu_s": min(c), "decisions_per_cpu_s": work / min(c)})
+    return out
 
 
 def bench_jaxmarl(robots: int, batch: int, steps: int, repeats: int) -> dict | None:
@@ -132,29 +174,36 @@ def _scenario(robots: int, **kw) -> ScenarioConfig:
     return ScenarioConfig(num_robots=robots, num_communities=3 if robots <= 30 else 5, **kw)
 
 
-def run_env(args) -> list[dict]:
-    rows = []
+def _env_settings(args):
+    """Every (robots, layout, contacts, filter, neighbours) the env benchmark times."""
     for robots in args.robots:
         for layout in args.layouts:
             for contact in args.contacts:
                 for filt in args.filter:
-                    cfg = _scenario(robots, contact_mode=contact, mjx_layout=layout)
-                    env = CommqNavEnv(cfg, control=ControlConfig(safety_filter=filt == "on"))
-                    for b in args.batch:
-                        jobs = [(f"env.step (consume {c})", lambda e, bb, c=c: bench_env_step(e, bb, args.steps,
-                                                                                              args.repeats, c))
-                                for c in args.consume]
-                        if args.raw and filt == "off":
-                            jobs.append(("raw mjx.step", lambda e, bb: bench_raw_mjx(e, bb, args.steps, args.repeats)))
-                        for what, fn in jobs:
-                            r = fn(env, b)
-                            row = {"what": what, "layout": layout, "contact_mode": contact, "filter": filt,
-                                   "batch": b, "robots": robots, "steps": args.steps, **r}
-                            rows.append(row)
-                            print(f"{what:22s} {layout:9s} {contact:9s} filter {filt:3s} B={b:6d} N={robots:4d} "
-                                  f"{r['decisions_per_s'] / 1e6:9.3f} M dec/s  compile {r['compile_s']:6.1f} s",
-                                  flush=True)
-    if args.jaxmarl:
+                    for pairs in args.neighbors:
+                        yield robots, layout, contact, filt, pairs
+
+
+def run_env(args) -> list[dict]:
+    rows = _run_env_interleaved(args) if args.interleave else []
+    for robots, layout, contact, filt, pairs in ([] if args.interleave else _env_settings(args)):
+        cfg = _scenario(robots, contact_mode=contact, mjx_layout=layout, neighbors=pairs)
+        env = CommqNavEnv(cfg, control=ControlConfig(safety_filter=filt == "on"))
+        for b in args.batch:
+            jobs = [(f"env.step (consume {c})", lambda e, bb, c=c: bench_env_step(e, bb, args.steps, args.repeats, c))
+                    for c in args.consume]
+            if args.raw and filt == "off" and pairs == args.neighbors[0]:
+                jobs.append(("raw mjx.step", lambda e, bb: bench_raw_mjx(e, bb, args.steps, args.repeats)))
+            for what, fn in jobs:
+                r = fn(env, b)
+                row = {"what": what, "layout": layout, "contact_mode": contact, "filter": filt,
+                       "neighbors": pairs if what.startswith("env") else "-", "batch": b, "robots": robots,
+                       "steps": args.steps, **r}
+                rows.append(row)
+                print(f"{what:22s} {layout:9s} {contact:9s} filter {filt:3s} {pairs:9s} B={b:6d} N={robots:4d} "
+                      f"{r['decisions_per_s'] / 1e6:9.3f} M dec/s  compile {r['compile_s']:6.1f} s", flush=True)
+    _print_scaling(rows)
+    if args.jaxmarl and not args.interleave:
         for b in args.batch:
             r = bench_jaxmarl(30, b, args.steps, args.repeats)
             row = {"what": "JaxMARL MPE_simple_spread_v3 (consume all)", "layout": "-", "contact_mode": "-",
@@ -166,6 +215,51 @@ def run_env(args) -> list[dict]:
                 row.update(r)
                 print(f"JaxMARL simple_spread N=30 B={b} {r['decisions_per_s'] / 1e6:9.3f} M dec/s", flush=True)
             rows.append(row)
+    return rows
+
+
+def _print_scaling(rows: list[dict]) -> None:
+    """Per-robot rate of each env row against the smallest robot count of the same setting, on its
+    own neighbour path and on all_pairs (the default there): the issue's 'N = 500 per-robot rate
+    >= 0.5x N = 30'. Rows are already per robot-decision; wall clock and process CPU time."""
+    groups = {}
+    for r in rows:
+        if r["what"].startswith("env.step"):
+            groups.setdefault((r["what"], r["layout"], r["contact_mode"], r["filter"], r["batch"]), []).append(r)
+    for key, rs in groups.items():
+        small = min(r["robots"] for r in rs)
+        base = {r["neighbors"]: r for r in rs if r["robots"] == small}
+        for r in rs:
+            for name, b in (("", base[r["neighbors"]]), ("_all_pairs", base.get("all_pairs"))):
+                if b is not None:
+                    r[f"rate_vs_n{small}{name}"] = r["decisions_per_s"] / b["decisions_per_s"]
+                    r[f"cpu_rate_vs_n{small}{name}"] = r["decisions_per_cpu_s"] / b["decisions_per_cpu_s"]
+        for pairs in sorted({r["neighbors"] for r in rs}):
+            mine = [r for r in rs if r["neighbors"] == pairs and r["robots"] > small]
+            for name in [""] + (["_all_pairs"] if pairs != "all_pairs" and "all_pairs" in base else []):
+                if mine:
+                    print(f"per-robot rate vs N={small} {pairs if not name else 'all_pairs'} ({pairs}, filter {key[3]}, "
+                          f"B={key[4]}; wall / CPU time): " + ", ".join(
+                              f"N={r['robots']} {r[f'rate_vs_n{small}{name}']:.2f} / "
+                              f"{r[f'cpu_rate_vs_n{small}{name}']:.2f}" for r in mine), flush=True)
+
+
+def _run_env_interleaved(args) -> list[dict]:
+    """`run_env`'s env.step rows, timed by `bench_env_interleaved` (no raw or peer rows)."""
+    jobs = []
+    for robots, layout, contact, filt, pairs in _env_settings(args):
+        env = CommqNavEnv(_scenario(robots, contact_mode=contact, mjx_layout=layout, neighbors=pairs),
+                          control=ControlConfig(safety_filter=filt == "on"))
+        for b in args.batch:
+            for c in args.consume:
+                jobs.append(({"what": f"env.step (consume {c})", "layout": layout, "contact_mode": contact,
+                              "filter": filt, "neighbors": pairs, "batch": b, "robots": robots, "steps": args.steps,
+                              "consume": c}, env))
+    rows = bench_env_interleaved(jobs, args.steps, args.repeats)
+    for r in rows:
+        print(f"{r['what']:22s} {r['layout']:9s} {r['contact_mode']:9s} filter {r['filter']:3s} {r['neighbors']:9s} "
+              f"B={r['batch']:6d} N={r['robots']:4d} {r['decisions_per_s'] / 1e6:9.3f} M dec/s (median; best "
+              f"{r['decisions_per_s_best'] / 1e6:.3f}, CPU time {r['decisions_per_cpu_s'] / 1e6:.3f})", flush=True)
     return rows
 
 
@@ -387,9 +481,14 @@ def main(argv=None):
     e.add_argument("--contacts", nargs="+", default=["none", "obstacles"], choices=["none", "obstacles"])
     e.add_argument("--layouts", nargs="+", default=["per_robot"], choices=["joint", "per_robot"])
     e.add_argument("--filter", nargs="+", default=["off"], choices=["off", "on"])
+    e.add_argument("--neighbors", nargs="+", default=["all_pairs"], choices=["all_pairs", "grid"],
+                   help="how pairwise quantities find pairs (scenario.neighbors)")
     e.add_argument("--consume", nargs="+", default=["all", "obs"], choices=["all", "obs"],
                    help="all: every leaf of every step is read (honest); obs: obs and reward only")
     e.add_argument("--no-raw", dest="raw", action="store_false", help="skip the bare mjx.step rows")
+    e.add_argument("--interleave", action="store_true",
+                   help="compile every env setting first, then time them in rounds (steadier on a shared machine; "
+                        "env.step rows only)")
     e.add_argument("--no-jaxmarl", dest="jaxmarl", action="store_false", help="skip the JaxMARL peer row")
     e.add_argument("--out", default=None)
     t = sub.add_parser("train", help="training throughput and the update's share of a step")
@@ -461,11 +560,12 @@ def _run(args) -> int:
 
 def print_table(result: dict) -> None:
     print(f"\ndevice {result['device']}  jax {result['jax']}  {result['date']}")
-    print("| what | layout | contacts | filter | B | N | M robot-decisions/s | compile s |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| what | layout | contacts | filter | pairs | B | N | M robot-decisions/s | compile s |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in result["rows"]:
-        print(f"| {r['what']} | {r['layout']} | {r['contact_mode']} | {r.get('filter', '-')} | {r['batch']} | "
-              f"{r['robots']} | {r['decisions_per_s'] / 1e6:.2f} | {r['compile_s']:.1f} |")
+        print(f"| {r['what']} | {r['layout']} | {r['contact_mode']} | {r.get('filter', '-')} | "
+              f"{r.get('neighbors', '-')} | {r['batch']} | {r['robots']} | {r['decisions_per_s'] / 1e6:.3f} | "
+              f"{r['compile_s']:.1f} |")
 
 
 if __name__ == "__main__":

@@ -35,6 +35,7 @@ MAX_ROBOTS = 100_000
 SCENARIOS = ("formation", "crossing", "dense")
 CONTACT_MODES = ("none", "obstacles")
 MJX_LAYOUTS = ("joint", "per_robot")
+NEIGHBOR_MODES = ("all_pairs", "grid")
 FORMATION_SHAPES = ("line", "wedge", "grid", "circle")
 LABEL_SOURCES = ("assigned", "detected")
 STATES = ("community", "independent")
@@ -200,6 +201,23 @@ class ScenarioConfig(_Part):
     (docs/BENCHMARKS.md)."""
     substeps: int = 1
     """MJX steps per decision; the unicycle command is re-aimed along the current heading at each."""
+    neighbors: Annotated[Literal["all_pairs", "grid"], _short("--neighbors")] = "all_pairs"
+    """How pairwise quantities (graph, percepts, conflicts, collisions, safety filter, steering,
+    formation repulsion) find their pairs: 'all_pairs' (every pair, O(N^2): the reference) or
+    'grid' (uniform grids whose cells are at least as wide as the ranges they serve, O(N K): the
+    same results while no cell overflows; env/grid_overflow counts robots left out). On the grid
+    the nearest-robot percept and env/min_separation see robots within the communication range."""
+    grid_cell_capacity: int = 16
+    """grid: robots one cell of the communication-range grid holds (a robot's candidates are the
+    9 cells around it: 9x this many slots). Robots beyond it drop out of the graph, its metrics,
+    the exchange and the nearest-robot percept beyond the short range (not out of the filter);
+    at 500 robots a deployment region's fullest cell holds 14-24 (median 16 over 256 resets)."""
+    grid_near_capacity: int = 12
+    """grid: robots one cell of the short-range grid holds (filter, steering, repulsion,
+    collisions, conflicts, nearest robot; cells as wide as the longest of those ranges, the
+    filter's counted up to where a pair can bind it, 2.22 m by default). A robot beyond it is
+    invisible to its neighbours' safety filter: keep env/grid_overflow_near at 0. Discs kept
+    2r + margin apart fit at most 16 in such a cell; crossing jams of 100-200 robots filled 10."""
 
     def _normalize(self):
         if isinstance(self.obstacles, list):
@@ -246,6 +264,8 @@ class ScenarioConfig(_Part):
                  "an integer in [1, 50]")
         _require(self.contact_mode in CONTACT_MODES, "contact_mode", self.contact_mode, f"one of {CONTACT_MODES}")
         _require(self.mjx_layout in MJX_LAYOUTS, "mjx_layout", self.mjx_layout, f"one of {MJX_LAYOUTS}")
+        _require(self.neighbors in NEIGHBOR_MODES, "neighbors", self.neighbors, f"one of {NEIGHBOR_MODES}")
+        _counts(self, ("grid_cell_capacity", "grid_near_capacity"))
         _require(self.formation_shape in FORMATION_SHAPES, "formation_shape", self.formation_shape,
                  f"one of {FORMATION_SHAPES}")
         _require(self.goal_assignment in ("nearest", "index"), "goal_assignment", self.goal_assignment,
