@@ -203,13 +203,18 @@ class RunCheckpoints:
             raise self.damaged(step, best, reason)
         return step
 
-    def restore(self, target: Any, step: int | None = None, best: bool = False) -> tuple[Any, dict]:
-        """Restores (state, meta) into the structure of `target` (arrays or ShapeDtypeStructs)."""
+    def restore(self, target: Any, step: int | None = None, best: bool = False,
+                partial: bool = False) -> tuple[Any, dict]:
+        """Restores (state, meta) into the structure of `target` (arrays or ShapeDtypeStructs).
+        `partial`: `target` names a part of the saved state (e.g. `{"agent": ...}`) and only that
+        part is read, so that a checkpoint of an older env state still yields its agent."""
         mgr = self._best if best else self._latest
         step = self.verify(step, best)
         meta = self.read_meta(step, best)
+        how = (ocp.args.PyTreeRestore(item=_abstract(target), partial_restore=True) if partial
+               else ocp.args.StandardRestore(_abstract(target)))
         try:
-            out = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(_abstract(target))))
+            out = mgr.restore(step, args=ocp.args.Composite(state=how))
         except Exception as e:  # orbax raises many types for a bad tree or a damaged file
             _drain_failed_reads()
             raise CheckpointError(f"checkpoint {step} under {self.run_dir!r} does not match the "

@@ -107,7 +107,7 @@ def diagnose(args: DiagnosisArgs) -> dict:
     rows, prev = [], None
     with RunCheckpoints(args.run_dir, create=False) as ck:
         for step in ck.steps():
-            packed, _ = ck.restore(template, step=step)
+            packed, _ = ck.restore({"agent": template["agent"]}, step=step, partial=True)
             st = jax.tree.map(lambda x: x[0], packed["agent"])  # seed 0
             q = np.asarray(st.q)
             s, a, r, s2, term, act = greedy_transitions(env, agent, st, args.episodes, key)
