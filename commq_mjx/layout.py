@@ -2,7 +2,9 @@
 regions, the placement cells robots start in, and formation places.
 
 `formation_places` is written once for numpy and JAX (`xp`), so the static goals computed here
-and the formation places the jitted step computes are the same function.
+and the formation places the jitted step computes are the same function. A scenario whose layout
+does not fit its arena is refused here, where the layout is built (`check_fits`), so the schema
+below needs no layout and every user of one (the env, `config.validate`) gets the same error.
 """
 
 from __future__ import annotations
@@ -15,10 +17,17 @@ import numpy as np
 from commq_mjx.geometry import obstacle_clearance
 
 if TYPE_CHECKING:
-    from commq_mjx.config import ScenarioConfig
+    from commq_mjx.config.schema import ScenarioConfig
 
 PLACEMENT_GAP = 0.2  # metres between the discs of neighbouring placement cells
 PLACEMENT_JITTER = PLACEMENT_GAP / 2 - 0.01  # largest per-axis jitter that keeps robots apart
+
+
+def _require(ok: bool, field: str, value, allowed: str) -> None:
+    """The config's one-line error (`config.checks.require`), raised here without importing the
+    config package at run time: the package imports this module (its validation builds layouts)."""
+    if not ok:
+        raise ValueError(f"{field}={value!r} is invalid: allowed {allowed}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,8 +53,13 @@ def scenario_layout(cfg: ScenarioConfig) -> Layout:
         deploy = c + radius * np.stack([np.cos(ang), np.sin(ang)], 1)
         goal = c + radius * np.stack([np.cos(ang + turn), np.sin(ang + turn)], 1)
         half = cfg.region_half if cfg.name == "crossing" else 0.8 * cfg.region_half
+    half = np.full((k, 2), half)
+    r = cfg.robot_radius
+    for j, (c, h) in enumerate(zip(deploy, half)):
+        _require(bool(np.all(c - h >= r) and np.all(c + h <= L - r)), "region_half_size", cfg.region_half,
+                 f"small enough that community {j}'s deployment region lies inside the arena")
     d = goal - deploy
-    return Layout(deploy, np.full((k, 2), half), goal, np.arctan2(d[:, 1], d[:, 0]))
+    return Layout(deploy, half, goal, np.arctan2(d[:, 1], d[:, 0]))
 
 
 def longest_travel(cfg: ScenarioConfig, layout: Layout | None = None) -> float:
@@ -83,6 +97,10 @@ def placement_cells(cfg: ScenarioConfig, layout: Layout) -> list[np.ndarray]:
         g = np.stack(np.meshgrid(xs, ys, indexing="ij"), -1).reshape(-1, 2)
         ok = obstacle_clearance(g, cfg.obstacle_set) > cfg.robot_radius + PLACEMENT_JITTER * np.sqrt(2) + 0.05
         out.append(g[ok])
+    for k, n in enumerate(cfg.community_sizes):
+        _require(len(out[k]) >= n, "num_robots", cfg.num_robots,
+                 f"at most what the regions hold: community {k} needs {n} places, its region has "
+                 f"{len(out[k])} clear of obstacles (raise region_half_size or lower robot_radius)")
     return out
 
 
@@ -120,5 +138,19 @@ def community_offsets(cfg: ScenarioConfig, k: int, heading: float) -> np.ndarray
 def goal_places(cfg: ScenarioConfig, layout: Layout) -> np.ndarray:
     """The goal places (N, 2), grouped by community and in rank order within it: each community's
     goal centre plus its formation places, turned to its direction of travel."""
-    return np.concatenate([layout.goal_centers[k] + community_offsets(cfg, k, layout.travel_heading[k])
-                           for k in range(cfg.num_communities)], 0)
+    goals = np.concatenate([layout.goal_centers[k] + community_offsets(cfg, k, layout.travel_heading[k])
+                            for k in range(cfg.num_communities)], 0)
+    r, L = cfg.robot_radius, cfg.arena
+    _require(bool(np.all((goals >= r) & (goals <= L - r))), "formation_spacing", cfg.formation_spacing,
+             "small enough that every robot's goal lies inside the arena")
+    _require(bool(np.all(obstacle_clearance(goals, cfg.obstacle_set) > r)), "obstacles", "(layout)",
+             "a layout that leaves every robot's goal clear of obstacles")
+    return goals
+
+
+def check_fits(cfg: ScenarioConfig) -> None:
+    """Raises ValueError naming the field to change when the scenario's regions, placement cells
+    or goals do not fit its arena and obstacles (the builders above check as they build)."""
+    lay = scenario_layout(cfg)
+    placement_cells(cfg, lay)
+    goal_places(cfg, lay)

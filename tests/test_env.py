@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from commq_mjx import control
-from commq_mjx.config import ScenarioConfig
+from commq_mjx import control, layout
+from commq_mjx.config import RunConfig, ScenarioConfig, validate
 
 KEY = jax.random.PRNGKey(0)
 
@@ -209,10 +209,16 @@ def test_invalid_scenario_values_raise_naming_the_field(field, value):
 
 
 def test_fewer_robots_than_communities_and_overfull_regions_raise():
+    from commq_mjx.env import CommqNavEnv
+
     with pytest.raises(ValueError, match="num_robots"):
         ScenarioConfig(num_robots=3, num_communities=5)
-    with pytest.raises(ValueError, match="num_robots"):
-        ScenarioConfig(num_robots=400, num_communities=3, region_half_size=2.0)
+    overfull = ScenarioConfig(num_robots=400, num_communities=3, region_half_size=2.0)  # its layout refuses it
+    for build in (layout.check_fits, CommqNavEnv):
+        with pytest.raises(ValueError, match="num_robots=400 is invalid: allowed at most what the regions hold"):
+            build(overfull)
+    with pytest.raises(ValueError, match="scenario.num_robots=400"):
+        validate(RunConfig(scenario=overfull))
 
 
 def test_scenarios_build_for_paper_ranges():
@@ -221,3 +227,4 @@ def test_scenarios_build_for_paper_ranges():
             for n in (20, 30, 40):
                 cfg = ScenarioConfig(name=name, num_robots=n, num_communities=k)
                 assert sum(cfg.community_sizes) == n
+                layout.check_fits(cfg)

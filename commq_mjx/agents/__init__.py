@@ -1,7 +1,8 @@
 """Learners, registered on two axes: the learner (`LEARNERS`) and the state it sees
 (`config.STATES`: community or independent). A learner is one module with a
-`make(learner_config, spec) -> Agent` factory (protocol in `agents.base`) plus one line here;
-`register` adds one at run time (a test does). Importing this package imports no learner.
+`make(learner_config, spec) -> Agent` factory (protocol in `agents.base`) plus one line in
+`config.LEARNERS`; `register` adds one at run time (a test does). Importing this package imports
+no learner.
 """
 
 from __future__ import annotations
@@ -9,12 +10,9 @@ from __future__ import annotations
 import importlib
 from typing import Callable
 
-# name -> "module:factory", imported when first used
-LEARNERS: dict[str, str | Callable] = {
-    "tabular": "commq_mjx.agents.tabular:make",
-    "dqn": "commq_mjx.agents.dqn:make",
-    "scripted": "commq_mjx.agents.scripted:make",
-}
+# name -> "module:factory", imported when first used; held by the config's schema, which checks
+# a run's learner name against it without importing any learner.
+from commq_mjx.config import LEARNERS
 
 
 def register(name: str, make: Callable) -> None:

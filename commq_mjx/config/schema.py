@@ -1,0 +1,630 @@
+"""The run configuration's schema: one nested, frozen dataclass, the only place a setting is declared.
+
+    RunConfig(scenario, community, control, discretizer, learner, loop)
+
+Each field has its docstring and, where its values are names, a `Literal` that is the one
+spelling of them (the tuples below are read from it). Each part checks its own fields on
+construction (`checks`); checks spanning parts, the layout and the devices are `validation`'s,
+files and dicts `loading`'s. The training CLI is generated from these classes (tyro: nested flags
+such as `--community.collision-penalty`, with short aliases such as `--num-robots` for the common
+ones), and a checkpoint stores the resolved config as the run's identity. Defaults follow the
+paper's Table 1 (50 m x 50 m arena, 30 robots, 3 communities, v <= 1 m/s, omega <= 1 rad/s,
+decisions every 0.1 s, lambda 0.3-0.6, alpha 0.1, gamma 0.95).
+
+This module needs neither brax nor MuJoCo nor JAX.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Annotated, Any, Literal, Optional, get_args
+
+import numpy as np
+import tyro
+
+from commq_mjx.config.checks import (Part, check_part, counts, deferred_checks, flags, is_integer, is_number,
+                                     nonnegative, one_of, positive, require, unit)
+from commq_mjx.experiments import FULL_CONTROL
+from commq_mjx.geometry import Obstacle, default_obstacles
+
+INT32_MAX = 2**31 - 1  # step and episode counters are int32 on the device
+# Far beyond any device (a world holds several N x N pair arrays: 40 GB each at this N), and low
+# enough that the layout check's numpy arrays stay small (under a second at this N).
+MAX_ROBOTS = 100_000
+
+# The allowed values of each named setting, spelled once; the tuples are what checks and callers use.
+ScenarioName = Literal["formation", "crossing", "dense"]
+FormationShape = Literal["line", "wedge", "grid", "circle"]
+GoalAssignment = Literal["nearest", "index"]
+ContactMode = Literal["none", "obstacles"]
+MjxLayout = Literal["joint", "per_robot"]
+NeighborMode = Literal["all_pairs", "grid"]
+LabelSource = Literal["assigned", "detected"]
+FormationReward = Literal["shaping", "penalty"]
+ActionFrame = Literal["robot", "goal"]
+Scheme = Literal["danger", "basic"]
+TableMode = Literal["shared", "per_robot"]
+StepSize = Literal["constant", "decay", "per_transition", "visits"]
+State = Literal["community", "independent"]
+SCENARIOS = get_args(ScenarioName)
+FORMATION_SHAPES = get_args(FormationShape)
+GOAL_ASSIGNMENTS = get_args(GoalAssignment)
+CONTACT_MODES = get_args(ContactMode)
+MJX_LAYOUTS = get_args(MjxLayout)
+NEIGHBOR_MODES = get_args(NeighborMode)
+LABEL_SOURCES = get_args(LabelSource)
+FORMATION_REWARDS = get_args(FormationReward)
+ACTION_FRAMES = get_args(ActionFrame)
+SCHEMES = get_args(Scheme)
+TABLE_MODES = get_args(TableMode)
+STEP_SIZES = get_args(StepSize)
+STATES = get_args(State)
+
+# The learners a run may name: name -> "module:factory", imported when first used (`agents.factory`).
+# The registry is data here so that a learner name is checked without importing the learners
+# (which import this schema); `agents.register` adds one at run time.
+LEARNERS: dict[str, Any] = {
+    "tabular": "commq_mjx.agents.tabular:make",
+    "dqn": "commq_mjx.agents.dqn:make",
+    "scripted": "commq_mjx.agents.scripted:make",
+}
+# The familiar learner names: (learner, state it sees).
+AGENT_ALIASES = {
+    "community": ("tabular", "community"),
+    "baseline": ("tabular", "independent"),
+    "dqn": ("dqn", "community"),
+    "dqn-baseline": ("dqn", "independent"),
+    "controller": ("scripted", "community"),
+}
+
+
+def _short(*flags: str):
+    """A short CLI alias for a nested field (e.g. --num-robots for --scenario.num-robots)."""
+    return tyro.conf.arg(aliases=flags)
+
+
+@dataclasses.dataclass(frozen=True)
+class ScenarioConfig(Part):
+    """The world: arena, robots, communities' regions, obstacles and physics settings."""
+
+    name: Annotated[ScenarioName, _short("--scenario")] = "crossing"
+    """Named layout of deployment and goal regions: 'formation' (parallel paths), 'crossing'
+    (every community's path crosses the arena centre; default) or 'dense' (a tighter ring whose
+    paths cross pairwise off-centre)."""
+    num_robots: Annotated[int, _short("--num-robots")] = 30
+    """Robots in each world (the paper uses 20-40)."""
+    num_communities: Annotated[int, _short("--num-communities")] = 3
+    """Task communities (the paper uses 3-5); robots are split between them as evenly as possible."""
+    arena_size: Annotated[Optional[float], _short("--arena-size")] = None
+    """Side of the square arena in metres; None: 50 m (Table 1) up to 40 robots, and
+    50 * sqrt(num_robots / 40) beyond, so the density stays that of the paper's largest setting."""
+    max_speed: float = 1.0
+    """Largest linear speed |v| in m/s."""
+    max_turn_rate: float = 1.0
+    """Largest angular speed |omega| in rad/s."""
+    decision_dt: float = 0.1
+    """Seconds between decisions (one env step)."""
+    episode_steps: Annotated[Optional[int], _short("--episode-steps")] = None
+    """Decisions per episode before the time limit truncates it; None (default): derived from the
+    layout, ceil(time_limit_factor * longest start-to-goal distance / max_speed / decision_dt)
+    (`layout.episode_limit`; 1571 decisions = 157 s at 40 robots / 5 communities crossing)."""
+    time_limit_factor: float = 3.5
+    """c of the derived time limit: the episode lasts c times the longest straight-line travel at
+    full speed. Chosen so that a goal-seeking policy under the full control layer completes >= 0.95
+    of communities at every Table 1 setting and scenario (docs/CONTROL.md, "Episode length")."""
+    robot_radius: float = 0.3
+    """Robot disc radius in metres; two robots closer than twice this have collided."""
+    comm_range: float = 8.0
+    """Communication range in metres: robots closer than this share a link."""
+    safety_distance: float = 1.5
+    """Robots of different communities closer than this are in conflict."""
+    goal_radius: float = 0.5
+    """A robot within this distance of its goal has arrived (and parks)."""
+    region_half_size: Annotated[Optional[float], _short("--region-half-size")] = None
+    """Half side of each square deployment region, in metres; None: 5 m, grown with
+    sqrt(robots per community / 14) beyond 14 robots per community."""
+    formation_shape: FormationShape = "grid"
+    """Shape each community keeps: 'line', 'wedge', 'grid' or 'circle'."""
+    formation_spacing: float = 2.0
+    """Distance between neighbouring places of a formation, in metres."""
+    goal_assignment: GoalAssignment = "nearest"
+    """How each community's goal places (its formation at the goal) are given to its robots at
+    reset: 'nearest' minimises the community's total straight-line travel (greedy assignment
+    improved by swaps, never worse than index order), 'index' gives place k to the k-th robot."""
+    obstacles: Annotated[Optional[tuple[Obstacle, ...]], tyro.conf.Suppress] = None
+    """Static obstacles (set them in a config file); None gives four boxes around the centre."""
+    contact_mode: Annotated[ContactMode, _short("--contact-mode")] = "none"
+    """'none': MJX computes no contacts (fast; collisions are measured from distances);
+    'obstacles': robot-obstacle and robot-wall contacts are simulated. Robot-robot contacts are
+    never simulated."""
+    mjx_layout: MjxLayout = "per_robot"
+    """'per_robot' (default): N one-robot MJX models vmapped, coupled only through JAX; 'joint':
+    one MJX model holding all N robots. Same dynamics; per_robot measured 2.5x faster on an H100
+    (docs/BENCHMARKS.md)."""
+    substeps: int = 1
+    """MJX steps per decision; the unicycle command is re-aimed along the current heading at each."""
+    neighbors: Annotated[NeighborMode, _short("--neighbors")] = "all_pairs"
+    """How pairwise quantities (graph, percepts, conflicts, collisions, safety filter, steering,
+    formation repulsion) find their pairs: 'all_pairs' (every pair, O(N^2): the reference) or
+    'grid' (uniform grids whose cells are at least as wide as the ranges they serve, O(N K): the
+    same results while no cell overflows; env/grid_overflow counts robots left out). On the grid
+    the nearest-robot percept and env/min_separation see robots within the communication range."""
+    grid_cell_capacity: int = 16
+    """grid: robots one cell of the communication-range grid holds (a robot's candidates are the
+    9 cells around it: 9x this many slots). Robots beyond it drop out of the graph, its metrics,
+    the exchange and the nearest-robot percept beyond the short range (not out of the filter);
+    at 500 robots a deployment region's fullest cell holds 14-24 (median 16 over 256 resets)."""
+    grid_near_capacity: int = 12
+    """grid: robots one cell of the short-range grid holds (filter, steering, repulsion,
+    collisions, conflicts, nearest robot; cells as wide as the longest of those ranges, the
+    filter's counted up to where a pair can bind it, 2.22 m by default). A robot beyond it is
+    invisible to its neighbours' safety filter: keep env/grid_overflow_near at 0. Discs kept
+    2r + margin apart fit at most 16 in such a cell; crossing jams of 100-200 robots filled 10."""
+
+    def _normalize(self):
+        if isinstance(self.obstacles, list):
+            object.__setattr__(self, "obstacles", tuple(self.obstacles))
+
+    # Sizes left at None scale with the robot count; these are the values in use.
+    @property
+    def arena(self) -> float:
+        """The arena side in metres (arena_size, or its default for this many robots)."""
+        if self.arena_size is not None:
+            return float(self.arena_size)
+        n = self.num_robots if is_integer(self.num_robots) and self.num_robots > 0 else 40
+        return 50.0 * max(1.0, math.sqrt(n / 40))
+
+    @property
+    def region_half(self) -> float:
+        """Half side of the deployment regions in metres (region_half_size, or its default)."""
+        if self.region_half_size is not None:
+            return float(self.region_half_size)
+        ok = is_integer(self.num_robots) and is_integer(self.num_communities) and self.num_communities > 0
+        per = math.ceil(self.num_robots / self.num_communities) if ok else 14
+        return 5.0 * max(1.0, math.sqrt(per / 14))
+
+    @property
+    def obstacle_set(self) -> tuple[Obstacle, ...]:
+        """The obstacles in use (obstacles, or four boxes around the arena centre)."""
+        return default_obstacles(self.arena) if self.obstacles is None else self.obstacles
+
+    def _check(self):
+        one_of(self, "name", SCENARIOS)
+        counts(self, ("num_communities",))
+        require(is_integer(self.num_robots) and max(2, self.num_communities) <= self.num_robots <= MAX_ROBOTS,
+                "num_robots", self.num_robots,
+                f"an integer in [max(2, num_communities={self.num_communities}), {MAX_ROBOTS}]")
+        for name in ("arena_size", "region_half_size"):
+            v = getattr(self, name)
+            require(v is None or (is_number(v) and v > 0), name, v, "None or a finite number > 0")
+        positive(self, ("max_speed", "max_turn_rate", "decision_dt", "robot_radius", "comm_range",
+                        "safety_distance", "goal_radius", "formation_spacing"))
+        require(self.episode_steps is None or (is_integer(self.episode_steps) and 1 <= self.episode_steps <= INT32_MAX),
+                "episode_steps", self.episode_steps, f"None (derived from the layout) or an integer in [1, {INT32_MAX}]")
+        positive(self, ("time_limit_factor",))
+        require(is_integer(self.substeps) and 1 <= self.substeps <= 50, "substeps", self.substeps,
+                "an integer in [1, 50]")
+        one_of(self, "contact_mode", CONTACT_MODES)
+        one_of(self, "mjx_layout", MJX_LAYOUTS)
+        one_of(self, "neighbors", NEIGHBOR_MODES)
+        counts(self, ("grid_cell_capacity", "grid_near_capacity"))
+        one_of(self, "formation_shape", FORMATION_SHAPES)
+        one_of(self, "goal_assignment", GOAL_ASSIGNMENTS)
+        require(self.robot_radius * 4 < self.arena, "robot_radius", self.robot_radius,
+                f"< arena_size/4 = {self.arena / 4}")
+        require(self.formation_spacing > 2 * self.robot_radius, "formation_spacing", self.formation_spacing,
+                f"> 2*robot_radius = {2 * self.robot_radius}")
+        require(self.obstacles is None or (isinstance(self.obstacles, tuple)
+                                           and all(isinstance(o, Obstacle) for o in self.obstacles)),
+                "obstacles", self.obstacles, "None or a tuple of Obstacle")
+
+    @property
+    def community_sizes(self) -> tuple[int, ...]:
+        n, k = self.num_robots, self.num_communities
+        return tuple(n // k + (1 if c < n % k else 0) for c in range(k))
+
+    @property
+    def assigned_labels(self) -> np.ndarray:
+        return np.repeat(np.arange(self.num_communities), self.community_sizes).astype(np.int32)
+
+
+@dataclasses.dataclass(frozen=True)
+class CommunityConfig(Part):
+    """The community layer: communication graph, labels, exchange and the Formula 2 reward."""
+
+    lam: Annotated[float, _short("--lam")] = 0.4
+    """Community reward weight lambda >= 0 in r = r_ind + lambda * r_com (paper: 0.3-0.6)."""
+    community_reward: Optional[bool] = None
+    """Add lambda * r_com to the reward. None (default): exactly when the learner sees the
+    community state, so the independent baseline learns from r_ind alone."""
+    label_source: Annotated[LabelSource, _short("--label-source")] = "assigned"
+    """'assigned': task communities from the scenario; 'detected': modularity-based detection on
+    the communication graph inside the jitted step, warm-started from the previous labels."""
+    detect_every: int = 10
+    """Run community detection every k steps (k >= 1)."""
+    detect_iters: int = 8
+    """Local-moving sweeps per detection (each sweep moves about half the robots)."""
+    exchange_every: int = 10
+    """Communities exchange aggregates (centroid, velocity, radius, priority) over bridges every k steps."""
+    link_drop_prob: float = 0.0
+    """Probability that an in-range link is dropped at a step (robustness runs); in [0, 1)."""
+    w_progress: float = 1.0
+    """r_ind: reward per metre of progress toward the goal."""
+    arrival_bonus: float = 5.0
+    """r_ind: one-off reward when the robot reaches its goal."""
+    collision_penalty: float = 2.0
+    """r_ind: penalty at each collision onset (the step the robot's disc starts to overlap
+    another's): 20 steps of full-speed progress."""
+    overlap_penalty: float = 0.1
+    """r_ind: penalty per step while the robot overlaps another robot."""
+    near_miss_penalty: float = 0.05
+    """r_ind: penalty per step, graded: near_miss_penalty * (1 - gap / near_miss_gap) for the nearest
+    robot within near_miss_gap (surface gap), of any community."""
+    near_miss_gap: float = 0.5
+    """Metres (surface gap) within which a neighbour counts as a near miss."""
+    obstacle_penalty: float = 0.5
+    """r_ind: penalty per step while the robot touches an obstacle or a wall."""
+    time_cost: float = 0.01
+    """r_ind: cost per step until the robot arrives."""
+    filter_penalty: float = 0.05
+    """r_ind: penalty per step per unit of speed the safety filter took away (fraction of
+    max_speed), when the filter is on."""
+    formation_reward: FormationReward = "shaping"
+    """r_com formation term: 'shaping' = gamma Phi(s') - Phi(s) with Phi = -w_formation * deviation
+    (potential-based, so it cannot change which policy reaches goals best); 'penalty' =
+    -w_formation * deviation every step (the earlier form)."""
+    w_formation: float = 0.05
+    """r_com: weight per metre of deviation from the robot's formation place (capped at 10 m).
+    Measured (community tabular, filter on, 1 seed, 8000 steps x 32 worlds): arrival 0.12 at 1.0,
+    0.43 at 0.2, 0.50 at 0.05 (docs/ABLATIONS.md)."""
+    cohesion_radius: float = 6.0
+    """r_com: robots farther than this from their community centroid are penalised."""
+    w_cohesion: float = 0.05
+    """r_com: penalty per step per metre beyond cohesion_radius."""
+    conflict_penalty: float = 0.5
+    """r_com: penalty at each conflict onset (a robot of another community comes within the
+    safety distance)."""
+    conflict_step_penalty: float = 0.0
+    """r_com: penalty per step while a robot of another community is within the safety distance."""
+
+    def _check(self):
+        nonnegative(self, ("lam",))
+        require(self.community_reward is None or isinstance(self.community_reward, bool), "community_reward",
+                self.community_reward, "True, False or None")
+        one_of(self, "label_source", LABEL_SOURCES)
+        counts(self, ("detect_every", "detect_iters", "exchange_every"))
+        unit(self, ("link_drop_prob",), hi_open=True)
+        nonnegative(self, ("w_progress", "arrival_bonus", "collision_penalty", "overlap_penalty",
+                           "near_miss_penalty", "obstacle_penalty", "time_cost", "filter_penalty", "w_formation",
+                           "w_cohesion", "conflict_penalty", "conflict_step_penalty"))
+        positive(self, ("cohesion_radius", "near_miss_gap"))
+        one_of(self, "formation_reward", FORMATION_REWARDS)
+
+
+@dataclasses.dataclass(frozen=True)
+class ControlConfig(Part):
+    """Motion control and coordination (paper section 5): the formation-keeping term, the safety
+    filter and the exchange of community aggregates, each switched on and off here."""
+
+    formation_blend: Annotated[float, _short("--formation-blend")] = 0.0
+    """beta in [0, 1]: command = (1 - beta) * learned + beta * formation-keeping term; 0 = off."""
+    formation_gain: float = 0.5
+    """1/s: gain of the formation term on the error between a robot's projected point and its place."""
+    projection_distance: float = 0.2
+    """Metres ahead of the robot centre of the point the formation term steers (si-to-unicycle map)."""
+    formation_repulsion: float = 0.5
+    """m/s: the formation term's push away from members of the robot's community closer than
+    repulsion_range (0 = none), so that keeping formation never drives two members together."""
+    repulsion_range: float = 1.0
+    """Metres (surface gap) within which the formation term repels community members."""
+    safety_filter: Annotated[bool, _short("--safety-filter")] = False
+    """Discrete-time barrier filter on robot pairs, obstacles and walls (see `control.safety_filter`)."""
+    safety_margin: float = 0.1
+    """Metres the filter keeps between robot discs (and between a disc and an obstacle or wall)."""
+    barrier_rate: float = 0.5
+    """gamma in (0, 1]: each step a barrier value may shrink by at most this fraction."""
+    yield_share: float = 0.2
+    """Share in (0, 0.5] of a pair's barrier budget left to the robot whose community yields."""
+    yield_turn: float = 1.0
+    """A robot the filter holds back by a pair turns right at this fraction of max_turn_rate, and
+    asks for at least this fraction of max_speed (which the filter then bounds), for a while."""
+    yield_steps: int = 0
+    """Steps a keep-right manoeuvre lasts after the robot is no longer held back (hysteresis);
+    0 = only while held back."""
+    sensing_range: float = 3.0
+    """Metres within which a robot sees another for the filter's pairwise constraints."""
+    max_wait: int = 30
+    """Steps a robot held back by a robot of a community with priority over its own waits (takes
+    the filter's speed, keeps its course) before it keeps right instead (a bounded hold); 0 =
+    never wait."""
+    steer_gain: float = 1.0
+    """rad/s: with the filter on, each robot turns away from the robots ahead of it within
+    steer_range (keeping right of one dead ahead) before the filter has to brake; 0 = off.
+    Measured with a goal-seeking policy, 30 robots crossing: 83 % arrive in 60 s without, 92 % with."""
+    steer_range: float = 1.5
+    """Metres (surface gap) within which robots ahead are steered away from."""
+    action_frame: Annotated[ActionFrame, _short("--action-frame")] = "robot"
+    """Frame of the discrete turn levels: 'robot' (default): turn rates (-1, -0.5, 0, 0.5, 1) x
+    max_turn_rate; 'goal': heading targets 0, +-45 and +-90 degrees off the goal bearing, tracked
+    at 2 rad/s per rad (`control.goal_frame_command`). The speed levels are the same."""
+    exchange: Annotated[bool, _short("--exchange")] = True
+    """Communities exchange aggregates over bridges; False: no community ever hears of another."""
+
+    def _check(self):
+        unit(self, ("formation_blend",))
+        positive(self, ("formation_gain", "projection_distance", "sensing_range", "steer_range", "repulsion_range"))
+        nonnegative(self, ("formation_repulsion",))
+        nonnegative(self, ("steer_gain",))
+        nonnegative(self, ("safety_margin",))
+        unit(self, ("barrier_rate",), lo_open=True)
+        require(is_number(self.yield_share) and 0.0 < self.yield_share <= 0.5, "yield_share", self.yield_share,
+                "in (0, 0.5]")
+        # Two robots may disagree on who yields (stale aggregates); both then take the larger share,
+        # and the pair's barrier still cannot go negative while 2 * gamma * (1 - yield_share) <= 1.
+        require(2 * self.barrier_rate * (1 - self.yield_share) <= 1.0, "barrier_rate", self.barrier_rate,
+                f"<= 1 / (2 * (1 - yield_share)) = {1 / (2 * (1 - self.yield_share)):.3f}")
+        unit(self, ("yield_turn",))
+        counts(self, ("yield_steps", "max_wait"), low=0)
+        flags(self, ("safety_filter", "exchange"))
+        one_of(self, "action_frame", ACTION_FRAMES)
+
+
+@dataclasses.dataclass(frozen=True)
+class DiscretizerConfig(Part):
+    """Bins that turn s_i into one Q-table index (`features.discretize` documents each digit)."""
+
+    scheme: Scheme = "danger"
+    """'danger' (default): goal bearing and distance, a hazard digit that grades the gap to the
+    nearest robot or obstacle and says whether that robot is closing in, whether the safety
+    filter is holding the robot back, and (community state) one compact community cue.
+    'basic': the earlier state (goal bearing and distance, hazard side; formation-place sector
+    and other-community side), kept for ablations."""
+    goal_sectors: int = 8
+    """Sectors of the goal bearing, centred on straight ahead."""
+    goal_dist_edges: tuple[float, ...] = (1.0, 3.0, 10.0)
+    """Metres at which the goal-distance digit changes (ascending)."""
+    hazard_gap: float = 1.0
+    """Metres: an obstacle, wall or robot closer than this (surface to surface) is a hazard."""
+    close_gap: float = 0.3
+    """danger: metres below which a hazard is 'close' rather than 'near' (the graded gap)."""
+    closing_speed: float = 0.1
+    """danger: m/s at which the nearest robot counts as closing in (relative speed along the line)."""
+    place_tolerance: float = 1.0
+    """Metres: a robot nearer its formation place than this is at its place."""
+    alert_margin: float = 3.0
+    """Metres beyond another community's radius within which that community is reported."""
+
+    def _normalize(self):
+        object.__setattr__(self, "goal_dist_edges", tuple(self.goal_dist_edges))
+
+    def _check(self):
+        one_of(self, "scheme", SCHEMES)
+        counts(self, ("goal_sectors",), low=2)
+        e = self.goal_dist_edges
+        require(len(e) >= 1 and all(is_number(x) and x > 0 for x in e) and list(e) == sorted(set(e)),
+                "goal_dist_edges", e, "one or more ascending positive distances")
+        positive(self, ("hazard_gap", "close_gap", "closing_speed", "place_tolerance", "alert_margin"))
+        require(self.close_gap < self.hazard_gap, "close_gap", self.close_gap, f"< hazard_gap={self.hazard_gap}")
+
+
+@dataclasses.dataclass(frozen=True)
+class TabularConfig(Part):
+    """Tabular Q-learning (Formula 3)."""
+
+    alpha: Annotated[float, _short("--alpha")] = 0.1
+    """Learning rate alpha in (0, 1] (Table 1: 0.1)."""
+    tables: Annotated[TableMode, _short("--tables")] = "shared"
+    """'shared': one table for all robots; 'per_robot': a table per robot index (the paper's Q_i)."""
+    q_init: float = 0.0
+    """Initial value of every table entry."""
+    step_size: StepSize = "constant"
+    """How far an entry hit by k transitions in one step moves toward the mean of their targets:
+    'constant': alpha, whatever k; 'decay': alpha falling linearly to alpha_min over the run
+    (alpha_decay_steps); 'per_transition': 1 - (1 - alpha)^k, what k Formula-3 updates
+    of alpha toward that mean give (so a step's data counts by its amount); 'visits':
+    max(alpha_min, k / (n + k)), n the transitions the entry has averaged so far (a running mean
+    of all its targets, Robbins-Monro, floored so that later targets still count)."""
+    alpha_min: float = 0.01
+    """The floor of the 'visits' step size and the end of the 'decay' one."""
+    alpha_decay_steps: Optional[int] = None
+    """Env steps of the 'decay' step size; None: the run's loop.steps (resolved when it starts)."""
+
+    def _check(self):
+        require(is_number(self.alpha) and 0.0 < self.alpha <= 1.0, "alpha", self.alpha, "in (0, 1]")
+        one_of(self, "step_size", STEP_SIZES)
+        require(self.alpha_decay_steps is None or (is_integer(self.alpha_decay_steps) and self.alpha_decay_steps >= 1),
+                "alpha_decay_steps", self.alpha_decay_steps, "None (the run's loop.steps) or an integer >= 1")
+        unit(self, ("alpha_min",), lo_open=True)
+        one_of(self, "tables", TABLE_MODES)
+        require(is_number(self.q_init), "q_init", self.q_init, "a finite number")
+
+
+@dataclasses.dataclass(frozen=True)
+class DQNConfig(Part):
+    """Deep Q-network (PQN-style parallel Q-learning)."""
+
+    hidden: Annotated[tuple[int, ...], _short("--hidden")] = (128, 128)
+    """Hidden layer widths."""
+    lr: Annotated[float, _short("--lr")] = 1e-3
+    """Initial Adam learning rate."""
+    lr_end_frac: float = 0.1
+    """Learning rate at the end of `lr_decay_steps`, as a fraction of `lr`."""
+    lr_decay_steps: Annotated[int, _short("--lr-decay-steps")] = 5000
+    """Steps of the linear learning-rate decay."""
+    max_grad_norm: float = 10.0
+    """Global gradient-norm clip."""
+    target_every: Annotated[int, _short("--target-every")] = 50
+    """Steps between hard target-network updates."""
+
+    def _normalize(self):
+        object.__setattr__(self, "hidden", tuple(self.hidden))
+
+    def _check(self):
+        require(len(self.hidden) >= 1 and all(is_integer(h) and h >= 1 for h in self.hidden),
+                "hidden", self.hidden, "one or more positive layer widths")
+        positive(self, ("lr", "max_grad_norm"))
+        unit(self, ("lr_end_frac",), lo_open=True)
+        counts(self, ("lr_decay_steps", "target_every"))
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnerConfig(Part):
+    """The learner and the state it sees: two separate axes (`agents.LEARNERS` x STATES)."""
+
+    name: str = "dqn"
+    """Registered learner (default 'dqn': on the default run it brings every community in within a
+    few CPU minutes, README "Set-up"): 'tabular' (Formula 3 on a Q-table), 'dqn' (a deep Q-network) or
+    'scripted' (the goal-seeking reference policy; learns nothing)."""
+    state: State = "community"
+    """'community': s_i = [x_i, x̄_c(i)] (Formula 1) and, by default, the community reward;
+    'independent': x_i only and r_ind only (the paper's baseline)."""
+    gamma: Annotated[float, _short("--gamma")] = 0.99
+    """Discount factor gamma in [0, 1). Default 0.99 (a 10 s horizon at 0.1 s per decision);
+    Table 1's 0.95 is a 2 s horizon, shorter than waiting at the filter (`--preset table1`)."""
+    eps_start: Annotated[float, _short("--eps-start")] = 1.0
+    """Exploration rate at step 0."""
+    eps_end: Annotated[float, _short("--eps-end")] = 0.05
+    """Exploration rate after the decay."""
+    eps_decay_frac: float = 0.4
+    """Fraction of the run's env steps (loop.steps) over which epsilon falls linearly from
+    eps_start to eps_end, when eps_decay_steps is None. Resolved into eps_decay_steps when the run
+    starts (`config.resolve`), so a resumed run that extends loop.steps keeps its schedule."""
+    eps_decay_steps: Annotated[Optional[int], _short("--eps-decay-steps")] = None
+    """Env steps of that decay; None (default): eps_decay_frac * loop.steps."""
+    tabular: TabularConfig = dataclasses.field(default_factory=TabularConfig)
+    dqn: DQNConfig = dataclasses.field(default_factory=DQNConfig)
+
+    def _check(self):
+        require(self.name in LEARNERS, "name", self.name, f"one of {tuple(LEARNERS)}")
+        one_of(self, "state", STATES)
+        require(is_number(self.gamma) and 0.0 <= self.gamma < 1.0, "gamma", self.gamma, "in [0, 1)")
+        unit(self, ("eps_start", "eps_end"))
+        unit(self, ("eps_decay_frac",), lo_open=True)
+        require(self.eps_decay_steps is None or (is_integer(self.eps_decay_steps) and self.eps_decay_steps >= 1),
+                "eps_decay_steps", self.eps_decay_steps, "None (eps_decay_frac of the run) or an integer >= 1")
+        for name in ("tabular", "dqn"):
+            check_part(getattr(self, name), name)
+
+    @property
+    def agent(self) -> str:
+        """The familiar name of this (learner, state) pair, or 'learner-state'."""
+        for alias, pair in AGENT_ALIASES.items():
+            if pair == (self.name, self.state):
+                return alias
+        return f"{self.name}-{self.state}"
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopConfig(Part):
+    """The batched training loop."""
+
+    num_worlds: Annotated[int, _short("--num-worlds")] = 64
+    """Worlds simulated in parallel (B); split over all visible devices."""
+    steps: Annotated[int, _short("--steps")] = 5000
+    """Batched env steps to train for (each is B x N robot decisions)."""
+    chunk: Annotated[int, _short("--chunk")] = 50
+    """Env steps per jitted chunk (one lax.scan); steps and checkpoint_every are multiples of it."""
+    seed: Annotated[int, _short("--seed")] = 0
+    """Seed of everything random in the run; seed k of a multi-seed run is `seed + k`."""
+    num_seeds: Annotated[int, _short("--num-seeds")] = 1
+    """Independent seeds trained side by side in one compiled program (each its own learner,
+    RNG and worlds); seed k gives exactly the one-seed run with seed + k."""
+    checkpoint_every: Annotated[int, _short("--checkpoint-every")] = 1000
+    """Env steps between checkpoints (the last step is always saved)."""
+    keep: Annotated[int, _short("--keep")] = 3
+    """Latest checkpoints kept (the best, by mean reward, is kept apart)."""
+    eval_every: Annotated[int, _short("--eval-every")] = 1000
+    """Env steps between greedy evaluations on held-out layouts during training (the learning
+    curve of success, arrival, collisions and formation error; 0 = none). A multiple of chunk."""
+    eval_episodes: int = 8
+    """Held-out layouts (episodes) of each greedy evaluation during training; the same for every
+    seed, learner and evaluation (drawn from `eval_layout_seed`)."""
+    eval_layout_seed: int = 2_000_003
+    """Seed of those held-out layouts (no training world is drawn from it)."""
+
+    def _check(self):
+        counts(self, ("num_worlds", "steps", "chunk", "checkpoint_every", "keep", "num_seeds", "eval_episodes"))
+        require(self.steps <= INT32_MAX, "steps", self.steps, f"an integer in [1, {INT32_MAX}] (the step counter is int32)")
+        counts(self, ("eval_every", "eval_layout_seed"), low=0)
+        require(is_integer(self.seed) and self.seed >= 0, "seed", self.seed, "an integer >= 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig(Part):
+    """Everything a training run is: the world, the community layer, the controller, the
+    discretizer, the learner and the loop."""
+
+    scenario: ScenarioConfig = dataclasses.field(default_factory=ScenarioConfig)
+    community: CommunityConfig = dataclasses.field(default_factory=CommunityConfig)
+    control: ControlConfig = dataclasses.field(default_factory=lambda: ControlConfig(**FULL_CONTROL))
+    """The control layer; a run has the full one by default (formation term, safety filter with
+    community priority, exchange: the paper's method is the learner with it), a bare
+    ControlConfig() none."""
+    discretizer: DiscretizerConfig = dataclasses.field(default_factory=DiscretizerConfig)
+    learner: LearnerConfig = dataclasses.field(default_factory=LearnerConfig)
+    loop: LoopConfig = dataclasses.field(default_factory=LoopConfig)
+
+    def _check(self):
+        pass  # parts and cross-part checks run in `validate`
+
+    @property
+    def uses_community_reward(self) -> bool:
+        """Whether the reward adds lambda * r_com: community.community_reward, or by default
+        exactly when the learner sees the community state."""
+        c = self.community.community_reward
+        return self.learner.state == "community" if c is None else c
+
+    @property
+    def run_name(self) -> str:
+        s = self.scenario
+        return f"{self.learner.agent}-{s.name}-n{s.num_robots}-k{s.num_communities}-s{self.loop.seed}"
+
+    def replace(self, **parts) -> "RunConfig":
+        """This config with whole parts or dotted fields replaced: replace(**{'loop.steps': 100})."""
+        return apply_overrides(self, parts)
+
+
+PARTS = ("scenario", "community", "control", "discretizer", "learner", "loop")
+
+
+def _convert(current, value, path: str):
+    """A file's value (lists, dicts, YAML numbers) into the type of the field's current value."""
+    if path.endswith("scenario.obstacles") and value is not None:
+        require(isinstance(value, (list, tuple)), path, value, "a list of {kind, center, size}")
+        try:
+            return tuple(o if isinstance(o, Obstacle) else Obstacle(**o) for o in value)
+        except TypeError as e:
+            raise ValueError(f"{path}={value!r} is invalid: allowed a list of {{kind, center, size}} ({e})") from None
+    if isinstance(value, list):
+        return tuple(value)
+    if isinstance(current, bool) or isinstance(value, bool):
+        return value
+    if isinstance(current, int) and isinstance(value, float) and value.is_integer():
+        return int(value)
+    if isinstance(current, float) and isinstance(value, int):
+        return float(value)
+    return value
+
+
+def apply_overrides(cfg, overrides: dict, prefix: str = ""):
+    """`cfg` with dotted fields replaced ({'community.lam': 0.5, 'loop': LoopConfig(...)})."""
+    fields = {f.name: f for f in dataclasses.fields(cfg)}
+    mine, nested = {}, {}
+    for key, value in overrides.items():
+        head, _, rest = key.partition(".")
+        if head not in fields:
+            where = prefix.rstrip(".") or "run config"
+            raise ValueError(f"{prefix}{head} is not an option of the {where}: allowed {sorted(fields)}")
+        if rest:
+            nested.setdefault(head, {})[rest] = value
+        else:
+            mine[head] = _convert(getattr(cfg, head), value, prefix + head)
+    for head, sub in nested.items():
+        mine[head] = apply_overrides(mine.get(head, getattr(cfg, head)), sub, f"{prefix}{head}.")
+    for head, value in mine.items():
+        if dataclasses.is_dataclass(getattr(cfg, head)) and not dataclasses.is_dataclass(value):
+            raise ValueError(f"{prefix}{head}={value!r} is invalid: allowed a mapping of its fields")
+    with deferred_checks():
+        return dataclasses.replace(cfg, **mine)
+
