@@ -3,29 +3,28 @@ regions, the placement cells robots start in, and formation places.
 
 `formation_places` is written once for numpy and JAX (`xp`), so the static goals computed here
 and the formation places the jitted step computes are the same function. A scenario whose layout
-does not fit its arena is refused here, where the layout is built (`check_fits`), so the schema
-below needs no layout and every user of one (the env, `config.validate`) gets the same error.
+does not fit its arena is refused here, where the layout is built (`check_fits`), so the config's
+schema needs no layout and every user of one (the env, `config.validate`) gets the same error.
+
+`cfg` is a `config.ScenarioConfig`, read by its fields only: this module imports nothing of the
+config package, which stands above it (its validation asks this module whether a layout fits).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from commq_mjx.geometry import obstacle_clearance
-
-if TYPE_CHECKING:
-    from commq_mjx.config.schema import ScenarioConfig
 
 PLACEMENT_GAP = 0.2  # metres between the discs of neighbouring placement cells
 PLACEMENT_JITTER = PLACEMENT_GAP / 2 - 0.01  # largest per-axis jitter that keeps robots apart
 
 
 def _require(ok: bool, field: str, value, allowed: str) -> None:
-    """The config's one-line error (`config.checks.require`), raised here without importing the
-    config package at run time: the package imports this module (its validation builds layouts)."""
+    """The config's one-line error (`config.checks.require`), spelled here: the config package
+    imports this module, not the other way round."""
     if not ok:
         raise ValueError(f"{field}={value!r} is invalid: allowed {allowed}")
 
@@ -38,7 +37,7 @@ class Layout:
     travel_heading: np.ndarray  # (K,) direction from deployment to goal
 
 
-def scenario_layout(cfg: ScenarioConfig) -> Layout:
+def scenario_layout(cfg) -> Layout:
     k, L = cfg.num_communities, cfg.arena
     c = np.array([L / 2, L / 2])
     if cfg.name == "formation":
@@ -62,7 +61,7 @@ def scenario_layout(cfg: ScenarioConfig) -> Layout:
     return Layout(deploy, half, goal, np.arctan2(d[:, 1], d[:, 0]))
 
 
-def longest_travel(cfg: ScenarioConfig, layout: Layout | None = None) -> float:
+def longest_travel(cfg, layout: Layout | None = None) -> float:
     """Metres: the longest straight line from any point of a community's deployment region (its
     corners bound it) to any of that community's goal places."""
     layout = scenario_layout(cfg) if layout is None else layout
@@ -77,7 +76,7 @@ def longest_travel(cfg: ScenarioConfig, layout: Layout | None = None) -> float:
     return far
 
 
-def episode_limit(cfg: ScenarioConfig) -> int:
+def episode_limit(cfg) -> int:
     """Decisions per episode: `episode_steps` when set, else
     ceil(time_limit_factor * longest_travel / (max_speed * decision_dt))."""
     if cfg.episode_steps is not None:
@@ -85,7 +84,7 @@ def episode_limit(cfg: ScenarioConfig) -> int:
     return int(np.ceil(cfg.time_limit_factor * longest_travel(cfg) / (cfg.max_speed * cfg.decision_dt) - 1e-9))
 
 
-def placement_cells(cfg: ScenarioConfig, layout: Layout) -> list[np.ndarray]:
+def placement_cells(cfg, layout: Layout) -> list[np.ndarray]:
     """Per community, grid cells (centres) whose jittered robots can never overlap or touch obstacles."""
     pitch = 2 * cfg.robot_radius + PLACEMENT_GAP
     out = []
@@ -128,14 +127,14 @@ def rotate(v, angle, xp=np):
     return xp.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], -1)
 
 
-def community_offsets(cfg: ScenarioConfig, k: int, heading: float) -> np.ndarray:
+def community_offsets(cfg, k: int, heading: float) -> np.ndarray:
     """Centred formation places (n_k, 2) of community k's members by rank, turned to `heading`."""
     n = cfg.community_sizes[k]
     raw = formation_places(cfg.formation_shape, np.arange(n), n, cfg.formation_spacing)
     return rotate(raw - raw.mean(0), heading)
 
 
-def goal_places(cfg: ScenarioConfig, layout: Layout) -> np.ndarray:
+def goal_places(cfg, layout: Layout) -> np.ndarray:
     """The goal places (N, 2), grouped by community and in rank order within it: each community's
     goal centre plus its formation places, turned to its direction of travel."""
     goals = np.concatenate([layout.goal_centers[k] + community_offsets(cfg, k, layout.travel_heading[k])
@@ -148,7 +147,7 @@ def goal_places(cfg: ScenarioConfig, layout: Layout) -> np.ndarray:
     return goals
 
 
-def check_fits(cfg: ScenarioConfig) -> None:
+def check_fits(cfg) -> None:
     """Raises ValueError naming the field to change when the scenario's regions, placement cells
     or goals do not fit its arena and obstacles (the builders above check as they build)."""
     lay = scenario_layout(cfg)

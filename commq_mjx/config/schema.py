@@ -5,11 +5,12 @@
 Each field has its docstring and, where its values are names, a `Literal` that is the one
 spelling of them (the tuples below are read from it). Each part checks its own fields on
 construction (`checks`); checks spanning parts, the layout and the devices are `validation`'s,
-files and dicts `loading`'s. The training CLI is generated from these classes (tyro: nested flags
-such as `--community.collision-penalty`, with short aliases such as `--num-robots` for the common
-ones), and a checkpoint stores the resolved config as the run's identity. Defaults follow the
-paper's Table 1 (50 m x 50 m arena, 30 robots, 3 communities, v <= 1 m/s, omega <= 1 rad/s,
-decisions every 0.1 s, lambda 0.3-0.6, alpha 0.1, gamma 0.95).
+files and dicts `loading`'s. The training CLI is generated from
+these classes (tyro: nested flags such as `--community.collision-penalty`, with short aliases
+such as `--num-robots` for the common ones), and a checkpoint stores the resolved config as the
+run's identity. Defaults follow the paper's Table 1 (50 m x 50 m arena, 30 robots, 3
+communities, v <= 1 m/s, omega <= 1 rad/s, decisions every 0.1 s, lambda 0.3-0.6, alpha 0.1,
+gamma 0.95).
 
 This module needs neither brax nor MuJoCo nor JAX.
 """
