@@ -1,0 +1,68 @@
+"""The config package's shape: allowed values spelled once (the schema's Literals), every named
+setting checked against them, and imports that keep the schema under the layout."""
+
+import ast
+import dataclasses
+import os
+import typing
+
+import pytest
+
+from commq_mjx import agents, config
+from commq_mjx.config import schema
+from tests.conftest import ROOT
+
+PARTS = (schema.ScenarioConfig, schema.CommunityConfig, schema.ControlConfig, schema.DiscretizerConfig,
+         schema.TabularConfig, schema.DQNConfig, schema.LearnerConfig, schema.LoopConfig)
+
+
+def _literal_fields():
+    for cls in PARTS:
+        hints = typing.get_type_hints(cls, include_extras=True)
+        for f in dataclasses.fields(cls):
+            t = hints[f.name]
+            if typing.get_origin(t) is typing.Annotated:
+                t = typing.get_args(t)[0]
+            if typing.get_origin(t) is typing.Literal:
+                yield cls, f.name, typing.get_args(t)
+
+
+LITERALS = list(_literal_fields())
+
+
+def test_every_named_setting_has_its_literal():
+    assert {name for _, name, _ in LITERALS} >= {"name", "contact_mode", "mjx_layout", "neighbors", "formation_shape",
+                                                 "goal_assignment", "label_source", "formation_reward",
+                                                 "action_frame", "scheme", "tables", "step_size", "state"}
+    assert config.SCENARIOS == typing.get_args(schema.ScenarioName) and config.STATES == ("community", "independent")
+
+
+@pytest.mark.parametrize("cls,name,allowed", LITERALS, ids=[f"{c.__name__}.{n}" for c, n, _ in LITERALS])
+def test_a_value_outside_the_literal_names_the_field_and_the_literal(cls, name, allowed):
+    with pytest.raises(ValueError) as e:
+        cls(**{name: "nonsense"})
+    assert str(e.value) == f"{name}='nonsense' is invalid: allowed one of {allowed}"
+
+
+def test_learner_names_are_the_registry():
+    assert agents.LEARNERS is config.LEARNERS
+    for name in config.LEARNERS:
+        schema.LearnerConfig(name=name)
+    with pytest.raises(ValueError, match=r"name='sarsa' is invalid: allowed one of \('tabular', 'dqn', 'scripted'"):
+        schema.LearnerConfig(name="sarsa")
+
+
+def _imports(path):
+    tree = ast.parse(open(os.path.join(ROOT, path)).read())
+    out = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+    return out + [n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module]
+
+
+def test_the_schema_stands_under_the_layout_and_the_face_defines_nothing():
+    project = lambda path: {m for m in _imports(path) if m.startswith(("commq_mjx", "train", "eval"))}
+    assert project("commq_mjx/config/checks.py") == set()
+    assert project("commq_mjx/config/schema.py") == {"commq_mjx.config.checks", "commq_mjx.experiments",
+                                                      "commq_mjx.geometry"}
+    assert project("commq_mjx/layout.py") == {"commq_mjx.geometry"}  # the package's validation imports layout
+    face = ast.parse(open(os.path.join(ROOT, "commq_mjx/config/__init__.py")).read())
+    assert all(isinstance(n, (ast.ImportFrom, ast.Expr)) for n in face.body)
