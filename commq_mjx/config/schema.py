@@ -589,6 +589,10 @@ class RunConfig(Part):
 PARTS = ("scenario", "community", "control", "discretizer", "learner", "loop")
 
 
+# Dotted overrides stay with the classes they replace fields of: `RunConfig.replace` is made of
+# them, and files, CLIs and experiment arms all change a config through them.
+
+
 def _convert(current, value, path: str):
     """A file's value (lists, dicts, YAML numbers) into the type of the field's current value."""
     if path.endswith("scenario.obstacles") and value is not None:
