@@ -21,7 +21,8 @@ from typing import Any, Callable, TypeVar
 
 import tyro
 
-from commq_mjx.config import AGENT_ALIASES, deferred_checks
+from commq_mjx.agents import ALIASES
+from commq_mjx.config import deferred_checks
 
 T = TypeVar("T")
 _RULE = re.compile(r"^\s*[-─━]{6,}\s*$")
@@ -195,9 +196,9 @@ def apply_agent_alias(run, agent: str | None, argv: list[str]):
     """`--agent NAME` is short for `--learner.name L --learner.state S`; both at once must agree."""
     if agent is None:
         return run
-    if agent not in AGENT_ALIASES:
-        raise UsageError(f"agent={agent!r} is invalid: allowed one of {tuple(AGENT_ALIASES)}")
-    name, state = AGENT_ALIASES[agent]
+    if agent not in ALIASES:
+        raise UsageError(f"agent={agent!r} is invalid: allowed one of {tuple(ALIASES)}")
+    name, state = ALIASES[agent]
     for flag, want, got in (("--learner.name", name, run.learner.name), ("--learner.state", state, run.learner.state)):
         if has_flag(argv, flag) and got != want:
             raise UsageError(f"agent={agent!r} is invalid with {flag} {got}: --agent {agent} means {flag} {want}")

@@ -74,15 +74,16 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 def tiny_run(agent: str = "community", **overrides):
     """The tiny run config, with dotted overrides ({'loop.steps': 100})."""
-    from commq_mjx.config import AGENT_ALIASES, RunConfig, validate
+    from commq_mjx.agents import ALIASES
+    from commq_mjx.config import RunConfig, validate
 
-    name, state = AGENT_ALIASES[agent]
+    name, state = ALIASES[agent]
     return validate(RunConfig().replace(**{**TINY, "learner.name": name, "learner.state": state, **overrides}))
 
 
 def train_tiny(out, agent: str = "community", **overrides):
     """Trains the tiny run into `out` (no progress bar, no TensorBoard); returns (run, rows)."""
-    from train.train import train
+    from commq_mjx.driver import train
 
     run = tiny_run(agent, **overrides)
     return run, train(run, str(out), progress=False)

@@ -7,14 +7,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from commq_mjx import training
+from commq_mjx import driver, training
 from commq_mjx.agents import dqn
 from commq_mjx.checkpoint import CheckpointError, RunCheckpoints
 from commq_mjx.runs import RunError
 from tests.conftest import learner_config, restore_final, returns, rows, train_tiny
 from tests.test_tabular import chain_mdp, value_iteration
 from tests.test_training import LEARNING_MARGIN
-from train import train as train_cli
 
 
 def test_greedy_policy_matches_value_iteration_on_chain_features():
@@ -69,7 +68,7 @@ def test_short_dqn_training_beats_a_broken_learner(tmp_path, monkeypatch):
 def test_dqn_resume_equals_uninterrupted_and_shape_mismatch_is_clear(tmp_path):
     full, _ = train_tiny(tmp_path / "full", "dqn")
     part, _ = train_tiny(tmp_path / "part", "dqn", **{"loop.steps": 100})
-    train_cli.train(part.replace(**{"loop.steps": 200}), str(tmp_path / "part"), resume=True, progress=False)
+    driver.train(part.replace(**{"loop.steps": 200}), str(tmp_path / "part"), resume=True, progress=False)
     a, _ = restore_final(full, tmp_path / "full")
     b, meta = restore_final(full, tmp_path / "part")
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
@@ -85,7 +84,7 @@ def test_dqn_resume_equals_uninterrupted_and_shape_mismatch_is_clear(tmp_path):
     with pytest.raises(CheckpointError):
         RunCheckpoints(str(tmp_path / "full"), create=False).restore(target)
     with pytest.raises(RunError, match="hidden"):
-        train_cli.train(other.replace(**{"loop.steps": 300}), str(tmp_path / "full"), resume=True, progress=False)
+        driver.train(other.replace(**{"loop.steps": 300}), str(tmp_path / "full"), resume=True, progress=False)
 
 
 @pytest.mark.parametrize("field,value", [("hidden", ()), ("lr", 0.0), ("gamma", 1.0), ("target_every", 0)])

@@ -11,6 +11,7 @@ import jax
 import numpy as np
 import pytest
 
+from commq_mjx import driver
 from commq_mjx.agents import tabular
 from commq_mjx.checkpoint import CheckpointError, RunCheckpoints
 from commq_mjx.runs import RunError
@@ -43,7 +44,7 @@ def test_short_training_improves_over_first_chunk(tmp_path, monkeypatch):
 def test_resume_equals_uninterrupted(tmp_path):
     full, _ = train_tiny(tmp_path / "full")
     part, _ = train_tiny(tmp_path / "part", **{"loop.steps": 100})
-    train_cli.train(part.replace(**{"loop.steps": 200}), str(tmp_path / "part"), resume=True, progress=False)
+    driver.train(part.replace(**{"loop.steps": 200}), str(tmp_path / "part"), resume=True, progress=False)
     a, ma = restore_final(full, tmp_path / "full")
     b, mb = restore_final(full, tmp_path / "part")
     assert ma["step"] == mb["step"] == 200
@@ -110,16 +111,16 @@ def test_existing_run_dir_is_never_overwritten_unasked(tmp_path):
     run, _ = train_tiny(tmp_path / "run", **{"loop.steps": 50, "loop.checkpoint_every": 50})
     before = snapshot(tmp_path / "run")
     with pytest.raises(RunError, match="already exists"):
-        train_cli.train(run, str(tmp_path / "run"), progress=False)
+        driver.train(run, str(tmp_path / "run"), progress=False)
     assert snapshot(tmp_path / "run") == before
     with pytest.raises(RunError, match="no run to resume"):
-        train_cli.train(run, str(tmp_path / "nothing"), resume=True, progress=False)
+        driver.train(run, str(tmp_path / "nothing"), resume=True, progress=False)
     # --overwrite never replaces a folder that is not a run directory
     other = tmp_path / "results"
     other.mkdir()
     (other / "notes.txt").write_text("mine")
     with pytest.raises(RunError, match="not a run directory"):
-        train_cli.train(run, str(other), overwrite=True, progress=False)
+        driver.train(run, str(other), overwrite=True, progress=False)
     assert (other / "notes.txt").read_text() == "mine"
 
 
@@ -136,13 +137,13 @@ def test_overwrite_swaps_the_new_run_in_only_once_it_has_saved(tmp_path, monkeyp
 
     monkeypatch.setattr(training, "make_chunk", broken)
     with pytest.raises(RuntimeError, match="compile failed"):
-        train_cli.train(run, str(tmp_path / "run"), overwrite=True, progress=False)
+        driver.train(run, str(tmp_path / "run"), overwrite=True, progress=False)
     assert snapshot(tmp_path / "run") == before
     assert sorted(os.listdir(tmp_path)) == ["run"]
     monkeypatch.undo()
     # greedy evaluations before and after the swap (at steps 50 and 100) land in the new run
     new = run.replace(**{"loop.steps": 100, "loop.eval_every": 50, "loop.eval_episodes": 1})
-    train_cli.train(new, str(tmp_path / "run"), overwrite=True, progress=False, tensorboard=True)
+    driver.train(new, str(tmp_path / "run"), overwrite=True, progress=False, tensorboard=True)
     assert [r["train/env_steps"] for r in rows(tmp_path / "run")] == [50, 100]
     assert [json.loads(x)["train/env_steps"] for x in (tmp_path / "run" / "curve.jsonl").read_text().splitlines()] == [0, 50, 100]
     assert os.listdir(tmp_path / "run" / "tb" / "seed0")
@@ -156,7 +157,7 @@ def test_corrupted_or_mismatched_checkpoint_raises_and_writes_nothing(tmp_path):
     d = str(tmp_path / "run")
     before = snapshot(d)
     with pytest.raises(RunError, match="num_robots"):
-        train_cli.train(run.replace(**{"scenario.num_robots": 6, "loop.steps": 100}), d, resume=True, progress=False)
+        driver.train(run.replace(**{"scenario.num_robots": 6, "loop.steps": 100}), d, resume=True, progress=False)
     assert snapshot(d) == before
     env, agent = training.build(run.replace(**{"scenario.num_robots": 6}))
     other = training.to_host(training.pack(env, training.init_carry(env, agent, 16, training.seed_keys(0, 1))))
@@ -170,7 +171,7 @@ def test_corrupted_or_mismatched_checkpoint_raises_and_writes_nothing(tmp_path):
                     fh.truncate(8)
     before = snapshot(d)
     with pytest.raises(CheckpointError):
-        train_cli.train(run.replace(**{"loop.steps": 100}), d, resume=True, progress=False)
+        driver.train(run.replace(**{"loop.steps": 100}), d, resume=True, progress=False)
     assert snapshot(d) == before
     with pytest.raises(CheckpointError, match="no checkpoints"):
         RunCheckpoints(str(tmp_path / "missing"), create=False)
@@ -268,7 +269,7 @@ import json, sys, numpy as np
 sys.path.insert(0, {root!r})
 import jax
 from tests.conftest import tiny_run, restore_final
-from train.train import train
+from commq_mjx.driver import train
 out = {{"devices": jax.device_count()}}
 for seeds in (1, 2):
     run = tiny_run(**{{"loop.num_worlds": 8, "loop.num_seeds": seeds, "loop.steps": 100, "loop.checkpoint_every": 100,

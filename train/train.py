@@ -6,18 +6,13 @@ common ones (`--agent`, `--num-robots`, `--num-worlds`, `--steps`, `--lam`, `--s
 `--config FILE` loads a YAML or TOML run config (flags override it); `--print-config` prints the
 resolved config and exits; `--resume` continues a run from its own stored config.
 
-The jitted chunk (rollout + update in one lax.scan over seeds x worlds) is built once; this file
-is the Python outer loop around it: progress bar, metrics.jsonl, TensorBoard, checkpoints.
+The run itself (run directory, resume, logs, checkpoints, the loop) is `commq_mjx.driver.train`;
+this file is its command line.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
-import math
-import os
-import shlex
-import subprocess
 import sys
 import time
 
@@ -26,14 +21,13 @@ from typing import Annotated, Literal, Optional
 
 import tyro
 
-from commq_mjx import cli, layout
+from commq_mjx import cli, driver
+from commq_mjx.agents import ALIASES
 from commq_mjx.checkpoint import CheckpointError
-from commq_mjx.config import (AGENT_ALIASES, RESUMABLE, RunConfig, differing, dump_yaml, identity, load_file, resolve,
-                              validate)
-from commq_mjx.runs import (CONFIG_FILE, CURVE_FILE, FORMAT, METRICS_FILE, SUMMARY_FILE, RunDir, RunError,
-                            is_run_dir, plan_run_dir, read_metrics, stored_run, trim_metrics)
+from commq_mjx.config import RunConfig, dump_yaml, load_file, validate
+from commq_mjx.runs import RunError, stored_run
 
-AGENTS = Literal[tuple(AGENT_ALIASES)]  # type: ignore[valid-type]
+AGENTS = Literal[tuple(ALIASES)]  # type: ignore[valid-type]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,401 +74,6 @@ class _Where:
     resume: bool = False
 
 
-def code_version() -> str:
-    import commq_mjx
-
-    try:
-        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                             cwd=os.path.dirname(os.path.abspath(__file__)), timeout=5).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        sha = ""
-    return f"commq_mjx {commq_mjx.__version__}" + (f" ({sha})" if sha else "")
-
-
-def default_run_dir(run: RunConfig) -> str:
-    name = run.run_name
-    if run.loop.num_seeds > 1:
-        name += f"-{run.loop.seed + run.loop.num_seeds - 1}"
-    return os.path.join("checkpoints", name)
-
-
-def episode_line(run: RunConfig, env) -> str:
-    """The time limit in use, and where it comes from."""
-    s = run.scenario
-    how = (f"derived: {s.time_limit_factor:g} x {layout.longest_travel(s):.1f} m longest travel at {s.max_speed:g} m/s"
-           if s.episode_steps is None else "scenario.episode_steps")
-    return f"episode limit {env.episode_steps} decisions = {env.episode_steps * s.decision_dt:.1f} s ({how})"
-
-
-def _meta(run: RunConfig, env, agent, metrics: list[dict]) -> dict:
-    import jax
-
-    return {
-        "format": FORMAT, "code_version": code_version(), "agent": run.learner.agent, "run": identity(run),
-        "episode_steps": env.episode_steps,
-        "num_seeds": run.loop.num_seeds, "num_states": env.num_states, "num_actions": env.num_actions,
-        "observation_size": env.observation_size, "learner": agent.describe,
-        "devices": [str(d) for d in jax.devices()], "metrics": metrics,
-    }
-
-
-def _finite(v):
-    return None if isinstance(v, float) and not math.isfinite(v) else v
-
-
-CURVE_KEYS = ("success_rate", "robot_arrival_rate", "collision_events", "formation_error", "individual_return",
-              "path_efficiency", "conflict_events")
-
-
-class _GreedyCurve:
-    """Greedy evaluations of every seed on the same held-out layouts, every `eval_every` steps
-    (and before the first step): one row per (step, seed) in curve.jsonl."""
-
-    def __init__(self, env, agent, run: RunConfig, path: str, started: float):
-        import jax
-
-        from commq_mjx import evaluation
-
-        self.loop, self.path, self.env, self.started = run.loop, path, env, started
-        self.on = run.loop.eval_every > 0
-        if self.on:
-            self.rollout = evaluation.make_rollout(env, agent, run.loop.eval_episodes, trajectories=False)
-            self.key = jax.random.PRNGKey(run.loop.eval_layout_seed)
-
-    def due(self, steps: int) -> bool:
-        return self.on and steps % self.loop.eval_every == 0
-
-    def __call__(self, agent_states, steps: int, seeds: list[int]) -> list[dict]:
-        from commq_mjx import evaluation
-
-        _, traj, final = self.rollout(agent_states, self.key)
-        wall = time.perf_counter() - self.started  # since train() began, compilation included
-        rows = []
-        with open(self.path, "a") as f:
-            for seed, summary in zip(seeds, evaluation.summarize_seeds(self.env, traj, final)):
-                row = {"train/env_steps": steps, "seed": seed, **{f"eval/{k}": summary[k] for k in CURVE_KEYS},
-                       "time/wall_s": wall}
-                f.write(json.dumps({a: _finite(b) for a, b in row.items()}) + "\n")
-                rows.append(row)
-        return rows
-
-
-class _TensorBoard:
-    """One event file per seed under RUN_DIR/tb/ (tensorboardX), written at each chunk."""
-
-    def __init__(self, run_dir: str, seeds: list[int], on: bool):
-        self.writers = {}
-        if on:
-            from tensorboardX import SummaryWriter
-
-            for s in seeds:
-                self.writers[s] = SummaryWriter(os.path.join(run_dir, "tb", f"seed{s}"))
-
-    def write(self, seed: int, row: dict, step: int) -> None:
-        w = self.writers.get(seed)
-        if w is not None:
-            for k, v in row.items():
-                if isinstance(v, (int, float)) and k != "seed" and math.isfinite(v):
-                    w.add_scalar(k, v, step)
-
-    def close(self) -> None:
-        for w in self.writers.values():
-            w.close()
-
-
-def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overwrite: bool = False,
-          progress: bool = True, tensorboard: bool = False) -> list[dict]:
-    """Runs (or resumes) a training run of `run.loop.num_seeds` seeds in one program; returns,
-    per seed, the last chunk's metrics with the episode statistics of the last chunk that
-    finished episodes. Every check runs before anything is written. Ctrl-C raises
-    `cli.Interrupted`, whose line says what was kept and how to continue."""
-    import jax
-
-    from commq_mjx import devices
-
-    started = time.perf_counter()
-    run = resolve(validate(run, jax.device_count(), devices.memory()))
-    run_dir = out or default_run_dir(run)
-    if jax.process_index() == 0:
-        plan_run_dir(run_dir, resume, overwrite)
-    reached = _resumable_step(run, run_dir) if resume else None
-    with cli.interruptible():
-        trainer = _Trainer(run, run_dir, reached, replacing=overwrite and is_run_dir(run_dir), started=started)
-        try:
-            trainer.start(tensorboard)
-            trainer.loop(progress)
-        except KeyboardInterrupt:
-            trainer.stop()
-            raise cli.Interrupted(trainer.interrupted_line()) from None
-        except BaseException:
-            trainer.stop()
-            raise
-        trainer.stop()
-    if trainer.primary:
-        write_summary(run_dir, run)
-    return trainer.result()
-
-
-def _resumable_step(run: RunConfig, run_dir: str) -> int:
-    """The step the run in `run_dir` has reached, once `run` may continue it."""
-    stored, meta = stored_run(run_dir)
-    diff = differing(identity(stored), run, ignore=RESUMABLE)
-    if diff:
-        detail = ", ".join(f"{k}: run {a!r} vs now {b!r}" for k, a, b in diff)
-        raise RunError(f"--resume with options that differ from the run's: {detail}")
-    reached = int(meta["step"])
-    _verify(run_dir, reached)
-    if run.loop.steps < reached:
-        raise RunError(f"loop.steps={run.loop.steps} is invalid with --resume: allowed >= {reached}, the step the "
-                       f"run in {run_dir!r} has reached (its own loop.steps is {stored.loop.steps})")
-    return reached
-
-
-def _verify(run_dir: str, step: int) -> None:
-    """A damaged checkpoint is named before the env is built."""
-    from commq_mjx.checkpoint import DamagedCheckpoint, RunCheckpoints
-
-    try:
-        with RunCheckpoints(run_dir, create=False) as ck:
-            ck.verify(step)
-    except DamagedCheckpoint as e:
-        raise e.with_hint(_resume_hint(run_dir, e)) from None
-
-
-class _Trainer:
-    """The Python outer loop of one run: its folder, checkpoints, logs, progress bar and the
-    compiled chunk. `steps` is the step reached, `saved` the last checkpoint in the run folder."""
-
-    def __init__(self, run: RunConfig, run_dir: str, reached: int | None, replacing: bool, started: float):
-        import jax
-
-        from commq_mjx import training
-
-        self.run, self.run_dir, self.reached, self.replacing, self.started = run, run_dir, reached, replacing, started
-        self.primary = jax.process_index() == 0
-        loop = run.loop
-        self.seeds = [loop.seed + k for k in range(loop.num_seeds)]
-        self.steps, self.saved = reached or 0, reached
-        self.where = self.ckpt = self.tb = self.log = self.bar = None
-        self.line_open = False  # the "compiling..." line awaits its time
-        self.last: list[dict] = [{} for _ in self.seeds]
-        self.finished: list[dict] = [{} for _ in self.seeds]  # the last chunk that finished episodes
-        self.env, self.agent = training.build(run)
-        print(f"{run.learner.agent}: {self.env.describe()}\n  {self.agent.describe}; {loop.num_seeds} seed(s) x "
-              f"{loop.num_worlds} worlds x {self.env.num_robots} robots on {jax.device_count()} device(s)\n"
-              f"  {episode_line(run, self.env)}; gamma {run.learner.gamma:g}; epsilon {run.learner.eps_start:g} -> "
-              f"{run.learner.eps_end:g} over {run.learner.eps_decay_steps} steps", file=sys.stderr)
-        self.mesh = training.make_mesh(loop.num_seeds, loop.num_worlds)
-        self.carry = training.init_carry(self.env, self.agent, loop.num_worlds,
-                                         training.seed_keys(loop.seed, loop.num_seeds))
-
-    def start(self, tensorboard: bool) -> None:
-        """Opens the run folder (restoring the checkpoint of a resumed run) and compiles the chunk.
-        In a multi-host run every process computes; process 0 alone writes the run directory."""
-        from commq_mjx import training
-        from commq_mjx.checkpoint import RunCheckpoints, write_text_atomic
-
-        loop = self.run.loop
-        if self.primary:
-            self.where = RunDir(self.run_dir, replace=self.replacing)
-        out_dir = self.where.path if self.primary else self.run_dir
-        if self.reached is not None:
-            self.carry = self._restore(out_dir)
-        if self.primary:
-            self.ckpt = RunCheckpoints(out_dir, keep=loop.keep, create=True)
-        metrics_path = os.path.join(out_dir, METRICS_FILE) if self.primary else os.devnull
-        self.curve = _GreedyCurve(self.env, self.agent, self.run,
-                                  os.path.join(out_dir, CURVE_FILE) if self.primary else os.devnull, self.started)
-        if self.reached is not None and self.primary:
-            for path in (metrics_path, self.curve.path):
-                trim_metrics(path, self.reached)
-        if self.primary:
-            write_text_atomic(os.path.join(out_dir, CONFIG_FILE), dump_yaml(self.run))
-        self.carry = training.shard_carry(self.carry, self.mesh)
-        self.line_open, t0 = True, time.perf_counter()
-        print("compiling the training chunk (once per run)...", file=sys.stderr, end="", flush=True)
-        chunk = training.make_chunk(self.env, self.agent, loop.num_worlds, loop.chunk)
-        self.step_fn = training.compile_chunk(chunk, self.carry, self.mesh)
-        print(f" {time.perf_counter() - t0:.1f} s", file=sys.stderr)
-        self.line_open = False
-        cli.check_interrupt()  # Ctrl-C while compiling may have reached Python only in a callback XLA swallowed
-        self.tb = _TensorBoard(out_dir, self.seeds, tensorboard and self.primary)
-        self.log = open(metrics_path, "a")
-
-    def _restore(self, out_dir: str):
-        from commq_mjx import training
-        from commq_mjx.checkpoint import DamagedCheckpoint, RunCheckpoints
-
-        try:
-            with RunCheckpoints(out_dir, create=False) as reader:
-                packed, _ = reader.restore(training.pack(self.env, self.carry))
-        except DamagedCheckpoint as e:
-            raise e.with_hint(_resume_hint(self.run_dir, e)) from None
-        return training.unpack(self.env, packed, self.carry)
-
-    def loop(self, progress: bool) -> None:
-        import jax
-        import jax.numpy as jnp
-        from tqdm import tqdm
-
-        from commq_mjx import training
-
-        loop = self.run.loop
-        initial = None
-        if self.steps == 0 and self.curve.due(0):  # the untrained policy, copied before the chunk donates it
-            initial = jax.tree.map(jnp.copy, self.carry.agent)
-        self.bar = tqdm(total=loop.steps, initial=self.steps, disable=not progress, unit="step", dynamic_ncols=True)
-        t0, done_before = time.perf_counter(), self.steps
-        print(f"training from step {self.steps}, {t0 - LAUNCH:.1f} s after launch", file=sys.stderr)
-        while self.steps < loop.steps:
-            cli.check_interrupt()
-            self.carry, m = self.step_fn(self.carry)  # dispatched: runs while the step-0 evaluation compiles
-            if initial is not None:
-                self._greedy(0, initial)
-                initial = None
-            self.steps = training.step_count(self.carry)
-            if self.steps == done_before + loop.chunk:
-                print(f"first training chunk done {time.perf_counter() - LAUNCH:.1f} s after launch", file=sys.stderr)
-            self._log(training.to_host(m))
-            if self.curve.due(self.steps):
-                self._greedy(self.steps)
-            rate = (self.steps - done_before) / max(time.perf_counter() - t0, 1e-9)
-            self.bar.update(loop.chunk)
-            self.bar.set_postfix({"steps/s": f"{rate:.0f}", "reward": f"{self.last[0]['train/mean_reward']:.3f}",
-                                  "eps": f"{self.last[0]['train/epsilon']:.2f}"}, refresh=False)
-            if self.steps % loop.checkpoint_every == 0 or self.steps >= loop.steps:
-                self._save()
-
-    def _log(self, host: dict) -> None:
-        steps, loop = self.steps, self.run.loop
-        for k, seed in enumerate(self.seeds):
-            row = {"train/env_steps": steps, "seed": seed,
-                   "train/robot_transitions": steps * loop.num_worlds * self.env.num_robots}
-            row.update({name: float(v[k]) for name, v in host.items()})
-            self.last[k] = row
-            if row["train/episodes"] > 0:
-                self.finished[k] = row
-            self.log.write(json.dumps({a: _finite(b) for a, b in row.items()}) + "\n")
-            self.tb.write(seed, row, steps)
-        self.log.flush()
-
-    def _greedy(self, steps: int, agent_states=None) -> None:
-        agent_states = self.carry.agent if agent_states is None else agent_states
-        for row in self.curve(agent_states, steps, self.seeds):
-            self.tb.write(row["seed"], row, steps)
-
-    def _save(self) -> None:
-        from commq_mjx import training
-        from commq_mjx.checkpoint import RunCheckpoints
-
-        score = sum(r["train/mean_reward"] for r in self.last) / len(self.last)
-        rows = [{a: _finite(b) for a, b in r.items()} for r in self.last]
-        state = training.to_host(training.pack(self.env, self.carry))  # every process gathers
-        if not self.primary:
-            return
-        self.ckpt.save(self.steps, state, _meta(self.run, self.env, self.agent, rows), score=score)
-        if self.where.replacing:  # the new run has a checkpoint: swap it in for the old one
-            cli.check_interrupt()  # but never once Ctrl-C was pressed, even if its exception was lost
-            self.ckpt.close()
-            self.where.commit()
-            self.ckpt = RunCheckpoints(self.where.path, keep=self.run.loop.keep, create=True)
-            self.curve.path = os.path.join(self.where.path, CURVE_FILE)  # open files moved with it
-        self.where.commit()
-        self.saved = self.steps
-
-    def stop(self) -> None:
-        """Closes what the run holds open; a run that saved nothing removes what it wrote."""
-        if self.line_open:
-            print(file=sys.stderr)  # whatever is said next gets a line of its own
-            self.line_open = False
-        for thing in (self.bar, self.log, self.ckpt, self.tb):
-            if thing is not None:
-                thing.close()
-        self.bar = self.log = self.ckpt = self.tb = None
-        if self.where is not None:
-            self.where.abandon()
-
-    def interrupted_line(self) -> str:
-        at = f"interrupted (Ctrl-C) at step {self.steps} of {self.run.loop.steps}"
-        if self.saved is not None:
-            folder = os.path.join(self.run_dir, "latest", str(self.saved))
-            return (f"{at}; the last checkpoint is step {self.saved} in {folder}; continue with: "
-                    f"python -m train.train --out {shlex.quote(self.run_dir)} --resume")
-        first = min(self.run.loop.checkpoint_every, self.run.loop.steps)
-        kept = f"the run in {self.run_dir} is as it was" if self.replacing else f"nothing was kept in {self.run_dir}"
-        return f"{at}, before the first checkpoint (step {first}): {kept}; run the same command again to start over"
-
-    def result(self) -> list[dict]:
-        out = []
-        for row, fin in zip(self.last, self.finished):
-            row = dict(row)
-            for key in ("train/episode_return", "train/success_rate", "train/episode_length"):
-                row[key] = fin.get(key)
-            row["train/last_finished_at"] = fin.get("train/env_steps")
-            out.append(row)
-        return out
-
-
-def _resume_hint(run_dir: str, e) -> str:
-    if e.latest:
-        return (f"to resume from step {e.latest[-1]}, move {os.path.join(run_dir, 'latest', str(e.step))} aside "
-                f"and pass --resume again; `python -m eval.evaluate {shlex.quote(run_dir)} --step N` (or --best) "
-                f"evaluates an intact one")
-    if e.best is not None:
-        return f"`python -m eval.evaluate {shlex.quote(run_dir)} --best` evaluates the intact best one"
-    return "no intact checkpoint is left: train it again with --overwrite"
-
-
-# ----------------------------------------------------------------------------- the closing summary
-
-
-def summary(run_dir: str, run: RunConfig) -> dict:
-    """Per seed, from the run's logs: steps, episodes, the training success of the last chunk that
-    finished episodes, and the last greedy evaluation on held-out layouts."""
-    metrics = read_metrics(os.path.join(run_dir, METRICS_FILE))
-    curve = read_metrics(os.path.join(run_dir, CURVE_FILE))
-    seeds = []
-    for k in range(run.loop.num_seeds):
-        seed = run.loop.seed + k
-        mine = [r for r in metrics if r.get("seed") == seed]
-        done = [r for r in mine if r.get("train/episodes")]
-        greedy = max((r for r in curve if r.get("seed") == seed), key=lambda r: r["train/env_steps"], default={})
-        seeds.append({
-            "seed": seed, "steps": mine[-1]["train/env_steps"] if mine else 0,
-            "episodes": int(sum(r.get("train/episodes") or 0 for r in mine)),
-            "train_success_rate": done[-1].get("train/success_rate") if done else None,
-            "greedy_at_step": greedy.get("train/env_steps"),
-            **{f"greedy_{key}": greedy.get(f"eval/{key}") for key in SUMMARY_KEYS}})
-    return {"run_dir": run_dir, "agent": run.learner.agent, "steps": run.loop.steps,
-            "greedy_episodes": run.loop.eval_episodes, "seeds": seeds}
-
-
-SUMMARY_KEYS = ("success_rate", "formation_error", "collision_events")
-
-
-def write_summary(run_dir: str, run: RunConfig) -> None:
-    from commq_mjx.checkpoint import write_text_atomic
-
-    write_text_atomic(os.path.join(run_dir, SUMMARY_FILE), json.dumps(summary(run_dir, run), indent=1) + "\n")
-
-
-def summary_table(s: dict) -> str:
-    """The summary as a few lines of text: one row per seed."""
-    fmt = lambda v, spec: "n/a" if v is None else format(v, spec)
-    head = ("seed", "steps", "episodes", "train success", "greedy success", "formation error (m)",
-            "collision events")
-    rows = [[str(r["seed"]), str(r["steps"]), str(r["episodes"]), fmt(r["train_success_rate"], ".2f"),
-             fmt(r["greedy_success_rate"], ".2f"), fmt(r["greedy_formation_error"], ".2f"),
-             fmt(r["greedy_collision_events"], ".1f")] for r in s["seeds"]]
-    widths = [max(len(x) for x in col) for col in zip(head, *rows)]
-    line = lambda cells: "  ".join(c.rjust(w) for c, w in zip(cells, widths)).rstrip()
-    at = sorted({r["greedy_at_step"] for r in s["seeds"] if r["greedy_at_step"] is not None})
-    note = (f"greedy: {s['greedy_episodes']} held-out layouts at step {', '.join(map(str, at))}; per episode"
-            if at else "greedy: no evaluation on held-out layouts (--eval-every 0)")
-    return "\n".join([line(head)] + [line(r) for r in rows] +
-                     [note, f"wrote {s['run_dir']} ({SUMMARY_FILE}, {METRICS_FILE}, {CURVE_FILE}, latest/, best/)"])
-
-
 def _parse(argv: list[str]) -> TrainArgs:
     where, _ = cli.parse(_Where, argv, known_only=True)
     base = RunConfig()
@@ -484,7 +83,7 @@ def _parse(argv: list[str]) -> TrainArgs:
                                  "(pass the options it may change as flags)")
         base = load_file(where.config)
     if where.resume:
-        out = where.out or default_run_dir(cli.parse(TrainArgs, argv).run)
+        out = where.out or driver.default_run_dir(cli.parse(TrainArgs, argv).run)
         base, _ = stored_run(out)
     args = cli.parse(TrainArgs, argv, default=TrainArgs(run=base))
     return dataclasses.replace(args, run=validate(cli.apply_agent_alias(args.run, args.agent, argv)))
@@ -496,19 +95,12 @@ def _main(argv) -> int:
         print(dump_yaml(args.run), end="")
         return 0
     if args.distributed:
-        import jax
-
-        jax.config.update("jax_cpu_collectives_implementation", "gloo")  # CPU devices across processes
-        jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
-        jax.config.update("jax_default_device", jax.local_devices()[0])  # constants stay process-local
-    run_dir = args.out or default_run_dir(args.run)
-    train(args.run, run_dir, resume=args.resume, overwrite=args.overwrite, progress=args.progress,
-          tensorboard=args.tensorboard)
-    import jax
-
-    if jax.process_index() == 0:
-        with open(os.path.join(run_dir, SUMMARY_FILE)) as f:
-            print(summary_table(json.load(f)))
+        driver.init_distributed(args.coordinator, args.num_processes, args.process_id)
+    run_dir = args.out or driver.default_run_dir(args.run)
+    driver.train(args.run, run_dir, resume=args.resume, overwrite=args.overwrite, progress=args.progress,
+                 tensorboard=args.tensorboard, launched=LAUNCH)
+    if driver.is_primary():
+        print(driver.summary_table(driver.read_summary(run_dir)))
     return 0
 
 

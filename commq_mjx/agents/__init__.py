@@ -15,6 +15,14 @@ LEARNERS: dict[str, str | Callable] = {
     "dqn": "commq_mjx.agents.dqn:make",
     "scripted": "commq_mjx.agents.scripted:make",
 }
+# The familiar names of (learner, state it sees) pairs: `--agent NAME` and every command's choices.
+ALIASES: dict[str, tuple[str, str]] = {
+    "community": ("tabular", "community"),
+    "baseline": ("tabular", "independent"),
+    "dqn": ("dqn", "community"),
+    "dqn-baseline": ("dqn", "independent"),
+    "controller": ("scripted", "community"),
+}
 
 
 def register(name: str, make: Callable) -> None:
@@ -36,6 +44,11 @@ def learns(name: str) -> bool:
     if isinstance(entry, str):
         return getattr(importlib.import_module(entry.split(":")[0]), "LEARNS", True)
     return getattr(entry, "learns", True)
+
+
+def learning_aliases() -> tuple[str, ...]:
+    """The aliases of learners that learn (a fixed policy has no update to train or time)."""
+    return tuple(a for a, (name, _) in ALIASES.items() if learns(name))
 
 
 def make_agent(learner, spec):
