@@ -1,4 +1,5 @@
-"""Figures of one evaluation (matplotlib, Agg): the paper's Figures 5-8 for a single run."""
+"""Figures (matplotlib, Agg): of one evaluation, the paper's Figures 5-8 for a single run; of a
+comparison, its bars with intervals and its learning curves."""
 
 from __future__ import annotations
 
@@ -159,3 +160,68 @@ def draw_all(env, first, traj, final, result, out_dir):
     learning_curve(result, j("learning_curve.png"))
     path_efficiency_figure(env, final, result, j("path_efficiency.png"))
     cooperation_figure(env, traj, j("cooperation.png"))
+
+
+# ----------------------------------------------------------------------------- a comparison
+
+BAR_METRICS = ("success_rate", "robot_arrival_rate", "path_efficiency", "formation_error", "collision_events",
+               "conflict_rate")
+CURVE_PANELS = (("eval/success_rate", "greedy success"), ("eval/individual_return", "greedy r_ind per episode"),
+                ("eval/collision_events", "collision events per episode"), ("eval/formation_error",
+                                                                              "formation error (m)"))
+
+
+def comparison_bars(stats: dict, arms: list, path: str) -> None:
+    """Each arm's mean of a few metrics with its 95 % bootstrap interval (`comparison.statistics`)."""
+    fig, axs = plt.subplots(1, len(BAR_METRICS), figsize=(2.7 * len(BAR_METRICS), 3.1))
+    for ax, m in zip(axs, BAR_METRICS):
+        cells = [(i, stats["table"][m][a]) for i, a in enumerate(arms) if stats["table"][m][a]["mean"] is not None]
+        x = np.asarray([i for i, _ in cells])
+        mv = np.asarray([c["mean"] for _, c in cells])
+        # an interval of identical seeds (a fixed policy) can sit a rounding error off its mean
+        err = np.maximum(np.asarray([[c["mean"] - c["ci95"][0], c["ci95"][1] - c["mean"]] for _, c in cells]).T, 0.0)
+        ax.bar(x, mv, yerr=err if len(mv) else None, capsize=3, color=[COLOURS[i % 10] for i in x])
+        ax.set_xticks(np.arange(len(arms)), arms, rotation=40, fontsize=6, ha="right")
+        ax.set_title(m, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def comparison_curves(results: dict[str, list[dict]], path: str) -> None:
+    """Greedy learning curves on the held-out layouts: mean over seeds with a 95 % bootstrap band."""
+    fig, axs = plt.subplots(1, len(CURVE_PANELS), figsize=(4 * len(CURVE_PANELS), 3.3))
+    span = max((max(r["curve"]["env_steps"]) for rs in results.values() for r in rs
+                if r.get("curve") and r["curve"].get("env_steps")), default=0)
+    for i, (arm, runs) in enumerate(results.items()):
+        curves = [r["curve"] for r in runs if r.get("curve")]
+        if not curves:
+            continue
+        n = min(len(c["env_steps"]) for c in curves)
+        x = np.asarray(curves[0]["env_steps"][:n], float)
+        color = COLOURS[i % 10]
+        fixed = x[-1] < 0.1 * span  # a policy that learns nothing ran one chunk: a level, not a curve
+        for ax, (key, title) in zip(axs, CURVE_PANELS):
+            y = np.asarray([[np.nan if v is None else v for v in c[key][:n]] for c in curves], float)
+            mean = np.nanmean(y, axis=0)
+            if fixed:
+                ax.axhline(float(np.nanmean(mean)), color=color, ls="--", lw=1, label=f"{arm} (fixed policy)")
+                ax.set_title(title, fontsize=9)
+                continue
+            lo, hi = _band(y)
+            ax.plot(x, mean, color=color, label=f"{arm} ({len(curves)} seeds)")
+            ax.fill_between(x, lo, hi, color=color, alpha=0.18, lw=0)
+            ax.set_title(title, fontsize=9)
+            ax.set_xlabel("training env steps")
+    axs[0].legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _band(y: np.ndarray, resamples: int = 1000) -> tuple[np.ndarray, np.ndarray]:
+    """95 % percentile-bootstrap band of the mean over seeds (rows), per column."""
+    rng = np.random.default_rng(0)
+    idx = rng.integers(0, len(y), (resamples, len(y)))
+    means = np.nanmean(y[idx], axis=1)
+    return np.nanpercentile(means, 2.5, axis=0), np.nanpercentile(means, 97.5, axis=0)

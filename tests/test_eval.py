@@ -273,17 +273,19 @@ def test_convergence_finds_a_plateau_at_40_percent():
 
 
 def test_sweep_summary_marks_significant_cells(tmp_path):
+    from commq_mjx import comparison
     from eval import compare as cmp
+    from eval import report
 
     args, _ = cmp._parse(["--arms", "tabular", "--settings", "20,3,0.3", "40,5,0.6", "--runs-dir", str(tmp_path)])
     plan = cmp.make_plan(args)
     found = {}
     for tag in plan.settings:  # stands in for training: the aware arm wins clearly at n40 only
         shift = 0.5 if tag.startswith("n40") else 0.0
-        results = {"community": [{m: 0.2 + shift + 0.01 * i for m in cmp.METRICS} for i in range(5)],
-                   "baseline": [{m: 0.2 + 0.01 * i for m in cmp.METRICS} for i in range(5)]}
-        found[tag] = cmp.report(results, plan.pairs)[0]
-    text = cmp.write_summary(plan, found)
+        results = {"community": [{m: 0.2 + shift + 0.01 * i for m in comparison.METRICS} for i in range(5)],
+                   "baseline": [{m: 0.2 + 0.01 * i for m in comparison.METRICS} for i in range(5)]}
+        found[tag] = comparison.statistics(results, plan.pairs)
+    text = report.write_summary(plan.out, plan.pairs, found)
     rows = {line.split(" |")[0]: line for line in text.splitlines() if line.startswith("| n")}
     assert "**0.72 vs 0.22 (p 0.0079) better**" in rows["| n40-k5-lam0.6"] and "**" not in rows["| n20-k3-lam0.3"]
     assert "**0.72 vs 0.22 (p 0.0079) worse**" in rows["| n40-k5-lam0.6"]  # more collision events are worse
@@ -292,7 +294,7 @@ def test_sweep_summary_marks_significant_cells(tmp_path):
 
 
 def test_permutation_p_floor_matches_the_test():
-    from eval.compare import p_floor, permutation_p
+    from commq_mjx.comparison import p_floor, permutation_p
 
     assert p_floor(3, 3) == pytest.approx(0.1) and p_floor(5, 5) == pytest.approx(2 / 252)
     # fully separated samples reach the floor, and never go below it
@@ -301,7 +303,7 @@ def test_permutation_p_floor_matches_the_test():
 
 
 def test_bootstrap_summary_by_hand():
-    from eval.compare import permutation_p, summarize
+    from commq_mjx.comparison import permutation_p, summarize
 
     s = summarize([1.0, 2.0, 3.0, 4.0, 100.0])
     assert s["mean"] == 22.0 and 2.0 <= s["iqm"] <= 3.5 and s["ci95"][0] < 22.0 < s["ci95"][1]

@@ -1,0 +1,120 @@
+"""Statistics of a comparison of arms over seeds (docs/METRICS.md): per metric and arm the mean,
+interquartile mean and a 95 % bootstrap interval of the mean; per pair (community-aware arm, its
+reference) a permutation test of the means (exact when the seed counts allow, Monte-Carlo
+otherwise) with Benjamini-Hochberg q over the pair's metrics; convergence of each seed's greedy
+learning curve. Host-side numpy/scipy only; `eval.compare` runs the arms and writes the reports.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Optional
+
+import numpy as np
+
+from commq_mjx.runs import CURVE_FILE, read_metrics
+
+METRICS = ("success_rate", "robot_arrival_rate", "completion_time", "path_efficiency", "path_efficiency_arrived",
+           "formation_error", "collision_events", "collision_events_within", "collision_events_between",
+           "collision_pair_steps", "conflict_events", "conflict_rate", "min_separation", "individual_return",
+           "episode_return", "messages_per_step", "steps_to_convergence_success", "auc_success",
+           "steps_to_convergence_r_ind", "auc_r_ind", "spread_last20_success")
+HIGHER_IS_BETTER = {"success_rate", "robot_arrival_rate", "path_efficiency", "path_efficiency_arrived",
+                    "min_separation", "individual_return", "episode_return", "auc_success", "auc_r_ind"}
+PERMUTATIONS = 20000  # Monte-Carlo resamples when the exact test would need more relabellings
+
+
+def _finite(values: list) -> np.ndarray:
+    return np.asarray([v for v in values if v is not None and np.isfinite(v)], float)
+
+
+def summarize(values: list, key: int = 0) -> dict:
+    """Mean, IQM and a 95 % percentile-bootstrap interval of the mean over seeds."""
+    from scipy import stats
+
+    x = _finite(values)
+    if len(x) == 0:
+        return {"n": 0, "mean": None, "iqm": None, "ci95": [None, None]}
+    if len(x) == 1 or np.ptp(x) == 0:
+        return {"n": len(x), "mean": float(x.mean()), "iqm": float(x.mean()), "ci95": [float(x[0])] * 2}
+    ci = stats.bootstrap((x,), np.mean, n_resamples=4000, confidence_level=0.95, method="percentile",
+                         random_state=np.random.default_rng(key)).confidence_interval
+    return {"n": len(x), "mean": float(x.mean()), "iqm": float(stats.trim_mean(x, 0.25)),
+            "ci95": [float(ci.low), float(ci.high)]}
+
+
+def permutation_p(a: list, b: list) -> Optional[float]:
+    """Two-sided permutation test of the difference of means: exact when C(n_a + n_b, n_a) <=
+    PERMUTATIONS, Monte-Carlo (fixed seed) otherwise."""
+    from scipy import stats
+
+    a, b = _finite(a), _finite(b)
+    if len(a) < 2 or len(b) < 2:
+        return None
+    res = stats.permutation_test((a, b), lambda x, y: np.mean(x) - np.mean(y), n_resamples=PERMUTATIONS,
+                                 alternative="two-sided", random_state=np.random.default_rng(0))
+    return float(res.pvalue)
+
+
+def p_floor(n_a: int, n_b: int) -> float:
+    """The smallest two-sided p an exact permutation test of the means can give: 2 / C(n_a + n_b, n_a)."""
+    from math import comb
+
+    return min(1.0, 2.0 / comb(n_a + n_b, n_a))
+
+
+def _pair_tests(results: dict[str, list[dict]], table: dict, aware: str, base: str) -> dict:
+    """Every metric of one pair: p, the arm with the better mean, significance, BH q."""
+    from scipy import stats
+
+    pair = {}
+    for m in METRICS:
+        p = permutation_p([r.get(m) for r in results[aware]], [r.get(m) for r in results[base]])
+        ma, mb = table[m][aware]["mean"], table[m][base]["mean"]
+        better = None
+        if ma is not None and mb is not None and ma != mb:
+            better = aware if (ma > mb) == (m in HIGHER_IS_BETTER) else base
+        pair[f"{aware} vs {base}: {m}"] = {"p": p, "better": better, "significant": p is not None and p < 0.05}
+    tested = [k for k, t in pair.items() if t["p"] is not None]
+    if tested:  # Benjamini-Hochberg over this pair's metrics: many metrics, few seeds
+        for k, qk in zip(tested, stats.false_discovery_control([pair[k]["p"] for k in tested])):
+            pair[k]["q"] = float(qk)
+    return pair
+
+
+def statistics(results: dict[str, list[dict]], pairs) -> dict:
+    """{"table": metric -> arm -> summarize, "tests": "A vs B: metric" -> test, "p_floor": pair -> p}
+    of per-seed results (arm -> one dict of metrics per seed); pairs with an arm missing are skipped."""
+    arms = list(results)
+    table = {m: {a: summarize([r.get(m) for r in results[a]], i) for i, a in enumerate(arms)} for m in METRICS}
+    tests, floors = {}, {}
+    for aware, base in pairs:
+        if aware in results and base in results:
+            tests.update(_pair_tests(results, table, aware, base))
+            floors[f"{aware} vs {base}"] = p_floor(len(results[aware]), len(results[base]))
+    return {"table": table, "tests": tests, "p_floor": floors}
+
+
+def convergence_of(run_dir: str, seeds: list[int], learns: bool = True) -> list[dict]:
+    """Per seed: steps to 90 % of the greedy-success and r_ind plateaus, each curve's AUC and the
+    spread of its last 20 % (for a policy that learns nothing only the spread: it converges at 0)."""
+    from commq_mjx.metrics import convergence
+
+    rows = read_metrics(os.path.join(run_dir, CURVE_FILE))
+    out = []
+    for seed in seeds:
+        mine = sorted((r for r in rows if r["seed"] == seed), key=lambda r: r["train/env_steps"])
+        steps = [r["train/env_steps"] for r in mine]
+        res = {}
+        for key, name in (("eval/success_rate", "success"), ("eval/individual_return", "r_ind")):
+            c = convergence([r[key] for r in mine], steps)
+            res[f"steps_to_convergence_{name}"] = c["steps_to_convergence"]
+            res[f"auc_{name}"] = c["auc"]
+            res[f"plateau_{name}"] = c["plateau"]
+            res[f"spread_last20_{name}"] = c["spread_last"]
+            if not learns:
+                res[f"steps_to_convergence_{name}"] = res[f"auc_{name}"] = None
+        res["curve"] = {"env_steps": steps, **{k: [r[k] for r in mine] for k in mine[0] if k.startswith("eval/")}} \
+            if mine else {}
+        out.append(res)
+    return out
