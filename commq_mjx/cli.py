@@ -70,7 +70,11 @@ def _condense(text: str) -> str:
 
 
 def bool_flags(cls, prefix: str = "") -> set[str]:
-    """The flags (with their aliases) of every plain bool field of a dataclass tree."""
+    """The flags (with their aliases) of every plain bool field of a dataclass tree, or of every
+    subcommand of a Union of them."""
+    if typing.get_origin(cls) is typing.Union:
+        return set().union(*(bool_flags(typing.get_args(c)[0] if typing.get_origin(c) is typing.Annotated else c,
+                                        prefix) for c in typing.get_args(cls)))
     hints = typing.get_type_hints(cls, include_extras=True)
     out = set()
     for f in dataclasses.fields(cls):
@@ -135,8 +139,10 @@ def parse(cls: Callable[..., T], argv: list[str] | None, default: T | None = Non
         buf = io.StringIO()
         try:
             with deferred_checks(), contextlib.redirect_stderr(buf), contextlib.redirect_stdout(buf):
-                return tyro.cli(cls, args=argv, default=default, prog=prog, return_unknown_args=known_only,
-                                add_help=not known_only)
+                # no `default` at all for None: tyro would offer a Union of subcommands a "none" one
+                given = {} if default is None else {"default": default}
+                return tyro.cli(cls, args=argv, prog=prog, return_unknown_args=known_only, add_help=not known_only,
+                                **given)
         except SystemExit as e:
             if e.code in (0, None):
                 sys.stdout.write(buf.getvalue())

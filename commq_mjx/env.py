@@ -205,7 +205,7 @@ class CommqNavEnv(Env):
         data0 = mjx.make_data(self.mj_model, device=device, impl="jax")
         if self._per_robot:
             data0 = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), data0)
-        self._data0 = data0
+        self._data0 = self.mjx_data0 = data0  # public: the blank data a reset fills (benchmarks step it bare)
 
     def _grids(self) -> tuple[float, float, neighbors.Grid | None, neighbors.Grid | None]:
         """The ranges the short-range and the communication-range grid serve, and those grids

@@ -9,19 +9,19 @@ export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt" 2>&1
 case "$1" in
   bench)
-    python -m commq_mjx.bench env --batch 4096 --robots 30 --contacts none --filter off on --steps 100 \
+    python -m bench env --batch 4096 --robots 30 --contacts none --filter off on --steps 100 \
       --out "$OUT/bench_env.json" 2>&1 | tee "$OUT/bench_env.log"
-    python -m commq_mjx.bench train --batch 4096 --robots 30 --steps 100 --agents community baseline dqn \
+    python -m bench train --batch 4096 --robots 30 --steps 100 --agents community baseline dqn \
       --out "$OUT/bench_train.json" 2>&1 | tee "$OUT/bench_train.log"
     ;;
   scale)
-    python -m commq_mjx.bench env --batch 1024 --robots 30 100 200 500 --contacts none --filter off on --steps 50 \
+    python -m bench env --batch 1024 --robots 30 100 200 500 --contacts none --filter off on --steps 50 \
       --neighbors all_pairs grid --consume all --no-raw --no-jaxmarl --out "$OUT/bench_env_n.json" 2>&1 \
       | tee "$OUT/bench_env_n.log"
     ;;
   solution)
     shift
-    python -m commq_mjx.bench solution "$@" --out "$OUT/bench_solution.json" 2>&1 | tee "$OUT/bench_solution.log"
+    python -m bench solution "$@" --out "$OUT/bench_solution.json" 2>&1 | tee "$OUT/bench_solution.log"
     ;;
   compare)
     # bash docs/gpu_run.sh compare SETTING ARM [ARM...]: each arm's 10 seeds in one program, one

@@ -175,12 +175,12 @@ def test_a_failed_save_leaves_no_temporary_folder_and_loses_no_best_score(tmp_pa
 
 
 def test_other_commands_reject_bad_values_in_one_line(tmp_path, capsys):
-    from commq_mjx import bench
+    from bench import bench
     from eval import compare, controller
 
     for main, argv, word in (
-        (bench.main, ["nonsense"], "invalid choice"),
-        (bench.main, ["env", "--batch", "x"], "invalid int"),
+        (bench.main, ["nonsense"], "nonsense"),
+        (bench.main, ["env", "--batch", "x"], "--batch"),
         (bench.main, ["env", "--batch", "0"], "batch"),
         (bench.main, ["env", "--robots", "1"], "num_robots=1"),
         (bench.main, ["env", "--neighbors", "kdtree"], "invalid choice"),

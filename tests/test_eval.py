@@ -313,7 +313,7 @@ def test_bootstrap_summary_by_hand():
 
 
 def test_time_to_solution_reads_the_mean_curve_and_never_counts_a_decline():
-    from commq_mjx.bench import solution_point
+    from commq_mjx.benchmarks import solution_point
 
     def curve(success_by_seed):  # {step: [success of each seed]}, wall clock 10 s per evaluation
         return [{"train/env_steps": s, "seed": k, "eval/success_rate": v, "time/wall_s": 30.0 + 10 * i + k}

@@ -1,34 +1,157 @@
-"""Benchmarks (not tests): print a table and write JSON.
-
-  python -m commq_mjx.bench env   [--batch 1024 4096 16384] [--robots 30] [--neighbors all_pairs grid] [--out ...]
-  python -m commq_mjx.bench train [--batch 4096] [--robots 30] [--out docs/bench_train.json]
-  python -m commq_mjx.bench control [--batch 4096] [--robots 30 100] [--out docs/bench_control.json]
-  python -m commq_mjx.bench scaling [--devices 1 2 4 8] [--worlds-per-device 4096] [--out ...]
-  python -m commq_mjx.bench solution [--arm community-system] [--robots 40] [--communities 5] [--seeds 10]
+"""Benchmarks (not tests): what `python -m bench env|train|control|scaling|solution` measures.
 
 Robot-decisions/s = worlds x robots x steps / wall time of a jitted `lax.scan` of vmapped steps,
-timed after a warm-up call (compile time reported apart); the median of `--repeats` runs.
+timed after a warm-up call (compile time reported apart); the median of `repeats` runs.
 `train` times the whole training chunk (act, env step, update, resets) and the same chunk with
 the update removed; their ratio gives the update's share of a training step. `control` times
 the env step with the safety filter and the formation term on and off; the filter's cost is
-1 - t(off) / t(on).
+1 - t(off) / t(on). Each benchmark's parameters are one frozen dataclass below (the bench
+command line is generated from them); `run(params)` measures and returns the rows.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
+import dataclasses
 import platform
 import time
+from typing import Literal, Optional
 
 from commq_mjx._mjx import mjx  # first: quiets MJX's import
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from commq_mjx import control
-from commq_mjx.config import ControlConfig, ScenarioConfig
+from commq_mjx import agents, control
+from commq_mjx.config import CONTACT_MODES, MJX_LAYOUTS, NEIGHBOR_MODES, ControlConfig, ScenarioConfig
 from commq_mjx.env import CommqNavEnv
+
+Alias = Literal[tuple(agents.ALIASES)]  # type: ignore[valid-type]
+Learning = Literal[agents.learning_aliases()]  # type: ignore[valid-type]
+
+TRAIN_VARIANTS = {
+    # name: (learner update on, reset mode, env metrics reduced per step)
+    "train": (True, "pool", True),
+    "no update": (False, "pool", True),
+    "no env metrics": (True, "pool", False),
+    "reset every step (cond)": (True, "cond", True),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvBench:
+    """Env step throughput (robot-decisions/s), against the bare mjx.step and JaxMARL's MPE."""
+
+    batch: tuple[int, ...] = (1024, 4096, 16384)
+    """Worlds stepped at once."""
+    robots: tuple[int, ...] = (30,)
+    """Robots per world."""
+    steps: int = 100
+    """Steps per timed call."""
+    repeats: int = 3
+    """Timed calls (the median is reported)."""
+    contacts: tuple[Literal[CONTACT_MODES], ...] = ("none", "obstacles")  # type: ignore[valid-type]
+    """scenario.contact_mode of each setting."""
+    layouts: tuple[Literal[MJX_LAYOUTS], ...] = ("per_robot",)  # type: ignore[valid-type]
+    """scenario.mjx_layout of each setting."""
+    filter: tuple[Literal["off", "on"], ...] = ("off",)
+    """The safety filter off and/or on."""
+    neighbors: tuple[Literal[NEIGHBOR_MODES], ...] = ("all_pairs",)  # type: ignore[valid-type]
+    """How pairwise quantities find pairs (scenario.neighbors)."""
+    consume: tuple[Literal["all", "obs"], ...] = ("all", "obs")
+    """all: every leaf of every step is read (honest); obs: obs and reward only."""
+    raw: bool = True
+    """Also time the bare mjx.step rows (--no-raw skips them)."""
+    interleave: bool = False
+    """Compile every env setting first, then time them in rounds (steadier on a shared machine;
+    env.step rows only)."""
+    jaxmarl: bool = True
+    """Also time the JaxMARL peer row (--no-jaxmarl skips it)."""
+    out: Optional[str] = None
+    """Write the result as JSON here."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainBench:
+    """Training throughput and the update's share of a step."""
+
+    batch: tuple[int, ...] = (4096,)
+    """Worlds per training chunk."""
+    robots: int = 30
+    """Robots per world."""
+    steps: int = 100
+    """Steps per timed chunk."""
+    repeats: int = 3
+    """Timed calls (the median is reported)."""
+    agents: tuple[Learning, ...] = ("community", "baseline")  # type: ignore[valid-type]
+    """Learners to time."""
+    variants: tuple[Literal[tuple(TRAIN_VARIANTS)], ...] = tuple(TRAIN_VARIANTS)  # type: ignore[valid-type]
+    """Stages switched off one at a time (the first is the reference)."""
+    out: Optional[str] = None
+    """Write the result as JSON here."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ControlBench:
+    """Cost of the safety filter and the formation term."""
+
+    batch: tuple[int, ...] = (4096,)
+    """Worlds stepped at once."""
+    robots: tuple[int, ...] = (30, 100)
+    """Robots per world."""
+    steps: int = 100
+    """Steps per timed call."""
+    repeats: int = 3
+    """Timed calls (the median is reported)."""
+    out: Optional[str] = None
+    """Write the result as JSON here."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ScalingBench:
+    """Training throughput over 1, 2, 4, 8 devices (weak and strong)."""
+
+    devices: tuple[int, ...] = (1, 2, 4, 8)
+    """Device counts (those beyond the visible devices are skipped)."""
+    worlds_per_device: int = 4096
+    """Worlds per device (weak scaling; strong scaling keeps the largest count's total)."""
+    robots: int = 30
+    """Robots per world."""
+    steps: int = 100
+    """Steps per timed chunk."""
+    repeats: int = 3
+    """Timed calls (the median is reported)."""
+    agents: tuple[Alias, ...] = ("community", "dqn")  # type: ignore[valid-type]
+    """Learners to time."""
+    out: Optional[str] = None
+    """Write the result as JSON here."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SolutionBench:
+    """Wall clock until the greedy success of one arm reaches a target."""
+
+    arm: str = "community-system"
+    """An arm of `commq_mjx.experiments.ARMS`."""
+    robots: int = 40
+    """Robots per world."""
+    communities: int = 5
+    """Communities."""
+    lam: float = 0.6
+    """community.lam."""
+    seeds: int = 10
+    """Seeds trained in one program."""
+    worlds: int = 1024
+    """Worlds per seed."""
+    steps: int = 10000
+    """Training steps."""
+    eval_every: int = 500
+    """Steps between greedy evaluations."""
+    eval_episodes: int = 8
+    """Greedy episodes per evaluation."""
+    target: float = 0.95
+    """The mean greedy success that counts as a solution."""
+    out: Optional[str] = None
+    """Write the result as JSON here."""
 
 
 def _device_name() -> str:
@@ -151,7 +274,7 @@ def bench_jaxmarl(robots: int, batch: int, steps: int, repeats: int) -> dict | N
 def bench_raw_mjx(env: CommqNavEnv, batch: int, steps: int, repeats: int) -> dict:
     """The bare `mjx.step` of the same model(s): the physics ceiling the env step is held against."""
     n = env.num_robots
-    data = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), env._data0)
+    data = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), env.mjx_data0)
     per_robot = env.scenario.mjx_layout == "per_robot"
     one = jax.vmap(mjx.step, in_axes=(None, 0)) if per_robot else mjx.step
     step = jax.vmap(one, in_axes=(None, 0))
@@ -292,21 +415,12 @@ def run_control(args) -> list[dict]:
 
 
 def _train_run(agent_name: str, robots: int, worlds: int, steps: int):
-    from commq_mjx.config import AGENT_ALIASES, RunConfig, validate
+    from commq_mjx.config import RunConfig, validate
 
-    name, state = AGENT_ALIASES[agent_name]
+    name, state = agents.ALIASES[agent_name]
     return validate(RunConfig().replace(**{
         "learner.name": name, "learner.state": state, "scenario.num_robots": robots, "loop.num_worlds": worlds,
         "loop.steps": steps, "loop.chunk": steps, "loop.checkpoint_every": steps}))
-
-
-TRAIN_VARIANTS = {
-    # name: (learner update on, reset mode, env metrics reduced per step)
-    "train": (True, "pool", True),
-    "no update": (False, "pool", True),
-    "no env metrics": (True, "pool", False),
-    "reset every step (cond)": (True, "cond", True),
-}
 
 
 def bench_train(args) -> list[dict]:
@@ -422,9 +536,9 @@ def run_solution(args) -> list[dict]:
     import tempfile
 
     from commq_mjx.config import RunConfig, apply_overrides, validate
-    from commq_mjx.runs import CURVE_FILE, read_metrics
+    from commq_mjx.driver import train
     from commq_mjx.experiments import ARMS
-    from train.train import train
+    from commq_mjx.runs import CURVE_FILE, read_metrics
 
     if args.arm not in ARMS:
         raise ValueError(f"arm={args.arm!r} is invalid: allowed one of {sorted(ARMS)}")
@@ -463,99 +577,24 @@ def run_solution(args) -> list[dict]:
     return [row]
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse, with a bad option reported in one line (`error: ...`, exit status 2)."""
-
-    def error(self, message):
-        self.exit(2, f"error: {message}\n")
-
-
-def main(argv=None):
-    p = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = p.add_subparsers(dest="what", required=True, parser_class=_Parser)
-    e = sub.add_parser("env", help="env step throughput")
-    e.add_argument("--batch", type=int, nargs="+", default=[1024, 4096, 16384])
-    e.add_argument("--robots", type=int, nargs="+", default=[30])
-    e.add_argument("--steps", type=int, default=100)
-    e.add_argument("--repeats", type=int, default=3)
-    e.add_argument("--contacts", nargs="+", default=["none", "obstacles"], choices=["none", "obstacles"])
-    e.add_argument("--layouts", nargs="+", default=["per_robot"], choices=["joint", "per_robot"])
-    e.add_argument("--filter", nargs="+", default=["off"], choices=["off", "on"])
-    e.add_argument("--neighbors", nargs="+", default=["all_pairs"], choices=["all_pairs", "grid"],
-                   help="how pairwise quantities find pairs (scenario.neighbors)")
-    e.add_argument("--consume", nargs="+", default=["all", "obs"], choices=["all", "obs"],
-                   help="all: every leaf of every step is read (honest); obs: obs and reward only")
-    e.add_argument("--no-raw", dest="raw", action="store_false", help="skip the bare mjx.step rows")
-    e.add_argument("--interleave", action="store_true",
-                   help="compile every env setting first, then time them in rounds (steadier on a shared machine; "
-                        "env.step rows only)")
-    e.add_argument("--no-jaxmarl", dest="jaxmarl", action="store_false", help="skip the JaxMARL peer row")
-    e.add_argument("--out", default=None)
-    t = sub.add_parser("train", help="training throughput and the update's share of a step")
-    t.add_argument("--batch", type=int, nargs="+", default=[4096])
-    t.add_argument("--robots", type=int, default=30)
-    t.add_argument("--steps", type=int, default=100)
-    t.add_argument("--repeats", type=int, default=3)
-    t.add_argument("--agents", nargs="+", default=["community", "baseline"],
-                   choices=["community", "baseline", "dqn", "dqn-baseline"])
-    t.add_argument("--variants", nargs="+", default=list(TRAIN_VARIANTS), choices=list(TRAIN_VARIANTS))
-    t.add_argument("--out", default=None)
-    c = sub.add_parser("control", help="cost of the safety filter and the formation term")
-    c.add_argument("--batch", type=int, nargs="+", default=[4096])
-    c.add_argument("--robots", type=int, nargs="+", default=[30, 100])
-    c.add_argument("--steps", type=int, default=100)
-    c.add_argument("--repeats", type=int, default=3)
-    c.add_argument("--out", default=None)
-    g = sub.add_parser("scaling", help="training throughput over 1, 2, 4, 8 devices (weak and strong)")
-    g.add_argument("--devices", type=int, nargs="+", default=[1, 2, 4, 8])
-    g.add_argument("--worlds-per-device", type=int, default=4096)
-    g.add_argument("--robots", type=int, default=30)
-    g.add_argument("--steps", type=int, default=100)
-    g.add_argument("--repeats", type=int, default=3)
-    g.add_argument("--agents", nargs="+", default=["community", "dqn"])
-    g.add_argument("--out", default=None)
-    o = sub.add_parser("solution", help="wall clock until the greedy success of one arm reaches a target")
-    o.add_argument("--arm", default="community-system")
-    o.add_argument("--robots", type=int, default=40)
-    o.add_argument("--communities", type=int, default=5)
-    o.add_argument("--lam", type=float, default=0.6)
-    o.add_argument("--seeds", type=int, default=10)
-    o.add_argument("--worlds", type=int, default=1024)
-    o.add_argument("--steps", type=int, default=10000)
-    o.add_argument("--eval-every", type=int, default=500)
-    o.add_argument("--eval-episodes", type=int, default=8)
-    o.add_argument("--target", type=float, default=0.95)
-    o.add_argument("--out", default=None)
-    try:
-        args = p.parse_args(argv)
-    except SystemExit as e:  # --help, or a bad option already reported in one line
-        return e.code
-    from commq_mjx import cli
-
-    from commq_mjx.checkpoint import CheckpointError
-    from commq_mjx.runs import RunError
-
-    return cli.run_command(lambda: _run(args), (ValueError, OSError, RunError, CheckpointError))
+RUNS = {EnvBench: run_env, TrainBench: bench_train, ControlBench: run_control, ScalingBench: run_scaling,
+        SolutionBench: run_solution}
+POSITIVE = ("batch", "steps", "repeats", "worlds_per_device", "devices", "seeds", "worlds", "eval_episodes",
+            "eval_every")
 
 
-def _run(args) -> int:
-    for name in ("batch", "steps", "repeats", "worlds_per_device", "devices", "seeds", "worlds", "eval_episodes",
-                 "eval_every"):
-        values = getattr(args, name, None)
-        values = values if isinstance(values, list) else [values] if values is not None else []
+def run(params) -> dict:
+    """Runs the benchmark `params` (one of the dataclasses above) and returns its result: the
+    rows, with the device, versions and date."""
+    for name in POSITIVE:
+        values = getattr(params, name, None)
+        values = values if isinstance(values, tuple) else [values] if values is not None else []
         for v in values:
             if v < 1:
                 raise ValueError(f"{name}={v} is invalid: allowed integers >= 1")
-    run = {"env": run_env, "train": bench_train, "control": run_control, "scaling": run_scaling,
-           "solution": run_solution}
-    rows = run[args.what](args)
-    result = {"device": _device_name(), "jax": jax.__version__, "python": platform.python_version(),
-              "date": time.strftime("%Y-%m-%d"), "rows": rows}
-    print_table(result)
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump(result, f, indent=1)
-    return 0
+    rows = RUNS[type(params)](params)
+    return {"device": _device_name(), "jax": jax.__version__, "python": platform.python_version(),
+            "date": time.strftime("%Y-%m-%d"), "rows": rows}
 
 
 def print_table(result: dict) -> None:
@@ -566,9 +605,3 @@ def print_table(result: dict) -> None:
         print(f"| {r['what']} | {r['layout']} | {r['contact_mode']} | {r.get('filter', '-')} | "
               f"{r.get('neighbors', '-')} | {r['batch']} | {r['robots']} | {r['decisions_per_s'] / 1e6:.3f} | "
               f"{r['compile_s']:.1f} |")
-
-
-if __name__ == "__main__":
-    import sys
-
-    sys.exit(main())

@@ -1,0 +1,3 @@
+from bench.bench import command
+
+command()

@@ -1,0 +1,54 @@
+"""Benchmarks (not tests): print a table and write JSON.
+
+  python -m bench env   [--batch 1024 4096 16384] [--robots 30] [--neighbors all_pairs grid] [--out ...]
+  python -m bench train [--batch 4096] [--robots 30] [--out docs/bench_train.json]
+  python -m bench control [--batch 4096] [--robots 30 100] [--out docs/bench_control.json]
+  python -m bench scaling [--devices 1 2 4 8] [--worlds-per-device 4096] [--out ...]
+  python -m bench solution [--arm community-system] [--robots 40] [--communities 5] [--seeds 10]
+
+Each subcommand's options are the fields of its parameters in `commq_mjx.benchmarks`, which
+measures; this file is its command line (`commq-bench`).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from typing import Annotated, Union
+
+import tyro
+
+from commq_mjx import benchmarks, cli
+from commq_mjx.checkpoint import CheckpointError
+from commq_mjx.runs import RunError
+
+Bench = Union[
+    Annotated[benchmarks.EnvBench, tyro.conf.subcommand("env")],
+    Annotated[benchmarks.TrainBench, tyro.conf.subcommand("train")],
+    Annotated[benchmarks.ControlBench, tyro.conf.subcommand("control")],
+    Annotated[benchmarks.ScalingBench, tyro.conf.subcommand("scaling")],
+    Annotated[benchmarks.SolutionBench, tyro.conf.subcommand("solution")],
+]
+
+
+def _main(argv) -> int:
+    params = cli.parse(Bench, list(sys.argv[1:] if argv is None else argv), prog="bench")
+    result = benchmarks.run(params)
+    benchmarks.print_table(result)
+    if params.out:
+        with open(params.out, "w") as f:
+            json.dump(result, f, indent=1)
+    return 0
+
+
+def main(argv=None) -> int:
+    return cli.run_command(lambda: _main(argv), (ValueError, OSError, RunError, CheckpointError))
+
+
+def command() -> None:
+    """The console command: main() with the process's exit status."""
+    cli.exit_process(main())
+
+
+if __name__ == "__main__":
+    command()
