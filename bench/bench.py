@@ -18,7 +18,7 @@ from typing import Annotated, Union
 
 import tyro
 
-from commq_mjx import benchmarks, cli
+from commq_mjx import benchmarks, cli, driver
 from commq_mjx.checkpoint import CheckpointError
 from commq_mjx.runs import RunError
 
@@ -33,7 +33,7 @@ Bench = Union[
 
 def _main(argv) -> int:
     params = cli.parse(Bench, list(sys.argv[1:] if argv is None else argv), prog="bench")
-    result = benchmarks.run(params)
+    result = benchmarks.run(params, train=driver.train)
     benchmarks.print_table(result)
     if params.out:
         with open(params.out, "w") as f:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import dataclasses
 import platform
 import time
-from typing import Literal, Optional
+from typing import Callable, Literal, Optional
 
 from commq_mjx._mjx import mjx  # first: quiets MJX's import
 import jax
@@ -526,17 +526,17 @@ def solution_point(curve: list[dict], target: float, min_rise: float = 0.05) -> 
     return out
 
 
-def run_solution(args) -> list[dict]:
+def run_solution(args, train: Callable) -> list[dict]:
     """Time to solution: train one arm of `seeds` seeds in one program with periodic greedy
     evaluations, then read from its curve when the mean greedy success reached `target`
     (`solution_point`). The wall clock includes compilation and the evaluations themselves, so
-    it depends on --eval-every and --eval-episodes."""
+    it depends on --eval-every and --eval-episodes. `train` is the trainer measured
+    (`driver.train`, given by the caller: the driver stands beside the benchmarks, not below)."""
     import os
     import shutil
     import tempfile
 
     from commq_mjx.config import RunConfig, apply_overrides, validate
-    from commq_mjx.driver import train
     from commq_mjx.experiments import ARMS
     from commq_mjx.runs import CURVE_FILE, read_metrics
 
@@ -577,22 +577,26 @@ def run_solution(args) -> list[dict]:
     return [row]
 
 
-RUNS = {EnvBench: run_env, TrainBench: bench_train, ControlBench: run_control, ScalingBench: run_scaling,
-        SolutionBench: run_solution}
+RUNS = {EnvBench: run_env, TrainBench: bench_train, ControlBench: run_control, ScalingBench: run_scaling}
 POSITIVE = ("batch", "steps", "repeats", "worlds_per_device", "devices", "seeds", "worlds", "eval_episodes",
             "eval_every")
 
 
-def run(params) -> dict:
+def run(params, train: Callable | None = None) -> dict:
     """Runs the benchmark `params` (one of the dataclasses above) and returns its result: the
-    rows, with the device, versions and date."""
+    rows, with the device, versions and date. `train`: the trainer a SolutionBench measures."""
     for name in POSITIVE:
         values = getattr(params, name, None)
         values = values if isinstance(values, tuple) else [values] if values is not None else []
         for v in values:
             if v < 1:
                 raise ValueError(f"{name}={v} is invalid: allowed integers >= 1")
-    rows = RUNS[type(params)](params)
+    if isinstance(params, SolutionBench):
+        if train is None:
+            raise ValueError("the time-to-solution benchmark needs the trainer it measures (train=driver.train)")
+        rows = run_solution(params, train)
+    else:
+        rows = RUNS[type(params)](params)
     return {"device": _device_name(), "jax": jax.__version__, "python": platform.python_version(),
             "date": time.strftime("%Y-%m-%d"), "rows": rows}
 

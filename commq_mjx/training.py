@@ -1,6 +1,6 @@
 """The batched training loop: one jitted `lax.scan` per chunk (act, env step, update, fresh
-resets), over S seeds x B worlds at once; a thin Python outer loop for logging and checkpoints
-lives in `train/train.py`.
+resets), over S seeds x B worlds at once; the Python outer loop for logging and checkpoints
+is `commq_mjx.driver`.
 
 Seeds are a batch axis like worlds: every array of the carry leads with (S, ...), each seed
 with its own learner state, RNG and worlds, nothing shared, so seed k of an S-seed program is
@@ -221,11 +221,6 @@ def unpack(env: CommqNavEnv, packed: dict, template: Carry) -> Carry:
     """Inverse of `pack`, rebuilding what the env does not keep from the template."""
     return Carry(agent=packed["agent"], env=env.restore_state(packed["env"], template.env), key=packed["key"],
                  ep_return=packed["ep_return"], ep_len=packed["ep_len"], env_steps=packed["env_steps"])
-
-
-def seed_slice(tree, k: int):
-    """Seed k of a seed-batched pytree (its leading axis)."""
-    return jax.tree.map(lambda x: x[k], tree)
 
 
 _SYNCS = [0]
