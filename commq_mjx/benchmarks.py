@@ -585,6 +585,9 @@ POSITIVE = ("batch", "steps", "repeats", "worlds_per_device", "devices", "seeds"
 def run(params, train: Callable | None = None) -> dict:
     """Runs the benchmark `params` (one of the dataclasses above) and returns its result: the
     rows, with the device, versions and date. `train`: the trainer a SolutionBench measures."""
+    for f in dataclasses.fields(params):
+        if getattr(params, f.name) == ():  # a list option given without values
+            raise ValueError(f"{f.name}=() is invalid: allowed one or more values")
     for name in POSITIVE:
         values = getattr(params, name, None)
         values = values if isinstance(values, tuple) else [values] if values is not None else []

@@ -182,6 +182,7 @@ def test_other_commands_reject_bad_values_in_one_line(tmp_path, capsys):
         (bench.main, ["nonsense"], "nonsense"),
         (bench.main, ["env", "--batch", "x"], "--batch"),
         (bench.main, ["env", "--batch", "0"], "batch"),
+        (bench.main, ["env", "--robots"], "robots=()"),
         (bench.main, ["env", "--robots", "1"], "num_robots=1"),
         (bench.main, ["env", "--neighbors", "kdtree"], "invalid choice"),
         (bench.main, ["solution", "--arm", "bogus"], "arm='bogus'"),
