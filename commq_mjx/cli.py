@@ -21,7 +21,8 @@ from typing import Any, Callable, TypeVar
 
 import tyro
 
-from commq_mjx.config import AGENT_ALIASES, deferred_checks
+from commq_mjx.agents import ALIASES
+from commq_mjx.config import deferred_checks
 
 T = TypeVar("T")
 _RULE = re.compile(r"^\s*[-─━]{6,}\s*$")
@@ -69,7 +70,11 @@ def _condense(text: str) -> str:
 
 
 def bool_flags(cls, prefix: str = "") -> set[str]:
-    """The flags (with their aliases) of every plain bool field of a dataclass tree."""
+    """The flags (with their aliases) of every plain bool field of a dataclass tree, or of every
+    subcommand of a Union of them."""
+    if typing.get_origin(cls) is typing.Union:
+        return set().union(*(bool_flags(typing.get_args(c)[0] if typing.get_origin(c) is typing.Annotated else c,
+                                        prefix) for c in typing.get_args(cls)))
     hints = typing.get_type_hints(cls, include_extras=True)
     out = set()
     for f in dataclasses.fields(cls):
@@ -134,8 +139,10 @@ def parse(cls: Callable[..., T], argv: list[str] | None, default: T | None = Non
         buf = io.StringIO()
         try:
             with deferred_checks(), contextlib.redirect_stderr(buf), contextlib.redirect_stdout(buf):
-                return tyro.cli(cls, args=argv, default=default, prog=prog, return_unknown_args=known_only,
-                                add_help=not known_only)
+                # no `default` at all for None: tyro would offer a Union of subcommands a "none" one
+                given = {} if default is None else {"default": default}
+                return tyro.cli(cls, args=argv, prog=prog, return_unknown_args=known_only, add_help=not known_only,
+                                **given)
         except SystemExit as e:
             if e.code in (0, None):
                 sys.stdout.write(buf.getvalue())
@@ -195,9 +202,9 @@ def apply_agent_alias(run, agent: str | None, argv: list[str]):
     """`--agent NAME` is short for `--learner.name L --learner.state S`; both at once must agree."""
     if agent is None:
         return run
-    if agent not in AGENT_ALIASES:
-        raise UsageError(f"agent={agent!r} is invalid: allowed one of {tuple(AGENT_ALIASES)}")
-    name, state = AGENT_ALIASES[agent]
+    if agent not in ALIASES:
+        raise UsageError(f"agent={agent!r} is invalid: allowed one of {tuple(ALIASES)}")
+    name, state = ALIASES[agent]
     for flag, want, got in (("--learner.name", name, run.learner.name), ("--learner.state", state, run.learner.state)):
         if has_flag(argv, flag) and got != want:
             raise UsageError(f"agent={agent!r} is invalid with {flag} {got}: --agent {agent} means {flag} {want}")

@@ -10,8 +10,10 @@ from __future__ import annotations
 import importlib
 from typing import Callable
 
-# name -> "module:factory", imported when first used; held by the config's schema, which checks
-# a run's learner name against it without importing any learner.
+# name -> "module:factory", imported when first used, and the familiar names of (learner, state
+# it sees) pairs (`--agent NAME`): data of the config's schema, which checks a run's learner name
+# against them without importing any learner.
+from commq_mjx.config import AGENT_ALIASES as ALIASES
 from commq_mjx.config import LEARNERS
 
 
@@ -34,6 +36,11 @@ def learns(name: str) -> bool:
     if isinstance(entry, str):
         return getattr(importlib.import_module(entry.split(":")[0]), "LEARNS", True)
     return getattr(entry, "learns", True)
+
+
+def learning_aliases() -> tuple[str, ...]:
+    """The aliases of learners that learn (a fixed policy has no update to train or time)."""
+    return tuple(a for a, (name, _) in ALIASES.items() if learns(name))
 
 
 def make_agent(learner, spec):
