@@ -12,6 +12,7 @@ command line is generated from them); `run(params)` measures and returns the row
 from __future__ import annotations
 
 import dataclasses
+import json
 import platform
 import time
 from typing import Callable, Literal, Optional
@@ -82,10 +83,12 @@ class TrainBench:
     """Steps per timed chunk."""
     repeats: int = 3
     """Timed calls (the median is reported)."""
-    agents: tuple[Learning, ...] = ("community", "baseline")  # type: ignore[valid-type]
+    agents: tuple[Learning, ...] = ("community", "dqn")  # type: ignore[valid-type]
     """Learners to time."""
-    variants: tuple[Literal[tuple(TRAIN_VARIANTS)], ...] = tuple(TRAIN_VARIANTS)  # type: ignore[valid-type]
-    """Stages switched off one at a time (the first is the reference)."""
+    variants: tuple[Literal[tuple(TRAIN_VARIANTS)], ...] = ("train", "no update")  # type: ignore[valid-type]
+    """Stages switched off one at a time (the first is the reference). Each variant compiles its own
+    chunk (about 30 s on an H100), so the default times the update's share alone and fits a
+    few-minute device call; every variant: `--variants` with all four names."""
     out: Optional[str] = None
     """Write the result as JSON here."""
 
@@ -130,8 +133,8 @@ class ScalingBench:
 class SolutionBench:
     """Wall clock until the greedy success of one arm reaches a target."""
 
-    arm: str = "community-system"
-    """An arm of `commq_mjx.experiments.ARMS`."""
+    arm: str = "dqn-system"
+    """An arm of `commq_mjx.experiments.ARMS` (default: the community DQN system)."""
     robots: int = 40
     """Robots per world."""
     communities: int = 5
@@ -506,13 +509,15 @@ def solution_point(curve: list[dict], target: float, min_rise: float = 0.05) -> 
     """Where a run's greedy curve (curve.jsonl rows, one per (step, seed)) first reaches a
     solution: the mean success over the seeds at each evaluation step, the first step at which it
     is >= `target`; else, if the curve rises by at least `min_rise` to its plateau, the first step
-    90 % of the way there (`metrics.convergence`); else none. `wall_s` is the time since training
-    began (compilation and every greedy evaluation before it included)."""
+    90 % of the way there (`metrics.convergence`); else none. `wall_s` is the time since launch
+    where the curve has it (`time/since_launch_s`), else since training began; compilation and every
+    greedy evaluation before it are included."""
     from commq_mjx import metrics
 
     steps = sorted({r["train/env_steps"] for r in curve})
     mean = [float(np.mean([r["eval/success_rate"] for r in curve if r["train/env_steps"] == s])) for s in steps]
-    wall = [max(r["time/wall_s"] for r in curve if r["train/env_steps"] == s) for s in steps]
+    key = "time/since_launch_s" if all("time/since_launch_s" in r for r in curve) else "time/wall_s"
+    wall = [max(r[key] for r in curve if r["train/env_steps"] == s) for s in steps]
     conv = metrics.convergence(mean, steps)
     out = {"curve_steps": steps, "curve_success": mean, "curve_wall_s": wall, "plateau_success": conv["plateau"],
            "reached": "never", "at_step": None, "wall_s_to_solution": None, "success_there": None}
@@ -538,7 +543,7 @@ def run_solution(args, train: Callable) -> list[dict]:
 
     from commq_mjx.config import RunConfig, apply_overrides, validate
     from commq_mjx.experiments import ARMS
-    from commq_mjx.runs import CURVE_FILE, read_metrics
+    from commq_mjx.runs import CURVE_FILE, SUMMARY_FILE, read_metrics
 
     if args.arm not in ARMS:
         raise ValueError(f"arm={args.arm!r} is invalid: allowed one of {sorted(ARMS)}")
@@ -558,6 +563,8 @@ def run_solution(args, train: Callable) -> list[dict]:
         train(run, os.path.join(where, "run"), progress=False)
         total = time.perf_counter() - t0
         point = solution_point(read_metrics(os.path.join(where, "run", CURVE_FILE)), args.target)
+        with open(os.path.join(where, "run", SUMMARY_FILE)) as f:
+            startup = json.load(f).get("startup", {})
     finally:
         shutil.rmtree(where, ignore_errors=True)
     row = {"what": f"time to solution {args.arm}", "layout": run.scenario.mjx_layout,
@@ -565,7 +572,8 @@ def run_solution(args, train: Callable) -> list[dict]:
            "communities": args.communities, "lam": args.lam, "seeds": args.seeds, "steps": args.steps,
            "eval_every": args.eval_every, "eval_episodes": args.eval_episodes, "target": args.target,
            # not a steady-state rate: the whole run, compilation and greedy evaluations included
-           "decisions_per_s": float("nan"), "compile_s": float("nan"),
+           "decisions_per_s": float("nan"), "compile_s": startup.get("compile_chunk_s", float("nan")),
+           "launch_to_first_step_s": startup.get("launch_to_first_step_s", float("nan")),
            "decisions_per_s_incl_compile_eval": args.seeds * args.worlds * args.robots * args.steps / total,
            "wall_s_total": total, **point}
     hit = point["at_step"] is not None
@@ -573,7 +581,8 @@ def run_solution(args, train: Callable) -> list[dict]:
           f"{args.seeds} seeds x {args.worlds} worlds: " + (
               f"{point['reached']} (mean success {point['success_there']:.2f}) at step {point['at_step']}, "
               f"{point['wall_s_to_solution']:.1f} s after launch" if hit else "no solution reached")
-          + f"; plateau {point['plateau_success']:.2f}; whole run {total:.1f} s", flush=True)
+          + f"; plateau {point['plateau_success']:.2f}; whole run {total:.1f} s; launch -> first training step "
+          f"{row['launch_to_first_step_s']:.1f} s, of it compiling the chunk {row['compile_s']:.1f} s", flush=True)
     return [row]
 
 

@@ -96,12 +96,12 @@ class _GreedyCurve:
     """Greedy evaluations of every seed on the same held-out layouts, every `eval_every` steps
     (and before the first step): one row per (step, seed) in curve.jsonl."""
 
-    def __init__(self, env, agent, run: RunConfig, path: str, started: float):
+    def __init__(self, env, agent, run: RunConfig, path: str, started: float, launched: float):
         import jax
 
         from commq_mjx import evaluation
 
-        self.loop, self.path, self.env, self.started = run.loop, path, env, started
+        self.loop, self.path, self.env, self.started, self.launched = run.loop, path, env, started, launched
         self.on = run.loop.eval_every > 0
         if self.on:
             self.rollout = evaluation.make_rollout(env, agent, run.loop.eval_episodes, trajectories=False)
@@ -114,12 +114,13 @@ class _GreedyCurve:
         from commq_mjx import evaluation
 
         _, traj, final = self.rollout(agent_states, self.key)
-        wall = time.perf_counter() - self.started  # since train() began, compilation included
+        now = time.perf_counter()
+        wall, since_launch = now - self.started, now - self.launched  # compilation included
         rows = []
         with open(self.path, "a") as f:
             for seed, summary in zip(seeds, evaluation.summarize_seeds(self.env, traj, final)):
                 row = {"train/env_steps": steps, "seed": seed, **{f"eval/{k}": summary[k] for k in CURVE_KEYS},
-                       "time/wall_s": wall}
+                       "time/wall_s": wall, "time/since_launch_s": since_launch}
                 f.write(_json_line(row))
                 rows.append(row)
         return rows
@@ -179,7 +180,7 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
             raise
         trainer.stop()
     if trainer.primary:
-        write_summary(run_dir, run)
+        write_summary(run_dir, run, trainer.startup)
     return trainer.result()
 
 
@@ -221,6 +222,8 @@ class _Trainer:
 
         self.run, self.run_dir, self.reached, self.replacing = run, run_dir, reached, replacing
         self.started, self.launched = started, launched
+        # seconds: launch -> train(), compiling the chunk, launch -> the first training step
+        self.startup = {"launch_to_train_s": started - launched}
         self.primary = is_primary()
         loop = run.loop
         self.seeds = [loop.seed + k for k in range(loop.num_seeds)]
@@ -252,7 +255,8 @@ class _Trainer:
             self.ckpt = RunCheckpoints(out_dir, keep=self.run.loop.keep, create=True)
         metrics_path = os.path.join(out_dir, METRICS_FILE) if self.primary else os.devnull
         self.curve = _GreedyCurve(self.env, self.agent, self.run,
-                                  os.path.join(out_dir, CURVE_FILE) if self.primary else os.devnull, self.started)
+                                  os.path.join(out_dir, CURVE_FILE) if self.primary else os.devnull, self.started,
+                                  self.launched)
         if self.reached is not None and self.primary:
             for path in (metrics_path, self.curve.path):
                 trim_metrics(path, self.reached)
@@ -271,7 +275,8 @@ class _Trainer:
         print("compiling the training chunk (once per run)...", file=sys.stderr, end="", flush=True)
         chunk = training.make_chunk(self.env, self.agent, loop.num_worlds, loop.chunk)
         self.step_fn = training.compile_chunk(chunk, self.carry, self.mesh)
-        print(f" {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+        self.startup["compile_chunk_s"] = time.perf_counter() - t0
+        print(f" {self.startup['compile_chunk_s']:.1f} s", file=sys.stderr)
         self.line_open = False
         cli.check_interrupt()  # Ctrl-C while compiling may have reached Python only in a callback XLA swallowed
 
@@ -299,6 +304,7 @@ class _Trainer:
             initial = jax.tree.map(jnp.copy, self.carry.agent)
         self.bar = tqdm(total=loop.steps, initial=self.steps, disable=not progress, unit="step", dynamic_ncols=True)
         t0, done_before = time.perf_counter(), self.steps
+        self.startup["launch_to_first_step_s"] = t0 - self.launched
         print(f"training from step {self.steps}, {t0 - self.launched:.1f} s after launch", file=sys.stderr)
         while self.steps < loop.steps:
             cli.check_interrupt()
@@ -424,10 +430,12 @@ def summary(run_dir: str, run: RunConfig) -> dict:
             "greedy_episodes": run.loop.eval_episodes, "seeds": seeds}
 
 
-def write_summary(run_dir: str, run: RunConfig) -> None:
+def write_summary(run_dir: str, run: RunConfig, startup: dict | None = None) -> None:
+    """summary.json; `startup`: this invocation's start-up timings (a resumed run's are its own)."""
     from commq_mjx.checkpoint import write_text_atomic
 
-    write_text_atomic(os.path.join(run_dir, SUMMARY_FILE), json.dumps(summary(run_dir, run), indent=1) + "\n")
+    s = summary(run_dir, run) | ({"startup": startup} if startup else {})
+    write_text_atomic(os.path.join(run_dir, SUMMARY_FILE), json.dumps(s, indent=1) + "\n")
 
 
 def read_summary(run_dir: str) -> dict:

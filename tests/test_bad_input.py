@@ -557,6 +557,9 @@ def test_training_closes_with_a_short_table_and_writes_summary_json(tmp_path, ca
     assert seed["greedy_success_rate"] == greedy["eval/success_rate"]
     assert seed["greedy_collision_events"] == greedy["eval/collision_events"]
     assert seed["episodes"] == sum(r["train/episodes"] for r in rows(out)) > 0
+    up = s["startup"]  # the time-to-solution benchmark reads these
+    assert 0 <= up["launch_to_train_s"] < up["launch_to_first_step_s"] and 0 < up["compile_chunk_s"]
+    assert greedy["time/since_launch_s"] > greedy["time/wall_s"] > 0
     assert 3 <= len(table) <= 6 and "greedy success" in table[0] and "collision events" in table[0], table
     cells = table[1].split()
     assert cells[:3] == ["0", "100", str(seed["episodes"])] and cells[4] == f"{greedy['eval/success_rate']:.2f}"
