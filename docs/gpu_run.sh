@@ -11,7 +11,7 @@ case "$1" in
   bench)
     python -m bench env --batch 4096 --robots 30 --contacts none --filter off on --steps 100 \
       --out "$OUT/bench_env.json" 2>&1 | tee "$OUT/bench_env.log"
-    python -m bench train --batch 4096 --robots 30 --steps 100 --agents community baseline dqn \
+    python -m bench train --batch 4096 --robots 30 --steps 100 --agents community baseline dqn --variants train 'no update' \
       --out "$OUT/bench_train.json" 2>&1 | tee "$OUT/bench_train.log"
     ;;
   scale)
