@@ -27,8 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from commq_mjx import control
-from commq_mjx.config import ControlConfig, ScenarioConfig
-from commq_mjx.env import CommqNavEnv
+from commq_mjx.config import ControlConfig, RunConfig, ScenarioConfig
+from commq_mjx.env import CommqNavEnv, env_from_run
 
 
 def _device_name() -> str:
@@ -188,7 +188,7 @@ def run_env(args) -> list[dict]:
     rows = _run_env_interleaved(args) if args.interleave else []
     for robots, layout, contact, filt, pairs in ([] if args.interleave else _env_settings(args)):
         cfg = _scenario(robots, contact_mode=contact, mjx_layout=layout, neighbors=pairs)
-        env = CommqNavEnv(cfg, control=ControlConfig(safety_filter=filt == "on"))
+        env = env_from_run(RunConfig(), cfg, control=ControlConfig(safety_filter=filt == "on"))
         for b in args.batch:
             jobs = [(f"env.step (consume {c})", lambda e, bb, c=c: bench_env_step(e, bb, args.steps, args.repeats, c))
                     for c in args.consume]
@@ -248,8 +248,8 @@ def _run_env_interleaved(args) -> list[dict]:
     """`run_env`'s env.step rows, timed by `bench_env_interleaved` (no raw or peer rows)."""
     jobs = []
     for robots, layout, contact, filt, pairs in _env_settings(args):
-        env = CommqNavEnv(_scenario(robots, contact_mode=contact, mjx_layout=layout, neighbors=pairs),
-                          control=ControlConfig(safety_filter=filt == "on"))
+        env = env_from_run(RunConfig(), _scenario(robots, contact_mode=contact, mjx_layout=layout, neighbors=pairs),
+                           control=ControlConfig(safety_filter=filt == "on"))
         for b in args.batch:
             for c in args.consume:
                 jobs.append(({"what": f"env.step (consume {c})", "layout": layout, "contact_mode": contact,
@@ -278,7 +278,7 @@ def run_control(args) -> list[dict]:
         for b in args.batch:
             base = None
             for name, ctl in CONTROL_VARIANTS.items():
-                env = CommqNavEnv(ScenarioConfig(num_robots=n), control=ctl)
+                env = env_from_run(RunConfig(), ScenarioConfig(num_robots=n), control=ctl)
                 r = bench_env_step(env, b, args.steps, args.repeats)
                 base = base or r
                 share = 1.0 - base["run_s"] / r["run_s"]

@@ -13,6 +13,8 @@ ahead and 10 / 14 are full speed hard right / hard left.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
@@ -153,29 +155,32 @@ def _speed_bounds(heading, w, dt, delta, pair_budget, normals, obstacle_budget):
     return ub_pair, ub_obs
 
 
-def _speed_bound(*args):
-    ub_pair, ub_obs = _speed_bounds(*args)
-    return jnp.minimum(jnp.min(ub_pair, -1, initial=jnp.inf), jnp.min(ub_obs, -1, initial=jnp.inf))
-
-
-def filter_reach(*, dt: float, robot_radius: float, margin: float, gamma: float, yield_share: float,
+def filter_reach(*, dt: float, robot_radius: float, margin: float, barrier_rate: float, yield_share: float,
                  max_speed: float, sensing_range: float) -> float:
-    """Metres beyond which no robot pair can bind the filter: a pair's bound on v_i is
-    gamma sigma (d^2 - D^2) / |2 dt delta . e_i| >= gamma sigma (d^2 - D^2) / (2 dt d), which is at
-    least max_speed (no command asks for more) once gamma sigma d^2 - 2 dt max_speed d - gamma sigma
+    """Metres beyond which no robot pair can bind the filter: with k = barrier_rate, a pair's
+    bound on v_i is k sigma (d^2 - D^2) / |2 dt delta . e_i| >= k sigma (d^2 - D^2) / (2 dt d), which
+    is at least max_speed (no command asks for more) once k sigma d^2 - 2 dt max_speed d - k sigma
     D^2 >= 0, sigma >= yield_share. So pairs farther apart change no command, no hold and no wait:
     a neighbour structure need only hold pairs within this (or the sensing range, if shorter)."""
-    k, d = gamma * yield_share, 2 * robot_radius + margin
+    k, d = barrier_rate * yield_share, 2 * robot_radius + margin
     v = dt * max_speed
     reach = (v + (v * v + k * k * d * d) ** 0.5) / k
     return min(sensing_range, reach * (1 + 1e-3) + 1e-3)  # a margin for rounding at the boundary
 
 
+class Filtered(NamedTuple):
+    """What `safety_filter` returns, per robot."""
+
+    cmd: jax.Array  # (N, 2) the filtered (v, omega)
+    started: jax.Array  # (N,) bool: began a keep-right manoeuvre
+    waiting: jax.Array  # (N,) bool: waits for a robot with priority
+
+
 def safety_filter(cmd: jax.Array, pos: jax.Array, heading: jax.Array, shares: jax.Array,
                   surface_normals: jax.Array, surface_gaps: jax.Array, yielding: jax.Array | None = None,
                   waited: jax.Array | None = None, *, dt: float, robot_radius: float, margin: float,
-                  gamma: float, sensing_range: float, yield_turn: float, max_speed: float, max_turn_rate: float,
-                  max_wait: int = 0, pairs: Candidates | None = None) -> tuple[jax.Array, jax.Array, jax.Array]:
+                  barrier_rate: float, sensing_range: float, yield_turn: float, max_speed: float,
+                  max_turn_rate: float, max_wait: int = 0, pairs: Candidates | None = None) -> Filtered:
     """Closed-form discrete-time barrier filter for unicycles (section 5.3); one world.
 
     Barriers: h_ij = |p_i - p_j|^2 - D^2 with D = 2 r + margin for robot pairs within
@@ -183,9 +188,10 @@ def safety_filter(cmd: jax.Array, pos: jax.Array, heading: jax.Array, shares: ja
     and wall (all convex, so that distance is a convex function of p). A robot's displacement over
     the step is d_i = v_i sinc(omega_i dt / 2) dt e_i along its chord direction e_i, so
     h_ij' >= h_ij + 2 delta_ij . (d_i - d_j) and g_ik' >= g_ik + n_ik . d_i exactly. Robot i takes
-    the share sigma_ij (`shares`, sigma_ij + sigma_ji <= 2 (1 - yield_share)) of each pair's budget:
-        2 delta_ij . d_i >= -gamma sigma_ij h_ij,      n_ik . d_i >= -gamma g_ik,
-    which gives h' >= (1 - 2 gamma max sigma) h >= 0 and g' >= (1 - gamma) g >= 0: from a safe
+    the share sigma_ij (`shares`, sigma_ij + sigma_ji <= 2 (1 - yield_share)) of each pair's budget;
+    with k = barrier_rate,
+        2 delta_ij . d_i >= -k sigma_ij h_ij,      n_ik . d_i >= -k g_ik,
+    which gives h' >= (1 - 2 k max sigma) h >= 0 and g' >= (1 - k) g >= 0: from a safe
     state the world stays safe for any commands the robots' policies pick. Every constraint is
     linear in v_i, and with omega_i held each is a bound v_i <= b; the minimal change of the
     command is v_i = clip(min(v_ref, bounds), 0, max_speed), the exact solution of the one-variable
@@ -204,17 +210,16 @@ def safety_filter(cmd: jax.Array, pos: jax.Array, heading: jax.Array, shares: ja
         kept by the caller).
     A robot with v_ref = 0 (parked) is never held back, so it stays put. `pairs`: the neighbour
     lists the pair constraints come from (None: all robots), with `shares` (N, K) on the same
-    slots. Returns the filtered (N, 2) command, which robots started a keep-right manoeuvre, and
-    which are waiting (N,).
+    slots.
     """
     n = pos.shape[0]
     dx, dy, real = pair_vectors(pos, pairs)  # p_i - p_j
     delta = (dx, dy)
     d2 = dx * dx + dy * dy
     near = (d2 < sensing_range ** 2) & real
-    # gamma sigma h for pairs in range (inf elsewhere), gamma g for surfaces: what each may spend
-    pair_budget = jnp.where(near, gamma * shares * (d2 - (2 * robot_radius + margin) ** 2), jnp.inf)
-    obstacle_budget = gamma * (surface_gaps - margin)
+    # k sigma h for pairs in range (inf elsewhere), k g for surfaces: what each may spend
+    pair_budget = jnp.where(near, barrier_rate * shares * (d2 - (2 * robot_radius + margin) ** 2), jnp.inf)
+    obstacle_budget = barrier_rate * (surface_gaps - margin)
     bounds = lambda w: _speed_bounds(heading, w, dt, delta, pair_budget, surface_normals, obstacle_budget)
     v_ref, w = cmd[:, 0], cmd[:, 1]
     ub_pair, ub_obs = bounds(w)
@@ -231,7 +236,7 @@ def safety_filter(cmd: jax.Array, pos: jax.Array, heading: jax.Array, shares: ja
     ub_pair, ub_obs = bounds(w)
     bound = jnp.minimum(jnp.min(ub_pair, -1, initial=jnp.inf), jnp.min(ub_obs, -1, initial=jnp.inf))
     v = jnp.clip(jnp.minimum(v_ref, bound), 0.0, max_speed)
-    return jnp.stack([v, jnp.clip(w, -max_turn_rate, max_turn_rate)], -1), turn, wait
+    return Filtered(jnp.stack([v, jnp.clip(w, -max_turn_rate, max_turn_rate)], -1), turn, wait)
 
 
 def avoid_steering(cmd: jax.Array, pos: jax.Array, heading: jax.Array, robot_radius: float, steer_range: float,

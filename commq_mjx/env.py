@@ -21,13 +21,15 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from typing import NamedTuple
+
 from brax import envs as _brax_envs
 from brax.envs.base import Env, State
 from flax import struct
 
 from commq_mjx import assignment, control, features, geometry, layout, metrics, neighbors, network, reward, scene
-from commq_mjx.config import (STATES, CommunityConfig, ControlConfig, DiscretizerConfig, ScenarioConfig,
-                              check_control_against, split_overrides)
+from commq_mjx.config import (STATES, CommunityConfig, ControlConfig, DiscretizerConfig, LearnerConfig, RunConfig,
+                              ScenarioConfig, check_control_against, split_overrides)
 
 ENV_NAME = "commq_nav"
 CONTACT_TOL = 0.01  # metres: a gap below this counts as touching
@@ -37,6 +39,17 @@ _DATA_KEEP = ("time", "qpos", "qvel", "qacc_warmstart", "ctrl")  # act is empty:
 
 def _wrap(a: jax.Array) -> jax.Array:
     return jnp.mod(a + jnp.pi, 2 * jnp.pi) - jnp.pi
+
+
+@struct.dataclass
+class Surfaces:
+    """The walls and obstacles as the safety filter reads them, (N, 4 + M, ...): the unit normal
+    from each surface toward the robot and the robot's surface gap to it. The percepts compute
+    them at the step's new positions and the world keeps them, so the next step's filter, at the
+    same positions, does not compute them again."""
+
+    normal: jax.Array  # (N, 4 + M, 2)
+    gap: jax.Array  # (N, 4 + M) centre distance minus the robot radius
 
 
 @struct.dataclass
@@ -69,6 +82,7 @@ class World:
     yield_timer: jax.Array  # (N,) int32 steps left of a keep-right manoeuvre
     waited: jax.Array  # (N,) int32 steps the robot has waited in a row for a robot with priority
     held: jax.Array  # (N,) bool: the safety filter changed the robot's command at the last step
+    surfaces: Surfaces | None  # the walls and obstacles seen from pos (None without the filter)
     # the episode so far
     path_length: jax.Array  # (N,)
     arrived: jax.Array  # (N,) bool
@@ -116,6 +130,58 @@ PAIR_COUNTS = ("collide", "collide_onset", "conflict", "conflict_onset", "upper_
 
 
 @struct.dataclass
+class Commands:
+    """What the commands stage decides: the (v, omega) each robot drives, (N, ...), and what the
+    safety filter keeps for the next step and reports."""
+
+    cmd: jax.Array  # (N, 2)
+    yield_timer: jax.Array  # (N,) int32 steps left of a keep-right manoeuvre
+    waited: jax.Array  # (N,) int32 steps waited in a row
+    held: jax.Array  # (N,) bool: the filter changed the command
+    filter_cut: jax.Array  # (N,) the speed the filter took away, a fraction of max_speed
+    waiting: jax.Array  # (N,) bool: waits for a robot with priority
+    nonfinite: jax.Array  # (N,) bool: a non-finite command, replaced by stop
+
+
+@struct.dataclass
+class Nearest:
+    """Each robot's nearest other robot (N, ...)."""
+
+    vec: jax.Array  # (N, 2) p_j - p_i (0: none seen)
+    dist: jax.Array  # (N,) inf: none seen
+    same: jax.Array  # (N,) bool: of the robot's community
+    vel: jax.Array  # (N, 2)
+
+
+@struct.dataclass
+class Sensed:
+    """The percepts stage's result, per robot."""
+
+    obs: jax.Array  # (N, D) Formula 1's observation
+    state_index: jax.Array  # (N,) int32 tabular state
+    place: jax.Array  # (N, 2) formation place
+    wall_gap: jax.Array  # (N,) surface gap to the nearest wall
+    obstacle_gap: jax.Array  # (N,) to the nearest obstacle (inf: none)
+    robot_gap: jax.Array  # (N,) to the nearest robot
+    nearest_dist: jax.Array  # (N,) centre distance to the nearest robot
+    surfaces: Surfaces | None  # for the next step's filter (None without the filter)
+
+
+@struct.dataclass
+class Events:
+    """Per robot (N,): what happened to it at this step, as the reward and the metrics read it."""
+
+    overlapping: jax.Array  # bool: its disc overlaps another's
+    collision_onset: jax.Array  # bool: an overlap began
+    in_conflict: jax.Array  # bool: a robot of another community within the safety distance
+    conflict_onset: jax.Array  # bool: such a conflict began
+    touching_obstacle: jax.Array  # bool
+    touching_wall: jax.Array  # bool
+    near_gap: jax.Array  # surface gap to the nearest robot
+    centroid_dist: jax.Array  # distance from its community's centroid
+
+
+@struct.dataclass
 class Kinematics:
     pos: jax.Array
     heading: jax.Array
@@ -143,6 +209,69 @@ class Communities:
     offsets: jax.Array  # (N, 2) each robot's formation offset d_i*
 
 
+@struct.dataclass
+class Observed:
+    """The shared observe path's result (reset and step): the world updated to the new positions,
+    and what the reward and the metrics read."""
+
+    world: World
+    obs: jax.Array
+    communities: Communities
+    exchange_now: jax.Array  # () bool: communities swapped aggregates at this step
+    events: Events
+    pairs: PairEvents
+
+
+@struct.dataclass
+class Outcome:
+    """What a step's own metrics read (`STEP_METRICS`)."""
+
+    commands: Commands
+    events: Events
+    arrived_now: jax.Array  # (N,) bool
+    arrived: jax.Array  # (N,) bool
+    terms: dict  # reward.TERMS -> (N,)
+
+
+def _count(x: jax.Array) -> jax.Array:
+    return jnp.sum(x).astype(jnp.float32)
+
+
+# The metrics a step adds to the pair and graph metrics (which reset reports too), each key once
+# beside its value: step reports these, reset reports them as zeros.
+STEP_METRICS = {
+    "env/obstacle_contacts": lambda o: _count(o.events.touching_obstacle),
+    "env/wall_contacts": lambda o: _count(o.events.touching_wall),
+    "env/arrivals": lambda o: _count(o.arrived_now),
+    "env/arrived_fraction": lambda o: jnp.mean(o.arrived.astype(jnp.float32)),
+    "env/nonfinite_commands": lambda o: _count(o.commands.nonfinite),
+    **{f"reward/{k}": (lambda o, k=k: jnp.mean(o.terms[k])) for k in reward.TERMS},
+}
+FILTER_METRICS = {  # with the safety filter on
+    "env/filter_interventions": lambda o: _count(o.commands.held),
+    "env/filter_speed_cut": lambda o: jnp.sum(o.commands.filter_cut),
+    "env/filter_waiting": lambda o: _count(o.commands.waiting),
+}
+
+
+class Ranges(NamedTuple):
+    """The ranges the short-range and the communication-range pair queries serve, and their
+    grids (None for all_pairs)."""
+
+    near: float
+    far: float
+    near_grid: neighbors.Grid | None
+    far_grid: neighbors.Grid | None
+
+
+def env_from_run(run: RunConfig, scenario: ScenarioConfig | None = None, community: CommunityConfig | None = None,
+                 control: ControlConfig | None = None) -> "CommqNavEnv":
+    """The env of a run, or with other parts the env it is evaluated or benchmarked on: the run's
+    discretizer and its learner's state and discount, so a changed gamma reaches every env."""
+    return CommqNavEnv(scenario or run.scenario, community or run.community, control or run.control,
+                       run.discretizer, state=run.learner.state, discount=run.learner.gamma)
+
+
 class CommqNavEnv(Env):
     """Community-aware multi-robot navigation (`commq_nav` in Brax's registry).
 
@@ -150,12 +279,14 @@ class CommqNavEnv(Env):
     scenario name): `CommqNavEnv(num_robots=40, num_communities=5, lam=0.5, scenario="dense")`.
     `state` is what the robots' learners see: 'community' (s_i = [x_i, x̄_c(i)]) or
     'independent' (x_i only); `community_reward` (default: with the community state) adds
-    lambda r_com to the reward.
+    lambda r_com to the reward. `discount` is the learner's gamma, for the formation shaping; None
+    takes the run config's default (`LearnerConfig.gamma`): an env of a run comes from
+    `env_from_run`, which passes the run's own.
     """
 
     def __init__(self, scenario: ScenarioConfig | str | None = None, community: CommunityConfig | None = None,
                  control: ControlConfig | None = None, discretizer: DiscretizerConfig | None = None,
-                 state: str = "community", discount: float = 0.95, **overrides):
+                 state: str = "community", discount: float | None = None, **overrides):
         if isinstance(scenario, str):
             overrides["name"] = scenario
             scenario = None
@@ -169,7 +300,7 @@ class CommqNavEnv(Env):
         self.control, self.discretizer = parts["control"], parts["discretizer"]
         check_control_against(self.control, self.scenario)
         self.state_kind = state
-        self.discount = float(discount)
+        self.discount = float(LearnerConfig().gamma if discount is None else discount)
         self.community_state = state == "community"
         on = self.community.community_reward
         self.lam = float(self.community.lam) if (self.community_state if on is None else on) else 0.0
@@ -194,7 +325,7 @@ class CommqNavEnv(Env):
         self._members = jnp.asarray(members)
         self._travel_heading = jnp.asarray(lay.travel_heading, jnp.float32)
         self._grid = cfg.neighbors == "grid"
-        self._near_range, self._far_range, self._near_grid, self._far_grid = self._grids()
+        self._near_range, self._far_range, self._near_grid, self._far_grid = self._ranges()
 
         self._per_robot = cfg.mjx_layout == "per_robot"
         self.mj_model: mujoco.MjModel = scene.build_model(cfg, 1 if self._per_robot else n)
@@ -207,16 +338,15 @@ class CommqNavEnv(Env):
             data0 = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), data0)
         self._data0 = data0
 
-    def _grids(self) -> tuple[float, float, neighbors.Grid | None, neighbors.Grid | None]:
-        """The ranges the short-range and the communication-range grid serve, and those grids
-        (None for all_pairs). Each cell is at least as wide as the longest range its pairs are
-        read at, so no pair in range is missed while no cell overflows."""
+    def _ranges(self) -> Ranges:
+        """Each grid cell is at least as wide as the longest range its pairs are read at, so no
+        pair in range is missed while no cell overflows."""
         cfg, ctl = self.scenario, self.control
         r = cfg.robot_radius
         near = [2 * r, cfg.safety_distance]
         if ctl.safety_filter:  # pairs beyond the filter's reach can never bind it
             near.append(control.filter_reach(dt=cfg.decision_dt, robot_radius=r, margin=ctl.safety_margin,
-                                             gamma=ctl.barrier_rate, yield_share=ctl.yield_share,
+                                             barrier_rate=ctl.barrier_rate, yield_share=ctl.yield_share,
                                              max_speed=cfg.max_speed, sensing_range=ctl.sensing_range))
             if ctl.steer_gain > 0:
                 near.append(ctl.steer_range + 2 * r)
@@ -224,9 +354,9 @@ class CommqNavEnv(Env):
             near.append(ctl.repulsion_range + 2 * r)
         far = max(cfg.comm_range, *near)
         if not self._grid:
-            return max(near), far, None, None
-        return (max(near), far, neighbors.Grid.covering(cfg.arena, max(near), cfg.grid_near_capacity),
-                neighbors.Grid.covering(cfg.arena, far, cfg.grid_cell_capacity))
+            return Ranges(max(near), far, None, None)
+        return Ranges(max(near), far, neighbors.Grid.covering(cfg.arena, max(near), cfg.grid_near_capacity),
+                      neighbors.Grid.covering(cfg.arena, far, cfg.grid_cell_capacity))
 
     # ------------------------------------------------------------------ Brax Env interface
     @property
@@ -266,20 +396,16 @@ class CommqNavEnv(Env):
         return state.info["world"]
 
     # ------------------------------------------------------------------ stage: commands
-    def _commands(self, w: World, action: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, dict]:
-        """Action -> (v, omega) -> formation blend -> parking -> wall guard -> safety filter;
-        also the robots' yield-manoeuvre timers for the next step, which robots the filter held
-        back (changed their command), and the stage's metrics.
+    def _commands(self, w: World, action: jax.Array) -> Commands:
+        """Action -> (v, omega) -> formation blend -> parking -> wall guard -> safety filter.
         A command with a non-finite entry is replaced by stop (0, 0) and counted."""
         cfg, ctl = self.scenario, self.control
         finite = jnp.all(jnp.isfinite(action), axis=-1) if action.ndim == 2 else jnp.ones(action.shape, bool)
         if action.ndim == 1 and ctl.action_frame == "goal":
-            learned = control.goal_frame_command(action, w.pos, w.heading, w.goal, cfg.max_speed, cfg.max_turn_rate)
+            cmd = control.goal_frame_command(action, w.pos, w.heading, w.goal, cfg.max_speed, cfg.max_turn_rate)
         else:
-            learned = control.to_command(jnp.where(finite[:, None], action, 0.0) if action.ndim == 2 else action,
-                                         cfg.max_speed, cfg.max_turn_rate)
-        cmd = learned
-        m = {"env/nonfinite_commands": jnp.sum(~finite).astype(jnp.float32)}
+            cmd = control.to_command(jnp.where(finite[:, None], action, 0.0) if action.ndim == 2 else action,
+                                     cfg.max_speed, cfg.max_turn_rate)
         pairs = neighbors.candidates(w.pos, self._near_grid, ((w.labels, -1),)) if self._grid else None
         labels_j = pairs.extra[0] if self._grid else None
         if ctl.formation_blend > 0:
@@ -292,30 +418,32 @@ class CommqNavEnv(Env):
         cmd = jnp.where(active[:, None], cmd, 0.0)  # an arrived robot parks
         r = cfg.robot_radius
         cmd = control.wall_guard(w.pos, w.heading, cmd, cfg.decision_dt, r, cfg.arena - r)
-        timer, waited = w.yield_timer, w.waited
-        held, cut = jnp.zeros_like(active), jnp.zeros(active.shape)
-        if ctl.safety_filter and ctl.steer_gain > 0:
+        none = jnp.zeros_like(active)
+        out = Commands(cmd=cmd, yield_timer=w.yield_timer, waited=w.waited, held=none, filter_cut=jnp.zeros(active.shape),
+                       waiting=none, nonfinite=~finite)
+        return self._filter(w, out, active, pairs, labels_j) if ctl.safety_filter else out
+
+    def _filter(self, w: World, c: Commands, active: jax.Array, pairs: neighbors.Candidates | None,
+                labels_j: jax.Array | None) -> Commands:
+        """Avoidance steering and the safety filter (`control.safety_filter`) on the commands;
+        the robots' yield-manoeuvre timers and wait counts for the next step, which robots the
+        filter held back (changed their command) and the speed it took away."""
+        cfg, ctl = self.scenario, self.control
+        r, cmd = cfg.robot_radius, c.cmd
+        if ctl.steer_gain > 0:
             cmd = control.avoid_steering(cmd, w.pos, w.heading, r, ctl.steer_range, ctl.steer_gain, cfg.max_turn_rate,
                                          pairs=pairs)
-        if ctl.safety_filter:
-            shares = control.pair_shares(w.labels, w.priority, w.exchange.priority, w.exchange.valid,
-                                         ctl.yield_share, pairs, labels_j)
-            vecs, dists = geometry.surfaces(w.pos, cfg.obstacle_set, cfg.arena, jnp)
-            normals = -vecs / jnp.maximum(jnp.linalg.norm(vecs, axis=-1, keepdims=True), 1e-9)
-            ref = cmd
-            cmd, started, wait = control.safety_filter(
-                cmd, w.pos, w.heading, shares, normals, dists - r, (timer > 0) & active, w.waited,
-                dt=cfg.decision_dt, robot_radius=r, margin=ctl.safety_margin, gamma=ctl.barrier_rate,
-                sensing_range=ctl.sensing_range, yield_turn=ctl.yield_turn, max_speed=cfg.max_speed,
-                max_turn_rate=cfg.max_turn_rate, max_wait=ctl.max_wait, pairs=pairs)
-            timer = jnp.where(started, ctl.yield_steps, jnp.maximum(timer - 1, 0))
-            waited = jnp.where(wait, w.waited + 1, 0)
-            m["env/filter_waiting"] = jnp.sum(wait).astype(jnp.float32)
-            cut = jnp.maximum(ref[:, 0] - cmd[:, 0], 0.0) / cfg.max_speed
-            held = active & ((cut > 1e-3) | (jnp.abs(ref[:, 1] - cmd[:, 1]) > 1e-3))
-            m["env/filter_interventions"] = jnp.sum(held).astype(jnp.float32)
-            m["env/filter_speed_cut"] = jnp.sum(cut)
-        return cmd, (timer, waited), (held, cut), m
+        shares = control.pair_shares(w.labels, w.priority, w.exchange.priority, w.exchange.valid, ctl.yield_share,
+                                     pairs, labels_j)
+        f = control.safety_filter(
+            cmd, w.pos, w.heading, shares, w.surfaces.normal, w.surfaces.gap, (w.yield_timer > 0) & active, w.waited,
+            dt=cfg.decision_dt, robot_radius=r, margin=ctl.safety_margin, barrier_rate=ctl.barrier_rate,
+            sensing_range=ctl.sensing_range, yield_turn=ctl.yield_turn, max_speed=cfg.max_speed,
+            max_turn_rate=cfg.max_turn_rate, max_wait=ctl.max_wait, pairs=pairs)
+        cut = jnp.maximum(cmd[:, 0] - f.cmd[:, 0], 0.0) / cfg.max_speed
+        return c.replace(cmd=f.cmd, yield_timer=jnp.where(f.started, ctl.yield_steps, jnp.maximum(w.yield_timer - 1, 0)),
+                         waited=jnp.where(f.waiting, w.waited + 1, 0), waiting=f.waiting, filter_cut=cut,
+                         held=active & ((cut > 1e-3) | (jnp.abs(cmd[:, 1] - f.cmd[:, 1]) > 1e-3)))
 
     # ------------------------------------------------------------------ stage: physics
     def _physics(self, data: mjx.Data, cmd: jax.Array) -> mjx.Data:
@@ -405,7 +533,7 @@ class CommqNavEnv(Env):
 
     # ------------------------------------------------------------------ stage: percepts and features
     def _percepts(self, kin: Kinematics, goal: jax.Array, c: Communities, rx: network.Exchange, held: jax.Array,
-                  near: neighbors.Candidates | None):
+                  near: neighbors.Candidates | None) -> Sensed:
         """Each robot's percepts, its observation (Formula 1) and its tabular state index; also
         the surface gaps and each robot's distance to its nearest robot."""
         cfg, s = self.scenario, self.num_labels
@@ -420,8 +548,8 @@ class CommqNavEnv(Env):
         vecs, dists = geometry.surfaces(kin.pos, cfg.obstacle_set, cfg.arena, jnp)
         nearest = jnp.argmin(dists, axis=-1)
         obst_vec = jnp.take_along_axis(vecs, nearest[:, None, None], 1)[:, 0]
-        to_near, near_dist, near_same, near_vel = self._nearest_robot(kin, c, near)
-        closing = -jnp.sum(to_near * (near_vel - kin.vel), -1) / jnp.maximum(jnp.linalg.norm(to_near, axis=-1), 1e-6)
+        nr = self._nearest_robot(kin, c, near)
+        closing = -jnp.sum(nr.vec * (nr.vel - kin.vel), -1) / jnp.maximum(jnp.linalg.norm(nr.vec, axis=-1), 1e-6)
         ego = lambda v: features.rotate(v, -kin.heading)
         place = c.centroid[own] + c.offsets
         p = features.Percepts(
@@ -430,10 +558,10 @@ class CommqNavEnv(Env):
             turn_rate=kin.omega,
             obstacle_ego=ego(obst_vec),
             obstacle_gap=jnp.min(dists, -1) - cfg.robot_radius,
-            robot_ego=ego(to_near),
-            robot_gap=near_dist - 2 * cfg.robot_radius,
+            robot_ego=ego(nr.vec),
+            robot_gap=nr.dist - 2 * cfg.robot_radius,
             robot_closing=closing,
-            robot_same=near_same,
+            robot_same=nr.same,
             held=held,
             centroid_ego=ego(c.centroid[own] - kin.pos),
             community_vel_ego=ego(c.mean_vel[own]),
@@ -450,9 +578,16 @@ class CommqNavEnv(Env):
         wall_gap = jnp.min(dists[:, :geometry.NUM_WALLS], -1) - cfg.robot_radius
         obstacle_gap = (jnp.min(dists[:, geometry.NUM_WALLS:], -1) - cfg.robot_radius
                         if dists.shape[1] > geometry.NUM_WALLS else jnp.full_like(wall_gap, jnp.inf))
-        return obs, state_index, place, wall_gap, obstacle_gap, p.robot_gap, near_dist
+        return Sensed(obs=obs, state_index=state_index, place=place, wall_gap=wall_gap, obstacle_gap=obstacle_gap,
+                      robot_gap=p.robot_gap, nearest_dist=nr.dist,
+                      surfaces=self._filter_surfaces(vecs, dists) if self.control.safety_filter else None)
 
-    def _nearest_robot(self, kin: Kinematics, c: Communities, near: neighbors.Candidates | None):
+    def _filter_surfaces(self, vecs: jax.Array, dists: jax.Array) -> Surfaces:
+        """`geometry.surfaces`' vectors and distances as the safety filter reads them."""
+        normal = -vecs / jnp.maximum(jnp.linalg.norm(vecs, axis=-1, keepdims=True), 1e-9)
+        return Surfaces(normal=normal, gap=dists - self.scenario.robot_radius)
+
+    def _nearest_robot(self, kin: Kinematics, c: Communities, near: neighbors.Candidates | None) -> Nearest:
         """Per robot the vector to its nearest other robot, their distance, whether it is of the
         robot's community and its velocity. On the grid the nearer of the short-range list's and
         the communication-range list's nearest, so that a full far cell (a jam) cannot hide a
@@ -461,7 +596,8 @@ class CommqNavEnv(Env):
         if c.pairs is None:
             rdist = jnp.where(jnp.eye(self.num_robots, dtype=bool), jnp.inf, c.dist)
             at = jnp.argmin(rdist, axis=-1)
-            return kin.pos[at] - kin.pos, jnp.min(rdist, axis=-1), c.labels[at] == c.labels, kin.vel[at]
+            return Nearest(vec=kin.pos[at] - kin.pos, dist=jnp.min(rdist, axis=-1), same=c.labels[at] == c.labels,
+                           vel=kin.vel[at])
 
         def nearest(p: neighbors.Candidates, within: float):
             dist, slot = neighbors.argmin_last(p.dist)  # padding and i itself sit FAR away
@@ -475,7 +611,8 @@ class CommqNavEnv(Env):
         found = jnp.isfinite(dist)
         j = jnp.where(found, jnp.where(by_near, jn, jf), 0)
         to_near = jnp.where(found[:, None], jnp.where(by_near[:, None], vn, vf), 0.0)
-        return to_near, dist, found & (c.labels[j] == c.labels), jnp.where(found[:, None], kin.vel[j], kin.vel)
+        return Nearest(vec=to_near, dist=dist, same=found & (c.labels[j] == c.labels),
+                       vel=jnp.where(found[:, None], kin.vel[j], kin.vel))
 
     def _near_pairs(self, prev: World, kin: Kinematics, labels: jax.Array) -> neighbors.Candidates:
         """The short-range grid's candidates now, with each slot's community and its robot's
@@ -511,29 +648,28 @@ class CommqNavEnv(Env):
                           conflict_onset=conflict & ~was_conflict, pairs=p, same=same)
 
     # ------------------------------------------------------------------ the shared observe path
-    def _observe(self, w: World, kin: Kinematics, key: jax.Array, cold: bool):
+    def _observe(self, w: World, kin: Kinematics, key: jax.Array, cold: bool) -> Observed:
         """Graph and communities -> exchange -> percepts, and the step's pairwise events."""
         c = self._communities(w, kin, key, cold)
         exchange_now = jnp.asarray(cold) | (jnp.mod(w.step, self.community.exchange_every) == 0)
         rx = self._exchange(w, c, exchange_now)
         near = self._near_pairs(w, kin, c.labels) if self._grid else None
-        obs, state_index, place, wall_gap, obstacle_gap, robot_gap, near_dist = self._percepts(
-            kin, w.goal, c, rx, w.held, near)
-        pe = self._pair_events(w, c.labels, c, near, cold).pair_counts().replace(nearest=near_dist)
+        sensed = self._percepts(kin, w.goal, c, rx, w.held, near)
+        pe = self._pair_events(w, c.labels, c, near, cold).pair_counts().replace(nearest=sensed.nearest_dist)
         n_of = pe.counts
         formation_dev = jnp.linalg.norm((kin.pos - c.centroid[c.labels]) - c.offsets, axis=-1)
         grid = self._grid
         w = w.replace(pos=kin.pos, heading=kin.heading, vel=kin.vel, omega=kin.omega, goal_dist=kin.goal_dist,
-                      labels=c.labels, priority=-c.mean_goal_dist, place=place,
+                      labels=c.labels, priority=-c.mean_goal_dist, place=sensed.place,
                       community_vel=c.mean_vel[c.labels], exchange=rx,
                       conflict=n_of["conflict"] > 0 if grid else pe.conflict,
-                      collide=n_of["collide"] > 0 if grid else pe.collide, state_index=state_index,
-                      potential=reward.formation_potential(self.community, formation_dev))
-        events = dict(overlapping=n_of["collide"] > 0, collision_onset=n_of["collide_onset"] > 0,
-                      touching_obstacle=obstacle_gap < CONTACT_TOL, touching_wall=wall_gap < CONTACT_TOL,
-                      near_gap=robot_gap, centroid_dist=c.spread, in_conflict=n_of["conflict"] > 0,
-                      conflict_onset=n_of["conflict_onset"] > 0)
-        return w, obs, c, exchange_now, events, pe
+                      collide=n_of["collide"] > 0 if grid else pe.collide, state_index=sensed.state_index,
+                      potential=reward.formation_potential(self.community, formation_dev), surfaces=sensed.surfaces)
+        events = Events(overlapping=n_of["collide"] > 0, collision_onset=n_of["collide_onset"] > 0,
+                        touching_obstacle=sensed.obstacle_gap < CONTACT_TOL, touching_wall=sensed.wall_gap < CONTACT_TOL,
+                        near_gap=sensed.robot_gap, centroid_dist=c.spread, in_conflict=n_of["conflict"] > 0,
+                        conflict_onset=n_of["conflict_onset"] > 0)
+        return Observed(world=w, obs=sensed.obs, communities=c, exchange_now=exchange_now, events=events, pairs=pe)
 
     def _graph_metrics(self, c: Communities, pe: PairEvents, exchange_now) -> dict:
         s = self.num_labels
@@ -635,85 +771,89 @@ class CommqNavEnv(Env):
             labels=task_labels if self.community.label_source == "assigned" else jnp.arange(n, dtype=jnp.int32),
             priority=jnp.zeros((s,)), place=pos, community_vel=jnp.zeros((n, 2)),
             exchange=network.Exchange.empty(s), conflict=jnp.zeros(pair_shape, bool), collide=jnp.zeros(pair_shape, bool),
-            yield_timer=jnp.zeros((n,), jnp.int32), waited=jnp.zeros((n,), jnp.int32), held=false, path_length=zeros, arrived=false,
+            yield_timer=jnp.zeros((n,), jnp.int32), waited=jnp.zeros((n,), jnp.int32), held=false, surfaces=None,
+            path_length=zeros, arrived=false,
             arrival_step=jnp.full((n,), -1, jnp.int32), time_up=jnp.zeros((), bool), potential=zeros, robot_reward=zeros,
             state_index=jnp.zeros((n,), jnp.int32), rng=k_next)
-        w, obs, c, exchange_now, _, pe = self._observe(w, self._kinematics(data, goal), k_obs, cold=True)
-        m = {**self._pair_metrics(w, c, pe, exchange_now), **self._zero_step_metrics()}
-        return State(pipeline_state=data, obs=obs, reward=jnp.zeros(()), done=jnp.zeros(()), metrics=m,
-                     info={"world": w})
+        o = self._observe(w, self._kinematics(data, goal), k_obs, cold=True)
+        m = {**self._pair_metrics(o.world, o.communities, o.pairs, o.exchange_now),
+             **{k: jnp.zeros(()) for k in self._step_metrics()}}
+        return State(pipeline_state=data, obs=o.obs, reward=jnp.zeros(()), done=jnp.zeros(()), metrics=m,
+                     info={"world": o.world})
 
-    def _zero_step_metrics(self) -> dict:
-        keys = ["env/obstacle_contacts", "env/wall_contacts", "env/arrivals", "env/arrived_fraction",
-                "env/nonfinite_commands"]
-        if self.control.safety_filter:
-            keys += ["env/filter_interventions", "env/filter_speed_cut", "env/filter_waiting"]
-        keys += [f"reward/{t}" for t in reward.IND_TERMS + reward.COM_TERMS]
-        keys += ["reward/individual", "reward/community", "reward/total"]
-        return {k: jnp.zeros(()) for k in keys}
+    def _step_metrics(self) -> dict:
+        """Key -> value from the step's `Outcome`, for the metrics a step adds."""
+        return {**STEP_METRICS, **(FILTER_METRICS if self.control.safety_filter else {})}
 
     # ------------------------------------------------------------------ step
     def step(self, state: State, action: jax.Array) -> State:
         """One decision of every robot: `action` int (N,) indices into `control.action_table`
         (clipped into range) or float (N, 2) (v, omega) commands (clipped to the limits; a
         non-finite command is replaced by stop and counted in env/nonfinite_commands)."""
-        action = jnp.asarray(action)
-        n = self.num_robots
-        ok = action.shape == (n,) if jnp.issubdtype(action.dtype, jnp.integer) else action.shape == (n, 2)
-        if not ok or action.dtype == jnp.bool_:
-            raise ValueError(f"action of shape {action.shape} and dtype {action.dtype} is invalid: allowed int ({n},) "
-                             f"action indices or float ({n}, 2) (v, omega) commands for one world")
-        cfg = self.scenario
+        action = self._checked(action)
         prev = self.world(state)
-        cmd, (yield_timer, waited), (held, filter_cut), m_cmd = self._commands(prev, action)
-        data = self._physics(state.pipeline_state, cmd)
+        cmds = self._commands(prev, action)
+        data = self._physics(state.pipeline_state, cmds.cmd)
         key, k_obs = jax.random.split(prev.rng)
-        w = prev.replace(step=prev.step + 1, yield_timer=yield_timer, waited=waited, held=held, rng=key)
-        w, obs, c, exchange_now, ev, pe = self._observe(w, self._kinematics(data, w.goal), k_obs, cold=False)
-
+        w = prev.replace(step=prev.step + 1, yield_timer=cmds.yield_timer, waited=cmds.waited, held=cmds.held, rng=key)
+        o = self._observe(w, self._kinematics(data, w.goal), k_obs, cold=False)
+        w, ev = o.world, o.events
         active = ~prev.arrived
-        arrived_now = active & (w.goal_dist < cfg.goal_radius)
+        arrived_now = active & (w.goal_dist < self.scenario.goal_radius)
         robot_reward, terms = reward.community_reward(
             self.community, self.lam, discount=self.discount, prev_goal_dist=prev.goal_dist, goal_dist=w.goal_dist,
-            active=active, arrived_now=arrived_now, collision_onset=ev["collision_onset"],
-            overlapping=ev["overlapping"], near_gap=ev["near_gap"],
-            touching=ev["touching_obstacle"] | ev["touching_wall"], filter_cut=filter_cut,
-            prev_potential=prev.potential, potential=w.potential, centroid_dist=ev["centroid_dist"],
-            conflict_onset=ev["conflict_onset"], in_conflict=ev["in_conflict"])
-
+            active=active, arrived_now=arrived_now, collision_onset=ev.collision_onset, overlapping=ev.overlapping,
+            near_gap=ev.near_gap, touching=ev.touching_obstacle | ev.touching_wall, filter_cut=cmds.filter_cut,
+            prev_potential=prev.potential, potential=w.potential, centroid_dist=ev.centroid_dist,
+            conflict_onset=ev.conflict_onset, in_conflict=ev.in_conflict)
+        # the episode: it ends when every robot has arrived or on the time limit
         arrived = prev.arrived | arrived_now
         all_arrived = jnp.all(arrived)
         time_up = w.step >= self.episode_steps
         w = w.replace(path_length=prev.path_length + jnp.linalg.norm(w.pos - prev.pos, axis=-1), arrived=arrived,
                       arrival_step=jnp.where(arrived_now, w.step, prev.arrival_step),
                       time_up=time_up & ~all_arrived, robot_reward=robot_reward)
-        m = self._pair_metrics(w, c, pe, exchange_now)
-        m.update(m_cmd)
-        m.update({
-            "env/obstacle_contacts": jnp.sum(ev["touching_obstacle"]).astype(jnp.float32),
-            "env/wall_contacts": jnp.sum(ev["touching_wall"]).astype(jnp.float32),
-            "env/arrivals": jnp.sum(arrived_now).astype(jnp.float32),
-            "env/arrived_fraction": jnp.mean(arrived.astype(jnp.float32)),
-        })
-        m.update({f"reward/{k}": jnp.mean(v) for k, v in terms.items()})
+        out = Outcome(commands=cmds, events=ev, arrived_now=arrived_now, arrived=arrived, terms=terms)
+        m = {**self._pair_metrics(w, o.communities, o.pairs, o.exchange_now),
+             **{k: f(out) for k, f in self._step_metrics().items()}}
         done = (all_arrived | time_up).astype(jnp.float32)
-        return state.replace(pipeline_state=data, obs=obs, reward=jnp.mean(robot_reward), done=done, metrics=m,
+        return state.replace(pipeline_state=data, obs=o.obs, reward=jnp.mean(robot_reward), done=done, metrics=m,
                              info={**state.info, "world": w})
+
+    def _checked(self, action) -> jax.Array:
+        action = jnp.asarray(action)
+        n = self.num_robots
+        ok = action.shape == (n,) if jnp.issubdtype(action.dtype, jnp.integer) else action.shape == (n, 2)
+        if not ok or action.dtype == jnp.bool_:
+            raise ValueError(f"action of shape {action.shape} and dtype {action.dtype} is invalid: allowed int ({n},) "
+                             f"action indices or float ({n}, 2) (v, omega) commands for one world")
+        return action
 
     # ------------------------------------------------------------------ checkpoints
     @staticmethod
     def checkpoint_state(state: State) -> dict:
-        """The part of a (batched) state a checkpoint keeps: mjx.Data cut to what a step reads."""
+        """The part of a (batched) state a checkpoint keeps: mjx.Data cut to what a step reads,
+        the world without its surfaces (they follow from the positions)."""
         data = {k: getattr(state.pipeline_state, k) for k in _DATA_KEEP}
         return {"data": data, "obs": state.obs, "reward": state.reward, "done": state.done,
-                "metrics": state.metrics, "world": state.info["world"]}
+                "metrics": state.metrics, "world": state.info["world"].replace(surfaces=None)}
 
-    @staticmethod
-    def restore_state(kept: dict, template: State) -> State:
-        """Inverse of `checkpoint_state`, rebuilding mjx.Data from the template's."""
+    def restore_state(self, kept: dict, template: State) -> State:
+        """Inverse of `checkpoint_state`, rebuilding mjx.Data from the template's and the
+        surfaces from the positions."""
         data = template.pipeline_state.replace(**kept["data"])
+        w = kept["world"]
+        if self.control.safety_filter:
+            w = w.replace(surfaces=jax.jit(self._surfaces_at)(w.pos))
         return template.replace(pipeline_state=data, obs=kept["obs"], reward=kept["reward"], done=kept["done"],
-                                metrics=kept["metrics"], info={**template.info, "world": kept["world"]})
+                                metrics=kept["metrics"], info={**template.info, "world": w})
+
+    def _surfaces_at(self, pos: jax.Array) -> Surfaces:
+        """`Surfaces` of positions (..., N, 2), any leading axes (one row of points at a time)."""
+        cfg = self.scenario
+        flat = pos.reshape(-1, 2)
+        s = self._filter_surfaces(*geometry.surfaces(flat, cfg.obstacle_set, cfg.arena, jnp))
+        return jax.tree.map(lambda x: x.reshape(pos.shape[:-1] + x.shape[1:]), s)
 
 
 _brax_envs.register_environment(ENV_NAME, CommqNavEnv)

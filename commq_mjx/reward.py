@@ -17,6 +17,8 @@ from commq_mjx.config import CommunityConfig
 
 IND_TERMS = ("progress", "arrival", "collision", "overlap", "near_miss", "obstacle", "time", "filter")
 COM_TERMS = ("formation", "cohesion", "conflict")
+TOTALS = ("individual", "community", "total")  # r_ind, r_com, r_ind + lambda r_com
+TERMS = IND_TERMS + COM_TERMS + TOTALS  # the keys of `community_reward`'s terms (logged as reward/<key>)
 FORMATION_DEV_CAP = 10.0  # metres; a robot far from its place counts no more than this
 
 
@@ -45,7 +47,7 @@ def community_reward(
     conflict_onset: jax.Array,
     in_conflict: jax.Array,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """Per-robot reward (N,) and its terms (each (N,)); robots already parked get 0.
+    """Per-robot reward (N,) and its terms (`TERMS`, each (N,)); robots already parked get 0.
 
     Args:
       lam: the weight of r_com in this run (0 where the community reward is off).
@@ -84,4 +86,4 @@ def community_reward(
     r_ind = sum(terms[k] for k in IND_TERMS)
     r_com = sum(terms[k] for k in COM_TERMS)
     total = r_ind + lam * r_com
-    return total, {**terms, "individual": r_ind, "community": r_com, "total": total}
+    return total, {**terms, **dict(zip(TOTALS, (r_ind, r_com, total)))}

@@ -27,7 +27,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 from commq_mjx import agents
 from commq_mjx.agents.base import Agent, EnvSpec, Observation, Transition
 from commq_mjx.config import RunConfig, resolve
-from commq_mjx.env import CommqNavEnv
+from commq_mjx.env import CommqNavEnv, env_from_run
 
 
 @struct.dataclass
@@ -43,8 +43,7 @@ class Carry:
 def build(run: RunConfig, scenario=None, community=None, control=None) -> tuple[CommqNavEnv, Agent]:
     """The env and agent a run trains (or, with other parts, is evaluated on)."""
     run = resolve(run)
-    env = CommqNavEnv(scenario or run.scenario, community or run.community, control or run.control,
-                      run.discretizer, state=run.learner.state, discount=run.learner.gamma)
+    env = env_from_run(run, scenario, community, control)
     cfg = env.scenario
     spec = EnvSpec(num_robots=env.num_robots, num_actions=env.num_actions, num_states=env.num_states,
                    observation_size=env.observation_size, arena_size=cfg.arena, max_speed=cfg.max_speed,

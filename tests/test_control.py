@@ -135,10 +135,10 @@ def test_filter_by_hand():
     cmd = jnp.asarray([[1.0, 0.0], [1.0, 0.0]])
     shares = jnp.full((2, 2), 0.5)
     no_walls = (jnp.zeros((2, 0, 2)), jnp.zeros((2, 0)))
-    kw = dict(dt=0.1, robot_radius=0.3, margin=0.1, gamma=0.5, sensing_range=3.0, yield_turn=0.0,
+    kw = dict(dt=0.1, robot_radius=0.3, margin=0.1, barrier_rate=0.5, sensing_range=3.0, yield_turn=0.0,
               max_speed=1.0, max_turn_rate=1.0)
     out, started, _ = control.safety_filter(cmd, pos, heading, shares, *no_walls, **kw)
-    # h = 1 - 0.7^2 = 0.51; a = 2 dt (delta . e) = -0.2; v <= gamma sigma h / -a = 0.5*0.5*0.51/0.2
+    # h = 1 - 0.7^2 = 0.51; a = 2 dt (delta . e) = -0.2; v <= barrier_rate sigma h / -a = 0.5*0.5*0.51/0.2
     np.testing.assert_allclose(np.asarray(out[:, 0]), [0.5 * 0.5 * 0.51 / 0.2] * 2, rtol=1e-5)
     np.testing.assert_allclose(np.asarray(out[:, 1]), [0.0, 0.0])
     assert not bool(started.any())
@@ -146,7 +146,7 @@ def test_filter_by_hand():
     np.testing.assert_allclose(np.asarray(apart), np.asarray(cmd))
     far = control.safety_filter(cmd, pos * 10, heading, shares, *no_walls, **kw)[0]
     np.testing.assert_allclose(np.asarray(far), np.asarray(cmd))
-    # a wall 0.5 m ahead: gap 0.2 -> v <= gamma (g - margin) / dt = 0.5
+    # a wall 0.5 m ahead: gap 0.2 -> v <= barrier_rate (g - margin) / dt = 0.5
     wall = (jnp.asarray([[[-1.0, 0.0]]]), jnp.asarray([[0.5 - 0.3]]))
     one = control.safety_filter(cmd[:1], pos[:1], heading[:1], shares[:1, :1], *wall, **kw)[0]
     np.testing.assert_allclose(float(one[0, 0]), 0.5, rtol=1e-5)

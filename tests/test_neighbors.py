@@ -182,7 +182,7 @@ def test_filter_steering_repulsion_and_shares_on_lists_equal_all_pairs(s):
     normals = jnp.asarray(rng.normal(size=(n, 6, 2)), jnp.float32)
     normals = normals / jnp.linalg.norm(normals, axis=-1, keepdims=True)
     gaps = jnp.asarray(rng.uniform(0.2, 5.0, (n, 6)), jnp.float32)
-    kw = dict(dt=0.1, robot_radius=0.3, margin=0.1, gamma=0.5, sensing_range=3.0, yield_turn=1.0, max_speed=1.0,
+    kw = dict(dt=0.1, robot_radius=0.3, margin=0.1, barrier_rate=0.5, sensing_range=3.0, yield_turn=1.0, max_speed=1.0,
               max_turn_rate=1.0, max_wait=30)
     yl, wt = jnp.asarray(rng.uniform(size=n) > 0.7), jnp.asarray(rng.integers(0, 40, n), jnp.int32)
     a = control.safety_filter(cmd, pos, head, dense_sh, normals, gaps, yl, wt, **kw)
@@ -278,9 +278,9 @@ def test_pairs_beyond_the_filter_reach_never_change_its_output():
     """The short-range grid only holds pairs within `control.filter_reach`: cutting the sensing
     range there leaves every command, manoeuvre and wait as it was."""
     rng = np.random.default_rng(8)
-    kw = dict(dt=0.1, robot_radius=0.3, margin=0.1, gamma=0.5, yield_turn=1.0, max_speed=1.0, max_turn_rate=1.0,
+    kw = dict(dt=0.1, robot_radius=0.3, margin=0.1, barrier_rate=0.5, yield_turn=1.0, max_speed=1.0, max_turn_rate=1.0,
               max_wait=30)
-    reach = control.filter_reach(dt=0.1, robot_radius=0.3, margin=0.1, gamma=0.5, yield_share=0.2, max_speed=1.0,
+    reach = control.filter_reach(dt=0.1, robot_radius=0.3, margin=0.1, barrier_rate=0.5, yield_share=0.2, max_speed=1.0,
                                  sensing_range=3.0)
     assert 2.0 < reach < 3.0
     n = 120
