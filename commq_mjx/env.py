@@ -419,8 +419,8 @@ class CommqNavEnv(Env):
         r = cfg.robot_radius
         cmd = control.wall_guard(w.pos, w.heading, cmd, cfg.decision_dt, r, cfg.arena - r)
         none = jnp.zeros_like(active)
-        out = Commands(cmd=cmd, yield_timer=w.yield_timer, waited=w.waited, held=none, filter_cut=jnp.zeros(active.shape),
-                       waiting=none, nonfinite=~finite)
+        out = Commands(cmd=cmd, yield_timer=w.yield_timer, waited=w.waited, held=none,
+                       filter_cut=jnp.zeros(active.shape), waiting=none, nonfinite=~finite)
         return self._filter(w, out, active, pairs, labels_j) if ctl.safety_filter else out
 
     def _filter(self, w: World, c: Commands, active: jax.Array, pairs: neighbors.Candidates | None,
@@ -441,8 +441,9 @@ class CommqNavEnv(Env):
             sensing_range=ctl.sensing_range, yield_turn=ctl.yield_turn, max_speed=cfg.max_speed,
             max_turn_rate=cfg.max_turn_rate, max_wait=ctl.max_wait, pairs=pairs)
         cut = jnp.maximum(cmd[:, 0] - f.cmd[:, 0], 0.0) / cfg.max_speed
-        return c.replace(cmd=f.cmd, yield_timer=jnp.where(f.started, ctl.yield_steps, jnp.maximum(w.yield_timer - 1, 0)),
-                         waited=jnp.where(f.waiting, w.waited + 1, 0), waiting=f.waiting, filter_cut=cut,
+        timer = jnp.where(f.started, ctl.yield_steps, jnp.maximum(w.yield_timer - 1, 0))
+        return c.replace(cmd=f.cmd, yield_timer=timer, waited=jnp.where(f.waiting, w.waited + 1, 0), waiting=f.waiting,
+                         filter_cut=cut,
                          held=active & ((cut > 1e-3) | (jnp.abs(cmd[:, 1] - f.cmd[:, 1]) > 1e-3)))
 
     # ------------------------------------------------------------------ stage: physics
@@ -666,8 +667,8 @@ class CommqNavEnv(Env):
                       collide=n_of["collide"] > 0 if grid else pe.collide, state_index=sensed.state_index,
                       potential=reward.formation_potential(self.community, formation_dev), surfaces=sensed.surfaces)
         events = Events(overlapping=n_of["collide"] > 0, collision_onset=n_of["collide_onset"] > 0,
-                        touching_obstacle=sensed.obstacle_gap < CONTACT_TOL, touching_wall=sensed.wall_gap < CONTACT_TOL,
-                        near_gap=sensed.robot_gap, centroid_dist=c.spread, in_conflict=n_of["conflict"] > 0,
+                        touching_obstacle=sensed.obstacle_gap < CONTACT_TOL,
+                        touching_wall=sensed.wall_gap < CONTACT_TOL, near_gap=sensed.robot_gap, centroid_dist=c.spread, in_conflict=n_of["conflict"] > 0,
                         conflict_onset=n_of["conflict_onset"] > 0)
         return Observed(world=w, obs=sensed.obs, communities=c, exchange_now=exchange_now, events=events, pairs=pe)
 
@@ -772,9 +773,8 @@ class CommqNavEnv(Env):
             priority=jnp.zeros((s,)), place=pos, community_vel=jnp.zeros((n, 2)),
             exchange=network.Exchange.empty(s), conflict=jnp.zeros(pair_shape, bool), collide=jnp.zeros(pair_shape, bool),
             yield_timer=jnp.zeros((n,), jnp.int32), waited=jnp.zeros((n,), jnp.int32), held=false, surfaces=None,
-            path_length=zeros, arrived=false,
-            arrival_step=jnp.full((n,), -1, jnp.int32), time_up=jnp.zeros((), bool), potential=zeros, robot_reward=zeros,
-            state_index=jnp.zeros((n,), jnp.int32), rng=k_next)
+            path_length=zeros, arrived=false, arrival_step=jnp.full((n,), -1, jnp.int32), time_up=jnp.zeros((), bool),
+            potential=zeros, robot_reward=zeros, state_index=jnp.zeros((n,), jnp.int32), rng=k_next)
         o = self._observe(w, self._kinematics(data, goal), k_obs, cold=True)
         m = {**self._pair_metrics(o.world, o.communities, o.pairs, o.exchange_now),
              **{k: jnp.zeros(()) for k in self._step_metrics()}}
@@ -806,7 +806,8 @@ class CommqNavEnv(Env):
             near_gap=ev.near_gap, touching=ev.touching_obstacle | ev.touching_wall, filter_cut=cmds.filter_cut,
             prev_potential=prev.potential, potential=w.potential, centroid_dist=ev.centroid_dist,
             conflict_onset=ev.conflict_onset, in_conflict=ev.in_conflict)
-        # the episode: it ends when every robot has arrived or on the time limit
+        # the episode ends when every robot has arrived or on the time limit (the task's; resets are
+        # the loop's, `training.make_chunk`, which draws them once per chunk)
         arrived = prev.arrived | arrived_now
         all_arrived = jnp.all(arrived)
         time_up = w.step >= self.episode_steps

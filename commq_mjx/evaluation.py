@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from commq_mjx import metrics as M
+from commq_mjx.env import FILTER_METRICS
 from commq_mjx.training import observation
 
 # Per-step metrics an evaluation reads (a rollout keeps only these, per step and episode).
@@ -21,7 +22,7 @@ STEP_KEYS = ("env/formation_error", "env/conflicts", "env/conflict_onsets", "env
              "env/collision_onsets_within", "env/collision_onsets_between", "env/obstacle_contacts",
              "env/wall_contacts", "env/min_separation", "env/messages_community", "env/messages_all_neighbours",
              "env/messages_all_to_all", "env/nonfinite_commands", "reward/individual")
-FILTER_KEYS = ("env/filter_interventions", "env/filter_speed_cut", "env/filter_waiting")  # with the filter on
+FILTER_KEYS = tuple(FILTER_METRICS)  # with the filter on
 FINAL_KEYS = ("arrived", "arrival_step", "path_length", "start_pos", "goal", "task_labels")
 
 

@@ -21,11 +21,6 @@ def formation_error(pos: jax.Array, labels: jax.Array, offsets: jax.Array, num_l
     return jnp.sum(jnp.where(present, jnp.sqrt(ms), 0.0)) / jnp.maximum(jnp.sum(present), 1.0)
 
 
-def upper_pairs(mask: jax.Array) -> jax.Array:
-    """Count of unordered pairs i < j where the symmetric (N, N) mask holds."""
-    return jnp.sum(jnp.triu(mask, 1).astype(jnp.float32))
-
-
 def collision_matrix(dist: jax.Array, robot_radius: float) -> jax.Array:
     """Robot pairs (N, N) closer than two radii (their discs overlap)."""
     n = dist.shape[0]
