@@ -10,8 +10,9 @@ A step is a composition of named pure stages over that state:
     commands -> physics -> kinematics -> graph and communities -> exchange
              -> percepts and features -> reward -> episode and metrics
 
-Actions are int32 (N,) indices into `control.action_table` or float (N, 2) (v, omega) commands.
-Importing this module registers the env with Brax as `commq_nav`.
+Each stage hands the next a named struct (`Commands`, `Sensed`, `Observed`, ...). Actions are
+int32 (N,) indices into `control.action_table` or float (N, 2) (v, omega) commands. The env of a
+run is built by `env_from_run`. Importing this module registers the env with Brax as `commq_nav`.
 """
 
 from __future__ import annotations
