@@ -221,3 +221,21 @@ def test_scenarios_build_for_paper_ranges():
             for n in (20, 30, 40):
                 cfg = ScenarioConfig(name=name, num_robots=n, num_communities=k)
                 assert sum(cfg.community_sizes) == n
+
+
+def test_a_restored_checkpoint_with_the_filter_steps_exactly_as_the_original():
+    """A checkpoint keeps the world without the filter's surfaces (they follow from the
+    positions); the restored state rebuilds them and steps bit for bit as the one saved."""
+    from commq_mjx.config import ControlConfig
+    from commq_mjx.env import CommqNavEnv
+    from tests.conftest import SMALL
+
+    env = CommqNavEnv(ScenarioConfig(**SMALL), control=ControlConfig(safety_filter=True))
+    reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+    a = jnp.full((2, env.num_robots), 12, jnp.int32)
+    s = step(reset(jax.random.split(KEY, 2)), a)
+    kept = jax.tree.map(np.asarray, env.checkpoint_state(s))
+    assert kept["world"].surfaces is None
+    r = env.restore_state(kept, reset(jax.random.split(jax.random.PRNGKey(1), 2)))
+    for x, y in zip(jax.tree.leaves((s.info["world"], step(s, a))), jax.tree.leaves((r.info["world"], step(r, a)))):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
