@@ -18,12 +18,13 @@ run is built by `env_from_run`. Importing this module registers the env with Bra
 from __future__ import annotations
 
 from commq_mjx._mjx import mjx  # first: quiets MJX's import
+import dataclasses
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from typing import NamedTuple
-
 from brax import envs as _brax_envs
 from brax.envs.base import Env, State
 from flax import struct
@@ -835,18 +836,20 @@ class CommqNavEnv(Env):
     @staticmethod
     def checkpoint_state(state: State) -> dict:
         """The part of a (batched) state a checkpoint keeps: mjx.Data cut to what a step reads,
-        the world without its surfaces (they follow from the positions)."""
+        the world's fields but its surfaces (they follow from the positions; so checkpoints keep
+        the tree they had before the world held them)."""
         data = {k: getattr(state.pipeline_state, k) for k in _DATA_KEEP}
+        w = state.info["world"]
+        world = {f.name: getattr(w, f.name) for f in dataclasses.fields(w) if f.name != "surfaces"}
         return {"data": data, "obs": state.obs, "reward": state.reward, "done": state.done,
-                "metrics": state.metrics, "world": state.info["world"].replace(surfaces=None)}
+                "metrics": state.metrics, "world": world}
 
     def restore_state(self, kept: dict, template: State) -> State:
         """Inverse of `checkpoint_state`, rebuilding mjx.Data from the template's and the
         surfaces from the positions."""
         data = template.pipeline_state.replace(**kept["data"])
-        w = kept["world"]
-        if self.control.safety_filter:
-            w = w.replace(surfaces=jax.jit(self._surfaces_at)(w.pos))
+        pos = kept["world"]["pos"]
+        w = World(**kept["world"], surfaces=jax.jit(self._surfaces_at)(pos) if self.control.safety_filter else None)
         return template.replace(pipeline_state=data, obs=kept["obs"], reward=kept["reward"], done=kept["done"],
                                 metrics=kept["metrics"], info={**template.info, "world": w})
 

@@ -235,7 +235,7 @@ def test_a_restored_checkpoint_with_the_filter_steps_exactly_as_the_original():
     a = jnp.full((2, env.num_robots), 12, jnp.int32)
     s = step(reset(jax.random.split(KEY, 2)), a)
     kept = jax.tree.map(np.asarray, env.checkpoint_state(s))
-    assert kept["world"].surfaces is None
+    assert "surfaces" not in kept["world"] and "pos" in kept["world"]
     r = env.restore_state(kept, reset(jax.random.split(jax.random.PRNGKey(1), 2)))
     for x, y in zip(jax.tree.leaves((s.info["world"], step(s, a))), jax.tree.leaves((r.info["world"], step(r, a)))):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
