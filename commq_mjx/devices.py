@@ -1,5 +1,5 @@
-"""What the devices in use can hold: the memory a run's size is checked against
-(`config.check_memory`) before any work."""
+"""The devices in use: what they can hold (the memory a run's size is checked against before
+any work) and how arrays spread over them come back to the host."""
 
 from __future__ import annotations
 
@@ -27,3 +27,36 @@ def _limit(device) -> int | None:
     except Exception:  # backends without memory statistics raise rather than return None
         return None
     return (stats or {}).get("bytes_limit")
+
+
+_SYNCS = [0]
+
+
+def _wait_for_all_processes() -> None:
+    """A barrier of the coordination service (minutes of patience): processes reach a gather
+    after compiling at different speeds, and the CPU collectives (gloo) give up after 30 s."""
+    from jax._src import distributed
+
+    _SYNCS[0] += 1
+    distributed.global_state.client.wait_at_barrier(f"commq_mjx_gather_{_SYNCS[0]}", 30 * 60 * 1000)
+
+
+
+def to_host(tree):
+    """A pytree of (possibly sharded) arrays as host numpy arrays. Arrays spread over several
+    processes (multi-host runs) are gathered, a collective every process must join."""
+    import jax
+    import numpy as np
+
+    spread = any(isinstance(x, jax.Array) and not x.is_fully_addressable for x in jax.tree.leaves(tree))
+    if spread:
+        _wait_for_all_processes()
+
+    def one(x):
+        if isinstance(x, jax.Array) and not x.is_fully_addressable:
+            from jax.experimental import multihost_utils
+
+            return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+        return np.asarray(jax.device_get(x))
+
+    return jax.tree.map(one, tree)

@@ -496,7 +496,7 @@ class CommqNavEnv(Env):
             return self._travel_heading
         to_goal = goal - kin.pos
         unit = to_goal / jnp.maximum(jnp.linalg.norm(to_goal, axis=-1, keepdims=True), 1e-6)
-        mean, _ = features.segment_mean(unit, labels, self.num_labels)
+        mean, _ = network.segment_mean(unit, labels, self.num_labels)
         return jnp.arctan2(mean[:, 1], mean[:, 0])
 
     def _communities(self, w: World, kin: Kinematics, key: jax.Array, cold: bool) -> Communities:
@@ -512,9 +512,9 @@ class CommqNavEnv(Env):
             pairs, dist = None, network.pairwise_distance(kin.pos)
             adj = network.comm_graph(dist, cfg.comm_range, k_drop, drop)
         labels = self._labels(w, adj, pairs, k_detect, cold)
-        centroid, counts = features.segment_mean(kin.pos, labels, s)
-        mean_vel, _ = features.segment_mean(kin.vel, labels, s)
-        mean_gd, _ = features.segment_mean(kin.goal_dist, labels, s)
+        centroid, counts = network.segment_mean(kin.pos, labels, s)
+        mean_vel, _ = network.segment_mean(kin.vel, labels, s)
+        mean_gd, _ = network.segment_mean(kin.goal_dist, labels, s)
         spread = jnp.linalg.norm(kin.pos - centroid[labels], axis=-1)
         radius = jnp.where(counts > 0, jax.ops.segment_max(spread, labels, s), 0.0)
         rank = w.rank if self.community.label_source == "assigned" else features.rank_in_community(labels)

@@ -14,7 +14,7 @@ import numpy as np
 
 from commq_mjx import metrics as M
 from commq_mjx.env import FILTER_METRICS
-from commq_mjx.training import observation
+from commq_mjx.agents.base import observation
 
 # Per-step metrics an evaluation reads (a rollout keeps only these, per step and episode).
 STEP_KEYS = ("env/formation_error", "env/conflicts", "env/conflict_onsets", "env/collisions",
@@ -53,7 +53,7 @@ def make_rollout(env, agent, episodes: int, trajectories: bool = True):
         return first, traj, {k: getattr(wT, k) for k in FINAL_KEYS}
 
     run = jax.jit(jax.vmap(one_seed, in_axes=(0, None)))
-    from commq_mjx.training import to_host
+    from commq_mjx.devices import to_host
 
     return lambda agent_states, key: to_host(run(agent_states, key))
 

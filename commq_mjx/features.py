@@ -16,18 +16,11 @@ import jax.numpy as jnp
 
 from commq_mjx.config import DiscretizerConfig
 from commq_mjx.layout import formation_places, rotate as _rotate
+from commq_mjx.network import segment_mean
 
 
 def rotate(v: jax.Array, angle: jax.Array) -> jax.Array:
     return _rotate(v, angle, jnp)
-
-
-def segment_mean(x: jax.Array, labels: jax.Array, num_labels: int) -> tuple[jax.Array, jax.Array]:
-    """Mean of x (N, ...) per label (empty communities give 0) and the counts (S,)."""
-    counts = jax.ops.segment_sum(jnp.ones_like(labels, jnp.float32), labels, num_labels)
-    sums = jax.ops.segment_sum(x, labels, num_labels)
-    shape = (num_labels,) + (1,) * (x.ndim - 1)
-    return sums / jnp.maximum(counts, 1.0).reshape(shape), counts
 
 
 def rank_in_community(labels: jax.Array) -> jax.Array:

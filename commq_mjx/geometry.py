@@ -161,10 +161,3 @@ def surfaces(pos, obstacles, arena_size: float, xp=np):
         dists.append(d)
     return xp.stack(vecs, 1), xp.stack(dists, -1)
 
-
-def obstacle_clearance(pos, obstacles, xp=np):
-    """Distance (P,) from each point to the nearest obstacle surface (inf without obstacles)."""
-    out = xp.full(pos.shape[:1], xp.inf)
-    for o in obstacles:
-        out = xp.minimum(out, o.nearest(pos, xp)[1])
-    return out

@@ -16,10 +16,18 @@ import dataclasses
 
 import numpy as np
 
-from commq_mjx.geometry import obstacle_clearance
 
 PLACEMENT_GAP = 0.2  # metres between the discs of neighbouring placement cells
 PLACEMENT_JITTER = PLACEMENT_GAP / 2 - 0.01  # largest per-axis jitter that keeps robots apart
+
+
+def obstacle_clearance(pos, obstacles, xp=np):
+    """Distance (P,) from each point to the nearest surface of `obstacles` (`geometry.Obstacle`,
+    duck-typed: this module imports nothing of the project); inf without obstacles."""
+    out = xp.full(pos.shape[:1], xp.inf)
+    for o in obstacles:
+        out = xp.minimum(out, o.nearest(pos, xp)[1])
+    return out
 
 
 def _require(ok: bool, field: str, value, allowed: str) -> None:

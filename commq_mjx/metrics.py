@@ -6,7 +6,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from commq_mjx.features import segment_mean
+from commq_mjx.network import segment_mean
 
 
 def formation_error(pos: jax.Array, labels: jax.Array, offsets: jax.Array, num_labels: int) -> jax.Array:

@@ -14,6 +14,14 @@ from flax import struct
 from commq_mjx.neighbors import Candidates, pair_uniform, slot_counts
 
 
+def segment_mean(x: jax.Array, labels: jax.Array, num_labels: int) -> tuple[jax.Array, jax.Array]:
+    """Mean of x (N, ...) per label (empty communities give 0) and the counts (S,)."""
+    counts = jax.ops.segment_sum(jnp.ones_like(labels, jnp.float32), labels, num_labels)
+    sums = jax.ops.segment_sum(x, labels, num_labels)
+    shape = (num_labels,) + (1,) * (x.ndim - 1)
+    return sums / jnp.maximum(counts, 1.0).reshape(shape), counts
+
+
 def pairwise_distance(pos: jax.Array) -> jax.Array:
     """(N, 2) -> (N, N) Euclidean distances."""
     d = pos[:, None, :] - pos[None, :, :]

@@ -25,8 +25,9 @@ from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from commq_mjx import agents
-from commq_mjx.agents.base import Agent, EnvSpec, Observation, Transition
+from commq_mjx.agents.base import Agent, EnvSpec, Transition, observation
 from commq_mjx.config import RunConfig, resolve
+from commq_mjx.devices import to_host  # noqa: F401  (training.to_host: the carry to the host)
 from commq_mjx.env import CommqNavEnv, env_from_run
 
 
@@ -54,10 +55,6 @@ def build(run: RunConfig, scenario=None, community=None, control=None) -> tuple[
 def seed_keys(seed: int, num_seeds: int) -> jax.Array:
     """(S, 2): seed k of a run is PRNGKey(seed + k), so it equals a one-seed run with that seed."""
     return jnp.stack([jax.random.PRNGKey(seed + k) for k in range(num_seeds)])
-
-
-def observation(es: State) -> Observation:
-    return Observation(features=es.obs, state=es.info["world"].state_index)
 
 
 def _tree_where(mask: jax.Array, new, old):
@@ -222,18 +219,6 @@ def unpack(env: CommqNavEnv, packed: dict, template: Carry) -> Carry:
                  ep_return=packed["ep_return"], ep_len=packed["ep_len"], env_steps=packed["env_steps"])
 
 
-_SYNCS = [0]
-
-
-def _wait_for_all_processes() -> None:
-    """A barrier of the coordination service (minutes of patience): processes reach a gather
-    after compiling at different speeds, and the CPU collectives (gloo) give up after 30 s."""
-    from jax._src import distributed
-
-    _SYNCS[0] += 1
-    distributed.global_state.client.wait_at_barrier(f"commq_mjx_gather_{_SYNCS[0]}", 30 * 60 * 1000)
-
-
 def step_count(carry: Carry) -> int:
     """The env step count, replicated on every device: read from this process's own copy (no
     collective, so it costs nothing in a multi-process run)."""
@@ -243,20 +228,3 @@ def step_count(carry: Carry) -> int:
     return int(jax.device_get(x))
 
 
-def to_host(tree):
-    """A pytree of (possibly sharded) arrays as host numpy arrays. Arrays spread over several
-    processes (multi-host runs) are gathered, a collective every process must join."""
-    import numpy as np
-
-    spread = any(isinstance(x, jax.Array) and not x.is_fully_addressable for x in jax.tree.leaves(tree))
-    if spread:
-        _wait_for_all_processes()
-
-    def one(x):
-        if isinstance(x, jax.Array) and not x.is_fully_addressable:
-            from jax.experimental import multihost_utils
-
-            return np.asarray(multihost_utils.process_allgather(x, tiled=True))
-        return np.asarray(jax.device_get(x))
-
-    return jax.tree.map(one, tree)

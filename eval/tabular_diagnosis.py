@@ -51,7 +51,7 @@ def greedy_transitions(env, agent, q_state, episodes: int, key):
     """(s, a, r, s', terminal, active) of `episodes` greedy episodes, each (T, E, N)."""
     import jax
 
-    from commq_mjx.training import observation
+    from commq_mjx.agents.base import observation
 
     vreset, vstep = jax.vmap(env.reset), jax.vmap(env.step)
 

@@ -134,7 +134,7 @@ def test_initial_placement_never_overlaps_and_stays_in_regions(small):
     p = np.asarray(states.info["world"].pos)
     d = np.linalg.norm(p[:, :, None] - p[:, None, :], axis=-1) + np.eye(cfg.num_robots) * 1e9
     assert d.min() > 2 * cfg.robot_radius
-    from commq_mjx.geometry import obstacle_clearance
+    from commq_mjx.layout import obstacle_clearance
     from commq_mjx.layout import scenario_layout
     lay = scenario_layout(cfg)
     labels = cfg.assigned_labels

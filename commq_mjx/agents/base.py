@@ -75,3 +75,8 @@ def epsilon_greedy(best: jax.Array, eps: jax.Array, num_actions: int, key: jax.A
     explore = jax.random.uniform(k_explore, best.shape) < eps
     rand = jax.random.randint(k_action, best.shape, 0, num_actions, jnp.int32)
     return jnp.where(explore, rand, best)
+
+
+def observation(es) -> Observation:
+    """What a learner sees of an env state (`brax.envs.base.State` of `CommqNavEnv`)."""
+    return Observation(features=es.obs, state=es.info["world"].state_index)
