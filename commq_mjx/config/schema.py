@@ -324,7 +324,8 @@ class ControlConfig(Part):
     safety_margin: float = 0.1
     """Metres the filter keeps between robot discs (and between a disc and an obstacle or wall)."""
     barrier_rate: float = 0.5
-    """gamma in (0, 1]: each step a barrier value may shrink by at most this fraction."""
+    """The barrier rate k in (0, 1]: each step a barrier value may shrink by at most this fraction
+    (the discrete-time control barrier condition h' >= (1 - k) h)."""
     yield_share: float = 0.2
     """Share in (0, 0.5] of a pair's barrier budget left to the robot whose community yields."""
     yield_turn: float = 1.0
@@ -362,7 +363,7 @@ class ControlConfig(Part):
         require(is_number(self.yield_share) and 0.0 < self.yield_share <= 0.5, "yield_share", self.yield_share,
                 "in (0, 0.5]")
         # Two robots may disagree on who yields (stale aggregates); both then take the larger share,
-        # and the pair's barrier still cannot go negative while 2 * gamma * (1 - yield_share) <= 1.
+        # and the pair's barrier still cannot go negative while 2 * k * (1 - yield_share) <= 1.
         require(2 * self.barrier_rate * (1 - self.yield_share) <= 1.0, "barrier_rate", self.barrier_rate,
                 f"<= 1 / (2 * (1 - yield_share)) = {1 / (2 * (1 - self.yield_share)):.3f}")
         unit(self, ("yield_turn",))
