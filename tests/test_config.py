@@ -63,6 +63,17 @@ def test_the_schema_stands_under_the_layout_and_the_face_defines_nothing():
     assert project("commq_mjx/config/checks.py") == set()
     assert project("commq_mjx/config/schema.py") == {"commq_mjx.config.checks", "commq_mjx.experiments",
                                                       "commq_mjx.geometry"}
-    assert project("commq_mjx/layout.py") == {"commq_mjx.geometry"}  # the package's validation imports layout
+    assert project("commq_mjx/layout.py") == set()  # the package's validation imports layout
     face = ast.parse(open(os.path.join(ROOT, "commq_mjx/config/__init__.py")).read())
     assert all(isinstance(n, (ast.ImportFrom, ast.Expr)) for n in face.body)
+
+
+def test_no_library_module_imports_an_app():
+    """train/, eval/ and bench/ stand on the library, never under it."""
+    import glob
+
+    apps = ("train", "eval", "bench")
+    for path in glob.glob(os.path.join(ROOT, "commq_mjx", "**", "*.py"), recursive=True):
+        rel = os.path.relpath(path, ROOT)
+        bad = {m for m in _imports(rel) if m.split(".")[0] in apps}
+        assert not bad, (rel, bad)
