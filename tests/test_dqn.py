@@ -87,7 +87,31 @@ def test_dqn_resume_equals_uninterrupted_and_shape_mismatch_is_clear(tmp_path):
         driver.train(other.replace(**{"loop.steps": 300}), str(tmp_path / "full"), resume=True, progress=False)
 
 
-@pytest.mark.parametrize("field,value", [("hidden", ()), ("lr", 0.0), ("gamma", 1.0), ("target_every", 0)])
+@pytest.mark.parametrize("field,value", [("hidden", ()), ("lr", 0.0), ("gamma", 1.0), ("target_every", 0),
+                                         ("update_fraction", 0.0), ("update_fraction", 1.5)])
 def test_invalid_dqn_values_raise(field, value):
     with pytest.raises(ValueError, match=field):
         learner_config("dqn", **{field: value})
+
+
+def test_a_gradient_step_reads_only_its_rotating_slice_of_worlds():
+    """update_fraction 0.25 of 8 worlds: steps read worlds 0-1, 2-3, 4-5, 6-7, then 0-1 again;
+    a step's result does not depend on the worlds outside its slice (NaN there changes nothing)."""
+    np.testing.assert_array_equal(dqn.world_slice(jnp.int32(0), 8, 0.25), [0, 1])
+    np.testing.assert_array_equal(dqn.world_slice(jnp.int32(3), 8, 0.25), [6, 7])
+    np.testing.assert_array_equal(dqn.world_slice(jnp.int32(4), 8, 0.25), [0, 1])
+    np.testing.assert_array_equal(dqn.world_slice(jnp.int32(1), 5, 0.5), [3, 4, 0])  # ceil(2.5), wrapping
+    cfg = learner_config("dqn", hidden=(8,), update_fraction=0.25)
+    k = jax.random.split(jax.random.PRNGKey(0), 3)
+    obs, nxt = jax.random.normal(k[0], (8, 3, 4)), jax.random.normal(k[1], (8, 3, 4))
+    a = jax.random.randint(k[2], (8, 3), 0, 2)
+    r, term, mask = jnp.ones((8, 3)), jnp.zeros((8, 3), bool), jnp.ones((8, 3), bool)
+    ts = dqn.init(cfg, 4, 2, jax.random.PRNGKey(1))
+    poisoned = r.at[2:].set(jnp.nan)  # step 0 reads worlds 0-1 only
+    one, _ = dqn.update(cfg, ts, obs, a, r, nxt, term, mask, 2)
+    two, _ = dqn.update(cfg, ts, obs, a, poisoned, nxt, term, mask, 2)
+    for x, y in zip(jax.tree.leaves(one.params), jax.tree.leaves(two.params)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    full = dataclasses.replace(cfg, dqn=dataclasses.replace(cfg.dqn, update_fraction=1.0))
+    three, _ = dqn.update(full, ts, obs, a, poisoned, nxt, term, mask, 2)
+    assert not np.isfinite(np.asarray(jax.tree.leaves(three.params)[0])).all()

@@ -4,7 +4,8 @@ Algorithm: parallel Q-learning in the manner of PQN (arXiv 2407.04811) with one-
 (lambda = 0) and a Double-DQN target network:
 
   * no replay buffer: every env step gives B x N fresh transitions from many parallel worlds,
-    which decorrelates the batch; one gradient step per env step on their masked mean loss;
+    which decorrelates the batch; one gradient step per env step on their masked mean loss (or
+    on a slice of the worlds that rotates from step to step: `dqn.update_fraction`);
   * target y = r + gamma (1 - terminal) Q_target(s', argmax_a Q(s', a)), a hard copy of the online
     parameters every `target_every` steps (Double DQN);
   * an MLP with LayerNorm after every hidden layer (PQN's stabiliser), parameters shared by all
@@ -18,6 +19,7 @@ batched discrete-action problem, so it can be checked on a known MDP.
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import flax.linen as nn
@@ -81,9 +83,21 @@ def act(cfg: LearnerConfig, ts: DQNState, obs: jax.Array, key: jax.Array, num_ac
     return epsilon_greedy(best, epsilon(cfg, ts.step), num_actions, key)
 
 
+def world_slice(step: jax.Array, batch: int, fraction: float) -> jax.Array:
+    """Indices of the ceil(fraction x batch) worlds a gradient step reads at `step`: consecutive,
+    starting where the last step's slice ended (wrapping), so all are read in turn."""
+    m = min(batch, max(1, math.ceil(fraction * batch - 1e-9)))
+    return (step * m + jnp.arange(m)) % batch
+
+
 def update(cfg: LearnerConfig, ts: DQNState, obs, a, r, next_obs, terminal, mask,
            num_actions: int) -> tuple[DQNState, dict]:
-    """One gradient step on the masked mean squared TD error of a batch (…, N)."""
+    """One gradient step on the masked mean squared TD error of a batch (B, …): of the slice of
+    its leading axis that `dqn.update_fraction` selects (all of it by default)."""
+    if cfg.dqn.update_fraction < 1.0:
+        idx = world_slice(ts.step, obs.shape[0], cfg.dqn.update_fraction)
+        obs, a, r, next_obs, terminal, mask = (jnp.take(x, idx, axis=0)
+                                               for x in (obs, a, r, next_obs, terminal, mask))
     net = _net(cfg, num_actions)
     q_next_online = net.apply(ts.params, next_obs)
     q_next_target = net.apply(ts.target_params, next_obs)

@@ -458,6 +458,10 @@ class DQNConfig(Part):
     """Global gradient-norm clip."""
     target_every: Annotated[int, _short("--target-every")] = 50
     """Steps between hard target-network updates."""
+    update_fraction: float = 1.0
+    """Fraction of the worlds whose transitions one gradient step reads: a slice that rotates
+    from step to step, so every world is read once every 1 / fraction steps. 1 reads all (every
+    env step gives B x N transitions; a smaller slice trades samples per step for a cheaper update)."""
 
     def _normalize(self):
         object.__setattr__(self, "hidden", tuple(self.hidden))
@@ -466,7 +470,7 @@ class DQNConfig(Part):
         require(len(self.hidden) >= 1 and all(is_integer(h) and h >= 1 for h in self.hidden),
                 "hidden", self.hidden, "one or more positive layer widths")
         positive(self, ("lr", "max_grad_norm"))
-        unit(self, ("lr_end_frac",), lo_open=True)
+        unit(self, ("lr_end_frac", "update_fraction"), lo_open=True)
         counts(self, ("lr_decay_steps", "target_every"))
 
 
