@@ -2,7 +2,8 @@ scenario: {name: crossing, num_robots: 30, num_communities: 3, arena_size: null,
   max_turn_rate: 1.0, decision_dt: 0.1, episode_steps: null, time_limit_factor: 3.5,
   robot_radius: 0.3, comm_range: 8.0, safety_distance: 1.5, goal_radius: 0.5, region_half_size: null,
   formation_shape: grid, formation_spacing: 2.0, goal_assignment: nearest, obstacles: null,
-  contact_mode: none, mjx_layout: per_robot, substeps: 1}
+  contact_mode: none, mjx_layout: per_robot, substeps: 1, neighbors: all_pairs, grid_cell_capacity: 16,
+  grid_near_capacity: 12}
 community: {lam: 0.4, community_reward: null, label_source: assigned, detect_every: 10,
   detect_iters: 8, exchange_every: 10, link_drop_prob: 0.0, w_progress: 1.0, arrival_bonus: 5.0,
   collision_penalty: 2.0, overlap_penalty: 0.1, near_miss_penalty: 0.05, near_miss_gap: 0.5,
@@ -39,5 +40,6 @@ learner:
     lr_decay_steps: 5000
     max_grad_norm: 10.0
     target_every: 50
+    update_fraction: 1.0
 loop: {num_worlds: 64, steps: 5000, chunk: 50, seed: 0, num_seeds: 1, checkpoint_every: 1000,
   keep: 1, eval_every: 1000, eval_episodes: 8, eval_layout_seed: 2000003}
