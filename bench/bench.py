@@ -4,7 +4,7 @@
   python -m bench train [--batch 4096] [--robots 30] [--out docs/bench_train.json]
   python -m bench control [--batch 4096] [--robots 30 100] [--out docs/bench_control.json]
   python -m bench scaling [--devices 1 2 4 8] [--worlds-per-device 4096] [--out ...]
-  python -m bench solution [--arm community-system] [--robots 40] [--communities 5] [--seeds 10]
+  python -m bench solution [--arm dqn-system] [--robots 40] [--communities 5] [--seeds 10]
 
 Each subcommand's options are the fields of its parameters in `commq_mjx.benchmarks`, which
 measures; this file is its command line (`commq-bench`).
@@ -19,7 +19,7 @@ from typing import Annotated, Union
 import tyro
 
 from commq_mjx import benchmarks, cli, driver
-from commq_mjx.checkpoint import CheckpointError
+from commq_mjx.checkpoint import CheckpointError, write_text_atomic
 from commq_mjx.runs import RunError
 
 Bench = Union[
@@ -35,9 +35,8 @@ def _main(argv) -> int:
     params = cli.parse(Bench, list(sys.argv[1:] if argv is None else argv), prog="bench")
     result = benchmarks.run(params, train=driver.train)
     benchmarks.print_table(result)
-    if params.out:
-        with open(params.out, "w") as f:
-            json.dump(result, f, indent=1)
+    if params.out:  # through a temporary file: an interrupted write leaves no half-written JSON
+        write_text_atomic(params.out, json.dumps(result, indent=1) + "\n")
     return 0
 
 

@@ -566,9 +566,6 @@ def run_solution(args, train: Callable) -> list[dict]:
         "community.lam": args.lam, "loop.num_seeds": args.seeds, "loop.num_worlds": args.worlds,
         "loop.steps": args.steps, "loop.eval_every": args.eval_every, "loop.eval_episodes": args.eval_episodes,
         "loop.checkpoint_every": args.steps}), jax.device_count())
-    if args.out:
-        with open(args.out, "a"):  # fail now, not after the run
-            pass
     where = tempfile.mkdtemp(prefix="commq-solution-")  # this command's own folder, removed after
     try:
         t0 = time.perf_counter()
@@ -603,6 +600,16 @@ POSITIVE = ("batch", "steps", "repeats", "worlds_per_device", "devices", "seeds"
             "eval_every")
 
 
+def _check_out(path: str) -> None:
+    """Refuses an --out the result could not be written to, before any work and creating nothing."""
+    import os
+
+    parent = os.path.dirname(os.path.abspath(path))
+    if not (os.path.isdir(parent) and os.access(parent, os.W_OK)) or os.path.isdir(path) or (
+            os.path.exists(path) and not os.access(path, os.W_OK)):
+        raise ValueError(f"out={path!r} is invalid: allowed a file path in an existing, writable folder")
+
+
 def run(params, train: Callable | None = None) -> dict:
     """Runs the benchmark `params` (one of the dataclasses above) and returns its result: the
     rows, with the device, versions and date. `train`: the trainer a SolutionBench measures."""
@@ -615,6 +622,8 @@ def run(params, train: Callable | None = None) -> dict:
         for v in values:
             if v < 1:
                 raise ValueError(f"{name}={v} is invalid: allowed integers >= 1")
+    if params.out:
+        _check_out(params.out)
     if isinstance(params, SolutionBench):
         if train is None:
             raise ValueError("the time-to-solution benchmark needs the trainer it measures (train=driver.train)")

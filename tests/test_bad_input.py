@@ -191,12 +191,13 @@ def test_other_commands_reject_bad_values_in_one_line(tmp_path, capsys):
         (bench.main, ["solution", "--eval-every", "0"], "eval_every=0"),
         (bench.main, ["solution", "--target", "2"], "target=2"),
         (bench.main, ["solution", "--out", str(tmp_path / "missing" / "x.json")], "missing"),
+        (bench.main, ["env", "--out", str(tmp_path / "missing" / "y.json")], "out="),  # refused before timing
         (controller.main, ["--episodes", "0"], "episodes=0"),
         (controller.main, ["--num-robots", "1"], "num_robots=1"),
         (compare.main, ["--runs-dir", str(tmp_path / "r"), "--num-seeds", "0"], "num_seeds=0"),
     ):
         _one_line_error(main, argv, capsys, word)
-    assert not (tmp_path / "r").exists()
+    assert not (tmp_path / "r").exists() and not (tmp_path / "missing").exists()
 
 
 def test_env_api_rejects_bad_values_and_contains_nan_commands():
