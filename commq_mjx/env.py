@@ -338,7 +338,7 @@ class CommqNavEnv(Env):
         data0 = mjx.make_data(self.mj_model, device=device, impl="jax")
         if self._per_robot:
             data0 = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), data0)
-        self._data0 = self.mjx_data0 = data0  # public: the blank data a reset fills (benchmarks step it bare)
+        self.mjx_data0 = data0  # public: the blank data a reset fills (benchmarks step it bare)
 
     def _ranges(self) -> Ranges:
         """Each grid cell is at least as wide as the longest range its pairs are read at, so no
@@ -531,8 +531,8 @@ class CommqNavEnv(Env):
             links = network.community_links(c.adj, c.labels, self.num_labels)
         else:
             links = network.community_links_list(c.adj, c.labels, c.nbr_labels, self.num_labels)
-        return network.exchange_over(w.exchange, links, c.centroid, c.mean_vel, c.radius, -c.mean_goal_dist,
-                                     c.counts, now, self.control.exchange)
+        return network.exchange(w.exchange, links, c.centroid, c.mean_vel, c.radius, -c.mean_goal_dist,
+                                c.counts, now, self.control.exchange)
 
     # ------------------------------------------------------------------ stage: percepts and features
     def _percepts(self, kin: Kinematics, goal: jax.Array, c: Communities, rx: network.Exchange, held: jax.Array,
@@ -765,7 +765,7 @@ class CommqNavEnv(Env):
         goal = self._goals if goal is None else jnp.asarray(goal, jnp.float32)
         k_obs, k_next = jax.random.split(rng)
         qpos = jnp.concatenate([pos, heading[:, None]], -1)
-        data = self._data0.replace(qpos=qpos.reshape(self._data0.qpos.shape))
+        data = self.mjx_data0.replace(qpos=qpos.reshape(self.mjx_data0.qpos.shape))
         zeros, false = jnp.zeros((n,)), jnp.zeros((n,), bool)
         pair_shape = (n,) if self._grid else (n, n)
         w = World(

@@ -73,7 +73,7 @@ class Candidates:
     @property
     def idx(self) -> jax.Array:
         """(N, M) int32 robot index of each slot, N at padding (one more gather)."""
-        return take(self, jnp.arange(self.src.shape[0], dtype=jnp.int32), self.src.shape[0])
+        return self.robot(self.src)
 
     def robot(self, src: jax.Array) -> jax.Array:
         """The robot index at places `src` of the cell order (N at padding)."""

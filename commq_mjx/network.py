@@ -152,18 +152,11 @@ class Exchange:
                    priority=jnp.zeros((s, s)), valid=jnp.zeros((s, s), bool))
 
 
-def exchange(prev: Exchange, adj: jax.Array, labels: jax.Array, num_labels: int, centroid: jax.Array,
-             mean_vel: jax.Array, radius: jax.Array, priority: jax.Array, counts: jax.Array,
-             now: jax.Array, enabled: bool) -> Exchange:
-    """On exchange steps (`now`), communities joined by a bridge swap aggregates (S, ...);
-    otherwise, and between communities without a bridge, each keeps what it last received."""
-    return exchange_over(prev, community_links(adj, labels, num_labels), centroid, mean_vel, radius, priority,
-                         counts, now, enabled)
-
-
-def exchange_over(prev: Exchange, links: jax.Array, centroid: jax.Array, mean_vel: jax.Array, radius: jax.Array,
-                  priority: jax.Array, counts: jax.Array, now: jax.Array, enabled: bool) -> Exchange:
-    """`exchange` given the (S, S) bridged community pairs `links`."""
+def exchange(prev: Exchange, links: jax.Array, centroid: jax.Array, mean_vel: jax.Array, radius: jax.Array,
+             priority: jax.Array, counts: jax.Array, now: jax.Array, enabled: bool) -> Exchange:
+    """On exchange steps (`now`), communities joined by a bridge (`links`, the (S, S) bridged
+    pairs) swap aggregates (S, ...); otherwise, and between communities without a bridge, each
+    keeps what it last received."""
     links = links & now & enabled
     alive = (counts[:, None] > 0) & (counts[None, :] > 0)
     s = links.shape[0]
