@@ -204,12 +204,14 @@ class RunCheckpoints:
         return step
 
     def restore(self, target: Any, step: int | None = None, best: bool = False,
-                partial: bool = False) -> tuple[Any, dict]:
+                partial: bool = False, verified: bool = False) -> tuple[Any, dict]:
         """Restores (state, meta) into the structure of `target` (arrays or ShapeDtypeStructs).
         `partial`: `target` names a part of the saved state (e.g. `{"agent": ...}`) and only that
-        part is read, so that a checkpoint of an older env state still yields its agent."""
+        part is read, so that a checkpoint of an older env state still yields its agent.
+        `verified`: the caller has just verified this step's files (`verify`), so they are not
+        hashed again."""
         mgr = self._best if best else self._latest
-        step = self.verify(step, best)
+        step = self._pick(mgr, step, best) if verified else self.verify(step, best)
         meta = self.read_meta(step, best)
         how = (ocp.args.PyTreeRestore(item=_abstract(target), partial_restore=True) if partial
                else ocp.args.StandardRestore(_abstract(target)))

@@ -286,7 +286,8 @@ class _Trainer:
 
         try:
             with RunCheckpoints(out_dir, create=False) as reader:
-                packed, _ = reader.restore(training.pack(self.env, self.carry))
+                packed, _ = reader.restore(training.pack(self.env, self.carry), step=self.reached,
+                                           verified=True)  # by _resumable_step
         except DamagedCheckpoint as e:
             raise e.with_hint(_resume_hint(self.run_dir, e)) from None
         return training.unpack(self.env, packed, self.carry)
@@ -360,7 +361,8 @@ class _Trainer:
             self.where.commit()
             self.ckpt = RunCheckpoints(self.where.path, keep=self.run.loop.keep, create=True)
             self.curve.path = os.path.join(self.where.path, CURVE_FILE)  # open files moved with it
-        self.where.commit()
+        else:
+            self.where.commit()
         self.saved = self.steps
 
     def stop(self) -> None:

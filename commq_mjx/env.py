@@ -304,8 +304,7 @@ class CommqNavEnv(Env):
         self.state_kind = state
         self.discount = float(LearnerConfig().gamma if discount is None else discount)
         self.community_state = state == "community"
-        on = self.community.community_reward
-        self.lam = float(self.community.lam) if (self.community_state if on is None else on) else 0.0
+        self.lam = float(self.community.lam) if self.community.adds_community_reward(state) else 0.0
 
         cfg = self.scenario
         n = cfg.num_robots

@@ -196,6 +196,12 @@ def compile_chunk(chunk, carry: Carry, mesh: Mesh):
                    out_shardings=(shardings, metrics)).lower(carry).compile()
 
 
+def agent_template(agent: Agent, num_seeds: int):
+    """Shapes and dtypes of the S seeds' learner states, as a checkpoint holds them (nothing is
+    computed: what evaluation restores into)."""
+    return jax.eval_shape(jax.vmap(agent.init), seed_keys(0, num_seeds))
+
+
 def init_carry(env: CommqNavEnv, agent: Agent, num_worlds: int, keys: jax.Array) -> Carry:
     """The carry of S seeds from their keys (S, 2) (see `seed_keys`)."""
     s = keys.shape[0]

@@ -130,10 +130,8 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None) -> dict:
 
     env_t, agent_t = training.build(trained)
     loop = trained.loop
-    template = training.to_host(training.pack(env_t, training.init_carry(
-        env_t, agent_t, loop.num_worlds, training.seed_keys(0, loop.num_seeds))))
     # the agent alone: the env state a checkpoint also holds may predate this code's env
-    packed, meta = _restore(run_dir, {"agent": template["agent"]}, args)
+    packed, meta = _restore(run_dir, {"agent": training.agent_template(agent_t, loop.num_seeds)}, args)
     env, agent = training.build(run)
     rollout = evaluation.make_rollout(env, agent, args.episodes, trajectories=args.figures)
     first, traj, final = rollout(packed["agent"], jax.random.PRNGKey(args.seed))
@@ -175,7 +173,7 @@ def _restore(run_dir: str, template, args: EvalArgs):
         with RunCheckpoints(run_dir, create=False) as ck:
             if template is None:
                 return ck.verify(args.step, args.best)
-            return ck.restore(template, step=args.step, best=args.best, partial=True)
+            return ck.restore(template, step=args.step, best=args.best, partial=True, verified=True)
     except DamagedCheckpoint as e:
         some = e.latest[-1] if e.latest else "N"
         raise e.with_hint(f"evaluate an intact one with --step {some} (of latest/) or --best") from None

@@ -101,13 +101,12 @@ def diagnose(args: DiagnosisArgs) -> dict:
         raise ValueError(f"run_dir={args.run_dir!r} is invalid: allowed a tabular run (this one is {run.learner.name})")
     env, agent = training.build(run)
     loop = run.loop
-    template = training.to_host(training.pack(env, training.init_carry(
-        env, agent, loop.num_worlds, training.seed_keys(0, loop.num_seeds))))
+    template = {"agent": training.agent_template(agent, loop.num_seeds)}
     key = jax.random.PRNGKey(args.seed)
     rows, prev = [], None
     with RunCheckpoints(args.run_dir, create=False) as ck:
         for step in ck.steps():
-            packed, _ = ck.restore({"agent": template["agent"]}, step=step, partial=True)
+            packed, _ = ck.restore(template, step=step, partial=True)
             st = jax.tree.map(lambda x: x[0], packed["agent"])  # seed 0
             q = np.asarray(st.q)
             s, a, r, s2, term, act = greedy_transitions(env, agent, st, args.episodes, key)

@@ -289,6 +289,11 @@ class CommunityConfig(Part):
     conflict_step_penalty: float = 0.0
     """r_com: penalty per step while a robot of another community is within the safety distance."""
 
+    def adds_community_reward(self, state: str) -> bool:
+        """Whether a learner seeing `state` gets lambda * r_com: `community_reward`, or by default
+        exactly when it sees the community state."""
+        return state == "community" if self.community_reward is None else self.community_reward
+
     def _check(self):
         nonnegative(self, ("lam",))
         require(self.community_reward is None or isinstance(self.community_reward, bool), "community_reward",
@@ -573,13 +578,6 @@ class RunConfig(Part):
 
     def _check(self):
         pass  # parts and cross-part checks run in `validate`
-
-    @property
-    def uses_community_reward(self) -> bool:
-        """Whether the reward adds lambda * r_com: community.community_reward, or by default
-        exactly when the learner sees the community state."""
-        c = self.community.community_reward
-        return self.learner.state == "community" if c is None else c
 
     @property
     def run_name(self) -> str:
