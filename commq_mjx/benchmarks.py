@@ -26,7 +26,7 @@ from commq_mjx import agents, control
 from commq_mjx.config import CONTACT_MODES, MJX_LAYOUTS, NEIGHBOR_MODES, ControlConfig, RunConfig, ScenarioConfig
 from commq_mjx.env import CommqNavEnv, env_from_run
 
-Alias = Literal[tuple(agents.ALIASES)]  # type: ignore[valid-type]
+Alias = Literal[tuple(agents.aliases())]  # type: ignore[valid-type]
 Learning = Literal[agents.learning_aliases()]  # type: ignore[valid-type]
 
 TRAIN_VARIANTS = {
@@ -422,7 +422,7 @@ def run_control(args) -> list[dict]:
 def _train_run(agent_name: str, robots: int, worlds: int, steps: int, **more):
     from commq_mjx.config import RunConfig, validate
 
-    name, state = agents.ALIASES[agent_name]
+    name, state = agents.aliases()[agent_name]
     return validate(RunConfig().replace(**{
         "learner.name": name, "learner.state": state, "scenario.num_robots": robots, "loop.num_worlds": worlds,
         "loop.steps": steps, "loop.chunk": steps, "loop.checkpoint_every": steps, **more}))
@@ -431,7 +431,7 @@ def _train_run(agent_name: str, robots: int, worlds: int, steps: int, **more):
 def _train_settings(args):
     """(alias, batch, overrides, row name) of every row the training benchmark times."""
     for agent_name in args.agents:
-        deep = agents.ALIASES[agent_name][0] == "dqn"
+        deep = agents.aliases()[agent_name][0] == "dqn"
         for frac in args.update_fraction if deep else (1.0,):
             more = {"learner.dqn.update_fraction": frac} if deep else {}
             name = f"train {agent_name}" + (f" (update {frac:g} of the worlds)" if frac != 1.0 else "")

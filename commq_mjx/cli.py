@@ -21,7 +21,7 @@ from typing import Any, Callable, TypeVar
 
 import tyro
 
-from commq_mjx.agents import ALIASES
+from commq_mjx.agents import aliases
 from commq_mjx.config import deferred_checks
 
 T = TypeVar("T")
@@ -202,9 +202,9 @@ def apply_agent_alias(run, agent: str | None, argv: list[str]):
     """`--agent NAME` is short for `--learner.name L --learner.state S`; both at once must agree."""
     if agent is None:
         return run
-    if agent not in ALIASES:
-        raise UsageError(f"agent={agent!r} is invalid: allowed one of {tuple(ALIASES)}")
-    name, state = ALIASES[agent]
+    if agent not in aliases():
+        raise UsageError(f"agent={agent!r} is invalid: allowed one of {tuple(aliases())}")
+    name, state = aliases()[agent]
     for flag, want, got in (("--learner.name", name, run.learner.name), ("--learner.state", state, run.learner.state)):
         if has_flag(argv, flag) and got != want:
             raise UsageError(f"agent={agent!r} is invalid with {flag} {got}: --agent {agent} means {flag} {want}")

@@ -72,6 +72,17 @@ def episode_line(run: RunConfig, env) -> str:
     return f"episode limit {env.episode_steps} decisions = {env.episode_steps * s.decision_dt:.1f} s ({how})"
 
 
+def learning_line(run: RunConfig, agent) -> str:
+    """How the learner explores and how often it learns."""
+    le, t = run.learner, run.loop.rollout_steps
+    if not agent.learns:
+        return "a fixed policy (nothing learned)"
+    how = (f"epsilon {le.eps_start:g} -> {le.eps_end:g} over {le.eps_decay_steps} steps"
+           if agent.exploration == "epsilon-greedy" else f"exploring by {agent.exploration}")
+    every = "an update every step" if t == 1 else f"an update every rollout of {t} steps"
+    return f"{how}; {every}"
+
+
 def _meta(run: RunConfig, env, agent, metrics: list[dict]) -> dict:
     import jax
 
@@ -235,8 +246,8 @@ class _Trainer:
         self.env, self.agent = training.build(run)
         print(f"{run.learner.agent}: {self.env.describe()}\n  {self.agent.describe}; {loop.num_seeds} seed(s) x "
               f"{loop.num_worlds} worlds x {self.env.num_robots} robots on {jax.device_count()} device(s)\n"
-              f"  {episode_line(run, self.env)}; gamma {run.learner.gamma:g}; epsilon {run.learner.eps_start:g} -> "
-              f"{run.learner.eps_end:g} over {run.learner.eps_decay_steps} steps", file=sys.stderr)
+              f"  {episode_line(run, self.env)}; gamma {run.learner.gamma:g}; {learning_line(run, self.agent)}",
+              file=sys.stderr)
         self.mesh = training.make_mesh(loop.num_seeds, loop.num_worlds)
         self.carry = training.init_carry(self.env, self.agent, loop.num_worlds,
                                          training.seed_keys(loop.seed, loop.num_seeds))
@@ -273,7 +284,7 @@ class _Trainer:
         self.carry = training.shard_carry(self.carry, self.mesh)
         self.line_open, t0 = True, time.perf_counter()
         print("compiling the training chunk (once per run)...", file=sys.stderr, end="", flush=True)
-        chunk = training.make_chunk(self.env, self.agent, loop.num_worlds, loop.chunk)
+        chunk = training.make_chunk(self.env, self.agent, loop.num_worlds, loop.chunk, rollout_steps=loop.rollout_steps)
         self.step_fn = training.compile_chunk(chunk, self.carry, self.mesh)
         self.startup["compile_chunk_s"] = time.perf_counter() - t0
         print(f" {self.startup['compile_chunk_s']:.1f} s", file=sys.stderr)

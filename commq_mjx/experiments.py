@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import os
 
+from commq_mjx import agents
+
 # A run's control layer by default (`config.RunConfig.control`): the community system's.
 FULL_CONTROL = {"formation_blend": 0.1, "safety_filter": True, "exchange": True}
 CONTROL_OFF = {"control.formation_blend": 0.0, "control.safety_filter": False, "control.exchange": True}
@@ -25,42 +27,63 @@ CONTROL_OFF = {"control.formation_blend": 0.0, "control.safety_filter": False, "
 # 0.1: 0.26 with formation error below the baseline system's; docs/ABLATIONS.md).
 COMMUNITY_SYSTEM = {f"control.{k}": v for k, v in FULL_CONTROL.items()}
 BASELINE_SYSTEM = {"control.formation_blend": 0.0, "control.safety_filter": True, "control.exchange": False}
-TABULAR = {"learner.name": "tabular"}
-DQN = {"learner.name": "dqn"}
-SCRIPTED = {"learner.name": "scripted"}
 COMMUNITY = {"learner.state": "community"}
 INDEPENDENT = {"learner.state": "independent"}
 
-ARMS: dict[str, dict] = {
-    "community": {**TABULAR, **COMMUNITY, **CONTROL_OFF},
-    "baseline": {**TABULAR, **INDEPENDENT, **CONTROL_OFF},
-    "dqn": {**DQN, **COMMUNITY, **CONTROL_OFF},
-    "dqn-baseline": {**DQN, **INDEPENDENT, **CONTROL_OFF},
-    "community-system": {**TABULAR, **COMMUNITY, **COMMUNITY_SYSTEM},
-    "fair-baseline-system": {**TABULAR, **INDEPENDENT, **COMMUNITY_SYSTEM},
-    "baseline-system": {**TABULAR, **INDEPENDENT, **BASELINE_SYSTEM},
-    "dqn-system": {**DQN, **COMMUNITY, **COMMUNITY_SYSTEM},
-    "dqn-fair-baseline-system": {**DQN, **INDEPENDENT, **COMMUNITY_SYSTEM},
-    "dqn-baseline-system": {**DQN, **INDEPENDENT, **BASELINE_SYSTEM},
-    "controller": {**SCRIPTED, **COMMUNITY, **COMMUNITY_SYSTEM},
-}
-GROUPS: dict[str, tuple[str, ...]] = {
-    "learners": ("community", "baseline", "dqn", "dqn-baseline"),
-    "full": ("controller", "community-system", "fair-baseline-system", "baseline-system", "dqn-system",
-             "dqn-fair-baseline-system", "dqn-baseline-system"),
-    "tabular": ("community", "baseline"),
-    "deep": ("dqn", "dqn-baseline"),
-    "tabular-systems": ("controller", "community-system", "fair-baseline-system", "baseline-system"),
-    "deep-systems": ("controller", "dqn-system", "dqn-fair-baseline-system", "dqn-baseline-system"),
-}
-GROUPS["paper"] = GROUPS["full"] + GROUPS["learners"]
-# (community-aware arm, its reference): tested metric by metric when both are compared.
-PAIRS: tuple[tuple[str, str], ...] = (
-    ("community", "baseline"), ("dqn", "dqn-baseline"),
-    ("community-system", "fair-baseline-system"), ("dqn-system", "dqn-fair-baseline-system"),
-    ("community-system", "baseline-system"), ("dqn-system", "dqn-baseline-system"),
-    ("community-system", "controller"), ("dqn-system", "controller"),
-)
+
+def family_arms(spec, stem: str, extra: dict) -> dict[str, dict]:
+    """The arms of one family of a learner (`LearnerSpec.arms`): a learner's five (the two
+    learner-only ones, its system, its fair baseline system and its baseline system), a fixed
+    policy's one (its system)."""
+    base = {"learner.name": spec.name, **extra}
+    if not spec.learns:
+        return {stem: {**base, **COMMUNITY, **COMMUNITY_SYSTEM}}
+    named = lambda x: f"{stem}-{x}" if stem else x
+    aware = stem or "community"
+    return {aware: {**base, **COMMUNITY, **CONTROL_OFF},
+            named("baseline"): {**base, **INDEPENDENT, **CONTROL_OFF},
+            f"{aware}-system": {**base, **COMMUNITY, **COMMUNITY_SYSTEM},
+            named("fair-baseline-system"): {**base, **INDEPENDENT, **COMMUNITY_SYSTEM},
+            named("baseline-system"): {**base, **INDEPENDENT, **BASELINE_SYSTEM}}
+
+
+# The groups of the families that had theirs before rollouts: (learner-only, systems).
+LEGACY_GROUPS = {"": ("tabular", "tabular-systems"), "dqn": ("deep", "deep-systems")}
+
+
+def _families():
+    """(spec, stem, arms) of every arm family, in registration order."""
+    return [(spec, stem, family_arms(spec, stem, extra)) for spec in agents.SPECS.values()
+            for stem, extra in spec.arms.items()]
+
+
+def _make():
+    arms, groups, learners, systems, pairs = {}, {}, [], [], {k: [] for k in ("learner", "fair", "bare", "ref")}
+    fixed = [next(iter(a)) for s, _, a in _families() if not s.learns]
+    for spec, stem, fam in _families():
+        arms.update(fam)
+        if not spec.learns:
+            continue
+        names = list(fam)  # aware, baseline, system, fair baseline system, baseline system
+        learners += names[:2]
+        systems += names[2:]
+        learner_group, system_group = LEGACY_GROUPS.get(stem, (f"{stem}-learners", f"{stem}-systems"))
+        groups[learner_group] = tuple(names[:2])
+        groups[system_group] = tuple(fixed + names[2:])
+        pairs["learner"].append((names[0], names[1]))
+        pairs["fair"].append((names[2], names[3]))
+        pairs["bare"].append((names[2], names[4]))
+        pairs["ref"] += [(names[2], f) for f in fixed]
+    groups = {"learners": tuple(learners), "full": tuple(fixed + systems), **groups}
+    groups["paper"] = groups["full"] + groups["learners"]
+    # What the rollout learners change, each against the one-step form it replaces.
+    cross = [(a, b) for a, b in (("qlambda-system", "community-system"), ("pqn-system", "dqn-system"),
+                                 ("pqn-system", "ippo-system")) if a in arms and b in arms]
+    return arms, groups, tuple(pairs["learner"] + pairs["fair"] + pairs["bare"] + pairs["ref"] + cross)
+
+
+# Arms, their groups and the pairs tested, from the learners' declarations.
+ARMS, GROUPS, PAIRS = _make()
 
 # The --quick form of a comparison: a tiny world and budget (the command line can change any of it).
 QUICK = {"scenario.name": "formation", "scenario.num_robots": 4, "scenario.num_communities": 2,

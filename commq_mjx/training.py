@@ -84,9 +84,11 @@ def per_seed(fn: Callable) -> Callable:
 SUM_KEYS = ("train/episodes", "train/return_sum", "train/success_sum", "train/length_sum")
 
 
-def make_chunk(env: CommqNavEnv, agent: Agent, num_worlds: int, chunk_len: int, *, reset: str = "pool",
-               metrics: bool = True) -> Callable[[Carry], tuple[Carry, dict]]:
-    """(carry) -> (carry, metrics (S,) each): `chunk_len` steps of act, env.step, update, resets.
+def make_chunk(env: CommqNavEnv, agent: Agent, num_worlds: int, chunk_len: int, *, rollout_steps: int = 1,
+               reset: str = "pool", metrics: bool = True) -> Callable[[Carry], tuple[Carry, dict]]:
+    """(carry) -> (carry, metrics (S,) each): `chunk_len` env steps of every world, as rollouts of
+    `rollout_steps` steps (act, env.step, resets) each followed by one learner update on the
+    rollout, stacked (S, B, T, N, ...). T = 1 updates after every step.
 
     A world whose episode ends restarts from a fresh random layout. `reset='pool'` (default)
     draws one fresh layout per world at the start of the chunk, so the reset is computed once
@@ -95,10 +97,19 @@ def make_chunk(env: CommqNavEnv, agent: Agent, num_worlds: int, chunk_len: int, 
     the chunk) would start its third episode from the same layout as its second. `reset='cond'`
     computes a reset of every world at each step some world finished. `metrics=False` returns
     the training metrics only (benchmarks: the env's own metric reductions switched off).
+
+    The transition of a step that ends an episode keeps the state before the reset as its
+    next observation (a truncation bootstraps from it) and says `last`, so no return runs into
+    the fresh episode that follows within the rollout.
     """
+    if chunk_len % rollout_steps:
+        raise ValueError(f"loop.chunk={chunk_len} is invalid: allowed a multiple of rollout_steps={rollout_steps}")
     vstep = jax.vmap(jax.vmap(env.step))
     vreset = jax.vmap(jax.vmap(env.reset))
-    act = per_seed(lambda st, obs, key: agent.act(st, obs, key, False))
+    if agent.explore is None:
+        explore = per_seed(lambda st, obs, key: (agent.act(st, obs, key, False), {}))
+    else:
+        explore = per_seed(agent.explore)
     update = per_seed(agent.update)
     split = lambda keys, n: jax.vmap(lambda k: jax.random.split(k, n))(keys)
 
@@ -107,16 +118,16 @@ def make_chunk(env: CommqNavEnv, agent: Agent, num_worlds: int, chunk_len: int, 
         key, k_act, k_reset = keys[:, 0], keys[:, 1], keys[:, 2]
         es = c.env
         w = es.info["world"]
-        a = act(c.agent, observation(es), k_act)
+        a, extras = explore(c.agent, observation(es), k_act)
         nxt = vstep(es, a)
         nw = nxt.info["world"]
         active = ~w.arrived
-        tr = Transition(obs=observation(es), a=a, r=nw.robot_reward, next_obs=observation(nxt),
-                        terminal=nw.arrived & active, mask=active)
-        agent_state, m = update(c.agent, tr)
         ret = c.ep_return + nxt.reward
         length = c.ep_len + 1
         done = nxt.done > 0  # (S, B)
+        tr = Transition(obs=observation(es), a=a, r=nw.robot_reward, next_obs=observation(nxt),
+                        terminal=nw.arrived & active, mask=active,
+                        last=jnp.broadcast_to(done[..., None], active.shape), extras=extras)
         fdone = done.astype(jnp.float32)
         success = jnp.all(nw.arrived, axis=-1) & done
         if pool is not None:
@@ -125,15 +136,20 @@ def make_chunk(env: CommqNavEnv, agent: Agent, num_worlds: int, chunk_len: int, 
             es_next = jax.lax.cond(jnp.any(done), lambda: _tree_where(done, vreset(split(k_reset, num_worlds)), nxt),
                                    lambda: nxt)
         step_m = {k: jnp.mean(v, axis=1) for k, v in nxt.metrics.items()} if metrics else {}
-        step_m.update(m)
         step_m["train/mean_reward"] = jnp.mean(nxt.reward, axis=1)
         step_m["train/episodes"] = jnp.sum(fdone, axis=1)
         step_m["train/return_sum"] = jnp.sum(ret * fdone, axis=1)
         step_m["train/success_sum"] = jnp.sum(success.astype(jnp.float32), axis=1)
         step_m["train/length_sum"] = jnp.sum(length * fdone, axis=1)
-        c = Carry(agent=agent_state, env=es_next, key=key, ep_return=jnp.where(done, 0.0, ret),
+        c = Carry(agent=c.agent, env=es_next, key=key, ep_return=jnp.where(done, 0.0, ret),
                   ep_len=jnp.where(done, 0, length), env_steps=c.env_steps + 1)
-        return c, step_m
+        return c, (tr, step_m)
+
+    def rollout(c: Carry, pool):
+        c, (trs, step_m) = jax.lax.scan(lambda cc, _: one_step(cc, pool), c, None, length=rollout_steps)
+        trs = jax.tree.map(lambda x: jnp.moveaxis(x, 0, 2), trs)  # (T, S, B, N, ...) -> (S, B, T, N, ...)
+        agent_state, learn_m = update(c.agent, trs)
+        return c.replace(agent=agent_state), (step_m, learn_m)
 
     def chunk(c: Carry):
         pool = None
@@ -141,8 +157,11 @@ def make_chunk(env: CommqNavEnv, agent: Agent, num_worlds: int, chunk_len: int, 
             keys = split(c.key, 2)
             c = c.replace(key=keys[:, 0])
             pool = vreset(split(keys[:, 1], num_worlds))
-        c, ms = jax.lax.scan(lambda cc, _: one_step(cc, pool), c, None, length=chunk_len)
-        out = {k: (jnp.sum(v, 0) if k in SUM_KEYS else jnp.mean(v, 0)) for k, v in ms.items()}
+        c, (step_ms, learn_ms) = jax.lax.scan(lambda cc, _: rollout(cc, pool), c, None,
+                                              length=chunk_len // rollout_steps)
+        step_ms = jax.tree.map(lambda v: v.reshape((chunk_len,) + v.shape[2:]), step_ms)  # (R, T, S) -> (R T, S)
+        out = {k: (jnp.sum(v, 0) if k in SUM_KEYS else jnp.mean(v, 0)) for k, v in step_ms.items()}
+        out.update({k: jnp.mean(v, 0) for k, v in learn_ms.items()})
         eps = jnp.maximum(out["train/episodes"], 1.0)
         some = out["train/episodes"] > 0
         out["train/episode_return"] = jnp.where(some, out["train/return_sum"] / eps, jnp.nan)

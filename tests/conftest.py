@@ -74,10 +74,10 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 def tiny_run(agent: str = "community", **overrides):
     """The tiny run config, with dotted overrides ({'loop.steps': 100})."""
-    from commq_mjx.agents import ALIASES
+    from commq_mjx.agents import aliases
     from commq_mjx.config import RunConfig, validate
 
-    name, state = ALIASES[agent]
+    name, state = aliases()[agent]
     return validate(RunConfig().replace(**{**TINY, "learner.name": name, "learner.state": state, **overrides}))
 
 

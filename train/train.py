@@ -22,12 +22,12 @@ from typing import Annotated, Literal, Optional
 import tyro
 
 from commq_mjx import cli, driver
-from commq_mjx.agents import ALIASES
+from commq_mjx.agents import aliases
 from commq_mjx.checkpoint import CheckpointError
 from commq_mjx.config import RunConfig, dump_yaml, load_file, validate
 from commq_mjx.runs import RunError, stored_run
 
-AGENTS = Literal[tuple(ALIASES)]  # type: ignore[valid-type]
+AGENTS = Literal[tuple(aliases())]  # type: ignore[valid-type]
 
 
 @dataclasses.dataclass(frozen=True)

@@ -4,13 +4,26 @@ A learner is an `Agent`: pure `init / act / update / epsilon` functions over a l
 pytree of its own, built by a factory `make(learner_config, spec)`. It sees arrays only (an
 `Observation`, a `Transition`), never the environment or the loop, so it can be checked on any
 batched discrete-action problem. Arrays carry the robots on their last batch axis: (..., N).
+
+The loop collects a rollout of T steps of every world (`loop.rollout_steps`), then calls
+`update` once on it: every field of the `Transition` is stacked (..., T, N, ...). T = 1 is a
+learner that learns from one step at a time.
+
+What a learner is (its names, its config part, what it needs per step, whether it learns) is
+declared once, in its own module, as a `LearnerSpec`; `commq_mjx.agents` registers the modules.
 """
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple
+import dataclasses
+from typing import Any, Callable, Mapping, NamedTuple, Optional
 
 import jax
+import jax.numpy as jnp
+
+# Per-step quantities a learner may ask the loop to keep beside today's fields, returned by its
+# `explore` with the actions: its value estimate V(s_t) and the log-probability of the action.
+EXTRAS = ("value", "log_prob")
 
 
 class EnvSpec(NamedTuple):
@@ -33,14 +46,18 @@ class Observation(NamedTuple):
 
 
 class Transition(NamedTuple):
-    """One batched step of experience, every field (..., N, ...)."""
+    """Experience, every field (..., N, ...): one step, or a rollout stacked (..., T, N, ...)."""
 
     obs: Observation
     a: jax.Array
     r: jax.Array
-    next_obs: Observation
+    next_obs: Observation  # after the step and before any reset: a truncated episode bootstraps from it
     terminal: jax.Array  # reached the goal in this step: no bootstrap
     mask: jax.Array  # the robot was still active (had not arrived before this step)
+    # The world's episode ended at this step (time limit or every robot in): the next step of the
+    # rollout belongs to a fresh episode, so no return runs across it.
+    last: jax.Array
+    extras: dict = {}  # the `LearnerSpec.needs` of this step, as `Agent.explore` returned them
 
 
 class Agent(NamedTuple):
@@ -52,15 +69,47 @@ class Agent(NamedTuple):
     # (state, obs, key, greedy) -> (..., N) int32 action indices, or (..., N, 2) float (v, omega)
     # commands (a scripted policy); the env takes either
     act: Callable[[Any, Observation, jax.Array, bool], jax.Array]
-    update: Callable[[Any, Transition], tuple[Any, dict]]  # -> (state, metrics)
+    update: Callable[[Any, Transition], tuple[Any, dict]]  # rollout (..., T, N) -> (state, metrics)
     epsilon: Callable[[Any], jax.Array]  # state -> current exploration rate
     learns: bool = True  # False: a fixed policy (its training run is one chunk, for the record)
+    # (state, obs, key) -> (actions, {need: (..., N)}): how it acts while training, when that is
+    # more than `act(..., greedy=False)` (a policy that also reports its value and log-probability)
+    explore: Optional[Callable[[Any, Observation, jax.Array], tuple[jax.Array, dict]]] = None
+    exploration: str = "epsilon-greedy"  # how it explores, for the line a run starts with
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnerSpec:
+    """What a learner is, declared once in its module; the config, the loop and the experiments
+    read it. Arms: each family is a stem and the overrides it adds to the learner's defaults;
+    stem "" names the arms by the aliases alone (community, baseline, community-system, ...),
+    another stem S gives S, S-baseline, S-system, S-fair-baseline-system, S-baseline-system."""
+
+    name: str  # learner.name
+    make: Callable[..., Agent]  # (learner_config, EnvSpec) -> Agent
+    aliases: Mapping[str, str]  # --agent NAME -> the state it sees ("community" or "independent")
+    config: Optional[type] = None  # its own part of the learner config, learner.<name>
+    needs: tuple[str, ...] = ()  # per-step extras (of EXTRAS) its `explore` returns
+    learns: bool = True
+    rollout_steps: int = 1  # loop.rollout_steps where the run leaves it None
+    td_lambda: float = 0.0  # learner.td_lambda where the run leaves it None
+    arms: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=lambda: {"": {}})
+    # (run config) -> {dotted field: value}: what the learner derives from the run's length when
+    # it starts (after loop.rollout_steps and learner.td_lambda are resolved)
+    resolve: Optional[Callable[[Any], dict]] = None
+    describe: str = ""  # one line for --help
+
+    def __post_init__(self):
+        unknown = set(self.needs) - set(EXTRAS)
+        if unknown:
+            raise ValueError(f"needs={self.needs!r} of learner {self.name!r} is invalid: allowed names of {EXTRAS}")
+        if sorted(self.aliases.values()) not in (["community", "independent"], ["community"]):
+            raise ValueError(f"aliases={dict(self.aliases)!r} of learner {self.name!r} is invalid: allowed one "
+                             f"alias per state, community and (for a learner) independent")
 
 
 def linear_epsilon(start: float, end: float, decay_steps: int, step: jax.Array) -> jax.Array:
     """Linear decay from `start` to `end` over `decay_steps`, constant afterwards."""
-    import jax.numpy as jnp
-
     if decay_steps is None:
         raise ValueError("learner.eps_decay_steps is unresolved: build the learner from config.resolve(run)")
     frac = jnp.clip(step / decay_steps, 0.0, 1.0)
@@ -69,12 +118,20 @@ def linear_epsilon(start: float, end: float, decay_steps: int, step: jax.Array) 
 
 def epsilon_greedy(best: jax.Array, eps: jax.Array, num_actions: int, key: jax.Array) -> jax.Array:
     """`best` (..., N) int32 actions, each replaced with probability eps by a uniform random one."""
-    import jax.numpy as jnp
-
     k_explore, k_action = jax.random.split(key)
     explore = jax.random.uniform(k_explore, best.shape) < eps
     rand = jax.random.randint(k_action, best.shape, 0, num_actions, jnp.int32)
     return jnp.where(explore, rand, best)
+
+
+def rollout_steps(tr: Transition) -> int:
+    """T of a rollout (..., T, N)."""
+    return tr.r.shape[-2]
+
+
+def masked_mean(x: jax.Array, w: jax.Array) -> jax.Array:
+    """Mean of x over the entries where w > 0 (0 when there are none)."""
+    return jnp.sum(x * w) / jnp.maximum(jnp.sum(w), 1.0)
 
 
 def observation(es) -> Observation:

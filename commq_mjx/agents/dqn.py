@@ -19,8 +19,9 @@ batched discrete-action problem, so it can be checked on a known MDP.
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from typing import Sequence
+from typing import TYPE_CHECKING, Annotated, Sequence
 
 import flax.linen as nn
 import jax
@@ -28,11 +29,48 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from commq_mjx.agents.base import Agent, EnvSpec, epsilon_greedy, linear_epsilon
-from commq_mjx.config import LearnerConfig
+from commq_mjx.agents.base import Agent, EnvSpec, LearnerSpec, Transition, epsilon_greedy, linear_epsilon, rollout_steps
+from commq_mjx.checks import Part, counts, is_integer, positive, require, short, unit
+
+if TYPE_CHECKING:
+    from commq_mjx.config import LearnerConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class DQNConfig(Part):
+    """Deep Q-network, one-step Double-DQN targets (the form before PQN: learner.name=pqn)."""
+
+    hidden: Annotated[tuple[int, ...], short("--hidden")] = (128, 128)
+    """Hidden layer widths."""
+    lr: Annotated[float, short("--lr")] = 1e-3
+    """Initial Adam learning rate."""
+    lr_end_frac: float = 0.1
+    """Learning rate at the end of `lr_decay_steps`, as a fraction of `lr`."""
+    lr_decay_steps: Annotated[int, short("--lr-decay-steps")] = 5000
+    """Steps of the linear learning-rate decay."""
+    max_grad_norm: float = 10.0
+    """Global gradient-norm clip."""
+    target_every: Annotated[int, short("--target-every")] = 50
+    """Steps between hard target-network updates."""
+    update_fraction: float = 1.0
+    """Fraction of the worlds whose transitions one gradient step reads: a slice that rotates
+    from step to step, so every world is read once every 1 / fraction steps. 1 reads all (every
+    env step gives B x N transitions; a smaller slice trades samples per step for a cheaper update)."""
+
+    def _normalize(self):
+        object.__setattr__(self, "hidden", tuple(self.hidden))
+
+    def _check(self):
+        require(len(self.hidden) >= 1 and all(is_integer(h) and h >= 1 for h in self.hidden),
+                "hidden", self.hidden, "one or more positive layer widths")
+        positive(self, ("lr", "max_grad_norm"))
+        unit(self, ("lr_end_frac", "update_fraction"), lo_open=True)
+        counts(self, ("lr_decay_steps", "target_every"))
 
 
 class QNetwork(nn.Module):
+    """An MLP with LayerNorm after every hidden layer (PQN's stabiliser)."""
+
     hidden: Sequence[int]
     num_actions: int
 
@@ -91,9 +129,10 @@ def world_slice(step: jax.Array, batch: int, fraction: float) -> jax.Array:
 
 
 def update(cfg: LearnerConfig, ts: DQNState, obs, a, r, next_obs, terminal, mask,
-           num_actions: int) -> tuple[DQNState, dict]:
+           num_actions: int, steps: int = 1) -> tuple[DQNState, dict]:
     """One gradient step on the masked mean squared TD error of a batch (B, …): of the slice of
-    its leading axis that `dqn.update_fraction` selects (all of it by default)."""
+    its leading axis that `dqn.update_fraction` selects (all of it by default). `steps`: the env
+    steps the batch holds (the step counter, hence epsilon and the target copies, counts them)."""
     if cfg.dqn.update_fraction < 1.0:
         idx = world_slice(ts.step, obs.shape[0], cfg.dqn.update_fraction)
         obs, a, r, next_obs, terminal, mask = (jnp.take(x, idx, axis=0)
@@ -114,12 +153,21 @@ def update(cfg: LearnerConfig, ts: DQNState, obs, a, r, next_obs, terminal, mask
     (loss, td), grads = jax.value_and_grad(loss_fn, has_aux=True)(ts.params)
     updates, opt_state = _optimizer(cfg).update(grads, ts.opt_state, ts.params)
     params = optax.apply_updates(ts.params, updates)
-    step = ts.step + 1
-    target_params = jax.tree.map(lambda t, p: jnp.where(step % cfg.dqn.target_every == 0, p, t),
+    step = ts.step + steps
+    copy = (step // cfg.dqn.target_every) > (ts.step // cfg.dqn.target_every)  # a multiple was passed
+    target_params = jax.tree.map(lambda t, p: jnp.where(copy, p, t),
                                  ts.target_params, params)
     metrics = {"train/loss": loss, "train/td_abs": jnp.sum(jnp.abs(td)) / jnp.maximum(jnp.sum(w), 1.0),
                "train/grad_norm": optax.global_norm(grads)}
     return DQNState(params=params, target_params=target_params, opt_state=opt_state, step=step), metrics
+
+
+def update_rollout(cfg: LearnerConfig, ts: DQNState, tr: Transition, num_actions: int) -> tuple[DQNState, dict]:
+    """A rollout (B, T, N): its T steps of every world as one batch of one gradient step."""
+    t = rollout_steps(tr)
+    merge = lambda x, k: x.reshape((-1,) + x.shape[x.ndim - 1 - k:])  # (B, T, N, ...) -> (B T, N, ...)
+    return update(cfg, ts, merge(tr.obs.features, 1), merge(tr.a, 0), merge(tr.r, 0), merge(tr.next_obs.features, 1),
+                  merge(tr.terminal, 0), merge(tr.mask, 0), num_actions, steps=t)
 
 
 def make(cfg: LearnerConfig, spec: EnvSpec) -> Agent:
@@ -131,7 +179,12 @@ def make(cfg: LearnerConfig, spec: EnvSpec) -> Agent:
         describe=f"deep Q-network {spec.observation_size} -> {width} (LayerNorm) -> {a} actions, shared by all robots",
         init=lambda key: init(cfg, spec.observation_size, a, key),
         act=lambda ts, obs, key, greedy: act(cfg, ts, obs.features, key, a, greedy),
-        update=lambda ts, tr: update(cfg, ts, tr.obs.features, tr.a, tr.r, tr.next_obs.features, tr.terminal,
-                                     tr.mask, a),
+        update=lambda ts, tr: update_rollout(cfg, ts, tr, a),
         epsilon=lambda ts: epsilon(cfg, ts.step),
     )
+
+
+SPEC = LearnerSpec(
+    name="dqn", make=make, config=DQNConfig, aliases={"dqn": "community", "dqn-baseline": "independent"},
+    arms={"dqn": {}}, describe="a deep Q-network with one-step Double-DQN targets and a target network",
+)

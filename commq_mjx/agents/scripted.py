@@ -12,14 +12,17 @@ has to beat.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from commq_mjx.agents.base import Agent, EnvSpec
-from commq_mjx.config import LearnerConfig
+from commq_mjx.agents.base import Agent, EnvSpec, LearnerSpec, rollout_steps
 
-LEARNS = False
+if TYPE_CHECKING:
+    from commq_mjx.config import LearnerConfig
+
 HEADING_GAIN = 2.0  # rad/s per rad of bearing error
 ALIGNED = 0.5  # rad: bearing error below which the robot drives at full speed
 
@@ -46,7 +49,12 @@ def make(cfg: LearnerConfig, spec: EnvSpec) -> Agent:
         describe="scripted goal-seeking policy (turn toward the goal at full speed; nothing learned)",
         init=lambda key: ScriptedState(step=jnp.zeros((), jnp.int32)),
         act=lambda st, obs, key, greedy: goal_seeking(obs.features, spec),
-        update=lambda st, tr: (st.replace(step=st.step + 1), {}),
+        update=lambda st, tr: (st.replace(step=st.step + rollout_steps(tr)), {}),
         epsilon=lambda st: jnp.zeros(()),
         learns=False,
+        exploration="none (a fixed policy)",
     )
+
+
+SPEC = LearnerSpec(name="scripted", make=make, aliases={"controller": "community"}, learns=False,
+                   arms={"controller": {}}, describe="the scripted goal-seeking reference policy (learns nothing)")

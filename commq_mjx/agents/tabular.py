@@ -1,6 +1,7 @@
-"""Tabular Q-learning (Formula 3) over the discretized community-aware (or independent) state.
+"""Tabular Q-learning (Formula 3) over the discretized community-aware (or independent) state,
+and its λ-return form, Q(λ), over rollouts.
 
-Q(s, a) <- (1 - alpha) Q(s, a) + alpha [r + gamma max_a' Q(s', a')]
+Q(s, a) <- (1 - alpha) Q(s, a) + alpha [r + gamma max_a' Q(s', a')]          (Formula 3)
 
 * no bootstrap past a terminal transition (a robot reaching its goal); a time-limit truncation
   bootstraps from the state the robot was in when time ran out;
@@ -15,6 +16,13 @@ Q(s, a) <- (1 - alpha) Q(s, a) + alpha [r + gamma max_a' Q(s', a')]
   independent of how worlds are ordered or sharded.) The mean is taken in two passes (a first
   mean, then the mean of the targets' deviations from it), so summing thousands of float32
   targets does not bias it;
+* Q(λ) (`learner.td_lambda` > 0, `loop.rollout_steps` T > 1): the same step, taken once per env
+  step of the rollout in order, toward the λ-return G_t (`agents.rollouts`) computed from the
+  table the rollout acted with and bootstrapping from max_a Q(s_T, a) at its end. Watkins's form
+  (default) cuts the trace after an exploratory action, so Q* stays the fixed point whatever the
+  exploration (at ε = 0.05 a trace survives 0.95 of steps); Peng's (`tabular.trace='peng'`)
+  never cuts, learns from longer traces early, and converges to a mix of Q* and the values of the
+  exploring policy. λ = 0 (or T = 1) is Formula 3 exactly;
 * tables: one shared by all robots (homogeneous robots) or one per robot index (`Q_i` of the
   paper), shared by that robot across worlds;
 * epsilon-greedy with a linear decay from eps_start to eps_end over eps_decay_steps env steps,
@@ -25,12 +33,62 @@ The baseline is this same learner on the independent state and reward (`learner.
 
 from __future__ import annotations
 
+import dataclasses
+from typing import TYPE_CHECKING, Annotated, Literal, Optional, get_args
+
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from commq_mjx.agents.base import Agent, EnvSpec, epsilon_greedy, linear_epsilon
-from commq_mjx.config import LearnerConfig
+from commq_mjx.agents.base import Agent, EnvSpec, LearnerSpec, Transition, epsilon_greedy, linear_epsilon, rollout_steps
+from commq_mjx.agents.rollouts import lambda_returns, trace_lambdas
+from commq_mjx.checks import Part, is_integer, is_number, one_of, require, short, unit
+
+if TYPE_CHECKING:
+    from commq_mjx.config import LearnerConfig
+
+TableMode = Literal["shared", "per_robot"]
+StepSize = Literal["constant", "decay", "per_transition", "visits"]
+Trace = Literal["watkins", "peng"]
+TABLE_MODES = get_args(TableMode)
+STEP_SIZES = get_args(StepSize)
+TRACES = get_args(Trace)
+
+
+@dataclasses.dataclass(frozen=True)
+class TabularConfig(Part):
+    """Tabular Q-learning (Formula 3; Q(lambda) with learner.td_lambda > 0 over rollouts)."""
+
+    alpha: Annotated[float, short("--alpha")] = 0.1
+    """Learning rate alpha in (0, 1] (Table 1: 0.1)."""
+    tables: Annotated[TableMode, short("--tables")] = "shared"
+    """'shared': one table for all robots; 'per_robot': a table per robot index (the paper's Q_i)."""
+    q_init: float = 0.0
+    """Initial value of every table entry."""
+    step_size: StepSize = "constant"
+    """How far an entry hit by k transitions in one step moves toward the mean of their targets:
+    'constant': alpha, whatever k; 'decay': alpha falling linearly to alpha_min over the run
+    (alpha_decay_steps); 'per_transition': 1 - (1 - alpha)^k, what k Formula-3 updates
+    of alpha toward that mean give (so a step's data counts by its amount); 'visits':
+    max(alpha_min, k / (n + k)), n the transitions the entry has averaged so far (a running mean
+    of all its targets, Robbins-Monro, floored so that later targets still count)."""
+    alpha_min: float = 0.01
+    """The floor of the 'visits' step size and the end of the 'decay' one."""
+    alpha_decay_steps: Optional[int] = None
+    """Env steps of the 'decay' step size; None: the run's loop.steps (resolved when it starts)."""
+    trace: Trace = "watkins"
+    """Q(lambda)'s trace: 'watkins' cuts it after an exploratory action (Q* stays the fixed point
+    under any exploration); 'peng' never cuts it."""
+
+    def _check(self):
+        require(is_number(self.alpha) and 0.0 < self.alpha <= 1.0, "alpha", self.alpha, "in (0, 1]")
+        one_of(self, "step_size", STEP_SIZES)
+        require(self.alpha_decay_steps is None or (is_integer(self.alpha_decay_steps) and self.alpha_decay_steps >= 1),
+                "alpha_decay_steps", self.alpha_decay_steps, "None (the run's loop.steps) or an integer >= 1")
+        unit(self, ("alpha_min",), lo_open=True)
+        one_of(self, "tables", TABLE_MODES)
+        require(is_number(self.q_init), "q_init", self.q_init, "a finite number")
+        one_of(self, "trace", TRACES)
 
 
 @struct.dataclass
@@ -85,9 +143,13 @@ def q_values(ts: TabularState, s: jax.Array) -> jax.Array:
     return ts.q[_table_index(ts.q, s.shape), s]
 
 
+def greedy_actions(ts: TabularState, s: jax.Array) -> jax.Array:
+    return jnp.argmax(q_values(ts, s), axis=-1).astype(jnp.int32)
+
+
 def act(cfg: LearnerConfig, ts: TabularState, s: jax.Array, key: jax.Array, greedy: bool = False) -> jax.Array:
     """epsilon-greedy (or greedy) actions (…, N) int32 for state indices s (…, N)."""
-    best = jnp.argmax(q_values(ts, s), axis=-1).astype(jnp.int32)
+    best = greedy_actions(ts, s)
     if greedy:
         return best
     return epsilon_greedy(best, epsilon(cfg, ts.step), ts.q.shape[-1], key)
@@ -98,10 +160,9 @@ def td_targets(cfg: LearnerConfig, ts: TabularState, r, s_next, terminal) -> jax
     return r + cfg.gamma * jnp.where(terminal, 0.0, boot)
 
 
-def update(cfg: LearnerConfig, ts: TabularState, s, a, r, s_next, terminal, mask) -> tuple[TabularState, dict]:
-    """One batched Formula-3 step. All arguments (…, N); `mask` False drops a transition
-    (robots parked at their goal). Returns the new state and `train/` metrics."""
-    target = td_targets(cfg, ts, r, s_next, terminal)
+def step_toward(cfg: LearnerConfig, ts: TabularState, s, a, target, mask) -> tuple[TabularState, dict]:
+    """One batched Formula-3 step toward `target` (…, N) of every (s, a) (…, N); `mask` False
+    drops a transition (robots parked at their goal). Returns the new state and `train/` metrics."""
     t = _table_index(ts.q, s.shape)
     w = mask.astype(jnp.float32)
     flat = lambda x: x.reshape(-1)
@@ -131,14 +192,55 @@ def update(cfg: LearnerConfig, ts: TabularState, s, a, r, s_next, terminal, mask
     return ts.replace(q=q, step=ts.step + 1), metrics
 
 
+def update(cfg: LearnerConfig, ts: TabularState, s, a, r, s_next, terminal, mask) -> tuple[TabularState, dict]:
+    """One batched Formula-3 step on one step of experience. All arguments (…, N)."""
+    return step_toward(cfg, ts, s, a, td_targets(cfg, ts, r, s_next, terminal), mask)
+
+
+def lambda_targets(cfg: LearnerConfig, ts: TabularState, tr: Transition) -> jax.Array:
+    """The λ-return G_t (…, T, N) of every step of a rollout, from the table it acted with."""
+    tm = lambda x: jnp.moveaxis(x, -2, 0)  # (…, T, N) -> (T, …, N)
+    boot = jnp.max(q_values(ts, tr.next_obs.state), axis=-1)
+    lam = cfg.td_lambda
+    if lam > 0:
+        keep = tm(tr.a == greedy_actions(ts, tr.obs.state)) if cfg.tabular.trace == "watkins" else None
+        lam = trace_lambdas(tm(tr.last), lam, keep)
+    g = lambda_returns(tm(tr.r), tm(boot), tm(tr.terminal), cfg.gamma, lam)
+    return jnp.moveaxis(g, 0, -2)
+
+
+def update_rollout(cfg: LearnerConfig, ts: TabularState, tr: Transition) -> tuple[TabularState, dict]:
+    """A rollout (…, T, N): Formula 3's step toward each env step's λ-return, one step per env
+    step in order (so an entry moves as often as with T = 1)."""
+    s, a, mask = tr.obs.state, tr.a, tr.mask
+    if rollout_steps(tr) == 1:  # one step: Formula 3 as it always was
+        return update(cfg, ts, s[..., 0, :], a[..., 0, :], tr.r[..., 0, :], tr.next_obs.state[..., 0, :],
+                      tr.terminal[..., 0, :], mask[..., 0, :])
+    g = lambda_targets(cfg, ts, tr)
+    tm = lambda x: jnp.moveaxis(x, -2, 0)
+    ts, ms = jax.lax.scan(lambda st, x: step_toward(cfg, st, *x), ts, (tm(s), tm(a), tm(g), tm(mask)))
+    return ts, {k: jnp.mean(v) for k, v in ms.items()}
+
+
 def make(cfg: LearnerConfig, spec: EnvSpec) -> Agent:
     """Tabular Q-learning on the discretized state `Observation.state`."""
     tables = "one table shared by all robots" if cfg.tabular.tables == "shared" else f"{spec.num_robots} tables"
+    form = "Formula 3" if not cfg.td_lambda else f"{cfg.tabular.trace.capitalize()}'s Q({cfg.td_lambda:g})"
     return Agent(
         name="tabular",
-        describe=f"tabular Q-learning: {spec.num_states} states x {spec.num_actions} actions, {tables}",
+        describe=f"tabular Q-learning ({form}): {spec.num_states} states x {spec.num_actions} actions, {tables}",
         init=lambda key: init(cfg, spec.num_states, spec.num_actions, spec.num_robots),
         act=lambda ts, obs, key, greedy: act(cfg, ts, obs.state, key, greedy),
-        update=lambda ts, tr: update(cfg, ts, tr.obs.state, tr.a, tr.r, tr.next_obs.state, tr.terminal, tr.mask),
+        update=lambda ts, tr: update_rollout(cfg, ts, tr),
         epsilon=lambda ts: epsilon(cfg, ts.step),
     )
+
+
+SPEC = LearnerSpec(
+    name="tabular", make=make, config=TabularConfig,
+    aliases={"community": "community", "baseline": "independent"},
+    # "": the paper's learner (Formula 3, one step at a time); qlambda: Watkins's Q(0.9) over
+    # rollouts of 25 steps
+    arms={"": {}, "qlambda": {"learner.td_lambda": 0.9, "loop.rollout_steps": 25}},
+    describe="a Q-table (Formula 3; Q(lambda) with learner.td_lambda > 0)",
+)

@@ -7,9 +7,9 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from commq_mjx import experiments
-from commq_mjx.config.checks import require
-from commq_mjx.config.schema import (AGENT_ALIASES, CommunityConfig, ControlConfig, DiscretizerConfig, RunConfig,
+from commq_mjx import agents, experiments
+from commq_mjx.checks import require
+from commq_mjx.config.schema import (LEARNER_PARTS, CommunityConfig, ControlConfig, DiscretizerConfig, RunConfig,
                                      ScenarioConfig, apply_overrides)
 
 
@@ -38,9 +38,10 @@ def from_dict(d: dict, base: RunConfig | None = None) -> RunConfig:
     base = RunConfig() if base is None else base
     flat = flatten(d)
     if agent is not None:
-        require(agent in AGENT_ALIASES, "agent", agent, f"one of {tuple(AGENT_ALIASES)}")
-        flat.setdefault("learner.name", AGENT_ALIASES[agent][0])
-        flat.setdefault("learner.state", AGENT_ALIASES[agent][1])
+        known = agents.aliases()
+        require(agent in known, "agent", agent, f"one of {tuple(known)}")
+        flat.setdefault("learner.name", known[agent][0])
+        flat.setdefault("learner.state", known[agent][1])
     return apply_overrides(base, flat)
 
 
@@ -104,24 +105,40 @@ def dump_yaml(run: RunConfig) -> str:
 
 
 def resolve(run: RunConfig) -> RunConfig:
-    """The run with what it derives from its own length fixed: eps_decay_steps (None ->
-    eps_decay_frac * loop.steps) and, with the 'decay' step size, alpha_decay_steps (None ->
-    loop.steps). Training stores the resolved config, so resuming with a longer loop.steps keeps
-    the schedule the run started with."""
+    """The run with what its learner defaults to and what it derives from its own length fixed:
+    loop.rollout_steps and learner.td_lambda (None -> the learner's own, `LearnerSpec`),
+    eps_decay_steps (None -> eps_decay_frac * loop.steps), with the 'decay' step size
+    alpha_decay_steps (None -> loop.steps), then what the learner's spec resolves (its learning
+    rate's schedule). Training stores the resolved config, so resuming with a longer loop.steps
+    keeps the schedule the run started with."""
+    spec = agents.SPECS.get(run.learner.name)
+    if spec is not None:
+        if run.loop.rollout_steps is None:
+            run = run.replace(**{"loop.rollout_steps": spec.rollout_steps})
+        if run.learner.td_lambda is None:
+            run = run.replace(**{"learner.td_lambda": float(spec.td_lambda)})
     if run.learner.eps_decay_steps is None:
         steps = max(1, round(run.learner.eps_decay_frac * run.loop.steps))
         run = run.replace(**{"learner.eps_decay_steps": steps})
     tab = run.learner.tabular
     if tab.step_size == "decay" and tab.alpha_decay_steps is None:  # only where it is used: old runs stay equal
         run = run.replace(**{"learner.tabular.alpha_decay_steps": run.loop.steps})
+    if spec is not None and spec.resolve is not None:
+        derived = spec.resolve(run)
+        if derived:
+            run = run.replace(**derived)
     return run
 
 
 def differing(stored: dict, run: RunConfig, ignore: tuple[str, ...] = ()) -> list[tuple[str, Any, Any]]:
     """(field, stored, now) for every dotted field where `run` differs from a stored identity.
-    Fields the stored config lacks (added after it was written) take their defaults."""
+    Fields the stored config lacks (added after it was written) take their defaults, resolved as
+    the run's learner resolves them (a run from before rollouts has T = 1 and lambda 0)."""
     mine = flatten(identity(resolve(run)))
-    theirs = {**flatten(identity(RunConfig())), **flatten(stored)}
+    try:
+        theirs = flatten(identity(resolve(from_dict(stored))))
+    except ValueError:  # a field this version no longer has: compare what is there
+        theirs = {**flatten(identity(RunConfig())), **flatten(stored)}
     return [(k, theirs.get(k), mine[k]) for k in sorted(mine)
             if k not in ignore and theirs.get(k) != mine[k]]
 
@@ -130,7 +147,7 @@ def identity(run: RunConfig) -> dict:
     """The resolved config that makes a run what it is: the run config, with the settings of the
     learners it does not use left out."""
     d = to_dict(run)
-    for other in ("tabular", "dqn"):
+    for other in LEARNER_PARTS:
         if other != run.learner.name:
             d["learner"].pop(other, None)
     return d

@@ -24,8 +24,9 @@ from typing import Annotated, Any, Literal, Optional, get_args
 import numpy as np
 import tyro
 
-from commq_mjx.config.checks import (Part, check_part, counts, deferred_checks, flags, is_integer, is_number,
-                                     nonnegative, one_of, positive, require, unit)
+from commq_mjx import agents
+from commq_mjx.checks import (Part, check_part, counts, deferred_checks, flags, is_integer, is_number, nonnegative,
+                              one_of, positive, require, short, unit)
 from commq_mjx.experiments import FULL_CONTROL
 from commq_mjx.geometry import Obstacle, default_obstacles
 
@@ -45,8 +46,6 @@ LabelSource = Literal["assigned", "detected"]
 FormationReward = Literal["shaping", "penalty"]
 ActionFrame = Literal["robot", "goal"]
 Scheme = Literal["danger", "basic"]
-TableMode = Literal["shared", "per_robot"]
-StepSize = Literal["constant", "decay", "per_transition", "visits"]
 State = Literal["community", "independent"]
 SCENARIOS = get_args(ScenarioName)
 FORMATION_SHAPES = get_args(FormationShape)
@@ -58,46 +57,27 @@ LABEL_SOURCES = get_args(LabelSource)
 FORMATION_REWARDS = get_args(FormationReward)
 ACTION_FRAMES = get_args(ActionFrame)
 SCHEMES = get_args(Scheme)
-TABLE_MODES = get_args(TableMode)
-STEP_SIZES = get_args(StepSize)
 STATES = get_args(State)
 
-# The learners a run may name: name -> "module:factory", imported when first used (`agents.factory`).
-# The registry is data here so that a learner name is checked without importing the learners
-# (which import this schema); `agents.register` adds one at run time.
-LEARNERS: dict[str, Any] = {
-    "tabular": "commq_mjx.agents.tabular:make",
-    "dqn": "commq_mjx.agents.dqn:make",
-    "scripted": "commq_mjx.agents.scripted:make",
-}
-# The familiar learner names: (learner, state it sees).
-AGENT_ALIASES = {
-    "community": ("tabular", "community"),
-    "baseline": ("tabular", "independent"),
-    "dqn": ("dqn", "community"),
-    "dqn-baseline": ("dqn", "independent"),
-    "controller": ("scripted", "community"),
-}
+# The learners a run may name, each declared by its module (`agents.SPECS`, with their aliases):
+# the learner config below is made of their parts.
+LEARNERS = agents.SPECS
 
-
-def _short(*flags: str):
-    """A short CLI alias for a nested field (e.g. --num-robots for --scenario.num-robots)."""
-    return tyro.conf.arg(aliases=flags)
 
 
 @dataclasses.dataclass(frozen=True)
 class ScenarioConfig(Part):
     """The world: arena, robots, communities' regions, obstacles and physics settings."""
 
-    name: Annotated[ScenarioName, _short("--scenario")] = "crossing"
+    name: Annotated[ScenarioName, short("--scenario")] = "crossing"
     """Named layout of deployment and goal regions: 'formation' (parallel paths), 'crossing'
     (every community's path crosses the arena centre; default) or 'dense' (a tighter ring whose
     paths cross pairwise off-centre)."""
-    num_robots: Annotated[int, _short("--num-robots")] = 30
+    num_robots: Annotated[int, short("--num-robots")] = 30
     """Robots in each world (the paper uses 20-40)."""
-    num_communities: Annotated[int, _short("--num-communities")] = 3
+    num_communities: Annotated[int, short("--num-communities")] = 3
     """Task communities (the paper uses 3-5); robots are split between them as evenly as possible."""
-    arena_size: Annotated[Optional[float], _short("--arena-size")] = None
+    arena_size: Annotated[Optional[float], short("--arena-size")] = None
     """Side of the square arena in metres; None: 50 m (Table 1) up to 40 robots, and
     50 * sqrt(num_robots / 40) beyond, so the density stays that of the paper's largest setting."""
     max_speed: float = 1.0
@@ -106,7 +86,7 @@ class ScenarioConfig(Part):
     """Largest angular speed |omega| in rad/s."""
     decision_dt: float = 0.1
     """Seconds between decisions (one env step)."""
-    episode_steps: Annotated[Optional[int], _short("--episode-steps")] = None
+    episode_steps: Annotated[Optional[int], short("--episode-steps")] = None
     """Decisions per episode before the time limit truncates it; None (default): derived from the
     layout, ceil(time_limit_factor * longest start-to-goal distance / max_speed / decision_dt)
     (`layout.episode_limit`; 1571 decisions = 157 s at 40 robots / 5 communities crossing)."""
@@ -122,7 +102,7 @@ class ScenarioConfig(Part):
     """Robots of different communities closer than this are in conflict."""
     goal_radius: float = 0.5
     """A robot within this distance of its goal has arrived (and parks)."""
-    region_half_size: Annotated[Optional[float], _short("--region-half-size")] = None
+    region_half_size: Annotated[Optional[float], short("--region-half-size")] = None
     """Half side of each square deployment region, in metres; None: 5 m, grown with
     sqrt(robots per community / 14) beyond 14 robots per community."""
     formation_shape: FormationShape = "grid"
@@ -135,7 +115,7 @@ class ScenarioConfig(Part):
     improved by swaps, never worse than index order), 'index' gives place k to the k-th robot."""
     obstacles: Annotated[Optional[tuple[Obstacle, ...]], tyro.conf.Suppress] = None
     """Static obstacles (set them in a config file); None gives four boxes around the centre."""
-    contact_mode: Annotated[ContactMode, _short("--contact-mode")] = "none"
+    contact_mode: Annotated[ContactMode, short("--contact-mode")] = "none"
     """'none': MJX computes no contacts (fast; collisions are measured from distances);
     'obstacles': robot-obstacle and robot-wall contacts are simulated. Robot-robot contacts are
     never simulated."""
@@ -145,7 +125,7 @@ class ScenarioConfig(Part):
     (docs/BENCHMARKS.md)."""
     substeps: int = 1
     """MJX steps per decision; the unicycle command is re-aimed along the current heading at each."""
-    neighbors: Annotated[NeighborMode, _short("--neighbors")] = "all_pairs"
+    neighbors: Annotated[NeighborMode, short("--neighbors")] = "all_pairs"
     """How pairwise quantities (graph, percepts, conflicts, collisions, safety filter, steering,
     formation repulsion) find their pairs: 'all_pairs' (every pair, O(N^2): the reference) or
     'grid' (uniform grids whose cells are at least as wide as the ranges they serve, O(N K): the
@@ -234,12 +214,12 @@ class ScenarioConfig(Part):
 class CommunityConfig(Part):
     """The community layer: communication graph, labels, exchange and the Formula 2 reward."""
 
-    lam: Annotated[float, _short("--lam")] = 0.4
+    lam: Annotated[float, short("--lam")] = 0.4
     """Community reward weight lambda >= 0 in r = r_ind + lambda * r_com (paper: 0.3-0.6)."""
     community_reward: Optional[bool] = None
     """Add lambda * r_com to the reward. None (default): exactly when the learner sees the
     community state, so the independent baseline learns from r_ind alone."""
-    label_source: Annotated[LabelSource, _short("--label-source")] = "assigned"
+    label_source: Annotated[LabelSource, short("--label-source")] = "assigned"
     """'assigned': task communities from the scenario; 'detected': modularity-based detection on
     the communication graph inside the jitted step, warm-started from the previous labels."""
     detect_every: int = 10
@@ -313,7 +293,7 @@ class ControlConfig(Part):
     """Motion control and coordination (paper section 5): the formation-keeping term, the safety
     filter and the exchange of community aggregates, each switched on and off here."""
 
-    formation_blend: Annotated[float, _short("--formation-blend")] = 0.0
+    formation_blend: Annotated[float, short("--formation-blend")] = 0.0
     """beta in [0, 1]: command = (1 - beta) * learned + beta * formation-keeping term; 0 = off."""
     formation_gain: float = 0.5
     """1/s: gain of the formation term on the error between a robot's projected point and its place."""
@@ -324,7 +304,7 @@ class ControlConfig(Part):
     repulsion_range (0 = none), so that keeping formation never drives two members together."""
     repulsion_range: float = 1.0
     """Metres (surface gap) within which the formation term repels community members."""
-    safety_filter: Annotated[bool, _short("--safety-filter")] = False
+    safety_filter: Annotated[bool, short("--safety-filter")] = False
     """Discrete-time barrier filter on robot pairs, obstacles and walls (see `control.safety_filter`)."""
     safety_margin: float = 0.1
     """Metres the filter keeps between robot discs (and between a disc and an obstacle or wall)."""
@@ -351,11 +331,11 @@ class ControlConfig(Part):
     Measured with a goal-seeking policy, 30 robots crossing: 83 % arrive in 60 s without, 92 % with."""
     steer_range: float = 1.5
     """Metres (surface gap) within which robots ahead are steered away from."""
-    action_frame: Annotated[ActionFrame, _short("--action-frame")] = "robot"
+    action_frame: Annotated[ActionFrame, short("--action-frame")] = "robot"
     """Frame of the discrete turn levels: 'robot' (default): turn rates (-1, -0.5, 0, 0.5, 1) x
     max_turn_rate; 'goal': heading targets 0, +-45 and +-90 degrees off the goal bearing, tracked
     at 2 rad/s per rad (`control.goal_frame_command`). The speed levels are the same."""
-    exchange: Annotated[bool, _short("--exchange")] = True
+    exchange: Annotated[bool, short("--exchange")] = True
     """Communities exchange aggregates over bridges; False: no community ever hears of another."""
 
     def _check(self):
@@ -416,136 +396,100 @@ class DiscretizerConfig(Part):
 
 
 @dataclasses.dataclass(frozen=True)
-class TabularConfig(Part):
-    """Tabular Q-learning (Formula 3)."""
-
-    alpha: Annotated[float, _short("--alpha")] = 0.1
-    """Learning rate alpha in (0, 1] (Table 1: 0.1)."""
-    tables: Annotated[TableMode, _short("--tables")] = "shared"
-    """'shared': one table for all robots; 'per_robot': a table per robot index (the paper's Q_i)."""
-    q_init: float = 0.0
-    """Initial value of every table entry."""
-    step_size: StepSize = "constant"
-    """How far an entry hit by k transitions in one step moves toward the mean of their targets:
-    'constant': alpha, whatever k; 'decay': alpha falling linearly to alpha_min over the run
-    (alpha_decay_steps); 'per_transition': 1 - (1 - alpha)^k, what k Formula-3 updates
-    of alpha toward that mean give (so a step's data counts by its amount); 'visits':
-    max(alpha_min, k / (n + k)), n the transitions the entry has averaged so far (a running mean
-    of all its targets, Robbins-Monro, floored so that later targets still count)."""
-    alpha_min: float = 0.01
-    """The floor of the 'visits' step size and the end of the 'decay' one."""
-    alpha_decay_steps: Optional[int] = None
-    """Env steps of the 'decay' step size; None: the run's loop.steps (resolved when it starts)."""
-
-    def _check(self):
-        require(is_number(self.alpha) and 0.0 < self.alpha <= 1.0, "alpha", self.alpha, "in (0, 1]")
-        one_of(self, "step_size", STEP_SIZES)
-        require(self.alpha_decay_steps is None or (is_integer(self.alpha_decay_steps) and self.alpha_decay_steps >= 1),
-                "alpha_decay_steps", self.alpha_decay_steps, "None (the run's loop.steps) or an integer >= 1")
-        unit(self, ("alpha_min",), lo_open=True)
-        one_of(self, "tables", TABLE_MODES)
-        require(is_number(self.q_init), "q_init", self.q_init, "a finite number")
-
-
-@dataclasses.dataclass(frozen=True)
-class DQNConfig(Part):
-    """Deep Q-network (PQN-style parallel Q-learning)."""
-
-    hidden: Annotated[tuple[int, ...], _short("--hidden")] = (128, 128)
-    """Hidden layer widths."""
-    lr: Annotated[float, _short("--lr")] = 1e-3
-    """Initial Adam learning rate."""
-    lr_end_frac: float = 0.1
-    """Learning rate at the end of `lr_decay_steps`, as a fraction of `lr`."""
-    lr_decay_steps: Annotated[int, _short("--lr-decay-steps")] = 5000
-    """Steps of the linear learning-rate decay."""
-    max_grad_norm: float = 10.0
-    """Global gradient-norm clip."""
-    target_every: Annotated[int, _short("--target-every")] = 50
-    """Steps between hard target-network updates."""
-    update_fraction: float = 1.0
-    """Fraction of the worlds whose transitions one gradient step reads: a slice that rotates
-    from step to step, so every world is read once every 1 / fraction steps. 1 reads all (every
-    env step gives B x N transitions; a smaller slice trades samples per step for a cheaper update)."""
-
-    def _normalize(self):
-        object.__setattr__(self, "hidden", tuple(self.hidden))
-
-    def _check(self):
-        require(len(self.hidden) >= 1 and all(is_integer(h) and h >= 1 for h in self.hidden),
-                "hidden", self.hidden, "one or more positive layer widths")
-        positive(self, ("lr", "max_grad_norm"))
-        unit(self, ("lr_end_frac", "update_fraction"), lo_open=True)
-        counts(self, ("lr_decay_steps", "target_every"))
-
-
-@dataclasses.dataclass(frozen=True)
-class LearnerConfig(Part):
-    """The learner and the state it sees: two separate axes (`agents.LEARNERS` x STATES)."""
+class LearnerSettings(Part):
+    """What every learner shares; `LearnerConfig` adds each registered learner's own part."""
 
     name: str = "dqn"
-    """Registered learner (default 'dqn': on the default run it brings every community in within a
-    few CPU minutes, README "Set-up"): 'tabular' (Formula 3 on a Q-table), 'dqn' (a deep Q-network) or
-    'scripted' (the goal-seeking reference policy; learns nothing)."""
+    """Registered learner (`agents.SPECS`; default 'dqn': on the default run it brings every
+    community in within a few CPU minutes, README "Set-up"): 'tabular' (a Q-table: Formula 3, or
+    Q(lambda) with td_lambda > 0), 'dqn' (a deep Q-network, one-step Double-DQN targets), 'pqn'
+    (a deep Q-network with Q(lambda) targets over rollouts), 'ippo' (a shared actor-critic, PPO)
+    or 'scripted' (the goal-seeking reference policy; learns nothing)."""
     state: State = "community"
     """'community': s_i = [x_i, x̄_c(i)] (Formula 1) and, by default, the community reward;
     'independent': x_i only and r_ind only (the paper's baseline)."""
-    gamma: Annotated[float, _short("--gamma")] = 0.99
-    """Discount factor gamma in [0, 1). Default 0.99 (a 10 s horizon at 0.1 s per decision);
-    Table 1's 0.95 is a 2 s horizon, shorter than waiting at the filter (`--preset table1`)."""
-    eps_start: Annotated[float, _short("--eps-start")] = 1.0
+    gamma: Annotated[float, short("--gamma")] = 0.99
+    """Discount factor gamma in [0, 1), read by the learner and by the env's formation shaping.
+    Default 0.99 (a 10 s horizon at 0.1 s per decision); Table 1's 0.95 is a 2 s horizon,
+    shorter than waiting at the filter (`--config table1`)."""
+    td_lambda: Annotated[Optional[float], short("--td-lambda")] = None
+    """The trace decay of the learner's lambda-returns in [0, 1] (Q(lambda) for 'tabular' and
+    'pqn', GAE(lambda) for 'ippo'; not community.lam, the paper's community reward weight). 0 is
+    the one-step target (Formula 3). None: the learner's own default (tabular 0, dqn 0, pqn 0.65,
+    ippo 0.95)."""
+    eps_start: Annotated[float, short("--eps-start")] = 1.0
     """Exploration rate at step 0."""
-    eps_end: Annotated[float, _short("--eps-end")] = 0.05
+    eps_end: Annotated[float, short("--eps-end")] = 0.05
     """Exploration rate after the decay."""
     eps_decay_frac: float = 0.4
     """Fraction of the run's env steps (loop.steps) over which epsilon falls linearly from
     eps_start to eps_end, when eps_decay_steps is None. Resolved into eps_decay_steps when the run
     starts (`config.resolve`), so a resumed run that extends loop.steps keeps its schedule."""
-    eps_decay_steps: Annotated[Optional[int], _short("--eps-decay-steps")] = None
+    eps_decay_steps: Annotated[Optional[int], short("--eps-decay-steps")] = None
     """Env steps of that decay; None (default): eps_decay_frac * loop.steps."""
-    tabular: TabularConfig = dataclasses.field(default_factory=TabularConfig)
-    dqn: DQNConfig = dataclasses.field(default_factory=DQNConfig)
 
     def _check(self):
         require(self.name in LEARNERS, "name", self.name, f"one of {tuple(LEARNERS)}")
         one_of(self, "state", STATES)
         require(is_number(self.gamma) and 0.0 <= self.gamma < 1.0, "gamma", self.gamma, "in [0, 1)")
+        require(self.td_lambda is None or (is_number(self.td_lambda) and 0.0 <= self.td_lambda <= 1.0), "td_lambda",
+                self.td_lambda, "None (the learner's default) or a number in [0, 1]")
+        require(self.td_lambda in (None, 0, 0.0) or self.name != "dqn", "td_lambda", self.td_lambda,
+                "0 or None for learner.name='dqn' (one-step targets; 'pqn' learns from lambda-returns)")
         unit(self, ("eps_start", "eps_end"))
         unit(self, ("eps_decay_frac",), lo_open=True)
         require(self.eps_decay_steps is None or (is_integer(self.eps_decay_steps) and self.eps_decay_steps >= 1),
                 "eps_decay_steps", self.eps_decay_steps, "None (eps_decay_frac of the run) or an integer >= 1")
-        for name in ("tabular", "dqn"):
-            check_part(getattr(self, name), name)
+        for f in dataclasses.fields(self):
+            if f.name not in _SETTINGS:
+                check_part(getattr(self, f.name), f.name)
 
     @property
     def agent(self) -> str:
         """The familiar name of this (learner, state) pair, or 'learner-state'."""
-        for alias, pair in AGENT_ALIASES.items():
+        for alias, pair in agents.aliases().items():
             if pair == (self.name, self.state):
                 return alias
         return f"{self.name}-{self.state}"
+
+
+_SETTINGS = {f.name for f in dataclasses.fields(LearnerSettings)}
+# One part per registered learner that has options (learner.tabular, learner.dqn, ...).
+LearnerConfig = dataclasses.make_dataclass(
+    "LearnerConfig", [(s.name, s.config, dataclasses.field(default_factory=s.config))
+                      for s in LEARNERS.values() if s.config is not None],
+    bases=(LearnerSettings,), frozen=True)
+LearnerConfig.__module__ = __name__  # (make_dataclass takes `module` only from Python 3.12)
+LearnerConfig.__doc__ = ("The learner and the state it sees: two separate axes (`agents.SPECS` x STATES), "
+                         "and each learner's own options.")
+LEARNER_PARTS = tuple(f.name for f in dataclasses.fields(LearnerConfig) if f.name not in _SETTINGS)
 
 
 @dataclasses.dataclass(frozen=True)
 class LoopConfig(Part):
     """The batched training loop."""
 
-    num_worlds: Annotated[int, _short("--num-worlds")] = 64
+    num_worlds: Annotated[int, short("--num-worlds")] = 64
     """Worlds simulated in parallel (B); split over all visible devices."""
-    steps: Annotated[int, _short("--steps")] = 5000
+    steps: Annotated[int, short("--steps")] = 5000
     """Batched env steps to train for (each is B x N robot decisions)."""
-    chunk: Annotated[int, _short("--chunk")] = 50
-    """Env steps per jitted chunk (one lax.scan); steps and checkpoint_every are multiples of it."""
-    seed: Annotated[int, _short("--seed")] = 0
+    chunk: Annotated[int, short("--chunk")] = 50
+    """Env steps per jitted chunk (one lax.scan); steps and checkpoint_every are multiples of it,
+    and it is a multiple of rollout_steps."""
+    rollout_steps: Annotated[Optional[int], short("--rollout-steps")] = None
+    """T: env steps of every world collected before each learner update (the update reads them
+    stacked, (B, T, N)); 1 updates every step. None: the learner's own default (tabular 1,
+    dqn 1, pqn 25, ippo 50; chunk is a multiple of it)."""
+    seed: Annotated[int, short("--seed")] = 0
     """Seed of everything random in the run; seed k of a multi-seed run is `seed + k`."""
-    num_seeds: Annotated[int, _short("--num-seeds")] = 1
+    num_seeds: Annotated[int, short("--num-seeds")] = 1
     """Independent seeds trained side by side in one compiled program (each its own learner,
     RNG and worlds); seed k gives exactly the one-seed run with seed + k."""
-    checkpoint_every: Annotated[int, _short("--checkpoint-every")] = 1000
+    checkpoint_every: Annotated[int, short("--checkpoint-every")] = 1000
     """Env steps between checkpoints (the last step is always saved)."""
-    keep: Annotated[int, _short("--keep")] = 3
+    keep: Annotated[int, short("--keep")] = 3
     """Latest checkpoints kept (the best, by mean reward, is kept apart)."""
-    eval_every: Annotated[int, _short("--eval-every")] = 1000
+    eval_every: Annotated[int, short("--eval-every")] = 1000
     """Env steps between greedy evaluations on held-out layouts during training (the learning
     curve of success, arrival, collisions and formation error; 0 = none). A multiple of chunk."""
     eval_episodes: int = 8
@@ -556,6 +500,8 @@ class LoopConfig(Part):
 
     def _check(self):
         counts(self, ("num_worlds", "steps", "chunk", "checkpoint_every", "keep", "num_seeds", "eval_episodes"))
+        require(self.rollout_steps is None or (is_integer(self.rollout_steps) and self.rollout_steps >= 1),
+                "rollout_steps", self.rollout_steps, "None (the learner's default) or an integer >= 1")
         require(self.steps <= INT32_MAX, "steps", self.steps, f"an integer in [1, {INT32_MAX}] (the step counter is int32)")
         counts(self, ("eval_every", "eval_layout_seed"), low=0)
         require(is_integer(self.seed) and self.seed >= 0, "seed", self.seed, "an integer >= 0")

@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import math
 
-from commq_mjx import layout
-from commq_mjx.config.checks import check_part, require, within
+from commq_mjx import agents, layout
+from commq_mjx.checks import check_part, require, within
 from commq_mjx.config.schema import PARTS, ControlConfig, RunConfig, ScenarioConfig
 
 
@@ -31,6 +31,9 @@ def validate(run: RunConfig, device_count: int | None = None, memory: tuple[int,
                 layout.check_fits(run.scenario)
     check_control_against(run.control, run.scenario)
     loop = run.loop
+    t = rollout_steps(run)
+    require(loop.chunk % t == 0, "chunk", loop.chunk,
+            f"a multiple of rollout_steps={t} (the learner updates once per rollout)")
     require(loop.steps % loop.chunk == 0, "steps", loop.steps, f"a multiple of chunk={loop.chunk}")
     require(loop.checkpoint_every % loop.chunk == 0, "checkpoint_every", loop.checkpoint_every,
             f"a multiple of chunk={loop.chunk}")
@@ -43,6 +46,11 @@ def validate(run: RunConfig, device_count: int | None = None, memory: tuple[int,
     if memory is not None:
         check_memory(run, *memory)
     return run
+
+
+def rollout_steps(run: RunConfig) -> int:
+    """T of the run: loop.rollout_steps, or its learner's default."""
+    return run.loop.rollout_steps or agents.spec(run.learner.name).rollout_steps
 
 
 # ----------------------------------------------------------------------------- device memory
@@ -66,15 +74,23 @@ MEMORY_MARGIN = 2.0
 # every robot's position and heading (3 float32): measured, its outputs are 85 B per step and
 # 12 B per robot step (the rollout with trajectories at N = 8, 32, 128).
 EPISODE_BYTES_PER_STEP = 4 * 24
+# A rollout keeps, per robot and step, its observation before and after (2 x ~40 float32 with
+# the community state), its state indices, action, reward, flags and the learner's extras.
+ROLLOUT_BYTES_PER_ROBOT_STEP = 4 * 96
 TRAJECTORY_BYTES_PER_ROBOT_STEP = 4 * 3
 
 
-def world_bytes(run: RunConfig) -> float:
-    """Estimated device bytes of one training world (or evaluation episode, without its steps)."""
+def world_bytes(run: RunConfig, rollout: bool = False) -> float:
+    """Estimated device bytes of one training world (or evaluation episode, without its steps);
+    `rollout`: with the T steps of experience a training world holds for its learner."""
     n = run.scenario.num_robots
     per_robot = WORLD_BYTES_PER_ROBOT
-    if run.learner.name == "dqn":
-        per_robot += DQN_BYTES_PER_WIDTH * max(0, sum(run.learner.dqn.hidden) - 256)
+    part = getattr(run.learner, run.learner.name, None)
+    hidden = getattr(part, "hidden", None)
+    if hidden is not None:
+        per_robot += DQN_BYTES_PER_WIDTH * max(0, sum(hidden) - 256)
+    if rollout:
+        per_robot += ROLLOUT_BYTES_PER_ROBOT_STEP * rollout_steps(run)
     return MEMORY_MARGIN * (per_robot * n + WORLD_BYTES_PER_PAIR * n * n)
 
 
@@ -93,9 +109,9 @@ def check_memory(run: RunConfig, limit: int, where: str) -> None:
     """Training's worlds x seeds x robots (and its greedy evaluations' episodes) within `limit` bytes."""
     loop = run.loop
     evals = loop.eval_episodes if loop.eval_every > 0 else 0
-    need = loop.num_seeds * (loop.num_worlds * world_bytes(run) + evals * episode_bytes(run, False))
+    need = loop.num_seeds * (loop.num_worlds * world_bytes(run, True) + evals * episode_bytes(run, False))
     if need > limit:
-        fit = int(limit // (loop.num_seeds * world_bytes(run)))
+        fit = int(limit // (loop.num_seeds * world_bytes(run, True)))
         raise ValueError(
             f"loop.num_worlds x loop.num_seeds x scenario.num_robots = {loop.num_worlds} x {loop.num_seeds} x "
             f"{run.scenario.num_robots} is invalid: allowed what fits in the {_gib(limit)} of {where}; this run "

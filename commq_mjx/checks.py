@@ -3,7 +3,8 @@ built, unless a CLI defers them, and the one-line error every failed check raise
 
     num_robots=1 is invalid: allowed an integer in [max(2, num_communities=3), 100000]
 
-Imports nothing of the project, so that the schema (and the layout below it) stand on it alone.
+Imports nothing of the project, so that the config schema and the learners, which declare their own
+config parts, stand on it alone.
 """
 
 from __future__ import annotations
@@ -12,6 +13,13 @@ import contextlib
 import contextvars
 import math
 from typing import Any
+
+import tyro
+
+
+def short(*flags: str):
+    """A short CLI alias for a nested field (e.g. --num-robots for --scenario.num-robots)."""
+    return tyro.conf.arg(aliases=flags)
 
 
 def fail(field: str, value: Any, allowed: str) -> None:
