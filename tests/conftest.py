@@ -52,9 +52,9 @@ def learner_config(name: str = "tabular", **kw):
     """A LearnerConfig from flat keywords: shared fields (gamma, eps_*) and the learner's own."""
     import dataclasses
 
-    from commq_mjx.config import DQNConfig, LearnerConfig, TabularConfig
+    from commq_mjx.config import LEARNERS, LearnerConfig
 
-    own_cls = TabularConfig if name == "tabular" else DQNConfig
+    own_cls = LEARNERS[name].config
     own_names = {f.name for f in dataclasses.fields(own_cls)}
     own = own_cls(**{k: v for k, v in kw.items() if k in own_names})
     shared = {"eps_decay_steps": 3000, **{k: v for k, v in kw.items() if k not in own_names}}

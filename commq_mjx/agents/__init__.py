@@ -2,19 +2,25 @@
 independent). Each learner declares itself in its own module as a `LearnerSpec` (names and
 aliases, config part, per-step needs, rollout length, whether it learns); the config, the loop
 and the experiments read these declarations. Adding a learner is its module and one entry in
-`MODULES`; `register` adds one at run time (a test does).
+`MODULES`, or, from another package, its module named under the entry-point group
+`commq_mjx.learners` (read when this package is imported, so its config part joins the learner
+config); `register` adds one without a config part at run time.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import importlib.metadata
 
 from commq_mjx.agents import dqn, ippo, pqn, scripted, tabular
 from commq_mjx.agents.base import LearnerSpec
 
 MODULES = (tabular, dqn, scripted, pqn, ippo)  # the registration: one entry per learner module
+# Learners of other packages: entry points naming a module that has a SPEC, or the spec itself.
+PLUGINS = tuple(getattr(obj, "SPEC", obj) for obj in
+                (ep.load() for ep in importlib.metadata.entry_points(group="commq_mjx.learners")))
 
-SPECS: dict[str, LearnerSpec] = {m.SPEC.name: m.SPEC for m in MODULES}
+SPECS: dict[str, LearnerSpec] = {s.name: s for s in tuple(m.SPEC for m in MODULES) + PLUGINS}
 
 
 def aliases() -> dict[str, tuple[str, str]]:
@@ -23,8 +29,11 @@ def aliases() -> dict[str, tuple[str, str]]:
 
 
 def register(spec: LearnerSpec) -> None:
-    """Adds a learner at run time. Its config part, if it has one, must already be a part of the
-    learner config (the schema reads `MODULES` when it is imported)."""
+    """Adds a learner at run time: one without a config part of its own (the learner config was
+    made of the registered parts when `commq_mjx.config` was imported)."""
+    if spec.config is not None:
+        raise ValueError(f"learner {spec.name!r} has a config part: register its module under the entry-point "
+                         f"group 'commq_mjx.learners' instead")
     if spec.name in SPECS:
         raise ValueError(f"learner {spec.name!r} is already registered")
     taken = set(aliases()) & set(spec.aliases)

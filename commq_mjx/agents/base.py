@@ -81,9 +81,10 @@ class Agent(NamedTuple):
 @dataclasses.dataclass(frozen=True)
 class LearnerSpec:
     """What a learner is, declared once in its module; the config, the loop and the experiments
-    read it. Arms: each family is a stem and the overrides it adds to the learner's defaults;
-    stem "" names the arms by the aliases alone (community, baseline, community-system, ...),
-    another stem S gives S, S-baseline, S-system, S-fair-baseline-system, S-baseline-system."""
+    read it. Arms (`experiments`): each family is a stem and the overrides it adds to the
+    learner's defaults; stem S gives the arms S, S-baseline, S-system, S-fair-baseline-system and
+    S-baseline-system (stem "" the paper's: community, baseline, community-system,
+    fair-baseline-system, baseline-system), a fixed policy's stem one arm, its system."""
 
     name: str  # learner.name
     make: Callable[..., Agent]  # (learner_config, EnvSpec) -> Agent
@@ -93,7 +94,7 @@ class LearnerSpec:
     learns: bool = True
     rollout_steps: int = 1  # loop.rollout_steps where the run leaves it None
     td_lambda: float = 0.0  # learner.td_lambda where the run leaves it None
-    arms: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=lambda: {"": {}})
+    arms: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=dict)
     # (run config) -> {dotted field: value}: what the learner derives from the run's length when
     # it starts (after loop.rollout_steps and learner.td_lambda are resolved)
     resolve: Optional[Callable[[Any], dict]] = None
@@ -103,9 +104,9 @@ class LearnerSpec:
         unknown = set(self.needs) - set(EXTRAS)
         if unknown:
             raise ValueError(f"needs={self.needs!r} of learner {self.name!r} is invalid: allowed names of {EXTRAS}")
-        if sorted(self.aliases.values()) not in (["community", "independent"], ["community"]):
-            raise ValueError(f"aliases={dict(self.aliases)!r} of learner {self.name!r} is invalid: allowed one "
-                             f"alias per state, community and (for a learner) independent")
+        if sorted(self.aliases.values()) not in ([], ["community"], ["community", "independent"]):
+            raise ValueError(f"aliases={dict(self.aliases)!r} of learner {self.name!r} is invalid: allowed at "
+                             f"most one alias per state (community, independent)")
 
 
 def linear_epsilon(start: float, end: float, decay_steps: int, step: jax.Array) -> jax.Array:

@@ -167,7 +167,7 @@ def update_rollout(cfg: LearnerConfig, ts: DQNState, tr: Transition, num_actions
     t = rollout_steps(tr)
     merge = lambda x, k: x.reshape((-1,) + x.shape[x.ndim - 1 - k:])  # (B, T, N, ...) -> (B T, N, ...)
     return update(cfg, ts, merge(tr.obs.features, 1), merge(tr.a, 0), merge(tr.r, 0), merge(tr.next_obs.features, 1),
-                  merge(tr.terminal, 0), merge(tr.mask, 0), num_actions, steps=t)
+                  merge(tr.terminal, 0), merge(tr.mask, 0), num_actions, t)
 
 
 def make(cfg: LearnerConfig, spec: EnvSpec) -> Agent:
