@@ -7,7 +7,7 @@ import os
 import jax.numpy as jnp
 
 from commq_mjx import agents
-from commq_mjx.agents.base import Agent
+from commq_mjx.agents.base import Agent, LearnerSpec
 from tests.conftest import ROOT, rows, train_tiny
 
 
@@ -23,7 +23,7 @@ def make_ahead(cfg, spec):
 
 
 def test_a_new_learner_is_one_file_and_one_registry_line(tmp_path):
-    agents.register("ahead", make_ahead)  # the one line
+    agents.register(LearnerSpec(name="ahead", make=make_ahead, aliases={}))  # the one line
     try:
         run, last = train_tiny(tmp_path / "run", **{"learner.name": "ahead", "loop.steps": 100,
                                                     "loop.checkpoint_every": 100, "loop.eval_every": 50})
@@ -33,7 +33,7 @@ def test_a_new_learner_is_one_file_and_one_registry_line(tmp_path):
         curve = (tmp_path / "run" / "curve.jsonl").read_text()
         assert curve.count("\n") == 3  # greedy evaluations at 0, 50, 100 through the same protocol
     finally:
-        agents.LEARNERS.pop("ahead")
+        agents.unregister("ahead")
 
 
 def test_learners_import_neither_env_nor_loop():
@@ -57,3 +57,68 @@ def test_config_imports_neither_brax_nor_mujoco():
             "print(any(m.split('.')[0] in ('brax', 'mujoco') for m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert out.stdout.strip() == "False", out.stderr[-2000:]
+
+
+PLUGIN = '''
+import dataclasses
+
+import jax.numpy as jnp
+
+from commq_mjx.agents.base import Agent, LearnerSpec
+from commq_mjx.checks import Part, counts
+
+
+@dataclasses.dataclass(frozen=True)
+class SteadyConfig(Part):
+    """Every robot takes one action."""
+
+    action: int = 12
+    """The action index."""
+
+    def _check(self):
+        counts(self, ("action",), low=0)
+
+
+def make(cfg, spec):
+    seen = lambda ts, tr: ts + jnp.sum(tr.mask)
+    return Agent(name="steady", describe=f"always action {cfg.steady.action}", init=lambda key: jnp.zeros(()),
+                 act=lambda ts, obs, key, greedy: jnp.full(obs.state.shape, cfg.steady.action, jnp.int32),
+                 update=lambda ts, tr: (seen(ts, tr), {"train/seen": seen(ts, tr), "train/rollout": jnp.float32(tr.r.shape[-2])}),
+                 epsilon=lambda ts: jnp.zeros(()))
+
+
+SPEC = LearnerSpec(name="steady", make=make, config=SteadyConfig, aliases={"steady": "community"},
+                   rollout_steps=10, arms={"steady": {}})
+'''
+
+
+def test_a_learner_of_another_package_is_its_module_and_one_entry_point(tmp_path):
+    """A learner with a config part of its own, in a package outside the project: its module and
+    one entry point (`commq_mjx.learners`) give it a name, an alias, its flags, its rollout
+    length and its arms."""
+    import subprocess
+    import sys
+
+    site = tmp_path / "site"
+    (site / "steady-0.1.dist-info").mkdir(parents=True)
+    (site / "steady_learner.py").write_text(PLUGIN)
+    (site / "steady-0.1.dist-info" / "METADATA").write_text("Metadata-Version: 2.1\nName: steady\nVersion: 0.1\n")
+    (site / "steady-0.1.dist-info" / "entry_points.txt").write_text("[commq_mjx.learners]\nsteady = steady_learner\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(site), ROOT])}
+    flags = ["--agent", "steady", "--learner.steady.action", "7", "--scenario", "formation", "--num-robots", "4",
+             "--num-communities", "2", "--arena-size", "20", "--region-half-size", "2", "--episode-steps", "50",
+             "--num-worlds", "4", "--steps", "20", "--chunk", "20", "--checkpoint-every", "20", "--eval-every", "0",
+             "--no-tensorboard", "--out", str(tmp_path / "run")]
+    out = subprocess.run([sys.executable, "-m", "train.train", *flags], capture_output=True, text=True, cwd=ROOT,
+                         env=env, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "always action 7" in out.stderr
+    import yaml
+
+    saved = yaml.safe_load((tmp_path / "run" / "run.yaml").read_text())
+    assert saved["learner"]["steady"] == {"action": 7} and saved["loop"]["rollout_steps"] == 10
+    rows_ = [r for r in rows(tmp_path / "run")]
+    assert rows_[-1]["train/rollout"] == 10.0 and rows_[-1]["train/seen"] > 0
+    arms = subprocess.run([sys.executable, "-c", "from commq_mjx import experiments as e; print(sorted(e.ARMS))"],
+                          capture_output=True, text=True, cwd=ROOT, env=env, timeout=300).stdout
+    assert "'steady-system'" in arms and "'steady-fair-baseline-system'" in arms

@@ -13,7 +13,8 @@ from commq_mjx.config import schema
 from tests.conftest import ROOT
 
 PARTS = (schema.ScenarioConfig, schema.CommunityConfig, schema.ControlConfig, schema.DiscretizerConfig,
-         schema.TabularConfig, schema.DQNConfig, schema.LearnerConfig, schema.LoopConfig)
+         *(s.config for s in config.LEARNERS.values() if s.config is not None), schema.LearnerConfig,
+         schema.LoopConfig)
 
 
 def _literal_fields():
@@ -45,7 +46,8 @@ def test_a_value_outside_the_literal_names_the_field_and_the_literal(cls, name, 
 
 
 def test_learner_names_are_the_registry():
-    assert agents.LEARNERS is config.LEARNERS
+    assert agents.SPECS is config.LEARNERS
+    assert config.LEARNER_PARTS == tuple(s.name for s in agents.SPECS.values() if s.config is not None)
     for name in config.LEARNERS:
         schema.LearnerConfig(name=name)
     with pytest.raises(ValueError, match=r"name='sarsa' is invalid: allowed one of \('tabular', 'dqn', 'scripted'"):
@@ -60,8 +62,9 @@ def _imports(path):
 
 def test_the_schema_stands_under_the_layout_and_the_face_defines_nothing():
     project = lambda path: {m for m in _imports(path) if m.startswith(("commq_mjx", "train", "eval"))}
-    assert project("commq_mjx/config/checks.py") == set()
-    assert project("commq_mjx/config/schema.py") == {"commq_mjx.config.checks", "commq_mjx.experiments",
+    assert project("commq_mjx/checks.py") == set()
+    # the learners declare their own parts (agents), which stand on the checks alone
+    assert project("commq_mjx/config/schema.py") == {"commq_mjx", "commq_mjx.checks", "commq_mjx.experiments",
                                                       "commq_mjx.geometry"}
     assert project("commq_mjx/layout.py") == set()  # the package's validation imports layout
     face = ast.parse(open(os.path.join(ROOT, "commq_mjx/config/__init__.py")).read())
