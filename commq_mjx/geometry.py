@@ -4,7 +4,8 @@ One class per obstacle kind (box, sphere, capsule) says how many size numbers it
 vector from a point to its nearest surface point with the signed distance (for host-side numpy
 and for jitted JAX alike: `xp` is `numpy` or `jax.numpy`), its MJCF geom and its outline for
 figures. The arena's four walls are half-planes with the same answers. Nothing else in the
-project switches on an obstacle's kind.
+project switches on an obstacle's kind. The obstacles a scenario places by default are its
+layout's (`layout.SCENARIOS`), built here into `Obstacle`s.
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ import dataclasses
 from typing import Any
 
 import numpy as np
+
+from commq_mjx.layout import SCENARIOS
 
 
 def _norm(xp, v):
@@ -138,10 +141,16 @@ class Obstacle:
         return SHAPES[self.kind].outline(self.center, self.size, points)
 
 
-def default_obstacles(arena_size: float) -> tuple[Obstacle, ...]:
-    """Four boxes around the arena centre, where the default scenarios' paths meet."""
-    c, d, h = arena_size / 2, 0.12 * arena_size, 0.03 * arena_size
-    return tuple(Obstacle("box", (c + sx * d, c + sy * d), (h, h)) for sx in (-1, 1) for sy in (-1, 1))
+def default_obstacles(scenario) -> tuple[Obstacle, ...]:
+    """The obstacles of `scenario` (a `config.ScenarioConfig`) when it names none: those its
+    layout function places (four boxes around the centre for the shipped scenarios)."""
+    return tuple(Obstacle(kind, center, size) for kind, center, size in SCENARIOS[scenario.name](scenario).obstacles)
+
+
+def scenario_names() -> tuple[str, ...]:
+    """The registered scenarios (`layout.SCENARIOS`), for the config's schema, which imports no
+    layout itself."""
+    return tuple(SCENARIOS)
 
 
 NUM_WALLS = 4

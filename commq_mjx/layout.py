@@ -1,5 +1,6 @@
-"""Host-side layout of a scenario (numpy, computed once per config): deployment regions, goal
-regions, the placement cells robots start in, and formation places.
+"""Host-side layout of a scenario (numpy, computed once per config): the scenarios by name
+(`SCENARIOS`: each a function giving its deployment regions, goal regions and obstacles), the
+placement cells robots start in, and formation places.
 
 `formation_places` is written once for numpy and JAX (`xp`), so the static goals computed here
 and the formation places the jitted step computes are the same function. A scenario whose layout
@@ -7,7 +8,8 @@ does not fit its arena is refused here, where the layout is built (`check_fits`)
 schema needs no layout and every user of one (the env, `config.validate`) gets the same error.
 
 `cfg` is a `config.ScenarioConfig`, read by its fields only: this module imports nothing of the
-config package, which stands above it (its validation asks this module whether a layout fits).
+project. The config package stands above it: its schema takes the scenario names and obstacles
+from here (through `geometry`) and its validation asks whether a layout fits.
 """
 
 from __future__ import annotations
@@ -38,6 +40,65 @@ def _require(ok: bool, field: str, value, allowed: str) -> None:
 
 
 @dataclasses.dataclass(frozen=True)
+class Regions:
+    """What a scenario declares for a config: per community k its deployment region (centre and
+    half side) and its goal centre, and the obstacles it places when the config names none."""
+
+    deploy: np.ndarray  # (K, 2) deployment region centres
+    goal: np.ndarray  # (K, 2) goal centres
+    half: float  # half side of every deployment region, metres
+    obstacles: tuple = ()  # (kind, (x, y), size) each, the arguments of `geometry.Obstacle`
+
+
+def centre_boxes(arena: float) -> tuple:
+    """Four boxes around the arena centre, where the shipped scenarios' paths meet."""
+    c, d, h = arena / 2, 0.12 * arena, 0.03 * arena
+    return tuple(("box", (c + sx * d, c + sy * d), (h, h)) for sx in (-1, 1) for sy in (-1, 1))
+
+
+# ----------------------------------------------------------------------------- the scenarios
+# Each is a function of the config (read by its fields; never its obstacle_set, which asks the
+# scenario) returning its Regions, registered by name in SCENARIOS.
+
+
+def formation(cfg) -> Regions:
+    """Parallel paths: the communities stand in a column on the west side and cross to the east,
+    each keeping its row; regions shrink to keep neighbouring rows apart."""
+    k, L = cfg.num_communities, cfg.arena
+    ys = L * (np.arange(k) + 0.5) / k
+    return Regions(deploy=np.stack([np.full(k, 0.14 * L), ys], 1), goal=np.stack([np.full(k, 0.86 * L), ys], 1),
+                   half=min(cfg.region_half, L / (2 * k) - 2 * cfg.robot_radius), obstacles=centre_boxes(L))
+
+
+def _ring(cfg, radius: float, turn: float, half: float) -> Regions:
+    """Communities evenly spaced on a circle of `radius` around the centre, each bound for the
+    point `turn` radians further round."""
+    k, L = cfg.num_communities, cfg.arena
+    c = np.array([L / 2, L / 2])
+    ang = 2 * np.pi * np.arange(k) / k
+    deploy = c + radius * np.stack([np.cos(ang), np.sin(ang)], 1)
+    goal = c + radius * np.stack([np.cos(ang + turn), np.sin(ang + turn)], 1)
+    return Regions(deploy, goal, half, centre_boxes(L))
+
+
+def crossing(cfg) -> Regions:
+    """Every path crosses the arena centre: a ring of radius 0.36 L, each community bound for the
+    opposite point."""
+    return _ring(cfg, 0.36 * cfg.arena, np.pi, cfg.region_half)
+
+
+def dense(cfg) -> Regions:
+    """A tighter ring (radius 0.28 L, regions 0.8 the size) whose paths cross pairwise off-centre:
+    each community is bound for the point half a community past the opposite one."""
+    return _ring(cfg, 0.28 * cfg.arena, np.pi + np.pi / max(cfg.num_communities, 2), 0.8 * cfg.region_half)
+
+
+# The scenarios by name (`scenario.name`; the config's allowed names and --help choices are these
+# keys): a new scenario is a function above and a line here.
+SCENARIOS = {"formation": formation, "crossing": crossing, "dense": dense}
+
+
+@dataclasses.dataclass(frozen=True)
 class Layout:
     deploy_centers: np.ndarray  # (K, 2)
     deploy_half: np.ndarray  # (K, 2)
@@ -46,22 +107,12 @@ class Layout:
 
 
 def scenario_layout(cfg) -> Layout:
-    k, L = cfg.num_communities, cfg.arena
-    c = np.array([L / 2, L / 2])
-    if cfg.name == "formation":
-        ys = L * (np.arange(k) + 0.5) / k
-        deploy = np.stack([np.full(k, 0.14 * L), ys], 1)
-        goal = np.stack([np.full(k, 0.86 * L), ys], 1)
-        half = min(cfg.region_half, L / (2 * k) - 2 * cfg.robot_radius)
-    else:
-        radius = 0.36 * L if cfg.name == "crossing" else 0.28 * L
-        ang = 2 * np.pi * np.arange(k) / k
-        turn = np.pi if cfg.name == "crossing" else np.pi + np.pi / max(k, 2)
-        deploy = c + radius * np.stack([np.cos(ang), np.sin(ang)], 1)
-        goal = c + radius * np.stack([np.cos(ang + turn), np.sin(ang + turn)], 1)
-        half = cfg.region_half if cfg.name == "crossing" else 0.8 * cfg.region_half
-    half = np.full((k, 2), half)
-    r = cfg.robot_radius
+    """The regions of `cfg`'s scenario (`SCENARIOS[cfg.name]`); refused when a deployment region
+    leaves the arena."""
+    _require(cfg.name in SCENARIOS, "name", cfg.name, f"one of {tuple(SCENARIOS)}")
+    regions = SCENARIOS[cfg.name](cfg)
+    k, L, r = cfg.num_communities, cfg.arena, cfg.robot_radius
+    deploy, goal, half = regions.deploy, regions.goal, np.full((k, 2), regions.half)
     for j, (c, h) in enumerate(zip(deploy, half)):
         _require(bool(np.all(c - h >= r) and np.all(c + h <= L - r)), "region_half_size", cfg.region_half,
                  f"small enough that community {j}'s deployment region lies inside the arena")

@@ -27,7 +27,7 @@ import tyro
 from commq_mjx.config.checks import (Part, check_part, counts, deferred_checks, flags, is_integer, is_number,
                                      nonnegative, one_of, positive, require, unit)
 from commq_mjx.experiments import FULL_CONTROL
-from commq_mjx.geometry import Obstacle, default_obstacles
+from commq_mjx.geometry import Obstacle, default_obstacles, scenario_names
 
 INT32_MAX = 2**31 - 1  # step and episode counters are int32 on the device
 # Far beyond any device (a world holds several N x N pair arrays: 40 GB each at this N), and low
@@ -35,7 +35,9 @@ INT32_MAX = 2**31 - 1  # step and episode counters are int32 on the device
 MAX_ROBOTS = 100_000
 
 # The allowed values of each named setting, spelled once; the tuples are what checks and callers use.
-ScenarioName = Literal["formation", "crossing", "dense"]
+# The scenarios registered when this module is imported (`layout.SCENARIOS`); the check reads the
+# registry itself, so one registered later is accepted too (it is missing from --help only).
+ScenarioName = Literal[scenario_names()]
 FormationShape = Literal["line", "wedge", "grid", "circle"]
 GoalAssignment = Literal["nearest", "index"]
 ContactMode = Literal["none", "obstacles"]
@@ -90,9 +92,9 @@ class ScenarioConfig(Part):
     """The world: arena, robots, communities' regions, obstacles and physics settings."""
 
     name: Annotated[ScenarioName, _short("--scenario")] = "crossing"
-    """Named layout of deployment and goal regions: 'formation' (parallel paths), 'crossing'
-    (every community's path crosses the arena centre; default) or 'dense' (a tighter ring whose
-    paths cross pairwise off-centre)."""
+    """Named layout of deployment and goal regions (`layout.SCENARIOS`): 'formation' (parallel
+    paths), 'crossing' (every community's path crosses the arena centre; default) or 'dense' (a
+    tighter ring whose paths cross pairwise off-centre)."""
     num_robots: Annotated[int, _short("--num-robots")] = 30
     """Robots in each world (the paper uses 20-40)."""
     num_communities: Annotated[int, _short("--num-communities")] = 3
@@ -187,11 +189,11 @@ class ScenarioConfig(Part):
 
     @property
     def obstacle_set(self) -> tuple[Obstacle, ...]:
-        """The obstacles in use (obstacles, or four boxes around the arena centre)."""
-        return default_obstacles(self.arena) if self.obstacles is None else self.obstacles
+        """The obstacles in use (obstacles, or the scenario's own: `layout.SCENARIOS`)."""
+        return default_obstacles(self) if self.obstacles is None else self.obstacles
 
     def _check(self):
-        one_of(self, "name", SCENARIOS)
+        one_of(self, "name", scenario_names())
         counts(self, ("num_communities",))
         require(is_integer(self.num_robots) and max(2, self.num_communities) <= self.num_robots <= MAX_ROBOTS,
                 "num_robots", self.num_robots,
