@@ -12,15 +12,12 @@ from typing import Optional
 
 import numpy as np
 
+from commq_mjx import metrics as M
 from commq_mjx.runs import CURVE_FILE, read_metrics
 
-METRICS = ("success_rate", "robot_arrival_rate", "completion_time", "path_efficiency", "path_efficiency_arrived",
-           "formation_error", "collision_events", "collision_events_within", "collision_events_between",
-           "collision_pair_steps", "conflict_events", "conflict_rate", "min_separation", "individual_return",
-           "episode_return", "messages_per_step", "steps_to_convergence_success", "auc_success",
-           "steps_to_convergence_r_ind", "auc_r_ind", "spread_last20_success")
-HIGHER_IS_BETTER = {"success_rate", "robot_arrival_rate", "path_efficiency", "path_efficiency_arrived",
-                    "min_separation", "individual_return", "episode_return", "auc_success", "auc_r_ind"}
+# The compared metrics (the table's, `metrics.METRICS`, shown in "comparison"); the functions below
+# read the table at each call.
+METRICS = M.names("comparison")
 PERMUTATIONS = 20000  # Monte-Carlo resamples when the exact test would need more relabellings
 
 
@@ -68,12 +65,13 @@ def _pair_tests(results: dict[str, list[dict]], table: dict, aware: str, base: s
     from scipy import stats
 
     pair = {}
-    for m in METRICS:
+    for metric in M.shown_in("comparison"):
+        m = metric.name
         p = permutation_p([r.get(m) for r in results[aware]], [r.get(m) for r in results[base]])
         ma, mb = table[m][aware]["mean"], table[m][base]["mean"]
         better = None
         if ma is not None and mb is not None and ma != mb:
-            better = aware if (ma > mb) == (m in HIGHER_IS_BETTER) else base
+            better = aware if (ma > mb) == metric.higher_is_better else base
         pair[f"{aware} vs {base}: {m}"] = {"p": p, "better": better, "significant": p is not None and p < 0.05}
     tested = [k for k, t in pair.items() if t["p"] is not None]
     if tested:  # Benjamini-Hochberg over this pair's metrics: many metrics, few seeds
@@ -86,7 +84,8 @@ def statistics(results: dict[str, list[dict]], pairs) -> dict:
     """{"table": metric -> arm -> summarize, "tests": "A vs B: metric" -> test, "p_floor": pair -> p}
     of per-seed results (arm -> one dict of metrics per seed); pairs with an arm missing are skipped."""
     arms = list(results)
-    table = {m: {a: summarize([r.get(m) for r in results[a]], i) for i, a in enumerate(arms)} for m in METRICS}
+    table = {m: {a: summarize([r.get(m) for r in results[a]], i) for i, a in enumerate(arms)}
+             for m in M.names("comparison")}
     tests, floors = {}, {}
     for aware, base in pairs:
         if aware in results and base in results:
@@ -96,24 +95,22 @@ def statistics(results: dict[str, list[dict]], pairs) -> dict:
 
 
 def convergence_of(run_dir: str, seeds: list[int], learns: bool = True) -> list[dict]:
-    """Per seed: steps to 90 % of the greedy-success and r_ind plateaus, each curve's AUC and the
-    spread of its last 20 % (for a policy that learns nothing only the spread: it converges at 0)."""
-    from commq_mjx.metrics import convergence
-
+    """Per seed: the table's learning-curve statistics (`metrics.Convergence`: steps to 90 % of
+    the greedy-success and r_ind plateaus, each curve's AUC, plateau and the spread of its last
+    20 %; for a policy that learns nothing not those it learns, it converges at 0) and the curve."""
     rows = read_metrics(os.path.join(run_dir, CURVE_FILE))
+    stats = [m for m in M.METRICS if m.of_curve]
     out = []
     for seed in seeds:
         mine = sorted((r for r in rows if r["seed"] == seed), key=lambda r: r["train/env_steps"])
         steps = [r["train/env_steps"] for r in mine]
+        curves: dict[str, dict] = {}  # curve metric -> its convergence()
         res = {}
-        for key, name in (("eval/success_rate", "success"), ("eval/individual_return", "r_ind")):
-            c = convergence([r[key] for r in mine], steps)
-            res[f"steps_to_convergence_{name}"] = c["steps_to_convergence"]
-            res[f"auc_{name}"] = c["auc"]
-            res[f"plateau_{name}"] = c["plateau"]
-            res[f"spread_last20_{name}"] = c["spread_last"]
-            if not learns:
-                res[f"steps_to_convergence_{name}"] = res[f"auc_{name}"] = None
+        for m in stats:
+            of = m.reduce.of
+            if of not in curves:
+                curves[of] = M.convergence([r.get(f"eval/{of}") for r in mine], steps)  # None: not logged
+            res[m.name] = None if m.reduce.learned and not learns else curves[of][m.reduce.statistic]
         res["curve"] = {"env_steps": steps, **{k: [r[k] for r in mine] for k in mine[0] if k.startswith("eval/")}} \
             if mine else {}
         out.append(res)

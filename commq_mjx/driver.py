@@ -19,15 +19,12 @@ import sys
 import time
 
 from commq_mjx import cli, layout
+from commq_mjx import metrics as M
 from commq_mjx.config import RESUMABLE, RunConfig, differing, dump_yaml, identity, resolve, validate
 from commq_mjx.runs import (CONFIG_FILE, CURVE_FILE, FORMAT, METRICS_FILE, SUMMARY_FILE, RunDir, RunError,
                             is_run_dir, plan_run_dir, read_metrics, stored_run, trim_metrics)
 
 IMPORTED = time.perf_counter()  # "launch" in the start-up timings when the caller gives none
-
-CURVE_KEYS = ("success_rate", "robot_arrival_rate", "collision_events", "formation_error", "individual_return",
-              "path_efficiency", "conflict_events")
-SUMMARY_KEYS = ("success_rate", "formation_error", "collision_events")
 
 
 def code_version() -> str:
@@ -119,7 +116,7 @@ class _GreedyCurve:
         rows = []
         with open(self.path, "a") as f:
             for seed, summary in zip(seeds, evaluation.summarize_seeds(self.env, traj, final)):
-                row = {"train/env_steps": steps, "seed": seed, **{f"eval/{k}": summary[k] for k in CURVE_KEYS},
+                row = {"train/env_steps": steps, "seed": seed, **{f"eval/{k}": summary[k] for k in M.names("curve")},
                        "time/wall_s": wall, "time/since_launch_s": since_launch}
                 f.write(_json_line(row))
                 rows.append(row)
@@ -427,7 +424,7 @@ def summary(run_dir: str, run: RunConfig) -> dict:
             "episodes": int(sum(r.get("train/episodes") or 0 for r in mine)),
             "train_success_rate": done[-1].get("train/success_rate") if done else None,
             "greedy_at_step": greedy.get("train/env_steps"),
-            **{f"greedy_{key}": greedy.get(f"eval/{key}") for key in SUMMARY_KEYS}})
+            **{f"greedy_{key}": greedy.get(f"eval/{key}") for key in M.names("run_summary")}})
     return {"run_dir": run_dir, "agent": run.learner.agent, "steps": run.loop.steps,
             "greedy_episodes": run.loop.eval_episodes, "seeds": seeds}
 
@@ -448,15 +445,14 @@ def read_summary(run_dir: str) -> dict:
 def summary_table(s: dict) -> str:
     """The summary as a few lines of text: one row per seed."""
     fmt = lambda v, spec: "n/a" if v is None else format(v, spec)
-    head = ("seed", "steps", "episodes", "train success", "greedy success", "formation error (m)",
-            "collision events")
+    shown = M.shown_in("run_summary")
+    head = ("seed", "steps", "episodes", "train success", *(f"greedy {m.label}" for m in shown))
     rows = [[str(r["seed"]), str(r["steps"]), str(r["episodes"]), fmt(r["train_success_rate"], ".2f"),
-             fmt(r["greedy_success_rate"], ".2f"), fmt(r["greedy_formation_error"], ".2f"),
-             fmt(r["greedy_collision_events"], ".1f")] for r in s["seeds"]]
+             *(fmt(r.get(f"greedy_{m.name}"), m.fmt) for m in shown)] for r in s["seeds"]]
     widths = [max(len(x) for x in col) for col in zip(head, *rows)]
     line = lambda cells: "  ".join(c.rjust(w) for c, w in zip(cells, widths)).rstrip()
     at = sorted({r["greedy_at_step"] for r in s["seeds"] if r["greedy_at_step"] is not None})
-    note = (f"greedy: {s['greedy_episodes']} held-out layouts at step {', '.join(map(str, at))}; per episode"
+    note = (f"greedy: {s['greedy_episodes']} held-out layouts at step {', '.join(map(str, at))}"
             if at else "greedy: no evaluation on held-out layouts (--eval-every 0)")
     return "\n".join([line(head)] + [line(r) for r in rows] +
                      [note, f"wrote {s['run_dir']} ({SUMMARY_FILE}, {METRICS_FILE}, {CURVE_FILE}, latest/, best/)"])

@@ -21,7 +21,7 @@ from typing import Annotated, Literal, Optional
 
 import tyro
 
-from commq_mjx import cli
+from commq_mjx import cli, metrics
 from commq_mjx.checkpoint import CheckpointError, DamagedCheckpoint
 from commq_mjx.config import (INT32_MAX, CommunityConfig, ControlConfig, RunConfig, ScenarioConfig, apply_overrides,
                               check_eval_memory, validate)
@@ -220,9 +220,7 @@ def _main(argv) -> int:
         if not any(d.platform == "gpu" for d in jax.devices()):
             raise EvalError(f"device='gpu' is invalid here: JAX sees only {[str(d) for d in jax.devices()]}")
     result = evaluate(args)
-    keys = ("success_rate", "robot_arrival_rate", "completion_time", "path_efficiency", "formation_error",
-            "collision_events", "conflict_rate", "min_separation", "individual_return", "messages_per_step")
-    print(json.dumps({k: result[k] for k in keys}, indent=1))
+    print(json.dumps({k: result[k] for k in metrics.names("printed")}, indent=1))
     out = args.out or os.path.join(args.checkpoint, "eval")
     print(f"wrote {out} (metrics.json{', figures' if args.figures else ''}; checkpoint step "
           f"{result['checkpoint_step']})", file=sys.stderr)

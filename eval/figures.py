@@ -12,8 +12,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib import animation, patches  # noqa: E402
 
+from commq_mjx import metrics as M  # noqa: E402
 from commq_mjx.layout import scenario_layout  # noqa: E402
-from commq_mjx.metrics import path_efficiency  # noqa: E402
 
 COLOURS = plt.get_cmap("tab10").colors
 
@@ -113,7 +113,7 @@ def learning_curve(result, path):
 
 
 def path_efficiency_figure(env, final, result, path):
-    eff = path_efficiency(final["start_pos"], final["goal"], final["path_length"], final["arrived"],
+    eff = M.path_efficiency(final["start_pos"], final["goal"], final["path_length"], final["arrived"],
                           env.scenario.goal_radius).ravel()
     eff = eff[~np.isnan(eff)]
     fig, axs = plt.subplots(1, 2, figsize=(7, 3))
@@ -164,17 +164,12 @@ def draw_all(env, first, traj, final, result, out_dir):
 
 # ----------------------------------------------------------------------------- a comparison
 
-BAR_METRICS = ("success_rate", "robot_arrival_rate", "path_efficiency", "formation_error", "collision_events",
-               "conflict_rate")
-CURVE_PANELS = (("eval/success_rate", "greedy success"), ("eval/individual_return", "greedy r_ind per episode"),
-                ("eval/collision_events", "collision events per episode"), ("eval/formation_error",
-                                                                              "formation error (m)"))
-
-
 def comparison_bars(stats: dict, arms: list, path: str) -> None:
-    """Each arm's mean of a few metrics with its 95 % bootstrap interval (`comparison.statistics`)."""
-    fig, axs = plt.subplots(1, len(BAR_METRICS), figsize=(2.7 * len(BAR_METRICS), 3.1))
-    for ax, m in zip(axs, BAR_METRICS):
+    """Each arm's mean of the metrics the table shows in "bars", with its 95 % bootstrap interval
+    (`comparison.statistics`)."""
+    bars = M.names("bars")
+    fig, axs = plt.subplots(1, len(bars), figsize=(2.7 * len(bars), 3.1), squeeze=False)
+    for ax, m in zip(axs[0], bars):
         cells = [(i, stats["table"][m][a]) for i, a in enumerate(arms) if stats["table"][m][a]["mean"] is not None]
         x = np.asarray([i for i, _ in cells])
         mv = np.asarray([c["mean"] for _, c in cells])
@@ -189,8 +184,11 @@ def comparison_bars(stats: dict, arms: list, path: str) -> None:
 
 
 def comparison_curves(results: dict[str, list[dict]], path: str) -> None:
-    """Greedy learning curves on the held-out layouts: mean over seeds with a 95 % bootstrap band."""
-    fig, axs = plt.subplots(1, len(CURVE_PANELS), figsize=(4 * len(CURVE_PANELS), 3.3))
+    """Greedy learning curves on the held-out layouts of the metrics the table shows in
+    "curve_panels": mean over seeds with a 95 % bootstrap band."""
+    panels = [(f"eval/{m.name}", f"greedy {m.label}") for m in M.shown_in("curve_panels")]
+    fig, axs = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.3), squeeze=False)
+    axs = axs[0]
     span = max((max(r["curve"]["env_steps"]) for rs in results.values() for r in rs
                 if r.get("curve") and r["curve"].get("env_steps")), default=0)
     for i, (arm, runs) in enumerate(results.items()):
@@ -201,8 +199,9 @@ def comparison_curves(results: dict[str, list[dict]], path: str) -> None:
         x = np.asarray(curves[0]["env_steps"][:n], float)
         color = COLOURS[i % 10]
         fixed = x[-1] < 0.1 * span  # a policy that learns nothing ran one chunk: a level, not a curve
-        for ax, (key, title) in zip(axs, CURVE_PANELS):
-            y = np.asarray([[np.nan if v is None else v for v in c[key][:n]] for c in curves], float)
+        for ax, (key, title) in zip(axs, panels):
+            # a curve written before this metric was declared has none of it
+            y = np.asarray([[np.nan if v is None else v for v in c.get(key, [None] * n)[:n]] for c in curves], float)
             mean = np.nanmean(y, axis=0)
             if fixed:
                 ax.axhline(float(np.nanmean(mean)), color=color, ls="--", lw=1, label=f"{arm} (fixed policy)")

@@ -6,12 +6,11 @@ from __future__ import annotations
 import json
 import os
 
+from commq_mjx import metrics as M
 from commq_mjx.checkpoint import write_text_atomic
-from commq_mjx.comparison import METRICS, statistics
+from commq_mjx.comparison import statistics
 
 REPORT_NAMES = ("comparison.md", "comparison.json", "comparison.png", "learning_curves.png", "summary.md")
-SUMMARY_METRICS = ("success_rate", "robot_arrival_rate", "path_efficiency", "formation_error", "collision_events",
-                   "conflict_rate", "individual_return", "steps_to_convergence_success", "spread_last20_success")
 
 
 def _fmt(s: dict) -> str:
@@ -24,7 +23,7 @@ def markdown(stats: dict, arms: list[str]) -> str:
     """The tables of one setting: every metric per arm, then every pair's tests."""
     table, tests = stats["table"], stats["tests"]
     lines = ["| metric | " + " | ".join(arms) + " |", "|---|" + "---|" * len(arms)]
-    for m in METRICS:
+    for m in table:
         lines.append(f"| {m} | " + " | ".join(_fmt(table[m][a]) for a in arms) + " |")
     lines += ["", "Mean over seeds (interquartile mean; 95 % bootstrap interval of the mean).", "",
               "| comparison | better mean | p (permutation) | significant at 0.05 | q (BH over the pair's metrics) |",
@@ -64,19 +63,21 @@ def _summary_cell(found: dict, tag: str, aware: str, base: str, m: str) -> str:
 
 
 def write_summary(out: str, pairs, found: dict[str, dict]) -> str:
-    """summary.md in `out`: per pair, one row per setting (tag -> its statistics in `found`)."""
+    """summary.md in `out`: per pair, one row per setting (tag -> its statistics in `found`), one
+    column per metric the table shows in "sweep"."""
+    columns = M.names("sweep")
     lines = ["# Summary across settings\n",
              "Cell: community-aware mean vs baseline mean (permutation p); **bold** where p < 0.05, saying "
              "whether the community-aware arm is better or worse.\n"]
     for aware, base in pairs:
-        tags = [t for t in found if f"{aware} vs {base}: success_rate" in found[t]["tests"]]
+        tags = [t for t in found if f"{aware} vs {base}" in found[t]["p_floor"]]  # settings that tested the pair
         if not tags:
             continue
-        lines += [f"## {aware} vs {base}\n", "| setting | " + " | ".join(SUMMARY_METRICS) + " |",
-                  "|---|" + "---|" * len(SUMMARY_METRICS)]
+        lines += [f"## {aware} vs {base}\n", "| setting | " + " | ".join(columns) + " |",
+                  "|---|" + "---|" * len(columns)]
         for tag in tags:
             lines.append(f"| {tag} | " + " | ".join(_summary_cell(found, tag, aware, base, m)
-                                                    for m in SUMMARY_METRICS) + " |")
+                                                    for m in columns) + " |")
         floor = max(found[t]["p_floor"][f"{aware} vs {base}"] for t in tags)
         lines += ["", f"Smallest p the seed counts allow: {floor:.3g}"
                   + (" (no difference can reach 0.05)." if floor >= 0.05 else "."), ""]
