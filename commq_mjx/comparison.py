@@ -2,7 +2,9 @@
 interquartile mean and a 95 % bootstrap interval of the mean; per pair (community-aware arm, its
 reference) a permutation test of the means (exact when the seed counts allow, Monte-Carlo
 otherwise) with Benjamini-Hochberg q over the pair's metrics; convergence of each seed's greedy
-learning curve. Host-side numpy/scipy only; `eval.compare` runs the arms and writes the reports.
+learning curve. The metrics, their directions and the convergence statistics are the metric
+table's (`metrics.METRICS`). Host-side numpy/scipy only; `eval.compare` runs the arms and writes
+the reports.
 """
 
 from __future__ import annotations

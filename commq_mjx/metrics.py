@@ -150,6 +150,7 @@ class Episodes:
         return cls(scenario, traj["running"].astype(float), traj["reward"], traj["metrics"], final)
 
     def holds(self, metric: "Metric") -> bool:
+        """Whether every per-step key `metric` reads is here."""
         return all(k in self.steps for k in metric.reads)
 
     def only(self, metric: "Metric") -> "Episodes":
@@ -213,24 +214,24 @@ def _nanmean(x) -> Optional[float]:
     return float(np.nanmean(x)) if np.isfinite(x).any() else None
 
 
-# Named reductions: the sum over running steps of the metric's reads, per ...
+# The named reductions: the sum of the metric's reads over the steps that ran, divided out.
 def per_episode(ep: Episodes) -> float:
-    """... episode."""
+    """The reads' sum over running steps, per episode."""
     return sum(ep.total(k) for k in ep.steps) / ep.episodes
 
 
 def per_step(ep: Episodes) -> float:
-    """... running step (a mean over steps)."""
+    """The reads' sum over running steps, per running step (the reads' mean over steps)."""
     return sum(ep.total(k) for k in ep.steps) / ep.running_steps
 
 
 def per_robot_step(ep: Episodes) -> float:
-    """... robot-step."""
+    """The reads' sum over running steps, per robot-step."""
     return sum(ep.total(k) for k in ep.steps) / ep.robot_steps
 
 
 def per_1000_robot_steps(ep: Episodes) -> float:
-    """... 1000 robot-steps."""
+    """The reads' sum over running steps, per 1000 robot-steps."""
     return 1000.0 * sum(ep.total(k) for k in ep.steps) / ep.robot_steps
 
 
@@ -282,8 +283,8 @@ class Metric:
             bad("a compared metric needs higher_is_better (which arm is better)")
         if {"sweep", "bars"} & set(self.shown) and "comparison" not in self.shown:
             bad("sweep and bars show the comparison's statistics: shown needs 'comparison'")
-        if "curve_panels" in self.shown and "curve" not in self.shown:
-            bad("curve_panels draw the curve: shown needs 'curve'")
+        if {"curve_panels", "run_summary"} & set(self.shown) and "curve" not in self.shown:
+            bad("curve_panels and run_summary read the curve: shown needs 'curve'")
         if self.of_curve and (self.reads or self.final or "curve" in self.shown):
             bad("a learning-curve statistic reads no episode and is no curve itself")
         if not self.label:

@@ -18,7 +18,8 @@ def swap(cfg) -> layout.Regions:
     sphere at the centre."""
     k, L = cfg.num_communities, cfg.arena
     ys = L * (np.arange(k) + 0.5) / k
-    return layout.Regions(deploy=np.stack([np.full(k, 0.15 * L), ys], 1), goal=np.stack([np.full(k, 0.85 * L), ys[::-1]], 1),
+    return layout.Regions(deploy=np.stack([np.full(k, 0.15 * L), ys], 1),
+                          goal=np.stack([np.full(k, 0.85 * L), ys[::-1]], 1),
                           half=min(cfg.region_half, L / (2 * k) - 2 * cfg.robot_radius),
                           obstacles=(("sphere", (L / 2, L / 2), (0.05 * L,)),))
 
