@@ -337,6 +337,7 @@ METRICS: tuple[Metric, ...] = (
            higher_is_better=True, label="min separation (m)", shown=("comparison", "printed")),
     Metric("min_separation_overall", lambda ep: float(ep.min_separation.min()), reads=("env/min_separation",),
            higher_is_better=True),
+    # r_ind alone: the part of the reward every learner optimises, so it compares them fairly
     Metric("individual_return", per_episode, reads=("reward/individual",), higher_is_better=True,
            label="r_ind per episode", shown=("curve", "comparison", "sweep", "curve_panels", "printed")),
     Metric("episode_return", lambda ep: float((ep.reward * ep.running).sum() / ep.episodes), higher_is_better=True,
