@@ -23,7 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from commq_mjx import agents, control
-from commq_mjx.config import CONTACT_MODES, MJX_LAYOUTS, NEIGHBOR_MODES, ControlConfig, RunConfig, ScenarioConfig
+from commq_mjx.config import (CONTACT_MODES, MJX_LAYOUTS, NEIGHBOR_MODES, ControlConfig, RunConfig, ScenarioConfig,
+                              resolve)
 from commq_mjx.env import CommqNavEnv, env_from_run
 
 Alias = Literal[tuple(agents.aliases())]  # type: ignore[valid-type]
@@ -83,8 +84,8 @@ class TrainBench:
     """Steps per timed chunk."""
     repeats: int = 3
     """Timed calls (the median is reported)."""
-    agents: tuple[Learning, ...] = ("community", "dqn")  # type: ignore[valid-type]
-    """Learners to time."""
+    agents: tuple[Learning, ...] = ("community", "dqn", "pqn", "ippo")  # type: ignore[valid-type]
+    """Learners to time (each at its own rollout length; steps must be a multiple of it)."""
     update_fraction: tuple[float, ...] = (1.0,)
     """DQN only: learner.dqn.update_fraction of each row (the share of worlds a gradient step reads)."""
     variants: tuple[Literal[tuple(TRAIN_VARIANTS)], ...] = ("train", "no update")  # type: ignore[valid-type]
@@ -446,7 +447,8 @@ def bench_train(args) -> list[dict]:
 
     rows = []
     for agent_name, b, more, name in _train_settings(args):
-        env, agent = training.build(_train_run(agent_name, args.robots, b, args.steps, **more))
+        run = resolve(_train_run(agent_name, args.robots, b, args.steps, **more))
+        env, agent = training.build(run)
         env_rate = bench_env_step(env, b, args.steps, args.repeats, "all")["decisions_per_s"]
         res = {}
         print(f"{name} B={b} N={args.robots}: timing {len(args.variants)} variants", flush=True)
@@ -455,7 +457,8 @@ def bench_train(args) -> list[dict]:
             ag = agent if update_on else agent._replace(update=lambda ts, tr: (ts, {}))
             carry = training.shard_carry(training.init_carry(env, ag, b, training.seed_keys(0, 1)),
                                          training.make_mesh(1, b))
-            chunk = jax.jit(training.make_chunk(env, ag, b, args.steps, reset=reset, metrics=env_metrics))
+            chunk = jax.jit(training.make_chunk(env, ag, b, args.steps, rollout_steps=run.loop.rollout_steps,
+                                                reset=reset, metrics=env_metrics))
             compile_s, run_s, _ = _timeit(lambda c: chunk(c)[1], carry, repeats=args.repeats)
             res[what] = {"compile_s": compile_s, "run_s": run_s,
                          "transitions_per_s": b * args.robots * args.steps / run_s}
@@ -493,10 +496,11 @@ def run_scaling(args) -> list[dict]:
             base_rate = None
             for n in counts:
                 b = args.worlds_per_device * n if mode == "weak" else args.worlds_per_device * max(counts)
-                env, agent = training.build(_train_run(agent_name, args.robots, b, args.steps))
+                run = resolve(_train_run(agent_name, args.robots, b, args.steps))
+                env, agent = training.build(run)
                 mesh = training.make_mesh(1, b, devices[:n])
                 carry = training.shard_carry(training.init_carry(env, agent, b, training.seed_keys(0, 1)), mesh)
-                chunk = jax.jit(training.make_chunk(env, agent, b, args.steps))
+                chunk = jax.jit(training.make_chunk(env, agent, b, args.steps, rollout_steps=run.loop.rollout_steps))
                 compile_s, run_s, out = _timeit(lambda c: chunk(c)[0].agent, carry, repeats=args.repeats)
                 rate = b * args.robots * args.steps / run_s
                 base_rate = base_rate or rate / counts[0]

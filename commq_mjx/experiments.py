@@ -76,9 +76,7 @@ def _make():
         pairs["ref"] += [(names[2], f) for f in fixed]
     groups = {"learners": tuple(learners), "full": tuple(fixed + systems), **groups}
     groups["paper"] = groups["full"] + groups["learners"]
-    # What the rollout learners change, each against the one-step form it replaces.
-    cross = [(a, b) for a, b in (("qlambda-system", "community-system"), ("pqn-system", "dqn-system"),
-                                 ("pqn-system", "ippo-system")) if a in arms and b in arms]
+    cross = [(a, b) for spec in agents.SPECS.values() for a, b in spec.pairs if a in arms and b in arms]
     return arms, groups, tuple(pairs["learner"] + pairs["fair"] + pairs["bare"] + pairs["ref"] + cross)
 
 

@@ -25,14 +25,22 @@ case "$1" in
     ;;
   compare)
     # bash docs/gpu_run.sh compare SETTING ARM [ARM...]: each arm's 10 seeds in one program, one
-    # report per arm (merged later with eval.compare --merge), copied out after every arm.
+    # report per arm (merged later with eval.compare --merge). An ARM may be NAME:field=value,...
+    # (an arm of its own); STEPS (default 10000) sets the budget. After every arm, everything so
+    # far (reports, logs, the arms' metrics, curves and configs) is copied out as one archive,
+    # $OUT/results-SETTING.tgz, with the wall time of each arm in runs/gpu/logs/walls.txt.
     shift; setting=$1; shift
-    for arm in "$@"; do
-      python -m eval.compare --num-worlds 1024 --steps 10000 --episodes 64 --runs-dir runs/gpu --settings "$setting" \
-        --arms "$arm" --out "runs/gpu/report-$setting-$arm" 2>&1 | tee "$OUT/compare-$arm.log"
-      tag=$(ls runs/gpu | grep -E '^n[0-9]+-k' | head -1)
-      tar czf "$OUT/report-$arm.tgz" "runs/gpu/report-$setting-$arm" \
-        $(ls -d runs/gpu/*/"$arm"/eval/metrics.json runs/gpu/*/"$arm"/curve.jsonl runs/gpu/*/"$arm"/run.yaml 2>/dev/null)
+    mkdir -p runs/gpu/logs
+    for spec in "$@"; do
+      arm=${spec%%:*}
+      if [ "$arm" = "$spec" ]; then how=(--arms "$arm"); else how=(--arms "$arm" --arm "$spec"); fi
+      t0=$(date +%s)
+      python -m eval.compare --num-worlds 1024 --steps "${STEPS:-10000}" --episodes 64 --runs-dir runs/gpu \
+        --settings "$setting" "${how[@]}" --out "runs/gpu/report-$setting-$arm" > "runs/gpu/logs/compare-$setting-$arm.log" 2>&1
+      echo "$setting $arm rc=$? wall_s=$(( $(date +%s) - t0 ))" | tee -a runs/gpu/logs/walls.txt
+      tail -3 "runs/gpu/logs/compare-$setting-$arm.log"
+      tar czf "$OUT/results-$setting.tgz" runs/gpu/logs $(ls -d runs/gpu/report-* runs/gpu/*/*/eval/metrics.json \
+        runs/gpu/*/*/curve.jsonl runs/gpu/*/*/run.yaml runs/gpu/*/*/summary.json 2>/dev/null)
     done
     ;;
 esac

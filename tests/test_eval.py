@@ -231,8 +231,10 @@ def test_arms_are_run_config_overrides(tmp_path):
     plan = cmp.make_plan(args, arms)
     assert set(plan.settings) == {"n20-k3-lam0.3", "n40-k5-lam0.6"}
     runs = plan.settings["n40-k5-lam0.6"]
-    assert list(runs) == ["controller", "community-system", "fair-baseline-system", "baseline-system", "dqn-system",
-                          "dqn-fair-baseline-system", "dqn-baseline-system", "lam6", "tight"]
+    systems = [f"{stem}{x}" for stem in ("", "qlambda-", "dqn-", "pqn-", "ippo-")
+               for x in ("system", "fair-baseline-system", "baseline-system")]
+    systems[0] = "community-system"  # the paper's learner's arms carry the paper's names
+    assert list(runs) == ["controller", *systems, "lam6", "tight"]
     sysc, sysb = runs["community-system"][0], runs["baseline-system"][0]
     assert sysc.control.safety_filter and sysb.control.safety_filter
     assert sysc.control.exchange and not sysb.control.exchange and sysb.control.formation_blend == 0.0

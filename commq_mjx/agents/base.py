@@ -95,6 +95,9 @@ class LearnerSpec:
     rollout_steps: int = 1  # loop.rollout_steps where the run leaves it None
     td_lambda: float = 0.0  # learner.td_lambda where the run leaves it None
     arms: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=dict)
+    # (arm, reference arm) pairs the comparison tests beside each family's own (what a learner
+    # changes against the form it replaces)
+    pairs: tuple[tuple[str, str], ...] = ()
     # (run config) -> {dotted field: value}: what the learner derives from the run's length when
     # it starts (after loop.rollout_steps and learner.td_lambda are resolved)
     resolve: Optional[Callable[[Any], dict]] = None

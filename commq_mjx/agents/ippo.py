@@ -217,6 +217,7 @@ def resolve(run) -> dict:
 
 SPEC = LearnerSpec(
     name="ippo", make=make, config=IPPOConfig, aliases={"ippo": "community", "ippo-baseline": "independent"},
-    needs=("value", "log_prob"), rollout_steps=50, td_lambda=0.95, arms={"ippo": {}}, resolve=resolve,
+    needs=("value", "log_prob"), rollout_steps=25, td_lambda=0.95, arms={"ippo": {}},
+    pairs=(("ippo-system", "pqn-system"),), resolve=resolve,
     describe="IPPO: a shared actor-critic with GAE(lambda) and PPO's clipped surrogate",
 )

@@ -199,6 +199,6 @@ def resolve(run) -> dict:
 
 SPEC = LearnerSpec(
     name="pqn", make=make, config=PQNConfig, aliases={"pqn": "community", "pqn-baseline": "independent"},
-    rollout_steps=25, td_lambda=0.65, arms={"pqn": {}}, resolve=resolve,
+    rollout_steps=25, td_lambda=0.65, arms={"pqn": {}}, pairs=(("pqn-system", "dqn-system"),), resolve=resolve,
     describe="PQN: a deep Q-network with Q(lambda) targets over rollouts, no target network",
 )

@@ -242,5 +242,6 @@ SPEC = LearnerSpec(
     # "": the paper's learner (Formula 3, one step at a time); qlambda: Watkins's Q(0.9) over
     # rollouts of 25 steps
     arms={"": {}, "qlambda": {"learner.td_lambda": 0.9, "loop.rollout_steps": 25}},
+    pairs=(("qlambda-system", "community-system"),),
     describe="a Q-table (Formula 3; Q(lambda) with learner.td_lambda > 0)",
 )

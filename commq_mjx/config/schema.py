@@ -481,7 +481,7 @@ class LoopConfig(Part):
     rollout_steps: Annotated[Optional[int], short("--rollout-steps")] = None
     """T: env steps of every world collected before each learner update (the update reads them
     stacked, (B, T, N)); 1 updates every step. None: the learner's own default (tabular 1,
-    dqn 1, pqn 25, ippo 50; chunk is a multiple of it)."""
+    dqn 1, pqn 25, ippo 25; chunk is a multiple of it)."""
     seed: Annotated[int, short("--seed")] = 0
     """Seed of everything random in the run; seed k of a multi-seed run is `seed + k`."""
     num_seeds: Annotated[int, short("--num-seeds")] = 1

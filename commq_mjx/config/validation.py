@@ -89,8 +89,8 @@ def world_bytes(run: RunConfig, rollout: bool = False) -> float:
     hidden = getattr(part, "hidden", None)
     if hidden is not None:
         per_robot += DQN_BYTES_PER_WIDTH * max(0, sum(hidden) - 256)
-    if rollout:
-        per_robot += ROLLOUT_BYTES_PER_ROBOT_STEP * rollout_steps(run)
+    if rollout:  # the measured constants hold one step's transition already
+        per_robot += ROLLOUT_BYTES_PER_ROBOT_STEP * (rollout_steps(run) - 1)
     return MEMORY_MARGIN * (per_robot * n + WORLD_BYTES_PER_PAIR * n * n)
 
 
