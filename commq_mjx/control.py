@@ -18,7 +18,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from commq_mjx.neighbors import Candidates, argmin_last, take
+from commq_mjx.neighbors import Candidates, all_pairs, all_pairs_of, argmin_last, take
 
 SPEED_LEVELS = (0.0, 0.5, 1.0)
 TURN_LEVELS = (-1.0, -0.5, 0.0, 0.5, 1.0)
@@ -82,21 +82,12 @@ def wall_guard(pos: jax.Array, heading: jax.Array, cmd: jax.Array, dt: float, lo
 
 
 # ----------------------------------------------------------------------------- the pair axis
-# Pairwise terms run over a pair axis: all robots (N, N), or a neighbour list (N, K) of
-# `neighbors.Candidates`; the formulas are the same, so both paths compute the same terms.
+# Pairwise terms run over the slots of a neighbour structure (`neighbors.Candidates`); `pairs`
+# None: all pairs of `pos`.
 
 
-def pair_vectors(pos: jax.Array, pairs: Candidates | None) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """p_i - p_j as x and y arrays over the pair axis, and the mask of real pairs (not i itself,
-    not padding). x / y arrays rather than (N, K, 2): several times faster on the CPU."""
-    if pairs is None:
-        return pos[:, 0, None] - pos[None, :, 0], pos[:, 1, None] - pos[None, :, 1], ~jnp.eye(pos.shape[0], dtype=bool)
-    return pairs.dx, pairs.dy, pairs.valid
-
-
-def other(x: jax.Array, pairs: Candidates | None, fill) -> jax.Array:
-    """x_j over the pair axis: (1, N) for all robots, (N, K) on a neighbour list."""
-    return x[None, :] if pairs is None else take(pairs, x, fill)
+def _pairs(pos: jax.Array, pairs: Candidates | None) -> Candidates:
+    return all_pairs(pos) if pairs is None else pairs
 
 
 # ----------------------------------------------------------------------------- formation keeping
@@ -124,9 +115,10 @@ def formation_command(pos: jax.Array, heading: jax.Array, place: jax.Array, feed
     n = jnp.stack([-jnp.sin(heading), jnp.cos(heading)], -1)
     u = gain * (place - pos) + feedforward
     if repulsion > 0 and labels is not None:
-        dx, dy, real = pair_vectors(pos, pairs)  # p_i - p_j
+        pairs = _pairs(pos, pairs)
+        dx, dy = pairs.dx, pairs.dy  # p_i - p_j
         dist = jnp.sqrt(dx * dx + dy * dy + 1e-12)
-        same = real & (labels[:, None] == (other(labels, pairs, -1) if labels_j is None else labels_j))
+        same = pairs.valid & (labels[:, None] == (take(pairs, labels, -1) if labels_j is None else labels_j))
         push = jnp.where(same, jnp.clip(1.0 - (dist - 2 * robot_radius) / repulsion_range, 0.0, 1.0), 0.0)
         u = u + repulsion * jnp.stack([jnp.sum(push * dx / dist, 1), jnp.sum(push * dy / dist, 1)], -1)
     v = jnp.clip(jnp.sum(u * e, -1), 0.0, max_speed)
@@ -213,7 +205,8 @@ def safety_filter(cmd: jax.Array, pos: jax.Array, heading: jax.Array, shares: ja
     slots.
     """
     n = pos.shape[0]
-    dx, dy, real = pair_vectors(pos, pairs)  # p_i - p_j
+    pairs = _pairs(pos, pairs)
+    dx, dy, real = pairs.dx, pairs.dy, pairs.valid  # p_i - p_j
     delta = (dx, dy)
     d2 = dx * dx + dy * dy
     near = (d2 < sensing_range ** 2) & real
@@ -248,16 +241,16 @@ def avoid_steering(cmd: jax.Array, pos: jax.Array, heading: jax.Array, robot_rad
     * cos(bearing_j) for robots ahead within `steer_range` (surface gap); robots in `ignore`
     (N,) bool are not steered around; `pairs`: the neighbour lists to look in (None: all robots).
     Only omega changes: the filter's speed bound still applies."""
-    dx, dy, real = pair_vectors(pos, pairs)
-    dx, dy = -dx, -dy  # p_j - p_i
+    pairs = _pairs(pos, pairs)
+    dx, dy = -pairs.dx, -pairs.dy  # p_j - p_i
     c, s = jnp.cos(heading)[:, None], jnp.sin(heading)[:, None]
     fwd = c * dx + s * dy
     left = -s * dx + c * dy
     dist = jnp.sqrt(fwd ** 2 + left ** 2 + 1e-12)
     w = jnp.clip(1.0 - (dist - 2 * robot_radius) / steer_range, 0.0, 1.0) * jnp.clip(fwd / dist, 0.0, 1.0)
-    w = jnp.where(real, w, 0.0)
+    w = jnp.where(pairs.valid, w, 0.0)
     if ignore is not None:
-        w = jnp.where(other(ignore, pairs, True), 0.0, w)
+        w = jnp.where(take(pairs, ignore, True), 0.0, w)
     turn = gain * jnp.sum(w * jnp.where(left >= 0, -1.0, 1.0), -1)
     om = jnp.clip(cmd[:, 1] + turn, -max_turn_rate, max_turn_rate)
     return jnp.stack([cmd[:, 0], jnp.where(cmd[:, 0] > 0, om, cmd[:, 1])], -1)
@@ -272,7 +265,8 @@ def pair_shares(labels: jax.Array, own_priority: jax.Array, rx_priority: jax.Arr
     Otherwise the community with the lower priority (as known to it: its own value against the
     latest one received over a bridge; ties go to the lower index) yields and takes `yield_share`.
     """
-    ci, cj = labels[:, None], other(labels, pairs, 0) if labels_j is None else jnp.maximum(labels_j, 0)
+    pairs = all_pairs_of(labels.shape[0]) if pairs is None else pairs
+    ci, cj = labels[:, None], jnp.maximum(take(pairs, labels, -1) if labels_j is None else labels_j, 0)
     s = rx_valid.shape[0]
     c, d = jnp.arange(s)[:, None], jnp.arange(s)[None, :]
     known = rx_valid & (c != d)  # (S, S): community c has heard of d

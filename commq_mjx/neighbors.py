@@ -1,16 +1,22 @@
-"""A uniform grid over the arena for range-limited pair queries: O(N K) work and memory instead
-of the all-pairs O(N^2).
+"""The one neighbour structure behind every pairwise quantity: for each robot its candidate
+neighbours, (N, K) slots with a validity mask. Every graph, contact, conflict and filter term is
+written once against it; the two ways of filling it are the cases of one type.
 
-Cells are squares of side >= the query radius, so every robot within that radius of robot i
-lies in i's cell or one of the 8 around it. Robots are sorted by cell; a cell holds at most
-`capacity` of them (the lowest robot indices first), and any beyond that are left out of every
-robot's candidates and counted in `Candidates.overflow`. Robot i's candidates are the (N, M =
-9 * capacity) slots of those 9 cells: robot indices padded with N (one past the last robot), with
-p_i - p_j and the distance (padding sits FAR away, beyond every range).
+All pairs (`all_pairs`, `scenario.neighbors all_pairs`): K = N, slot j of every row is robot j and
+every slot but the robot's own is valid. Nothing is gathered: a slot attribute is the (N,)
+array broadcast along the rows, so each quantity stays the (N, N) broadcast it always was.
 
-Every slot holds one index into the cell-sorted robots (`src`), so each candidate attribute is a
-single gather (`take`); pair geometry is kept as separate x / y arrays, several times faster on
-the CPU than (N, M, 2) arrays. Everything is pure JAX over one world.
+A uniform grid (`candidates`, `scenario.neighbors grid`): O(N K) work and memory instead of
+O(N^2). Cells are squares of side >= the query radius, so every robot within that radius of
+robot i lies in i's cell or one of the 8 around it. Robots are sorted by cell; a cell holds at
+most `capacity` of them (the lowest robot indices first), and any beyond that are left out of
+every robot's candidates and counted in `Candidates.overflow`. Robot i's candidates are the
+K = 9 * capacity slots of those 9 cells; each holds one index into the cell-sorted robots
+(`src`), so each candidate attribute is a single gather (`take`).
+
+In both, p_i - p_j is kept as separate x / y arrays (several times faster on the CPU than
+(N, K, 2) arrays) and invalid slots (i itself, padding) sit FAR away, beyond every range.
+Everything is pure JAX over one world.
 """
 
 from __future__ import annotations
@@ -23,16 +29,18 @@ import jax.numpy as jnp
 from flax import struct
 
 NEIGHBOURHOOD = 9  # a cell and the 8 around it
+FAR = 1e6  # metres: where invalid slots sit, beyond every range (finite, so no inf - inf)
 
 
 @dataclasses.dataclass(frozen=True)
 class Grid:
-    """A static uniform grid over [0, arena]^2: `cells` per side of side `size` (>= the radius it
-    serves), each holding at most `capacity` robots."""
+    """A static uniform grid over [0, arena]^2: `cells` per side of side `size` (>= `reach`, the
+    radius it serves), each holding at most `capacity` robots."""
 
     cells: int
     size: float
     capacity: int
+    reach: float
 
     @classmethod
     def covering(cls, arena: float, radius: float, capacity: int) -> "Grid":
@@ -45,64 +53,92 @@ class Grid:
         if size < radius:  # floating-point rounding at an exact multiple
             cells = max(cells - 1, 1)
             size = arena / cells
-        return cls(cells=cells, size=float(size), capacity=int(capacity))
+        return cls(cells=cells, size=float(size), capacity=int(capacity), reach=float(radius))
 
     @property
     def width(self) -> int:
-        """M: candidate slots per robot."""
+        """K: candidate slots per robot."""
         return NEIGHBOURHOOD * self.capacity
 
 
 @struct.dataclass
 class Candidates:
-    """Per robot the robots of its cell and the 8 around it, (N, M) slots."""
+    """Per robot its candidate neighbours, (N, K) slots (see the module docstring)."""
 
-    dx: jax.Array  # (N, M) x_i - x_j (x_i - FAR at padding)
-    dy: jax.Array  # (N, M) y_i - y_j
-    dist: jax.Array  # (N, M) |p_i - p_j|, beyond any range at padding
-    src: jax.Array  # (N, M) int32 each slot's place in the cell-sorted order, N at padding and at i
-    order: jax.Array  # (N,) robot indices sorted by cell
-    rank: jax.Array  # (N,) each robot's place in that order
-    extra: tuple  # the (N, M) attributes asked for with the positions (`candidates`)
-    overflow: jax.Array  # () int32 robots beyond their cell's capacity
+    dx: jax.Array | None  # (N, K) x_i - x_j; None: a structure without positions (`all_pairs_of`)
+    dy: jax.Array | None  # (N, K) y_i - y_j
+    dist: jax.Array | None  # (N, K) |p_i - p_j|, FAR at invalid slots
+    src: jax.Array | None  # grid: (N, K) int32 each slot's place in the cell order, N at padding and at i
+    order: jax.Array | None  # grid: (N,) robot indices sorted by cell
+    rank: jax.Array | None  # grid: (N,) each robot's place in that order
+    extra: tuple  # the (N, K) attributes asked for with the positions (`take`'s form)
+    overflow: jax.Array  # () int32 robots beyond their cell's capacity (0 over all pairs)
+    size: int = struct.field(pytree_node=False)  # N
+    reach: float = struct.field(pytree_node=False)  # every robot nearer than this has a slot
+
+    @property
+    def everyone(self) -> bool:
+        """All pairs: slot j is robot j in every row, at every step."""
+        return self.src is None
 
     @property
     def valid(self) -> jax.Array:
-        return self.src < self.src.shape[0]
+        """(N, K) bool: the slot holds another robot."""
+        if self.everyone:
+            return ~jnp.eye(self.size, dtype=bool)
+        return self.src < self.size
 
     @property
     def idx(self) -> jax.Array:
-        """(N, M) int32 robot index of each slot, N at padding (one more gather)."""
-        return self.robot(self.src)
+        """(N, K) int32 robot index of each slot (N at the grid's padding)."""
+        if self.everyone:
+            return jnp.broadcast_to(jnp.arange(self.size, dtype=jnp.int32)[None, :], (self.size, self.size))
+        return self._robot(self.src)
 
-    def robot(self, src: jax.Array) -> jax.Array:
+    def _robot(self, src: jax.Array) -> jax.Array:
         """The robot index at places `src` of the cell order (N at padding)."""
-        return jnp.concatenate([self.order, jnp.full((1,), self.order.shape[0], jnp.int32)])[src]
+        return jnp.concatenate([self.order, jnp.full((1,), self.size, jnp.int32)])[src]
+
+    def slot_robot(self, slot: jax.Array) -> jax.Array:
+        """(N,) the robot in slot `slot` (N,) of each row (N at padding)."""
+        if self.everyone:
+            return slot
+        return self._robot(jnp.take_along_axis(self.src, slot[:, None], 1)[:, 0])
 
     @property
     def later(self) -> jax.Array:
-        """(N, M) bool: the slot's robot comes after i in the cell order, so that counting only
-        these counts each unordered pair once."""
+        """(N, K) bool: valid slots whose robot comes after i (in robot order over all pairs, in
+        cell order on the grid), so that counting only these counts each unordered pair once."""
+        if self.everyone:
+            return jnp.triu(jnp.ones((self.size, self.size), bool), 1)
         return self.valid & (self.src > self.rank[:, None])
 
+    def counts(self, *masks: jax.Array) -> jax.Array:
+        """Per robot the true slots of each (N, K) mask: (N, len(masks)) int32 (`slot_counts`)."""
+        return slot_counts(*masks)
 
-FAR = 1e6  # metres: where padding slots sit, beyond every range (finite, so no inf - inf)
-
-
-def _cells(pos: jax.Array, grid: Grid) -> jax.Array:
-    """(N, 2) int32 cell coordinates; positions outside the arena (or NaN) clip into the border
-    cells, which keeps every pair within the radius in neighbouring cells."""
-    c = jnp.floor(pos / grid.size)
-    c = jnp.where(jnp.isfinite(c), c, 0.0)
-    return jnp.clip(c, 0, grid.cells - 1).astype(jnp.int32)
+    def pair_uniform(self, key: jax.Array) -> jax.Array:
+        """(N, K) one uniform draw per unordered pair, the same from both ends (a dropped link
+        stays symmetric). Over all pairs one (N, N) draw mirrored; on the grid one draw per pair
+        index, so no (N, N) array is made."""
+        n = self.size
+        if self.everyone:
+            u = jnp.triu(jax.random.uniform(key, (n, n)), 1)
+            return u + u.T
+        return pair_uniform(key, jnp.arange(n)[:, None], self.idx, n)
 
 
 def take(c: Candidates, *xs_and_fills):
-    """Attributes of every candidate: take(c, x, fill) -> (N, M, ...), `fill` at padding slots;
-    take(c, x1, fill1, x2, fill2, ...) gathers several (N,) arrays in one gather (packed as
-    float32 columns: integers below 2^24 are exact) and returns a tuple. Padding slots point at
-    one extra entry holding the fill."""
+    """Attributes of every candidate: take(c, x, fill) -> (N, K, ...), `fill` at invalid slots;
+    take(c, x1, fill1, x2, fill2, ...) returns a tuple. On the grid several (N,) arrays come in
+    one gather (packed as float32 columns: integers below 2^24 are exact), padding slots pointing
+    at one extra entry holding the fill; over all pairs x_j is x broadcast along the rows."""
     xs, fills = xs_and_fills[0::2], xs_and_fills[1::2]
+    if c.everyone:
+        own = jnp.eye(c.size, dtype=bool)
+        got = tuple(jnp.where(own.reshape(own.shape + (1,) * (x.ndim - 1)), jnp.asarray(fill, x.dtype), x[None])
+                    for x, fill in zip(xs, fills))
+        return got[0] if len(xs) == 1 else got
     if len(xs) == 1:
         x, fill = xs[0], fills[0]
         table = jnp.concatenate([x[c.order], jnp.full((1,) + x.shape[1:], fill, x.dtype)], 0)
@@ -113,8 +149,39 @@ def take(c: Candidates, *xs_and_fills):
     return tuple(got[..., k].astype(x.dtype) for k, x in enumerate(xs))
 
 
+def _with_extra(c: Candidates, extra: tuple) -> Candidates:
+    if not extra:
+        return c
+    got = take(c, *[v for pair in extra for v in pair])
+    return c.replace(extra=(got,) if len(extra) == 1 else got)
+
+
+def all_pairs_of(n: int) -> Candidates:
+    """Every robot a candidate of every other, without positions: the structure of a graph
+    given as an (N, N) matrix."""
+    return Candidates(dx=None, dy=None, dist=None, src=None, order=None, rank=None, extra=(),
+                      overflow=jnp.zeros((), jnp.int32), size=n, reach=math.inf)
+
+
+def all_pairs(pos: jax.Array, extra: tuple = ()) -> Candidates:
+    """Every robot a candidate of every other (N, N), with the pair geometry of `pos` (N, 2);
+    `extra`: pairs (x (N,), fill) of attributes for `Candidates.extra`."""
+    n = pos.shape[0]
+    dx, dy = pos[:, 0, None] - pos[None, :, 0], pos[:, 1, None] - pos[None, :, 1]
+    dist = jnp.where(jnp.eye(n, dtype=bool), FAR, jnp.sqrt(dx * dx + dy * dy + 1e-12))
+    return _with_extra(all_pairs_of(n).replace(dx=dx, dy=dy, dist=dist), extra)
+
+
+def _cells(pos: jax.Array, grid: Grid) -> jax.Array:
+    """(N, 2) int32 cell coordinates; positions outside the arena (or NaN) clip into the border
+    cells, which keeps every pair within the radius in neighbouring cells."""
+    c = jnp.floor(pos / grid.size)
+    c = jnp.where(jnp.isfinite(c), c, 0.0)
+    return jnp.clip(c, 0, grid.cells - 1).astype(jnp.int32)
+
+
 def _sources(xy: jax.Array, grid: Grid):
-    """The cell-sorted order, each robot's rank in it, each slot's place in it (N, M) (N at
+    """The cell-sorted order, each robot's rank in it, each slot's place in it (N, K) (N at
     padding and at the robot itself) and the overflow: slot r of neighbour cell k is that
     cell's r-th robot."""
     n, cap, g = xy.shape[0], grid.capacity, grid.cells
@@ -136,14 +203,43 @@ def _sources(xy: jax.Array, grid: Grid):
 
 def candidates(pos: jax.Array, grid: Grid, extra: tuple = ()) -> Candidates:
     """Every robot's candidate neighbours on `grid` (see the module docstring); `extra`: pairs
-    (x (N,), fill) of attributes gathered in the same gather as the positions (`Candidates.extra`)."""
+    (x (N,), fill) of attributes gathered in the same gather as the positions."""
     order, rank, src, overflow = _sources(_cells(pos, grid), grid)
-    c = Candidates(dx=src, dy=src, dist=src, src=src, order=order, rank=rank, extra=(), overflow=overflow)
+    c = Candidates(dx=None, dy=None, dist=None, src=src, order=order, rank=rank, extra=(), overflow=overflow,
+                   size=pos.shape[0], reach=grid.reach)
     got = take(c, pos[:, 0], FAR, pos[:, 1], FAR, *[v for pair in extra for v in pair])
     dx, dy = pos[:, 0, None] - got[0], pos[:, 1, None] - got[1]
-    # the all-pairs distance's formula (network.pairwise_distance): both paths agree to rounding
-    dist = jnp.sqrt(dx * dx + dy * dy + 1e-12)
+    dist = jnp.sqrt(dx * dx + dy * dy + 1e-12)  # `all_pairs`' formula: both agree to rounding
     return c.replace(dx=dx, dy=dy, dist=dist, extra=tuple(got[2:]))
+
+
+def nearest(c: Candidates) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Each robot's nearest candidate within `c.reach`: the distance (N,) (inf: none), its robot
+    index (N,) and p_j - p_i (N, 2)."""
+    dist, slot = argmin_last(c.dist)  # invalid slots sit FAR away
+    at = lambda a: jnp.take_along_axis(a, slot[:, None], 1)[:, 0]
+    vec = -jnp.stack([at(c.dx), at(c.dy)], -1)
+    return jnp.where(dist < c.reach, dist, jnp.inf), c.slot_robot(slot), vec
+
+
+@dataclasses.dataclass(frozen=True)
+class Neighbourhood:
+    """Where a world looks for its pairs, at two reaches: `near` (contacts, conflicts, the safety
+    filter, steering, formation repulsion) and `far` (the communication graph), each on its own
+    grid, or both over all pairs (no grids)."""
+
+    near_grid: Grid | None = None
+    far_grid: Grid | None = None
+
+    @property
+    def everyone(self) -> bool:
+        return self.near_grid is None
+
+    def near(self, pos: jax.Array, extra: tuple = ()) -> Candidates:
+        return all_pairs(pos, extra) if self.everyone else candidates(pos, self.near_grid, extra)
+
+    def far(self, pos: jax.Array, extra: tuple = ()) -> Candidates:
+        return all_pairs(pos, extra) if self.everyone else candidates(pos, self.far_grid, extra)
 
 
 def argmin_last(x: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -1,17 +1,24 @@
 """Range-limited communication graph, community detection, modularity, bridges, message counts.
 
 Everything here is pure JAX over one world (robots on the leading axis) and vmaps over worlds.
-Community labels are integer ids in [0, num_labels); a community keeps the id it had, so
-identities stay stable while detection is warm-started from the previous labels.
+A graph is its links on the slots of a neighbour structure (`neighbors.Candidates`): `adj`
+(N, K) bool, with `nbr_labels` (N, K) the community of each slot's robot. Every quantity is
+written once against that; `pairs=None` means all pairs, where `adj` is the (N, N) matrix.
+Counts are sums of 0/1 values, exact in float32, so a grid that holds every link gives the
+all-pairs results bit for bit. Community labels are integer ids in [0, num_labels); a community
+keeps the id it had, so identities stay stable while detection is warm-started from the
+previous labels.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from commq_mjx.neighbors import Candidates, pair_uniform, slot_counts
+from commq_mjx.neighbors import Candidates, all_pairs_of, slot_counts, take
 
 
 def segment_mean(x: jax.Array, labels: jax.Array, num_labels: int) -> tuple[jax.Array, jax.Array]:
@@ -22,99 +29,76 @@ def segment_mean(x: jax.Array, labels: jax.Array, num_labels: int) -> tuple[jax.
     return sums / jnp.maximum(counts, 1.0).reshape(shape), counts
 
 
-def pairwise_distance(pos: jax.Array) -> jax.Array:
-    """(N, 2) -> (N, N) Euclidean distances."""
-    d = pos[:, None, :] - pos[None, :, :]
-    return jnp.sqrt(jnp.sum(d * d, axis=-1) + 1e-12) * (1.0 - jnp.eye(pos.shape[0]))
-
-
-def comm_graph(dist: jax.Array, comm_range: float, key: jax.Array | None = None,
-               drop_prob: float = 0.0) -> jax.Array:
-    """Symmetric boolean adjacency (N, N) of robots within range; each link drops with `drop_prob`."""
-    n = dist.shape[0]
-    adj = (dist < comm_range) & ~jnp.eye(n, dtype=bool)
-    if drop_prob > 0.0:
-        u = jnp.triu(jax.random.uniform(key, (n, n)), 1)
-        adj = adj & ((u + u.T) >= drop_prob)
-    return adj
-
-
 def onehot(labels: jax.Array, num_labels: int) -> jax.Array:
     return jax.nn.one_hot(labels, num_labels, dtype=jnp.float32)
 
 
-def modularity(adj: jax.Array, labels: jax.Array, num_labels: int, resolution: float = 1.0) -> jax.Array:
-    """Newman modularity of a partition of a (weighted, symmetric) graph; 0 for an empty graph.
+def comm_graph(pairs: Candidates, comm_range: float, key: jax.Array | None = None,
+               drop_prob: float = 0.0) -> jax.Array:
+    """(N, K) bool links on the slots of `pairs`: those within range; each link drops with
+    `drop_prob` (one draw per unordered pair, so the graph stays symmetric)."""
+    adj = pairs.valid & (pairs.dist < comm_range)
+    if drop_prob > 0.0:
+        adj = adj & (pairs.pair_uniform(key) >= drop_prob)
+    return adj
 
-    Q = sum_c [ e_c / 2m - resolution * (d_c / 2m)^2 ], with e_c the summed weight of ordered
-    pairs inside c and d_c the summed degree of c; equals `networkx.community.modularity`.
+
+def _slot_labels(adj: jax.Array, labels: jax.Array, pairs: Candidates | None, nbr_labels: jax.Array | None):
+    """The community of each slot's robot: as given, else gathered on `pairs` (None: all pairs)."""
+    if nbr_labels is not None:
+        return nbr_labels
+    return take(all_pairs_of(adj.shape[0]) if pairs is None else pairs, labels, -1)
+
+
+def link_counts(adj: jax.Array, labels: jax.Array, nbr_labels: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Per robot its links and those inside its community, (N,) float32 each: one packed
+    reduction over the slots (`neighbors.slot_counts`)."""
+    c = slot_counts(adj, adj & (nbr_labels == labels[:, None])).astype(jnp.float32)
+    return c[:, 0], c[:, 1]
+
+
+def modularity(adj: jax.Array, labels: jax.Array, num_labels: int, resolution: float = 1.0, *,
+               pairs: Candidates | None = None, nbr_labels: jax.Array | None = None) -> jax.Array:
+    """Newman modularity of a partition of the graph; 0 for an empty graph.
+
+    Q = sum_c [ e_c / 2m - resolution * (d_c / 2m)^2 ], with e_c the links (ordered pairs)
+    inside c and d_c the summed degree of c; equals `networkx.community.modularity`.
     """
-    a = adj.astype(jnp.float32)
-    h = onehot(labels, num_labels)
-    two_m = jnp.sum(a)
-    e = jnp.sum(h * (a @ h), axis=0)
-    d = h.T @ jnp.sum(a, axis=1)
+    deg, inside = link_counts(adj, labels, _slot_labels(adj, labels, pairs, nbr_labels))
+    two_m = jnp.sum(deg)
+    e = jax.ops.segment_sum(inside, labels, num_labels)
+    d = jax.ops.segment_sum(deg, labels, num_labels)
     safe = jnp.maximum(two_m, 1e-12)
     q = jnp.sum(e / safe - resolution * (d / safe) ** 2)
     return jnp.where(two_m > 0, q, 0.0)
 
 
-def _local_moving(a: jax.Array, labels: jax.Array, key: jax.Array, sweeps: int) -> jax.Array:
-    """Louvain's local-moving phase, synchronous: each sweep a random half of the nodes move to
-    the neighbouring community of largest modularity gain (moving half avoids swap cycles)."""
-    n = a.shape[0]
-    off = a * (1.0 - jnp.eye(n))
-    k = jnp.sum(a, axis=1)
-    two_m = jnp.maximum(jnp.sum(a), 1e-12)
-
-    def sweep(labels, key):
-        h = onehot(labels, n)
-        k_in = off @ h  # (n, n): weight from node i into community c
-        tot = h.T @ k  # (n,): degree of community c
-        tot_wo = tot[None, :] - k[:, None] * h  # community degree without node i
-        score = k_in - k[:, None] * tot_wo / two_m
-        candidate = (k_in > 0) | (h > 0)
-        score = jnp.where(candidate, score, -jnp.inf)
-        best = jnp.argmax(score, axis=1).astype(labels.dtype)
-        gain = jnp.max(score, axis=1) - jnp.take_along_axis(score, labels[:, None], 1)[:, 0]
-        move = (gain > 1e-6) & jax.random.bernoulli(key, 0.5, (n,))
-        return jnp.where(move, best, labels), None
-
-    labels, _ = jax.lax.scan(sweep, labels, jax.random.split(key, sweeps))
-    return labels
+def bridges(adj: jax.Array, labels: jax.Array, *, pairs: Candidates | None = None,
+            nbr_labels: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+    """Bridge links (N, K) joining different communities, and bridge robots (N,) holding one."""
+    nbr_labels = _slot_labels(adj, labels, pairs, nbr_labels)
+    deg, inside = link_counts(adj, labels, nbr_labels)
+    return adj & (nbr_labels != labels[:, None]), deg > inside
 
 
-def detect_communities(adj: jax.Array, prev_labels: jax.Array, key: jax.Array, sweeps: int = 8) -> jax.Array:
-    """Modularity-greedy community detection (two Louvain levels), warm-started from `prev_labels`.
-
-    Level 1 moves robots between communities; level 2 moves whole communities (merging them)
-    on the graph of communities; a last level-1 pass refines. Labels stay in [0, N).
-    """
-    n = adj.shape[0]
-    a = adj.astype(jnp.float32)
-    k1, k2, k3 = jax.random.split(key, 3)
-    labels = _local_moving(a, prev_labels, k1, sweeps)
-    h = onehot(labels, n)
-    agg = h.T @ a @ h  # (n, n) weights between communities, self-loops on the diagonal
-    merged = _local_moving(agg, jnp.arange(n, dtype=labels.dtype), k2, sweeps)
-    labels = merged[labels]
-    return _local_moving(a, labels, k3, sweeps)
-
-
-def bridges(adj: jax.Array, labels: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Bridge links (N, N) joining different communities, and bridge robots (N,) holding one."""
-    edges = adj & (labels[:, None] != labels[None, :])
-    return edges, jnp.any(edges, axis=1)
-
-
-def community_links(adj: jax.Array, labels: jax.Array, num_labels: int) -> jax.Array:
+def community_links(adj: jax.Array, labels: jax.Array, num_labels: int, *, pairs: Candidates | None = None,
+                    nbr_labels: jax.Array | None = None) -> jax.Array:
     """(S, S) bool: communities c != d joined by at least one bridge link."""
-    h = onehot(labels, num_labels)
-    w = h.T @ adj.astype(jnp.float32) @ h
-    return (w > 0) & ~jnp.eye(num_labels, dtype=bool)
+    s = num_labels
+    nbr_labels = _slot_labels(adj, labels, pairs, nbr_labels)
+    edges = adj & (nbr_labels != labels[:, None])
+    if s <= 31:  # each robot's reachable communities as the bits of one word: one OR-reduction
+        bit = jnp.where(edges, jnp.left_shift(1, jnp.maximum(nbr_labels, 0)), 0).astype(jnp.int32)
+        reach = jax.lax.reduce(bit, jnp.int32(0), jax.lax.bitwise_or, (1,))
+        reach = ((reach[:, None] >> jnp.arange(s)) & 1).astype(jnp.float32)  # (N, S)
+        return ((onehot(labels, s).T @ reach) > 0) & ~jnp.eye(s, dtype=bool)
+    rows = jnp.broadcast_to(labels[:, None], adj.shape)
+    cols = jnp.where(edges, nbr_labels, s)  # non-bridges scatter out of range (dropped)
+    return jnp.zeros((s, s), bool).at[rows, cols].set(True, mode="drop")
 
 
-def message_counts(adj: jax.Array, labels: jax.Array, num_labels: int, exchange_now: jax.Array) -> dict:
+def message_counts(adj: jax.Array, labels: jax.Array, num_labels: int, exchange_now: jax.Array, *,
+                   pairs: Candidates | None = None, nbr_labels: jax.Array | None = None) -> dict:
     """Messages sent in one step under three schemes.
 
     community: each community's aggregate is gathered and broadcast over a spanning tree
@@ -125,11 +109,11 @@ def message_counts(adj: jax.Array, labels: jax.Array, num_labels: int, exchange_
     n = adj.shape[0]
     sizes = jnp.sum(onehot(labels, num_labels), axis=0)
     tree = jnp.sum(2.0 * jnp.maximum(sizes - 1.0, 0.0))
-    edges, _ = bridges(adj, labels)
-    bridge = jnp.where(exchange_now, jnp.sum(edges.astype(jnp.float32)), 0.0)
+    deg, inside = link_counts(adj, labels, _slot_labels(adj, labels, pairs, nbr_labels))
+    bridge = jnp.where(exchange_now, jnp.sum(deg - inside), 0.0)
     return {
         "community": tree + bridge,
-        "all_neighbours": jnp.sum(adj.astype(jnp.float32)),
+        "all_neighbours": jnp.sum(deg),
         "all_to_all": jnp.float32(n * (n - 1)),
     }
 
@@ -170,76 +154,80 @@ def exchange(prev: Exchange, links: jax.Array, centroid: jax.Array, mean_vel: ja
                     valid=(prev.valid | links) & alive)
 
 
-# ----------------------------------------------------------------------------- neighbour lists
-# The same quantities on a graph given per robot as (N, M) slots (`neighbors.Candidates`): `nbr`
-# the other robot (N at padding), `adj` whether that slot is a link, `nbr_labels` the other
-# robot's community. Counts are sums of 0/1 floats, exact in float32, so each equals its
-# all-pairs form above bit for bit when the lists hold every link.
+# ----------------------------------------------------------------------------- community detection
+# Louvain's local moving is written once (`_local_moving`) over a weighted graph in one of two
+# forms: its (n, n) matrix (all pairs: a few small matrix products, ~40x faster than the edge
+# form at N = 30 on the CPU) or its directed edges (the grid's slots: O(E log E) per sweep, no
+# (N, N) array). Weights are integer link counts, so both forms make the same moves.
 
 
-def comm_graph_list(pairs: Candidates, comm_range: float, key: jax.Array | None = None,
-                    drop_prob: float = 0.0) -> jax.Array:
-    """(N, M) bool links on the slots of `pairs`: those within range; each link drops with
-    `drop_prob` (one draw per unordered pair, so the graph stays symmetric)."""
-    adj = pairs.valid & (pairs.dist < comm_range)
-    if drop_prob > 0.0:
-        n = adj.shape[0]
-        adj = adj & (pair_uniform(key, jnp.arange(n)[:, None], pairs.idx, n) >= drop_prob)
-    return adj
+class _Matrix(NamedTuple):
+    """A weighted graph as its (n, n) matrix, self-loops on the diagonal."""
+
+    w: jax.Array
+
+    def degree(self) -> jax.Array:
+        return jnp.sum(self.w, axis=1)
+
+    def into(self, labels: jax.Array):
+        """Each candidate (node i, community c), here every pair as (n, n): c, the weight from i
+        into c (self-loops apart), whether c is a candidate (linked, or i's own), and the weight
+        from each node into its own community (n,)."""
+        n = labels.shape[0]
+        h = onehot(labels, n)
+        k_in = (self.w * (1.0 - jnp.eye(n))) @ h
+        own = jnp.take_along_axis(k_in, labels[:, None], 1)[:, 0]
+        return jnp.arange(n)[None, :], k_in, (k_in > 0) | (h > 0), own
+
+    def at(self, x: jax.Array) -> jax.Array:
+        """A node value (n,) on every candidate of the node."""
+        return x[:, None]
+
+    def row_max(self, x: jax.Array) -> jax.Array:
+        return jnp.max(x, axis=1)
+
+    def row_min(self, x: jax.Array) -> jax.Array:
+        return jnp.min(x, axis=1)
+
+    def relabel(self, labels: jax.Array) -> "_Matrix":
+        """The graph of communities: h^T W h, links inside a community as its self-loop."""
+        h = onehot(labels, labels.shape[0])
+        return _Matrix(h.T @ self.w @ h)
 
 
-def link_counts(adj: jax.Array, labels: jax.Array, nbr_labels: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Per robot its links and those inside its community, (N,) float32 each: one packed
-    reduction over the slots (`neighbors.slot_counts`)."""
-    c = slot_counts(adj, adj & (nbr_labels == labels[:, None])).astype(jnp.float32)
-    return c[:, 0], c[:, 1]
+class _Edges(NamedTuple):
+    """A weighted graph as directed edges (E,) over nodes [0, n), both directions present,
+    self-loops allowed (they count in a node's degree, not in its links)."""
 
+    src: jax.Array
+    dst: jax.Array
+    w: jax.Array
+    n: int
 
-def modularity_list(adj: jax.Array, labels: jax.Array, nbr_labels: jax.Array, num_labels: int,
-                    resolution: float = 1.0) -> jax.Array:
-    """`modularity` of the graph held in neighbour lists."""
-    deg, inside = link_counts(adj, labels, nbr_labels)
-    two_m = jnp.sum(deg)
-    e = jax.ops.segment_sum(inside, labels, num_labels)
-    d = jax.ops.segment_sum(deg, labels, num_labels)
-    safe = jnp.maximum(two_m, 1e-12)
-    q = jnp.sum(e / safe - resolution * (d / safe) ** 2)
-    return jnp.where(two_m > 0, q, 0.0)
+    def degree(self) -> jax.Array:
+        return jax.ops.segment_sum(self.w, self.src, self.n)
 
+    def into(self, labels: jax.Array):
+        """`_Matrix.into` with one candidate per edge: its far end's community."""
+        off = jnp.where(self.src != self.dst, self.w, 0.0)
+        c, own = labels[self.dst], labels[self.src]
+        link = off > 0
+        k_in = _group_sum(self.src, jnp.where(link, c, self.n), off)
+        return c, k_in, link, jax.ops.segment_sum(jnp.where(c == own, off, 0.0), self.src, self.n)
 
-def bridges_list(adj: jax.Array, labels: jax.Array, nbr_labels: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """`bridges` on neighbour lists: bridge slots (N, M) and bridge robots (N,)."""
-    deg, inside = link_counts(adj, labels, nbr_labels)
-    return adj & (nbr_labels != labels[:, None]), deg > inside
+    def at(self, x: jax.Array) -> jax.Array:
+        return x[self.src]
 
+    def row_max(self, x: jax.Array) -> jax.Array:
+        return jax.ops.segment_max(x, self.src, self.n)
 
-def community_links_list(adj: jax.Array, labels: jax.Array, nbr_labels: jax.Array, num_labels: int) -> jax.Array:
-    """`community_links` on neighbour lists: (S, S) bool."""
-    s = num_labels
-    edges = adj & (nbr_labels != labels[:, None])
-    if s <= 31:  # each robot's reachable communities as the bits of one word: one OR-reduction
-        bit = jnp.where(edges, jnp.left_shift(1, jnp.maximum(nbr_labels, 0)), 0).astype(jnp.int32)
-        reach = jax.lax.reduce(bit, jnp.int32(0), jax.lax.bitwise_or, (1,))
-        reach = ((reach[:, None] >> jnp.arange(s)) & 1).astype(jnp.float32)  # (N, S)
-        return ((onehot(labels, s).T @ reach) > 0) & ~jnp.eye(s, dtype=bool)
-    rows = jnp.broadcast_to(labels[:, None], adj.shape)
-    cols = jnp.where(edges, nbr_labels, s)  # non-bridges scatter out of range (dropped)
-    return jnp.zeros((s, s), bool).at[rows, cols].set(True, mode="drop")
+    def row_min(self, x: jax.Array) -> jax.Array:
+        return jax.ops.segment_min(x, self.src, self.n)
 
-
-def message_counts_list(adj: jax.Array, labels: jax.Array, nbr_labels: jax.Array, num_labels: int,
-                        exchange_now: jax.Array) -> dict:
-    """`message_counts` on neighbour lists."""
-    n = adj.shape[0]
-    sizes = jnp.sum(onehot(labels, num_labels), axis=0)
-    tree = jnp.sum(2.0 * jnp.maximum(sizes - 1.0, 0.0))
-    deg, inside = link_counts(adj, labels, nbr_labels)
-    bridge = jnp.where(exchange_now, jnp.sum(deg - inside), 0.0)
-    return {
-        "community": tree + bridge,
-        "all_neighbours": jnp.sum(deg),
-        "all_to_all": jnp.float32(n * (n - 1)),
-    }
+    def relabel(self, labels: jax.Array) -> "_Edges":
+        """The graph of communities: every edge with both ends relabelled (self-loops included,
+        as h^T A h has them)."""
+        return _Edges(labels[self.src], labels[self.dst], self.w, self.n)
 
 
 def _group_sum(k1: jax.Array, k2: jax.Array, v: jax.Array) -> jax.Array:
@@ -253,27 +241,22 @@ def _group_sum(k1: jax.Array, k2: jax.Array, v: jax.Array) -> jax.Array:
     return jnp.zeros_like(v).at[perm].set(sums)
 
 
-def _local_moving_edges(src: jax.Array, dst: jax.Array, w: jax.Array, labels: jax.Array, key: jax.Array,
-                        sweeps: int) -> jax.Array:
-    """`_local_moving` on a weighted graph given as directed edges (E,) over nodes [0, n), both
-    directions present, self-loops allowed (they count in a node's degree, not in its links).
-    Same arithmetic and tie rule (the lowest community id among the best), so the same moves."""
+def _local_moving(g: _Matrix | _Edges, labels: jax.Array, key: jax.Array, sweeps: int) -> jax.Array:
+    """Louvain's local-moving phase, synchronous: each sweep a random half of the nodes move to
+    the neighbouring community of largest modularity gain (moving half avoids swap cycles); ties
+    go to the lowest community id."""
     n = labels.shape[0]
-    k = jax.ops.segment_sum(w, src, n)
-    two_m = jnp.maximum(jnp.sum(w), 1e-12)
-    off = jnp.where(src != dst, w, 0.0)
-    link = off > 0
+    k = g.degree()
+    two_m = jnp.maximum(jnp.sum(k), 1e-12)
 
     def sweep(labels, key):
-        c, own = labels[dst], labels[src]
-        tot = jax.ops.segment_sum(k, labels, n)
-        k_in = _group_sum(src, jnp.where(link, c, n), off)  # weight from src into community c
-        k_src = k[src]
-        score = jnp.where(link, k_in - k_src * (tot[c] - k_src * (c == own)) / two_m, -jnp.inf)
-        k_in_own = jax.ops.segment_sum(jnp.where(c == own, off, 0.0), src, n)
+        tot = jax.ops.segment_sum(k, labels, n)  # (n,) degree of each community
+        c, k_in, cand, k_in_own = g.into(labels)
+        k_i, own = g.at(k), g.at(labels)
+        score = jnp.where(cand, k_in - k_i * (tot[c] - k_i * (c == own)) / two_m, -jnp.inf)
         score_own = k_in_own - k * (tot[labels] - k) / two_m
-        best = jnp.maximum(jax.ops.segment_max(score, src, n), score_own)
-        best_c = jax.ops.segment_min(jnp.where(link & (score == best[src]), c, n), src, n)
+        best = jnp.maximum(g.row_max(score), score_own)
+        best_c = g.row_min(jnp.where(cand & (score == g.at(best)), c, n))
         best_c = jnp.where((score_own == best) & (labels < best_c), labels, best_c).astype(labels.dtype)
         move = (best - score_own > 1e-6) & jax.random.bernoulli(key, 0.5, (n,))
         return jnp.where(move, best_c, labels), None
@@ -282,17 +265,23 @@ def _local_moving_edges(src: jax.Array, dst: jax.Array, w: jax.Array, labels: ja
     return labels
 
 
-def detect_communities_list(nbr: jax.Array, adj: jax.Array, prev_labels: jax.Array, key: jax.Array,
-                            sweeps: int = 8) -> jax.Array:
-    """`detect_communities` on neighbour lists (N, M): the same two Louvain levels and refinement,
-    on the edge list (level 2's community graph is the robots' edges with both ends relabelled,
-    self-loops included, as the dense h^T A h has them). O(N M log(N M)) per sweep."""
-    n, m = nbr.shape
-    src = jnp.repeat(jnp.arange(n, dtype=jnp.int32), m)
-    dst = jnp.where(adj, nbr, 0).ravel()  # padding points at node 0 with weight 0
-    w = adj.ravel().astype(jnp.float32)
+def detect_communities(adj: jax.Array, prev_labels: jax.Array, key: jax.Array, sweeps: int = 8, *,
+                       pairs: Candidates | None = None) -> jax.Array:
+    """Modularity-greedy community detection (two Louvain levels), warm-started from `prev_labels`.
+
+    Level 1 moves robots between communities; level 2 moves whole communities (merging them)
+    on the graph of communities; a last level-1 pass refines. Labels stay in [0, N). `adj`: the
+    links on the slots of `pairs` (None: the (N, N) matrix over all pairs).
+    """
+    n, m = adj.shape
+    if pairs is None or pairs.everyone:
+        g = _Matrix(adj.astype(jnp.float32))
+    else:
+        src = jnp.repeat(jnp.arange(n, dtype=jnp.int32), m)
+        dst = jnp.where(adj, pairs.idx, 0).ravel()  # padding points at node 0 with weight 0
+        g = _Edges(src, dst, adj.ravel().astype(jnp.float32), n)
     k1, k2, k3 = jax.random.split(key, 3)
-    labels = _local_moving_edges(src, dst, w, prev_labels, k1, sweeps)
-    merged = _local_moving_edges(labels[src], labels[dst], w, jnp.arange(n, dtype=labels.dtype), k2, sweeps)
+    labels = _local_moving(g, prev_labels, k1, sweeps)
+    merged = _local_moving(g.relabel(labels), jnp.arange(n, dtype=labels.dtype), k2, sweeps)
     labels = merged[labels]
-    return _local_moving_edges(src, dst, w, labels, k3, sweeps)
+    return _local_moving(g, labels, k3, sweeps)

@@ -26,6 +26,24 @@ def test_registered_with_brax_and_takes_scenario_keywords():
         envs.get_environment(commq_mjx.ENV_NAME, nonsense=1)
 
 
+def test_an_env_from_the_registry_shapes_with_the_gamma_it_is_given():
+    """One discount: `gamma` given to Brax's registry is the learner part's, and the formation
+    shaping term gamma Phi(s') - Phi(s) uses it (no robot arrives, so every robot is active)."""
+    n = SMALL["num_robots"]
+    pos = jnp.stack([jnp.linspace(10.0, 40.0, n), jnp.full((n,), 25.0)], -1)
+    act = jnp.asarray([12, 10, 14, 12, 11, 13], jnp.int32)
+    for gamma in (0.95, 0.5):
+        env = envs.get_environment(commq_mjx.ENV_NAME, gamma=gamma, lam=1.0, **SMALL)
+        assert env.learner.gamma == gamma == env.spec.gamma
+        s0 = env.reset_to(KEY, pos, jnp.zeros((n,)), goal=jnp.full((n, 2), 2.0))
+        s1 = jax.jit(env.step)(s0, act)
+        phi0, phi1 = np.asarray(s0.info["world"].potential), np.asarray(s1.info["world"].potential)
+        assert not bool(jnp.any(s1.info["world"].arrived)) and np.all(phi1 < 0)
+        got = float(s1.metrics["reward/formation"])
+        np.testing.assert_allclose(got, np.mean(gamma * phi1 - phi0), rtol=1e-5)
+        assert abs(got - np.mean(0.99 * phi1 - phi0)) > 1e-3  # the default gamma would be told apart
+
+
 def _episode_stack(wrapper, length=8, batch=3):
     env = CommqNavEnv(ScenarioConfig(**SMALL))
     wrapped = wrapper(VmapWrapper(EpisodeWrapper(env, episode_length=length, action_repeat=1)))

@@ -41,10 +41,10 @@ def test_reset_assigns_each_community_its_own_goal_places():
     env = CommqNavEnv(ScenarioConfig(**SMALL))
     s = jax.jit(jax.vmap(env.reset))(jax.random.split(KEY, 16))
     w = s.info["world"]
-    places = np.asarray(env._goals)
+    places = np.asarray(env.spec.places.goals)
     for b in range(16):
         for k in range(env.scenario.num_communities):
-            m = np.asarray(env._members[k])
+            m = np.asarray(env.spec.places.members[k])
             m = m[m >= 0]
             got = np.asarray(w.goal[b])[m]
             assert sorted(map(tuple, got.round(4))) == sorted(map(tuple, places[m].round(4)))
@@ -56,7 +56,7 @@ def test_formation_shaping_changes_a_fixed_policy_return_by_the_boundary_terms_o
     a fixed policy's discounted return with and without the formation term differs by exactly
     that (no robot arrives, so every robot stays active)."""
     gamma = 0.9
-    env = CommqNavEnv(ScenarioConfig(**SMALL), CommunityConfig(lam=1.0), discount=gamma)
+    env = CommqNavEnv(ScenarioConfig(**SMALL), CommunityConfig(lam=1.0), gamma=gamma)
     n = env.num_robots
     s = env.reset_to(KEY, jnp.stack([jnp.linspace(10, 40, n), jnp.full((n,), 25.0)], -1), jnp.zeros((n,)),
                      goal=jnp.full((n, 2), 2.0))

@@ -6,7 +6,7 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from commq_mjx import network
+from commq_mjx import neighbors, network
 from commq_mjx.config import CommunityConfig
 from commq_mjx.metrics import adjusted_rand_index
 
@@ -47,7 +47,7 @@ def graphs():
         planted.append(p)
         truth.append(t)
         control.append(rng.uniform(-12, 12, (N, 2)))
-    to_adj = jax.jit(jax.vmap(lambda p: network.comm_graph(network.pairwise_distance(p), 6.0)))
+    to_adj = jax.jit(jax.vmap(lambda p: network.comm_graph(neighbors.all_pairs(p), 6.0)))
     return (np.asarray(to_adj(jnp.asarray(np.stack(planted), jnp.float32))), np.stack(truth),
             np.asarray(to_adj(jnp.asarray(np.stack(control), jnp.float32))))
 
@@ -116,12 +116,12 @@ def test_no_retracing_across_calls(detect_batch, graphs):
 
 def test_comm_graph_range_and_link_drop():
     pos = jnp.asarray([[0.0, 0.0], [3.0, 0.0], [10.0, 0.0]])
-    adj = network.comm_graph(network.pairwise_distance(pos), 5.0)
+    adj = network.comm_graph(neighbors.all_pairs(pos), 5.0)
     np.testing.assert_array_equal(np.asarray(adj), [[0, 1, 0], [1, 0, 0], [0, 0, 0]])
     rng = np.random.default_rng(0)
     pts = jnp.asarray(rng.uniform(0, 10, (40, 2)), jnp.float32)
-    full = network.comm_graph(network.pairwise_distance(pts), 5.0)
-    dropped = network.comm_graph(network.pairwise_distance(pts), 5.0, jax.random.PRNGKey(0), 0.5)
+    full = network.comm_graph(neighbors.all_pairs(pts), 5.0)
+    dropped = network.comm_graph(neighbors.all_pairs(pts), 5.0, jax.random.PRNGKey(0), 0.5)
     assert bool(jnp.all(dropped == dropped.T)) and bool(jnp.all(~dropped | full))
     kept = float(jnp.sum(dropped) / jnp.sum(full))
     assert 0.4 < kept < 0.6
