@@ -188,7 +188,7 @@ class CommqNavEnv(Env):
         near = events.near_pairs(sp, w, kin.pos, c.labels)
         sensed = sensing.percepts(sp, kin, w.goal, c, rx, w.held, near)
         pe = events.pair_events(sp, w, c.labels, near, cold).replace(nearest=sensed.nearest_dist)
-        collide, conflict = pe.kept()
+        collide, conflict = events.kept(pe)
         formation_dev = jnp.linalg.norm((kin.pos - c.centroid[c.labels]) - c.offsets, axis=-1)
         w = w.replace(pos=kin.pos, heading=kin.heading, vel=kin.vel, omega=kin.omega, goal_dist=kin.goal_dist,
                       labels=c.labels, priority=-c.mean_goal_dist, place=sensed.place,

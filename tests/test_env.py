@@ -246,3 +246,54 @@ def test_a_restored_checkpoint_with_the_filter_steps_exactly_as_the_original():
     r = env.restore_state(kept, reset(jax.random.split(jax.random.PRNGKey(1), 2)))
     for x, y in zip(jax.tree.leaves((s.info["world"], step(s, a))), jax.tree.leaves((r.info["world"], step(r, a)))):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def _project_imports(path: str) -> set:
+    """The commq_mjx modules a file imports anywhere in it (`from commq_mjx import x` as commq_mjx.x)."""
+    import ast
+
+    out = set()
+    for n in ast.walk(ast.parse(open(path).read())):
+        if isinstance(n, ast.Import):
+            out |= {a.name for a in n.names}
+        elif isinstance(n, ast.ImportFrom) and n.module:
+            out |= {n.module} | {f"{n.module}.{a.name}" for a in n.names}
+    return {m for m in out if m.startswith("commq_mjx")}
+
+
+def test_the_library_imports_no_cycle_and_the_world_stands_on_its_stages():
+    """No library module imports itself back through others; the stages sit under the env (none
+    imports it or what stands on it), and the neighbour structure under every pairwise quantity."""
+    import glob
+    import os
+
+    from tests.conftest import ROOT
+
+    mods = {}
+    for path in glob.glob(os.path.join(ROOT, "commq_mjx", "**", "*.py"), recursive=True):
+        name = os.path.relpath(path, ROOT)[:-3].replace(os.sep, ".").removesuffix(".__init__")
+        mods[name] = path
+    graph = {m: {d for d in _project_imports(p) if d in mods and d != m and not d.startswith(m + ".")}
+             for m, p in mods.items()}  # a package importing its own parts is no cycle
+    state = {}
+
+    def visit(m, path):
+        state[m] = "open"
+        for d in graph[m]:
+            assert state.get(d) != "open", f"import cycle: {' -> '.join(path + [m, d])}"
+            if d not in state:
+                visit(d, path + [m])
+        state[m] = "done"
+
+    for m in mods:
+        if m not in state:
+            visit(m, [])
+    assert len(mods) > 30 and sum(map(len, graph.values())) > 60  # the walk saw the library
+    above = {"commq_mjx.env", "commq_mjx.training", "commq_mjx.evaluation", "commq_mjx.driver", "commq_mjx.benchmarks"}
+    stages = [m for m in mods if m.startswith("commq_mjx.stages.")]
+    assert len(stages) >= 7 and "commq_mjx.stages.commands" in stages
+    for m in stages:
+        assert not graph[m] & above, (m, graph[m] & above)
+    assert graph["commq_mjx.neighbors"] == set()
+    for m in ("commq_mjx.network", "commq_mjx.control"):
+        assert graph[m] == {"commq_mjx.neighbors"}, (m, graph[m])

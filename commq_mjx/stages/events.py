@@ -45,6 +45,15 @@ def pair_events(spec: Spec, prev: World, labels: jax.Array, p: neighbors.Candida
                       conflict_onset=conflict & ~was_conflict, pairs=p, same=same).pair_counts()
 
 
+def kept(pe: PairEvents) -> tuple[jax.Array, jax.Array]:
+    """(collide, conflict) as the world keeps them for the next step's onsets (`pair_events`):
+    the slot masks where a slot is the same robot at every step (all pairs), else per robot
+    whether it is in any such pair."""
+    if pe.pairs.everyone:
+        return pe.collide, pe.conflict
+    return pe.counts["collide"] > 0, pe.counts["conflict"] > 0
+
+
 def robot_events(pe: PairEvents, sensed: Sensed, c: Communities) -> Events:
     """What happened to each robot at this step."""
     n_of = pe.counts

@@ -44,7 +44,7 @@ class World:
     community_vel: jax.Array  # (N, 2) its community's mean velocity
     exchange: network.Exchange  # what each community has heard of the others
     # pairs in conflict / whose discs overlap at this step, for the next step's onsets
-    # (`PairEvents.kept`): all pairs (N, N) bool; grid (N,) bool robots in any such pair
+    # (`events.kept`): all pairs (N, N) bool; grid (N,) bool robots in any such pair
     conflict: jax.Array
     collide: jax.Array
     yield_timer: jax.Array  # (N,) int32 steps left of a keep-right manoeuvre
@@ -156,14 +156,6 @@ class PairEvents:
                               self.collide & same & later, on & later, on & same & later, self.conflict & later,
                               self.conflict_onset & later)
         return self.replace(counts=dict(zip(PAIR_COUNTS, c.T)))
-
-    def kept(self) -> tuple[jax.Array, jax.Array]:
-        """(collide, conflict) as the world keeps them for the next step's onsets: the slot masks
-        where a slot is the same robot at every step (all pairs), else per robot whether it is in
-        any such pair (the next step recomputes the pairs from the positions)."""
-        if self.pairs.everyone:
-            return self.collide, self.conflict
-        return self.counts["collide"] > 0, self.counts["conflict"] > 0
 
 
 @struct.dataclass
