@@ -104,10 +104,10 @@ def formation_command(pos: jax.Array, heading: jax.Array, place: jax.Array, feed
     term follows the community instead of holding it back) + repulsion from the members of the
     robot's own community closer than `repulsion_range` (surface gap): repulsion * (1 - gap /
     repulsion_range) along the unit vector away from each, so keeping formation never pushes two
-    members into each other (`pairs`: the neighbour lists to look in, None: all robots; `labels_j`:
-    the community on each of their slots, if already gathered). u is mapped to the unicycle through a point `projection_distance`
-    ahead of the robot: v = u . e, omega = (u . e_perp) / l, clipped to the limits (v >= 0: a place
-    behind the robot makes it turn on the spot). Without repulsion, along this map
+    members into each other (`pairs`: the candidates to look in, None: all robots; `labels_j`: the
+    community on each of their slots, if already gathered). u is mapped to the unicycle through a
+    point `projection_distance` ahead of the robot: v = u . e, omega = (u . e_perp) / l, clipped to
+    the limits (v >= 0: a place behind the robot makes it turn on the spot). Without repulsion, along this map
     d/dt |place - p|^2 / 2 = -v (u . e) <= 0 at a fixed place, so the distance never grows. It
     reads the robot's own state, its community's aggregate and (for repulsion) its neighbours.
     """
