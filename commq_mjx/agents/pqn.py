@@ -43,8 +43,8 @@ class PQNConfig(Part):
 
     hidden: tuple[int, ...] = (128, 128)
     """Hidden layer widths (LayerNorm and ReLU after each)."""
-    lr: float = 5e-4
-    """Initial RAdam learning rate (purejaxql, MinAtar: 5e-4)."""
+    lr: float = 1e-3
+    """Initial RAdam learning rate."""
     lr_end_frac: float = 0.0
     """Learning rate at the end of the run, as a fraction of `lr` (linear decay)."""
     lr_decay_steps: Optional[int] = None
@@ -52,7 +52,7 @@ class PQNConfig(Part):
     epochs x minibatches), resolved when it starts."""
     epochs: int = 2
     """Passes over each rollout."""
-    minibatches: int = 4
+    minibatches: int = 16
     """Minibatches each pass is cut into (each a gradient step)."""
     max_grad_norm: float = 10.0
     """Global gradient-norm clip."""
