@@ -330,8 +330,10 @@ class _Trainer:
                 self._greedy(self.steps)
             rate = (self.steps - done_before) / max(time.perf_counter() - t0, 1e-9)
             self.bar.update(loop.chunk)
-            self.bar.set_postfix({"steps/s": f"{rate:.0f}", "reward": f"{self.last[0]['train/mean_reward']:.3f}",
-                                  "eps": f"{self.last[0]['train/epsilon']:.2f}"}, refresh=False)
+            shown = {"steps/s": f"{rate:.0f}", "reward": f"{self.last[0]['train/mean_reward']:.3f}"}
+            if self.agent.exploration == "epsilon-greedy":
+                shown["eps"] = f"{self.last[0]['train/epsilon']:.2f}"
+            self.bar.set_postfix(shown, refresh=False)
             if self.steps % loop.checkpoint_every == 0 or self.steps >= loop.steps:
                 self._save()
 
