@@ -83,7 +83,8 @@ def make(cfg, spec):
     seen = lambda ts, tr: ts + jnp.sum(tr.mask)
     return Agent(name="steady", describe=f"always action {cfg.steady.action}", init=lambda key: jnp.zeros(()),
                  act=lambda ts, obs, key, greedy: jnp.full(obs.state.shape, cfg.steady.action, jnp.int32),
-                 update=lambda ts, tr: (seen(ts, tr), {"train/seen": seen(ts, tr), "train/rollout": jnp.float32(tr.r.shape[-2])}),
+                 update=lambda ts, tr: (seen(ts, tr), {"train/seen": seen(ts, tr),
+                                                       "train/rollout": jnp.float32(tr.r.shape[-2])}),
                  epsilon=lambda ts: jnp.zeros(()))
 
 

@@ -165,8 +165,9 @@ def test_lambda_zero_is_formula_3():
     r = jax.random.normal(k[4], (b, t, n))
     term = jax.random.uniform(k[5], (b, t, n)) < 0.2
     mask = jnp.ones((b, t, n), bool).at[0, 1, 0].set(False)
-    tr = Transition(obs=Observation(jnp.zeros((b, t, n, 1)), s), a=a, r=r, next_obs=Observation(jnp.zeros((b, t, n, 1)), s2),
-                    terminal=term, mask=mask, last=jnp.zeros((b, t, n), bool))
+    z = jnp.zeros((b, t, n, 1))
+    tr = Transition(obs=Observation(z, s), a=a, r=r, next_obs=Observation(z, s2), terminal=term, mask=mask,
+                    last=jnp.zeros((b, t, n), bool))
     got, _ = tabular.update_rollout(cfg, ts, tr)
     want = ts
     for i in range(t):

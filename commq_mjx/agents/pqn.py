@@ -28,7 +28,8 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from commq_mjx.agents.base import Agent, EnvSpec, LearnerSpec, Transition, epsilon_greedy, linear_epsilon, masked_mean, rollout_steps
+from commq_mjx.agents.base import (Agent, EnvSpec, LearnerSpec, Transition, epsilon_greedy, linear_epsilon, masked_mean,
+                                   rollout_steps)
 from commq_mjx.agents.dqn import QNetwork
 from commq_mjx.agents.rollouts import flat_samples, lambda_returns, minibatch_epochs, trace_lambdas
 from commq_mjx.checks import Part, counts, is_integer, positive, require, unit
@@ -176,7 +177,8 @@ def make(cfg: LearnerConfig, spec: EnvSpec) -> Agent:
     """PQN on the continuous observation `Observation.features`."""
     a = spec.num_actions
     width = "x".join(map(str, cfg.pqn.hidden))
-    target = f"target network every {cfg.pqn.target_every} gradient steps" if cfg.pqn.target_every else "no target network"
+    target = (f"target network every {cfg.pqn.target_every} gradient steps" if cfg.pqn.target_every
+              else "no target network")
     return Agent(
         name="pqn",
         describe=(f"PQN: Q-network {spec.observation_size} -> {width} (LayerNorm) -> {a} actions, shared by all "
