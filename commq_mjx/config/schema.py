@@ -397,16 +397,20 @@ class DiscretizerConfig(Part):
         require(self.close_gap < self.hazard_gap, "close_gap", self.close_gap, f"< hazard_gap={self.hazard_gap}")
 
 
+def _learners_help() -> str:
+    """--help of learner.name, from the learners' declarations."""
+    def one(s):
+        own = f" (rollouts of {s.rollout_steps}, td_lambda {s.td_lambda:g})" if s.learns else ""
+        return f"'{s.name}': {s.describe}{own}"
+    return "Registered learner, each declared by its module: " + "; ".join(map(one, LEARNERS.values())) + "."
+
+
 @dataclasses.dataclass(frozen=True)
 class LearnerSettings(Part):
     """What every learner shares; `LearnerConfig` adds each registered learner's own part."""
 
-    name: str = "dqn"
-    """Registered learner (`agents.SPECS`; default 'dqn': on the default run it brings every
-    community in within a few CPU minutes, README "Set-up"): 'tabular' (a Q-table: Formula 3, or
-    Q(lambda) with td_lambda > 0), 'dqn' (a deep Q-network, one-step Double-DQN targets), 'pqn'
-    (a deep Q-network with Q(lambda) targets over rollouts), 'ippo' (a shared actor-critic, PPO)
-    or 'scripted' (the goal-seeking reference policy; learns nothing)."""
+    name: Annotated[str, tyro.conf.arg(help=_learners_help())] = "dqn"
+    """A registered learner (`agents.SPECS`); --help lists them from their declarations."""
     state: State = "community"
     """'community': s_i = [x_i, x̄_c(i)] (Formula 1) and, by default, the community reward;
     'independent': x_i only and r_ind only (the paper's baseline)."""
@@ -417,8 +421,7 @@ class LearnerSettings(Part):
     td_lambda: Annotated[Optional[float], short("--td-lambda")] = None
     """The trace decay of the learner's lambda-returns in [0, 1] (Q(lambda) for 'tabular' and
     'pqn', GAE(lambda) for 'ippo'; not community.lam, the paper's community reward weight). 0 is
-    the one-step target (Formula 3). None: the learner's own default (tabular 0, dqn 0, pqn 0.65,
-    ippo 0.95)."""
+    the one-step target (Formula 3). None: the learner's own default (learner.name's help)."""
     eps_start: Annotated[float, short("--eps-start")] = 1.0
     """Exploration rate at step 0."""
     eps_end: Annotated[float, short("--eps-end")] = 0.05
@@ -480,8 +483,8 @@ class LoopConfig(Part):
     and it is a multiple of rollout_steps."""
     rollout_steps: Annotated[Optional[int], short("--rollout-steps")] = None
     """T: env steps of every world collected before each learner update (the update reads them
-    stacked, (B, T, N)); 1 updates every step. None: the learner's own default (tabular 1,
-    dqn 1, pqn 25, ippo 25; chunk is a multiple of it)."""
+    stacked, (B, T, N)); 1 updates every step. None: the learner's own default (learner.name's
+    help). chunk is a multiple of it."""
     seed: Annotated[int, short("--seed")] = 0
     """Seed of everything random in the run; seed k of a multi-seed run is `seed + k`."""
     num_seeds: Annotated[int, short("--num-seeds")] = 1
