@@ -8,8 +8,8 @@ is first used).
 from commq_mjx.config import (CommunityConfig, ControlConfig, DiscretizerConfig, LearnerConfig, LoopConfig,
                               RunConfig, ScenarioConfig)
 from commq_mjx.geometry import Obstacle
+from commq_mjx.version import __version__
 
-__version__ = "0.2.0"
 ENV_NAME = "commq_nav"
 
 

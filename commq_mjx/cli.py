@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import inspect
 import io
 import os
 import re
@@ -23,6 +24,7 @@ import tyro
 
 from commq_mjx.agents import aliases
 from commq_mjx.config import deferred_checks
+from commq_mjx.version import code_version
 
 T = TypeVar("T")
 _RULE = re.compile(r"^\s*[-─━]{6,}\s*$")
@@ -58,6 +60,17 @@ _join_docstring_lines()
 
 class UsageError(ValueError):
     """Bad command-line input; the message is one line."""
+
+
+VERSION_FLAG = "--version"
+VERSION_HELP = "--version prints the version (commq_mjx X.Y.Z, with the git commit in a checkout) and exits."
+
+
+def _description(cls) -> str:
+    """The command's --help description: its docstring (tyro's default) and the --version line,
+    which tyro cannot list among the options (it is answered before tyro parses)."""
+    own = inspect.getdoc(cls) if dataclasses.is_dataclass(cls) else None
+    return f"{own}\n{VERSION_HELP}" if own else VERSION_HELP
 
 
 def _condense(text: str) -> str:
@@ -131,10 +144,13 @@ def _explicit_bools(argv: list[str], flags: set[str]) -> list[str]:
 def parse(cls: Callable[..., T], argv: list[str] | None, default: T | None = None, prog: str | None = None,
           known_only: bool = False) -> Any:
     """tyro.cli with the configs' own checks deferred (`config.validate` runs them after) and
-    tyro's usage errors turned into UsageError; --help prints and exits 0. A bool option also
+    tyro's usage errors turned into UsageError; --help and --version print and exit 0. A bool option also
     takes an explicit value (`--safety-filter True`, `--exchange False`).
     With `known_only`, returns (parsed, unknown argv)."""
     argv = _explicit_bools(list(sys.argv[1:] if argv is None else argv), bool_flags(cls))
+    if VERSION_FLAG in argv[:argv.index("--") if "--" in argv else None]:  # before any other check, as --help
+        print(code_version())
+        raise SystemExit(0)
     for attempt in range(3):
         buf = io.StringIO()
         try:
@@ -142,7 +158,7 @@ def parse(cls: Callable[..., T], argv: list[str] | None, default: T | None = Non
                 # no `default` at all for None: tyro would offer a Union of subcommands a "none" one
                 given = {} if default is None else {"default": default}
                 return tyro.cli(cls, args=argv, prog=prog, return_unknown_args=known_only, add_help=not known_only,
-                                **given)
+                                description=_description(cls), **given)
         except SystemExit as e:
             if e.code in (0, None):
                 sys.stdout.write(buf.getvalue())

@@ -14,7 +14,6 @@ import json
 import math
 import os
 import shlex
-import subprocess
 import sys
 import time
 
@@ -23,19 +22,9 @@ from commq_mjx import metrics as M
 from commq_mjx.config import RESUMABLE, RunConfig, differing, dump_yaml, identity, resolve, validate
 from commq_mjx.runs import (CONFIG_FILE, CURVE_FILE, FORMAT, METRICS_FILE, SUMMARY_FILE, RunDir, RunError,
                             is_run_dir, plan_run_dir, read_metrics, stored_run, trim_metrics)
+from commq_mjx.version import code_version
 
 IMPORTED = time.perf_counter()  # "launch" in the start-up timings when the caller gives none
-
-
-def code_version() -> str:
-    import commq_mjx
-
-    try:
-        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                             cwd=os.path.dirname(os.path.abspath(__file__)), timeout=5).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        sha = ""
-    return f"commq_mjx {commq_mjx.__version__}" + (f" ({sha})" if sha else "")
 
 
 def default_run_dir(run: RunConfig) -> str:

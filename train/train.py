@@ -53,7 +53,8 @@ class TrainArgs:
     progress: bool = True
     """Show a progress bar."""
     tensorboard: bool = True
-    """Write TensorBoard events to RUN_DIR/tb/ beside metrics.jsonl."""
+    """Write TensorBoard events to RUN_DIR/tb/ beside metrics.jsonl (view them with `tensorboard
+    --logdir RUN_DIR/tb`, from `pip install 'commq_mjx[tensorboard]'`)."""
     distributed: bool = False
     """Call jax.distributed.initialize() first, for one process per host of a multi-host run
     (under SLURM, Open MPI and the other clusters JAX knows, it finds the rest itself)."""

@@ -1,0 +1,65 @@
+"""What a project ships beside its code: the license, the changelog, the version (declared once,
+printed by every command's --version), the typing marker in the package, and the extras."""
+
+import importlib
+import os
+import re
+import tomllib
+
+import pytest
+
+import commq_mjx
+from tests.conftest import ROOT
+
+COMMANDS = ("train.train", "eval.evaluate", "eval.compare", "eval.controller", "eval.tabular_diagnosis", "bench.bench")
+
+
+def _pyproject() -> dict:
+    with open(os.path.join(ROOT, "pyproject.toml"), "rb") as f:
+        return tomllib.load(f)
+
+
+@pytest.mark.parametrize("module", COMMANDS)
+def test_every_command_prints_its_version_and_exits_0(module, capsys):
+    main = importlib.import_module(module).main
+    for argv in [["--version"]] + ([["--num-robots", "40", "--version"]] if module == "train.train" else []):
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        assert e.value.code == 0
+        out = capsys.readouterr().out
+        assert re.fullmatch(rf"commq_mjx {re.escape(commq_mjx.__version__)}( \([0-9a-f]{{4,}}\))?\n", out), out
+
+
+def test_version_flag_is_in_the_help_and_works_after_a_subcommand(capsys):
+    from bench import bench
+    from train import train
+
+    with pytest.raises(SystemExit):
+        train.main(["--help"])
+    assert "--version prints the version" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as e:
+        bench.main(["env", "--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.startswith("commq_mjx ")
+
+
+def test_version_is_declared_once_and_the_package_is_licensed_and_typed():
+    from commq_mjx import version
+
+    meta = _pyproject()
+    assert "version" not in meta["project"] and "version" in meta["project"]["dynamic"]
+    assert meta["tool"]["setuptools"]["dynamic"]["version"] == {"attr": "commq_mjx.version.__version__"}
+    assert commq_mjx.__version__ == version.__version__ and re.fullmatch(r"\d+\.\d+\.\d+", version.__version__)
+    assert meta["project"]["license"] == "Apache-2.0" and meta["project"]["license-files"] == ["LICENSE"]
+    with open(os.path.join(ROOT, "LICENSE")) as f:
+        assert "Apache License" in f.readline() + f.readline() and "Version 2.0" in f.read(200)
+    assert "py.typed" in meta["tool"]["setuptools"]["package-data"]["commq_mjx"]
+    assert os.path.isfile(os.path.join(ROOT, "commq_mjx", "py.typed"))
+    with open(os.path.join(ROOT, "CHANGELOG.md")) as f:
+        changelog = f.read()
+    assert f"## {version.__version__} " in changelog  # the version in use has its entry
+
+
+def test_extras_hold_tensorboard():
+    extras = _pyproject()["project"]["optional-dependencies"]
+    names = {k: {re.split(r"[<>=!~ ;\[]", d)[0] for d in v} for k, v in extras.items()}
+    assert "tensorboard" in names["tensorboard"]
