@@ -59,8 +59,9 @@ def test_version_is_declared_once_and_the_package_is_licensed_and_typed():
     assert f"## {version.__version__} " in changelog  # the version in use has its entry
 
 
-def test_extras_hold_tensorboard_and_jaxmarl():
+def test_extras_hold_tensorboard_the_notebook_and_jaxmarl():
     extras = _pyproject()["project"]["optional-dependencies"]
     names = {k: {re.split(r"[<>=!~ ;\[]", d)[0] for d in v} for k, v in extras.items()}
     assert "tensorboard" in names["tensorboard"]
-    assert names["marl"] == {"jaxmarl"} and {"pytest", "jaxmarl"} <= names["test"]  # CI tests the JaxMARL view
+    assert {"nbclient", "ipykernel"} <= names["notebook"] and names["marl"] == {"jaxmarl"}
+    assert {"pytest", "nbclient", "ipykernel", "jaxmarl"} <= names["test"]  # CI runs the notebook and the JaxMARL view
