@@ -47,6 +47,10 @@ class EnvBench:
     """Worlds stepped at once."""
     robots: tuple[int, ...] = (30,)
     """Robots per world."""
+    robots_total: Optional[int] = None
+    """Equal robots in total instead of equal worlds: each robot count N steps robots_total // N
+    worlds (--batch is then unused), so that per-robot rates at different N compare the same
+    work (how the `scenario.neighbors auto` crossover is measured)."""
     steps: int = 100
     """Steps per timed call."""
     repeats: int = 3
@@ -246,7 +250,8 @@ def bench_env_interleaved(jobs: list[tuple[dict, CommqNavEnv]], steps: int, repe
     for (meta, _, _, compile_s), w, c in zip(ready, wall, cpu):
         work = meta["batch"] * meta["robots"] * steps
         out.append({**meta, "compile_s": compile_s, "run_s": float(np.median(w)), "decisions_per_s": work / np.median(w),
-                    "decisions_per_s_best": work / min(w), "cpu_s": min(c), "decisions_per_cpu_s": work / min(c)})
+                    "decisions_per_s_best": work / min(w), "cpu_s": min(c), "decisions_per_cpu_s": work / min(c),
+                    "run_s_rounds": w})
     return out
 
 
@@ -303,6 +308,16 @@ def _scenario(robots: int, **kw) -> ScenarioConfig:
     return ScenarioConfig(num_robots=robots, num_communities=3 if robots <= 30 else 5, **kw)
 
 
+def env_batches(args, robots: int) -> tuple[int, ...]:
+    """The world counts the env benchmark times at `robots` per world: --batch, or with
+    --robots-total the worlds that hold that many robots in all (robots_total // robots)."""
+    if args.robots_total is None:
+        return args.batch
+    if args.robots_total < robots:
+        raise ValueError(f"robots_total={args.robots_total} is invalid: allowed >= every --robots value ({robots})")
+    return (args.robots_total // robots,)
+
+
 def _env_settings(args):
     """Every (robots, layout, contacts, filter, neighbours) the env benchmark times."""
     for robots in args.robots:
@@ -314,11 +329,13 @@ def _env_settings(args):
 
 
 def run_env(args) -> list[dict]:
+    for robots in args.robots:  # refused before any work
+        env_batches(args, robots)
     rows = _run_env_interleaved(args) if args.interleave else []
     for robots, layout, contact, filt, pairs in ([] if args.interleave else _env_settings(args)):
         cfg = _scenario(robots, contact_mode=contact, mjx_layout=layout, neighbors=pairs)
         env = env_from_run(RunConfig(), cfg, control=ControlConfig(safety_filter=filt == "on"))
-        for b in args.batch:
+        for b in env_batches(args, robots):
             jobs = [(f"env.step (consume {c})", lambda e, bb, c=c: bench_env_step(e, bb, args.steps, args.repeats, c))
                     for c in args.consume]
             if args.raw and filt == "off" and pairs == args.neighbors[0]:
@@ -327,7 +344,7 @@ def run_env(args) -> list[dict]:
                 r = fn(env, b)
                 row = {"what": what, "layout": layout, "contact_mode": contact, "filter": filt,
                        "neighbors": pairs if what.startswith("env") else "-", "batch": b, "robots": robots,
-                       "steps": args.steps, **r}
+                       "robots_total": args.robots_total, "steps": args.steps, **r}
                 rows.append(row)
                 print(f"{what:22s} {layout:9s} {contact:9s} filter {filt:3s} {pairs:9s} B={b:6d} N={robots:4d} "
                       f"{r['decisions_per_s'] / 1e6:9.3f} M dec/s  compile {r['compile_s']:6.1f} s", flush=True)
@@ -354,7 +371,8 @@ def _print_scaling(rows: list[dict]) -> None:
     groups = {}
     for r in rows:
         if r["what"].startswith("env.step"):
-            groups.setdefault((r["what"], r["layout"], r["contact_mode"], r["filter"], r["batch"]), []).append(r)
+            size = f"{r['robots_total']} robots in total" if r.get("robots_total") else f"B={r['batch']}"
+            groups.setdefault((r["what"], r["layout"], r["contact_mode"], r["filter"], size), []).append(r)
     for key, rs in groups.items():
         small = min(r["robots"] for r in rs)
         base = {r["neighbors"]: r for r in rs if r["robots"] == small}
@@ -368,9 +386,30 @@ def _print_scaling(rows: list[dict]) -> None:
             for name in [""] + (["_all_pairs"] if pairs != "all_pairs" and "all_pairs" in base else []):
                 if mine:
                     print(f"per-robot rate vs N={small} {pairs if not name else 'all_pairs'} ({pairs}, filter {key[3]}, "
-                          f"B={key[4]}; wall / CPU time): " + ", ".join(
+                          f"{key[4]}; wall / CPU time): " + ", ".join(
                               f"N={r['robots']} {r[f'rate_vs_n{small}{name}']:.2f} / "
                               f"{r[f'cpu_rate_vs_n{small}{name}']:.2f}" for r in mine), flush=True)
+        _print_crossing(rs, key)
+
+
+def _print_crossing(rs: list[dict], key: tuple) -> None:
+    """At each robot count timed both ways, the grid's rate over all pairs' (> 1: the grid is
+    faster), as the median of the per-round ratios where the rounds were interleaved."""
+    by_n = {}
+    for r in rs:
+        by_n.setdefault(r["robots"], {})[r["neighbors"]] = r
+    both = {n: d for n, d in sorted(by_n.items()) if {"all_pairs", "grid"} <= set(d)}
+    for n, d in both.items():
+        g, a = d["grid"], d["all_pairs"]
+        if "run_s_rounds" in g and "run_s_rounds" in a:  # same rounds: paired, per robot-decision
+            ratio = np.median(np.asarray(a["run_s_rounds"]) / np.asarray(g["run_s_rounds"])
+                              * (g["batch"] / a["batch"]))
+        else:
+            ratio = g["decisions_per_s"] / a["decisions_per_s"]
+        g["grid_over_all_pairs"] = a["grid_over_all_pairs"] = float(ratio)
+    if both:
+        print(f"grid / all_pairs per-robot rate (filter {key[3]}, {key[4]}): "
+              + ", ".join(f"N={n} {d['grid']['grid_over_all_pairs']:.2f}" for n, d in both.items()), flush=True)
 
 
 def _run_env_interleaved(args) -> list[dict]:
@@ -379,11 +418,11 @@ def _run_env_interleaved(args) -> list[dict]:
     for robots, layout, contact, filt, pairs in _env_settings(args):
         env = env_from_run(RunConfig(), _scenario(robots, contact_mode=contact, mjx_layout=layout, neighbors=pairs),
                            control=ControlConfig(safety_filter=filt == "on"))
-        for b in args.batch:
+        for b in env_batches(args, robots):
             for c in args.consume:
                 jobs.append(({"what": f"env.step (consume {c})", "layout": layout, "contact_mode": contact,
-                              "filter": filt, "neighbors": pairs, "batch": b, "robots": robots, "steps": args.steps,
-                              "consume": c}, env))
+                              "filter": filt, "neighbors": pairs, "batch": b, "robots": robots,
+                              "robots_total": args.robots_total, "steps": args.steps, "consume": c}, env))
     rows = bench_env_interleaved(jobs, args.steps, args.repeats)
     for r in rows:
         print(f"{r['what']:22s} {r['layout']:9s} {r['contact_mode']:9s} filter {r['filter']:3s} {r['neighbors']:9s} "
@@ -600,7 +639,7 @@ def run_solution(args, train: Callable) -> list[dict]:
 
 
 RUNS = {EnvBench: run_env, TrainBench: bench_train, ControlBench: run_control, ScalingBench: run_scaling}
-POSITIVE = ("batch", "steps", "repeats", "worlds_per_device", "devices", "seeds", "worlds", "eval_episodes",
+POSITIVE = ("batch", "robots_total", "steps", "repeats", "worlds_per_device", "devices", "seeds", "worlds", "eval_episodes",
             "eval_every")
 
 

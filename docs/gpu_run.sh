@@ -19,6 +19,12 @@ case "$1" in
       --neighbors all_pairs grid --consume all --no-raw --no-jaxmarl --out "$OUT/bench_env_n.json" 2>&1 \
       | tee "$OUT/bench_env_n.log"
     ;;
+  crossover)
+    # where scenario.neighbors auto should switch on this device: equal robots in total
+    python -m bench env --robots 30 150 300 500 --robots-total 30000 --contacts none --filter on --steps 50 \
+      --neighbors all_pairs grid --consume all --no-raw --no-jaxmarl --out "$OUT/bench_env_crossover.json" 2>&1 \
+      | tee "$OUT/bench_env_crossover.log"
+    ;;
   solution)
     shift
     python -m bench solution "$@" --out "$OUT/bench_solution.json" 2>&1 | tee "$OUT/bench_solution.log"

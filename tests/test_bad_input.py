@@ -185,6 +185,8 @@ def test_other_commands_reject_bad_values_in_one_line(tmp_path, capsys):
         (bench.main, ["env", "--robots"], "robots=()"),
         (bench.main, ["env", "--robots", "1"], "num_robots=1"),
         (bench.main, ["env", "--neighbors", "kdtree"], "invalid choice"),
+        (bench.main, ["env", "--robots-total", "0"], "robots_total=0"),
+        (bench.main, ["env", "--robots", "30", "500", "--robots-total", "100"], "robots_total=100"),
         (bench.main, ["solution", "--arm", "bogus"], "arm='bogus'"),
         (bench.main, ["solution", "--seeds", "0"], "seeds=0"),
         (bench.main, ["solution", "--robots", "1"], "num_robots=1"),

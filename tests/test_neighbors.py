@@ -302,3 +302,36 @@ def test_pairs_beyond_the_filter_reach_never_change_its_output():
     walls = (jnp.zeros((2, 0, 2)), jnp.zeros((2, 0)))
     seen = control.safety_filter(cmd, pos, head, shares, *walls, sensing_range=reach, **kw)[0]
     assert float(seen[0, 0]) < 0.99
+
+
+def test_auto_takes_all_pairs_below_the_measured_crossover_and_the_grid_from_it(monkeypatch, capsys):
+    """scenario.neighbors defaults to 'auto': all pairs below config.AUTO_GRID_FROM robots (the
+    crossover docs/BENCHMARKS.md measured at equal robots in total), the grid from it on; an
+    explicit mode is kept at any size. The env builds what it resolves to, and its --help and
+    the env's start line say so."""
+    import dataclasses
+
+    from commq_mjx.benchmarks import EnvBench, env_batches
+    from commq_mjx import cli
+    from commq_mjx.config import AUTO_GRID_FROM
+    from commq_mjx.stages.spec import neighbourhood
+    from train.train import TrainArgs
+
+    assert ScenarioConfig().neighbors == "auto"
+    below = ScenarioConfig(num_robots=AUTO_GRID_FROM - 1, num_communities=5)
+    at = ScenarioConfig(num_robots=AUTO_GRID_FROM, num_communities=5)
+    assert (below.neighbor_structure, at.neighbor_structure) == ("all_pairs", "grid")
+    assert neighbourhood(below, ControlConfig()).everyone and not neighbourhood(at, ControlConfig()).everyone
+    for mode in ("all_pairs", "grid"):
+        for cfg in (below, at):
+            assert dataclasses.replace(cfg, neighbors=mode).neighbor_structure == mode
+    monkeypatch.setenv("COLUMNS", "100")
+    with pytest.raises(SystemExit):
+        cli.parse(TrainArgs, ["--help"])
+    help_text = " ".join(capsys.readouterr().out.replace("│", " ").split())
+    assert f"all_pairs below {AUTO_GRID_FROM} robots, grid from {AUTO_GRID_FROM} on" in help_text
+    assert CommqNavEnv(num_robots=6, num_communities=2).describe().endswith("pairs: all_pairs (auto)")
+    # the crossover's measurement: equal robots in total, not equal worlds
+    bench = EnvBench(robots=(30, 500), robots_total=1500)
+    assert [env_batches(bench, n) for n in bench.robots] == [(50,), (3,)]
+    assert env_batches(EnvBench(batch=(16,)), 500) == (16,)

@@ -10,7 +10,7 @@ from commq_mjx.checks import deferred_checks
 from commq_mjx.config.loading import (ENV_PARTS, RECORDING, RESUMABLE, differing, dump_yaml, env_field_names,
                                       flatten, from_dict, identity, load_file, read_file, resolve, split_overrides,
                                       to_dict)
-from commq_mjx.config.schema import (CONTACT_MODES, FORMATION_SHAPES, FULL_CONTROL, INT32_MAX, LABEL_SOURCES,
+from commq_mjx.config.schema import (AUTO_GRID_FROM, CONTACT_MODES, FORMATION_SHAPES, FULL_CONTROL, INT32_MAX, LABEL_SOURCES,
                                      LEARNER_PARTS, LEARNERS, MAX_ROBOTS, MJX_LAYOUTS, NEIGHBOR_MODES, PARTS, SCENARIOS,
                                      STATES, CommunityConfig, ControlConfig, DiscretizerConfig, LearnerConfig,
                                      LearnerSettings, LoopConfig, Obstacle, RunConfig, ScenarioConfig, apply_overrides)

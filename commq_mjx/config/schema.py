@@ -43,7 +43,7 @@ FormationShape = Literal["line", "wedge", "grid", "circle"]
 GoalAssignment = Literal["nearest", "index"]
 ContactMode = Literal["none", "obstacles"]
 MjxLayout = Literal["joint", "per_robot"]
-NeighborMode = Literal["all_pairs", "grid"]
+NeighborMode = Literal["auto", "all_pairs", "grid"]
 LabelSource = Literal["assigned", "detected"]
 FormationReward = Literal["shaping", "penalty"]
 ActionFrame = Literal["robot", "goal"]
@@ -60,6 +60,12 @@ FORMATION_REWARDS = get_args(FormationReward)
 ACTION_FRAMES = get_args(ActionFrame)
 SCHEMES = get_args(Scheme)
 STATES = get_args(State)
+
+# scenario.neighbors "auto": all pairs below this many robots per world, the grid from it on: where
+# the grid's per-robot rate overtakes all pairs' at equal robots in total, safety filter on (CPU,
+# docs/BENCHMARKS.md 2026-12-17, `python -m bench env --robots-total 1500`: grid / all pairs 0.70 at
+# 200 robots, 0.91-1.14 at 300, 1.13-1.60 at 375, 1.31-1.93 at 500).
+AUTO_GRID_FROM = 300
 
 # The learners a run may name, each declared by its module (`agents.SPECS`, with their aliases):
 # the learner config below is made of their parts.
@@ -127,12 +133,14 @@ class ScenarioConfig(Part):
     (docs/BENCHMARKS.md)."""
     substeps: int = 1
     """MJX steps per decision; the unicycle command is re-aimed along the current heading at each."""
-    neighbors: Annotated[NeighborMode, short("--neighbors")] = "all_pairs"
+    neighbors: Annotated[NeighborMode, short("--neighbors")] = "auto"
     """How pairwise quantities (graph, percepts, conflicts, collisions, safety filter, steering,
-    formation repulsion) find their pairs: 'all_pairs' (every pair, O(N^2): the reference) or
+    formation repulsion) find their pairs: 'all_pairs' (every pair, O(N^2): the reference),
     'grid' (uniform grids whose cells are at least as wide as the ranges they serve, O(N K): the
-    same results while no cell overflows; env/grid_overflow counts robots left out). On the grid
-    the nearest-robot percept and env/min_separation see robots within the communication range."""
+    same results while no cell overflows; env/grid_overflow counts robots left out) or 'auto'
+    (default): all_pairs below 300 robots, grid from 300 on, where the grid's per-robot rate
+    overtakes all pairs' at equal robots in total (CPU, docs/BENCHMARKS.md). On the grid the
+    nearest-robot percept and env/min_separation see robots within the communication range."""
     grid_cell_capacity: int = 16
     """grid: robots one cell of the communication-range grid holds (a robot's candidates are the
     9 cells around it: 9x this many slots). Robots beyond it drop out of the graph, its metrics,
@@ -166,6 +174,14 @@ class ScenarioConfig(Part):
         ok = is_integer(self.num_robots) and is_integer(self.num_communities) and self.num_communities > 0
         per = math.ceil(self.num_robots / self.num_communities) if ok else 14
         return 5.0 * max(1.0, math.sqrt(per / 14))
+
+    @property
+    def neighbor_structure(self) -> str:
+        """The neighbour structure in use: 'all_pairs' or 'grid' (neighbors, 'auto' resolved by
+        the robot count against AUTO_GRID_FROM)."""
+        if self.neighbors != "auto":
+            return self.neighbors
+        return "grid" if is_integer(self.num_robots) and self.num_robots >= AUTO_GRID_FROM else "all_pairs"
 
     @property
     def obstacle_set(self) -> tuple[Obstacle, ...]:

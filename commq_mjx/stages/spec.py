@@ -45,7 +45,7 @@ def places(cfg: ScenarioConfig) -> Places:
 def neighbourhood(cfg: ScenarioConfig, ctl: ControlConfig) -> neighbors.Neighbourhood:
     """Where the world looks for pairs: each grid cell is at least as wide as the longest range
     its pairs are read at, so no pair in range is missed while no cell overflows."""
-    if cfg.neighbors == "all_pairs":
+    if cfg.neighbor_structure == "all_pairs":
         return neighbors.Neighbourhood()
     r = cfg.robot_radius
     near = [2 * r, cfg.safety_distance]
