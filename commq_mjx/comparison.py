@@ -56,25 +56,52 @@ def permutation_p(a: list, b: list) -> Optional[float]:
 
 
 def p_floor(n_a: int, n_b: int) -> float:
-    """The smallest two-sided p an exact permutation test of the means can give: 2 / C(n_a + n_b, n_a)."""
+    """The smallest two-sided p `permutation_p` can give: 2 / C(n_a + n_b, n_a) when the test is
+    exact, 2 / (PERMUTATIONS + 1) when it is Monte-Carlo (scipy counts the observed statistic
+    among the resamples)."""
     from math import comb
 
-    return min(1.0, 2.0 / comb(n_a + n_b, n_a))
+    n = comb(n_a + n_b, n_a)
+    return min(1.0, 2.0 / n if n <= PERMUTATIONS else 2.0 / (PERMUTATIONS + 1))
+
+
+def difference(a: list, b: list, key: int = 0) -> dict:
+    """mean(a) - mean(b) with a 95 % percentile-bootstrap interval, each arm's seeds resampled
+    on their own (the arms are independent samples)."""
+    from scipy import stats
+
+    a, b = _finite(a), _finite(b)
+    if len(a) == 0 or len(b) == 0:
+        return {"diff": None, "ci95": [None, None]}
+    d = float(a.mean() - b.mean())
+    if len(a) < 2 or len(b) < 2 or (np.ptp(a) == 0 and np.ptp(b) == 0):
+        return {"diff": d, "ci95": [d, d]}
+    ci = stats.bootstrap((a, b), lambda x, y, axis=-1: np.mean(x, axis=axis) - np.mean(y, axis=axis),
+                         n_resamples=4000, confidence_level=0.95, method="percentile", vectorized=True,
+                         random_state=np.random.default_rng(key)).confidence_interval
+    return {"diff": d, "ci95": [float(ci.low), float(ci.high)]}
+
+
+def better_of(metric: M.Metric, ma, mb, a: str, b: str) -> Optional[str]:
+    """The arm whose mean is better by the metric's direction; None on a tie or a missing mean."""
+    if ma is None or mb is None or ma == mb:
+        return None
+    return a if (ma > mb) == metric.higher_is_better else b
 
 
 def _pair_tests(results: dict[str, list[dict]], table: dict, aware: str, base: str) -> dict:
-    """Every metric of one pair: p, the arm with the better mean, significance, BH q."""
+    """Every metric of one pair: the difference of means (aware - base) with its interval, p,
+    the arm with the better mean, significance, BH q."""
     from scipy import stats
 
     pair = {}
-    for metric in M.shown_in("comparison"):
+    for i, metric in enumerate(M.shown_in("comparison")):
         m = metric.name
-        p = permutation_p([r.get(m) for r in results[aware]], [r.get(m) for r in results[base]])
-        ma, mb = table[m][aware]["mean"], table[m][base]["mean"]
-        better = None
-        if ma is not None and mb is not None and ma != mb:
-            better = aware if (ma > mb) == metric.higher_is_better else base
-        pair[f"{aware} vs {base}: {m}"] = {"p": p, "better": better, "significant": p is not None and p < 0.05}
+        xa, xb = [r.get(m) for r in results[aware]], [r.get(m) for r in results[base]]
+        p = permutation_p(xa, xb)
+        better = better_of(metric, table[m][aware]["mean"], table[m][base]["mean"], aware, base)
+        pair[f"{aware} vs {base}: {m}"] = {"p": p, "better": better, "significant": p is not None and p < 0.05,
+                                           **difference(xa, xb, i)}
     tested = [k for k, t in pair.items() if t["p"] is not None]
     if tested:  # Benjamini-Hochberg over this pair's metrics: many metrics, few seeds
         for k, qk in zip(tested, stats.false_discovery_control([pair[k]["p"] for k in tested])):
@@ -82,9 +109,27 @@ def _pair_tests(results: dict[str, list[dict]], table: dict, aware: str, base: s
     return pair
 
 
+def best_arms(table: dict) -> dict:
+    """Per compared metric: the arm(s) with the best mean by the metric's direction (every arm
+    tied at it), and the best other arm after them; arms without a mean are left out."""
+    out = {}
+    for metric in M.shown_in("comparison"):
+        means = {a: s["mean"] for a, s in table.get(metric.name, {}).items() if s["mean"] is not None}
+        if not means:
+            continue
+        ranked = sorted(means, key=lambda a: -means[a] if metric.higher_is_better else means[a])
+        top = means[ranked[0]]
+        best = [a for a in ranked if np.isclose(means[a], top, rtol=1e-9, atol=1e-12)]
+        rest = [a for a in ranked if a not in best]
+        out[metric.name] = {"best": best, "mean": top, "runner_up": rest[0] if rest else None,
+                            "runner_up_mean": means[rest[0]] if rest else None}
+    return out
+
+
 def statistics(results: dict[str, list[dict]], pairs) -> dict:
-    """{"table": metric -> arm -> summarize, "tests": "A vs B: metric" -> test, "p_floor": pair -> p}
-    of per-seed results (arm -> one dict of metrics per seed); pairs with an arm missing are skipped."""
+    """{"table": metric -> arm -> summarize, "tests": "A vs B: metric" -> test, "p_floor": pair -> p,
+    "best": metric -> best arms} of per-seed results (arm -> one dict of metrics per seed); pairs
+    with an arm missing are skipped."""
     arms = list(results)
     table = {m: {a: summarize([r.get(m) for r in results[a]], i) for i, a in enumerate(arms)}
              for m in M.names("comparison")}
@@ -93,7 +138,50 @@ def statistics(results: dict[str, list[dict]], pairs) -> dict:
         if aware in results and base in results:
             tests.update(_pair_tests(results, table, aware, base))
             floors[f"{aware} vs {base}"] = p_floor(len(results[aware]), len(results[base]))
-    return {"table": table, "tests": tests, "p_floor": floors}
+    return {"table": table, "tests": tests, "p_floor": floors, "best": best_arms(table)}
+
+
+def claims(found: dict[str, dict], claims_table, pairs: dict, expected: dict | None = None) -> list[dict]:
+    """The paper's claims, one row per (claim, setting, pair): the community-aware arm against its
+    baseline on the claim's metric. `found`: setting tag -> its statistics; `claims_table`:
+    (claim, metric) pairs; `pairs`: (aware, baseline) -> family; `expected`: setting tag -> the
+    pairs it should hold (rows of pairs not run are kept, marked so). q is Benjamini-Hochberg over
+    every tested row of this table (the claims are the experiment's family of hypotheses).
+    verdict: "reproduced" (the aware arm better, q < 0.05), "not" (the baseline better,
+    q < 0.05), "tied" (no difference at q < 0.05), "not run"."""
+    from scipy import stats
+
+    table = {m.name: m for m in M.METRICS}
+    rows = []
+    tags = list(dict.fromkeys(list(expected or {}) + list(found)))
+    for claim, m in claims_table:
+        for tag in tags:
+            st = found.get(tag)
+            for (aware, base), family in pairs.items():
+                wanted = expected is not None and (aware, base) in expected.get(tag, ())
+                test = st["tests"].get(f"{aware} vs {base}: {m}") if st else None
+                if test is None and not wanted:
+                    continue
+                row = {"claim": claim, "metric": m, "setting": tag, "family": family, "aware": aware, "base": base}
+                if test is None:
+                    rows.append({**row, "verdict": "not run"})
+                    continue
+                ma, mb = st["table"][m][aware]["mean"], st["table"][m][base]["mean"]
+                rows.append({**row, "aware_mean": ma, "base_mean": mb, "diff": test.get("diff"),
+                             "ci95": test.get("ci95"), "p": test["p"], "better": test["better"]})
+    tested = [r for r in rows if r.get("p") is not None]
+    for r, q in zip(tested, stats.false_discovery_control([r["p"] for r in tested]) if tested else ()):
+        r["q"] = float(q)
+    for r in rows:
+        if r.get("verdict") == "not run":
+            continue
+        q = r.get("q")
+        if q is None or q >= 0.05 or r["better"] is None:
+            r["verdict"] = "tied"
+        else:
+            r["verdict"] = "reproduced" if r["better"] == r["aware"] else "not"
+        r["higher_is_better"] = table[r["metric"]].higher_is_better
+    return rows
 
 
 def convergence_of(run_dir: str, seeds: list[int], learns: bool = True) -> list[dict]:
@@ -113,7 +201,8 @@ def convergence_of(run_dir: str, seeds: list[int], learns: bool = True) -> list[
             if of not in curves:
                 curves[of] = M.convergence([r.get(f"eval/{of}") for r in mine], steps)  # None: not logged
             res[m.name] = None if m.reduce.learned and not learns else curves[of][m.reduce.statistic]
-        res["curve"] = {"env_steps": steps, **{k: [r[k] for r in mine] for k in mine[0] if k.startswith("eval/")}} \
-            if mine else {}
+        # the greedy curve and the wall clock at each of its points (compilation included)
+        res["curve"] = {"env_steps": steps, **{k: [r.get(k) for r in mine] for k in mine[0]
+                                               if k.startswith(("eval/", "time/"))}} if mine else {}
         out.append(res)
     return out

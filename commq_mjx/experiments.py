@@ -16,7 +16,9 @@ A preset is a run config shipped as a YAML file in `commq_mjx/presets/` (`--conf
 
 from __future__ import annotations
 
+import dataclasses
 import os
+from typing import Optional
 
 from commq_mjx import agents
 
@@ -88,8 +90,79 @@ QUICK = {"scenario.name": "formation", "scenario.num_robots": 4, "scenario.num_c
          "scenario.arena_size": 20.0, "scenario.region_half_size": 2.0, "scenario.episode_steps": 200,
          "loop.num_worlds": 16, "loop.steps": 600, "loop.chunk": 100, "loop.checkpoint_every": 600,
          "loop.eval_every": 200, "loop.eval_episodes": 4, "loop.num_seeds": 2}
+# The --quick form's default arms and greedy episodes per seed.
+QUICK_ARMS = ("controller", "pqn-system", "ippo-system", "qlambda-system")
+QUICK_EPISODES = 4
 # The full form's loop (the paper's experiment: 10 seeds, learning curves every 500 steps).
 FULL_DEFAULTS = {"loop.num_seeds": 10, "loop.checkpoint_every": 8000, "loop.eval_every": 500}
+
+# ----------------------------------------------------------------------------- the paper's experiment
+# Training steps of an arm of the paper's experiment, by learner (`learner.name`); a fixed policy
+# runs one chunk (`fixed_policy_loop`), a learner not named here DEFAULT_STEPS. The one-step
+# learners get the paper's 10 000 (the DQN systems' greedy success plateaus from about 6000 at
+# 40/5, docs/results/gpu-h200-n40-k5-lam0.6); the rollout learners 3000: with 1024 worlds a
+# rollout of 25 steps holds about a million robot transitions, and the PQN default run (64
+# worlds, 30/3) reached greedy success 1.00 by 4000 steps. Not yet measured at 1024 worlds: the
+# report's spread of success over the last 20 % of training says whether 3000 was enough.
+STEPS = {"tabular": 10_000, "dqn": 10_000, "pqn": 3_000, "ippo": 3_000}
+DEFAULT_STEPS = 10_000
+
+
+def arm_steps(overrides: dict) -> int:
+    """The training steps of an arm (its overrides) in the paper's experiment."""
+    return STEPS.get(overrides.get("learner.name"), DEFAULT_STEPS)
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    """A whole experiment as device calls plan it (`eval.compare --plan`): the settings in
+    priority order, where the learner-only arms run, the loop of every arm, and which setting's
+    policies are evaluated on the variations of `generalise` without retraining."""
+
+    settings: tuple[tuple[int, int, float], ...]
+    learner_only_at: tuple[tuple[int, int, float], ...]
+    generalise_from: Optional[tuple[int, int, float]]
+    generalise: dict
+    num_seeds: int = 10
+    num_worlds: int = 1024
+    episodes: int = 64
+
+
+# Held-out variations of a trained world (dotted overrides of scenario and community, which
+# evaluation may change): other scenarios, another Table 1 setting, a larger world, and the
+# communities detected on the radio graph instead of the assigned ones.
+GENERALISE = {
+    "dense": {"scenario.name": "dense"},
+    "formation": {"scenario.name": "formation"},
+    "n30-k3": {"scenario.num_robots": 30, "scenario.num_communities": 3, "community.lam": 0.4},
+    "n60-k6": {"scenario.num_robots": 60, "scenario.num_communities": 6},
+    "detected": {"community.label_source": "detected"},
+}
+
+# The paper's experiment: Table 1's three settings, hardest first; the learner-only arms (no
+# control layer, where the collision claim can show) at 40/5; the 40/5 policies generalised.
+EXPERIMENTS = {
+    "paper": Experiment(settings=((40, 5, 0.6), (30, 3, 0.4), (20, 3, 0.3)), learner_only_at=((40, 5, 0.6),),
+                        generalise_from=(40, 5, 0.6), generalise=GENERALISE),
+}
+
+# The paper's four claims for the community-aware learner against its baseline, each read from
+# one metric of the table (its direction is the metric's higher_is_better).
+CLAIMS = (("formation deviation", "formation_error"), ("collision events", "collision_events"),
+          ("inter-community conflicts", "conflict_rate"), ("convergence", "steps_to_convergence_success"))
+
+
+def claim_pairs() -> dict[tuple[str, str], str]:
+    """(community-aware arm, its baseline) -> the learner family's stem, for the pairs the claims
+    are tested on: each learner's fair system pair and its learner-only pair."""
+    out = {}
+    for spec, stem, fam in _families():
+        if spec.learns:
+            names = list(fam)
+            out[(names[2], names[3])] = stem or spec.name
+            out[(names[0], names[1])] = stem or spec.name
+    return out
+
 
 PRESETS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "presets")
 
@@ -111,3 +184,9 @@ def fixed_policy_loop(run):
     c = run.loop.chunk
     return run.replace(**{"loop.steps": c, "loop.checkpoint_every": c,
                           "loop.eval_every": c if run.loop.eval_every else 0})
+
+
+def family_names() -> list[tuple[bool, list[str]]]:
+    """(learns, arm names) of every arm family in registration order: a learner's five (aware,
+    baseline, system, fair baseline system, baseline system), a fixed policy's one."""
+    return [(spec.learns, list(fam)) for spec, _, fam in _families()]

@@ -1,12 +1,73 @@
 #!/usr/bin/env bash
-# One device call: install the carried wheels, then run the given benchmark or comparison step,
-# copying its JSON / reports to $OUT as soon as each finishes. Usage: bash docs/gpu_run.sh STEP
+# One device call: install the carried wheels (once per machine), then run the given benchmark or
+# comparison step, copying its results to $OUT as soon as each part finishes.
+# Usage: bash docs/gpu_run.sh STEP [ARGS]; STEP is bench, scale, solution, compare, paper or merge.
 set -uo pipefail
-# WHL: the carried wheels (default .whl; a snapshot of the tree under .gpu/ passes ../../.whl)
-python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$HOME/site" "${WHL:-.whl}"/*.whl \
-  && export PYTHONPATH=$PWD:$HOME/site || exit 1
+# WHL: the carried wheels (default .whl; a snapshot of the tree under .gpu/ passes ../../.whl).
+# A warm machine that installed the same wheels skips the install.
+WHL=${WHL:-.whl}
+stamp=$(ls "$WHL"/*.whl 2>/dev/null | xargs -n1 basename | sort | md5sum | cut -d' ' -f1)
+if [ "$(cat "$HOME/site/.wheels" 2>/dev/null)" != "$stamp" ]; then
+  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$HOME/site" "$WHL"/*.whl \
+    && echo "$stamp" > "$HOME/site/.wheels" || exit 1
+fi
+export PYTHONPATH=$PWD:$HOME/site
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt" 2>&1
+RUNS=runs/gpu
+# The paper's experiment: every call of a session must see the same PAPER_DONE (folders of
+# reports made before, e.g. docs/results/gpu-h200-n40-k5-lam0.6/arms), since the plan's calls
+# are packed around what it holds.
+PAPER_DONE=${PAPER_DONE:-}
+plan_args=(--plan paper --runs-dir "$RUNS")
+[ -n "$PAPER_DONE" ] && plan_args+=(--done $PAPER_DONE)
+mkdir -p "$RUNS/logs" "$RUNS/reports"
+
+# everything so far (reports, logs, the arms' metrics, curves and configs; no checkpoints) as one
+# archive: the device returns few files, so one archive per call, rewritten after each part
+archive() {
+  tar czf "$OUT/results-$1.tgz" "$RUNS/logs" "$RUNS/reports" $(ls -d "$RUNS"/report "$RUNS"/*/*/eval/metrics.json \
+    "$RUNS"/*/*/eval_params.json "$RUNS"/*/*/curve.jsonl "$RUNS"/*/*/run.yaml "$RUNS"/*/*/summary.json 2>/dev/null)
+}
+
+# seconds since a `date +%s%N` stamp, to the millisecond
+since() { local ms=$(( ($(date +%s%N) - $1) / 1000000 )); printf '%d.%03d' $((ms / 1000)) $((ms % 1000)); }
+
+# one JSON line of wall time: wall CALL KIND SETTING ARM RC SECONDS
+wall() {
+  printf '{"call": "%s", "kind": "%s", "setting": "%s", "arm": "%s", "rc": %s, "wall_s": %s}\n' "$@" \
+    | tee -a "$RUNS/logs/walls.jsonl"
+}
+
+# run_arm CALL SETTINGS TAG SPEC STEPS: one arm's 10 seeds in one program, its report in
+# $RUNS/reports/TAG/ARM (a finished run and its evaluation under $RUNS are reused). SPEC is an
+# arm name or NAME:field=value,... (an arm of its own); STEPS '-' for a policy that learns nothing.
+run_arm() {
+  local call=$1 setting=$2 tag=$3 spec=$4 steps=$5 arm=${4%%:*} how t0 rc
+  if [ "$arm" = "$spec" ]; then how=(--arms "$arm"); else how=(--arms "$arm" --arm "$spec"); fi
+  [ "$steps" = "-" ] || how+=(--steps "$steps")
+  t0=$(date +%s%N)
+  python -m eval.compare --num-seeds 10 --num-worlds 1024 --episodes 64 --runs-dir "$RUNS" --settings "$setting" \
+    "${how[@]}" --out "$RUNS/reports/$tag/$arm" > "$RUNS/logs/compare-$tag-$arm.log" 2>&1
+  rc=$?
+  wall "$call" arm "$tag" "$arm" "$rc" "$(since "$t0")"
+  tail -3 "$RUNS/logs/compare-$tag-$arm.log"
+}
+
+# run_generalise CALL SETTINGS TAG ARM STEPS: the arm's finished run (trained first when it is not
+# under $RUNS) evaluated on the held-out variations, its report in $RUNS/reports/generalise/ARM
+run_generalise() {
+  local call=$1 setting=$2 tag=$3 arm=$4 steps=$5 how=() t0 rc
+  [ "$steps" = "-" ] || how+=(--steps "$steps")
+  t0=$(date +%s%N)
+  python -m eval.compare --generalise --num-seeds 10 --num-worlds 1024 --episodes 64 --runs-dir "$RUNS" \
+    --settings "$setting" --arms "$arm" "${how[@]}" --out "$RUNS/reports/generalise/$arm" \
+    > "$RUNS/logs/generalise-$tag-$arm.log" 2>&1
+  rc=$?
+  wall "$call" generalise "$tag" "$arm" "$rc" "$(since "$t0")"
+  tail -3 "$RUNS/logs/generalise-$tag-$arm.log"
+}
+
 case "$1" in
   bench)
     python -m bench env --batch 4096 --robots 30 --contacts none --filter off on --steps 100 \
@@ -25,22 +86,42 @@ case "$1" in
     ;;
   compare)
     # bash docs/gpu_run.sh compare SETTING ARM [ARM...]: each arm's 10 seeds in one program, one
-    # report per arm (merged later with eval.compare --merge). An ARM may be NAME:field=value,...
-    # (an arm of its own); STEPS (default 10000) sets the budget. After every arm, everything so
-    # far (reports, logs, the arms' metrics, curves and configs) is copied out as one archive,
-    # $OUT/results-SETTING.tgz, with the wall time of each arm in runs/gpu/logs/walls.txt.
+    # report per arm (merged later with eval.compare --merge); STEPS (default 10000) sets the budget.
+    # After every arm, everything so far is copied out as one archive, $OUT/results-SETTING.tgz.
     shift; setting=$1; shift
-    mkdir -p runs/gpu/logs
+    IFS=, read -r n c lam <<< "$setting"; tag="n$n-k$c-lam$lam"
     for spec in "$@"; do
-      arm=${spec%%:*}
-      if [ "$arm" = "$spec" ]; then how=(--arms "$arm"); else how=(--arms "$arm" --arm "$spec"); fi
-      t0=$(date +%s)
-      python -m eval.compare --num-worlds 1024 --steps "${STEPS:-10000}" --episodes 64 --runs-dir runs/gpu \
-        --settings "$setting" "${how[@]}" --out "runs/gpu/report-$setting-$arm" > "runs/gpu/logs/compare-$setting-$arm.log" 2>&1
-      echo "$setting $arm rc=$? wall_s=$(( $(date +%s) - t0 ))" | tee -a runs/gpu/logs/walls.txt
-      tail -3 "runs/gpu/logs/compare-$setting-$arm.log"
-      tar czf "$OUT/results-$setting.tgz" runs/gpu/logs $(ls -d runs/gpu/report-* runs/gpu/*/*/eval/metrics.json \
-        runs/gpu/*/*/curve.jsonl runs/gpu/*/*/run.yaml runs/gpu/*/*/summary.json 2>/dev/null)
+      run_arm compare "$setting" "$tag" "$spec" "${STEPS:-10000}"
+      archive "$setting"
     done
+    ;;
+  paper)
+    # bash docs/gpu_run.sh paper K: call K of the plan (python -m eval.compare --plan paper: every
+    # (setting, arm) and generalisation of the paper's experiment, each call under 9 minutes).
+    # Items whose report is already in $RUNS/reports are skipped, so a call cut short is rerun as
+    # it is; the plan and its measured wall times go beside the report in the merge step.
+    k=$2; t_call=$(date +%s%N)
+    python -m eval.compare "${plan_args[@]}" --out "$RUNS/report" > "$RUNS/logs/plan.log" 2>&1 || { cat "$RUNS/logs/plan.log"; exit 1; }
+    items=$(python -m eval.compare "${plan_args[@]}" --call "$k") || exit 1
+    echo "call $k: $(echo "$items" | grep -c . ) item(s) to run"
+    while read -r kind setting tag arm steps; do
+      [ -z "$kind" ] && continue
+      if [ "$kind" = arm ]; then run_arm "$k" "$setting" "$tag" "$arm" "$steps"
+      else run_generalise "$k" "$setting" "$tag" "$arm" "$steps"; fi
+      archive "call-$k"
+    done <<< "$items"
+    wall "$k" call - - 0 "$(since "$t_call")"
+    archive "call-$k"
+    ;;
+  merge)
+    # bash docs/gpu_run.sh merge: every report of $RUNS/reports (and PAPER_DONE) merged into
+    # $RUNS/report with summary.md, generalisation.md and plan.md (estimated against measured
+    # seconds); also runs on the CPU after the archives are unpacked into runs/gpu.
+    python -m eval.compare --merge "$RUNS/reports" "${plan_args[@]}" --walls "$RUNS/logs/walls.jsonl" \
+      --out "$RUNS/report" 2>&1 | tee "$RUNS/logs/merge.log"
+    tar czf "$OUT/report.tgz" "$RUNS/report" "$RUNS/logs"
+    ;;
+  *)
+    echo "unknown step '$1': allowed bench, scale, solution, compare, paper, merge" >&2; exit 2
     ;;
 esac

@@ -17,8 +17,10 @@ comparison.{md,json,png}, learning_curves.png per setting and summary.md across 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
+import re
 import sys
 import time
 from typing import Annotated, Optional
@@ -27,13 +29,16 @@ import numpy as np
 import tyro
 
 from commq_mjx import cli
-from commq_mjx.checkpoint import CheckpointError
+from commq_mjx.checkpoint import CheckpointError, write_text_atomic
 from commq_mjx.comparison import convergence_of
 from commq_mjx.config import (INT32_MAX, RECORDING, RunConfig, apply_overrides, check_eval_memory, differing,
                               from_dict, identity, read_file, validate)
-from commq_mjx.experiments import ARMS, FULL_DEFAULTS, GROUPS, PAIRS, QUICK, fixed_policy_loop
-from commq_mjx.runs import RunError, check_output_dir
-from eval.report import REPORT_NAMES, report_dir, write_report, write_summary, wrote
+from commq_mjx.experiments import (ARMS, EXPERIMENTS, FULL_DEFAULTS, GENERALISE, GROUPS, PAIRS, QUICK, QUICK_ARMS,
+                                   QUICK_EPISODES, fixed_policy_loop)
+from commq_mjx.runs import CURVE_FILE, RunError, check_output_dir, read_metrics
+from eval.evaluate import EvalError
+from eval.report import (GENERALISED, REPORT_NAMES, fixed_arms, report_dir, write_generalisation, write_report,
+                         write_summary, wrote)
 
 @dataclasses.dataclass(frozen=True)
 class CompareArgs:
@@ -57,8 +62,10 @@ class CompareArgs:
     eval_seed: int = 12345
     """Seed of the evaluation layouts (no training or learning-curve world is drawn from it)."""
     quick: bool = False
-    """A few-minute CPU form (4 robots, 2 communities, 20 m arena, 600 steps, 2 seeds); any option
-    given on the command line is honoured on top of it."""
+    """A few-minute CPU form on the formation scenario (parallel paths; `experiments.QUICK`: 4
+    robots, 2 communities, a 20 m arena, 2 seeds), sized so that a learner shows learning; its
+    default arms are `experiments.QUICK_ARMS`. Any option given on the command line is honoured
+    on top of it."""
     runs_dir: str = "runs/compare"
     """Where the arms' runs live; a finished run of the same identity is reused."""
     out: Optional[str] = None
@@ -67,7 +74,30 @@ class CompareArgs:
     """A YAML or TOML run config for every arm; it may hold an `arms:` mapping of NAME: {field: value}."""
     merge: tuple[str, ...] = ()
     """Instead of running: merge the comparison.json reports in these folders (e.g. arms run in
-    separate device calls) into one report per setting in --out; nothing is trained."""
+    separate device calls) into one report per setting in --out, with summary.md across settings
+    and generalisation.md from the generalisation.json reports found; nothing is trained. An arm
+    held by several reports is kept once (the copy with more seeds, else the later one given)
+    and said so."""
+    plan: Optional[str] = None
+    """Instead of running: lay out the experiment of this name (`experiments.EXPERIMENTS`: paper)
+    as device calls, print it and write plan.json and plan.md in --out. With --merge, the plan
+    beside the merged report: estimated against measured seconds (--walls) and the claims' rows
+    not run."""
+    call: Optional[int] = None
+    """With --plan: print the items of this call (1, 2, ...) still to run under --runs-dir, one
+    line each, for `docs/gpu_run.sh paper K`."""
+    measured: tuple[str, ...] = ()
+    """With --plan: folders of one-arm comparison reports with wall times to estimate from
+    (default: the committed device reports, docs/results/gpu-*/arms)."""
+    done: tuple[str, ...] = ()
+    """With --plan: folders of reports already made; the items they hold (of the plan's seeds,
+    worlds, steps and episodes) go into no call, and --merge with the plan merges them."""
+    walls: Optional[str] = None
+    """With --merge and --plan: the wall times `docs/gpu_run.sh` wrote (runs/gpu/logs/walls.jsonl)."""
+    generalise: bool = False
+    """Instead of comparing: evaluate each arm's finished run (trained first if it is not there)
+    without retraining on the held-out variations of `experiments.GENERALISE` (dense and formation
+    scenarios, 30/3, 60/6, detected communities); writes generalisation.{md,json} in --out."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -195,39 +225,99 @@ def train_or_reuse(run: RunConfig, run_dir: str) -> bool:
     return True
 
 
-def run_arm(run: RunConfig, run_dir: str, episodes: int, eval_seed: int) -> tuple[list[dict], bool]:
-    """Trains (or reuses) and evaluates one arm; per-seed results (metrics, convergence, curve)."""
-    from commq_mjx import agents
+EVAL_PARAMS = "eval_params.json"  # in a run directory: what its eval/metrics.json was made with
+
+
+def _sha256(path: str) -> str:
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def _eval_params(run_dir: str, out: str, episodes: int, eval_seed: int, overrides: dict) -> dict:
+    """What an evaluation of the run's checkpoint depends on: its parameters, the checkpoint
+    (step and the code that trained it) and the code that evaluates."""
+    from commq_mjx.driver import code_version
+    from commq_mjx.runs import stored_run
+
+    _, meta = stored_run(run_dir)
+    return {"out": os.path.relpath(out, run_dir), "episodes": episodes, "eval_seed": eval_seed,
+            "overrides": json.loads(json.dumps(overrides, default=str)), "checkpoint_step": meta.get("step"),
+            "checkpoint_code": meta.get("code_version"), "evaluator": code_version()}
+
+
+def _params_path(run_dir: str, out: str) -> str:
+    rel = os.path.relpath(out, run_dir)
+    return os.path.join(run_dir, EVAL_PARAMS if rel == "eval" else f"{rel.replace(os.sep, '-')}_params.json")
+
+
+def evaluate_or_reuse(run: RunConfig, run_dir: str, out: str, episodes: int, eval_seed: int, overrides: dict,
+                      reuse: bool) -> tuple[dict, bool]:
+    """(the evaluation's result, whether it was reused): with `reuse`, the evaluation already in
+    `out` when it was made with the same parameters of the same checkpoint by the same code
+    (recorded beside it with the SHA-256 of its metrics.json, so an evaluation written over it
+    since is not taken for it); otherwise a fresh one, recorded so."""
     from eval.evaluate import EvalArgs, evaluate
 
+    params = _eval_params(run_dir, out, episodes, eval_seed, overrides)
+    side, metrics = _params_path(run_dir, out), os.path.join(out, "metrics.json")
+    if reuse and os.path.isfile(side) and os.path.isfile(metrics):
+        with open(side) as f:
+            kept = json.load(f)
+        if kept.get("params") == params and kept.get("metrics_sha256") == _sha256(metrics):
+            with open(metrics) as f:
+                return json.load(f), True
+    res = evaluate(EvalArgs(run_dir, episodes=episodes, seed=eval_seed, figures=False, out=out,
+                            overrides=overrides), trained=run)
+    write_text_atomic(side, json.dumps({"params": params, "metrics_sha256": _sha256(metrics)}, indent=1))
+    return res, False
+
+
+def run_arm(run: RunConfig, run_dir: str, episodes: int, eval_seed: int) -> tuple[list[dict], str]:
+    """Trains (or reuses) and evaluates (or reuses the evaluation of) one arm; per-seed results
+    (metrics, convergence, curve) and what was done: "trained", "reused run" (evaluated afresh)
+    or "reused run and evaluation"."""
+    from commq_mjx import agents
+
     trained = train_or_reuse(run, run_dir)
-    res = evaluate(EvalArgs(run_dir, episodes=episodes, seed=eval_seed, figures=False,
-                            out=os.path.join(run_dir, "eval")), trained=run)
+    res, reused = evaluate_or_reuse(run, run_dir, os.path.join(run_dir, "eval"), episodes, eval_seed, {},
+                                    reuse=not trained)
     seeds = res["train_seeds"]
     conv = convergence_of(run_dir, seeds, agents.learns(run.learner.name))
     per_seed = [{**m, **c, "seed": s} for m, c, s in zip(res["per_seed"], conv, seeds)]
-    return per_seed, trained
+    return per_seed, "trained" if trained else "reused run and evaluation" if reused else "reused run"
 
 
 # ----------------------------------------------------------------------------- the comparison
 
 
-def write_setting(plan: Plan, tag: str, results: dict, out: str, status: str, wall: float, trained: int) -> dict:
+def write_setting(plan: Plan, tag: str, results: dict, out: str, status: str, wall: float, done: dict) -> dict:
     import jax
 
     run0 = max((r for r, _ in plan.settings[tag].values()), key=lambda r: r.loop.steps)  # a fixed policy runs one chunk
+    steps = {a: plan.settings[tag][a][0].loop.steps for a in results}
     budget = (f"{run0.loop.num_seeds} seeds per arm in one program each; {run0.loop.num_worlds} worlds x "
-              f"{run0.loop.steps} steps; {plan.args.episodes} greedy episodes per seed; scenario "
+              f"{_steps_text(steps, {a: plan.arms[a] for a in results})} steps; {plan.args.episodes} greedy episodes per seed; scenario "
               f"{run0.scenario.name}, {run0.scenario.num_robots} robots, {run0.scenario.num_communities} "
               f"communities, lambda {run0.community.lam:g}")
     device = jax.devices()[0].device_kind
-    header = (f"# Comparison {tag}{status}\n\n{budget}. This invocation ran on {device} for "
-              f"{wall:.0f} s, training {trained} arm(s) and reusing the others. Arms (overrides of the run "
-              f"config): " + "; ".join(f"**{a}** {json.dumps(plan.arms[a])}" for a in results) + "\n\n")
+    what = {k: [a for a, d in done.items() if d == k] for k in dict.fromkeys(done.values())}
+    header = (f"# Comparison {tag}{status}\n\n{budget}. This invocation ran on {device} for {wall:.0f} s: "
+              + "; ".join(f"{k} {', '.join(v)}" for k, v in what.items()) + ". Arms (overrides of the run config): "
+              + "; ".join(f"**{a}** {json.dumps(plan.arms[a])}" for a in results) + "\n\n")
     record = {"setting": tag, "budget": budget, "arms": {a: plan.arms[a] for a in results},
-              "run_config": identity(run0), "device": device, "wall_s": wall, "runs": _without_curves(results),
-              "curves": {a: [r.get("curve") for r in rs] for a, rs in results.items()}}
+              "run_config": identity(run0), "steps": steps, "episodes": plan.args.episodes, "device": device,
+              "devices": {a: device for a in results}, "wall_s": wall, "done": done,
+              "runs": _without_curves(results), "curves": {a: [r.get("curve") for r in rs] for a, rs in results.items()}}
     return write_report(out, header, record, results, plan.pairs)
+
+
+def _steps_text(steps: dict, arms: dict) -> str:
+    """The training steps of the learning arms: one number, or each arm's where they differ."""
+    learning = {a: n for a, n in steps.items() if a not in fixed_arms(arms)}
+    values = sorted(set(learning.values()))
+    if len(values) <= 1:
+        return str(values[0] if values else max(steps.values()))
+    return "/".join(str(v) for v in values) + " (" + ", ".join(f"{a} {n}" for a, n in learning.items()) + ")"
 
 
 def _without_curves(results: dict[str, list[dict]]) -> dict:
@@ -237,21 +327,21 @@ def _without_curves(results: dict[str, list[dict]]) -> dict:
 def compare(plan: Plan) -> dict[str, dict]:
     """Runs the plan setting by setting, arm by arm; every setting's report is rewritten after
     each arm (marked partial until all arms finish), so a comparison cut short leaves valid
-    reports of the arms it finished."""
+    reports of the arms it finished. A finished run is reused, and so is its evaluation when
+    made with the same parameters; the report says which."""
     t0 = time.perf_counter()
     found = {}
     for tag, arms in plan.settings.items():
         out = report_dir(plan.out, tag, plan.settings)
         results: dict[str, list[dict]] = {}
-        trained = 0
+        done: dict[str, str] = {}
         for i, (name, (run, run_dir)) in enumerate(arms.items()):
-            per_seed, t = run_arm(run, run_dir, plan.args.episodes, plan.args.eval_seed)
-            trained += t
+            per_seed, done[name] = run_arm(run, run_dir, plan.args.episodes, plan.args.eval_seed)
             results[name] = per_seed
             s = np.mean([r["success_rate"] for r in per_seed])
-            print(f"{tag} {name}: {len(per_seed)} seeds, success {s:.2f}", file=sys.stderr)
+            print(f"{tag} {name}: {len(per_seed)} seeds, success {s:.2f} ({done[name]})", file=sys.stderr)
             status = "" if i == len(arms) - 1 else f" (partial: {i + 1} of {len(arms)} arms so far)"
-            found[tag] = write_setting(plan, tag, results, out, status, time.perf_counter() - t0, trained)
+            found[tag] = write_setting(plan, tag, results, out, status, time.perf_counter() - t0, done)
     if len(plan.settings) > 1:
         print(write_summary(plan.out, plan.pairs, found))
     return found
@@ -259,7 +349,7 @@ def compare(plan: Plan) -> dict[str, dict]:
 
 def _parse(argv: list[str]) -> tuple[CompareArgs, dict]:
     argv = cli.merge_repeated(["--num-seeds" if t == "--seeds" else t for t in argv],
-                              ("--arms", "--arm", "--pair", "--settings", "--merge"))
+                              ("--arms", "--arm", "--pair", "--settings", "--merge", "--measured", "--done"))
     where, _ = cli.parse(_Where, argv, known_only=True)
     base = RunConfig().replace(**FULL_DEFAULTS)
     if where.quick:
@@ -271,68 +361,194 @@ def _parse(argv: list[str]) -> tuple[CompareArgs, dict]:
         if not isinstance(file_arms, dict):
             raise ValueError(f"arms={file_arms!r} in {where.config} is invalid: allowed a mapping NAME: {{field: value}}")
         base = from_dict(raw, base)
-    default = CompareArgs(run=base, episodes=4 if where.quick else CompareArgs.episodes)
+    default = CompareArgs(run=base, episodes=QUICK_EPISODES if where.quick else CompareArgs.episodes,
+                          arms=QUICK_ARMS if where.quick else CompareArgs.arms)
     args = cli.parse(CompareArgs, argv, default=default)
+    if args.plan is not None and args.plan not in EXPERIMENTS:
+        raise ValueError(f"plan={args.plan!r} is invalid: allowed one of {sorted(EXPERIMENTS)}")
+    if args.call is not None and args.plan is None:
+        raise ValueError(f"call={args.call!r} is invalid without --plan: allowed with --plan NAME")
     return dataclasses.replace(args, run=validate(args.run)), file_arms
 
 
-def _read_reports(folders: tuple[str, ...]) -> dict[str, dict]:
-    """Per setting tag, the runs, curves and arms of every comparison.json under `folders`."""
+def _read_reports(folders: tuple[str, ...]) -> tuple[dict[str, dict], dict[str, dict]]:
+    """(per setting tag the runs, curves and arms of every comparison.json under `folders`; per
+    setting the generalisation.json rows). An arm held by several reports is kept once: the copy
+    with more seeds, else the later one (in the order of `folders`, then of the paths within
+    one); a warning line says which, and the setting records it."""
     settings: dict[str, dict] = {}
+    general: dict[str, dict] = {}
     for folder in folders:
-        found = [os.path.join(r, "comparison.json") for r, _, files in os.walk(folder) if "comparison.json" in files]
-        if not found:
+        found = sorted(os.path.join(r, n) for r, _, files in os.walk(folder) for n in files
+                       if n in ("comparison.json", "generalisation.json"))
+        if not any(p.endswith("comparison.json") for p in found):
             raise ValueError(f"merge={folder!r} is invalid: allowed folders holding comparison.json reports")
         for path in found:
             with open(path) as f:
                 rec = json.load(f)
             tag = rec["setting"]
-            s = settings.setdefault(tag, {"runs": {}, "curves": {}, "arms": {}, "budget": rec["budget"],
-                                          "device": rec["device"], "sources": [], "steps": -1})
+            if path.endswith("generalisation.json"):
+                g = general.setdefault(tag, {"setting": tag, "variations": {}, "arms": {}, "sources": []})
+                g["variations"].update(rec.get("variations", {}))
+                g["arms"].update(rec.get("arms", {}))
+                g["sources"].append(path)
+                continue
+            s = settings.setdefault(tag, {"runs": {}, "curves": {}, "arms": {}, "steps": {}, "devices": {},
+                                          "budget": rec["budget"], "sources": [], "from": {}, "duplicates": [],
+                                          "max_steps": -1, "episodes": rec.get("episodes")})
             steps = rec.get("run_config", {}).get("loop", {}).get("steps", 0)
-            if steps > s["steps"]:  # the budget line of the longest-trained arm (a fixed policy runs one chunk)
-                s["budget"], s["steps"] = rec["budget"], steps
+            if steps > s["max_steps"]:  # the budget line of the longest-trained arm (a fixed policy runs one chunk)
+                s["budget"], s["max_steps"] = rec["budget"], steps
             for arm, runs in rec["runs"].items():
+                if arm in s["runs"]:
+                    old = s["from"][arm]
+                    keep = len(runs) >= len(s["runs"][arm])
+                    why = ("more seeds" if len(runs) != len(s["runs"][arm]) else "the later one given") 
+                    kept, dropped = (path, old) if keep else (old, path)
+                    n_kept, n_dropped = (len(runs), len(s["runs"][arm])) if keep else (len(s["runs"][arm]), len(runs))
+                    s["duplicates"].append({"arm": arm, "kept": kept, "dropped": dropped, "why": why})
+                    print(f"warning: {tag} {arm} is in more than one report: kept {kept} ({n_kept} seeds) over "
+                          f"{dropped} ({n_dropped} seeds): {why}", file=sys.stderr)
+                    if not keep:
+                        continue
                 s["runs"][arm] = runs
-                s["curves"][arm] = rec["curves"][arm]
+                s["curves"][arm] = _with_clock(rec["curves"][arm], [r.get("seed") for r in runs], path,
+                                               len(rec["runs"]) == 1)
                 s["arms"][arm] = rec["arms"][arm]
+                s["steps"][arm] = (rec.get("steps") or {}).get(arm, steps)
+                s["devices"][arm] = (rec.get("devices") or {}).get(arm, rec.get("device"))
+                s["from"][arm] = path
             s["sources"].append(path)
-    return settings
+    return settings, general
 
 
-def merge_reports(folders: tuple[str, ...], out: str, pairs=PAIRS) -> dict[str, dict]:
-    """One report per setting from the comparison.json files of several runs of eval.compare."""
-    settings = _read_reports(folders)
+def _with_clock(curves: list, seeds: list, path: str, alone: bool) -> list:
+    """An arm's curves with the wall clock of each point: a report written before the curves kept
+    it takes it from the curve.jsonl beside it (the run's, copied out with a report of one arm)."""
+    beside = os.path.join(os.path.dirname(path), CURVE_FILE)
+    if not alone or not os.path.isfile(beside) or all(c and c.get("time/wall_s") for c in curves):
+        return curves
+    rows = read_metrics(beside)
+    out = []
+    for c, seed in zip(curves, seeds):
+        if not c or not c.get("env_steps"):
+            out.append(c)
+            continue
+        mine = {r["train/env_steps"]: r for r in rows if r.get("seed") == seed}
+        keys = {k for r in mine.values() for k in r if k.startswith("time/")}
+        out.append({**c, **{k: [mine.get(x, {}).get(k) for x in c["env_steps"]] for k in keys}})
+    return out
+
+
+def merge_reports(folders: tuple[str, ...], out: str, pairs=PAIRS, expected: dict | None = None,
+                  missing_note: str = "") -> dict[str, dict]:
+    """One report per setting from the comparison.json files of several runs of eval.compare;
+    summary.md across them (with `expected`: setting -> pairs, the claims' rows not run), and
+    generalisation.md from the generalisation.json files."""
+    settings, general = _read_reports(folders)
     found = {}
     for tag, s in settings.items():
         results = {a: [{**r, "curve": c} for r, c in zip(s["runs"][a], s["curves"][a])] for a in s["runs"]}
-        header = (f"# Comparison {tag} (merged)\n\n{s['budget']}. Run on {s['device']}; merged from "
-                  f"{len(s['sources'])} report(s). Arms: " + "; ".join(f"**{a}** {json.dumps(v)}"
-                                                                   for a, v in s["arms"].items()) + "\n\n")
-        record = {"setting": tag, "budget": s["budget"], "arms": s["arms"], "device": s["device"], "runs": s["runs"],
-                  "curves": s["curves"], "merged_from": s["sources"]}
+        devices = {d: [a for a, x in s["devices"].items() if x == d] for d in dict.fromkeys(s["devices"].values())}
+        ran = "; ".join(f"{d or 'an unnamed device'} ({', '.join(a)})" for d, a in devices.items())
+        dup = "".join(f" {d['arm']} was in several reports: kept {d['kept']} ({d['why']})." for d in s["duplicates"])
+        header = (f"# Comparison {tag} (merged)\n\n{s['budget']}. Run on {ran}; merged from "
+                  f"{len(s['sources'])} report(s).{dup} Arms: " + "; ".join(f"**{a}** {json.dumps(v)}"
+                                                                       for a, v in s["arms"].items()) + "\n\n")
+        record = {"setting": tag, "budget": s["budget"], "arms": s["arms"], "steps": s["steps"],
+                  "episodes": s["episodes"], "device": next(iter(devices), None), "devices": s["devices"],
+                  "runs": s["runs"], "curves": s["curves"], "merged_from": s["sources"],
+                  "merge_duplicates": s["duplicates"]}
         found[tag] = write_report(report_dir(out, tag, settings), header, record, results, pairs)
+    if len(found) > 1 or expected:
+        write_summary(out, pairs, found, expected=expected, missing_note=missing_note)
+    if general:
+        write_generalisation(out, general)
+    return found
+
+
+# ----------------------------------------------------------------------------- generalisation
+
+
+def generalise(plan: Plan, variations: dict | None = None) -> dict[str, dict]:
+    """Each arm of the plan evaluated on every variation (dotted overrides of scenario and
+    community) from its finished run, without retraining (an arm with no finished run is trained
+    first, and the report says so); beside them the arm's own evaluation. One generalisation
+    report per setting in --out."""
+    variations = GENERALISE if variations is None else variations
+    args, found = plan.args, {}
+    for tag, arms in plan.settings.items():
+        rows = {}
+        for name, (run, run_dir) in arms.items():
+            trained = train_or_reuse(run, run_dir)
+            cells = {}
+            for var, over in {"trained": {}, **variations}.items():
+                where = os.path.join(run_dir, "eval" if var == "trained" else os.path.join("generalise", var))
+                try:
+                    res, reused = evaluate_or_reuse(run, run_dir, where, args.episodes, args.eval_seed, over,
+                                                    reuse=not trained)
+                except (ValueError, EvalError) as e:  # the learner cannot take this world
+                    cells[var] = {"error": str(e).splitlines()[0]}
+                    continue
+                cells[var] = {"per_seed": [{m: r.get(m) for m in GENERALISED} for r in res["per_seed"]],
+                              "reused": reused, "scenario": res["scenario"], "num_robots": res["num_robots"],
+                              "num_communities": res["num_communities"]}
+                s = np.mean([r["success_rate"] for r in res["per_seed"]])
+                print(f"{tag} {name} on {var}: success {s:.2f}{' (reused)' if reused else ''}", file=sys.stderr)
+            rows[name] = {"trained_here": trained, "overrides": plan.arms[name], "variations": cells}
+        rec = {"setting": tag, "episodes": args.episodes, "eval_seed": args.eval_seed,
+               "variations": {"trained": {}, **variations}, "arms": rows}
+        found[tag] = rec
+    write_generalisation(plan.out, found)
     return found
 
 
 def _main(argv) -> int:
     args, file_arms = _parse(list(sys.argv[1:] if argv is None else argv))
-    if args.merge:
-        out = args.out or os.path.join(args.runs_dir, "report")
-        import re
+    out = args.out or os.path.join(args.runs_dir, "report")
+    if args.plan is not None and not args.merge:
+        from eval import plan as device_plan
 
-        tags = tuple(n for n in (os.listdir(out) if os.path.isdir(out) else ()) if re.fullmatch(r"n\d+-k\d+-lam[\d.]+", n))
-        check_output_dir(out, "out", replaceable=REPORT_NAMES + tags)
-        print(wrote(out, list(merge_reports(args.merge, out))), file=sys.stderr)
+        p = device_plan.make_plan(args.plan, args.measured or device_plan.MEASURED, done=args.done)
+        if args.call is not None:
+            print("\n".join(device_plan.call_lines(p, args.call, args.runs_dir)))
+            return 0
+        check_output_dir(out, "out", replaceable=REPORT_NAMES + _tags_in(out))
+        device_plan.write(p, out)
+        print(device_plan.markdown(p))
+        print(f"wrote {os.path.join(out, 'plan.md')}, {os.path.join(out, 'plan.json')}", file=sys.stderr)
+        return 0
+    if args.merge:
+        check_output_dir(out, "out", replaceable=REPORT_NAMES + _tags_in(out))
+        expected, note = None, ""
+        if args.plan is not None:
+            from eval import plan as device_plan
+
+            p = device_plan.with_measured(device_plan.make_plan(args.plan, args.measured or device_plan.MEASURED,
+                                                                done=args.done), device_plan.read_walls(args.walls))
+            device_plan.write(p, out)
+            expected = device_plan.expected_pairs(p, PAIRS)
+            note = device_plan.missing_note(p)
+        print(wrote(out, list(merge_reports(args.merge + args.done, out, expected=expected, missing_note=note))),
+              file=sys.stderr)
         return 0
     plan = make_plan(args, file_arms)
+    if args.generalise:
+        generalise(plan)
+        print(f"wrote {os.path.join(plan.out, 'generalisation.md')}", file=sys.stderr)
+        return 0
     compare(plan)
     print(wrote(plan.out, list(plan.settings)), file=sys.stderr)
     return 0
 
 
+def _tags_in(out: str) -> tuple[str, ...]:
+    """The setting folders an earlier report wrote in `out`."""
+    return tuple(n for n in (os.listdir(out) if os.path.isdir(out) else ()) if re.fullmatch(r"n\d+-k\d+-lam[\d.]+", n))
+
+
 def main(argv=None) -> int:
-    return cli.run_command(lambda: _main(argv), (RunError, CheckpointError, ValueError, OSError))
+    return cli.run_command(lambda: _main(argv), (RunError, CheckpointError, ValueError, OSError, EvalError))
 
 
 def command() -> None:

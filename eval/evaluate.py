@@ -25,7 +25,7 @@ from commq_mjx import cli, metrics
 from commq_mjx.checkpoint import CheckpointError, DamagedCheckpoint
 from commq_mjx.config import (INT32_MAX, CommunityConfig, ControlConfig, RunConfig, ScenarioConfig, apply_overrides,
                               check_eval_memory, validate)
-from commq_mjx.runs import METRICS_FILE, RunError, check_output_dir, read_metrics, stored_run, swap_in
+from commq_mjx.runs import CURVE_FILE, METRICS_FILE, RunError, check_output_dir, read_metrics, stored_run, swap_in
 
 FIGURES = ("layout.png", "trajectories.png", "episode.gif", "learning_curve.png", "path_efficiency.png",
            "cooperation.png")
@@ -99,7 +99,7 @@ def eval_run(trained: RunConfig, overrides: dict) -> RunConfig:
 
 
 def learning_summary(run_dir: str) -> dict:
-    """Training curves from metrics.jsonl (per seed)."""
+    """Per seed: the training curves (metrics.jsonl) and the greedy learning curve (curve.jsonl)."""
     rows = read_metrics(os.path.join(run_dir, METRICS_FILE))
     curves: dict[int, dict] = {}
     for r in rows:
@@ -109,7 +109,14 @@ def learning_summary(run_dir: str) -> dict:
         c["episode_return"].append(r.get("train/episode_return"))
         c["mean_reward"].append(r.get("train/mean_reward"))
         c["individual_reward"].append(r.get("reward/individual"))
-    return {"learning_curves": {str(k): v for k, v in curves.items()}} if curves else {}
+    greedy: dict[int, dict] = {}  # the greedy evaluations on held-out layouts (curve.jsonl)
+    for r in read_metrics(os.path.join(run_dir, CURVE_FILE)):
+        g = greedy.setdefault(r.get("seed", 0), {})
+        for k, v in r.items():
+            if k == "train/env_steps" or k.startswith("eval/"):
+                g.setdefault("env_steps" if k == "train/env_steps" else k, []).append(v)
+    out = {"learning_curves": {str(k): v for k, v in curves.items()}} if curves else {}
+    return {**out, "greedy_curves": {str(k): v for k, v in greedy.items()}} if greedy else out
 
 
 def evaluate(args: EvalArgs, trained: RunConfig | None = None) -> dict:

@@ -48,7 +48,7 @@ def initial_layout(env, first, final, path):
     ax.set_title("Initial layout: deployment regions, headings, goals (x)")
     ax.legend(loc="upper right", fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, bbox_inches="tight")
     plt.close(fig)
 
 
@@ -71,18 +71,33 @@ def trajectories(env, first, traj, final, path):
     ax.legend(loc="upper right", fontsize=6)
     ax.set_title(f"Trajectories of episode 0 ({arrived.mean():.0%} arrived)")
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, bbox_inches="tight")
     plt.close(fig)
 
 
-def episode_animation(env, first, traj, final, path, every: int = 6):
+def _community_legend(ax, num_communities, goals=True, **kw):
+    """A legend entry per community (its colour) and, with `goals`, one for the goal marker."""
+    handles = [ax.scatter([], [], color=COLOURS[k % 10], s=14, label=f"community {k}") for k in range(num_communities)]
+    if goals:
+        handles.append(ax.scatter([], [], color="k", marker="x", s=14, lw=0.8, label="goals"))
+    ax.legend(handles=handles, **{"loc": "upper right", "fontsize": 6, "framealpha": 0.8, **kw})
+
+
+def episode_animation(env, first, traj, final, path, every: int = 6, pixels: int = 480):
+    """Episode 0 as a GIF of `pixels` x `pixels`: robots coloured by community, their goals (x),
+    a legend by community."""
     cfg = env.scenario
     labels = final["task_labels"][0]
     xy = np.concatenate([first["pos"][None, 0], traj["pos"][:, 0]], 0)[::every]
-    fig, ax = plt.subplots(figsize=(4, 4))
+    dpi = 80
+    fig, ax = plt.subplots(figsize=(pixels / dpi, pixels / dpi))
     _arena(ax, cfg, layout=False)
-    dots = ax.scatter(xy[0, :, 0], xy[0, :, 1], c=[COLOURS[k % 10] for k in labels], s=10)
+    colours = [COLOURS[k % 10] for k in labels]
+    ax.scatter(final["goal"][0][:, 0], final["goal"][0][:, 1], marker="x", s=18, lw=0.8, c=colours)
+    dots = ax.scatter(xy[0, :, 0], xy[0, :, 1], c=colours, s=16)
+    _community_legend(ax, cfg.num_communities)
     title = ax.set_title("t = 0.0 s")
+    fig.tight_layout()
 
     def frame(t):
         dots.set_offsets(xy[t])
@@ -90,25 +105,42 @@ def episode_animation(env, first, traj, final, path, every: int = 6):
         return dots, title
 
     anim = animation.FuncAnimation(fig, frame, frames=len(xy), blit=False)
-    anim.save(path, writer=animation.PillowWriter(fps=15), dpi=60)
+    anim.save(path, writer=animation.PillowWriter(fps=15), dpi=dpi)
     plt.close(fig)
 
 
 def learning_curve(result, path):
-    curves = result.get("learning_curves", {})
-    fig, ax = plt.subplots(figsize=(5, 3.2))
-    for seed, lc in curves.items():
+    """A run's learning curve: the greedy evaluations on held-out layouts (curve.jsonl, per seed)
+    on the left, the training return (with exploration, metrics.jsonl) on the right."""
+    greedy = result.get("greedy_curves", {})
+    train = result.get("learning_curves", {})
+    fig, axs = plt.subplots(1, 2, figsize=(9, 3.4))
+    for seed, lc in greedy.items():
+        x = np.asarray(lc["env_steps"])
+        y = np.asarray([np.nan if v is None else v for v in lc.get("eval/success_rate", [None] * len(x))], float)
+        ok = ~np.isnan(y)
+        axs[0].plot(x[ok], y[ok], marker=".", lw=1, label=f"seed {seed}")
+    if not greedy:
+        axs[0].text(0.5, 0.5, "no greedy evaluations\n(trained with loop.eval_every 0)", ha="center",
+                    va="center", transform=axs[0].transAxes, fontsize=8)
+    axs[0].set_ylim(-0.03, 1.03)
+    axs[0].set_xlabel("training env steps")
+    axs[0].set_ylabel("greedy success (held-out layouts)")
+    axs[0].set_title("Greedy evaluations during training", fontsize=9)
+    for seed, lc in train.items():
         x = np.asarray(lc["env_steps"])
         y = np.asarray([np.nan if v is None else v for v in lc["episode_return"]], float)
         ok = ~np.isnan(y)
-        ax.plot(x[ok], y[ok], marker=".", lw=1, label=f"seed {seed}")
-    if curves:
-        ax.legend(fontsize=7)
-    ax.set_xlabel("training env steps")
-    ax.set_ylabel("episode return (training, with exploration)")
-    ax.set_title(f"Learning curve ({result['agent']})")
+        axs[1].plot(x[ok], y[ok], marker=".", lw=1, label=f"seed {seed}")
+    axs[1].set_xlabel("training env steps")
+    axs[1].set_ylabel("episode return\n(training, with exploration)")
+    axs[1].set_title("Training return", fontsize=9)
+    for ax, curves in zip(axs, (greedy, train)):
+        if curves and len(curves) <= 10:
+            ax.legend(fontsize=6)
+    fig.suptitle(f"Learning curve ({result['agent']})")
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, bbox_inches="tight")
     plt.close(fig)
 
 
@@ -127,7 +159,7 @@ def path_efficiency_figure(env, final, result, path):
     fig.suptitle(f"Path efficiency: success {result['success_rate']:.2f}, "
                  f"mean efficiency {result['path_efficiency'] or float('nan'):.2f}")
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, bbox_inches="tight")
     plt.close(fig)
 
 
@@ -145,10 +177,11 @@ def cooperation_figure(env, traj, path):
     axs[1].plot(t, cf, label="conflict pairs")
     axs[1].plot(t, co, label="collision pairs")
     axs[1].set_xlabel("time (s)")
+    axs[1].set_ylabel("robot pairs (mean over episodes)")
     axs[1].legend(fontsize=7)
     fig.suptitle("Cooperation and safety (mean over episodes)")
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, bbox_inches="tight")
     plt.close(fig)
 
 
@@ -179,43 +212,85 @@ def comparison_bars(stats: dict, arms: list, path: str) -> None:
         ax.set_xticks(np.arange(len(arms)), arms, rotation=40, fontsize=6, ha="right")
         ax.set_title(m, fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, bbox_inches="tight")
     plt.close(fig)
 
 
-def comparison_curves(results: dict[str, list[dict]], path: str) -> None:
+def _values(c: dict, key: str, n: int) -> list:
+    # a curve written before this metric was declared has none of it
+    return [np.nan if v is None else v for v in (c.get(key) or [None] * n)[:n]]
+
+
+def comparison_curves(results: dict[str, list[dict]], path: str, fixed=()) -> None:
     """Greedy learning curves on the held-out layouts of the metrics the table shows in
-    "curve_panels": mean over seeds with a 95 % bootstrap band."""
+    "curve_panels": mean over seeds with a 95 % bootstrap band. An arm in `fixed` (its learner
+    learns nothing) is a horizontal reference line across the whole plot at its level on the
+    same layouts."""
     panels = [(f"eval/{m.name}", f"greedy {m.label}") for m in M.shown_in("curve_panels")]
-    fig, axs = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.3), squeeze=False)
+    fig, axs = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.4), squeeze=False)
     axs = axs[0]
-    span = max((max(r["curve"]["env_steps"]) for rs in results.values() for r in rs
-                if r.get("curve") and r["curve"].get("env_steps")), default=0)
     for i, (arm, runs) in enumerate(results.items()):
-        curves = [r["curve"] for r in runs if r.get("curve")]
+        curves = [r["curve"] for r in runs if r.get("curve") and r["curve"].get("env_steps")]
         if not curves:
             continue
         n = min(len(c["env_steps"]) for c in curves)
         x = np.asarray(curves[0]["env_steps"][:n], float)
         color = COLOURS[i % 10]
-        fixed = x[-1] < 0.1 * span  # a policy that learns nothing ran one chunk: a level, not a curve
         for ax, (key, title) in zip(axs, panels):
-            # a curve written before this metric was declared has none of it
-            y = np.asarray([[np.nan if v is None else v for v in c.get(key, [None] * n)[:n]] for c in curves], float)
-            mean = np.nanmean(y, axis=0)
-            if fixed:
-                ax.axhline(float(np.nanmean(mean)), color=color, ls="--", lw=1, label=f"{arm} (fixed policy)")
-                ax.set_title(title, fontsize=9)
-                continue
-            lo, hi = _band(y)
-            ax.plot(x, mean, color=color, label=f"{arm} ({len(curves)} seeds)")
-            ax.fill_between(x, lo, hi, color=color, alpha=0.18, lw=0)
+            y = np.asarray([_values(c, key, n) for c in curves], float)
+            if arm in fixed:
+                level = float(np.nanmean(y)) if np.isfinite(y).any() else np.nan
+                ax.axhline(level, color=color, ls="--", lw=1.2, label=f"{arm} (fixed policy: {level:.3g})")
+            else:
+                mean = np.nanmean(y, axis=0)
+                lo, hi = _band(y)
+                ax.plot(x, mean, color=color, label=f"{arm} ({len(curves)} seeds)")
+                ax.fill_between(x, lo, hi, color=color, alpha=0.18, lw=0)
             ax.set_title(title, fontsize=9)
             ax.set_xlabel("training env steps")
+            ax.set_ylabel(title, fontsize=8)
     axs[0].legend(fontsize=6)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, bbox_inches="tight")
     plt.close(fig)
+
+
+def success_against_wallclock(results: dict[str, list[dict]], path: str, fixed=()) -> bool:
+    """Greedy success (mean over seeds) against the wall-clock seconds of its evaluation since
+    the arm's launch (compilation and evaluations included; since training began for a curve
+    written without the launch time), one line per learning arm: cost beside quality. An arm in
+    `fixed` is a horizontal reference line. False (nothing written) when no curve has times."""
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    drawn, clocks = 0, set()
+    for i, (arm, runs) in enumerate(results.items()):
+        curves = [r["curve"] for r in runs if r.get("curve") and r["curve"].get("env_steps")]
+        if not curves:
+            continue
+        n = min(len(c["env_steps"]) for c in curves)
+        y = np.asarray([_values(c, "eval/success_rate", n) for c in curves], float)
+        color = COLOURS[i % 10]
+        if arm in fixed:
+            ax.axhline(float(np.nanmean(y)), color=color, ls="--", lw=1.2, label=f"{arm} (fixed policy)")
+            continue
+        key = "time/since_launch_s" if all(c.get("time/since_launch_s") for c in curves) else "time/wall_s"
+        if not all(c.get(key) for c in curves):
+            continue  # a curve written before the wall clock was kept
+        t = np.nanmean(np.asarray([_values(c, key, n) for c in curves], float), axis=0)  # one program: one clock
+        ax.plot(t, np.nanmean(y, axis=0), marker=".", ms=3, color=color, label=arm)
+        drawn, clocks = drawn + 1, clocks | {key}
+    if not drawn:
+        plt.close(fig)
+        return False
+    since = "launch" if clocks == {"time/since_launch_s"} else "training began" if clocks else "launch"
+    ax.set_xlabel(f"wall-clock seconds since {since} (compilation included)")
+    ax.set_ylabel("greedy success (mean over seeds)")
+    ax.set_ylim(-0.03, 1.03)
+    ax.set_title("Success against wall-clock time", fontsize=9)
+    ax.legend(fontsize=6, loc="best")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90, bbox_inches="tight")
+    plt.close(fig)
+    return True
 
 
 def _band(y: np.ndarray, resamples: int = 1000) -> tuple[np.ndarray, np.ndarray]:

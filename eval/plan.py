@@ -1,0 +1,403 @@
+"""A whole experiment as device calls (`python -m eval.compare --plan paper`): every (setting,
+arm) with its steps and estimated seconds, the generalisation evaluations, packed in priority
+order into calls under the device's per-call limit; the measured wall time of each call beside
+the estimate once they ran (`--merge ... --walls`). `docs/gpu_run.sh paper K` runs call K.
+
+The estimate is a stated model fitted to measured arms (comparison.json reports of one arm,
+each with its wall time and a greedy curve with the wall clock at each point, e.g. the committed
+docs/results/gpu-h200-n40-k5-lam0.6/arms):
+
+    arm seconds = fixed(learner) + per_step(learner) x steps x robots x worlds x seeds + ARM_PROCESS_S
+    generalisation seconds = ARM_PROCESS_S + variations x tail(learner)
+    call seconds = CALL_S + its items (+ INSTALL_S for the first call, on a fresh machine)
+
+fixed: the arm's wall time less its training span (the curve's first to last point): process
+set-up, compilation, the first greedy evaluation, the final evaluation and the report; tail: the
+part after the last curve point (the final evaluation of 64 episodes per seed and the report),
+which one more evaluation costs. per_step: the training span (greedy evaluations during training
+included) per robot-world-seed step, i.e. linear in robots, worlds and seeds. A learner with no
+measured arm takes the largest measured fixed cost and the largest per-step cost of the learners
+that were measured (marked "assumed").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import glob
+import json
+import os
+import re
+from typing import Optional
+
+from commq_mjx import agents
+from commq_mjx.runs import CURVE_FILE, read_metrics
+from commq_mjx.experiments import ARMS, EXPERIMENTS, Experiment, arm_steps, family_names
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# Where the committed measurements of whole arms on a device live.
+MEASURED = tuple(sorted(glob.glob(os.path.join(ROOT, "docs", "results", "gpu-*", "arms"))))
+CALL_LIMIT_S = 540  # each device call under 9 minutes (the device stops a command at 10)
+BUDGET_S = 1800  # the device minutes a session is lent
+# Not measured yet (walls.jsonl records every call): installing the carried wheels on a fresh
+# machine (gpu_run.sh skips it on a warm one that has them), and a call's own start.
+INSTALL_S = 60
+CALL_S = 10
+ARM_PROCESS_S = 15  # per arm: the Python process and JAX start before the comparison's clock starts (not measured)
+
+
+def tag(n: int, k: int, lam: float) -> str:
+    return f"n{n}-k{k}-lam{lam:g}"
+
+
+def setting_arg(n: int, k: int, lam: float) -> str:
+    return f"{n},{k},{lam:g}"
+
+
+@dataclasses.dataclass(frozen=True)
+class Cost:
+    """The measured (or assumed) costs of one learner's arm: `fixed` and `tail` seconds,
+    `per_step` seconds per robot-world-seed step, and where they come from."""
+
+    fixed: float
+    per_step: float
+    tail: float
+    source: str
+
+
+def _arm_measurement(path: str) -> Optional[dict]:
+    """(learner, fixed, per_step, tail) of a report of one arm with a wall time and a timed curve."""
+    with open(path) as f:
+        rec = json.load(f)
+    if len(rec.get("runs", {})) != 1 or not rec.get("wall_s"):
+        return None
+    arm = next(iter(rec["runs"]))
+    cfg = rec.get("run_config", {})
+    learner = (rec.get("arms", {}).get(arm) or {}).get("learner.name") or cfg.get("learner", {}).get("name")
+    curve = next((c for c in rec.get("curves", {}).get(arm, []) if c and c.get("time/wall_s")), None)
+    beside = os.path.join(os.path.dirname(path), CURVE_FILE)  # a report written before curves kept the clock
+    if curve is None and os.path.isfile(beside):
+        rows = [r for r in read_metrics(beside) if r.get("seed") == min(x.get("seed", 0) for x in read_metrics(beside))]
+        curve = {"time/wall_s": [r.get("time/wall_s") for r in sorted(rows, key=lambda r: r["train/env_steps"])]}
+    t = [x for x in (curve or {}).get("time/wall_s", []) if x is not None]
+    if learner is None or len(t) < 2:
+        return None
+    loop, scen = cfg.get("loop", {}), cfg.get("scenario", {})
+    size = loop["steps"] * scen["num_robots"] * loop["num_worlds"] * loop["num_seeds"]
+    span = t[-1] - t[0]
+    return {"learner": learner, "arm": arm, "fixed": rec["wall_s"] - span, "per_step": span / size,
+            "tail": rec["wall_s"] - t[-1], "path": os.path.relpath(path, ROOT), "device": rec.get("device")}
+
+
+def measured_costs(folders=MEASURED) -> dict[str, Cost]:
+    """Per learner, the mean costs of its measured arms under `folders` (comparison.json files)."""
+    rows = []
+    for folder in folders:
+        for root, _, files in sorted(os.walk(folder)):
+            if "comparison.json" in files:
+                m = _arm_measurement(os.path.join(root, "comparison.json"))
+                if m is not None:
+                    rows.append(m)
+    costs = {}
+    for learner in dict.fromkeys(r["learner"] for r in rows):
+        mine = [r for r in rows if r["learner"] == learner]
+        devices = sorted({r["device"] for r in mine if r["device"]})
+        costs[learner] = Cost(*(sum(r[k] for r in mine) / len(mine) for k in ("fixed", "per_step", "tail")),
+                              f"measured: {len(mine)} arm(s) on {', '.join(devices) or 'an unnamed device'} "
+                              f"({', '.join(r['arm'] for r in mine)})")
+    return costs
+
+
+def cost_of(learner: str, costs: dict[str, Cost]) -> Cost:
+    """The learner's measured costs, or the assumed ones (the largest measured) when it has none."""
+    if learner in costs:
+        return costs[learner]
+    learning = [c for n, c in costs.items() if n in agents.SPECS and agents.learns(n)] or list(costs.values())
+    if not learning:
+        raise ValueError("no measured arm to estimate from: pass --measured FOLDER of one-arm comparison reports")
+    fixed = max(c.fixed for c in costs.values())
+    per_step = 0.0 if learner in agents.SPECS and not agents.learns(learner) else max(c.per_step for c in learning)
+    return Cost(fixed, per_step, max(c.tail for c in costs.values()),
+                "assumed: no measured arm of this learner; the largest measured costs")
+
+
+def _items(exp: Experiment) -> list[dict]:
+    """Every (setting, arm) and generalisation evaluation in priority order: per setting the
+    fixed policy and each learner's fair system pair (the claims read them), then each learner's
+    baseline system; then the learner-only arms where the experiment runs them; then the
+    generalisation of one setting's system arms."""
+    families = family_names()
+    fixed = [names[0] for learns, names in families if not learns]
+    learning = [names for learns, names in families if learns]
+    items = []
+
+    def arm(setting, name):
+        over = ARMS[name]
+        learner = over.get("learner.name")
+        learns = learner not in agents.SPECS or agents.learns(learner)
+        items.append({"kind": "arm", "setting": tag(*setting), "settings_arg": setting_arg(*setting), "arm": name,
+                      "learner": learner, "steps": arm_steps(over) if learns else None,
+                      "robots": setting[0]})
+
+    for setting in exp.settings:
+        for name in fixed + [n for names in learning for n in names[2:4]] + [names[4] for names in learning]:
+            arm(setting, name)
+    for setting in exp.learner_only_at:
+        for names in learning:
+            for name in names[:2]:
+                arm(setting, name)
+    if exp.generalise_from is not None:
+        s = exp.generalise_from
+        for name in fixed + [names[2] for names in learning]:
+            learner = ARMS[name].get("learner.name")
+            learns = learner not in agents.SPECS or agents.learns(learner)
+            items.append({"kind": "generalise", "setting": tag(*s), "settings_arg": setting_arg(*s), "arm": name,
+                          "learner": learner, "steps": arm_steps(ARMS[name]) if learns else None,
+                          "variations": list(exp.generalise), "robots": s[0]})
+    return items
+
+
+def estimate(item: dict, exp: Experiment, costs: dict[str, Cost]) -> tuple[float, str]:
+    """(seconds, the source of the costs) of one item, by the model in this module's docstring."""
+    c = cost_of(item["learner"], costs)
+    if item["kind"] == "generalise":
+        return ARM_PROCESS_S + len(item["variations"]) * c.tail, c.source
+    size = (item["steps"] or 0) * item["robots"] * exp.num_worlds * exp.num_seeds
+    return c.fixed + c.per_step * size + ARM_PROCESS_S, c.source
+
+
+def make_plan(name: str, measured=MEASURED, limit_s: float = CALL_LIMIT_S, budget_s: float = BUDGET_S,
+              done=()) -> dict:
+    """The experiment `name` (`experiments.EXPERIMENTS`) as device calls: its items in priority
+    order, each with its estimate, packed greedily (in that order) into calls whose estimate
+    stays under `limit_s`; the calls whose running total fits `budget_s` marked. Items whose
+    report is already in one of the folders `done` (the plan's seeds, worlds, steps and
+    episodes) are listed as done and in no call."""
+    exp = EXPERIMENTS[name]
+    costs = measured_costs(measured)
+    index = index_reports(done)
+    loop = {"num_seeds": exp.num_seeds, "num_worlds": exp.num_worlds, "episodes": exp.episodes}
+    calls, current, already = [], [], []
+    overhead = lambda: CALL_S + (INSTALL_S if not calls else 0)
+    for item in _items(exp):
+        s, source = estimate(item, exp, costs)
+        item = {**item, "est_s": round(s, 1), "cost": source}
+        found = _done_in(index, item, loop)
+        if found:
+            already.append({**item, "done_in": found})
+            continue
+        if item["kind"] == "generalise" and any(d["kind"] == "arm" and d["setting"] == item["setting"]
+                                                and d["arm"] == item["arm"] for d in already):
+            # its arm's report came from elsewhere: no checkpoint on the device, so it trains first
+            arm_s, _ = estimate({**item, "kind": "arm"}, exp, costs)
+            item = {**item, "est_s": round(item["est_s"] + arm_s, 1), "trains_first": True}
+        if current and overhead() + sum(i["est_s"] for i in current) + item["est_s"] > limit_s:
+            calls.append(current)
+            current = []
+        current.append(item)
+    if current:
+        calls.append(current)
+    out, total = [], 0.0
+    for k, items in enumerate(calls, 1):
+        est = CALL_S + (INSTALL_S if k == 1 else 0) + sum(i["est_s"] for i in items)
+        total += est
+        out.append({"call": k, "items": items, "est_s": round(est, 1), "cumulative_est_s": round(total, 1),
+                    "within_budget": total <= budget_s, "over_limit": est > limit_s})
+    rel = lambda m: os.path.relpath(m, ROOT) if os.path.abspath(m).startswith(ROOT + os.sep) else m
+    return {"experiment": name, "settings": [tag(*s) for s in exp.settings], "loop": loop,
+            "limit_s": limit_s, "budget_s": budget_s, "call_s": CALL_S, "install_s": INSTALL_S,
+            "arm_process_s": ARM_PROCESS_S, "costs": {k: dataclasses.asdict(v) for k, v in costs.items()},
+            "measured_from": [rel(m) for m in measured], "done_from": [rel(d) for d in done], "done": already,
+            "calls": out, "est_total_s": round(total, 1)}
+
+
+# ----------------------------------------------------------------------------- what is done
+
+
+def report_path(runs_dir: str, item: dict) -> str:
+    """Where `docs/gpu_run.sh` puts the report of one item."""
+    if item["kind"] == "generalise":
+        return os.path.join(runs_dir, "reports", "generalise", item["arm"], "generalisation.json")
+    return os.path.join(runs_dir, "reports", item["setting"], item["arm"], "comparison.json")
+
+
+def _episodes(rec: dict) -> Optional[int]:
+    if "episodes" in rec:
+        return rec["episodes"]
+    m = re.search(r"(\d+) greedy episodes per seed", rec.get("budget", ""))  # a report written before "episodes"
+    return int(m.group(1)) if m else None
+
+
+def index_reports(folders) -> dict:
+    """(kind, setting, arm) -> [(path, what it holds)] of every report under `folders`: a
+    comparison.json per arm it holds (its seeds, worlds, steps, episodes), a generalisation.json
+    per arm (its variations)."""
+    index: dict = {}
+    for folder in folders:
+        for root, _, files in sorted(os.walk(folder)):
+            for name in ("comparison.json", "generalisation.json"):
+                if name not in files:
+                    continue
+                path = os.path.join(root, name)
+                with open(path) as f:
+                    rec = json.load(f)
+                if name == "generalisation.json":
+                    for arm, row in rec.get("arms", {}).items():
+                        index.setdefault(("generalise", rec["setting"], arm), []).append(
+                            (path, {"variations": sorted(row.get("variations", {}))}))
+                    continue
+                loop = rec.get("run_config", {}).get("loop", {})
+                for arm, runs in rec.get("runs", {}).items():
+                    index.setdefault(("arm", rec["setting"], arm), []).append(
+                        (path, {"num_seeds": len(runs), "num_worlds": loop.get("num_worlds"),
+                                "steps": (rec.get("steps") or {}).get(arm, loop.get("steps")),
+                                "episodes": _episodes(rec)}))
+    return index
+
+
+def _done_in(index: dict, item: dict, loop: dict) -> Optional[str]:
+    """The first report in `index` that holds the item as the plan wants it, or None."""
+    for path, held in index.get((item["kind"], item["setting"], item["arm"]), []):
+        if item["kind"] == "generalise":
+            ok = set(item["variations"]) <= set(held["variations"])
+        else:
+            ok = (held["num_seeds"] == loop["num_seeds"] and held["num_worlds"] == loop["num_worlds"]
+                  and held["episodes"] == loop["episodes"] and (item["steps"] is None or held["steps"] == item["steps"]))
+        if ok:
+            return path
+    return None
+
+
+def is_done(runs_dir: str, item: dict, plan: dict) -> bool:
+    """Whether the item's report is in RUNS_DIR/reports, of the plan's seeds, worlds, steps, episodes."""
+    return _done_in(index_reports([os.path.join(runs_dir, "reports")]), item, plan["loop"]) is not None
+
+
+def call_lines(plan: dict, k: int, runs_dir: str) -> list[str]:
+    """The items of call `k` still to run, one shell-readable line each:
+    `arm SETTINGS TAG ARM STEPS` (STEPS '-' for a fixed policy) or `generalise SETTINGS TAG ARM -`."""
+    if not 1 <= k <= len(plan["calls"]):
+        raise ValueError(f"call={k} is invalid: allowed 1 to {len(plan['calls'])} (this plan's calls)")
+    index = index_reports([os.path.join(runs_dir, "reports")])
+    return [f"{i['kind']} {i['settings_arg']} {i['setting']} {i['arm']} {i.get('steps') or '-'}"
+            for i in plan["calls"][k - 1]["items"] if _done_in(index, i, plan["loop"]) is None]
+
+
+# ----------------------------------------------------------------------------- the written plan
+
+
+def expected_pairs(plan: dict, pairs) -> dict[str, list[tuple[str, str]]]:
+    """Per setting of the plan, the `pairs` whose two arms it runs (in a call or done before)."""
+    items = [i for c in plan["calls"] for i in c["items"]] + plan["done"]
+    arms: dict[str, set] = {}
+    for i in items:
+        if i["kind"] == "arm":
+            arms.setdefault(i["setting"], set()).add(i["arm"])
+    return {t: [p for p in pairs if p[0] in a and p[1] in a] for t, a in arms.items()}
+
+
+def missing_note(plan: dict) -> str:
+    """The line a report shows while some of the plan's calls have not run (empty when all ran)."""
+    if not plan.get("calls_to_run"):
+        return ""
+    left = [i for c in plan["calls"] if c["call"] in plan["calls_to_run"] for i in c["items"] if i["status"] != "done"]
+    return (f"**Incomplete**: {len(left)} of the plan's items have not run (calls {_ranges(plan['calls_to_run'])} of "
+            f"`docs/gpu_run.sh paper K`; plan.md lists them); their rows below say \"not run\".")
+
+
+
+def read_walls(path: Optional[str]) -> list[dict]:
+    """The wall-time rows `docs/gpu_run.sh` appends (JSON lines); none when there is no file."""
+    if not path or not os.path.isfile(path):
+        return []
+    with open(path) as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+def with_measured(plan: dict, walls: list[dict]) -> dict:
+    """The plan with each item's and call's measured wall time (the last row of each) and status."""
+    arms = {(w["setting"], w["arm"], w["kind"]): w for w in walls if w.get("kind") in ("arm", "generalise")}
+    calls = {str(w["call"]): w for w in walls if w.get("kind") == "call"}
+    out = json.loads(json.dumps(plan))
+    for c in out["calls"]:
+        for i in c["items"]:
+            w = arms.get((i["setting"], i["arm"], i["kind"]))
+            i["measured_s"] = None if w is None else w["wall_s"]
+            i["status"] = "not run" if w is None else ("done" if w.get("rc") == 0 else f"failed (rc {w.get('rc')})")
+        w = calls.get(str(c["call"]))
+        c["measured_s"] = None if w is None else w["wall_s"]
+    ran = [c["measured_s"] for c in out["calls"] if c["measured_s"] is not None]
+    out["measured_total_s"] = sum(ran) if ran else None
+    out["calls_to_run"] = [c["call"] for c in out["calls"] if any(i["status"] != "done" for i in c["items"])]
+    return out
+
+
+def markdown(plan: dict) -> str:
+    """plan.md: the model, every call and its items with estimated (and, once run, measured)
+    seconds, the totals against the budget, and the calls still to run."""
+    measured = "measured_total_s" in plan
+    lines = [f"# Device plan: {plan['experiment']}", "",
+             f"Settings {', '.join(plan['settings'])}; every arm {plan['loop']['num_seeds']} seeds x "
+             f"{plan['loop']['num_worlds']} worlds, {plan['loop']['episodes']} held-out episodes per seed. Calls "
+             f"packed in priority order under {plan['limit_s']} s each; budget {plan['budget_s']} s of device time "
+             f"(the machine's start is not counted here).", "",
+             "Estimate: arm = fixed(learner) + per_step(learner) x steps x robots x worlds x seeds + "
+             f"{plan['arm_process_s']} s process start; generalisation = {plan['arm_process_s']} s + variations x "
+             f"tail(learner); call = {plan['call_s']} s + its items, the first also {plan['install_s']} s to install the "
+             "wheels (eval/plan.py). Costs per learner:", "",
+             "| learner | fixed s | per step (µs per robot-world-seed step) | tail s | source |", "|---|---|---|---|---|"]
+    for name, c in plan["costs"].items():
+        lines.append(f"| {name} | {c['fixed']:.0f} | {c['per_step'] * 1e6:.4f} | {c['tail']:.0f} | {c['source']} |")
+    lines += ["", "Learners without a measured arm take the largest measured costs (\"assumed\" below).", "",
+              "| call | item | steps | est. s | " + ("measured s | status | " if measured else "") + "cost from |",
+              "|---|---|---|---|" + ("---|---|" if measured else "") + "---|"]
+    for c in plan["calls"]:
+        for i in c["items"]:
+            what = (f"{i['setting']} {i['arm']}" if i["kind"] == "arm" else
+                    f"generalise {i['setting']} {i['arm']} on {', '.join(i['variations'])}")
+            m = ""
+            if measured:
+                m = f"{'—' if i['measured_s'] is None else i['measured_s']} | {i['status']} | "
+            if i.get("trains_first"):
+                what += " (trains the arm first: its report came from elsewhere)"
+            lines.append(f"| {c['call']} | {what} | {i.get('steps') or ('one chunk' if i['kind'] == 'arm' else '—')} "
+                         f"| {i['est_s']:.0f} | {m}{'assumed' if i['cost'].startswith('assumed') else 'measured'} |")
+    lines += ["", "| call | est. s | cumulative est. s | within budget | " + ("measured s |" if measured else ""),
+              "|---|---|---|---|" + ("---|" if measured else "")]
+    for c in plan["calls"]:
+        m = f" {'—' if c['measured_s'] is None else c['measured_s']} |" if measured else ""
+        flag = " (over the call limit)" if c["over_limit"] else ""
+        lines.append(f"| {c['call']} | {c['est_s']:.0f}{flag} | {c['cumulative_est_s']:.0f} | "
+                     f"{'yes' if c['within_budget'] else 'no'} |{m}")
+    if plan["done"]:
+        lines += ["", f"Done before this plan (in {', '.join(plan['done_from'])}), in no call:", ""]
+        lines += [f"- {i['setting']} {i['arm']}: {os.path.relpath(i['done_in'], ROOT) if i['done_in'].startswith(ROOT) else i['done_in']}"
+                  for i in plan["done"]]
+    fits = [c["call"] for c in plan["calls"] if c["within_budget"]]
+    lines += ["", f"Estimated total: {plan['est_total_s']:.0f} s in {len(plan['calls'])} calls; the budget of "
+              f"{plan['budget_s']} s holds calls {_ranges(fits) or 'none'}."]
+    if measured:
+        total = plan["measured_total_s"]
+        lines.append(f"Measured: {'no call has run' if total is None else f'{total:.0f} s, the sum of the calls run'}; "
+                     f"calls still to run: {_ranges(plan['calls_to_run']) or 'none'}.")
+    return "\n".join(lines) + "\n"
+
+
+def _ranges(ks: list[int]) -> str:
+    """[1, 2, 3, 5] -> '1-3, 5'."""
+    out, start = [], None
+    for i, k in enumerate(ks):
+        if start is None:
+            start = k
+        if i + 1 == len(ks) or ks[i + 1] != k + 1:
+            out.append(str(start) if start == k else f"{start}-{k}")
+            start = None
+    return ", ".join(out)
+
+
+def write(plan: dict, out: str) -> None:
+    """plan.json and plan.md in `out`."""
+    from commq_mjx.checkpoint import write_text_atomic
+
+    os.makedirs(out, exist_ok=True)
+    write_text_atomic(os.path.join(out, "plan.json"), json.dumps(plan, indent=1))
+    write_text_atomic(os.path.join(out, "plan.md"), markdown(plan))
