@@ -50,8 +50,11 @@ def permutation_p(a: list, b: list) -> Optional[float]:
     a, b = _finite(a), _finite(b)
     if len(a) < 2 or len(b) < 2:
         return None
-    res = stats.permutation_test((a, b), lambda x, y: np.mean(x) - np.mean(y), n_resamples=PERMUTATIONS,
-                                 alternative="two-sided", random_state=np.random.default_rng(0))
+    # vectorized: every resample's statistic in one array operation (the same resamples and the
+    # same p as one call per resample, several times faster)
+    res = stats.permutation_test((a, b), lambda x, y, axis=-1: np.mean(x, axis=axis) - np.mean(y, axis=axis),
+                                 n_resamples=PERMUTATIONS, vectorized=True, alternative="two-sided",
+                                 random_state=np.random.default_rng(0))
     return float(res.pvalue)
 
 

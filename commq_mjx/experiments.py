@@ -84,6 +84,8 @@ def _make():
 
 # Arms, their groups and the pairs tested, from the learners' declarations.
 ARMS, GROUPS, PAIRS = _make()
+# Every built-in arm's family (`arm_family`).
+FAMILY = {arm: stem or spec.name for spec, stem, fam in _families() for arm in fam}
 
 # The --quick form of a comparison: a tiny world and budget (the command line can change any of it).
 QUICK = {"scenario.name": "formation", "scenario.num_robots": 4, "scenario.num_communities": 2,
@@ -97,20 +99,31 @@ QUICK_EPISODES = 4
 FULL_DEFAULTS = {"loop.num_seeds": 10, "loop.checkpoint_every": 8000, "loop.eval_every": 500}
 
 # ----------------------------------------------------------------------------- the paper's experiment
-# Training steps of an arm of the paper's experiment, by learner (`learner.name`); a fixed policy
-# runs one chunk (`fixed_policy_loop`), a learner not named here DEFAULT_STEPS. The one-step
-# learners get the paper's 10 000 (the DQN systems' greedy success plateaus from about 6000 at
-# 40/5, docs/results/gpu-h200-n40-k5-lam0.6); the rollout learners 3000: with 1024 worlds a
-# rollout of 25 steps holds about a million robot transitions, and the PQN default run (64
-# worlds, 30/3) reached greedy success 1.00 by 4000 steps. Not yet measured at 1024 worlds: the
-# report's spread of success over the last 20 % of training says whether 3000 was enough.
-STEPS = {"tabular": 10_000, "dqn": 10_000, "pqn": 3_000, "ippo": 3_000}
+# Training steps of an arm of the paper's experiment, by arm family (`arm_family`: the learner's
+# arm stem, or its name for the learner's own stem ""); a fixed policy runs one chunk
+# (`fixed_policy_loop`), a family not named here DEFAULT_STEPS. The learners that move each
+# estimate once per env step get the paper's 10 000 (the DQN systems' greedy success plateaus
+# from about 6000 at 40/5, docs/results/gpu-h200-n40-k5-lam0.6): the table of Formula 3, the DQN,
+# and the table's Q(0.9) over rollouts of 25 steps (qlambda), which still takes one Formula-3
+# step per env step of its rollout (docs/LEARNERS.md), so its rollouts do not shorten it. The
+# rollout learners with epochs of minibatches 3000: with 1024 worlds a rollout of 25 steps holds
+# about a million robot transitions, and the PQN default run (64 worlds, 30/3) reached greedy
+# success 1.00 by 4000 steps. None of these is measured at 1024 worlds but the DQN's: the
+# report's spread of success over the last 20 % of training says whether a budget was enough.
+STEPS = {"tabular": 10_000, "qlambda": 10_000, "dqn": 10_000, "pqn": 3_000, "ippo": 3_000}
 DEFAULT_STEPS = 10_000
 
 
-def arm_steps(overrides: dict) -> int:
-    """The training steps of an arm (its overrides) in the paper's experiment."""
-    return STEPS.get(overrides.get("learner.name"), DEFAULT_STEPS)
+def arm_family(name: str) -> str | None:
+    """The family of a built-in arm: its learner's arm stem ("qlambda", "dqn", "controller"), or
+    the learner's name where the stem is "" (the paper's table: "tabular"); None for an arm that
+    is not built in."""
+    return FAMILY.get(name)
+
+
+def arm_steps(name: str) -> int:
+    """The training steps of a built-in arm in the paper's experiment (`STEPS`)."""
+    return STEPS.get(arm_family(name), DEFAULT_STEPS)
 
 
 @dataclasses.dataclass(frozen=True)

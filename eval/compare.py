@@ -381,8 +381,9 @@ def _read_reports(folders: tuple[str, ...]) -> tuple[dict[str, dict], dict[str, 
     for folder in folders:
         found = sorted(os.path.join(r, n) for r, _, files in os.walk(folder) for n in files
                        if n in ("comparison.json", "generalisation.json"))
-        if not any(p.endswith("comparison.json") for p in found):
-            raise ValueError(f"merge={folder!r} is invalid: allowed folders holding comparison.json reports")
+        if not found:
+            raise ValueError(f"merge={folder!r} is invalid: allowed folders holding comparison.json or "
+                             f"generalisation.json reports")
         for path in found:
             with open(path) as f:
                 rec = json.load(f)
@@ -403,7 +404,7 @@ def _read_reports(folders: tuple[str, ...]) -> tuple[dict[str, dict], dict[str, 
                 if arm in s["runs"]:
                     old = s["from"][arm]
                     keep = len(runs) >= len(s["runs"][arm])
-                    why = ("more seeds" if len(runs) != len(s["runs"][arm]) else "the later one given") 
+                    why = "more seeds" if len(runs) != len(s["runs"][arm]) else "the later one given"
                     kept, dropped = (path, old) if keep else (old, path)
                     n_kept, n_dropped = (len(runs), len(s["runs"][arm])) if keep else (len(s["runs"][arm]), len(runs))
                     s["duplicates"].append({"arm": arm, "kept": kept, "dropped": dropped, "why": why})

@@ -7,17 +7,26 @@ The estimate is a stated model fitted to measured arms (comparison.json reports 
 each with its wall time and a greedy curve with the wall clock at each point, e.g. the committed
 docs/results/gpu-h200-n40-k5-lam0.6/arms):
 
-    arm seconds = fixed(learner) + per_step(learner) x steps x robots x worlds x seeds + ARM_PROCESS_S
-    generalisation seconds = ARM_PROCESS_S + variations x tail(learner)
+    arm seconds = fixed(family) + per_step(family) x steps x robots x worlds x seeds + ARM_PROCESS_S
+    generalisation seconds = ARM_PROCESS_S + variations x tail(family)
     call seconds = CALL_S + its items (+ INSTALL_S for the first call, on a fresh machine)
 
 fixed: the arm's wall time less its training span (the curve's first to last point): process
 set-up, compilation, the first greedy evaluation, the final evaluation and the report; tail: the
 part after the last curve point (the final evaluation of 64 episodes per seed and the report),
 which one more evaluation costs. per_step: the training span (greedy evaluations during training
-included) per robot-world-seed step, i.e. linear in robots, worlds and seeds. A learner with no
-measured arm takes the largest measured fixed cost and the largest per-step cost of the learners
-that were measured (marked "assumed").
+included) per robot-world-seed step, i.e. linear in robots, worlds and seeds. Costs are per arm
+family (`experiments.arm_family`: tabular, qlambda, dqn, pqn, ippo, controller), so the table's
+Q(lambda) over rollouts is not taken for the table of Formula 3.
+
+A family with no measured arm is assumed (and marked so): fixed and tail the largest measured;
+per_step the largest measured learner's (the DQN's) times (1 - u) + u x passes, where u is the
+share of the DQN's training step its update takes (measured by `bench train`,
+docs/bench_train_h100.json) and passes how many times the family's update goes over each
+transition through a network, relative to the DQN's one gradient step per transition
+(`UPDATE_PASSES`, from the learners' declared epochs). The tabular families take the DQN's
+per-step cost unchanged: an upper bound, the same benchmark ran the tabular training step at
+1.66x the DQN's rate.
 """
 
 from __future__ import annotations
@@ -31,7 +40,7 @@ from typing import Optional
 
 from commq_mjx import agents
 from commq_mjx.runs import CURVE_FILE, read_metrics
-from commq_mjx.experiments import ARMS, EXPERIMENTS, Experiment, arm_steps, family_names
+from commq_mjx.experiments import ARMS, EXPERIMENTS, Experiment, arm_family, arm_steps, family_names
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # Where the committed measurements of whole arms on a device live.
@@ -43,6 +52,24 @@ BUDGET_S = 1800  # the device minutes a session is lent
 INSTALL_S = 60
 CALL_S = 10
 ARM_PROCESS_S = 15  # per arm: the Python process and JAX start before the comparison's clock starts (not measured)
+# What the model takes without a measurement (plan.md lists it beside the costs).
+ASSUMED = (f"a call's own start ({CALL_S} s), installing the carried wheels on a fresh machine ({INSTALL_S} s, "
+           f"the first call), the Python process and JAX start before an arm's comparison clock starts "
+           f"({ARM_PROCESS_S} s per arm) and the machine's start (not counted) are not measured (walls.jsonl "
+           f"records every call, so the merged plan.md sets them against the measured seconds); every family "
+           f"whose cost says \"assumed\"; the rollout learners' step budgets (`experiments.STEPS`), not measured "
+           f"at 1024 worlds")
+# Where the share of the DQN's training step its update takes was measured (`bench train`).
+UPDATE_SHARE_FROM = os.path.join(ROOT, "docs", "bench_train_h100.json")
+# Per arm family without a measured arm: how many times its update goes over each transition
+# through a network, relative to the DQN's one gradient step per transition (its learner's
+# declared defaults), and why. A family not named here is taken as one pass.
+UPDATE_PASSES = {
+    "pqn": (2, "2 epochs over each rollout (learner.pqn.epochs)"),
+    "ippo": (8, "4 epochs over each rollout (learner.ippo.epochs) through two trunks (actor and critic)"),
+    "tabular": (1, "a table update, cheaper than one gradient step: an upper bound"),
+    "qlambda": (1, "a table update per step of the rollout, cheaper than one gradient step: an upper bound"),
+}
 
 
 def tag(n: int, k: int, lam: float) -> str:
@@ -65,7 +92,8 @@ class Cost:
 
 
 def _arm_measurement(path: str) -> Optional[dict]:
-    """(learner, fixed, per_step, tail) of a report of one arm with a wall time and a timed curve."""
+    """(family, fixed, per_step, tail) of a report of one arm with a wall time and a timed curve
+    (the family of a built-in arm, `experiments.arm_family`; else the arm's learner)."""
     with open(path) as f:
         rec = json.load(f)
     if len(rec.get("runs", {})) != 1 or not rec.get("wall_s"):
@@ -76,7 +104,9 @@ def _arm_measurement(path: str) -> Optional[dict]:
     curve = next((c for c in rec.get("curves", {}).get(arm, []) if c and c.get("time/wall_s")), None)
     beside = os.path.join(os.path.dirname(path), CURVE_FILE)  # a report written before curves kept the clock
     if curve is None and os.path.isfile(beside):
-        rows = [r for r in read_metrics(beside) if r.get("seed") == min(x.get("seed", 0) for x in read_metrics(beside))]
+        every = read_metrics(beside)
+        first = min((x.get("seed", 0) for x in every), default=0)
+        rows = [r for r in every if r.get("seed", 0) == first]
         curve = {"time/wall_s": [r.get("time/wall_s") for r in sorted(rows, key=lambda r: r["train/env_steps"])]}
     t = [x for x in (curve or {}).get("time/wall_s", []) if x is not None]
     if learner is None or len(t) < 2:
@@ -84,12 +114,12 @@ def _arm_measurement(path: str) -> Optional[dict]:
     loop, scen = cfg.get("loop", {}), cfg.get("scenario", {})
     size = loop["steps"] * scen["num_robots"] * loop["num_worlds"] * loop["num_seeds"]
     span = t[-1] - t[0]
-    return {"learner": learner, "arm": arm, "fixed": rec["wall_s"] - span, "per_step": span / size,
+    return {"learner": arm_family(arm) or learner, "arm": arm, "fixed": rec["wall_s"] - span, "per_step": span / size,
             "tail": rec["wall_s"] - t[-1], "path": os.path.relpath(path, ROOT), "device": rec.get("device")}
 
 
 def measured_costs(folders=MEASURED) -> dict[str, Cost]:
-    """Per learner, the mean costs of its measured arms under `folders` (comparison.json files)."""
+    """Per arm family, the mean costs of its measured arms under `folders` (comparison.json files)."""
     rows = []
     for folder in folders:
         for root, _, files in sorted(os.walk(folder)):
@@ -107,17 +137,44 @@ def measured_costs(folders=MEASURED) -> dict[str, Cost]:
     return costs
 
 
-def cost_of(learner: str, costs: dict[str, Cost]) -> Cost:
-    """The learner's measured costs, or the assumed ones (the largest measured) when it has none."""
-    if learner in costs:
-        return costs[learner]
-    learning = [c for n, c in costs.items() if n in agents.SPECS and agents.learns(n)] or list(costs.values())
+def update_share(path: str = UPDATE_SHARE_FROM) -> tuple[float, str]:
+    """(the share of the DQN's training step its update takes, where it was measured); 1.0 (every
+    pass costs a whole step: the most an update can cost) when no measurement is there."""
+    try:
+        with open(path) as f:
+            rec = json.load(f)
+        row = next(r for r in rec["rows"] if r.get("what") == "train dqn" and r.get("update_share") is not None)
+    except (OSError, ValueError, KeyError, StopIteration):
+        return 1.0, "no measurement of the DQN's update share: taken as 1"
+    return float(row["update_share"]), (f"{row['update_share']:.0%} of the DQN's training step, measured on "
+                                        f"{rec.get('device', 'a device')} ({os.path.relpath(path, ROOT)})")
+
+
+def _learns(family: str) -> bool:
+    arms = [a for a, f in ((a, arm_family(a)) for a in ARMS) if f == family]
+    name = ARMS[arms[0]].get("learner.name") if arms else family
+    return name not in agents.SPECS or agents.learns(name)
+
+
+def cost_of(family: str, costs: dict[str, Cost], share: tuple[float, str] | None = None) -> Cost:
+    """The family's measured costs, or the assumed ones (this module's docstring) when it has none."""
+    if family in costs:
+        return costs[family]
+    learning = [c for n, c in costs.items() if _learns(n)] or list(costs.values())
     if not learning:
         raise ValueError("no measured arm to estimate from: pass --measured FOLDER of one-arm comparison reports")
-    fixed = max(c.fixed for c in costs.values())
-    per_step = 0.0 if learner in agents.SPECS and not agents.learns(learner) else max(c.per_step for c in learning)
-    return Cost(fixed, per_step, max(c.tail for c in costs.values()),
-                "assumed: no measured arm of this learner; the largest measured costs")
+    fixed, tail = max(c.fixed for c in costs.values()), max(c.tail for c in costs.values())
+    if not _learns(family):
+        return Cost(fixed, 0.0, tail, "assumed: no measured arm of this fixed policy; the largest measured "
+                                      "fixed and tail seconds, no training")
+    u, where = share or update_share()
+    passes, why = UPDATE_PASSES.get(family, (1, "taken as the DQN's one pass"))
+    ref = max(learning, key=lambda c: c.per_step)
+    factor = (1 - u) + u * passes
+    return Cost(fixed, ref.per_step * factor, tail,
+                f"assumed: no measured arm of this family; fixed and tail the largest measured, per step the "
+                f"largest measured ({ref.source.removeprefix('measured: ')}) x {factor:.2f} = (1 - u) + u x "
+                f"{passes} passes ({why}), u = {where}")
 
 
 def _items(exp: Experiment) -> list[dict]:
@@ -135,7 +192,7 @@ def _items(exp: Experiment) -> list[dict]:
         learner = over.get("learner.name")
         learns = learner not in agents.SPECS or agents.learns(learner)
         items.append({"kind": "arm", "setting": tag(*setting), "settings_arg": setting_arg(*setting), "arm": name,
-                      "learner": learner, "steps": arm_steps(over) if learns else None,
+                      "learner": learner, "family": arm_family(name), "steps": arm_steps(name) if learns else None,
                       "robots": setting[0]})
 
     for setting in exp.settings:
@@ -151,14 +208,14 @@ def _items(exp: Experiment) -> list[dict]:
             learner = ARMS[name].get("learner.name")
             learns = learner not in agents.SPECS or agents.learns(learner)
             items.append({"kind": "generalise", "setting": tag(*s), "settings_arg": setting_arg(*s), "arm": name,
-                          "learner": learner, "steps": arm_steps(ARMS[name]) if learns else None,
+                          "learner": learner, "family": arm_family(name), "steps": arm_steps(name) if learns else None,
                           "variations": list(exp.generalise), "robots": s[0]})
     return items
 
 
 def estimate(item: dict, exp: Experiment, costs: dict[str, Cost]) -> tuple[float, str]:
     """(seconds, the source of the costs) of one item, by the model in this module's docstring."""
-    c = cost_of(item["learner"], costs)
+    c = cost_of(item.get("family") or item["learner"], costs)
     if item["kind"] == "generalise":
         return ARM_PROCESS_S + len(item["variations"]) * c.tail, c.source
     size = (item["steps"] or 0) * item["robots"] * exp.num_worlds * exp.num_seeds
@@ -173,12 +230,17 @@ def make_plan(name: str, measured=MEASURED, limit_s: float = CALL_LIMIT_S, budge
     report is already in one of the folders `done` (the plan's seeds, worlds, steps and
     episodes) are listed as done and in no call."""
     exp = EXPERIMENTS[name]
-    costs = measured_costs(measured)
+    measured_only = measured_costs(measured)
+    share = update_share()
+    items = _items(exp)
+    # every family the plan runs, measured or assumed
+    costs = {f: cost_of(f, measured_only, share)
+             for f in dict.fromkeys(i.get("family") or i["learner"] for i in items)}
     index = index_reports(done)
     loop = {"num_seeds": exp.num_seeds, "num_worlds": exp.num_worlds, "episodes": exp.episodes}
     calls, current, already = [], [], []
     overhead = lambda: CALL_S + (INSTALL_S if not calls else 0)
-    for item in _items(exp):
+    for item in items:
         s, source = estimate(item, exp, costs)
         item = {**item, "est_s": round(s, 1), "cost": source}
         found = _done_in(index, item, loop)
@@ -196,6 +258,9 @@ def make_plan(name: str, measured=MEASURED, limit_s: float = CALL_LIMIT_S, budge
         current.append(item)
     if current:
         calls.append(current)
+    # of the estimate, the training itself (per_step x size); the rest is per arm and per call
+    train = sum(cost_of(i.get("family") or i["learner"], costs).per_step * (i["steps"] or 0) * i["robots"]
+                * exp.num_worlds * exp.num_seeds for c in calls for i in c if i["kind"] == "arm")
     out, total = [], 0.0
     for k, items in enumerate(calls, 1):
         est = CALL_S + (INSTALL_S if k == 1 else 0) + sum(i["est_s"] for i in items)
@@ -206,8 +271,9 @@ def make_plan(name: str, measured=MEASURED, limit_s: float = CALL_LIMIT_S, budge
     return {"experiment": name, "settings": [tag(*s) for s in exp.settings], "loop": loop,
             "limit_s": limit_s, "budget_s": budget_s, "call_s": CALL_S, "install_s": INSTALL_S,
             "arm_process_s": ARM_PROCESS_S, "costs": {k: dataclasses.asdict(v) for k, v in costs.items()},
+            "assumed": ASSUMED,
             "measured_from": [rel(m) for m in measured], "done_from": [rel(d) for d in done], "done": already,
-            "calls": out, "est_total_s": round(total, 1)}
+            "calls": out, "est_total_s": round(total, 1), "est_training_s": round(train, 1)}
 
 
 # ----------------------------------------------------------------------------- what is done
@@ -340,14 +406,14 @@ def markdown(plan: dict) -> str:
              f"{plan['loop']['num_worlds']} worlds, {plan['loop']['episodes']} held-out episodes per seed. Calls "
              f"packed in priority order under {plan['limit_s']} s each; budget {plan['budget_s']} s of device time "
              f"(the machine's start is not counted here).", "",
-             "Estimate: arm = fixed(learner) + per_step(learner) x steps x robots x worlds x seeds + "
+             "Estimate: arm = fixed(family) + per_step(family) x steps x robots x worlds x seeds + "
              f"{plan['arm_process_s']} s process start; generalisation = {plan['arm_process_s']} s + variations x "
-             f"tail(learner); call = {plan['call_s']} s + its items, the first also {plan['install_s']} s to install the "
-             "wheels (eval/plan.py). Costs per learner:", "",
-             "| learner | fixed s | per step (µs per robot-world-seed step) | tail s | source |", "|---|---|---|---|---|"]
+             f"tail(family); call = {plan['call_s']} s + its items, the first also {plan['install_s']} s to install the "
+             "wheels (eval/plan.py). Costs per arm family (the learner's arm stem):", "",
+             "| family | fixed s | per step (µs per robot-world-seed step) | tail s | source |", "|---|---|---|---|---|"]
     for name, c in plan["costs"].items():
         lines.append(f"| {name} | {c['fixed']:.0f} | {c['per_step'] * 1e6:.4f} | {c['tail']:.0f} | {c['source']} |")
-    lines += ["", "Learners without a measured arm take the largest measured costs (\"assumed\" below).", "",
+    lines += ["", f"Measured: the costs whose source says so. Assumed: {plan.get('assumed', 'see eval/plan.py')}.", "",
               "| call | item | steps | est. s | " + ("measured s | status | " if measured else "") + "cost from |",
               "|---|---|---|---|" + ("---|---|" if measured else "") + "---|"]
     for c in plan["calls"]:
@@ -375,6 +441,10 @@ def markdown(plan: dict) -> str:
     fits = [c["call"] for c in plan["calls"] if c["within_budget"]]
     lines += ["", f"Estimated total: {plan['est_total_s']:.0f} s in {len(plan['calls'])} calls; the budget of "
               f"{plan['budget_s']} s holds calls {_ranges(fits) or 'none'}."]
+    if plan.get("est_training_s") is not None and plan["est_total_s"]:
+        lines.append(f"Of the estimate, {plan['est_training_s']:.0f} s ({plan['est_training_s'] / plan['est_total_s']:.0%}) "
+                     "is training; the rest is each arm's own process, compilation, evaluations and report, and "
+                     "each call's start.")
     if measured:
         total = plan["measured_total_s"]
         lines.append(f"Measured: {'no call has run' if total is None else f'{total:.0f} s, the sum of the calls run'}; "

@@ -118,9 +118,7 @@ def markdown(stats: dict, arms: list[str], figures=FIGURES) -> str:
         q = f"{t['q']:.3g}" if "q" in t else "n/a"
         d = "n/a" if t.get("diff") is None else f"{_num(t['diff'], sign=True)} [{_num(t['ci95'][0])}, {_num(t['ci95'][1])}]"
         lines.append(f"| {k} | {t['better'] or 'tie'} | {d} | {p} | {'yes' if t['significant'] else 'no'} | {q} |")
-    if stats["p_floor"]:
-        lines += ["", p_floor_line(stats["p_floor"])]
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n"  # the smallest attainable p: once, in the headline
 
 
 def fixed_arms(arms: dict[str, dict]) -> set[str]:

@@ -5,6 +5,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -12,6 +13,7 @@ import numpy as np
 import pytest
 
 from commq_mjx import metrics as M
+from commq_mjx.experiments import ARMS
 from eval import evaluate as ev
 from tests.conftest import ROOT, snapshot, train_tiny
 
@@ -140,28 +142,39 @@ def test_shipped_default_checkpoint_evaluates(tmp_path):
 
 
 QUICKER = ["--quick", "--steps", "200", "--checkpoint-every", "200", "--eval-every", "100", "--episode-steps", "100"]
+QUICK_ARMS = ["--arms", "controller", "community-system", "fair-baseline-system"]
 
 
-def test_compare_quick_runs_reuses_and_reports(tmp_path, monkeypatch):
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    """(argv, plan, statistics per setting) of the quick form of three arms, shortened further by
+    flags, run once for the tests below (they reuse its runs)."""
+    from eval import compare as cmp
+
+    argv = QUICKER + QUICK_ARMS + ["--runs-dir", str(tmp_path_factory.mktemp("quick") / "runs")]
+    args, arms = cmp._parse(argv)
+    plan = cmp.make_plan(args, arms)
+    return argv, plan, cmp.compare(plan)
+
+
+def test_compare_quick_runs_reuses_and_reports(quick, tmp_path, monkeypatch):
     """The quick form (shortened further by flags, which it honours) trains each arm's seeds in
     one program, reports intervals, convergence and curves, reuses finished runs, and a
     comparison cut short leaves a report of the arms it finished."""
     from eval import compare as cmp
 
-    argv = QUICKER + ["--arms", "controller", "community-system", "fair-baseline-system",
-                      "--runs-dir", str(tmp_path / "runs")]
-    args, arms = cmp._parse(argv)
+    argv, plan, found = quick
+    args, _ = cmp._parse(argv)
     assert args.run.loop.steps == 200 and args.run.loop.num_seeds == 2 and args.episodes == 4
-    plan = cmp.make_plan(args, arms)
-    assert plan.out == str(tmp_path / "runs" / "report")
+    runs_dir = args.runs_dir
+    assert plan.out == os.path.join(runs_dir, "report")
     assert set(plan.pairs) == {("community-system", "fair-baseline-system"), ("community-system", "controller")}
     runs = plan.settings[next(iter(plan.settings))]
     ctl, sysc, fair = (runs[a][0] for a in ("controller", "community-system", "fair-baseline-system"))
     assert ctl.learner.name == "scripted" and ctl.loop.steps == ctl.loop.chunk == 100  # learns nothing: one chunk
     assert sysc.control == fair.control == ctl.control and sysc.control.safety_filter  # the fair pair
     assert sysc.learner.state == "community" and fair.learner.state == "independent"
-    found = cmp.compare(plan)
-    out = tmp_path / "runs" / "report"
+    out = Path(plan.out)
     md = (out / "comparison.md").read_text()
     assert "community-system vs fair-baseline-system: collision_events" in md and "IQM" in md
     assert "partial" not in md
@@ -203,6 +216,81 @@ def test_compare_quick_runs_reuses_and_reports(tmp_path, monkeypatch):
     assert "(partial: 2 of 3 arms so far)" in (tmp_path / "cut" / "comparison.md").read_text()
     assert list(json.loads((tmp_path / "cut" / "comparison.json").read_text())["runs"]) == ["controller",
                                                                                            "community-system"]
+
+
+def test_rerunning_a_finished_comparison_reuses_every_evaluation_and_says_so(quick, monkeypatch, capsys):
+    """Issue 31: a rerun re-evaluated every arm. Now the evaluations made with the same parameters
+    of the same checkpoint by the same code are read back (nothing is evaluated), the report says
+    which arms were reused and its numbers are the first run's; an evaluation written over since
+    is not taken for it."""
+    from eval import compare as cmp
+    from eval import evaluate as evaluation
+
+    argv, plan, found = quick
+
+    def evaluated(*a, **k):
+        raise AssertionError("evaluated again")
+
+    monkeypatch.setattr(evaluation, "evaluate", evaluated)
+    again = cmp.compare(cmp.make_plan(cmp._parse(argv)[0]))
+    tag = next(iter(again))
+    assert again[tag]["table"] == found[tag]["table"]
+    err = capsys.readouterr().err
+    assert err.count("(reused run and evaluation)") == 3, err
+    md = (Path(plan.out) / "comparison.md").read_text()
+    assert "reused run and evaluation controller, community-system, fair-baseline-system" in md
+    rec = json.loads((Path(plan.out) / "comparison.json").read_text())
+    assert set(rec["done"].values()) == {"reused run and evaluation"}
+    # an evaluation changed since it was recorded is made afresh
+    _, run_dir = plan.settings[tag]["fair-baseline-system"]
+    metrics = Path(run_dir) / "eval" / "metrics.json"
+    metrics.write_text(metrics.read_text().replace("{", '{"edited": 1, ', 1))
+    with pytest.raises(AssertionError, match="evaluated again"):
+        cmp.compare(cmp.make_plan(cmp._parse(argv)[0]))
+
+
+def test_generalise_evaluates_finished_runs_on_held_out_worlds_without_training(quick, tmp_path, monkeypatch):
+    """Issue 29 item 4: a finished arm's policy evaluated, without retraining, on worlds it was not
+    trained on, beside its own evaluation (reused); a variation the learner cannot take is a cell
+    that says why; generalisation.{md,json} written and merged beside the comparison; the shipped
+    variations are ones evaluation takes for every arm the paper's plan generalises."""
+    from commq_mjx import driver
+    from commq_mjx.experiments import GENERALISE
+    from eval import compare as cmp
+
+    argv, quick_plan, _ = quick
+
+    def trained(*a, **k):
+        raise AssertionError("trained again")
+
+    monkeypatch.setattr(driver, "train", trained)
+    gen = tmp_path / "gen"
+    args, _ = cmp._parse(QUICKER + ["--arms", "community-system", "--generalise", "--runs-dir",
+                                    quick_plan.args.runs_dir, "--out", str(gen)])
+    plan = cmp.make_plan(args)
+    variations = {"six": {"scenario.num_robots": 6, "scenario.num_communities": 3}, "gamma": {"learner.gamma": 0.9}}
+    found = cmp.generalise(plan, variations)
+    tag = next(iter(found))
+    row = found[tag]["arms"]["community-system"]
+    cells = row["variations"]
+    assert row["trained_here"] is False and cells["trained"]["reused"] and cells["trained"]["num_robots"] == 4
+    assert cells["six"]["num_robots"] == 6 and cells["six"]["num_communities"] == 3 and not cells["six"]["reused"]
+    assert len(cells["six"]["per_seed"]) == 2 and 0.0 <= cells["six"]["per_seed"][0]["success_rate"] <= 1.0
+    assert "learner.gamma cannot change at evaluation" in cells["gamma"]["error"]
+    line = next(ln for ln in (gen / "generalisation.md").read_text().splitlines() if ln.startswith("| community-system"))
+    assert line.count(" | ") == 3 and "n/a: learner.gamma cannot change" in line
+    assert json.loads((gen / "generalisation.json").read_text())["arms"]["community-system"]["variations"]["six"]
+    assert cmp.generalise(plan, variations)[tag]["arms"]["community-system"]["variations"]["six"]["reused"]
+    # merged with the comparison (a folder of generalisation reports alone is taken too)
+    cmp.merge_reports((quick_plan.out, str(gen)), str(tmp_path / "merged"))
+    assert "| community-system |" in (tmp_path / "merged" / "generalisation.md").read_text()
+    # the paper's variations at the setting it generalises from: every arm takes each of them
+    paper, _ = cmp._parse(["--settings", "40,5,0.6", "--num-worlds", "1024", "--episodes", "64", "--runs-dir",
+                           str(tmp_path / "p"), "--arms", "controller"] + [a for a in ARMS if a.endswith("-system")
+                                                                           and "baseline" not in a])
+    for arm, (run, _) in cmp.make_plan(paper).settings["n40-k5-lam0.6"].items():
+        for name, over in GENERALISE.items():
+            ev.eval_run(run, over)  # raises where the learner cannot take the world
 
 
 def test_compare_rejects_bad_options_before_training(tmp_path, capsys):
@@ -288,9 +376,12 @@ def test_sweep_summary_marks_significant_cells(tmp_path):
                    "baseline": [{m: 0.2 + 0.01 * i for m in comparison.METRICS} for i in range(5)]}
         found[tag] = comparison.statistics(results, plan.pairs)
     text = report.write_summary(plan.out, plan.pairs, found)
-    rows = {line.split(" |")[0]: line for line in text.splitlines() if line.startswith("| n")}
-    assert "**0.72 vs 0.22 (p 0.0079) better**" in rows["| n40-k5-lam0.6"] and "**" not in rows["| n20-k3-lam0.3"]
-    assert "**0.72 vs 0.22 (p 0.0079) worse**" in rows["| n40-k5-lam0.6"]  # more collision events are worse
+    pairs = text.split("### community vs baseline")[1]
+    rows = {line.split(" |")[0]: line for line in pairs.splitlines() if line.startswith("| n")}
+    cells = dict(zip(M.names("sweep"), rows["| n40-k5-lam0.6"].split(" | ")[1:]))
+    assert cells["success_rate"].startswith("0.72 vs 0.22; Δ **+0.5 [") and cells["success_rate"].endswith("better**")
+    assert cells["collision_events"].endswith("worse**")  # more collision events are worse
+    assert "p 0.0079" in cells["success_rate"] and "**" not in rows["| n20-k3-lam0.3"]
     t = found["n40-k5-lam0.6"]["tests"]["community vs baseline: success_rate"]
     assert t["p"] < 0.05 and t["q"] >= t["p"] and t["better"] == "community"
 

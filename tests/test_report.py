@@ -1,0 +1,358 @@
+"""The comparison's reports, statistics and device plan on synthetic data (no training): the
+headline and summary with the paper's claims, differences with intervals, the plan's model and
+packing, merging reports, and the figures' reference lines."""
+
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+from scipy import stats as sps
+
+from commq_mjx import comparison
+from commq_mjx import metrics as M
+from commq_mjx.experiments import ARMS, CLAIMS, EXPERIMENTS, STEPS, arm_family, claim_pairs
+from eval import plan as P
+from eval import report
+from tests.conftest import ROOT
+
+PAIR = ("dqn-system", "dqn-fair-baseline-system")
+
+
+def _seeds(base: float, n: int = 6, **shift) -> list[dict]:
+    """n seeds of every compared metric at `base` + 0.01 i, with `shift` added to named metrics."""
+    return [{m: base + shift.get(m, 0.0) + 0.01 * i for m in comparison.METRICS} for i in range(n)]
+
+
+def test_difference_and_its_interval_by_hand():
+    d = comparison.difference([1.0, 2.0, 3.0, 4.0], [0.0, 0.5, 1.0, 1.5])
+    assert d["diff"] == pytest.approx(1.75) and d["ci95"][0] < 1.75 < d["ci95"][1]
+    assert comparison.difference([0.0, 0.0], [0.0, 0.0]) == {"diff": 0.0, "ci95": [0.0, 0.0]}
+    assert comparison.difference([], [1.0])["diff"] is None
+    far = comparison.difference([10.0, 10.1, 10.2, 10.3], [0.0, 0.1, 0.2, 0.3])
+    assert far["ci95"][0] > 9.5  # well-separated arms: the interval excludes 0 by far
+
+
+def test_p_floor_is_the_monte_carlo_floor_beyond_the_exact_test():
+    assert comparison.p_floor(5, 5) == pytest.approx(2 / 252)  # exact: C(10, 5) = 252 relabellings
+    assert comparison.p_floor(10, 10) == pytest.approx(2 / (comparison.PERMUTATIONS + 1))  # C(20, 10) > 20000
+    p = comparison.permutation_p(list(range(10, 20)), list(range(10)))
+    assert p == pytest.approx(comparison.p_floor(10, 10))
+
+
+def test_best_arm_follows_each_metrics_direction():
+    results = {"a": _seeds(1.0, formation_error=2.0), "b": _seeds(2.0), "c": _seeds(2.0)}
+    best = comparison.statistics(results, [])["best"]
+    assert best["success_rate"]["best"] == ["b", "c"] and best["success_rate"]["runner_up"] == "a"  # a tie named
+    assert best["formation_error"]["best"] == ["b", "c"]  # a's 3.0 is worse: lower is better
+    assert best["collision_events"]["best"] == ["a"]  # 1.0 against 2.0: lower is better
+
+
+def _two_settings():
+    """Synthetic statistics at two settings: at n40 the community system keeps formation better
+    (lower) and converges slower; at n20 nothing differs."""
+    found = {}
+    for tag, gap in (("n40-k5-lam0.6", 1.0), ("n20-k3-lam0.3", 0.0)):
+        results = {PAIR[0]: _seeds(2.0, formation_error=-gap, steps_to_convergence_success=500 * gap),
+                   PAIR[1]: _seeds(2.0)}
+        found[tag] = comparison.statistics(results, [PAIR])
+    return found
+
+
+def test_claims_reproduced_not_tied_and_not_run_with_q_over_the_claims():
+    found = _two_settings()
+    expected = {t: [PAIR] for t in found} | {"n30-k3-lam0.4": [PAIR]}
+    rows = comparison.claims(found, CLAIMS, claim_pairs(), expected)
+    by = {(r["claim"], r["setting"]): r for r in rows}
+    assert by[("formation deviation", "n40-k5-lam0.6")]["verdict"] == "reproduced"  # lower error, aware arm
+    assert by[("convergence", "n40-k5-lam0.6")]["verdict"] == "not"  # the baseline converges sooner
+    assert by[("formation deviation", "n20-k3-lam0.3")]["verdict"] == "tied"
+    assert by[("collision events", "n30-k3-lam0.4")]["verdict"] == "not run"
+    assert len(rows) == len(CLAIMS) * 3  # every claim at every expected setting, the one pair
+    tested = [r for r in rows if r.get("p") is not None]
+    q = sps.false_discovery_control([r["p"] for r in tested])
+    assert [r["q"] for r in tested] == pytest.approx(list(q))  # BH over the claims' family
+    r = by[("formation deviation", "n40-k5-lam0.6")]
+    assert r["diff"] == pytest.approx(-1.0) and r["ci95"][1] < 0 and r["family"] == "dqn"
+
+
+def test_summary_has_best_arms_claims_and_pairs_with_intervals(tmp_path):
+    found = _two_settings()
+    text = report.write_summary(str(tmp_path), [PAIR], found, expected={t: [PAIR] for t in found})
+    assert "lower is better for" in text and "formation_error" in text.split("lower is better for")[1]
+    best = next(ln for ln in text.splitlines() if ln.startswith("| n40-k5-lam0.6 | "))
+    cells = dict(zip(M.names("sweep"), (c.strip() for c in best.split("|")[2:])))
+    assert cells["formation_error"] == "dqn-system 1.02"  # formation error: the lower mean is best
+    assert cells["success_rate"] == "2 arms tied at 2.02"
+    claim = next(ln for ln in text.splitlines() if ln.startswith("| formation deviation | n40"))
+    assert claim.endswith("| reproduced |") and "-1 [" in claim
+    assert "not reproduced (the baseline better)" in next(ln for ln in text.splitlines()
+                                                         if ln.startswith("| convergence | n40"))
+    pairs = text.split(f"### {PAIR[0]} vs {PAIR[1]}")[1]
+    row = next(ln for ln in pairs.splitlines() if ln.startswith("| n40-k5-lam0.6 | "))
+    cells = dict(zip(M.names("sweep"), (c.strip() for c in row.split(" | ")[1:])))
+    assert cells["formation_error"].startswith("1.02 vs 2.02; Δ **-1 [")  # bold, saying better
+    assert cells["formation_error"].endswith("better**") and "**" not in cells["success_rate"]
+    assert text.count("Smallest two-sided permutation p") == 1
+    rec = json.loads((tmp_path / "summary.json").read_text())
+    assert {r["verdict"] for r in rec["claims"]} == {"reproduced", "not", "tied"}
+
+
+def test_comparison_md_headline_defines_better_links_figures_and_says_the_floor_once():
+    results = {PAIR[0]: _seeds(2.0, formation_error=-1.0), PAIR[1]: _seeds(2.0),
+               "dqn-baseline-system": _seeds(1.0, formation_error=2.0)}
+    pairs = [PAIR, ("dqn-system", "dqn-baseline-system")]
+    stats = comparison.statistics(results, pairs)
+    md = report.markdown(stats, list(results), ["comparison.png", "learning_curves.png"])
+    head = md.split("## Figures")[0]
+    assert "## Headline" in head and "higher is better for success_rate" in head
+    assert "| formation_error (lower is better) | dqn-system: 1.02 | dqn-fair-baseline-system: 2.02 |" in head
+    assert "| collision_events (lower is better) | dqn-baseline-system: 1.02 |" in head
+    assert "| dqn-system vs dqn-fair-baseline-system | " in head and "-1 [" in head
+    assert md.count("Smallest two-sided permutation p") == 1
+    assert "[learning_curves.png](learning_curves.png)" in md and "success_wallclock" not in md
+
+
+# ----------------------------------------------------------------------------- the device plan
+
+
+def _arm_report(folder, arm: str, wall: float, times: list[float], steps=1000, robots=4, worlds=2, seeds=1):
+    """A one-arm comparison.json as `eval.compare` writes it, with a timed curve."""
+    os.makedirs(folder, exist_ok=True)
+    rec = {"setting": "n4-k2-lam0.4", "runs": {arm: [{"seed": 0}] * seeds}, "arms": {arm: ARMS[arm]},
+           "wall_s": wall, "device": "test device", "episodes": 8,
+           "run_config": {"loop": {"steps": steps, "num_worlds": worlds, "num_seeds": seeds},
+                          "scenario": {"num_robots": robots}},
+           "curves": {arm: [{"env_steps": [0, steps], "time/wall_s": times}] * seeds}}
+    with open(os.path.join(folder, "comparison.json"), "w") as f:
+        json.dump(rec, f)
+
+
+def test_plan_model_by_hand(tmp_path):
+    _arm_report(tmp_path / "m" / "a", "dqn-system", 200.0, [50.0, 150.0])  # span 100 s over 8000 robot-steps
+    _arm_report(tmp_path / "m" / "b", "controller", 80.0, [60.0, 61.0], steps=50)
+    costs = P.measured_costs([str(tmp_path / "m")])
+    c = costs["dqn"]
+    assert c.fixed == pytest.approx(100.0) and c.per_step == pytest.approx(100.0 / 8000) and c.tail == 50.0
+    exp = EXPERIMENTS["paper"]
+    item = {"kind": "arm", "learner": "dqn", "steps": 10_000, "robots": 40}
+    s, source = P.estimate(item, exp, costs)
+    assert s == pytest.approx(100.0 + 100.0 / 8000 * 10_000 * 40 * exp.num_worlds * exp.num_seeds + P.ARM_PROCESS_S)
+    assert source.startswith("measured")
+    # a family never measured: the largest measured fixed cost, the DQN's per step scaled by its passes
+    pqn = P.cost_of("pqn", costs, share=(0.5, "by hand"))
+    assert pqn.source.startswith("assumed") and pqn.fixed == 100.0
+    assert pqn.per_step == pytest.approx(c.per_step * (0.5 + 0.5 * P.UPDATE_PASSES["pqn"][0]))
+    assert P.cost_of("tabular", costs, share=(0.5, "by hand")).per_step == pytest.approx(c.per_step)
+    assert set(costs) == {"dqn", "controller"}  # keyed by arm family, not by learner
+    assert P.cost_of("controller", costs).fixed == pytest.approx(79.0)  # 80 s less its 1 s span
+    g, _ = P.estimate({"kind": "generalise", "learner": "dqn", "variations": ["a", "b"], "robots": 40}, exp, costs)
+    assert g == pytest.approx(P.ARM_PROCESS_S + 2 * 50.0)
+
+
+def test_paper_plan_covers_every_arm_once_in_priority_order_under_the_call_limit():
+    plan = P.make_plan("paper")
+    exp = EXPERIMENTS["paper"]
+    items = [i for c in plan["calls"] for i in c["items"]]
+    arms = [(i["setting"], i["arm"]) for i in items if i["kind"] == "arm"]
+    assert len(arms) == len(set(arms))
+    systems = [a for a in ARMS if a.endswith("system")] + ["controller"]
+    learners_only = [a for a in ARMS if not a.endswith("system") and a != "controller"]
+    settings = [P.tag(*s) for s in exp.settings]
+    assert set(arms) == {(t, a) for t in settings for a in systems} | {(settings[0], a) for a in learners_only}
+    order = [(settings.index(i["setting"]) if i["kind"] == "arm" and i["arm"] in systems else
+              len(settings) if i["kind"] == "arm" else len(settings) + 1) for i in items]
+    assert order == sorted(order)  # 40/5, 30/3, 20/3 systems; the learners alone; generalisation
+    first = [i["arm"] for i in items if i["setting"] == settings[0] and i["kind"] == "arm"][:3]
+    assert first == ["controller", "community-system", "fair-baseline-system"]  # the fair pair before its ablation
+    for i in items:
+        if i["kind"] == "arm" and i["arm"] != "controller":
+            assert i["steps"] == STEPS[arm_family(i["arm"])]
+    steps = {i["arm"]: i["steps"] for i in items}
+    assert steps["qlambda-system"] == steps["community-system"] == steps["dqn-system"] == 10_000
+    assert steps["pqn-system"] == steps["ippo-baseline-system"] == 3_000
+    assert items[[i["arm"] for i in items].index("controller")]["steps"] is None  # one chunk
+    gen = [i for i in items if i["kind"] == "generalise"]
+    assert {i["arm"] for i in gen} == {"controller"} | {a for a, _ in claim_pairs() if a.endswith("-system")}
+    assert all(set(i["variations"]) == set(exp.generalise) for i in gen)
+    for c in plan["calls"]:
+        assert c["est_s"] <= P.CALL_LIMIT_S or len(c["items"]) == 1
+        assert c["est_s"] == pytest.approx(P.CALL_S + P.INSTALL_S * (c["call"] == 1) + sum(i["est_s"] for i in c["items"]),
+                                           abs=0.2)
+    total = np.cumsum([c["est_s"] for c in plan["calls"]])
+    assert [c["within_budget"] for c in plan["calls"]] == list(total <= P.BUDGET_S + 1e-6)
+    assert plan["est_total_s"] == pytest.approx(total[-1], abs=0.5)
+
+
+def test_plan_costs_every_learner_family_and_says_which_costs_are_measured():
+    """The plan's cost table has a row per arm family it runs (the table's Q(lambda) apart from
+    the table; PQN and IPPO), the committed device arms measured, the rest assumed and scaled by
+    the update passes the learners declare."""
+    plan = P.make_plan("paper")
+    costs = plan["costs"]
+    assert set(costs) == {"controller", "tabular", "qlambda", "dqn", "pqn", "ippo"}
+    assert {f for f, c in costs.items() if c["source"].startswith("measured")} == {"controller", "dqn"}
+    u, where = P.update_share()
+    assert 0 < u < 1 and "bench_train_h100.json" in where
+    dqn = costs["dqn"]["per_step"]
+    assert costs["tabular"]["per_step"] == costs["qlambda"]["per_step"] == pytest.approx(dqn)
+    assert costs["pqn"]["per_step"] == pytest.approx(dqn * (1 + u))  # 2 epochs
+    assert costs["ippo"]["per_step"] == pytest.approx(dqn * (1 + 7 * u))  # 4 epochs x 2 trunks
+    families = {i["family"] for c in plan["calls"] for i in c["items"]}
+    assert families == set(costs)
+    text = P.markdown(plan)
+    for f in costs:
+        assert f"| {f} | " in text
+    assert "Assumed: a call's own start" in text and "is training" in text
+    assert 0 < plan["est_training_s"] < plan["est_total_s"]
+
+
+def test_plan_skips_what_is_done_and_the_merge_writes_measured_walls(tmp_path):
+    plan = P.make_plan("paper")
+    first = plan["calls"][0]["items"][0]
+    runs = tmp_path / "runs"
+    assert P.call_lines(plan, 1, str(runs))[0] == (f"arm {first['settings_arg']} {first['setting']} {first['arm']} "
+                                                   f"{first['steps'] or '-'}")
+    # its report, as docs/gpu_run.sh writes it: the item is done; another step count is not
+    _arm_report(os.path.dirname(P.report_path(str(runs), first)), first["arm"], 90.0, [60.0, 61.0],
+                steps=first["steps"] or 50, robots=first["robots"], worlds=1024, seeds=10)
+    rec_path = P.report_path(str(runs), first)
+    rec = json.load(open(rec_path))
+    rec["setting"], rec["episodes"] = first["setting"], 64
+    json.dump(rec, open(rec_path, "w"))
+    assert all(first["arm"] not in line.split() for line in P.call_lines(plan, 1, str(runs)))
+    again = P.make_plan("paper", done=[str(runs / "reports")])
+    assert [d["arm"] for d in again["done"]] == [first["arm"]]
+    assert all(i["arm"] != first["arm"] or i["setting"] != first["setting"] or i["kind"] != "arm"
+               for c in again["calls"] for i in c["items"])
+    rec["episodes"] = 16
+    json.dump(rec, open(rec_path, "w"))
+    assert not P.make_plan("paper", done=[str(runs / "reports")])["done"]  # other episodes: not this plan's
+    with pytest.raises(ValueError, match="call=0 is invalid"):
+        P.call_lines(plan, 0, str(runs))
+    walls = [{"call": "1", "kind": "arm", "setting": first["setting"], "arm": first["arm"], "rc": 0, "wall_s": 93.5},
+             {"call": "1", "kind": "call", "setting": "-", "arm": "-", "rc": 0, "wall_s": 170.0}]
+    m = P.with_measured(plan, walls)
+    assert m["calls"][0]["items"][0]["measured_s"] == 93.5 and m["calls"][0]["items"][0]["status"] == "done"
+    assert len(plan["calls"][0]["items"]) > 1 and m["calls"][0]["items"][1]["status"] == "not run"
+    assert m["measured_total_s"] == 170.0 and m["calls_to_run"] == [c["call"] for c in plan["calls"]]
+    text = P.markdown(m)
+    assert "| 93.5 | done |" in text and "Measured: 170 s, the sum of the calls run" in text
+    assert "calls still to run:" in text and "Incomplete" in P.missing_note(m)
+
+
+# ----------------------------------------------------------------------------- merging reports
+
+
+def test_merge_warns_about_an_arm_in_several_reports_and_keeps_the_one_with_more_seeds(tmp_path, capsys):
+    from eval import compare
+
+    src = os.path.join(ROOT, "docs", "results", "cpu-n20-k3-lam0.3-systems", "comparison.json")
+    for name, drop in (("a", 0), ("b", 1)):
+        os.makedirs(tmp_path / name)
+        rec = json.load(open(src))
+        rec["runs"] = {"controller": rec["runs"]["controller"], "dqn-system": rec["runs"]["dqn-system"][drop:]}
+        rec["curves"] = {a: rec["curves"][a][:len(rec["runs"][a])] for a in rec["runs"]}
+        json.dump(rec, open(tmp_path / name / "comparison.json", "w"))
+    found = compare.merge_reports((str(tmp_path / "a"), str(tmp_path / "b")), str(tmp_path / "out"))
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.startswith("warning:")]
+    assert len(lines) == 2, err  # controller and dqn-system
+    dqn = next(ln for ln in lines if " dqn-system " in ln)
+    assert f"kept {tmp_path / 'a' / 'comparison.json'} (5 seeds)" in dqn and "more seeds" in dqn
+    assert "the later one given" in next(ln for ln in lines if " controller " in ln)
+    rec = json.loads((tmp_path / "out" / "comparison.json").read_text())
+    assert len(rec["runs"]["dqn-system"]) == 5 and len(rec["merge_duplicates"]) == 2
+    assert found["n20-k3-lam0.3"]["table"]["success_rate"]["dqn-system"]["n"] == 5
+    assert "was in several reports" in (tmp_path / "out" / "comparison.md").read_text()
+
+
+def test_merge_takes_the_wall_clock_of_an_old_one_arm_report_from_its_curve(tmp_path):
+    from eval import compare
+
+    arms = os.path.join(ROOT, "docs", "results", "gpu-h200-n40-k5-lam0.6", "arms")
+    for arm in ("controller", "dqn-system"):
+        shutil.copytree(os.path.join(arms, arm), tmp_path / "in" / arm)
+    compare.merge_reports((str(tmp_path / "in"),), str(tmp_path / "out"))
+    rec = json.loads((tmp_path / "out" / "comparison.json").read_text())
+    t = rec["curves"]["dqn-system"][3]["time/wall_s"]
+    assert len(t) == len(rec["curves"]["dqn-system"][3]["env_steps"]) and t == sorted(t) and t[0] > 0
+    assert (tmp_path / "out" / "success_wallclock.png").stat().st_size > 1000
+    assert "[success_wallclock.png](success_wallclock.png)" in (tmp_path / "out" / "comparison.md").read_text()
+
+
+# ----------------------------------------------------------------------------- figures
+
+
+def _recording(monkeypatch, name):
+    import matplotlib.axes
+
+    calls = []
+    real = getattr(matplotlib.axes.Axes, name)
+
+    def record(ax, *a, **k):
+        calls.append((ax, a, k))
+        return real(ax, *a, **k)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, name, record)
+    return calls
+
+
+def test_a_fixed_policy_is_a_reference_line_across_the_learning_curves(tmp_path, monkeypatch):
+    from eval import figures
+
+    curve = lambda steps, v: {"env_steps": steps, **{f"eval/{m}": [v] * len(steps) for m in M.names("curve")},
+                              "time/since_launch_s": [10.0 + s / 100 for s in steps]}
+    results = {"controller": [{"curve": curve([0, 50], 0.9)}] * 2,
+               "dqn-system": [{"curve": curve([0, 500, 1000], 0.5)}] * 2}
+    lines = _recording(monkeypatch, "axhline")
+    plots = _recording(monkeypatch, "plot")
+    figures.comparison_curves(results, str(tmp_path / "c.png"), fixed={"controller"})
+    assert len(lines) == len(M.names("curve_panels")) and all(a[0] == pytest.approx(0.9) for _, a, _ in lines)
+    assert all(list(a[0]) == [0, 500, 1000] for _, a, _ in plots)  # only the learner is a curve
+    lines.clear(), plots.clear()
+    assert figures.success_against_wallclock(results, str(tmp_path / "w.png"), fixed={"controller"})
+    assert len(lines) == 1 and list(plots[0][1][0]) == pytest.approx([10.0, 15.0, 20.0])
+    assert not figures.success_against_wallclock({"dqn-system": [{"curve": {"env_steps": [0, 1]}}]},
+                                                 str(tmp_path / "none.png"))
+    assert not (tmp_path / "none.png").exists()
+
+
+def test_a_runs_learning_curve_shows_its_greedy_evaluations(tmp_path, monkeypatch):
+    from eval import figures
+
+    result = {"agent": "dqn", "greedy_curves": {"0": {"env_steps": [0, 100, 200], "eval/success_rate": [0.0, 0.5, 1.0]}},
+              "learning_curves": {"0": {"env_steps": [50, 100, 150, 200], "episode_return": [-3.0, -1.0, None, 2.0]}}}
+    plots = _recording(monkeypatch, "plot")
+    figures.learning_curve(result, str(tmp_path / "lc.png"))
+    (ax0, a0, _), (ax1, a1, _) = plots
+    assert list(a0[1]) == [0.0, 0.5, 1.0] and "greedy success" in ax0.get_ylabel()
+    assert list(a1[0]) == [50, 100, 200] and "training" in ax1.get_ylabel()
+    assert (tmp_path / "lc.png").stat().st_size > 1000
+
+
+def test_episode_gif_is_larger_with_goals_and_a_legend_and_cooperation_labels_both_axes(small, tmp_path, monkeypatch):
+    """Issue 31 item 12: the GIF was 240 x 240 with no goals and no legend; the right panel of
+    cooperation.png had no y-label."""
+    from PIL import Image
+
+    from eval import figures
+
+    n, t = small.env.scenario.num_robots, 12
+    rng = np.random.default_rng(0)
+    first = {"pos": rng.uniform(2, 8, (1, n, 2))}
+    traj = {"pos": rng.uniform(2, 8, (t, 1, n, 2)), "running": np.ones((t, 2), bool),
+            "metrics": {k: rng.uniform(0, 1, (t, 2)) for k in ("env/formation_error", "env/conflicts", "env/collisions")}}
+    final = {"task_labels": np.arange(n)[None] % 2, "goal": rng.uniform(2, 8, (1, n, 2))}
+    scatters = _recording(monkeypatch, "scatter")
+    legends = _recording(monkeypatch, "legend")
+    figures.episode_animation(small.env, first, traj, final, str(tmp_path / "e.gif"), every=4)
+    assert Image.open(tmp_path / "e.gif").size == (480, 480)
+    goals = [a for _, a, k in scatters if k.get("marker") == "x" and len(a[0]) == n]  # the legend's are empty
+    assert goals and np.allclose(np.stack(goals[0][:2], -1), final["goal"][0])
+    labels = [h.get_label() for _, _, k in legends for h in k.get("handles", ())]
+    assert "community 0" in labels and "community 1" in labels and "goals" in labels
+    labels_y = _recording(monkeypatch, "set_ylabel")
+    figures.cooperation_figure(small.env, traj, str(tmp_path / "c.png"))
+    assert len({id(ax) for ax, _, _ in labels_y}) == 2 and all(a[0] for _, a, _ in labels_y)
