@@ -9,64 +9,87 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import functools
-import io
 import os
-import re
 import signal
 import sys
 import threading
 import typing
 from typing import Any, Callable, TypeVar
 
+import jax
 import tyro
+from tyro import _errors as tyro_errors  # tyro has no public parse-error event: this private hook, pinned in pyproject
+from tyro.constructors import ConstructorRegistry, StructTypeInfo
 
 from commq_mjx.agents import aliases
 from commq_mjx.config import deferred_checks
 
 T = TypeVar("T")
-_RULE = re.compile(r"^\s*[-─━]{6,}\s*$")
-_PARAGRAPH = re.compile(r"\n\s*\n")
-
-
-def _one_paragraph_per_line(text: str) -> str:
-    return "\n\n".join(" ".join(p.split()) for p in _PARAGRAPH.split(text))
-
-
-def _join_docstring_lines() -> None:
-    """tyro keeps a docstring's line break wherever the next line starts with anything but a
-    letter, and a continuation line of a field docstring starts with its indentation: every
-    source line break then survives into --help, which rewraps the pieces mid-sentence. Joining
-    the lines of each paragraph where tyro reads field docstrings (its one private hook for them)
-    leaves the wrapping to tyro alone."""
-    from tyro import _docstrings
-
-    original = getattr(_docstrings, "parse_docstring_from_object", None)
-    if original is None or getattr(original, "_commq_joined", False):
-        return  # another tyro version: its help keeps the line breaks, nothing fails
-
-    @functools.lru_cache(maxsize=1024)
-    def joined(obj):
-        return {k: _one_paragraph_per_line(v) for k, v in original(obj).items()}
-
-    joined._commq_joined = True
-    _docstrings.parse_docstring_from_object = joined
-
-
-_join_docstring_lines()
 
 
 class UsageError(ValueError):
     """Bad command-line input; the message is one line."""
 
 
-def _condense(text: str) -> str:
-    """tyro's boxed message -> its one meaningful line."""
-    lines = [ln.strip(" │╭╮╰╯\t") for ln in text.splitlines()]
-    rules = [i for i, ln in enumerate(lines) if _RULE.match(ln)]
-    body = lines[rules[0] + 1: rules[1]] if len(rules) >= 2 else lines
-    msg = " ".join(ln.strip() for ln in body if ln.strip() and not _RULE.match(ln))
-    return re.sub(r"\s+", " ", msg) or "bad command line"
+def _one_paragraph_per_line(text: str | None) -> str | None:
+    return None if text is None else "\n\n".join(" ".join(p.split()) for p in text.split("\n\n"))
+
+
+_HELP = ConstructorRegistry()
+_INSIDE = threading.local()
+
+
+@_HELP.struct_rule
+def _joined_field_help(info: StructTypeInfo):
+    """tyro keeps a field docstring's line break wherever the next line starts with anything but
+    a letter, and a continuation line starts with its indentation: every source line break would
+    survive into --help, which rewraps the pieces mid-sentence. This rule takes tyro's own spec of
+    a struct and joins the lines of each field's help paragraphs, leaving the wrapping to tyro."""
+    if getattr(_INSIDE, "on", False):
+        return None  # the inner call: let tyro's own rules answer
+    _INSIDE.on = True
+    try:
+        spec = ConstructorRegistry.get_struct_spec(info)
+    finally:
+        _INSIDE.on = False
+    if spec is None or not hasattr(spec, "fields"):
+        return spec
+    return dataclasses.replace(spec, fields=tuple(dataclasses.replace(f, helptext=_joined(f.helptext))
+                                                  for f in spec.fields))
+
+
+def _joined(helptext):
+    if callable(helptext):
+        return lambda: _one_paragraph_per_line(helptext())
+    return _one_paragraph_per_line(helptext)
+
+
+def _message(event: tyro_errors.ParseErrorEvent) -> str:
+    """One line for a parse error tyro reports (it would draw a box of several)."""
+    if isinstance(event, tyro_errors.InstantiationFailure):
+        where = event.argument.display_name() if event.argument is not None else None
+        return f"{where}: {event.message}" if where else event.message
+    if isinstance(event, tyro_errors.UnrecognizedArgs):
+        return f"unrecognized options: {' '.join(event.tokens)}"
+    if isinstance(event, tyro_errors.InvalidChoice):
+        return (f"invalid choice {event.value!r} for {event.argument.display_name()}: "
+                f"allowed one of {event.choices}")
+    if isinstance(event, tyro_errors.BadValue):
+        if event.offending_value is None:
+            return f"{event.argument.display_name()} is missing a value"
+        return f"{event.argument.display_name()} takes no value (got {event.offending_value!r})"
+    if isinstance(event, tyro_errors.MissingArgs):
+        names = (a.arg.display_name() for a in event.missing_arguments)
+        return "missing " + ", ".join(n if n.startswith("-") else n.rpartition(".")[2].upper() for n in names)
+    if isinstance(event, tyro_errors.MissingSubcommand):
+        names = tuple(event.subcommand_spec.parser_from_name)
+        got = f"got {event.found_token!r}" if event.found_token else "got none"
+        return f"invalid command ({got}): allowed one of {names}"
+    return f"the command line is invalid ({type(event).__name__}); see {event.prog} --help"
+
+
+def _raise_usage_error(event: tyro_errors.ParseErrorEvent) -> None:
+    raise UsageError(" ".join(_message(event).split()))
 
 
 def bool_flags(cls, prefix: str = "") -> set[str]:
@@ -135,19 +158,13 @@ def parse(cls: Callable[..., T], argv: list[str] | None, default: T | None = Non
     takes an explicit value (`--safety-filter True`, `--exchange False`).
     With `known_only`, returns (parsed, unknown argv)."""
     argv = _explicit_bools(list(sys.argv[1:] if argv is None else argv), bool_flags(cls))
+    # no `default` at all for None: tyro would offer a Union of subcommands a "none" one
+    given = {} if default is None else {"default": default}
     for attempt in range(3):
-        buf = io.StringIO()
         try:
-            with deferred_checks(), contextlib.redirect_stderr(buf), contextlib.redirect_stdout(buf):
-                # no `default` at all for None: tyro would offer a Union of subcommands a "none" one
-                given = {} if default is None else {"default": default}
+            with deferred_checks(), tyro_errors.on_parse_error(_raise_usage_error):
                 return tyro.cli(cls, args=argv, prog=prog, return_unknown_args=known_only, add_help=not known_only,
-                                **given)
-        except SystemExit as e:
-            if e.code in (0, None):
-                sys.stdout.write(buf.getvalue())
-                raise
-            raise UsageError(_condense(buf.getvalue())) from None
+                                registry=_HELP, **given)
         except SystemError as e:
             # CPython 3.11 shares one AST recursion counter between threads (gh-106905): tyro's
             # docstring parsing can collide with a traceback another thread formats. Retry.
@@ -217,8 +234,6 @@ CACHE_ENV = "COMMQ_COMPILE_CACHE"  # a folder, or "off"
 def compilation_cache_dir() -> str | None:
     """Where the commands keep JAX's persistent compilation cache: $COMMQ_COMPILE_CACHE, else
     $JAX_COMPILATION_CACHE_DIR, else ~/.cache/commq_mjx/jax; None when $COMMQ_COMPILE_CACHE=off."""
-    import os
-
     mine = os.environ.get(CACHE_ENV)
     if mine is not None and mine.lower() in ("off", "0", "none", ""):
         return None
@@ -232,8 +247,6 @@ def enable_compilation_cache() -> str | None:
     path = compilation_cache_dir()
     if path is None:
         return None
-    import jax
-
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)  # small programs too: start-up is many of them
     return path
