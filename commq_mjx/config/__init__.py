@@ -1,5 +1,6 @@
-"""The run configuration, by job: `schema` (the frozen dataclasses, their Literals and own-field
-checks; the learner config made of the learners' own parts), `validation` (a whole run: parts, layout, devices,
+"""The run configuration, by job: `world` (the world's frozen parts: scenario, community, control,
+discretizer, their Literals and own-field checks), `schema` (the learner config made of the learners'
+own parts, the loop, `RunConfig`, dotted overrides), `validation` (a whole run: parts, layout, devices,
 memory) and `loading` (dicts, files, presets, env keywords, a run's identity). Import from here."""
 
 from commq_mjx.agents.dqn import DQNConfig
@@ -10,11 +11,13 @@ from commq_mjx.checks import deferred_checks
 from commq_mjx.config.loading import (ENV_PARTS, RECORDING, RESUMABLE, differing, dump_yaml, env_field_names,
                                       flatten, from_dict, identity, load_file, read_file, resolve, split_overrides,
                                       to_dict)
-from commq_mjx.config.schema import (CONTACT_MODES, FORMATION_SHAPES, FULL_CONTROL, INT32_MAX, LABEL_SOURCES,
-                                     LEARNER_PARTS, LEARNERS, MAX_ROBOTS, MJX_LAYOUTS, NEIGHBOR_MODES, PARTS, SCENARIOS,
-                                     STATES, CommunityConfig, ControlConfig, DiscretizerConfig, LearnerConfig,
-                                     LearnerSettings, LoopConfig, Obstacle, RunConfig, ScenarioConfig, apply_overrides)
+from commq_mjx.config.schema import (FULL_CONTROL, LEARNER_PARTS, LEARNERS, PARTS, STATES, LearnerConfig,
+                                     LearnerSettings, LoopConfig, RunConfig, apply_overrides)
 from commq_mjx.config.validation import (DQN_BYTES_PER_WIDTH, EPISODE_BYTES_PER_STEP, MEMORY_MARGIN,
                                          TRAJECTORY_BYTES_PER_ROBOT_STEP, WORLD_BYTES_PER_PAIR,
                                          WORLD_BYTES_PER_ROBOT, check_control_against, check_eval_memory,
                                          check_memory, episode_bytes, validate, world_bytes)
+from commq_mjx.config.world import (CONTACT_MODES, FORMATION_SHAPES, INT32_MAX, LABEL_SOURCES, MAX_ROBOTS, MJX_LAYOUTS,
+                                    NEIGHBOR_MODES, SCENARIOS, CommunityConfig, ControlConfig, DiscretizerConfig,
+                                    ScenarioConfig)
+from commq_mjx.geometry import Obstacle
