@@ -6,8 +6,8 @@
   python -m bench scaling [--devices 1 2 4 8] [--worlds-per-device 4096] [--out ...]
   python -m bench solution [--arm dqn-system] [--robots 40] [--communities 5] [--seeds 10]
 
-Each subcommand's options are the fields of its parameters in `commq_mjx.benchmarks`, which
-measures; this file is its command line (`commq-bench`).
+Each subcommand's options are the fields of its parameters in `commq_mjx.benchmarks` (one module
+per benchmark), which measures; this file is its command line (`commq-bench`).
 """
 
 from __future__ import annotations
@@ -22,13 +22,9 @@ from commq_mjx import benchmarks, cli, driver
 from commq_mjx.checkpoint import CheckpointError, write_text_atomic
 from commq_mjx.runs import RunError
 
-Bench = Union[
-    Annotated[benchmarks.EnvBench, tyro.conf.subcommand("env")],
-    Annotated[benchmarks.TrainBench, tyro.conf.subcommand("train")],
-    Annotated[benchmarks.ControlBench, tyro.conf.subcommand("control")],
-    Annotated[benchmarks.ScalingBench, tyro.conf.subcommand("scaling")],
-    Annotated[benchmarks.SolutionBench, tyro.conf.subcommand("solution")],
-]
+# Each subcommand is one benchmark of `benchmarks.BENCHMARKS`, its options the fields of its parameters.
+Bench = Union[tuple(Annotated[params, tyro.conf.subcommand(name)]  # type: ignore[valid-type]
+                    for name, (params, _) in benchmarks.BENCHMARKS.items())]
 
 
 def _main(argv) -> int:

@@ -25,6 +25,10 @@ import jax.numpy as jnp
 # `explore` with the actions: its value estimate V(s_t) and the log-probability of the action.
 EXTRAS = ("value", "log_prob")
 
+# The `cfg` every learner function takes: the run's `config.LearnerConfig` (the shared settings
+# and each learner's part). The config is made of the learners' parts, so they cannot import it.
+LearnerConfig = Any
+
 
 class EnvSpec(NamedTuple):
     """What a learner needs to know of the world it acts in."""

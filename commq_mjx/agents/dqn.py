@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import TYPE_CHECKING, Annotated, Sequence
+from typing import Annotated, Sequence
 
 import flax.linen as nn
 import jax
@@ -29,11 +29,8 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from commq_mjx.agents.base import Agent, EnvSpec, LearnerSpec, Transition, epsilon_greedy, linear_epsilon, rollout_steps
+from commq_mjx.agents.base import Agent, EnvSpec, LearnerConfig, LearnerSpec, Transition, epsilon_greedy, linear_epsilon, rollout_steps
 from commq_mjx.checks import Part, counts, is_integer, positive, require, short, unit
-
-if TYPE_CHECKING:
-    from commq_mjx.config import LearnerConfig
 
 
 @dataclasses.dataclass(frozen=True)

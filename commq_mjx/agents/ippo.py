@@ -20,7 +20,7 @@ Greedy evaluation takes the policy's most probable action.
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING, Any, Optional, Sequence
+from typing import Any, Optional, Sequence
 
 import flax.linen as nn
 import jax
@@ -30,12 +30,9 @@ import optax
 from flax import struct
 from flax.linen.initializers import constant, orthogonal
 
-from commq_mjx.agents.base import Agent, EnvSpec, LearnerSpec, Observation, Transition, masked_mean, rollout_steps
+from commq_mjx.agents.base import Agent, EnvSpec, LearnerConfig, LearnerSpec, Observation, Transition, masked_mean, rollout_steps
 from commq_mjx.agents.rollouts import flat_samples, gae, minibatch_epochs, trace_lambdas
 from commq_mjx.checks import Part, counts, is_integer, nonnegative, positive, require, unit
-
-if TYPE_CHECKING:
-    from commq_mjx.config import LearnerConfig
 
 
 @dataclasses.dataclass(frozen=True)

@@ -21,20 +21,17 @@ With λ = 0, T = 1, E = M = 1 and a target network this is the one-step deep Q-n
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING, Any, Optional
+from typing import Any, Optional
 
 import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
 
-from commq_mjx.agents.base import Agent, EnvSpec, LearnerSpec, Transition, epsilon_greedy, linear_epsilon, masked_mean, rollout_steps
+from commq_mjx.agents.base import Agent, EnvSpec, LearnerConfig, LearnerSpec, Transition, epsilon_greedy, linear_epsilon, masked_mean, rollout_steps
 from commq_mjx.agents.dqn import QNetwork
 from commq_mjx.agents.rollouts import flat_samples, lambda_returns, minibatch_epochs, trace_lambdas
 from commq_mjx.checks import Part, counts, is_integer, positive, require, unit
-
-if TYPE_CHECKING:
-    from commq_mjx.config import LearnerConfig
 
 
 @dataclasses.dataclass(frozen=True)

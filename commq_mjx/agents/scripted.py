@@ -12,16 +12,12 @@ has to beat.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from commq_mjx.agents.base import Agent, EnvSpec, LearnerSpec, rollout_steps
+from commq_mjx.agents.base import Agent, EnvSpec, LearnerConfig, LearnerSpec, rollout_steps
 
-if TYPE_CHECKING:
-    from commq_mjx.config import LearnerConfig
 
 HEADING_GAIN = 2.0  # rad/s per rad of bearing error
 ALIGNED = 0.5  # rad: bearing error below which the robot drives at full speed

@@ -34,18 +34,16 @@ The baseline is this same learner on the independent state and reward (`learner.
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING, Annotated, Literal, Optional, get_args
+from typing import Annotated, Literal, Optional, get_args
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from commq_mjx.agents.base import Agent, EnvSpec, LearnerSpec, Transition, epsilon_greedy, linear_epsilon, rollout_steps
+from commq_mjx.agents.base import Agent, EnvSpec, LearnerConfig, LearnerSpec, Transition, epsilon_greedy, linear_epsilon, rollout_steps
 from commq_mjx.agents.rollouts import lambda_returns, trace_lambdas
 from commq_mjx.checks import Part, is_integer, is_number, one_of, require, short, unit
 
-if TYPE_CHECKING:
-    from commq_mjx.config import LearnerConfig
 
 TableMode = Literal["shared", "per_robot"]
 StepSize = Literal["constant", "decay", "per_transition", "visits"]

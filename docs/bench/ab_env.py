@@ -3,7 +3,7 @@
 
 BASE_PKG_DIR holds a copy of the earlier tree's package renamed `commq_base` (every
 `commq_mjx` in its .py files replaced), so both import side by side. Every setting of both
-trees is compiled first (`commq_mjx.benchmarks._env_rollout`: every leaf of every step
+trees is compiled first (`commq_mjx.benchmarks.env_step.env_rollout`: every leaf of every step
 consumed), then timed in rounds, the two trees of a setting back to back in alternating order
 (ABBA), so that a shared machine's load falls on both alike. Reported: per tree the median
 rate, and the median over rounds of the paired ratio after/before (wall clock and process CPU
@@ -18,7 +18,7 @@ import numpy as np
 sys.path.insert(0, sys.argv[1])
 import commq_base.benchmarks as base_b  # noqa: E402
 from commq_base.config import CommunityConfig as BM, ControlConfig as BC, RunConfig as BR  # noqa: E402
-from commq_mjx import benchmarks  # noqa: E402
+from commq_mjx.benchmarks import env_step  # noqa: E402
 from commq_mjx.config import CommunityConfig, ControlConfig, RunConfig  # noqa: E402
 
 # (robots, neighbours, worlds, filter, community labels)
@@ -26,7 +26,9 @@ SETTINGS = [(30, "all_pairs", 50, "on", "assigned"), (30, "all_pairs", 50, "off"
             (500, "grid", 3, "on", "assigned"), (30, "all_pairs", 50, "on", "detected")]
 STEPS = int(sys.argv[3]) if len(sys.argv) > 3 else 50
 ROUNDS = int(sys.argv[4]) if len(sys.argv) > 4 else 15
-TREES = (("before", base_b, BM, BC, BR), ("after", benchmarks, CommunityConfig, ControlConfig, RunConfig))
+# a tree before the benchmarks package has them in commq_base.benchmarks, `_env_rollout`
+base_b = getattr(base_b, "env_step", base_b)
+TREES = (("before", base_b, BM, BC, BR), ("after", env_step, CommunityConfig, ControlConfig, RunConfig))
 
 ready = []
 for robots, pairs, batch, filt, labels in SETTINGS:
@@ -34,7 +36,7 @@ for robots, pairs, batch, filt, labels in SETTINGS:
     for tree, mod, M, C, R in TREES:
         env = mod.env_from_run(R(), mod._scenario(robots, neighbors=pairs), M(label_source=labels),
                                C(safety_filter=filt == "on"))
-        rollout, state = mod._env_rollout(env, batch, STEPS, "all")
+        rollout, state = (getattr(mod, "env_rollout", None) or mod._env_rollout)(env, batch, STEPS, "all")
         t0 = time.perf_counter()
         jax.block_until_ready(rollout(state))
         print(f"compiled {tree} N={robots} {pairs} filter {filt} {labels} in {time.perf_counter() - t0:.1f} s",
