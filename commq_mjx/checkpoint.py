@@ -16,9 +16,13 @@ restores on a CPU-only machine.
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import json
+import logging
 import os
+import shutil
+import time
 from typing import Any
 
 import jax
@@ -248,10 +252,6 @@ def _drain_failed_reads() -> None:
     CPython 3.11 formats tracebacks with one AST state shared by all threads, gh-106905), then
     collect the tasks with asyncio's "exception was never retrieved" report off: the
     CheckpointError says it once."""
-    import gc
-    import logging
-    import time
-
     log = logging.getLogger("asyncio")
     level = log.level
     log.setLevel(logging.CRITICAL)
@@ -263,8 +263,6 @@ def _drain_failed_reads() -> None:
 
 
 def _remove_tmp(directory: str) -> None:
-    import shutil
-
     if os.path.isdir(directory):
         for name in os.listdir(directory):
             if ".orbax-checkpoint-tmp" in name:

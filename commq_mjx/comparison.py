@@ -10,12 +10,16 @@ the reports.
 from __future__ import annotations
 
 import os
+from math import comb
 from typing import Optional
 
 import numpy as np
 
 from commq_mjx import metrics as M
 from commq_mjx.runs import CURVE_FILE, read_metrics
+
+# scipy.stats is imported where a statistic needs it: 3-4.5 s of import on the 2-core CPU, which
+# `compare --help` and its bad-input errors would otherwise wait for.
 
 # The compared metrics (the table's, `metrics.METRICS`, shown in "comparison"); the functions below
 # read the table at each call.
@@ -57,8 +61,6 @@ def permutation_p(a: list, b: list) -> Optional[float]:
 
 def p_floor(n_a: int, n_b: int) -> float:
     """The smallest two-sided p an exact permutation test of the means can give: 2 / C(n_a + n_b, n_a)."""
-    from math import comb
-
     return min(1.0, 2.0 / comb(n_a + n_b, n_a))
 
 

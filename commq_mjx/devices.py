@@ -5,12 +5,15 @@ from __future__ import annotations
 
 import os
 
+import jax
+import numpy as np
+from jax._src import distributed
+from jax.experimental import multihost_utils
+
 
 def memory() -> tuple[int, str]:
     """(bytes, what they are): the accelerators' memory limits (the smallest times their number,
     since the worlds are split evenly), else this machine's physical RAM for the CPU devices."""
-    import jax
-
     local = jax.local_devices()
     limits = [_limit(d) for d in local]
     if local and all(limits):
@@ -35,8 +38,6 @@ _SYNCS = [0]
 def _wait_for_all_processes() -> None:
     """A barrier of the coordination service (minutes of patience): processes reach a gather
     after compiling at different speeds, and the CPU collectives (gloo) give up after 30 s."""
-    from jax._src import distributed
-
     _SYNCS[0] += 1
     distributed.global_state.client.wait_at_barrier(f"commq_mjx_gather_{_SYNCS[0]}", 30 * 60 * 1000)
 
@@ -45,17 +46,12 @@ def _wait_for_all_processes() -> None:
 def to_host(tree):
     """A pytree of (possibly sharded) arrays as host numpy arrays. Arrays spread over several
     processes (multi-host runs) are gathered, a collective every process must join."""
-    import jax
-    import numpy as np
-
     spread = any(isinstance(x, jax.Array) and not x.is_fully_addressable for x in jax.tree.leaves(tree))
     if spread:
         _wait_for_all_processes()
 
     def one(x):
         if isinstance(x, jax.Array) and not x.is_fully_addressable:
-            from jax.experimental import multihost_utils
-
             return np.asarray(multihost_utils.process_allgather(x, tiled=True))
         return np.asarray(jax.device_get(x))
 

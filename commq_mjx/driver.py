@@ -18,18 +18,36 @@ import subprocess
 import sys
 import time
 
-from commq_mjx import cli, layout
+import jax
+import jax.numpy as jnp
+from tqdm import tqdm
+
+import commq_mjx
+from commq_mjx import cli, devices, evaluation, layout
 from commq_mjx import metrics as M
+from commq_mjx.checkpoint import DamagedCheckpoint, RunCheckpoints, write_text_atomic
 from commq_mjx.config import RESUMABLE, RunConfig, differing, dump_yaml, identity, resolve, validate
-from commq_mjx.runs import (CONFIG_FILE, CURVE_FILE, FORMAT, METRICS_FILE, SUMMARY_FILE, RunDir, RunError,
-                            is_run_dir, plan_run_dir, read_metrics, stored_run, trim_metrics)
+from commq_mjx.runs import (
+    CONFIG_FILE,
+    CURVE_FILE,
+    FORMAT,
+    METRICS_FILE,
+    SUMMARY_FILE,
+    RunDir,
+    RunError,
+    is_run_dir,
+    plan_run_dir,
+    read_metrics,
+    stored_run,
+    trim_metrics,
+)
 
 IMPORTED = time.perf_counter()  # "launch" in the start-up timings when the caller gives none
+# commq_mjx.training (brax, MuJoCo, MJX: 5-7 s of import on the 2-core CPU) and tensorboardX (1.2 s)
+# are imported where a run needs them, so that the commands' --help and bad-input errors do not wait.
 
 
 def code_version() -> str:
-    import commq_mjx
-
     try:
         sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                              cwd=os.path.dirname(os.path.abspath(__file__)), timeout=5).stdout.strip()
@@ -47,8 +65,6 @@ def default_run_dir(run: RunConfig) -> str:
 
 def init_distributed(coordinator: str | None, num_processes: int | None, process_id: int | None) -> None:
     """One process per host of a multi-host run; None: found by JAX (SLURM, Open MPI, ...)."""
-    import jax
-
     jax.config.update("jax_cpu_collectives_implementation", "gloo")  # CPU devices across processes
     jax.distributed.initialize(coordinator, num_processes, process_id)
     jax.config.update("jax_default_device", jax.local_devices()[0])  # constants stay process-local
@@ -56,8 +72,6 @@ def init_distributed(coordinator: str | None, num_processes: int | None, process
 
 def is_primary() -> bool:
     """Process 0 alone writes the run directory and prints the closing summary."""
-    import jax
-
     return jax.process_index() == 0
 
 
@@ -81,8 +95,6 @@ def learning_line(run: RunConfig, agent) -> str:
 
 
 def _meta(run: RunConfig, env, agent, metrics: list[dict]) -> dict:
-    import jax
-
     return {
         "format": FORMAT, "code_version": code_version(), "agent": run.learner.agent, "run": identity(run),
         "episode_steps": env.episode_steps,
@@ -105,10 +117,6 @@ class _GreedyCurve:
     (and before the first step): one row per (step, seed) in curve.jsonl."""
 
     def __init__(self, env, agent, run: RunConfig, path: str, started: float, launched: float):
-        import jax
-
-        from commq_mjx import evaluation
-
         self.loop, self.path, self.env, self.started, self.launched = run.loop, path, env, started, launched
         self.on = run.loop.eval_every > 0
         if self.on:
@@ -119,8 +127,6 @@ class _GreedyCurve:
         return self.on and steps % self.loop.eval_every == 0
 
     def __call__(self, agent_states, steps: int, seeds: list[int]) -> list[dict]:
-        from commq_mjx import evaluation
-
         _, traj, final = self.rollout(agent_states, self.key)
         now = time.perf_counter()
         wall, since_launch = now - self.started, now - self.launched  # compilation included
@@ -164,10 +170,6 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
     finished episodes. Every check runs before anything is written. Ctrl-C raises
     `cli.Interrupted`, whose line says what was kept and how to continue. `launched`: the
     process's start (perf_counter), for the start-up timings printed."""
-    import jax
-
-    from commq_mjx import devices
-
     started = time.perf_counter()
     run = resolve(validate(run, jax.device_count(), devices.memory()))
     run_dir = out or default_run_dir(run)
@@ -209,8 +211,6 @@ def _resumable_step(run: RunConfig, run_dir: str) -> int:
 
 def _verify(run_dir: str, step: int) -> None:
     """A damaged checkpoint is named before the env is built."""
-    from commq_mjx.checkpoint import DamagedCheckpoint, RunCheckpoints
-
     try:
         with RunCheckpoints(run_dir, create=False) as ck:
             ck.verify(step)
@@ -224,8 +224,6 @@ class _Trainer:
 
     def __init__(self, run: RunConfig, run_dir: str, reached: int | None, replacing: bool, started: float,
                  launched: float):
-        import jax
-
         from commq_mjx import training
 
         self.run, self.run_dir, self.reached, self.replacing = run, run_dir, reached, replacing
@@ -252,8 +250,6 @@ class _Trainer:
     def start(self, tensorboard: bool) -> None:
         """Opens the run folder (restoring the checkpoint of a resumed run) and compiles the chunk.
         In a multi-host run every process computes; process 0 alone writes the run directory."""
-        from commq_mjx.checkpoint import RunCheckpoints, write_text_atomic
-
         if self.primary:
             self.where = RunDir(self.run_dir, replace=self.replacing)
         out_dir = self.where.path if self.primary else self.run_dir
@@ -290,8 +286,6 @@ class _Trainer:
 
     def _restore(self, out_dir: str):
         from commq_mjx import training
-        from commq_mjx.checkpoint import DamagedCheckpoint, RunCheckpoints
-
         try:
             with RunCheckpoints(out_dir, create=False) as reader:
                 packed, _ = reader.restore(training.pack(self.env, self.carry), step=self.reached,
@@ -301,10 +295,6 @@ class _Trainer:
         return training.unpack(self.env, packed, self.carry)
 
     def loop(self, progress: bool) -> None:
-        import jax
-        import jax.numpy as jnp
-        from tqdm import tqdm
-
         from commq_mjx import training
 
         loop = self.run.loop
@@ -355,8 +345,6 @@ class _Trainer:
 
     def _save(self) -> None:
         from commq_mjx import training
-        from commq_mjx.checkpoint import RunCheckpoints
-
         score = sum(r["train/mean_reward"] for r in self.last) / len(self.last)
         rows = [{a: _finite(b) for a, b in r.items()} for r in self.last]
         state = training.to_host(training.pack(self.env, self.carry))  # every process gathers
@@ -442,8 +430,6 @@ def summary(run_dir: str, run: RunConfig) -> dict:
 
 def write_summary(run_dir: str, run: RunConfig, startup: dict | None = None) -> None:
     """summary.json; `startup`: this invocation's start-up timings (a resumed run's are its own)."""
-    from commq_mjx.checkpoint import write_text_atomic
-
     s = summary(run_dir, run) | ({"startup": startup} if startup else {})
     write_text_atomic(os.path.join(run_dir, SUMMARY_FILE), json.dumps(s, indent=1) + "\n")
 

@@ -44,19 +44,22 @@ def min_separation(dist: jax.Array) -> jax.Array:
     return jnp.min(jnp.where(jnp.eye(n, dtype=bool), jnp.inf, dist))
 
 
+def _pairs(n):
+    """Pairs among n items, for counts n >= 0 (scipy.special.comb(n, 2))."""
+    return n * (n - 1) / 2
+
+
 def adjusted_rand_index(a, b) -> float:
     """Adjusted Rand index of two labelings (host-side numpy; 1 = same partition, ~0 = chance)."""
-    from scipy.special import comb
-
     a, b = np.asarray(a).ravel(), np.asarray(b).ravel()
     _, ai = np.unique(a, return_inverse=True)
     _, bi = np.unique(b, return_inverse=True)
     table = np.zeros((ai.max() + 1, bi.max() + 1))
     np.add.at(table, (ai, bi), 1)
-    sum_ij = comb(table, 2).sum()
-    sum_a = comb(table.sum(1), 2).sum()
-    sum_b = comb(table.sum(0), 2).sum()
-    expected = sum_a * sum_b / comb(len(a), 2)
+    sum_ij = _pairs(table).sum()
+    sum_a = _pairs(table.sum(1)).sum()
+    sum_b = _pairs(table.sum(0)).sum()
+    expected = sum_a * sum_b / _pairs(len(a))
     top = 0.5 * (sum_a + sum_b) - expected
     return float((sum_ij - expected) / top) if top > 0 else 1.0
 

@@ -17,13 +17,15 @@ from __future__ import annotations
 import math
 from typing import Any, Callable
 
-import commq_mjx._mjx  # noqa: F401  (first: quiets MJX's import)
 import jax
 import jax.numpy as jnp
+import numpy as np
 from brax.envs.base import State
 from flax import struct
-from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
+import commq_mjx._mjx  # noqa: F401  (first: quiets MJX's import)
 from commq_mjx import agents
 from commq_mjx.agents.base import Agent, EnvSpec, Transition, observation
 from commq_mjx.config import RunConfig, resolve
@@ -183,15 +185,11 @@ def make_mesh(num_seeds: int, num_worlds: int, devices=None) -> Mesh:
     if num_worlds % dw:
         raise ValueError(f"num_worlds={num_worlds} is invalid: allowed a multiple of {dw} (the {d} devices "
                          f"in use, {ds} per seed group)")
-    import numpy as np
-
     return Mesh(np.asarray(devices).reshape(ds, dw), ("seeds", "worlds"))
 
 
 def shard_carry(carry: Carry, mesh: Mesh) -> Carry:
     """Seeds (and worlds) split over the mesh; the step count replicated."""
-    import numpy as np
-
     seeds = NamedSharding(mesh, P("seeds"))
     worlds = NamedSharding(mesh, P("seeds", "worlds"))
     # From host values (the same in every process of a multi-host run: each takes its own shards).

@@ -19,21 +19,37 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import sys
 import time
 from typing import Annotated, Optional
 
+import jax
 import numpy as np
 import tyro
+import yaml
 
-from commq_mjx import cli
-from commq_mjx.checkpoint import CheckpointError
+from commq_mjx import agents, cli, devices
+from commq_mjx.checkpoint import CheckpointError, RunCheckpoints
 from commq_mjx.comparison import convergence_of
-from commq_mjx.config import (INT32_MAX, RECORDING, RunConfig, apply_overrides, check_eval_memory, differing,
-                              from_dict, identity, read_file, validate)
+from commq_mjx.config import (
+    INT32_MAX,
+    RECORDING,
+    RunConfig,
+    apply_overrides,
+    check_eval_memory,
+    differing,
+    from_dict,
+    identity,
+    read_file,
+    validate,
+)
+from commq_mjx.driver import train
 from commq_mjx.experiments import ARMS, FULL_DEFAULTS, GROUPS, PAIRS, QUICK, fixed_policy_loop
-from commq_mjx.runs import RunError, check_output_dir
+from commq_mjx.runs import RunError, check_output_dir, stored_run
+from eval.evaluate import EvalArgs, evaluate
 from eval.report import REPORT_NAMES, report_dir, write_report, write_summary, wrote
+
 
 @dataclasses.dataclass(frozen=True)
 class CompareArgs:
@@ -97,8 +113,6 @@ def _parse_arm(text: str) -> tuple[str, dict]:
         k, eq, v = item.partition("=")
         if not eq:
             raise ValueError(f"arm={text!r} is invalid: '{item}' is not field=value")
-        import yaml
-
         overrides[k.strip()] = yaml.safe_load(v)
     return name, overrides
 
@@ -118,10 +132,6 @@ def parse_settings(settings: tuple[str, ...]) -> list[tuple[int, int, float]]:
 def make_plan(args: CompareArgs, file_arms: dict | None = None) -> Plan:
     """Every arm's run config for every setting, each validated: a bad option fails here,
     before any training."""
-    import jax
-
-    from commq_mjx import agents, devices
-
     arms = dict(ARMS)
     arms.update({k: dict(v) for k, v in (file_arms or {}).items()})
     for text in args.arm:
@@ -173,9 +183,6 @@ def _tag(n, k, lam) -> str:
 
 def _finished(run: RunConfig, run_dir: str) -> bool:
     """A finished run of the same identity (what it records aside) is already there."""
-    from commq_mjx.checkpoint import RunCheckpoints
-    from commq_mjx.runs import stored_run
-
     try:
         stored, meta = stored_run(run_dir)
         with RunCheckpoints(run_dir, create=False) as ck:
@@ -187,8 +194,6 @@ def _finished(run: RunConfig, run_dir: str) -> bool:
 
 def train_or_reuse(run: RunConfig, run_dir: str) -> bool:
     """Trains the arm's run (all its seeds in one program) unless it is finished; True if it trained."""
-    from commq_mjx.driver import train
-
     if _finished(run, run_dir):
         return False
     train(run, run_dir, overwrite=os.path.exists(run_dir), progress=False)
@@ -197,9 +202,6 @@ def train_or_reuse(run: RunConfig, run_dir: str) -> bool:
 
 def run_arm(run: RunConfig, run_dir: str, episodes: int, eval_seed: int) -> tuple[list[dict], bool]:
     """Trains (or reuses) and evaluates one arm; per-seed results (metrics, convergence, curve)."""
-    from commq_mjx import agents
-    from eval.evaluate import EvalArgs, evaluate
-
     trained = train_or_reuse(run, run_dir)
     res = evaluate(EvalArgs(run_dir, episodes=episodes, seed=eval_seed, figures=False,
                             out=os.path.join(run_dir, "eval")), trained=run)
@@ -213,8 +215,6 @@ def run_arm(run: RunConfig, run_dir: str, episodes: int, eval_seed: int) -> tupl
 
 
 def write_setting(plan: Plan, tag: str, results: dict, out: str, status: str, wall: float, trained: int) -> dict:
-    import jax
-
     run0 = max((r for r, _ in plan.settings[tag].values()), key=lambda r: r.loop.steps)  # a fixed policy runs one chunk
     budget = (f"{run0.loop.num_seeds} seeds per arm in one program each; {run0.loop.num_worlds} worlds x "
               f"{run0.loop.steps} steps; {plan.args.episodes} greedy episodes per seed; scenario "
@@ -319,8 +319,6 @@ def _main(argv) -> int:
     args, file_arms = _parse(list(sys.argv[1:] if argv is None else argv))
     if args.merge:
         out = args.out or os.path.join(args.runs_dir, "report")
-        import re
-
         tags = tuple(n for n in (os.listdir(out) if os.path.isdir(out) else ()) if re.fullmatch(r"n\d+-k\d+-lam[\d.]+", n))
         check_output_dir(out, "out", replaceable=REPORT_NAMES + tags)
         print(wrote(out, list(merge_reports(args.merge, out))), file=sys.stderr)

@@ -15,12 +15,17 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import sys
 from typing import Annotated, Optional
 
+import jax
+import numpy as np
 import tyro
 
-from commq_mjx import cli
+from commq_mjx import cli, evaluation, layout
+from commq_mjx import metrics as M
+from commq_mjx.checkpoint import write_text_atomic
 from commq_mjx.config import RunConfig, validate
 
 
@@ -48,20 +53,12 @@ def controller_run(run: RunConfig) -> RunConfig:
 def success_within(arrival_step, labels, num_communities: int, limit: int) -> float:
     """Share of (episode, community) pairs whose every member arrived within `limit` decisions
     (arrival_step (E, N), -1 = never)."""
-    import numpy as np
-
-    from commq_mjx import metrics as M
-
     arrived = (np.asarray(arrival_step) >= 0) & (np.asarray(arrival_step) <= limit)
     return float(M.community_success(arrived, np.asarray(labels), num_communities).mean())
 
 
 def measure(run: RunConfig, episodes: int, seed: int, factors: tuple[float, ...] = ()) -> dict:
-    import math
-
-    import jax
-
-    from commq_mjx import evaluation, layout, training
+    from commq_mjx import training  # brax, MuJoCo and MJX: seconds of import that --help need not wait for
 
     run = controller_run(run)
     scen = run.scenario
@@ -93,8 +90,6 @@ def _main(argv) -> int:
     res = measure(validate(args.run), args.episodes, args.layout_seed, tuple(args.factors))
     text = json.dumps(res, indent=1)
     if args.out:
-        from commq_mjx.checkpoint import write_text_atomic
-
         write_text_atomic(args.out, text + "\n")
         print(f"wrote {args.out}", file=sys.stderr)
     print(text)

@@ -19,12 +19,21 @@ import sys
 import tempfile
 from typing import Annotated, Literal, Optional
 
+import jax
 import tyro
 
-from commq_mjx import cli, metrics
-from commq_mjx.checkpoint import CheckpointError, DamagedCheckpoint
-from commq_mjx.config import (INT32_MAX, CommunityConfig, ControlConfig, RunConfig, ScenarioConfig, apply_overrides,
-                              check_eval_memory, validate)
+from commq_mjx import cli, devices, evaluation, metrics
+from commq_mjx.checkpoint import CheckpointError, DamagedCheckpoint, RunCheckpoints
+from commq_mjx.config import (
+    INT32_MAX,
+    CommunityConfig,
+    ControlConfig,
+    RunConfig,
+    ScenarioConfig,
+    apply_overrides,
+    check_eval_memory,
+    validate,
+)
 from commq_mjx.runs import METRICS_FILE, RunError, check_output_dir, read_metrics, stored_run, swap_in
 
 FIGURES = ("layout.png", "trajectories.png", "episode.gif", "learning_curve.png", "path_efficiency.png",
@@ -114,9 +123,7 @@ def learning_summary(run_dir: str) -> dict:
 
 def evaluate(args: EvalArgs, trained: RunConfig | None = None) -> dict:
     """Evaluates every seed of the run; returns the mean over seeds with `per_seed` beside it."""
-    import jax
-
-    from commq_mjx import devices, evaluation, training
+    from commq_mjx import training  # brax, MuJoCo and MJX: seconds of import that --help need not wait for
 
     args.check()
     run_dir = args.checkpoint
@@ -153,7 +160,7 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None) -> dict:
         with open(os.path.join(tmp, "metrics.json"), "w") as f:
             json.dump(result, f, indent=1, allow_nan=False, default=lambda x: None)
         if args.figures:
-            from eval import figures
+            from eval import figures  # matplotlib: 3-4 s of import, for the figures alone
 
             one = lambda tree: jax.tree.map(lambda x: x[0], tree)
             figures.draw_all(env, one(first), one(traj), one(final), result, tmp)
@@ -167,8 +174,6 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None) -> dict:
 def _restore(run_dir: str, template, args: EvalArgs):
     """(state, meta) of the checkpoint `args` name, restored into `template`; with no template,
     only its files are checked."""
-    from commq_mjx.checkpoint import RunCheckpoints
-
     try:
         with RunCheckpoints(run_dir, create=False) as ck:
             if template is None:
@@ -215,8 +220,6 @@ def _main(argv) -> int:
         os.environ["JAX_PLATFORMS"] = "cpu"
     args = _parse(argv)
     if args.device == "gpu":
-        import jax
-
         if not any(d.platform == "gpu" for d in jax.devices()):
             raise EvalError(f"device='gpu' is invalid here: JAX sees only {[str(d) for d in jax.devices()]}")
     result = evaluate(args)

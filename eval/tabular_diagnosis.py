@@ -23,10 +23,13 @@ import os
 import sys
 from typing import Optional
 
+import jax
+import numpy as np
 import tyro
 
-from commq_mjx import cli
-from commq_mjx.checkpoint import CheckpointError
+from commq_mjx import cli, features
+from commq_mjx.agents.base import observation
+from commq_mjx.checkpoint import CheckpointError, RunCheckpoints, write_text_atomic
 from commq_mjx.runs import METRICS_FILE, RunError, read_metrics, stored_run
 
 TOP_VISITED = 20
@@ -49,10 +52,6 @@ class DiagnosisArgs:
 
 def greedy_transitions(env, agent, q_state, episodes: int, key):
     """(s, a, r, s', terminal, active) of `episodes` greedy episodes, each (T, E, N)."""
-    import jax
-
-    from commq_mjx.agents.base import observation
-
     vreset, vstep = jax.vmap(env.reset), jax.vmap(env.step)
 
     @jax.jit
@@ -73,10 +72,6 @@ def greedy_transitions(env, agent, q_state, episodes: int, key):
 
 def hazard_group(states, env):
     """Per state index: 0 clear, 1 obstacle or wall, 2 robot (the hazard digit); and the filter digit."""
-    import numpy as np
-
-    from commq_mjx import features
-
     sizes = features.digit_sizes(env.discretizer, env.community_state, env.control.safety_filter)
     digits, rest = [], np.asarray(states)
     for size in reversed(sizes):
@@ -90,12 +85,7 @@ def hazard_group(states, env):
 
 
 def diagnose(args: DiagnosisArgs) -> dict:
-    import jax
-    import numpy as np
-
-    from commq_mjx import training
-    from commq_mjx.checkpoint import RunCheckpoints
-
+    from commq_mjx import training  # brax, MuJoCo and MJX: seconds of import that --help need not wait for
     run, _ = stored_run(args.run_dir)
     if run.learner.name != "tabular":
         raise ValueError(f"run_dir={args.run_dir!r} is invalid: allowed a tabular run (this one is {run.learner.name})")
@@ -154,8 +144,6 @@ def _main(argv) -> int:
         raise ValueError(f"episodes={args.episodes!r} is invalid: allowed an integer >= 1")
     res = diagnose(args)
     out = args.out or os.path.join(args.run_dir, "diagnosis.json")
-    from commq_mjx.checkpoint import write_text_atomic
-
     write_text_atomic(out, json.dumps(res, indent=1))
     keys = ("step", "states_visited", "share_in_top20", "td_abs", "td_abs_clear", "td_abs_robot", "td_abs_held",
             "median_gap_top50", "greedy_flips_top50")

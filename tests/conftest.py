@@ -1,12 +1,13 @@
 """Shared, session-scoped environments and jitted functions: each distinct shape compiles once."""
 
+import dataclasses
 import os
-
-os.environ.setdefault("JAX_PLATFORMS", "cpu")
-
 import tempfile
 
+os.environ.setdefault("JAX_PLATFORMS", "cpu")  # before jax is imported
+
 import jax
+import numpy as np
 import pytest
 
 # Many tests build the same jitted functions (each training run compiles its chunk afresh); a
@@ -15,8 +16,13 @@ _CACHE = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(tempfil
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
-from commq_mjx.config import CommunityConfig, ScenarioConfig
+from commq_mjx import training
+from commq_mjx.agents import aliases
+from commq_mjx.checkpoint import RunCheckpoints
+from commq_mjx.config import LEARNERS, CommunityConfig, LearnerConfig, RunConfig, ScenarioConfig, validate
+from commq_mjx.driver import train
 from commq_mjx.env import CommqNavEnv
+from commq_mjx.runs import read_metrics
 
 SMALL = dict(num_robots=6, num_communities=2, episode_steps=60)
 
@@ -50,10 +56,6 @@ def small_detected():
 
 def learner_config(name: str = "tabular", **kw):
     """A LearnerConfig from flat keywords: shared fields (gamma, eps_*) and the learner's own."""
-    import dataclasses
-
-    from commq_mjx.config import LEARNERS, LearnerConfig
-
     own_cls = LEARNERS[name].config
     own_names = {f.name for f in dataclasses.fields(own_cls)}
     own = own_cls(**{k: v for k, v in kw.items() if k in own_names})
@@ -74,33 +76,23 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 def tiny_run(agent: str = "community", **overrides):
     """The tiny run config, with dotted overrides ({'loop.steps': 100})."""
-    from commq_mjx.agents import aliases
-    from commq_mjx.config import RunConfig, validate
-
     name, state = aliases()[agent]
     return validate(RunConfig().replace(**{**TINY, "learner.name": name, "learner.state": state, **overrides}))
 
 
 def train_tiny(out, agent: str = "community", **overrides):
     """Trains the tiny run into `out` (no progress bar, no TensorBoard); returns (run, rows)."""
-    from commq_mjx.driver import train
-
     run = tiny_run(agent, **overrides)
     return run, train(run, str(out), progress=False)
 
 
 def rows(run_dir, seed=None):
-    from commq_mjx.runs import read_metrics
-
     r = read_metrics(os.path.join(str(run_dir), "metrics.jsonl"))
     return [x for x in r if seed is None or x["seed"] == seed]
 
 
 def restore_final(run, run_dir):
     """(packed state, meta) of a run directory's latest checkpoint."""
-    from commq_mjx import training
-    from commq_mjx.checkpoint import RunCheckpoints
-
     env, agent = training.build(run)
     carry = training.init_carry(env, agent, run.loop.num_worlds, training.seed_keys(0, run.loop.num_seeds))
     with RunCheckpoints(str(run_dir), create=False) as ck:
@@ -119,7 +111,5 @@ def snapshot(d):
 
 def returns(run_dir, seed=None):
     """(first, last) mean episode return: the first chunk that finished episodes, the last 3."""
-    import numpy as np
-
     r = [x["train/episode_return"] for x in rows(run_dir, seed) if x["train/episode_return"] is not None]
     return r[0], float(np.mean(r[-3:]))

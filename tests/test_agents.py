@@ -3,8 +3,11 @@ line, and learners import neither the environment nor the training loop."""
 
 import ast
 import os
+import subprocess
+import sys
 
 import jax.numpy as jnp
+import yaml
 
 from commq_mjx import agents
 from commq_mjx.agents.base import Agent, LearnerSpec
@@ -50,9 +53,6 @@ def test_learners_import_neither_env_nor_loop():
 
 
 def test_config_imports_neither_brax_nor_mujoco():
-    import subprocess
-    import sys
-
     code = ("import sys, commq_mjx.config, commq_mjx; "
             "print(any(m.split('.')[0] in ('brax', 'mujoco') for m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
@@ -96,9 +96,6 @@ def test_a_learner_of_another_package_is_its_module_and_one_entry_point(tmp_path
     """A learner with a config part of its own, in a package outside the project: its module and
     one entry point (`commq_mjx.learners`) give it a name, an alias, its flags, its rollout
     length and its arms."""
-    import subprocess
-    import sys
-
     site = tmp_path / "site"
     (site / "steady-0.1.dist-info").mkdir(parents=True)
     (site / "steady_learner.py").write_text(PLUGIN)
@@ -113,8 +110,6 @@ def test_a_learner_of_another_package_is_its_module_and_one_entry_point(tmp_path
                          env=env, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "always action 7" in out.stderr
-    import yaml
-
     saved = yaml.safe_load((tmp_path / "run" / "run.yaml").read_text())
     assert saved["learner"]["steady"] == {"action": 7} and saved["loop"]["rollout_steps"] == 10
     rows_ = [r for r in rows(tmp_path / "run")]

@@ -6,15 +6,33 @@ changes."""
 
 import json
 import os
+import re
+import shlex
+import shutil
+import signal
+import subprocess
+import sys
+import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import orbax.checkpoint as ocp
 import pytest
 
-from commq_mjx.config import ScenarioConfig
+from bench import bench
+from commq_mjx import cli, config, devices, training
+from commq_mjx.checkpoint import FILE_LIST
+from commq_mjx.config import INT32_MAX, MAX_ROBOTS, RunConfig, ScenarioConfig, validate
 from commq_mjx.env import CommqNavEnv
+from commq_mjx.runs import plan_run_dir
+from eval import compare, controller
+from eval import evaluate as ev
+from eval.compare import CompareArgs
+from eval.evaluate import EvalCLI
 from tests.conftest import ROOT, SMALL, rows, snapshot, train_tiny
+from train import train as train_cli
+from train.train import TrainArgs
 
 TRAIN_BASE = ["--agent", "community", "--formation-blend", "0", "--safety-filter", "False", "--scenario", "formation", "--num-robots", "4", "--num-communities", "2", "--arena-size", "20",
               "--region-half-size", "2", "--episode-steps", "100", "--num-worlds", "4", "--steps", "50",
@@ -54,15 +72,11 @@ TRAIN_BAD = [
 
 @pytest.mark.parametrize("bad,word", TRAIN_BAD)
 def test_train_rejects_bad_values_in_one_line(tmp_path, capsys, bad, word):
-    from train import train as train_cli
-
     _one_line_error(train_cli.main, TRAIN_BASE + ["--out", str(tmp_path / "run")] + bad, capsys, word)
     assert not (tmp_path / "run").exists()
 
 
 def test_train_rejects_bad_paths_and_files(tmp_path, capsys, run_dir):
-    from train import train as train_cli
-
     a_file = tmp_path / "notes.txt"
     a_file.write_text("keep")
     before = snapshot(tmp_path)
@@ -87,8 +101,6 @@ def test_train_rejects_bad_paths_and_files(tmp_path, capsys, run_dir):
 
 
 def test_evaluate_rejects_bad_input_in_one_line(tmp_path, capsys, run_dir):
-    from eval import evaluate as ev
-
     before = snapshot(os.path.dirname(run_dir))
     a_file = tmp_path / "f.txt"
     a_file.write_text("keep")
@@ -118,11 +130,6 @@ def test_damaged_runs_fail_in_one_line_or_are_read_past(tmp_path, capsys, run_di
     """A half-written last line of metrics.jsonl (a kill mid-write) is read past by resume and
     evaluation; a damaged line inside it, a damaged checkpoint meta or truncated array files
     give one line naming the file."""
-    import shutil
-
-    from eval import evaluate as ev
-    from train import train as train_cli
-
     d = tmp_path / "run"
     shutil.copytree(run_dir, d)
     with open(d / "metrics.jsonl", "a") as f:
@@ -150,10 +157,6 @@ def test_damaged_runs_fail_in_one_line_or_are_read_past(tmp_path, capsys, run_di
 def test_a_failed_save_leaves_no_temporary_folder_and_loses_no_best_score(tmp_path, monkeypatch, capsys):
     """Disk full during the save of step 100: the run stops with one line, no *.orbax-checkpoint-tmp
     stays behind, and the resumed run saves step 100 to best/ when it is the best."""
-    import orbax.checkpoint as ocp
-
-    from train import train as train_cli
-
     out = tmp_path / "run"
     argv = TRAIN_BASE + ["--out", str(out), "--steps", "100"]
     real = ocp.CheckpointManager.save
@@ -175,9 +178,6 @@ def test_a_failed_save_leaves_no_temporary_folder_and_loses_no_best_score(tmp_pa
 
 
 def test_other_commands_reject_bad_values_in_one_line(tmp_path, capsys):
-    from bench import bench
-    from eval import compare, controller
-
     for main, argv, word in (
         (bench.main, ["nonsense"], "nonsense"),
         (bench.main, ["env", "--batch", "x"], "--batch"),
@@ -231,9 +231,6 @@ def test_env_api_rejects_bad_values_and_contains_nan_commands():
 
 
 def test_commands_run_from_any_folder(tmp_path):
-    import subprocess
-    import sys
-
     for module in ("train.train", "eval.evaluate", "eval.compare"):
         p = subprocess.run([sys.executable, "-m", module, "--help"], cwd=tmp_path, capture_output=True, text=True,
                            timeout=300, env={**os.environ, "JAX_PLATFORMS": "cpu"})
@@ -259,13 +256,6 @@ def test_huge_sizes_are_refused_in_one_line_before_any_work(tmp_path, capsys, ru
     """A billion robots (numpy ran out of memory), a trillion worlds (XLA ran out after 14 s),
     10^21 steps, 10^11 episodes (a hang at 0 % CPU) and 10^9 episodes: one line naming the fields
     and the bound, within seconds, nothing written."""
-    import time
-
-    from commq_mjx.config import INT32_MAX, MAX_ROBOTS
-    from eval import compare
-    from eval import evaluate as ev
-    from train import train as train_cli
-
     before = snapshot(os.path.dirname(run_dir))
     t0 = time.perf_counter()
     for argv, words in (
@@ -292,9 +282,6 @@ def test_huge_sizes_are_refused_in_one_line_before_any_work(tmp_path, capsys, ru
 
 def test_the_memory_bound_is_the_devices(run_dir):
     """The estimate scales with worlds x seeds x robots and is checked against what it is given."""
-    from commq_mjx import config, devices
-    from commq_mjx.config import RunConfig, validate
-
     run = RunConfig()
     need = run.loop.num_worlds * config.world_bytes(run) + run.loop.eval_episodes * config.episode_bytes(run, False)
     with pytest.raises(ValueError, match=r"64 x 1 x 30 is invalid: allowed what fits in the .* of a small device"):
@@ -307,9 +294,6 @@ def test_the_memory_bound_is_the_devices(run_dir):
 
 
 def _train_process(out, *extra):
-    import subprocess
-    import sys
-
     return subprocess.Popen([sys.executable, "-m", "train.train", *TRAIN_BASE, *FIXED_DECAY, "--out", str(out), *extra],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "JAX_PLATFORMS": "cpu"})
@@ -327,8 +311,6 @@ def _until_compiling(p):
 
 def _ctrl_c(p, seen=""):
     """Sends SIGINT (Ctrl-C) to the process; (exit status, its stderr lines)."""
-    import signal
-
     p.send_signal(signal.SIGINT)
     rest = p.stderr.read()  # through the text buffer that _until_compiling filled (communicate would skip it)
     p.stdout.read()
@@ -337,13 +319,6 @@ def _ctrl_c(p, seen=""):
 
 
 def test_ctrl_c_while_training_says_where_it_stopped_and_how_to_continue(tmp_path, capsys):
-    import re
-    import shlex
-    import time
-
-    from commq_mjx.checkpoint import FILE_LIST
-    from train import train as train_cli
-
     out = tmp_path / "run"
     p = _train_process(out, "--steps", "1000", "--checkpoint-every", "50")
     deadline = time.time() + 120
@@ -364,10 +339,6 @@ def test_ctrl_c_while_training_says_where_it_stopped_and_how_to_continue(tmp_pat
 def test_ctrl_c_before_the_first_checkpoint_leaves_nothing_in_the_way(tmp_path, run_dir):
     """Ctrl-C while compiling: one line and exit 130; the run folder it created is gone (so the
     same command runs again), and a run it was to replace (--overwrite) is exactly as it was."""
-    import shutil
-
-    from commq_mjx.runs import plan_run_dir
-
     old = tmp_path / "old"
     shutil.copytree(run_dir, old)
     before = snapshot(old)
@@ -387,12 +358,6 @@ def test_ctrl_c_swallowed_while_compiling_still_stops_an_overwrite(tmp_path, mon
     """XLA calls back into Python while it compiles, and a KeyboardInterrupt raised there is
     printed and dropped: the run went on and replaced the old one. Here SIGINT is handled inside
     such a callback (a __del__) during compilation: exit 130, one line, the old run as it was."""
-    import shutil
-    import signal
-
-    from commq_mjx import training
-    from train import train as train_cli
-
     old = tmp_path / "old"
     shutil.copytree(run_dir, old)
     before = snapshot(old)
@@ -416,9 +381,6 @@ def test_ctrl_c_swallowed_while_compiling_still_stops_an_overwrite(tmp_path, mon
 
 
 def test_ctrl_c_before_the_first_checkpoint_empties_a_folder_it_did_not_create(tmp_path, monkeypatch, capsys):
-    from commq_mjx import training
-    from train import train as train_cli
-
     empty = tmp_path / "empty"
     empty.mkdir()
 
@@ -461,11 +423,6 @@ def test_a_damaged_checkpoint_is_named_with_the_intact_steps(tmp_path, capsys, r
     """A truncated array file (900-3200 lines of asyncio and orbax tracebacks), a truncated or
     altered manifest.ocdbt (unnoticed): evaluation and --resume name the damaged step, the
     intact ones and how to use them, in one line, and write nothing; the step named works."""
-    import shutil
-
-    from eval import evaluate as ev
-    from train import train as train_cli
-
     d = tmp_path / "run"
     shutil.copytree(run100, d)
     DAMAGE[damage](d / "latest" / "100")
@@ -486,10 +443,6 @@ def test_a_damaged_checkpoint_is_named_with_the_intact_steps(tmp_path, capsys, r
 
 
 def test_resume_to_fewer_steps_than_reached_is_refused_before_any_work(tmp_path, capsys, run100):
-    import shutil
-
-    from train import train as train_cli
-
     d = tmp_path / "run"
     shutil.copytree(run100, d)
     before = snapshot(d)
@@ -504,8 +457,6 @@ def _read_only(path, monkeypatch):
     """Makes the folder read-only for this process: chmod, and (as root, whom modes do not stop)
     the immutable attribute where the file system has one, else os.access answering so. Returns
     the undo."""
-    import subprocess
-
     os.chmod(path, 0o555)
     immutable = False
     if os.access(path, os.W_OK):
@@ -527,8 +478,6 @@ def _read_only(path, monkeypatch):
 
 
 def test_a_read_only_out_folder_is_refused_before_any_work(tmp_path, capsys, monkeypatch):
-    from train import train as train_cli
-
     ro = tmp_path / "ro"
     ro.mkdir()
     undo = _read_only(ro, monkeypatch)
@@ -544,8 +493,6 @@ def test_a_read_only_out_folder_is_refused_before_any_work(tmp_path, capsys, mon
 
 
 def test_training_closes_with_a_short_table_and_writes_summary_json(tmp_path, capsys):
-    from train import train as train_cli
-
     out = tmp_path / "run"
     capsys.readouterr()
     assert train_cli.main(TRAIN_BASE + FIXED_DECAY + ["--out", str(out), "--steps", "100", "--eval-every", "50",
@@ -568,9 +515,6 @@ def test_training_closes_with_a_short_table_and_writes_summary_json(tmp_path, ca
 
 
 def test_evaluate_and_compare_say_where_they_wrote(tmp_path, capsys, monkeypatch, run_dir):
-    from eval import compare
-    from eval import evaluate as ev
-
     capsys.readouterr()
     assert ev.main([run_dir, "--no-figures", "--episodes", "1", "--out", str(tmp_path / "ev")]) == 0
     assert f"wrote {tmp_path / 'ev'} (metrics.json;" in capsys.readouterr().err
@@ -586,8 +530,6 @@ def test_evaluate_and_compare_say_where_they_wrote(tmp_path, capsys, monkeypatch
 
 def _mid_sentence_breaks(text: str) -> list[tuple[str, str]]:
     """Pairs of help-text lines where the next line's first word would have fitted on the first."""
-    import re
-
     lines = [ln.rstrip() for ln in text.splitlines()]
     desc = {ln for ln in lines if re.match(r"^ {6,}\S", ln) and not ln.lstrip().startswith("-")}
     width = max(len(ln) for ln in desc)
@@ -596,11 +538,6 @@ def _mid_sentence_breaks(text: str) -> list[tuple[str, str]]:
 
 
 def test_help_is_wrapped_by_the_terminal_not_by_the_source_lines(monkeypatch, capsys):
-    from commq_mjx import cli
-    from eval.compare import CompareArgs
-    from eval.evaluate import EvalCLI
-    from train.train import TrainArgs
-
     monkeypatch.setenv("COLUMNS", "80")
     for cls in (TrainArgs, EvalCLI, CompareArgs):
         with pytest.raises(SystemExit):
@@ -610,8 +547,6 @@ def test_help_is_wrapped_by_the_terminal_not_by_the_source_lines(monkeypatch, ca
 
 
 def test_evaluation_says_a_learner_option_cannot_be_overridden(capsys, run_dir):
-    from eval import evaluate as ev
-
     for argv, field in ((["--discretizer.goal-sectors", "4"], "a learner option (discretizer.goal_sectors=8 "),
                         (["--learner.dqn.lr=0.1"], "a learner option (learner.dqn.lr="),
                         (["--steps", "100"], "a training-loop option (loop.steps=50 ")):

@@ -3,6 +3,7 @@ setting checked against them, and imports that keep the schema under the layout.
 
 import ast
 import dataclasses
+import glob
 import os
 import typing
 
@@ -74,8 +75,6 @@ def test_the_schema_stands_under_the_layout_and_the_face_defines_nothing():
 
 def test_no_library_module_imports_an_app():
     """train/, eval/ and bench/ stand on the library, never under it."""
-    import glob
-
     apps = ("train", "eval", "bench")
     for path in glob.glob(os.path.join(ROOT, "commq_mjx", "**", "*.py"), recursive=True):
         rel = os.path.relpath(path, ROOT)

@@ -1,12 +1,19 @@
 """The world: shapes, unicycle motion, arena bounds, placement, determinism, both layouts."""
 
+import ast
+import glob
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from commq_mjx import control, layout
-from commq_mjx.config import RunConfig, ScenarioConfig, validate
+from commq_mjx.config import ControlConfig, RunConfig, ScenarioConfig, validate
+from commq_mjx.env import CommqNavEnv
+from commq_mjx.layout import obstacle_clearance, scenario_layout
+from tests.conftest import ROOT, SMALL
 
 KEY = jax.random.PRNGKey(0)
 
@@ -134,8 +141,6 @@ def test_initial_placement_never_overlaps_and_stays_in_regions(small):
     p = np.asarray(states.info["world"].pos)
     d = np.linalg.norm(p[:, :, None] - p[:, None, :], axis=-1) + np.eye(cfg.num_robots) * 1e9
     assert d.min() > 2 * cfg.robot_radius
-    from commq_mjx.layout import obstacle_clearance
-    from commq_mjx.layout import scenario_layout
     lay = scenario_layout(cfg)
     labels = cfg.assigned_labels
     lo = lay.deploy_centers[labels] - lay.deploy_half[labels]
@@ -209,8 +214,6 @@ def test_invalid_scenario_values_raise_naming_the_field(field, value):
 
 
 def test_fewer_robots_than_communities_and_overfull_regions_raise():
-    from commq_mjx.env import CommqNavEnv
-
     with pytest.raises(ValueError, match="num_robots"):
         ScenarioConfig(num_robots=3, num_communities=5)
     overfull = ScenarioConfig(num_robots=400, num_communities=3, region_half_size=2.0)  # its layout refuses it
@@ -233,10 +236,6 @@ def test_scenarios_build_for_paper_ranges():
 def test_a_restored_checkpoint_with_the_filter_steps_exactly_as_the_original():
     """A checkpoint keeps the world without the filter's surfaces (they follow from the
     positions); the restored state rebuilds them and steps bit for bit as the one saved."""
-    from commq_mjx.config import ControlConfig
-    from commq_mjx.env import CommqNavEnv
-    from tests.conftest import SMALL
-
     env = CommqNavEnv(ScenarioConfig(**SMALL), control=ControlConfig(safety_filter=True))
     reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
     a = jnp.full((2, env.num_robots), 12, jnp.int32)
@@ -250,8 +249,6 @@ def test_a_restored_checkpoint_with_the_filter_steps_exactly_as_the_original():
 
 def _project_imports(path: str) -> set:
     """The commq_mjx modules a file imports anywhere in it (`from commq_mjx import x` as commq_mjx.x)."""
-    import ast
-
     out = set()
     for n in ast.walk(ast.parse(open(path).read())):
         if isinstance(n, ast.Import):
@@ -264,11 +261,6 @@ def _project_imports(path: str) -> set:
 def test_the_library_imports_no_cycle_and_the_world_stands_on_its_stages():
     """No library module imports itself back through others; the stages sit under the env (none
     imports it or what stands on it), and the neighbour structure under every pairwise quantity."""
-    import glob
-    import os
-
-    from tests.conftest import ROOT
-
     mods = {}
     for path in glob.glob(os.path.join(ROOT, "commq_mjx", "**", "*.py"), recursive=True):
         name = os.path.relpath(path, ROOT)[:-3].replace(os.sep, ".").removesuffix(".__init__")

@@ -11,8 +11,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from commq_mjx import comparison
 from commq_mjx import metrics as M
+from commq_mjx.benchmarks import solution_point
+from commq_mjx.comparison import p_floor, permutation_p, summarize
+from commq_mjx.metrics import convergence
+from eval import compare as cmp
 from eval import evaluate as ev
+from eval import report
 from tests.conftest import ROOT, snapshot, train_tiny
 
 KEY = jax.random.PRNGKey(0)
@@ -146,8 +152,6 @@ def test_compare_quick_runs_reuses_and_reports(tmp_path, monkeypatch):
     """The quick form (shortened further by flags, which it honours) trains each arm's seeds in
     one program, reports intervals, convergence and curves, reuses finished runs, and a
     comparison cut short leaves a report of the arms it finished."""
-    from eval import compare as cmp
-
     argv = QUICKER + ["--arms", "controller", "community-system", "fair-baseline-system",
                       "--runs-dir", str(tmp_path / "runs")]
     args, arms = cmp._parse(argv)
@@ -206,8 +210,6 @@ def test_compare_quick_runs_reuses_and_reports(tmp_path, monkeypatch):
 
 
 def test_compare_rejects_bad_options_before_training(tmp_path, capsys):
-    from eval import compare as cmp
-
     r = ["--runs-dir", str(tmp_path / "r")]
     for bad, word in ((["--settings", "30,3"], "settings='30,3' is invalid"),
                       (["--settings", "20,3,0.3", "2,5,0.3"], "num_communities"),
@@ -222,8 +224,6 @@ def test_compare_rejects_bad_options_before_training(tmp_path, capsys):
 
 def test_arms_are_run_config_overrides(tmp_path):
     """Built-in arms and groups, an arm from the command line and one from a config file."""
-    from eval import compare as cmp
-
     (tmp_path / "c.yaml").write_text("loop:\n  steps: 400\narms:\n  lam6: {community.lam: 0.6}\n")
     args, arms = cmp._parse(["--arms", "full", "lam6", "--arm", "tight:control.safety_margin=0.3",
                              "--pair", "lam6:tight", "--config", str(tmp_path / "c.yaml"),
@@ -248,8 +248,6 @@ def test_arms_are_run_config_overrides(tmp_path):
 
 def test_repeated_list_options_add_up_instead_of_replacing(tmp_path):
     """`--arm A --arm B` (and --pair, --arms) keep both: the parser alone would keep the last."""
-    from eval import compare as cmp
-
     args, arms = cmp._parse(["--arms", "controller", "--arms", "dqn-system", "--arm", "g95:learner.gamma=0.95",
                              "--steps", "400", "--arm", "e60:scenario.episode_steps=600", "--pair", "dqn-system:g95",
                              "--pair", "dqn-system:e60", "--runs-dir", str(tmp_path)])
@@ -261,8 +259,6 @@ def test_repeated_list_options_add_up_instead_of_replacing(tmp_path):
 
 
 def test_convergence_finds_a_plateau_at_40_percent():
-    from commq_mjx.metrics import convergence
-
     steps = np.arange(0, 10001, 250)
     curve = np.minimum(steps / 4000.0, 1.0) * 0.8 + 0.1  # rises linearly, flat from 40 % of training
     rng = np.random.default_rng(0)
@@ -275,10 +271,6 @@ def test_convergence_finds_a_plateau_at_40_percent():
 
 
 def test_sweep_summary_marks_significant_cells(tmp_path):
-    from commq_mjx import comparison
-    from eval import compare as cmp
-    from eval import report
-
     args, _ = cmp._parse(["--arms", "tabular", "--settings", "20,3,0.3", "40,5,0.6", "--runs-dir", str(tmp_path)])
     plan = cmp.make_plan(args)
     found = {}
@@ -296,8 +288,6 @@ def test_sweep_summary_marks_significant_cells(tmp_path):
 
 
 def test_permutation_p_floor_matches_the_test():
-    from commq_mjx.comparison import p_floor, permutation_p
-
     assert p_floor(3, 3) == pytest.approx(0.1) and p_floor(5, 5) == pytest.approx(2 / 252)
     # fully separated samples reach the floor, and never go below it
     assert permutation_p([10, 11, 12], [1, 2, 3]) == pytest.approx(p_floor(3, 3), abs=0.01)
@@ -305,8 +295,6 @@ def test_permutation_p_floor_matches_the_test():
 
 
 def test_bootstrap_summary_by_hand():
-    from commq_mjx.comparison import permutation_p, summarize
-
     s = summarize([1.0, 2.0, 3.0, 4.0, 100.0])
     assert s["mean"] == 22.0 and 2.0 <= s["iqm"] <= 3.5 and s["ci95"][0] < 22.0 < s["ci95"][1]
     assert summarize([None, float("nan")])["n"] == 0
@@ -315,8 +303,6 @@ def test_bootstrap_summary_by_hand():
 
 
 def test_time_to_solution_reads_the_mean_curve_and_never_counts_a_decline():
-    from commq_mjx.benchmarks import solution_point
-
     def curve(success_by_seed):  # {step: [success of each seed]}, wall clock 10 s per evaluation
         return [{"train/env_steps": s, "seed": k, "eval/success_rate": v, "time/wall_s": 30.0 + 10 * i + k}
                 for i, (s, vs) in enumerate(sorted(success_by_seed.items())) for k, v in enumerate(vs)]

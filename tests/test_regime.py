@@ -4,15 +4,22 @@ The controller arm and the fair pair in a quick comparison: tests/test_eval.py."
 
 import math
 import os
+import shutil
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import yaml
 
-from commq_mjx import layout
+from commq_mjx import agents, layout
+from commq_mjx.agents.base import EnvSpec, Observation
+from commq_mjx.agents.scripted import goal_seeking
 from commq_mjx.config import RunConfig, ScenarioConfig, load_file, resolve
+from commq_mjx.env import CommqNavEnv
+from eval.evaluate import EvalArgs, evaluate
 from tests.conftest import ROOT, train_tiny
+from train import train as tr
 
 
 def test_time_limit_rule_by_hand_on_parallel_paths():
@@ -50,8 +57,6 @@ def test_time_limit_rule_by_hand_on_the_crossing():
 
 
 def test_the_env_truncates_at_the_derived_limit():
-    from commq_mjx.env import CommqNavEnv
-
     cfg = ScenarioConfig(name="formation", num_robots=2, num_communities=2, arena_size=20.0, region_half_size=2.0,
                          time_limit_factor=0.1)  # ceil(0.1 * 16.52 / 0.1) = 17 decisions
     env = CommqNavEnv(cfg)
@@ -81,8 +86,6 @@ def test_table1_preset_holds_the_papers_values_and_the_defaults_depart_where_doc
 
 
 def test_a_preset_is_one_flag_away_and_a_wrong_name_is_one_line(capsys):
-    from train import train as tr
-
     assert tr.main(["--config", "table1", "--print-config"]) == 0
     out = capsys.readouterr().out
     assert "gamma: 0.95" in out and "alpha: 0.1" in out
@@ -97,21 +100,13 @@ def test_epsilon_decays_over_a_fraction_of_the_run_and_a_resumed_run_keeps_it(tm
     assert resolve(resolve(run).replace(**{"loop.steps": 4000})).learner.eps_decay_steps == 250
     out = tmp_path / "r"
     train_tiny(out, **{"learner.eps_decay_steps": None, "loop.steps": 100})
-    import yaml
-
     assert yaml.safe_load((out / "run.yaml").read_text())["learner"]["eps_decay_steps"] == 40
-    from train import train as tr
-
     assert tr.main(["--out", str(out), "--resume", "--steps", "200", "--no-progress", "--no-tensorboard"]) == 0
     stored = yaml.safe_load((out / "run.yaml").read_text())
     assert stored["learner"]["eps_decay_steps"] == 40 and stored["loop"]["steps"] == 200
 
 
 def test_scripted_policy_turns_toward_the_goal_and_slows_near_it():
-    from commq_mjx.agents.base import EnvSpec, Observation
-    from commq_mjx.agents.scripted import goal_seeking
-    from commq_mjx import agents
-
     spec = EnvSpec(num_robots=3, num_actions=15, num_states=1, observation_size=13, arena_size=50.0,
                    max_speed=1.0, max_turn_rate=1.0)
     f = np.zeros((3, 13), np.float32)
@@ -132,10 +127,6 @@ def test_scripted_policy_turns_toward_the_goal_and_slows_near_it():
 def test_a_run_directory_of_the_previous_version_still_evaluates(tmp_path):
     """tests/data/run-v0.2 is the default run as the previous version wrote it (60 s episodes,
     gamma 0.95, a fixed epsilon decay, none of the newer fields): it evaluates as it was trained."""
-    import shutil
-
-    from eval.evaluate import EvalArgs, evaluate
-
     old = tmp_path / "old"
     shutil.copytree(os.path.join(ROOT, "tests", "data", "run-v0.2"), old)
     res = evaluate(EvalArgs(str(old), episodes=2, figures=False, out=str(tmp_path / "ev")))

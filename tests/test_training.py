@@ -4,17 +4,21 @@ bad input."""
 import dataclasses
 import json
 import os
+import socket
 import subprocess
 import sys
 
 import jax
 import numpy as np
 import pytest
+import yaml
 
-from commq_mjx import driver
+from commq_mjx import driver, training
 from commq_mjx.agents import tabular
 from commq_mjx.checkpoint import CheckpointError, RunCheckpoints
+from commq_mjx.config import identity, load_file
 from commq_mjx.runs import RunError
+from eval import evaluate as ev
 from tests.conftest import ROOT, TINY, restore_final, returns, rows, snapshot, tiny_run, train_tiny
 from train import train as train_cli
 
@@ -86,8 +90,6 @@ def test_seed_k_of_a_multi_seed_program_is_the_run_of_seed_k_alone(tmp_path, age
 
 
 def test_save_restore_round_trip_and_contents(tmp_path):
-    from commq_mjx import training
-
     run, _ = train_tiny(tmp_path / "run", **{"loop.steps": 100})
     state, meta = restore_final(run, tmp_path / "run")
     assert meta["run"]["scenario"]["num_robots"] == 4 and meta["agent"] == "community" and meta["format"] == 2
@@ -127,8 +129,6 @@ def test_existing_run_dir_is_never_overwritten_unasked(tmp_path):
 def test_overwrite_swaps_the_new_run_in_only_once_it_has_saved(tmp_path, monkeypatch):
     """A replacing run that fails before its first checkpoint leaves the old run as it was and
     no staging folder behind; one that saves replaces it."""
-    from commq_mjx import training
-
     run, _ = train_tiny(tmp_path / "run", **{"loop.steps": 50, "loop.checkpoint_every": 50})
     before = snapshot(tmp_path / "run")
 
@@ -151,8 +151,6 @@ def test_overwrite_swaps_the_new_run_in_only_once_it_has_saved(tmp_path, monkeyp
 
 
 def test_corrupted_or_mismatched_checkpoint_raises_and_writes_nothing(tmp_path):
-    from commq_mjx import training
-
     run, _ = train_tiny(tmp_path / "run", **{"loop.steps": 50, "loop.checkpoint_every": 50})
     d = str(tmp_path / "run")
     before = snapshot(d)
@@ -220,10 +218,6 @@ def test_overwrite_with_any_invalid_option_touches_nothing(tmp_path, capsys):
 def test_config_file_and_flags_give_the_same_run(tmp_path, capsys):
     """--print-config shows nested flags; the same values read from YAML or TOML give the same
     run identity; flags override the file."""
-    import yaml
-
-    from commq_mjx.config import identity, load_file
-
     argv = ["--community.collision-penalty", "2", "--control.safety-filter", "--print-config"]
     assert train_cli.main(argv) == 0
     printed = yaml.safe_load(capsys.readouterr().out)
@@ -256,8 +250,6 @@ def test_old_format_checkpoint_fails_in_one_line(tmp_path, capsys):
     meta = json.loads(meta_path.read_text())
     old = {k: v for k, v in meta.items() if k != "run"}
     meta_path.write_text(json.dumps({**old, "format": 1, "train_args": {"agent": "community"}}))
-    from eval import evaluate as ev
-
     capsys.readouterr()
     assert ev.main([str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -313,8 +305,6 @@ sys.exit(main({argv!r}))
 
 
 def _free_port():
-    import socket
-
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -323,8 +313,6 @@ def _free_port():
 def test_two_processes_learn_what_one_process_with_four_devices_learns(tmp_path):
     """--distributed, really run: two processes on this machine (coordinator on 127.0.0.1, two
     forced CPU devices each) train the same run as one process with four devices."""
-    from tests.conftest import restore_final, tiny_run
-
     flags = ["--agent", "community", "--formation-blend", "0", "--safety-filter", "False",
              "--scenario", "formation", "--num-robots", "4", "--num-communities", "2", "--arena-size", "20",
              "--region-half-size", "2", "--episode-steps", "200", "--num-worlds", "8", "--steps", "100", "--chunk", "50",

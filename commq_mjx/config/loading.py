@@ -5,13 +5,23 @@ keywords, and a stored run's identity with the policy of what may change when it
 from __future__ import annotations
 
 import dataclasses
+import os
+import tomllib
 from typing import Any
+
+import yaml
 
 from commq_mjx import agents, experiments
 from commq_mjx.checks import require
-from commq_mjx.config.schema import (LEARNER_PARTS, CommunityConfig, ControlConfig, DiscretizerConfig, RunConfig,
-                                     ScenarioConfig, apply_overrides)
-
+from commq_mjx.config.schema import (
+    LEARNER_PARTS,
+    CommunityConfig,
+    ControlConfig,
+    DiscretizerConfig,
+    RunConfig,
+    ScenarioConfig,
+    apply_overrides,
+)
 
 # ----------------------------------------------------------------------------- dicts and files
 
@@ -60,8 +70,6 @@ def flatten(d: dict, prefix: str = "") -> dict:
 def read_file(path: str) -> dict:
     """The mapping in a YAML (.yaml, .yml) or TOML (.toml) file, or in a shipped preset named
     without extension (`table1`: `experiments.presets()`)."""
-    import os
-
     ext = os.path.splitext(path)[1].lower()
     if not ext and not os.path.exists(path):
         preset = experiments.preset_path(path)
@@ -72,13 +80,9 @@ def read_file(path: str) -> dict:
             f"a .yaml, .yml or .toml file or a preset: one of {experiments.presets()}")
     try:
         if ext == ".toml":
-            import tomllib
-
             with open(path, "rb") as f:
                 d = tomllib.load(f)
         else:
-            import yaml
-
             with open(path) as f:
                 d = yaml.safe_load(f) or {}
     except OSError as e:
@@ -96,8 +100,6 @@ def load_file(path: str, base: RunConfig | None = None) -> RunConfig:
 
 
 def dump_yaml(run: RunConfig) -> str:
-    import yaml
-
     return yaml.safe_dump(to_dict(run), sort_keys=False, default_flow_style=None)
 
 
