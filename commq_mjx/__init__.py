@@ -5,8 +5,15 @@ is registered with Brax as `commq_nav` when `commq_mjx.env` is imported (or `com
 is first used).
 """
 
-from commq_mjx.config import (CommunityConfig, ControlConfig, DiscretizerConfig, LearnerConfig, LoopConfig,
-                              RunConfig, ScenarioConfig)
+from commq_mjx.config import (
+    CommunityConfig,
+    ControlConfig,
+    DiscretizerConfig,
+    LearnerConfig,
+    LoopConfig,
+    RunConfig,
+    ScenarioConfig,
+)
 from commq_mjx.geometry import Obstacle
 
 __version__ = "0.2.0"

@@ -6,5 +6,5 @@ import contextlib
 import io
 
 with contextlib.redirect_stdout(io.StringIO()):
-    from mujoco import mjx  # noqa: F401
     import brax.envs  # noqa: F401
+    from mujoco import mjx  # noqa: F401

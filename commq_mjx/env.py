@@ -18,8 +18,9 @@ as `commq_nav`.
 
 from __future__ import annotations
 
-import commq_mjx._mjx  # noqa: F401  (first: quiets MJX's import)
 import dataclasses
+
+import commq_mjx._mjx  # noqa: F401  (first: quiets MJX's import)
 
 import jax
 import jax.numpy as jnp
@@ -27,8 +28,16 @@ from brax import envs as _brax_envs
 from brax.envs.base import Env, State
 
 from commq_mjx import control, features, reward
-from commq_mjx.config import (CommunityConfig, ControlConfig, DiscretizerConfig, LearnerConfig, RunConfig,
-                              ScenarioConfig, check_control_against, split_overrides)
+from commq_mjx.config import (
+    CommunityConfig,
+    ControlConfig,
+    DiscretizerConfig,
+    LearnerConfig,
+    RunConfig,
+    ScenarioConfig,
+    check_control_against,
+    split_overrides,
+)
 from commq_mjx.stages import commands, episode, events, physics, sensing, start
 from commq_mjx.stages.episode import FILTER_METRICS, STEP_METRICS  # noqa: F401  (their home for callers)
 from commq_mjx.stages.spec import Spec

@@ -56,8 +56,7 @@ def summarize(env, traj: dict, final: dict) -> dict:
 def summarize_seeds(env, traj: dict, final: dict) -> list[dict]:
     """`summarize` for each seed of a seed-batched rollout."""
     s = traj["running"].shape[0]
-    return [summarize(env, jax.tree.map(lambda x: x[k], traj), jax.tree.map(lambda x: x[k], final))
-            for k in range(s)]
+    return [summarize(env, *jax.tree.map(lambda x, k=k: x[k], (traj, final))) for k in range(s)]
 
 
 def mean_over_seeds(per_seed: list[dict]) -> dict:

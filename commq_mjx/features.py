@@ -15,7 +15,8 @@ import jax
 import jax.numpy as jnp
 
 from commq_mjx.config import DiscretizerConfig
-from commq_mjx.layout import formation_places, rotate as _rotate
+from commq_mjx.layout import formation_places
+from commq_mjx.layout import rotate as _rotate
 from commq_mjx.network import segment_mean
 
 

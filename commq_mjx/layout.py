@@ -18,7 +18,6 @@ import dataclasses
 
 import numpy as np
 
-
 PLACEMENT_GAP = 0.2  # metres between the discs of neighbouring placement cells
 PLACEMENT_JITTER = PLACEMENT_GAP / 2 - 0.01  # largest per-axis jitter that keeps robots apart
 

@@ -28,9 +28,10 @@ def actuator_gains(cfg: ScenarioConfig) -> tuple[float, float]:
 
 
 def _robot_xml(i: int, cfg: ScenarioConfig) -> str:
+    yaw = ROBOT_YAW_INERTIA
     return f"""
     <body name="robot{i}" pos="0 0 {ROBOT_Z}">
-      <inertial pos="0 0 0" mass="{ROBOT_MASS}" diaginertia="{ROBOT_YAW_INERTIA} {ROBOT_YAW_INERTIA} {ROBOT_YAW_INERTIA}"/>
+      <inertial pos="0 0 0" mass="{ROBOT_MASS}" diaginertia="{yaw} {yaw} {yaw}"/>
       <joint name="x{i}" type="slide" axis="1 0 0"/>
       <joint name="y{i}" type="slide" axis="0 1 0"/>
       <joint name="yaw{i}" type="hinge" axis="0 0 1"/>

@@ -17,6 +17,8 @@ from __future__ import annotations
 import math
 from typing import Any, Callable
 
+import commq_mjx._mjx  # noqa: F401  (first: quiets MJX's import)
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -25,7 +27,6 @@ from flax import struct
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-import commq_mjx._mjx  # noqa: F401  (first: quiets MJX's import)
 from commq_mjx import agents
 from commq_mjx.agents.base import Agent, EnvSpec, Transition, observation
 from commq_mjx.config import RunConfig, resolve

@@ -8,6 +8,7 @@ new random initial state at each reset instead (MuJoCo Playground's `full_reset=
 from __future__ import annotations
 
 import commq_mjx._mjx  # noqa: F401  (first: quiets MJX's import)
+
 import jax
 import jax.numpy as jnp
 from brax.envs.base import State, Wrapper

@@ -269,7 +269,8 @@ def _parse(argv: list[str]) -> tuple[CompareArgs, dict]:
         raw = read_file(where.config)
         file_arms = raw.pop("arms", {})
         if not isinstance(file_arms, dict):
-            raise ValueError(f"arms={file_arms!r} in {where.config} is invalid: allowed a mapping NAME: {{field: value}}")
+            raise ValueError(f"arms={file_arms!r} in {where.config} is invalid: "
+                             "allowed a mapping NAME: {field: value}")
         base = from_dict(raw, base)
     default = CompareArgs(run=base, episodes=4 if where.quick else CompareArgs.episodes)
     args = cli.parse(CompareArgs, argv, default=default)
@@ -319,7 +320,8 @@ def _main(argv) -> int:
     args, file_arms = _parse(list(sys.argv[1:] if argv is None else argv))
     if args.merge:
         out = args.out or os.path.join(args.runs_dir, "report")
-        tags = tuple(n for n in (os.listdir(out) if os.path.isdir(out) else ()) if re.fullmatch(r"n\d+-k\d+-lam[\d.]+", n))
+        tags = tuple(n for n in (os.listdir(out) if os.path.isdir(out) else ())
+                     if re.fullmatch(r"n\d+-k\d+-lam[\d.]+", n))
         check_output_dir(out, "out", replaceable=REPORT_NAMES + tags)
         print(wrote(out, list(merge_reports(args.merge, out))), file=sys.stderr)
         return 0

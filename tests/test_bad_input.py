@@ -34,7 +34,8 @@ from tests.conftest import ROOT, SMALL, rows, snapshot, train_tiny
 from train import train as train_cli
 from train.train import TrainArgs
 
-TRAIN_BASE = ["--agent", "community", "--formation-blend", "0", "--safety-filter", "False", "--scenario", "formation", "--num-robots", "4", "--num-communities", "2", "--arena-size", "20",
+TRAIN_BASE = ["--agent", "community", "--formation-blend", "0", "--safety-filter", "False", "--scenario", "formation",
+              "--num-robots", "4", "--num-communities", "2", "--arena-size", "20",
               "--region-half-size", "2", "--episode-steps", "100", "--num-worlds", "4", "--steps", "50",
               "--chunk", "50", "--checkpoint-every", "50", "--eval-every", "0", "--no-progress", "--no-tensorboard"]
 

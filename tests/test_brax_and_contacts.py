@@ -11,7 +11,6 @@ import commq_mjx
 from commq_mjx.config import Obstacle, ScenarioConfig
 from commq_mjx.env import CommqNavEnv
 from commq_mjx.wrappers import FreshAutoResetWrapper
-
 from tests.conftest import SMALL
 
 KEY = jax.random.PRNGKey(0)

@@ -169,7 +169,7 @@ def test_head_on_crossing_1000_trials(safety_envs):
     pos, heading, goal = _head_on(jax.random.PRNGKey(11), TRIALS)
     keys = jax.random.split(KEY, TRIALS)
     res = {}
-    for name, (env, reset_to, run) in safety_envs.items():
+    for name, (_, reset_to, run) in safety_envs.items():
         final, m = run(reset_to(keys, pos, heading, goal))
         res[name] = (jax.tree.map(np.asarray, m), np.asarray(final.info["world"].arrived))
     m_on, arrived_on = res["on"]

@@ -1,6 +1,5 @@
 """Evaluation: metrics by hand, a tiny run evaluated in a fresh process, and robustness."""
 
-import dataclasses
 import json
 import os
 import subprocess

@@ -6,10 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from commq_mjx import features, metrics, network, reward
-from commq_mjx.config import CommunityConfig, ScenarioConfig
+from commq_mjx.config import CommunityConfig
 from commq_mjx.env import CommqNavEnv
-
-from tests.conftest import SMALL
 
 KEY = jax.random.PRNGKey(0)
 
@@ -121,7 +119,7 @@ def test_detected_labels_inside_jitted_vmapped_step_without_retracing(small_dete
     states = j.vreset(jax.random.split(KEY, 4))
     labels0 = np.asarray(states.info["world"].labels)
     # The two deployment regions are far apart: detection finds (at least) that split.
-    assert all(len(set(l[:3]) & set(l[3:])) == 0 for l in labels0)
+    assert all(len(set(lab[:3]) & set(lab[3:])) == 0 for lab in labels0)
     a = jnp.full((4, env.num_robots), 7, jnp.int32)
     states = j.vstep(states, a)
     size = j.vstep._cache_size()

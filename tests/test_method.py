@@ -4,12 +4,10 @@ formation shaping, the danger-aware state, and the live safety layer."""
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from commq_mjx import assignment, features
 from commq_mjx.config import CommunityConfig, ControlConfig, DiscretizerConfig, ScenarioConfig
 from commq_mjx.env import CommqNavEnv
-
 from tests.conftest import SMALL
 
 KEY = jax.random.PRNGKey(0)

@@ -108,7 +108,7 @@ def _graph_both(pos, comm_range, capacity=64):
 @pytest.mark.parametrize("num_labels", [5, 40])  # the per-label-bits and the scatter forms
 def test_graph_quantities_on_lists_equal_the_all_pairs_ones_and_networkx(num_labels):
     rng = np.random.default_rng(4)
-    for trial in range(6):
+    for _ in range(6):
         pos, _ = planted_points(rng, groups=3, per=20)
         pos = jnp.asarray(pos + 20.0, jnp.float32)
         c, adj_l, adj = _graph_both(pos, 6.0)
@@ -284,7 +284,7 @@ def test_pairs_beyond_the_filter_reach_never_change_its_output():
                                  sensing_range=3.0)
     assert 2.0 < reach < 3.0
     n = 120
-    for trial in range(5):
+    for _ in range(5):
         pos = jnp.asarray(rng.uniform(0, 9, (n, 2)), jnp.float32)  # dense: many pairs between reach and 3 m
         head = jnp.asarray(rng.uniform(-np.pi, np.pi, n), jnp.float32)
         cmd = jnp.asarray(np.stack([rng.uniform(0, 1, n), rng.uniform(-1, 1, n)], 1), jnp.float32)

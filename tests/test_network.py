@@ -54,7 +54,7 @@ def graphs():
 
 def test_modularity_matches_networkx(graphs):
     adj_all, truth, control = graphs
-    mod = jax.jit(lambda a, l: network.modularity(a, l, N))
+    mod = jax.jit(lambda a, lab: network.modularity(a, lab, N))
     rng = np.random.default_rng(1)
     for i in range(20):
         adj = adj_all[i] if i % 2 == 0 else control[i]
@@ -99,7 +99,7 @@ def test_detection_reaches_louvain_modularity_on_planted_graphs(detect_batch, gr
 def test_detection_warm_start_keeps_identities(detect_batch, graphs):
     adj, truth, _ = graphs
     labels = np.asarray(detect_batch(jnp.asarray(adj[:4]), jax.random.split(jax.random.PRNGKey(0), 4)))
-    warm = jax.jit(jax.vmap(lambda a, l, k: network.detect_communities(a, l, k, 8)))
+    warm = jax.jit(jax.vmap(lambda a, lab, k: network.detect_communities(a, lab, k, 8)))
     again = np.asarray(warm(jnp.asarray(adj[:4]), jnp.asarray(labels, jnp.int32),
                             jax.random.split(jax.random.PRNGKey(9), 4)))
     # The same graph, warm-started: a converged partition stays put, ids included.

@@ -10,12 +10,11 @@ import numpy as np
 import pytest
 
 from commq_mjx import agents, driver, training
-from commq_mjx.agents import dqn, ippo, pqn, tabular
+from commq_mjx.agents import dqn, tabular
 from commq_mjx.agents.base import EnvSpec, Observation, Transition, observation
 from commq_mjx.agents.rollouts import gae, lambda_returns, trace_lambdas
 from commq_mjx.config import resolve
 from tests.conftest import learner_config, restore_final, rows, tiny_run, train_tiny
-
 
 # ----------------------------------------------------------------------------- T = 1 is today's loop
 

@@ -1,7 +1,6 @@
 """Training loop, checkpoints, resume, seeds in one program, sharding, and the CLI's handling of
 bad input."""
 
-import dataclasses
 import json
 import os
 import socket
@@ -19,7 +18,7 @@ from commq_mjx.checkpoint import CheckpointError, RunCheckpoints
 from commq_mjx.config import identity, load_file
 from commq_mjx.runs import RunError
 from eval import evaluate as ev
-from tests.conftest import ROOT, TINY, restore_final, returns, rows, snapshot, tiny_run, train_tiny
+from tests.conftest import ROOT, restore_final, returns, rows, snapshot, tiny_run, train_tiny
 from train import train as train_cli
 
 LEARNING_MARGIN = {"baseline": 5.0, "community": 5.0}  # observed: 14 and 15
@@ -145,7 +144,8 @@ def test_overwrite_swaps_the_new_run_in_only_once_it_has_saved(tmp_path, monkeyp
     new = run.replace(**{"loop.steps": 100, "loop.eval_every": 50, "loop.eval_episodes": 1})
     driver.train(new, str(tmp_path / "run"), overwrite=True, progress=False, tensorboard=True)
     assert [r["train/env_steps"] for r in rows(tmp_path / "run")] == [50, 100]
-    assert [json.loads(x)["train/env_steps"] for x in (tmp_path / "run" / "curve.jsonl").read_text().splitlines()] == [0, 50, 100]
+    curve = (tmp_path / "run" / "curve.jsonl").read_text().splitlines()
+    assert [json.loads(x)["train/env_steps"] for x in curve] == [0, 50, 100]
     assert os.listdir(tmp_path / "run" / "tb" / "seed0")
     assert sorted(os.listdir(tmp_path)) == ["run"]
 
@@ -176,7 +176,8 @@ def test_corrupted_or_mismatched_checkpoint_raises_and_writes_nothing(tmp_path):
 
 
 def _tiny_flags(out):
-    return ["--agent", "community", "--formation-blend", "0", "--safety-filter", "False", "--scenario", "formation", "--num-robots", "4", "--num-communities", "2", "--arena-size", "20",
+    return ["--agent", "community", "--formation-blend", "0", "--safety-filter", "False", "--scenario", "formation",
+            "--num-robots", "4", "--num-communities", "2", "--arena-size", "20",
             "--region-half-size", "2", "--episode-steps", "200", "--num-worlds", "16", "--steps", "100",
             "--chunk", "50", "--checkpoint-every", "50", "--eval-every", "0", "--out", str(out), "--no-progress",
             "--no-tensorboard"]
@@ -315,8 +316,8 @@ def test_two_processes_learn_what_one_process_with_four_devices_learns(tmp_path)
     forced CPU devices each) train the same run as one process with four devices."""
     flags = ["--agent", "community", "--formation-blend", "0", "--safety-filter", "False",
              "--scenario", "formation", "--num-robots", "4", "--num-communities", "2", "--arena-size", "20",
-             "--region-half-size", "2", "--episode-steps", "200", "--num-worlds", "8", "--steps", "100", "--chunk", "50",
-             "--checkpoint-every", "50", "--eval-every", "50", "--no-progress", "--no-tensorboard"]
+             "--region-half-size", "2", "--episode-steps", "200", "--num-worlds", "8", "--steps", "100",
+             "--chunk", "50", "--checkpoint-every", "50", "--eval-every", "50", "--no-progress", "--no-tensorboard"]
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     port = _free_port()
     procs = []
@@ -331,7 +332,8 @@ def test_two_processes_learn_what_one_process_with_four_devices_learns(tmp_path)
     finally:
         for p in procs:
             p.kill()
-    one = subprocess.run([sys.executable, "-c", _MP_SCRIPT.format(root=ROOT, argv=flags + ["--out", str(tmp_path / "one")])],
+    script = _MP_SCRIPT.format(root=ROOT, argv=flags + ["--out", str(tmp_path / "one")])
+    one = subprocess.run([sys.executable, "-c", script],
                          cwd=ROOT, env={**env, "XLA_FLAGS": "--xla_force_host_platform_device_count=4"},
                          capture_output=True, text=True, timeout=600)
     assert one.returncode == 0, one.stderr[-2000:]

@@ -29,7 +29,16 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from commq_mjx.agents.base import Agent, EnvSpec, LearnerConfig, LearnerSpec, Transition, epsilon_greedy, linear_epsilon, rollout_steps
+from commq_mjx.agents.base import (
+    Agent,
+    EnvSpec,
+    LearnerConfig,
+    LearnerSpec,
+    Transition,
+    epsilon_greedy,
+    linear_epsilon,
+    rollout_steps,
+)
 from commq_mjx.checks import Part, counts, is_integer, positive, require, short, unit
 
 

@@ -30,7 +30,16 @@ import optax
 from flax import struct
 from flax.linen.initializers import constant, orthogonal
 
-from commq_mjx.agents.base import Agent, EnvSpec, LearnerConfig, LearnerSpec, Observation, Transition, masked_mean, rollout_steps
+from commq_mjx.agents.base import (
+    Agent,
+    EnvSpec,
+    LearnerConfig,
+    LearnerSpec,
+    Observation,
+    Transition,
+    masked_mean,
+    rollout_steps,
+)
 from commq_mjx.agents.rollouts import flat_samples, gae, minibatch_epochs, trace_lambdas
 from commq_mjx.checks import Part, counts, is_integer, nonnegative, positive, require, unit
 

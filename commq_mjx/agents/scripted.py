@@ -18,7 +18,6 @@ from flax import struct
 
 from commq_mjx.agents.base import Agent, EnvSpec, LearnerConfig, LearnerSpec, rollout_steps
 
-
 HEADING_GAIN = 2.0  # rad/s per rad of bearing error
 ALIGNED = 0.5  # rad: bearing error below which the robot drives at full speed
 

@@ -9,9 +9,10 @@ Q(s, a) <- (1 - alpha) Q(s, a) + alpha [r + gamma max_a' Q(s', a')]          (Fo
   table before the step; then every distinct (table, s, a) hit k >= 1 times in the batch gets
   ONE Formula-3 update toward the mean of its k targets:
       Q(s, a) <- (1 - alpha) Q(s, a) + alpha * mean_k(target_k),
-  alpha fixed (Table 1: 0.1), or falling linearly to alpha_min over the run ('decay'), or 1 - (1 - alpha)^k (`step_size='per_transition'`: k updates of
-  alpha toward that mean), or max(alpha_min, k / (n + k)) after n earlier transitions of that
-  entry (`'visits'`: the running mean of all its targets, floored).
+  alpha fixed (Table 1: 0.1), or falling linearly to alpha_min over the run ('decay'), or
+  1 - (1 - alpha)^k (`step_size='per_transition'`: k updates of alpha toward that mean), or
+  max(alpha_min, k / (n + k)) after n earlier transitions of that entry (`'visits'`: the running
+  mean of all its targets, floored).
   (Applying k updates in sequence would weight the batch order; averaging makes a step
   independent of how worlds are ordered or sharded.) The mean is taken in two passes (a first
   mean, then the mean of the targets' deviations from it), so summing thousands of float32
@@ -40,10 +41,18 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from commq_mjx.agents.base import Agent, EnvSpec, LearnerConfig, LearnerSpec, Transition, epsilon_greedy, linear_epsilon, rollout_steps
+from commq_mjx.agents.base import (
+    Agent,
+    EnvSpec,
+    LearnerConfig,
+    LearnerSpec,
+    Transition,
+    epsilon_greedy,
+    linear_epsilon,
+    rollout_steps,
+)
 from commq_mjx.agents.rollouts import lambda_returns, trace_lambdas
 from commq_mjx.checks import Part, is_integer, is_number, one_of, require, short, unit
-
 
 TableMode = Literal["shared", "per_robot"]
 StepSize = Literal["constant", "decay", "per_transition", "visits"]
@@ -118,7 +127,8 @@ def step_sizes(cfg: LearnerConfig, ts: TabularState, count: jax.Array) -> jax.Ar
     if cfg.tabular.step_size == "decay":
         t = cfg.tabular
         if t.alpha_decay_steps is None:
-            raise ValueError("learner.tabular.alpha_decay_steps is unresolved: build the learner from config.resolve(run)")
+            raise ValueError("learner.tabular.alpha_decay_steps is unresolved: "
+                             "build the learner from config.resolve(run)")
         frac = jnp.clip(ts.step / t.alpha_decay_steps, 0.0, 1.0)
         return jnp.full_like(count, t.alpha + frac * (t.alpha_min - t.alpha))
     if cfg.tabular.step_size == "per_transition":

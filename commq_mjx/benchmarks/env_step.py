@@ -8,6 +8,7 @@ import time
 from typing import Literal, Optional
 
 from commq_mjx._mjx import mjx  # first: quiets MJX's import
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -106,8 +107,9 @@ def bench_env_interleaved(jobs: list[tuple[dict, CommqNavEnv]], steps: int, repe
     out = []
     for (meta, _, _, compile_s), w, c in zip(ready, wall, cpu):
         work = meta["batch"] * meta["robots"] * steps
-        out.append({**meta, "compile_s": compile_s, "run_s": float(np.median(w)), "decisions_per_s": work / np.median(w),
-                    "decisions_per_s_best": work / min(w), "cpu_s": min(c), "decisions_per_cpu_s": work / min(c)})
+        out.append({**meta, "compile_s": compile_s, "run_s": float(np.median(w)),
+                    "decisions_per_s": work / np.median(w), "decisions_per_s_best": work / min(w),
+                    "cpu_s": min(c), "decisions_per_cpu_s": work / min(c)})
     return out
 
 
@@ -228,8 +230,8 @@ def _print_scaling(rows: list[dict]) -> None:
             mine = [r for r in rs if r["neighbors"] == pairs and r["robots"] > small]
             for name in [""] + (["_all_pairs"] if pairs != "all_pairs" and "all_pairs" in base else []):
                 if mine:
-                    print(f"per-robot rate vs N={small} {pairs if not name else 'all_pairs'} ({pairs}, filter {key[3]}, "
-                          f"B={key[4]}; wall / CPU time): " + ", ".join(
+                    print(f"per-robot rate vs N={small} {pairs if not name else 'all_pairs'} ({pairs}, "
+                          f"filter {key[3]}, B={key[4]}; wall / CPU time): " + ", ".join(
                               f"N={r['robots']} {r[f'rate_vs_n{small}{name}']:.2f} / "
                               f"{r[f'cpu_rate_vs_n{small}{name}']:.2f}" for r in mine), flush=True)
 

@@ -14,7 +14,6 @@ from commq_mjx.benchmarks.timing import timeit
 from commq_mjx.benchmarks.train_step import train_run
 from commq_mjx.config import resolve
 
-
 Alias = Literal[tuple(agents.aliases())]  # type: ignore[valid-type]
 
 
@@ -55,7 +54,7 @@ def run_scaling(args) -> list[dict]:
                 mesh = training.make_mesh(1, b, devices[:n])
                 carry = training.shard_carry(training.init_carry(env, agent, b, training.seed_keys(0, 1)), mesh)
                 chunk = jax.jit(training.make_chunk(env, agent, b, args.steps, rollout_steps=run.loop.rollout_steps))
-                compile_s, run_s, out = timeit(lambda c: chunk(c)[0].agent, carry, repeats=args.repeats)
+                compile_s, run_s, out = timeit(lambda c, chunk=chunk: chunk(c)[0].agent, carry, repeats=args.repeats)
                 rate = b * args.robots * args.steps / run_s
                 base_rate = base_rate or rate / counts[0]
                 eff = rate / (base_rate * n)

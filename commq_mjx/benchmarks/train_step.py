@@ -13,7 +13,6 @@ from commq_mjx.benchmarks.env_step import bench_env_step
 from commq_mjx.benchmarks.timing import timeit
 from commq_mjx.config import RunConfig, resolve, validate
 
-
 Learning = Literal[agents.learning_aliases()]  # type: ignore[valid-type]
 
 
@@ -85,7 +84,7 @@ def bench_train(args) -> list[dict]:
                                          training.make_mesh(1, b))
             chunk = jax.jit(training.make_chunk(env, ag, b, args.steps, rollout_steps=run.loop.rollout_steps,
                                                 reset=reset, metrics=env_metrics))
-            compile_s, run_s, _ = timeit(lambda c: chunk(c)[1], carry, repeats=args.repeats)
+            compile_s, run_s, _ = timeit(lambda c, chunk=chunk: chunk(c)[1], carry, repeats=args.repeats)
             res[what] = {"compile_s": compile_s, "run_s": run_s,
                          "transitions_per_s": b * args.robots * args.steps / run_s}
         full = res[args.variants[0]]

@@ -8,16 +8,60 @@ from commq_mjx.agents.ippo import IPPOConfig
 from commq_mjx.agents.pqn import PQNConfig
 from commq_mjx.agents.tabular import STEP_SIZES, TABLE_MODES, TabularConfig
 from commq_mjx.checks import deferred_checks
-from commq_mjx.config.loading import (ENV_PARTS, RECORDING, RESUMABLE, differing, dump_yaml, env_field_names,
-                                      flatten, from_dict, identity, load_file, read_file, resolve, split_overrides,
-                                      to_dict)
-from commq_mjx.config.schema import (FULL_CONTROL, LEARNER_PARTS, LEARNERS, PARTS, STATES, LearnerConfig,
-                                     LearnerSettings, LoopConfig, RunConfig, apply_overrides)
-from commq_mjx.config.validation import (DQN_BYTES_PER_WIDTH, EPISODE_BYTES_PER_STEP, MEMORY_MARGIN,
-                                         TRAJECTORY_BYTES_PER_ROBOT_STEP, WORLD_BYTES_PER_PAIR,
-                                         WORLD_BYTES_PER_ROBOT, check_control_against, check_eval_memory,
-                                         check_memory, episode_bytes, validate, world_bytes)
-from commq_mjx.config.world import (CONTACT_MODES, FORMATION_SHAPES, INT32_MAX, LABEL_SOURCES, MAX_ROBOTS, MJX_LAYOUTS,
-                                    NEIGHBOR_MODES, SCENARIOS, CommunityConfig, ControlConfig, DiscretizerConfig,
-                                    ScenarioConfig)
+from commq_mjx.config.loading import (
+    ENV_PARTS,
+    RECORDING,
+    RESUMABLE,
+    differing,
+    dump_yaml,
+    env_field_names,
+    flatten,
+    from_dict,
+    identity,
+    load_file,
+    read_file,
+    resolve,
+    split_overrides,
+    to_dict,
+)
+from commq_mjx.config.schema import (
+    FULL_CONTROL,
+    LEARNER_PARTS,
+    LEARNERS,
+    PARTS,
+    STATES,
+    LearnerConfig,
+    LearnerSettings,
+    LoopConfig,
+    RunConfig,
+    apply_overrides,
+)
+from commq_mjx.config.validation import (
+    DQN_BYTES_PER_WIDTH,
+    EPISODE_BYTES_PER_STEP,
+    MEMORY_MARGIN,
+    TRAJECTORY_BYTES_PER_ROBOT_STEP,
+    WORLD_BYTES_PER_PAIR,
+    WORLD_BYTES_PER_ROBOT,
+    check_control_against,
+    check_eval_memory,
+    check_memory,
+    episode_bytes,
+    validate,
+    world_bytes,
+)
+from commq_mjx.config.world import (
+    CONTACT_MODES,
+    FORMATION_SHAPES,
+    INT32_MAX,
+    LABEL_SOURCES,
+    MAX_ROBOTS,
+    MJX_LAYOUTS,
+    NEIGHBOR_MODES,
+    SCENARIOS,
+    CommunityConfig,
+    ControlConfig,
+    DiscretizerConfig,
+    ScenarioConfig,
+)
 from commq_mjx.geometry import Obstacle

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from commq_mjx._mjx import mjx  # first: quiets MJX's import
+
 import jax
 import jax.numpy as jnp
 import mujoco

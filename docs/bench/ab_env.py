@@ -17,7 +17,10 @@ import numpy as np
 
 sys.path.insert(0, sys.argv[1])
 import commq_base.benchmarks as base_b  # noqa: E402
-from commq_base.config import CommunityConfig as BM, ControlConfig as BC, RunConfig as BR  # noqa: E402
+from commq_base.config import CommunityConfig as BM  # noqa: E402
+from commq_base.config import ControlConfig as BC
+from commq_base.config import RunConfig as BR
+
 from commq_mjx.benchmarks import env_step  # noqa: E402
 from commq_mjx.config import CommunityConfig, ControlConfig, RunConfig  # noqa: E402
 

@@ -32,7 +32,7 @@ def dump(pkg: str, out: str, steps: int) -> None:
         env = envm.env_from_run(cfg.RunConfig(), s, c, k)
         n = env.num_robots
 
-        def episode(key):
+        def episode(key, env=env, n=n):
             def body(st, t):
                 st = env.step(st, jnp.mod(jnp.arange(n) * 7 + t * 3, 15).astype(jnp.int32))
                 return st, (st.obs, st.reward, st.done, st.metrics, st.info["world"])
@@ -48,7 +48,8 @@ def dump(pkg: str, out: str, steps: int) -> None:
 
 def compare(before: str, after: str) -> None:
     a, b = np.load(before), np.load(after)
-    print("leaves only before:", sorted(set(a.files) - set(b.files)), "only after:", sorted(set(b.files) - set(a.files)))
+    print("leaves only before:", sorted(set(a.files) - set(b.files)),
+          "only after:", sorted(set(b.files) - set(a.files)))
     worst = {}
     for k in sorted(set(a.files) & set(b.files)):
         x, y = a[k], b[k]
