@@ -43,8 +43,9 @@ class TrainBench:
     """DQN only: learner.dqn.update_fraction of each row (the share of worlds a gradient step reads)."""
     variants: tuple[Literal[tuple(TRAIN_VARIANTS)], ...] = ("train", "no update")  # type: ignore[valid-type]
     """Stages switched off one at a time (the first is the reference). Each variant compiles its own
-    chunk (about 30 s on an H100), so the default times the update's share alone and fits a
-    few-minute device call; every variant: `--variants` with all four names."""
+    chunk (compile times: docs/BENCHMARKS.md, "Training throughput"), so the default times the
+    update's share alone and fits a few-minute device call; every variant: `--variants` with all
+    four names."""
     out: Optional[str] = None
     """Write the result as JSON here."""
 

@@ -87,8 +87,7 @@ class ScenarioConfig(Part):
     (`layout.episode_limit`; 1571 decisions = 157 s at 40 robots / 5 communities crossing)."""
     time_limit_factor: float = 3.5
     """c of the derived time limit: the episode lasts c times the longest straight-line travel at
-    full speed. Chosen so that a goal-seeking policy under the full control layer completes >= 0.95
-    of communities at every Table 1 setting and scenario (docs/CONTROL.md, "Episode length")."""
+    full speed (how 3.5 was chosen: docs/CONTROL.md, "Episode length")."""
     robot_radius: float = 0.3
     """Robot disc radius in metres; two robots closer than twice this have collided."""
     comm_range: float = 8.0
@@ -116,8 +115,8 @@ class ScenarioConfig(Part):
     never simulated."""
     mjx_layout: MjxLayout = "per_robot"
     """'per_robot' (default): N one-robot MJX models vmapped, coupled only through JAX; 'joint':
-    one MJX model holding all N robots. Same dynamics; per_robot measured 2.5x faster on an H100
-    (docs/BENCHMARKS.md)."""
+    one MJX model holding all N robots. Same dynamics; the timings of both: docs/BENCHMARKS.md,
+    "World step"."""
     substeps: int = 1
     """MJX steps per decision; the unicycle command is re-aimed along the current heading at each."""
     neighbors: Annotated[NeighborMode, short("--neighbors")] = "all_pairs"
@@ -129,14 +128,15 @@ class ScenarioConfig(Part):
     grid_cell_capacity: int = 16
     """grid: robots one cell of the communication-range grid holds (a robot's candidates are the
     9 cells around it: 9x this many slots). Robots beyond it drop out of the graph, its metrics,
-    the exchange and the nearest-robot percept beyond the short range (not out of the filter);
-    at 500 robots a deployment region's fullest cell holds 14-24 (median 16 over 256 resets)."""
+    the exchange and the nearest-robot percept beyond the short range (not out of the filter).
+    How full cells get: docs/BENCHMARKS.md, "Cell capacities"."""
     grid_near_capacity: int = 12
     """grid: robots one cell of the short-range grid holds (filter, steering, repulsion,
     collisions, conflicts, nearest robot; cells as wide as the longest of those ranges, the
     filter's counted up to where a pair can bind it, 2.22 m by default). A robot beyond it is
     invisible to its neighbours' safety filter: keep env/grid_overflow_near at 0. Discs kept
-    2r + margin apart fit at most 16 in such a cell; crossing jams of 100-200 robots filled 10."""
+    2r + margin apart fit at most 16 in such a cell (how full they get: docs/BENCHMARKS.md,
+    "Cell capacities")."""
 
     def _normalize(self):
         if isinstance(self.obstacles, list):
@@ -253,8 +253,7 @@ class CommunityConfig(Part):
     -w_formation * deviation every step (the earlier form)."""
     w_formation: float = 0.05
     """r_com: weight per metre of deviation from the robot's formation place (capped at 10 m).
-    Measured (community tabular, filter on, 1 seed, 8000 steps x 32 worlds): arrival 0.12 at 1.0,
-    0.43 at 0.2, 0.50 at 0.05 (docs/ABLATIONS.md)."""
+    The weights tried: docs/ABLATIONS.md, "The community reward under the safety filter"."""
     cohesion_radius: float = 6.0
     """r_com: robots farther than this from their community centroid are penalised."""
     w_cohesion: float = 0.05
@@ -323,8 +322,8 @@ class ControlConfig(Part):
     never wait."""
     steer_gain: float = 1.0
     """rad/s: with the filter on, each robot turns away from the robots ahead of it within
-    steer_range (keeping right of one dead ahead) before the filter has to brake; 0 = off.
-    Measured with a goal-seeking policy, 30 robots crossing: 83 % arrive in 60 s without, 92 % with."""
+    steer_range (keeping right of one dead ahead) before the filter has to brake; 0 = off
+    (with and without it: docs/CONTROL.md, "Liveness, measured")."""
     steer_range: float = 1.5
     """Metres (surface gap) within which robots ahead are steered away from."""
     action_frame: Annotated[ActionFrame, short("--action-frame")] = "robot"
