@@ -80,3 +80,14 @@ def test_no_library_module_imports_an_app():
         rel = os.path.relpath(path, ROOT)
         bad = {m for m in _imports(rel) if m.split(".")[0] in apps}
         assert not bad, (rel, bad)
+
+
+def test_no_library_module_is_over_500_lines():
+    """Issue 30's limit: a module that grows past it is split by what it owns."""
+    long = {}
+    for path in glob.glob(os.path.join(ROOT, "commq_mjx", "**", "*.py"), recursive=True):
+        with open(path) as f:
+            n = sum(1 for _ in f)
+        if n > 500:
+            long[os.path.relpath(path, ROOT)] = n
+    assert not long, long
