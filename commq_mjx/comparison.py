@@ -10,12 +10,16 @@ the reports.
 from __future__ import annotations
 
 import os
+from math import comb
 from typing import Optional
 
 import numpy as np
 
 from commq_mjx import metrics as M
 from commq_mjx.runs import CURVE_FILE, read_metrics
+
+# scipy.stats is imported where a statistic needs it: 3-4.5 s of import on the 2-core CPU, which
+# `compare --help` and its bad-input errors would otherwise wait for.
 
 # The compared metrics (the table's, `metrics.METRICS`, shown in "comparison"); the functions below
 # read the table at each call.
@@ -62,8 +66,6 @@ def p_floor(n_a: int, n_b: int) -> float:
     """The smallest two-sided p `permutation_p` can give: 2 / C(n_a + n_b, n_a) when the test is
     exact, 2 / (PERMUTATIONS + 1) when it is Monte-Carlo (scipy counts the observed statistic
     among the resamples)."""
-    from math import comb
-
     n = comb(n_a + n_b, n_a)
     return min(1.0, 2.0 / n if n <= PERMUTATIONS else 2.0 / (PERMUTATIONS + 1))
 

@@ -25,20 +25,53 @@ import sys
 import time
 from typing import Annotated, Optional
 
+import jax
 import numpy as np
 import tyro
+import yaml
 
-from commq_mjx import cli
-from commq_mjx.checkpoint import CheckpointError, write_text_atomic
+from commq_mjx import agents, cli, devices
+from commq_mjx.checkpoint import CheckpointError, RunCheckpoints, write_text_atomic
 from commq_mjx.comparison import convergence_of
-from commq_mjx.config import (INT32_MAX, RECORDING, RunConfig, apply_overrides, check_eval_memory, differing,
-                              from_dict, identity, read_file, validate)
-from commq_mjx.experiments import (ARMS, EXPERIMENTS, FULL_DEFAULTS, GENERALISE, GROUPS, PAIRS, QUICK, QUICK_ARMS,
-                                   QUICK_EPISODES, fixed_policy_loop)
-from commq_mjx.runs import CURVE_FILE, RunError, check_output_dir, read_metrics
-from eval.evaluate import EvalError
-from eval.report import (GENERALISED, REPORT_NAMES, fixed_arms, report_dir, write_generalisation, write_report,
-                         write_summary, wrote)
+from commq_mjx.config import (
+    INT32_MAX,
+    RECORDING,
+    RunConfig,
+    apply_overrides,
+    check_eval_memory,
+    differing,
+    from_dict,
+    identity,
+    read_file,
+    validate,
+)
+from commq_mjx.driver import code_version, train
+from commq_mjx.experiments import (
+    ARMS,
+    EXPERIMENTS,
+    FULL_DEFAULTS,
+    GENERALISE,
+    GROUPS,
+    PAIRS,
+    QUICK,
+    QUICK_ARMS,
+    QUICK_EPISODES,
+    fixed_policy_loop,
+)
+from commq_mjx.runs import CURVE_FILE, RunError, check_output_dir, read_metrics, stored_run
+from eval import plan as device_plan
+from eval.evaluate import EvalArgs, EvalError, evaluate
+from eval.report import (
+    GENERALISED,
+    REPORT_NAMES,
+    fixed_arms,
+    report_dir,
+    write_generalisation,
+    write_report,
+    write_summary,
+    wrote,
+)
+
 
 @dataclasses.dataclass(frozen=True)
 class CompareArgs:
@@ -127,8 +160,6 @@ def _parse_arm(text: str) -> tuple[str, dict]:
         k, eq, v = item.partition("=")
         if not eq:
             raise ValueError(f"arm={text!r} is invalid: '{item}' is not field=value")
-        import yaml
-
         overrides[k.strip()] = yaml.safe_load(v)
     return name, overrides
 
@@ -148,10 +179,6 @@ def parse_settings(settings: tuple[str, ...]) -> list[tuple[int, int, float]]:
 def make_plan(args: CompareArgs, file_arms: dict | None = None) -> Plan:
     """Every arm's run config for every setting, each validated: a bad option fails here,
     before any training."""
-    import jax
-
-    from commq_mjx import agents, devices
-
     arms = dict(ARMS)
     arms.update({k: dict(v) for k, v in (file_arms or {}).items()})
     for text in args.arm:
@@ -203,9 +230,6 @@ def _tag(n, k, lam) -> str:
 
 def _finished(run: RunConfig, run_dir: str) -> bool:
     """A finished run of the same identity (what it records aside) is already there."""
-    from commq_mjx.checkpoint import RunCheckpoints
-    from commq_mjx.runs import stored_run
-
     try:
         stored, meta = stored_run(run_dir)
         with RunCheckpoints(run_dir, create=False) as ck:
@@ -217,8 +241,6 @@ def _finished(run: RunConfig, run_dir: str) -> bool:
 
 def train_or_reuse(run: RunConfig, run_dir: str) -> bool:
     """Trains the arm's run (all its seeds in one program) unless it is finished; True if it trained."""
-    from commq_mjx.driver import train
-
     if _finished(run, run_dir):
         return False
     train(run, run_dir, overwrite=os.path.exists(run_dir), progress=False)
@@ -236,9 +258,6 @@ def _sha256(path: str) -> str:
 def _eval_params(run_dir: str, out: str, episodes: int, eval_seed: int, overrides: dict) -> dict:
     """What an evaluation of the run's checkpoint depends on: its parameters, the checkpoint
     (step and the code that trained it) and the code that evaluates."""
-    from commq_mjx.driver import code_version
-    from commq_mjx.runs import stored_run
-
     _, meta = stored_run(run_dir)
     return {"out": os.path.relpath(out, run_dir), "episodes": episodes, "eval_seed": eval_seed,
             "overrides": json.loads(json.dumps(overrides, default=str)), "checkpoint_step": meta.get("step"),
@@ -256,8 +275,6 @@ def evaluate_or_reuse(run: RunConfig, run_dir: str, out: str, episodes: int, eva
     `out` when it was made with the same parameters of the same checkpoint by the same code
     (recorded beside it with the SHA-256 of its metrics.json, so an evaluation written over it
     since is not taken for it); otherwise a fresh one, recorded so."""
-    from eval.evaluate import EvalArgs, evaluate
-
     params = _eval_params(run_dir, out, episodes, eval_seed, overrides)
     side, metrics = _params_path(run_dir, out), os.path.join(out, "metrics.json")
     if reuse and os.path.isfile(side) and os.path.isfile(metrics):
@@ -276,8 +293,6 @@ def run_arm(run: RunConfig, run_dir: str, episodes: int, eval_seed: int) -> tupl
     """Trains (or reuses) and evaluates (or reuses the evaluation of) one arm; per-seed results
     (metrics, convergence, curve) and what was done: "trained", "reused run" (evaluated afresh)
     or "reused run and evaluation"."""
-    from commq_mjx import agents
-
     trained = train_or_reuse(run, run_dir)
     res, reused = evaluate_or_reuse(run, run_dir, os.path.join(run_dir, "eval"), episodes, eval_seed, {},
                                     reuse=not trained)
@@ -291,12 +306,11 @@ def run_arm(run: RunConfig, run_dir: str, episodes: int, eval_seed: int) -> tupl
 
 
 def write_setting(plan: Plan, tag: str, results: dict, out: str, status: str, wall: float, done: dict) -> dict:
-    import jax
-
     run0 = max((r for r, _ in plan.settings[tag].values()), key=lambda r: r.loop.steps)  # a fixed policy runs one chunk
     steps = {a: plan.settings[tag][a][0].loop.steps for a in results}
     budget = (f"{run0.loop.num_seeds} seeds per arm in one program each; {run0.loop.num_worlds} worlds x "
-              f"{_steps_text(steps, {a: plan.arms[a] for a in results})} steps; {plan.args.episodes} greedy episodes per seed; scenario "
+              f"{_steps_text(steps, {a: plan.arms[a] for a in results})} steps; {plan.args.episodes} greedy "
+              "episodes per seed; scenario "
               f"{run0.scenario.name}, {run0.scenario.num_robots} robots, {run0.scenario.num_communities} "
               f"communities, lambda {run0.community.lam:g}")
     device = jax.devices()[0].device_kind
@@ -307,7 +321,8 @@ def write_setting(plan: Plan, tag: str, results: dict, out: str, status: str, wa
     record = {"setting": tag, "budget": budget, "arms": {a: plan.arms[a] for a in results},
               "run_config": identity(run0), "steps": steps, "episodes": plan.args.episodes, "device": device,
               "devices": {a: device for a in results}, "wall_s": wall, "done": done,
-              "runs": _without_curves(results), "curves": {a: [r.get("curve") for r in rs] for a, rs in results.items()}}
+              "runs": _without_curves(results),
+              "curves": {a: [r.get("curve") for r in rs] for a, rs in results.items()}}
     return write_report(out, header, record, results, plan.pairs)
 
 
@@ -359,7 +374,8 @@ def _parse(argv: list[str]) -> tuple[CompareArgs, dict]:
         raw = read_file(where.config)
         file_arms = raw.pop("arms", {})
         if not isinstance(file_arms, dict):
-            raise ValueError(f"arms={file_arms!r} in {where.config} is invalid: allowed a mapping NAME: {{field: value}}")
+            raise ValueError(f"arms={file_arms!r} in {where.config} is invalid: "
+                             "allowed a mapping NAME: {field: value}")
         base = from_dict(raw, base)
     default = CompareArgs(run=base, episodes=QUICK_EPISODES if where.quick else CompareArgs.episodes,
                           arms=QUICK_ARMS if where.quick else CompareArgs.arms)
@@ -508,8 +524,6 @@ def _main(argv) -> int:
     args, file_arms = _parse(list(sys.argv[1:] if argv is None else argv))
     out = args.out or os.path.join(args.runs_dir, "report")
     if args.plan is not None and not args.merge:
-        from eval import plan as device_plan
-
         p = device_plan.make_plan(args.plan, args.measured or device_plan.MEASURED, done=args.done)
         if args.call is not None:
             print("\n".join(device_plan.call_lines(p, args.call, args.runs_dir)))
@@ -523,8 +537,6 @@ def _main(argv) -> int:
         check_output_dir(out, "out", replaceable=REPORT_NAMES + _tags_in(out))
         expected, note = None, ""
         if args.plan is not None:
-            from eval import plan as device_plan
-
             p = device_plan.with_measured(device_plan.make_plan(args.plan, args.measured or device_plan.MEASURED,
                                                                 done=args.done), device_plan.read_walls(args.walls))
             device_plan.write(p, out)

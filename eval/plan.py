@@ -39,8 +39,9 @@ import re
 from typing import Optional
 
 from commq_mjx import agents
-from commq_mjx.runs import CURVE_FILE, read_metrics
+from commq_mjx.checkpoint import write_text_atomic
 from commq_mjx.experiments import ARMS, EXPERIMENTS, Experiment, arm_family, arm_steps, family_names
+from commq_mjx.runs import CURVE_FILE, read_metrics
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # Where the committed measurements of whole arms on a device live.
@@ -327,7 +328,8 @@ def _done_in(index: dict, item: dict, loop: dict) -> Optional[str]:
             ok = set(item["variations"]) <= set(held["variations"])
         else:
             ok = (held["num_seeds"] == loop["num_seeds"] and held["num_worlds"] == loop["num_worlds"]
-                  and held["episodes"] == loop["episodes"] and (item["steps"] is None or held["steps"] == item["steps"]))
+                  and held["episodes"] == loop["episodes"]
+                  and (item["steps"] is None or held["steps"] == item["steps"]))
         if ok:
             return path
     return None
@@ -408,9 +410,10 @@ def markdown(plan: dict) -> str:
              f"(the machine's start is not counted here).", "",
              "Estimate: arm = fixed(family) + per_step(family) x steps x robots x worlds x seeds + "
              f"{plan['arm_process_s']} s process start; generalisation = {plan['arm_process_s']} s + variations x "
-             f"tail(family); call = {plan['call_s']} s + its items, the first also {plan['install_s']} s to install the "
-             "wheels (eval/plan.py). Costs per arm family (the learner's arm stem):", "",
-             "| family | fixed s | per step (µs per robot-world-seed step) | tail s | source |", "|---|---|---|---|---|"]
+             f"tail(family); call = {plan['call_s']} s + its items, the first also {plan['install_s']} s to "
+             "install the wheels (eval/plan.py). Costs per arm family (the learner's arm stem):", "",
+             "| family | fixed s | per step (µs per robot-world-seed step) | tail s | source |",
+             "|---|---|---|---|---|"]
     for name, c in plan["costs"].items():
         lines.append(f"| {name} | {c['fixed']:.0f} | {c['per_step'] * 1e6:.4f} | {c['tail']:.0f} | {c['source']} |")
     lines += ["", f"Measured: the costs whose source says so. Assumed: {plan.get('assumed', 'see eval/plan.py')}.", "",
@@ -436,15 +439,15 @@ def markdown(plan: dict) -> str:
                      f"{'yes' if c['within_budget'] else 'no'} |{m}")
     if plan["done"]:
         lines += ["", f"Done before this plan (in {', '.join(plan['done_from'])}), in no call:", ""]
-        lines += [f"- {i['setting']} {i['arm']}: {os.path.relpath(i['done_in'], ROOT) if i['done_in'].startswith(ROOT) else i['done_in']}"
-                  for i in plan["done"]]
+        rel = lambda p: os.path.relpath(p, ROOT) if p.startswith(ROOT) else p
+        lines += [f"- {i['setting']} {i['arm']}: {rel(i['done_in'])}" for i in plan["done"]]
     fits = [c["call"] for c in plan["calls"] if c["within_budget"]]
     lines += ["", f"Estimated total: {plan['est_total_s']:.0f} s in {len(plan['calls'])} calls; the budget of "
               f"{plan['budget_s']} s holds calls {_ranges(fits) or 'none'}."]
     if plan.get("est_training_s") is not None and plan["est_total_s"]:
-        lines.append(f"Of the estimate, {plan['est_training_s']:.0f} s ({plan['est_training_s'] / plan['est_total_s']:.0%}) "
-                     "is training; the rest is each arm's own process, compilation, evaluations and report, and "
-                     "each call's start.")
+        share = plan["est_training_s"] / plan["est_total_s"]
+        lines.append(f"Of the estimate, {plan['est_training_s']:.0f} s ({share:.0%}) is training; the rest is each "
+                     "arm's own process, compilation, evaluations and report, and each call's start.")
     if measured:
         total = plan["measured_total_s"]
         lines.append(f"Measured: {'no call has run' if total is None else f'{total:.0f} s, the sum of the calls run'}; "
@@ -466,8 +469,6 @@ def _ranges(ks: list[int]) -> str:
 
 def write(plan: dict, out: str) -> None:
     """plan.json and plan.md in `out`."""
-    from commq_mjx.checkpoint import write_text_atomic
-
     os.makedirs(out, exist_ok=True)
     write_text_atomic(os.path.join(out, "plan.json"), json.dumps(plan, indent=1))
     write_text_atomic(os.path.join(out, "plan.md"), markdown(plan))

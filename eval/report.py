@@ -116,7 +116,8 @@ def markdown(stats: dict, arms: list[str], figures=FIGURES) -> str:
     for k, t in tests.items():
         p = "n/a" if t["p"] is None else f"{t['p']:.3g}"
         q = f"{t['q']:.3g}" if "q" in t else "n/a"
-        d = "n/a" if t.get("diff") is None else f"{_num(t['diff'], sign=True)} [{_num(t['ci95'][0])}, {_num(t['ci95'][1])}]"
+        d = ("n/a" if t.get("diff") is None else
+             f"{_num(t['diff'], sign=True)} [{_num(t['ci95'][0])}, {_num(t['ci95'][1])}]")
         lines.append(f"| {k} | {t['better'] or 'tie'} | {d} | {p} | {'yes' if t['significant'] else 'no'} | {q} |")
     return "\n".join(lines) + "\n"  # the smallest attainable p: once, in the headline
 
@@ -134,7 +135,7 @@ def fixed_arms(arms: dict[str, dict]) -> set[str]:
 def write_report(out: str, header: str, record: dict, results: dict[str, list[dict]], pairs) -> dict:
     """The report of one setting in `out`: the statistics of `results` (arm -> per-seed dicts,
     each with its "curve"), as markdown after `header`, as JSON after `record`, and as figures."""
-    from eval import figures
+    from eval import figures  # matplotlib: 3-4 s of import, for the figures alone
 
     stats = statistics(results, pairs)
     os.makedirs(out, exist_ok=True)

@@ -3,6 +3,7 @@ setting checked against them, and imports that keep the schema under the layout.
 
 import ast
 import dataclasses
+import glob
 import os
 import typing
 
@@ -65,7 +66,8 @@ def test_the_schema_stands_under_the_layout_and_the_face_defines_nothing():
     assert project("commq_mjx/checks.py") == set()
     # the learners declare their own parts (agents), which stand on the checks alone
     assert project("commq_mjx/config/schema.py") == {"commq_mjx", "commq_mjx.checks", "commq_mjx.experiments",
-                                                      "commq_mjx.geometry"}
+                                                      "commq_mjx.geometry", "commq_mjx.config.world"}
+    assert project("commq_mjx/config/world.py") == {"commq_mjx.checks", "commq_mjx.geometry"}  # schema's world parts
     assert project("commq_mjx/layout.py") == set()  # the package's validation imports layout
     face = ast.parse(open(os.path.join(ROOT, "commq_mjx/config/__init__.py")).read())
     assert all(isinstance(n, (ast.ImportFrom, ast.Expr)) for n in face.body)
@@ -73,10 +75,19 @@ def test_the_schema_stands_under_the_layout_and_the_face_defines_nothing():
 
 def test_no_library_module_imports_an_app():
     """train/, eval/ and bench/ stand on the library, never under it."""
-    import glob
-
     apps = ("train", "eval", "bench")
     for path in glob.glob(os.path.join(ROOT, "commq_mjx", "**", "*.py"), recursive=True):
         rel = os.path.relpath(path, ROOT)
         bad = {m for m in _imports(rel) if m.split(".")[0] in apps}
         assert not bad, (rel, bad)
+
+
+def test_no_library_module_is_over_500_lines():
+    """Issue 30's limit: a module that grows past it is split by what it owns."""
+    long = {}
+    for path in glob.glob(os.path.join(ROOT, "commq_mjx", "**", "*.py"), recursive=True):
+        with open(path) as f:
+            n = sum(1 for _ in f)
+        if n > 500:
+            long[os.path.relpath(path, ROOT)] = n
+    assert not long, long

@@ -1,6 +1,5 @@
 """Evaluation: metrics by hand, a tiny run evaluated in a fresh process, and robustness."""
 
-import dataclasses
 import json
 import os
 import subprocess
@@ -12,9 +11,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from commq_mjx import comparison
 from commq_mjx import metrics as M
-from commq_mjx.experiments import ARMS
+from commq_mjx.benchmarks import solution_point
+from commq_mjx.comparison import p_floor, permutation_p, summarize
+from commq_mjx.experiments import ARMS, GENERALISE
+from commq_mjx.metrics import convergence
+from eval import compare as cmp
 from eval import evaluate as ev
+from eval import report
 from tests.conftest import ROOT, snapshot, train_tiny
 
 KEY = jax.random.PRNGKey(0)
@@ -149,8 +154,6 @@ QUICK_ARMS = ["--arms", "controller", "community-system", "fair-baseline-system"
 def quick(tmp_path_factory):
     """(argv, plan, statistics per setting) of the quick form of three arms, shortened further by
     flags, run once for the tests below (they reuse its runs)."""
-    from eval import compare as cmp
-
     argv = QUICKER + QUICK_ARMS + ["--runs-dir", str(tmp_path_factory.mktemp("quick") / "runs")]
     args, arms = cmp._parse(argv)
     plan = cmp.make_plan(args, arms)
@@ -161,8 +164,6 @@ def test_compare_quick_runs_reuses_and_reports(quick, tmp_path, monkeypatch):
     """The quick form (shortened further by flags, which it honours) trains each arm's seeds in
     one program, reports intervals, convergence and curves, reuses finished runs, and a
     comparison cut short leaves a report of the arms it finished."""
-    from eval import compare as cmp
-
     argv, plan, found = quick
     args, _ = cmp._parse(argv)
     assert args.run.loop.steps == 200 and args.run.loop.num_seeds == 2 and args.episodes == 4
@@ -223,15 +224,12 @@ def test_rerunning_a_finished_comparison_reuses_every_evaluation_and_says_so(qui
     of the same checkpoint by the same code are read back (nothing is evaluated), the report says
     which arms were reused and its numbers are the first run's; an evaluation written over since
     is not taken for it."""
-    from eval import compare as cmp
-    from eval import evaluate as evaluation
-
     argv, plan, found = quick
 
     def evaluated(*a, **k):
         raise AssertionError("evaluated again")
 
-    monkeypatch.setattr(evaluation, "evaluate", evaluated)
+    monkeypatch.setattr(cmp, "evaluate", evaluated)
     again = cmp.compare(cmp.make_plan(cmp._parse(argv)[0]))
     tag = next(iter(again))
     assert again[tag]["table"] == found[tag]["table"]
@@ -254,16 +252,12 @@ def test_generalise_evaluates_finished_runs_on_held_out_worlds_without_training(
     trained on, beside its own evaluation (reused); a variation the learner cannot take is a cell
     that says why; generalisation.{md,json} written and merged beside the comparison; the shipped
     variations are ones evaluation takes for every arm the paper's plan generalises."""
-    from commq_mjx import driver
-    from commq_mjx.experiments import GENERALISE
-    from eval import compare as cmp
-
     argv, quick_plan, _ = quick
 
     def trained(*a, **k):
         raise AssertionError("trained again")
 
-    monkeypatch.setattr(driver, "train", trained)
+    monkeypatch.setattr(cmp, "train", trained)
     gen = tmp_path / "gen"
     args, _ = cmp._parse(QUICKER + ["--arms", "community-system", "--generalise", "--runs-dir",
                                     quick_plan.args.runs_dir, "--out", str(gen)])
@@ -277,7 +271,8 @@ def test_generalise_evaluates_finished_runs_on_held_out_worlds_without_training(
     assert cells["six"]["num_robots"] == 6 and cells["six"]["num_communities"] == 3 and not cells["six"]["reused"]
     assert len(cells["six"]["per_seed"]) == 2 and 0.0 <= cells["six"]["per_seed"][0]["success_rate"] <= 1.0
     assert "learner.gamma cannot change at evaluation" in cells["gamma"]["error"]
-    line = next(ln for ln in (gen / "generalisation.md").read_text().splitlines() if ln.startswith("| community-system"))
+    md = (gen / "generalisation.md").read_text()
+    line = next(ln for ln in md.splitlines() if ln.startswith("| community-system"))
     assert line.count(" | ") == 3 and "n/a: learner.gamma cannot change" in line
     assert json.loads((gen / "generalisation.json").read_text())["arms"]["community-system"]["variations"]["six"]
     assert cmp.generalise(plan, variations)[tag]["arms"]["community-system"]["variations"]["six"]["reused"]
@@ -288,14 +283,12 @@ def test_generalise_evaluates_finished_runs_on_held_out_worlds_without_training(
     paper, _ = cmp._parse(["--settings", "40,5,0.6", "--num-worlds", "1024", "--episodes", "64", "--runs-dir",
                            str(tmp_path / "p"), "--arms", "controller"] + [a for a in ARMS if a.endswith("-system")
                                                                            and "baseline" not in a])
-    for arm, (run, _) in cmp.make_plan(paper).settings["n40-k5-lam0.6"].items():
-        for name, over in GENERALISE.items():
+    for run, _ in cmp.make_plan(paper).settings["n40-k5-lam0.6"].values():
+        for over in GENERALISE.values():
             ev.eval_run(run, over)  # raises where the learner cannot take the world
 
 
 def test_compare_rejects_bad_options_before_training(tmp_path, capsys):
-    from eval import compare as cmp
-
     r = ["--runs-dir", str(tmp_path / "r")]
     for bad, word in ((["--settings", "30,3"], "settings='30,3' is invalid"),
                       (["--settings", "20,3,0.3", "2,5,0.3"], "num_communities"),
@@ -310,8 +303,6 @@ def test_compare_rejects_bad_options_before_training(tmp_path, capsys):
 
 def test_arms_are_run_config_overrides(tmp_path):
     """Built-in arms and groups, an arm from the command line and one from a config file."""
-    from eval import compare as cmp
-
     (tmp_path / "c.yaml").write_text("loop:\n  steps: 400\narms:\n  lam6: {community.lam: 0.6}\n")
     args, arms = cmp._parse(["--arms", "full", "lam6", "--arm", "tight:control.safety_margin=0.3",
                              "--pair", "lam6:tight", "--config", str(tmp_path / "c.yaml"),
@@ -336,8 +327,6 @@ def test_arms_are_run_config_overrides(tmp_path):
 
 def test_repeated_list_options_add_up_instead_of_replacing(tmp_path):
     """`--arm A --arm B` (and --pair, --arms) keep both: the parser alone would keep the last."""
-    from eval import compare as cmp
-
     args, arms = cmp._parse(["--arms", "controller", "--arms", "dqn-system", "--arm", "g95:learner.gamma=0.95",
                              "--steps", "400", "--arm", "e60:scenario.episode_steps=600", "--pair", "dqn-system:g95",
                              "--pair", "dqn-system:e60", "--runs-dir", str(tmp_path)])
@@ -349,8 +338,6 @@ def test_repeated_list_options_add_up_instead_of_replacing(tmp_path):
 
 
 def test_convergence_finds_a_plateau_at_40_percent():
-    from commq_mjx.metrics import convergence
-
     steps = np.arange(0, 10001, 250)
     curve = np.minimum(steps / 4000.0, 1.0) * 0.8 + 0.1  # rises linearly, flat from 40 % of training
     rng = np.random.default_rng(0)
@@ -363,10 +350,6 @@ def test_convergence_finds_a_plateau_at_40_percent():
 
 
 def test_sweep_summary_marks_significant_cells(tmp_path):
-    from commq_mjx import comparison
-    from eval import compare as cmp
-    from eval import report
-
     args, _ = cmp._parse(["--arms", "tabular", "--settings", "20,3,0.3", "40,5,0.6", "--runs-dir", str(tmp_path)])
     plan = cmp.make_plan(args)
     found = {}
@@ -387,8 +370,6 @@ def test_sweep_summary_marks_significant_cells(tmp_path):
 
 
 def test_permutation_p_floor_matches_the_test():
-    from commq_mjx.comparison import p_floor, permutation_p
-
     assert p_floor(3, 3) == pytest.approx(0.1) and p_floor(5, 5) == pytest.approx(2 / 252)
     # fully separated samples reach the floor, and never go below it
     assert permutation_p([10, 11, 12], [1, 2, 3]) == pytest.approx(p_floor(3, 3), abs=0.01)
@@ -396,8 +377,6 @@ def test_permutation_p_floor_matches_the_test():
 
 
 def test_bootstrap_summary_by_hand():
-    from commq_mjx.comparison import permutation_p, summarize
-
     s = summarize([1.0, 2.0, 3.0, 4.0, 100.0])
     assert s["mean"] == 22.0 and 2.0 <= s["iqm"] <= 3.5 and s["ci95"][0] < 22.0 < s["ci95"][1]
     assert summarize([None, float("nan")])["n"] == 0
@@ -406,8 +385,6 @@ def test_bootstrap_summary_by_hand():
 
 
 def test_time_to_solution_reads_the_mean_curve_and_never_counts_a_decline():
-    from commq_mjx.benchmarks import solution_point
-
     def curve(success_by_seed):  # {step: [success of each seed]}, wall clock 10 s per evaluation
         return [{"train/env_steps": s, "seed": k, "eval/success_rate": v, "time/wall_s": 30.0 + 10 * i + k}
                 for i, (s, vs) in enumerate(sorted(success_by_seed.items())) for k, v in enumerate(vs)]

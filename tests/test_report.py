@@ -6,15 +6,17 @@ import json
 import os
 import shutil
 
+import matplotlib.axes
 import numpy as np
 import pytest
+from PIL import Image
 from scipy import stats as sps
 
 from commq_mjx import comparison
 from commq_mjx import metrics as M
 from commq_mjx.experiments import ARMS, CLAIMS, EXPERIMENTS, STEPS, arm_family, claim_pairs
+from eval import compare, figures, report
 from eval import plan as P
-from eval import report
 from tests.conftest import ROOT
 
 PAIR = ("dqn-system", "dqn-fair-baseline-system")
@@ -178,8 +180,8 @@ def test_paper_plan_covers_every_arm_once_in_priority_order_under_the_call_limit
     assert all(set(i["variations"]) == set(exp.generalise) for i in gen)
     for c in plan["calls"]:
         assert c["est_s"] <= P.CALL_LIMIT_S or len(c["items"]) == 1
-        assert c["est_s"] == pytest.approx(P.CALL_S + P.INSTALL_S * (c["call"] == 1) + sum(i["est_s"] for i in c["items"]),
-                                           abs=0.2)
+        own = P.CALL_S + P.INSTALL_S * (c["call"] == 1)
+        assert c["est_s"] == pytest.approx(own + sum(i["est_s"] for i in c["items"]), abs=0.2)
     total = np.cumsum([c["est_s"] for c in plan["calls"]])
     assert [c["within_budget"] for c in plan["calls"]] == list(total <= P.BUDGET_S + 1e-6)
     assert plan["est_total_s"] == pytest.approx(total[-1], abs=0.5)
@@ -246,8 +248,6 @@ def test_plan_skips_what_is_done_and_the_merge_writes_measured_walls(tmp_path):
 
 
 def test_merge_warns_about_an_arm_in_several_reports_and_keeps_the_one_with_more_seeds(tmp_path, capsys):
-    from eval import compare
-
     src = os.path.join(ROOT, "docs", "results", "cpu-n20-k3-lam0.3-systems", "comparison.json")
     for name, drop in (("a", 0), ("b", 1)):
         os.makedirs(tmp_path / name)
@@ -269,8 +269,6 @@ def test_merge_warns_about_an_arm_in_several_reports_and_keeps_the_one_with_more
 
 
 def test_merge_takes_the_wall_clock_of_an_old_one_arm_report_from_its_curve(tmp_path):
-    from eval import compare
-
     arms = os.path.join(ROOT, "docs", "results", "gpu-h200-n40-k5-lam0.6", "arms")
     for arm in ("controller", "dqn-system"):
         shutil.copytree(os.path.join(arms, arm), tmp_path / "in" / arm)
@@ -286,8 +284,6 @@ def test_merge_takes_the_wall_clock_of_an_old_one_arm_report_from_its_curve(tmp_
 
 
 def _recording(monkeypatch, name):
-    import matplotlib.axes
-
     calls = []
     real = getattr(matplotlib.axes.Axes, name)
 
@@ -300,8 +296,6 @@ def _recording(monkeypatch, name):
 
 
 def test_a_fixed_policy_is_a_reference_line_across_the_learning_curves(tmp_path, monkeypatch):
-    from eval import figures
-
     curve = lambda steps, v: {"env_steps": steps, **{f"eval/{m}": [v] * len(steps) for m in M.names("curve")},
                               "time/since_launch_s": [10.0 + s / 100 for s in steps]}
     results = {"controller": [{"curve": curve([0, 50], 0.9)}] * 2,
@@ -320,9 +314,8 @@ def test_a_fixed_policy_is_a_reference_line_across_the_learning_curves(tmp_path,
 
 
 def test_a_runs_learning_curve_shows_its_greedy_evaluations(tmp_path, monkeypatch):
-    from eval import figures
-
-    result = {"agent": "dqn", "greedy_curves": {"0": {"env_steps": [0, 100, 200], "eval/success_rate": [0.0, 0.5, 1.0]}},
+    result = {"agent": "dqn",
+              "greedy_curves": {"0": {"env_steps": [0, 100, 200], "eval/success_rate": [0.0, 0.5, 1.0]}},
               "learning_curves": {"0": {"env_steps": [50, 100, 150, 200], "episode_return": [-3.0, -1.0, None, 2.0]}}}
     plots = _recording(monkeypatch, "plot")
     figures.learning_curve(result, str(tmp_path / "lc.png"))
@@ -335,15 +328,12 @@ def test_a_runs_learning_curve_shows_its_greedy_evaluations(tmp_path, monkeypatc
 def test_episode_gif_is_larger_with_goals_and_a_legend_and_cooperation_labels_both_axes(small, tmp_path, monkeypatch):
     """Issue 31 item 12: the GIF was 240 x 240 with no goals and no legend; the right panel of
     cooperation.png had no y-label."""
-    from PIL import Image
-
-    from eval import figures
-
     n, t = small.env.scenario.num_robots, 12
     rng = np.random.default_rng(0)
     first = {"pos": rng.uniform(2, 8, (1, n, 2))}
     traj = {"pos": rng.uniform(2, 8, (t, 1, n, 2)), "running": np.ones((t, 2), bool),
-            "metrics": {k: rng.uniform(0, 1, (t, 2)) for k in ("env/formation_error", "env/conflicts", "env/collisions")}}
+            "metrics": {k: rng.uniform(0, 1, (t, 2))
+                        for k in ("env/formation_error", "env/conflicts", "env/collisions")}}
     final = {"task_labels": np.arange(n)[None] % 2, "goal": rng.uniform(2, 8, (1, n, 2))}
     scatters = _recording(monkeypatch, "scatter")
     legends = _recording(monkeypatch, "legend")
