@@ -92,8 +92,12 @@ QUICK = {"scenario.name": "formation", "scenario.num_robots": 4, "scenario.num_c
          "scenario.arena_size": 20.0, "scenario.region_half_size": 2.0, "scenario.episode_steps": 200,
          "loop.num_worlds": 16, "loop.steps": 600, "loop.chunk": 100, "loop.checkpoint_every": 600,
          "loop.eval_every": 200, "loop.eval_episodes": 4, "loop.num_seeds": 2}
-# The --quick form's default arms and greedy episodes per seed.
-QUICK_ARMS = ("controller", "pqn-system", "ippo-system", "qlambda-system")
+# The --quick form's default arms and greedy episodes per seed: the controller and a learner's fair
+# system pair, both of which learn at this size. Measured on the project's 2-core CPU (shared,
+# load 7): greedy success 1.00 on both seeds for ippo-system and ippo-fair-baseline-system
+# against the controller's 0.875, where pqn-system stayed at 0.00 (16 worlds x 600 steps is too
+# little data for it); an IPPO arm took about 5-6 minutes there, most of it compiling.
+QUICK_ARMS = ("controller", "ippo-system", "ippo-fair-baseline-system")
 QUICK_EPISODES = 4
 # The full form's loop (the paper's experiment: 10 seeds, learning curves every 500 steps).
 FULL_DEFAULTS = {"loop.num_seeds": 10, "loop.checkpoint_every": 8000, "loop.eval_every": 500}

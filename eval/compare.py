@@ -95,10 +95,11 @@ class CompareArgs:
     eval_seed: int = 12345
     """Seed of the evaluation layouts (no training or learning-curve world is drawn from it)."""
     quick: bool = False
-    """A few-minute CPU form on the formation scenario (parallel paths; `experiments.QUICK`: 4
-    robots, 2 communities, a 20 m arena, 2 seeds), sized so that a learner shows learning; its
-    default arms are `experiments.QUICK_ARMS`. Any option given on the command line is honoured
-    on top of it."""
+    """A CPU form on the formation scenario (parallel paths; `experiments.QUICK`: 4 robots, 2
+    communities, a 20 m arena, 16 worlds x 600 steps, 2 seeds), sized so that a learner shows
+    learning; its default arms are the controller, the IPPO system and its fair baseline
+    (`experiments.QUICK_ARMS`; README, "Comparison", has its timing). Any option given on the
+    command line is honoured on top of it."""
     runs_dir: str = "runs/compare"
     """Where the arms' runs live; a finished run of the same identity is reused."""
     out: Optional[str] = None

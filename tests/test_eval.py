@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from commq_mjx import comparison
+from commq_mjx import cli, comparison
 from commq_mjx import metrics as M
 from commq_mjx.benchmarks import solution_point
 from commq_mjx.comparison import p_floor, permutation_p, summarize
@@ -240,11 +240,11 @@ def test_rerunning_a_finished_comparison_reuses_every_evaluation_and_says_so(qui
     rec = json.loads((Path(plan.out) / "comparison.json").read_text())
     assert set(rec["done"].values()) == {"reused run and evaluation"}
     # an evaluation changed since it was recorded is made afresh
-    _, run_dir = plan.settings[tag]["fair-baseline-system"]
+    run, run_dir = plan.settings[tag]["fair-baseline-system"]
     metrics = Path(run_dir) / "eval" / "metrics.json"
     metrics.write_text(metrics.read_text().replace("{", '{"edited": 1, ', 1))
     with pytest.raises(AssertionError, match="evaluated again"):
-        cmp.compare(cmp.make_plan(cmp._parse(argv)[0]))
+        cmp.run_arm(run, run_dir, plan.args.episodes, plan.args.eval_seed)
 
 
 def test_generalise_evaluates_finished_runs_on_held_out_worlds_without_training(quick, tmp_path, monkeypatch):
@@ -401,3 +401,16 @@ def test_time_to_solution_reads_the_mean_curve_and_never_counts_a_decline():
                          {0: [0.0], 100: [0.0], 200: [0.02], 300: [0.02], 400: [0.02]}):
         p = solution_point(curve(flat_or_down), 0.95)
         assert p["reached"] == "never" and p["at_step"] is None
+
+
+def test_quick_form_defaults_to_a_fair_system_pair_and_its_help_names_the_scenario(tmp_path, capsys):
+    """Issue 31 item 11: --quick showed every learner at 0.00 beside the controller. Its default
+    arms are now a learner's fair system pair that learns at the quick size (measured, README)
+    and the controller; the help says it runs on the formation scenario."""
+    args, _ = cmp._parse(["--quick", "--runs-dir", str(tmp_path)])
+    assert args.arms == ("controller", "ippo-system", "ippo-fair-baseline-system")
+    assert ("ippo-system", "ippo-fair-baseline-system") in cmp.make_plan(args).pairs
+    assert args.run.scenario.name == "formation" and args.episodes == 4
+    with pytest.raises(SystemExit):
+        cli.parse(cmp.CompareArgs, ["--help"])
+    assert "on the formation scenario" in " ".join(capsys.readouterr().out.split())

@@ -5,6 +5,8 @@ packing, merging reports, and the figures' reference lines."""
 import json
 import os
 import shutil
+import subprocess
+import sys
 
 import matplotlib.axes
 import numpy as np
@@ -346,3 +348,66 @@ def test_episode_gif_is_larger_with_goals_and_a_legend_and_cooperation_labels_bo
     labels_y = _recording(monkeypatch, "set_ylabel")
     figures.cooperation_figure(small.env, traj, str(tmp_path / "c.png"))
     assert len({id(ax) for ax, _, _ in labels_y}) == 2 and all(a[0] for _, a, _ in labels_y)
+
+
+FAKE_ARM = r'''
+"""Stands in for `python -m eval.compare` on one arm or one generalisation: writes the report
+docs/gpu_run.sh expects, of the plan's seeds, worlds, steps and episodes."""
+import json, os, sys
+a = sys.argv[3:]  # after -m eval.compare
+get = lambda k, d=None: a[a.index(k) + 1] if k in a else d
+n, k, lam = get("--settings").split(",")
+tag, arm, steps, out = f"n{n}-k{k}-lam{float(lam):g}", get("--arms"), int(get("--steps", 50)), get("--out")
+os.makedirs(out, exist_ok=True)
+if "--generalise" in a:
+    rec = {"setting": tag, "arms": {arm: {"variations": {"trained": {}, "dense": {}, "formation": {}, "n30-k3": {},
+                                                         "n60-k6": {}, "detected": {}}}}}
+    name = "generalisation.json"
+else:
+    rec = {"setting": tag, "runs": {arm: [{"seed": s} for s in range(10)]}, "steps": {arm: steps}, "episodes": 64,
+           "run_config": {"loop": {"num_worlds": 1024, "steps": steps}}}
+    name = "comparison.json"
+json.dump(rec, open(os.path.join(out, name), "w"))
+print("fake", arm, tag)
+'''
+
+
+def test_gpu_run_paper_call_runs_its_items_records_walls_archives_and_skips_what_is_done(tmp_path):
+    """docs/gpu_run.sh paper K on a stand-in for the arms' eval.compare (the plan itself is the
+    real one): every item of call K run with its settings and steps, a wall-time row per item and
+    one for the call, the archive copied out; run again, the call finds nothing left to do."""
+    work = tmp_path / "work"
+    work.mkdir()
+    for name in ("commq_mjx", "eval", "docs"):
+        (work / name).symlink_to(os.path.join(ROOT, name))
+    fake = tmp_path / "fake_arm.py"
+    fake.write_text(FAKE_ARM)
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    (bin_dir / "python").write_text(f'#!/usr/bin/env bash\ncase " $* " in *" --plan "*) exec {sys.executable} "$@";; '
+                                    f'esac\nexec {sys.executable} {fake} "$@"\n')
+    (bin_dir / "python").chmod(0o755)
+    home, out, whl = tmp_path / "home", tmp_path / "out", tmp_path / "whl"
+    for d in (home / "site", out, whl):
+        d.mkdir(parents=True)
+    stamp = subprocess.run(f"ls {whl}/*.whl 2>/dev/null | xargs -n1 basename 2>/dev/null | sort | md5sum "
+                           "| cut -d' ' -f1", shell=True, capture_output=True, text=True).stdout.strip()
+    (home / "site" / ".wheels").write_text(stamp + "\n")  # the wheels count as installed
+    env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}", "HOME": str(home), "OUT": str(out),
+           "WHL": str(whl), "JAX_PLATFORMS": "cpu"}
+    run = lambda: subprocess.run(["bash", os.path.join(ROOT, "docs", "gpu_run.sh"), "paper", "1"], cwd=work, env=env,
+                                 capture_output=True, text=True, timeout=600)
+    p = run()
+    assert p.returncode == 0, p.stdout + p.stderr
+    items = P.make_plan("paper")["calls"][0]["items"]
+    assert f"call 1: {len(items)} item(s) to run" in p.stdout
+    walls = P.read_walls(str(work / "runs" / "gpu" / "logs" / "walls.jsonl"))
+    assert [(w["kind"], w["arm"]) for w in walls] == [("arm", i["arm"]) for i in items] + [("call", "-")]
+    assert all(w["rc"] == 0 and w["wall_s"] >= 0 for w in walls)
+    for i in items:
+        rec = json.loads(open(P.report_path(str(work / "runs" / "gpu"), i)).read())
+        assert rec["setting"] == i["setting"] and rec["steps"][i["arm"]] == (i["steps"] or 50)
+    assert (out / "results-call-1.tgz").stat().st_size > 0
+    assert (work / "runs" / "gpu" / "report" / "plan.md").exists()
+    again = run()
+    assert again.returncode == 0 and "call 1: 0 item(s) to run" in again.stdout, again.stdout + again.stderr
