@@ -25,23 +25,19 @@ LEARNING_MARGIN = {"baseline": 5.0, "community": 5.0}  # observed: 14 and 15
 
 
 def test_short_training_improves_over_first_chunk(tmp_path, monkeypatch):
-    """Both learners improve the mean episode return, and end well above the same learner with
-    its update switched off (whose greedy policy, from an all-zero table, spins in place and so
-    also "improves" on random exploration by avoiding penalties)."""
+    """The community learner improves the mean episode return, and ends well above the same
+    learner with its update switched off (whose greedy policy, from an all-zero table, spins in
+    place and so also "improves" on random exploration by avoiding penalties). The independent
+    state's learning is test_dqn's (the DQN baseline beats its broken form)."""
     kw = {"loop.num_worlds": 64, "loop.steps": 1600, "loop.chunk": 100, "loop.checkpoint_every": 1600}
-    res = {}
-    for agent in ("baseline", "community"):
-        train_tiny(tmp_path / agent, agent, **kw)
-        res[agent] = returns(tmp_path / agent)
+    train_tiny(tmp_path / "community", "community", **kw)
+    first, last = returns(tmp_path / "community")
     monkeypatch.setattr(tabular, "update", lambda cfg, ts, *a: (ts.replace(step=ts.step + 1), {}))
-    for agent in ("baseline", "community"):
-        train_tiny(tmp_path / f"broken-{agent}", agent, **kw)
-        res[f"broken-{agent}"] = returns(tmp_path / f"broken-{agent}")
-    print("\n(first, last) episode return:", res)
-    for agent in ("baseline", "community"):
-        first, last = res[agent]
-        assert last - first > 10.0, agent
-        assert last > res[f"broken-{agent}"][1] + LEARNING_MARGIN[agent], agent
+    train_tiny(tmp_path / "broken", "community", **kw)
+    broken = returns(tmp_path / "broken")
+    print("\n(first, last) episode return:", (first, last), "broken:", broken)
+    assert last - first > 10.0
+    assert last > broken[1] + LEARNING_MARGIN["community"]
 
 
 def test_resume_equals_uninterrupted(tmp_path):
