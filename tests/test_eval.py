@@ -160,6 +160,7 @@ def quick(tmp_path_factory):
     return argv, plan, cmp.compare(plan)
 
 
+@pytest.mark.xdist_group("quick")  # one worker makes the quick comparison once
 def test_compare_quick_runs_reuses_and_reports(quick, tmp_path, monkeypatch):
     """The quick form (shortened further by flags, which it honours) trains each arm's seeds in
     one program, reports intervals, convergence and curves, reuses finished runs, and a
@@ -219,6 +220,7 @@ def test_compare_quick_runs_reuses_and_reports(quick, tmp_path, monkeypatch):
                                                                                            "community-system"]
 
 
+@pytest.mark.xdist_group("quick")  # one worker makes the quick comparison once
 def test_rerunning_a_finished_comparison_reuses_every_evaluation_and_says_so(quick, monkeypatch, capsys):
     """Issue 31: a rerun re-evaluated every arm. Now the evaluations made with the same parameters
     of the same checkpoint by the same code are read back (nothing is evaluated), the report says
@@ -247,6 +249,7 @@ def test_rerunning_a_finished_comparison_reuses_every_evaluation_and_says_so(qui
         cmp.run_arm(run, run_dir, plan.args.episodes, plan.args.eval_seed)
 
 
+@pytest.mark.xdist_group("quick")  # one worker makes the quick comparison once
 def test_generalise_evaluates_finished_runs_on_held_out_worlds_without_training(quick, tmp_path, monkeypatch):
     """Issue 29 item 4: a finished arm's policy evaluated, without retraining, on worlds it was not
     trained on, beside its own evaluation (reused); a variation the learner cannot take is a cell
