@@ -17,27 +17,40 @@ import shlex
 import sys
 import time
 
-from commq_mjx import cli, layout
+import jax
+import jax.numpy as jnp
+from tqdm import tqdm
+
+from commq_mjx import cli, devices, evaluation, layout
 from commq_mjx import metrics as M
+from commq_mjx.checkpoint import CheckpointError, DamagedCheckpoint, RunCheckpoints, write_text_atomic
 from commq_mjx.config import RESUMABLE, RunConfig, differing, dump_yaml, identity, resolve, validate
-from commq_mjx.runs import (CONFIG_FILE, CURVE_FILE, FORMAT, METRICS_FILE, SUMMARY_FILE, RunDir, RunError,
-                            is_run_dir, plan_run_dir, read_metrics, stored_run, trim_metrics)
+from commq_mjx.runs import (
+    CONFIG_FILE,
+    CURVE_FILE,
+    FORMAT,
+    METRICS_FILE,
+    SUMMARY_FILE,
+    RunDir,
+    RunError,
+    RunLock,
+    check_config_file,
+    default_run_dir,
+    is_run_dir,
+    plan_run_dir,
+    read_metrics,
+    stored_run,
+    trim_metrics,
+)
 from commq_mjx.version import code_version
 
 IMPORTED = time.perf_counter()  # "launch" in the start-up timings when the caller gives none
-
-
-def default_run_dir(run: RunConfig) -> str:
-    name = run.run_name
-    if run.loop.num_seeds > 1:
-        name += f"-{run.loop.seed + run.loop.num_seeds - 1}"
-    return os.path.join("checkpoints", name)
+# commq_mjx.training (brax, MuJoCo, MJX: 5-7 s of import on the 2-core CPU) and tensorboardX (1.2 s)
+# are imported where a run needs them, so that the commands' --help and bad-input errors do not wait.
 
 
 def init_distributed(coordinator: str | None, num_processes: int | None, process_id: int | None) -> None:
     """One process per host of a multi-host run; None: found by JAX (SLURM, Open MPI, ...)."""
-    import jax
-
     jax.config.update("jax_cpu_collectives_implementation", "gloo")  # CPU devices across processes
     jax.distributed.initialize(coordinator, num_processes, process_id)
     jax.config.update("jax_default_device", jax.local_devices()[0])  # constants stay process-local
@@ -45,8 +58,6 @@ def init_distributed(coordinator: str | None, num_processes: int | None, process
 
 def is_primary() -> bool:
     """Process 0 alone writes the run directory and prints the closing summary."""
-    import jax
-
     return jax.process_index() == 0
 
 
@@ -70,8 +81,6 @@ def learning_line(run: RunConfig, agent) -> str:
 
 
 def _meta(run: RunConfig, env, agent, metrics: list[dict]) -> dict:
-    import jax
-
     return {
         "format": FORMAT, "code_version": code_version(), "agent": run.learner.agent, "run": identity(run),
         "episode_steps": env.episode_steps,
@@ -94,10 +103,6 @@ class _GreedyCurve:
     (and before the first step): one row per (step, seed) in curve.jsonl."""
 
     def __init__(self, env, agent, run: RunConfig, path: str, started: float, launched: float):
-        import jax
-
-        from commq_mjx import evaluation
-
         self.loop, self.path, self.env, self.started, self.launched = run.loop, path, env, started, launched
         self.on = run.loop.eval_every > 0
         if self.on:
@@ -108,8 +113,6 @@ class _GreedyCurve:
         return self.on and steps % self.loop.eval_every == 0
 
     def __call__(self, agent_states, steps: int, seeds: list[int]) -> list[dict]:
-        from commq_mjx import evaluation
-
         _, traj, final = self.rollout(agent_states, self.key)
         now = time.perf_counter()
         wall, since_launch = now - self.started, now - self.launched  # compilation included
@@ -153,32 +156,53 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
     finished episodes. Every check runs before anything is written. Ctrl-C raises
     `cli.Interrupted`, whose line says what was kept and how to continue. `launched`: the
     process's start (perf_counter), for the start-up timings printed."""
-    import jax
-
-    from commq_mjx import devices
-
     started = time.perf_counter()
-    run = resolve(validate(run, jax.device_count(), devices.memory()))
+    asked = validate(run, jax.device_count(), devices.memory())  # as given: what it derives from loop.steps unset
+    run = resolve(asked)
     run_dir = out or default_run_dir(run)
     if is_primary():
-        plan_run_dir(run_dir, resume, overwrite)
+        plan_run_dir(run_dir, resume, overwrite, asked)
     reached = _resumable_step(run, run_dir) if resume else None
-    with cli.interruptible():
-        trainer = _Trainer(run, run_dir, reached, replacing=overwrite and is_run_dir(run_dir), started=started,
-                           launched=IMPORTED if launched is None else launched)
-        try:
-            trainer.start(tensorboard)
-            trainer.loop(progress)
-        except KeyboardInterrupt:
+    lock = _lock(asked, run_dir, resume, overwrite, reached) if is_primary() else None
+    try:
+        with cli.interruptible():
+            trainer = _Trainer(run, run_dir, reached, replacing=overwrite and is_run_dir(run_dir), started=started,
+                               launched=IMPORTED if launched is None else launched, lock=lock)
+            try:
+                trainer.start(tensorboard)
+                try:
+                    trainer.loop(progress)
+                except (CheckpointError, OSError) as e:  # a full disk, a folder gone read-only: what is kept
+                    trainer.stop()
+                    raise RunError(f"{e}; {trainer.stopped_line('stopped')}") from e
+            except KeyboardInterrupt:
+                trainer.stop()
+                raise cli.Interrupted(trainer.stopped_line("interrupted (Ctrl-C)")) from None
+            except BaseException:
+                trainer.stop()
+                raise
             trainer.stop()
-            raise cli.Interrupted(trainer.interrupted_line()) from None
-        except BaseException:
-            trainer.stop()
-            raise
-        trainer.stop()
-    if trainer.primary:
-        write_summary(run_dir, run, trainer.startup)
+        if trainer.primary:
+            write_summary(run_dir, run, trainer.startup)
+    finally:
+        if lock is not None:
+            lock.release()
     return trainer.result()
+
+
+def _lock(run: RunConfig, run_dir: str, resume: bool, overwrite: bool, reached: int | None) -> RunLock:
+    """The run directory's lock, for the whole run; the checks are made again once it is held,
+    since another command may have written there after they were first made."""
+    lock = RunLock(run_dir).acquire()
+    try:
+        plan_run_dir(run_dir, resume, overwrite, run, locked=True)
+        if resume and int(stored_run(run_dir)[1]["step"]) != reached:
+            raise RunError(f"the run in {run_dir!r} went on from step {reached} while this command started: run it "
+                           f"again")
+    except BaseException:
+        lock.release()
+        raise
+    return lock
 
 
 def _resumable_step(run: RunConfig, run_dir: str) -> int:
@@ -188,6 +212,7 @@ def _resumable_step(run: RunConfig, run_dir: str) -> int:
     if diff:
         detail = ", ".join(f"{k}: run {a!r} vs now {b!r}" for k, a, b in diff)
         raise RunError(f"--resume with options that differ from the run's: {detail}")
+    check_config_file(run_dir, meta)
     reached = int(meta["step"])
     _verify(run_dir, reached)
     if run.loop.steps < reached:
@@ -198,8 +223,6 @@ def _resumable_step(run: RunConfig, run_dir: str) -> int:
 
 def _verify(run_dir: str, step: int) -> None:
     """A damaged checkpoint is named before the env is built."""
-    from commq_mjx.checkpoint import DamagedCheckpoint, RunCheckpoints
-
     try:
         with RunCheckpoints(run_dir, create=False) as ck:
             ck.verify(step)
@@ -212,12 +235,10 @@ class _Trainer:
     compiled chunk. `steps` is the step reached, `saved` the last checkpoint in the run folder."""
 
     def __init__(self, run: RunConfig, run_dir: str, reached: int | None, replacing: bool, started: float,
-                 launched: float):
-        import jax
-
+                 launched: float, lock: RunLock | None = None):
         from commq_mjx import training
 
-        self.run, self.run_dir, self.reached, self.replacing = run, run_dir, reached, replacing
+        self.run, self.run_dir, self.reached, self.replacing, self.lock = run, run_dir, reached, replacing, lock
         self.started, self.launched = started, launched
         # seconds: launch -> train(), compiling the chunk, launch -> the first training step
         self.startup = {"launch_to_train_s": started - launched}
@@ -241,10 +262,8 @@ class _Trainer:
     def start(self, tensorboard: bool) -> None:
         """Opens the run folder (restoring the checkpoint of a resumed run) and compiles the chunk.
         In a multi-host run every process computes; process 0 alone writes the run directory."""
-        from commq_mjx.checkpoint import RunCheckpoints, write_text_atomic
-
         if self.primary:
-            self.where = RunDir(self.run_dir, replace=self.replacing)
+            self.where = RunDir(self.run_dir, replace=self.replacing, lock=self.lock)
         out_dir = self.where.path if self.primary else self.run_dir
         if self.reached is not None:
             self.carry = self._restore(out_dir)
@@ -279,8 +298,6 @@ class _Trainer:
 
     def _restore(self, out_dir: str):
         from commq_mjx import training
-        from commq_mjx.checkpoint import DamagedCheckpoint, RunCheckpoints
-
         try:
             with RunCheckpoints(out_dir, create=False) as reader:
                 packed, _ = reader.restore(training.pack(self.env, self.carry), step=self.reached,
@@ -290,10 +307,6 @@ class _Trainer:
         return training.unpack(self.env, packed, self.carry)
 
     def loop(self, progress: bool) -> None:
-        import jax
-        import jax.numpy as jnp
-        from tqdm import tqdm
-
         from commq_mjx import training
 
         loop = self.run.loop
@@ -346,8 +359,6 @@ class _Trainer:
 
     def _save(self) -> None:
         from commq_mjx import training
-        from commq_mjx.checkpoint import RunCheckpoints
-
         score = sum(r["train/mean_reward"] for r in self.last) / len(self.last)
         rows = [{a: _finite(b) for a, b in r.items()} for r in self.last]
         state = training.to_host(training.pack(self.env, self.carry))  # every process gathers
@@ -376,8 +387,9 @@ class _Trainer:
         if self.where is not None:
             self.where.abandon()
 
-    def interrupted_line(self) -> str:
-        at = f"interrupted (Ctrl-C) at step {self.steps} of {self.run.loop.steps}"
+    def stopped_line(self, how: str) -> str:
+        """What a run stopped before its end kept, and the command that continues it."""
+        at = f"{how} at step {self.steps} of {self.run.loop.steps}"
         if self.saved is not None:
             folder = os.path.join(self.run_dir, "latest", str(self.saved))
             return (f"{at}; the last checkpoint is step {self.saved} in {folder}; continue with: "
@@ -433,8 +445,6 @@ def summary(run_dir: str, run: RunConfig) -> dict:
 
 def write_summary(run_dir: str, run: RunConfig, startup: dict | None = None) -> None:
     """summary.json; `startup`: this invocation's start-up timings (a resumed run's are its own)."""
-    from commq_mjx.checkpoint import write_text_atomic
-
     s = summary(run_dir, run) | ({"startup": startup} if startup else {})
     write_text_atomic(os.path.join(run_dir, SUMMARY_FILE), json.dumps(s, indent=1) + "\n")
 
