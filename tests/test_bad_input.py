@@ -86,6 +86,73 @@ def test_train_rejects_bad_paths_and_files(tmp_path, capsys, run_dir):
     _one_line_error(train_cli.main, TRAIN_BASE + ["--config", str(bad_yaml), "--print-config"], capsys, "cone")
 
 
+def _config_fields(cls, prefix=""):
+    """(dotted name, annotation) of every field of a config tree, its parts included."""
+    import dataclasses
+    import typing
+
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        yield prefix + f.name, hints[f.name]
+        if dataclasses.is_dataclass(hints[f.name]):
+            yield from _config_fields(hints[f.name], prefix + f.name + ".")
+
+
+def _nested(path, value):
+    for key in reversed(path.split(".")):
+        value = {key: value}
+    return value
+
+
+def test_wrong_shapes_in_config_files_get_the_one_line_error_flags_get(tmp_path, capsys):
+    """Every field of the run config, given in a file a shape it cannot take (a mapping, a list
+    where one value goes, a string where a list goes, a value where a part goes): a ValueError
+    naming the field, in one line, never a TypeError or a string split into characters. One
+    number where a list goes is taken as the flag takes it (`--hidden 128`: (128,))."""
+    import dataclasses
+    import typing
+
+    from commq_mjx.config import RunConfig, from_dict, validate
+    from train import train as train_cli
+
+    seen = set()
+    for path, hint in _config_fields(RunConfig):
+        if path == "scenario.obstacles":  # its own shape: test_train_rejects_bad_paths_and_files
+            continue
+        optional = type(None) in typing.get_args(hint)
+        kind = next((h for h in typing.get_args(hint) if h is not type(None)), hint) if optional else hint
+        is_tuple = typing.get_origin(kind) is tuple
+        part = dataclasses.is_dataclass(kind)
+        bad = [[[1]], None] if part or not optional else [[[1]]]
+        bad += [7, [7], "x"] if part else [{"a": 1}]
+        bad += ["128", "x", True] if is_tuple else [] if part else [[1, 2]]
+        bad += ["yes", 1] if kind is bool else []
+        seen.add("tuple" if is_tuple else "part" if part else "optional" if optional else
+                 "literal" if typing.get_origin(kind) is typing.Literal else kind.__name__)
+        for value in bad:
+            with pytest.raises(ValueError) as e:
+                validate(from_dict(_nested(path, value)))
+            msg = str(e.value)
+            assert msg.startswith(f"{path}=") and " is invalid: allowed " in msg and "\n" not in msg, (path, value, msg)
+        if is_tuple:
+            got = validate(from_dict(_nested(path, 3)))
+            for key in path.split("."):
+                got = getattr(got, key)
+            assert got == (3,) and type(got[0]) is typing.get_args(kind)[0], (path, got)
+    assert seen == {"tuple", "part", "optional", "literal", "bool", "int", "float", "str"}, seen
+    for text, word in (("learner:\n  dqn:\n    hidden: '128'\n", "learner.dqn.hidden='128' is invalid: allowed a list"),
+                       ("control: 7\n", "control=7 is invalid: allowed a mapping"),
+                       ("community:\n  lam: {a: 1}\n", "community.lam={'a': 1} is invalid: allowed a number")):
+        (tmp_path / "run.yaml").write_text(text)
+        _one_line_error(train_cli.main, ["--config", str(tmp_path / "run.yaml"), "--print-config"], capsys, word)
+    (tmp_path / "run.yaml").write_text("learner:\n  dqn:\n    hidden: 128\n")
+    capsys.readouterr()
+    assert train_cli.main(["--config", str(tmp_path / "run.yaml"), "--print-config"]) == 0
+    from_file = capsys.readouterr().out
+    assert train_cli.main(["--hidden", "128", "--print-config"]) == 0
+    assert capsys.readouterr().out == from_file and "hidden: [128]" in from_file
+
+
 def test_evaluate_rejects_bad_input_in_one_line(tmp_path, capsys, run_dir):
     from eval import evaluate as ev
 

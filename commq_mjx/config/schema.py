@@ -18,15 +18,16 @@ This module needs neither brax nor MuJoCo nor JAX.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
-from typing import Annotated, Any, Literal, Optional, get_args
+from typing import Annotated, Any, Literal, Optional, Union, get_args, get_origin, get_type_hints
 
 import numpy as np
 import tyro
 
 from commq_mjx import agents
-from commq_mjx.checks import (Part, check_part, counts, deferred_checks, flags, is_integer, is_number, nonnegative,
-                              one_of, positive, require, short, unit)
+from commq_mjx.checks import (Part, check_part, counts, deferred_checks, fail, flags, is_integer, is_number,
+                              nonnegative, one_of, positive, require, short, unit)
 from commq_mjx.experiments import FULL_CONTROL
 from commq_mjx.geometry import Obstacle, default_obstacles, scenario_names
 
@@ -544,23 +545,66 @@ PARTS = ("scenario", "community", "control", "discretizer", "learner", "loop")
 # them, and files, CLIs and experiment arms all change a config through them.
 
 
-def _convert(current, value, path: str):
-    """A file's value (lists, dicts, YAML numbers) into the type of the field's current value."""
+def _convert(hint, value, path: str):
+    """A file's value (lists, dicts, YAML numbers) into the type of the field (`hint`, its
+    annotation): a list or one number where a tuple is expected (as the flag takes it), never a
+    string split into characters, and a one-line error for a shape the field cannot take."""
     if path.endswith("scenario.obstacles") and value is not None:
         require(isinstance(value, (list, tuple)), path, value, "a list of {kind, center, size}")
         try:
             return tuple(o if isinstance(o, Obstacle) else Obstacle(**o) for o in value)
         except TypeError as e:
             raise ValueError(f"{path}={value!r} is invalid: allowed a list of {{kind, center, size}} ({e})") from None
-    if isinstance(value, list):
-        return tuple(value)
-    if isinstance(current, bool) or isinstance(value, bool):
+    if value is None and _is_optional(hint):
+        return None
+    kinds = [h for h in get_args(hint) if h is not type(None)] if _is_optional(hint) else [hint]
+    seq = next((h for h in kinds if get_origin(h) is tuple), None)
+    if seq is not None:
+        elem = get_args(seq)[0] if get_args(seq) else Any
+        if isinstance(value, (list, tuple)):
+            return tuple(_scalar(elem, v) for v in value)
+        if is_number(value) or (isinstance(value, str) and elem is str):  # `hidden: 128`, like `--hidden 128`
+            return (_scalar(elem, value),)
+        fail(path, value, _describe(hint))
+    if isinstance(value, (list, tuple, dict)):
+        fail(path, value, _describe(hint))
+    return _scalar(kinds[0] if len(kinds) == 1 else Any, value)
+
+
+def _scalar(kind, value):
+    """YAML's 3 for a float field is 3.0, its 3.0 for an int field 3; anything else as it is."""
+    if isinstance(value, bool):
         return value
-    if isinstance(current, int) and isinstance(value, float) and value.is_integer():
+    if kind is int and isinstance(value, float) and value.is_integer():
         return int(value)
-    if isinstance(current, float) and isinstance(value, int):
+    if kind is float and isinstance(value, int):
         return float(value)
     return value
+
+
+def _is_optional(hint) -> bool:
+    return get_origin(hint) is Union and type(None) in get_args(hint)
+
+
+def _describe(hint) -> str:
+    """What a field takes, by its annotation (the field's own check says the range)."""
+    if _is_optional(hint):
+        rest = [h for h in get_args(hint) if h is not type(None)]
+        return "None or " + _describe(rest[0] if len(rest) == 1 else Any)
+    if get_origin(hint) is Literal:
+        return f"one of {get_args(hint)}"
+    if get_origin(hint) is tuple:
+        elem = get_args(hint)[0] if get_args(hint) else Any
+        return f"a list of {_NAMES.get(elem, 'values')} or a single one"
+    return {bool: "True or False", int: "an integer", float: "a number", str: "a name"}.get(hint, "a value")
+
+
+_NAMES = {int: "integers", float: "numbers", str: "names"}
+
+
+@functools.lru_cache(maxsize=None)
+def _hints(cls) -> dict:
+    return get_type_hints(cls)
 
 
 def apply_overrides(cfg, overrides: dict, prefix: str = ""):
@@ -572,15 +616,18 @@ def apply_overrides(cfg, overrides: dict, prefix: str = ""):
         if head not in fields:
             where = prefix.rstrip(".") or "run config"
             raise ValueError(f"{prefix}{head} is not an option of the {where}: allowed {sorted(fields)}")
+        part = dataclasses.is_dataclass(getattr(cfg, head))
         if rest:
+            if not part:  # a mapping given to a plain field (`lam: {a: 1}`)
+                fail(prefix + head, {k[len(head) + 1:]: v for k, v in overrides.items() if k.startswith(head + ".")},
+                     _describe(_hints(type(cfg))[head]))
             nested.setdefault(head, {})[rest] = value
+        elif part and not dataclasses.is_dataclass(value):
+            fail(prefix + head, value, "a mapping of its fields")
         else:
-            mine[head] = _convert(getattr(cfg, head), value, prefix + head)
+            mine[head] = _convert(_hints(type(cfg))[head], value, prefix + head)
     for head, sub in nested.items():
         mine[head] = apply_overrides(mine.get(head, getattr(cfg, head)), sub, f"{prefix}{head}.")
-    for head, value in mine.items():
-        if dataclasses.is_dataclass(getattr(cfg, head)) and not dataclasses.is_dataclass(value):
-            raise ValueError(f"{prefix}{head}={value!r} is invalid: allowed a mapping of its fields")
     with deferred_checks():
         return dataclasses.replace(cfg, **mine)
 
