@@ -15,6 +15,7 @@ import os
 import re
 import signal
 import sys
+import tempfile
 import threading
 import typing
 from typing import Any, Callable, TypeVar
@@ -228,15 +229,45 @@ def compilation_cache_dir() -> str | None:
 
 def enable_compilation_cache() -> str | None:
     """Turns JAX's persistent compilation cache on (a second run of the same shapes loads its
-    programs instead of compiling them: the training chunk alone takes 20-45 s to compile)."""
+    programs instead of compiling them: the training chunk alone takes 20-45 s to compile). A
+    folder that cannot be written turns it off, said once in one line: JAX would warn at every
+    program instead (and call a failed write a failed read)."""
     path = compilation_cache_dir()
     if path is None:
         return None
     import jax
 
+    why = _unwritable(path)
+    if why is not None:
+        jax.config.update("jax_compilation_cache_dir", None)  # also where it came from JAX's own variable
+        if not _CACHE_REPORTED:
+            _CACHE_REPORTED.append(path)
+            mine = os.environ.get(CACHE_ENV)
+            where = (f"{CACHE_ENV}={path}" if mine else f"JAX_COMPILATION_CACHE_DIR={path}"
+                     if os.environ.get("JAX_COMPILATION_CACHE_DIR") else f"the default folder {path}")
+            print(f"compile cache off: {where} is not writable ({why}); set {'it' if mine else CACHE_ENV} to a "
+                  f"writable folder or 'off'", file=sys.stderr)
+        return None
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)  # small programs too: start-up is many of them
     return path
+
+
+_CACHE_REPORTED: list[str] = []
+
+
+def _unwritable(path: str) -> str | None:
+    """Why a file cannot be written in the folder `path` (made if missing); None if it can."""
+    if os.path.exists(path) and not os.path.isdir(path):
+        return "it is a file"
+    try:
+        os.makedirs(path, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=path, prefix=".write-test-")
+        os.close(fd)
+        os.remove(probe)
+    except OSError as e:
+        return e.strerror or type(e).__name__
+    return None
 
 
 # ----------------------------------------------------------------------------- Ctrl-C

@@ -267,6 +267,31 @@ def test_other_commands_reject_bad_values_in_one_line(tmp_path, capsys):
     assert not (tmp_path / "r").exists() and not (tmp_path / "missing").exists()
 
 
+def test_an_unwritable_compile_cache_is_turned_off_in_one_line(tmp_path):
+    """JAX warned at every program ("Error reading persistent compilation cache entry", for a
+    folder it could not write): the commands say once that the cache is off, why, and which
+    variable to set."""
+    import subprocess
+    import sys
+
+    (tmp_path / "a_file").write_text("")
+    bad = str(tmp_path / "a_file" / "cache")
+    script = ("from commq_mjx import cli\n"
+              "cli.enable_compilation_cache(), cli.enable_compilation_cache()  # as two commands in one process\n"
+              "import jax, jax.numpy as jnp\n"
+              "jax.jit(lambda x: jnp.sin(x) @ x.T)(jnp.ones((64, 64))).block_until_ready()\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("COMMQ_COMPILE_CACHE", "JAX_COMPILATION_CACHE_DIR")}
+    for var, named, hint in (("COMMQ_COMPILE_CACHE", f"COMMQ_COMPILE_CACHE={bad}", "set it to"),
+                             ("JAX_COMPILATION_CACHE_DIR", f"JAX_COMPILATION_CACHE_DIR={bad}",
+                              "set COMMQ_COMPILE_CACHE to")):
+        p = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=300,
+                           env={**env, "JAX_PLATFORMS": "cpu", var: bad})
+        err = [ln for ln in p.stderr.splitlines() if ln.strip()]
+        assert p.returncode == 0 and err == [f"compile cache off: {named} is not writable (Not a directory); {hint} "
+                                             f"a writable folder or 'off'"], (p.returncode, p.stderr[-2000:])
+    assert os.listdir(tmp_path) == ["a_file"]
+
+
 def test_env_api_rejects_bad_values_and_contains_nan_commands():
     with pytest.raises(ValueError, match="num_robots"):
         CommqNavEnv(num_robots=1)
