@@ -21,7 +21,7 @@ import time
 from commq_mjx import cli, layout
 from commq_mjx import metrics as M
 from commq_mjx.config import RESUMABLE, RunConfig, differing, dump_yaml, identity, resolve, validate
-from commq_mjx.runs import (CONFIG_FILE, CURVE_FILE, FORMAT, METRICS_FILE, SUMMARY_FILE, RunDir, RunError,
+from commq_mjx.runs import (CONFIG_FILE, CURVE_FILE, FORMAT, METRICS_FILE, SUMMARY_FILE, RunDir, RunError, RunLock,
                             is_run_dir, plan_run_dir, read_metrics, stored_run, trim_metrics)
 
 IMPORTED = time.perf_counter()  # "launch" in the start-up timings when the caller gives none
@@ -172,24 +172,44 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
     run = resolve(validate(run, jax.device_count(), devices.memory()))
     run_dir = out or default_run_dir(run)
     if is_primary():
-        plan_run_dir(run_dir, resume, overwrite)
+        plan_run_dir(run_dir, resume, overwrite, run)
     reached = _resumable_step(run, run_dir) if resume else None
-    with cli.interruptible():
-        trainer = _Trainer(run, run_dir, reached, replacing=overwrite and is_run_dir(run_dir), started=started,
-                           launched=IMPORTED if launched is None else launched)
-        try:
-            trainer.start(tensorboard)
-            trainer.loop(progress)
-        except KeyboardInterrupt:
+    lock = _lock(run, run_dir, resume, overwrite, reached) if is_primary() else None
+    try:
+        with cli.interruptible():
+            trainer = _Trainer(run, run_dir, reached, replacing=overwrite and is_run_dir(run_dir), started=started,
+                               launched=IMPORTED if launched is None else launched, lock=lock)
+            try:
+                trainer.start(tensorboard)
+                trainer.loop(progress)
+            except KeyboardInterrupt:
+                trainer.stop()
+                raise cli.Interrupted(trainer.interrupted_line()) from None
+            except BaseException:
+                trainer.stop()
+                raise
             trainer.stop()
-            raise cli.Interrupted(trainer.interrupted_line()) from None
-        except BaseException:
-            trainer.stop()
-            raise
-        trainer.stop()
-    if trainer.primary:
-        write_summary(run_dir, run, trainer.startup)
+        if trainer.primary:
+            write_summary(run_dir, run, trainer.startup)
+    finally:
+        if lock is not None:
+            lock.release()
     return trainer.result()
+
+
+def _lock(run: RunConfig, run_dir: str, resume: bool, overwrite: bool, reached: int | None) -> RunLock:
+    """The run directory's lock, for the whole run; the checks are made again once it is held,
+    since another command may have written there after they were first made."""
+    lock = RunLock(run_dir).acquire()
+    try:
+        plan_run_dir(run_dir, resume, overwrite, run, locked=True)
+        if resume and int(stored_run(run_dir)[1]["step"]) != reached:
+            raise RunError(f"the run in {run_dir!r} went on from step {reached} while this command started: run it "
+                           f"again")
+    except BaseException:
+        lock.release()
+        raise
+    return lock
 
 
 def _resumable_step(run: RunConfig, run_dir: str) -> int:
@@ -223,12 +243,12 @@ class _Trainer:
     compiled chunk. `steps` is the step reached, `saved` the last checkpoint in the run folder."""
 
     def __init__(self, run: RunConfig, run_dir: str, reached: int | None, replacing: bool, started: float,
-                 launched: float):
+                 launched: float, lock: RunLock | None = None):
         import jax
 
         from commq_mjx import training
 
-        self.run, self.run_dir, self.reached, self.replacing = run, run_dir, reached, replacing
+        self.run, self.run_dir, self.reached, self.replacing, self.lock = run, run_dir, reached, replacing, lock
         self.started, self.launched = started, launched
         # seconds: launch -> train(), compiling the chunk, launch -> the first training step
         self.startup = {"launch_to_train_s": started - launched}
@@ -255,7 +275,7 @@ class _Trainer:
         from commq_mjx.checkpoint import RunCheckpoints, write_text_atomic
 
         if self.primary:
-            self.where = RunDir(self.run_dir, replace=self.replacing)
+            self.where = RunDir(self.run_dir, replace=self.replacing, lock=self.lock)
         out_dir = self.where.path if self.primary else self.run_dir
         if self.reached is not None:
             self.carry = self._restore(out_dir)

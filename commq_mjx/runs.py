@@ -7,22 +7,30 @@ before touching anything, whether it may write where it was asked to.
     RUN_DIR/latest/<step>/  the last `keep` checkpoints;  RUN_DIR/best/<step>/  the best one
     RUN_DIR/tb/             TensorBoard events (when on)
     RUN_DIR/summary.json    per seed: steps, episodes, training success, the last greedy evaluation
+    RUN_DIR/.lock           while a command writes the run: its pid, host and start (`RunLock`)
 
 A command that replaces a run (`--overwrite`) builds the new one beside it and swaps it in only
 once the new run has written its first checkpoint, so a run that fails early loses nothing; it
 never replaces a directory that is not a run directory. A new run that stops before its first
 checkpoint (an error, Ctrl-C) removes what it wrote, so the same command can simply run again.
+One command at a time writes a run directory: the second is refused with the first one's pid.
 """
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import json
 import os
+import shlex
 import shutil
+import socket
+import sys
 import tempfile
+import time
 
 from commq_mjx.checkpoint import CheckpointError, RunCheckpoints, write_text_atomic
-from commq_mjx.config import RunConfig, from_dict, validate
+from commq_mjx.config import RESUMABLE, RunConfig, differing, from_dict, identity, read_file, validate
 
 FORMAT = 2  # of a checkpoint's meta; 1 = written before the run config (no 'run' key)
 METRICS_FILE = "metrics.jsonl"
@@ -31,6 +39,7 @@ CONFIG_FILE = "run.yaml"
 SUMMARY_FILE = "summary.json"
 RUN_MARKERS = ("latest", METRICS_FILE, CURVE_FILE, CONFIG_FILE)
 RUN_FILES = RUN_MARKERS + ("best", "tb", SUMMARY_FILE)  # every name a run writes in its folder
+LOCK_FILE = ".lock"
 
 
 class RunError(RuntimeError):
@@ -55,6 +64,8 @@ def stored_run(run_dir: str, best: bool = False, step: int | None = None) -> tup
     checkpoint `step` of latest/)."""
     if not os.path.isdir(run_dir):
         raise RunError(f"no run directory at {run_dir!r}")
+    if step is None:
+        _check_has_checkpoint(run_dir, best)
     with RunCheckpoints(run_dir, create=False) as ck:
         meta = ck.read_meta(step, best=best)
     check_format(meta, run_dir)
@@ -62,6 +73,27 @@ def stored_run(run_dir: str, best: bool = False, step: int | None = None) -> tup
         return validate(from_dict(meta["run"])), meta
     except ValueError as e:
         raise RunError(f"{run_dir!r} holds a run config this version cannot use: {e}") from e
+
+
+def _check_has_checkpoint(run_dir: str, best: bool) -> None:
+    """A run that has not saved yet (training, or stopped before its first save) is named as such."""
+    which = os.path.join(run_dir, "best" if best else "latest")
+    if os.path.isdir(which) and any(n.isdigit() for n in os.listdir(which)):
+        return
+    holder = in_use(run_dir)
+    if holder is None and not os.path.exists(os.path.join(run_dir, CONFIG_FILE)):
+        return  # not a run directory: RunCheckpoints says what it lacks
+    try:
+        loop = read_file(os.path.join(run_dir, CONFIG_FILE)).get("loop", {})
+        first = f" (step {min(int(loop['checkpoint_every']), int(loop['steps']))})"
+    except (ValueError, KeyError, TypeError, AttributeError):
+        first = ""
+    if holder is not None:
+        raise RunError(f"{run_dir!r} has no checkpoint yet: it is being trained by {_describe_holder(holder)}, which "
+                       f"has not reached its first checkpoint{first}; evaluate or resume it once {which}/ holds one")
+    raise RunError(f"{run_dir!r} has no checkpoint: its training stopped before the first one{first}, so there is "
+                   f"nothing to evaluate or resume; train it again with `python -m train.train --config "
+                   f"{shlex.quote(os.path.join(run_dir, CONFIG_FILE))} --out {shlex.quote(run_dir)} --overwrite`")
 
 
 def _writable_parent(path: str, field: str) -> None:
@@ -99,28 +131,53 @@ def check_output_dir(path: str, field: str = "out", run_dir: str | None = None,
     _writable_parent(a, field)
 
 
-def plan_run_dir(run_dir: str, resume: bool, overwrite: bool) -> None:
-    """Every check of where a run will write, before anything is written."""
+def _entries(path: str) -> list[str]:
+    """What a folder holds, the lock of a command writing it aside."""
+    return [n for n in os.listdir(path) if n != LOCK_FILE]
+
+
+def plan_run_dir(run_dir: str, resume: bool, overwrite: bool, run: RunConfig | None = None,
+                 locked: bool = False) -> None:
+    """Every check of where a run will write, before anything is written; `run`: the run that
+    would start (it says whether --resume would continue the run already there); `locked`: the
+    caller holds the folder's lock."""
     if resume and overwrite:
         raise RunError("overwrite=True is invalid with resume=True: allowed one of them")
     if os.path.exists(run_dir) and not os.path.isdir(run_dir):
         raise RunError(f"out={run_dir!r} is invalid: it is a file, not a folder")
+    if not locked:
+        check_not_in_use(run_dir)
     if resume:
         if not os.path.isdir(os.path.join(run_dir, "latest")):
             raise RunError(f"--resume: no run to resume at {run_dir!r}")
         if not os.access(run_dir, os.W_OK | os.X_OK):
             raise RunError(f"out={run_dir!r} is invalid: the run folder is read-only")
         return
-    exists = os.path.isdir(run_dir) and bool(os.listdir(run_dir))
+    exists = os.path.isdir(run_dir) and bool(_entries(run_dir))
     if os.path.isdir(run_dir) and not exists and not os.access(run_dir, os.W_OK | os.X_OK):
         raise RunError(f"out={run_dir!r} is invalid: the folder is read-only; allowed a folder this user can write")
     if exists and not overwrite:
-        raise RunError(f"run directory {run_dir!r} already exists: pass --resume to continue it or "
-                       f"--overwrite to replace it")
+        raise RunError(f"run directory {run_dir!r} already exists{_what_works(run_dir, run)}")
     if exists and not is_run_dir(run_dir):
         raise RunError(f"out={run_dir!r} is invalid with --overwrite: it is not a run directory (no latest/, "
                        f"{METRICS_FILE} or {CONFIG_FILE}); refusing to replace it")
     _writable_parent(run_dir, "out")
+
+
+def _what_works(run_dir: str, run: RunConfig | None) -> str:
+    """What to pass where a run directory is in the way: --resume only if it would be accepted."""
+    other = "pass --out DIR for a new run or --overwrite to replace it"
+    try:
+        stored, _ = stored_run(run_dir)
+    except (RunError, CheckpointError):
+        return f" (with no checkpoint to resume): {other}"
+    if run is None:
+        return f": pass --resume to continue it, or {other}"
+    diff = differing(identity(stored), run, ignore=RESUMABLE)
+    if not diff:
+        return f" with the same options: pass --resume to continue it, or {other}"
+    shown = ", ".join(f"{k} {a!r} there, {b!r} here" for k, a, b in diff[:3]) + (", ..." if len(diff) > 3 else "")
+    return f" and holds a run with other options ({shown}): {other}"
 
 
 def swap_in(staged: str, final: str) -> None:
@@ -145,11 +202,11 @@ class RunDir:
     """Where a run writes: the run directory itself, or (when it replaces an existing run) a
     staging folder beside it that `commit` swaps in once the run has saved a checkpoint."""
 
-    def __init__(self, run_dir: str, replace: bool):
-        self.final = run_dir
-        self.replacing = replace and os.path.isdir(run_dir) and bool(os.listdir(run_dir))
-        self.created = not os.path.exists(run_dir)
-        self.was_empty = os.path.isdir(run_dir) and not os.listdir(run_dir)
+    def __init__(self, run_dir: str, replace: bool, lock: "RunLock | None" = None):
+        self.final, self.lock = run_dir, lock
+        self.replacing = replace and os.path.isdir(run_dir) and bool(_entries(run_dir))
+        self.created = lock.created if lock is not None else not os.path.exists(run_dir)
+        self.was_empty = os.path.isdir(run_dir) and not _entries(run_dir)
         self.saved = False
         if self.replacing:
             parent = os.path.dirname(os.path.abspath(run_dir))
@@ -164,6 +221,8 @@ class RunDir:
         self.saved = True
         if not self.replacing:
             return
+        if self.lock is not None:
+            self.lock.also(self.path)  # the staged folder holds the lock once it is the run directory
         swap_in(self.path, self.final)
         self.path, self.replacing = self.final, False
 
@@ -185,6 +244,157 @@ def _remove(path: str) -> None:
         shutil.rmtree(path, ignore_errors=True)
     elif os.path.exists(path):
         os.remove(path)
+
+
+class RunLock:
+    """The lock of a run directory: RUN_DIR/.lock, flock'ed by the one command writing the run
+    for as long as it runs, holding its pid, host and start for the message a second writer gets.
+    The kernel lets go of a flock when its process dies, so the file a killed command leaves is
+    stale, not held: the next command takes it over and says so."""
+
+    def __init__(self, run_dir: str):
+        self.run_dir = run_dir
+        self.created = not os.path.exists(run_dir)  # the folder is this command's to remove
+        self._fds: list[int] = []
+
+    def acquire(self) -> "RunLock":
+        """Takes the lock (making the folder); RunError naming the holder if another command has it."""
+        os.makedirs(self.run_dir, exist_ok=True)
+        self._fds.append(_take(self.run_dir))
+        return self
+
+    def also(self, folder: str) -> None:
+        """Locks `folder` too: a staged run that is about to replace the run directory."""
+        self._fds.append(_take(folder))
+
+    def release(self) -> None:
+        """Removes the lock file (where it is still this lock's) and then lets go; removes the
+        folder if the lock made it and nothing else was written there."""
+        path = os.path.join(self.run_dir, LOCK_FILE)
+        try:
+            mine = os.stat(path).st_ino in {os.fstat(fd).st_ino for fd in self._fds}
+        except OSError:
+            mine = False
+        if mine:
+            os.remove(path)  # before the flock goes: a command that opened it now finds it unlinked
+        for fd in self._fds:
+            os.close(fd)
+        self._fds = []
+        if self.created and os.path.isdir(self.run_dir) and not os.listdir(self.run_dir):
+            os.rmdir(self.run_dir)
+
+    def __enter__(self) -> "RunLock":
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def _take(folder: str) -> int:
+    path = os.path.join(folder, LOCK_FILE)
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            had = _flock(fd, fcntl.LOCK_EX)
+            if had is False:
+                raise _in_use(folder, _holder_info(fd))
+            if had is None:  # no locks on this file system: the pid in the file is all there is
+                old = _holder_info(fd)
+                if old.get("pid") is not None and old.get("pid") != os.getpid() and _alive(old):
+                    raise _in_use(folder, old)
+                print(f"note: {path}: this file system takes no locks, so only the pid written there keeps a second "
+                      f"command out", file=sys.stderr)
+            if os.path.exists(path) and os.stat(path).st_ino == os.fstat(fd).st_ino:
+                break  # else the holder removed the file between our open and our flock: open the new one
+        except BaseException:
+            os.close(fd)
+            raise
+        os.close(fd)
+    old = _holder_info(fd)
+    if old.get("pid") is not None:
+        gone = "is no longer running" if not _alive(old) else "no longer holds it"
+        print(f"note: took over the lock of {folder!r} left by {_describe_holder(old)}, which {gone}",
+              file=sys.stderr)
+    mine = json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                       "since": time.strftime("%Y-%m-%d %H:%M:%S"), "command": " ".join(sys.argv)})
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, (mine + "\n").encode(), 0)
+    return fd
+
+
+def _flock(fd: int, how: int) -> bool | None:
+    """Whether the flock was had, trying for a moment (a probe, `in_use`, holds it for
+    microseconds); None where the file system takes no locks."""
+    for attempt in range(5):
+        try:
+            fcntl.flock(fd, how | fcntl.LOCK_NB)
+            return True
+        except OSError as e:
+            if e.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                return None
+        time.sleep(0.05)
+    return False
+
+
+def _in_use(folder: str, holder: dict) -> RunError:
+    return RunError(f"run directory {folder!r} is in use by {_describe_holder(holder)}: wait for it to end, or "
+                    f"pass another --out")
+
+
+def _holder_info(fd: int) -> dict:
+    try:
+        info = json.loads(os.pread(fd, 4096, 0).decode() or "{}")
+    except (OSError, ValueError):
+        return {}
+    return info if isinstance(info, dict) else {}
+
+
+def _alive(info: dict) -> bool:
+    if info.get("host") != socket.gethostname():
+        return True  # another machine's process: it cannot be asked
+    try:
+        os.kill(int(info["pid"]), 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):
+        return True
+    except (TypeError, ValueError, KeyError):
+        return False
+    return True
+
+
+def _describe_holder(info: dict) -> str:
+    host = info.get("host")
+    where = f" on {host}" if host and host != socket.gethostname() else ""
+    since = f" (since {info['since']})" if info.get("since") else ""
+    return f"pid {info.get('pid', '?')}{where}{since}"
+
+
+def in_use(run_dir: str) -> dict | None:
+    """The holder of the run directory's lock (pid, host, since), or None when no command holds
+    it; writes nothing."""
+    path = os.path.join(run_dir, LOCK_FILE)
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        had = _flock(fd, fcntl.LOCK_SH)
+        if had:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            return None
+        info = _holder_info(fd)
+        if had is None:  # no locks here: what the file says
+            return info if info.get("pid") is not None and _alive(info) else None
+        return info
+    finally:
+        os.close(fd)
+
+
+def check_not_in_use(run_dir: str) -> None:
+    holder = in_use(run_dir)
+    if holder is not None:
+        raise _in_use(run_dir, holder)
 
 
 def read_metrics(path: str) -> list[dict]:

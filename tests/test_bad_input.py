@@ -529,6 +529,64 @@ def test_ctrl_c_before_the_first_checkpoint_empties_a_folder_it_did_not_create(t
     assert empty.is_dir() and os.listdir(empty) == []
 
 
+def test_a_run_directory_is_written_by_one_command_at_a_time(tmp_path, capsys):
+    """Two trainings on one --out corrupted it (duplicated rows, a FileExistsError in orbax):
+    while one runs, a second (new, --overwrite or --resume) is refused in one line naming the
+    first one's pid, and writes nothing; the lock a killed run leaves is taken over with a note."""
+    import signal
+
+    from commq_mjx.runs import LOCK_FILE
+    from train import train as train_cli
+
+    out = tmp_path / "run"
+    p = _train_process(out, "--steps", "1000", "--checkpoint-every", "1000")
+    try:
+        _until_compiling(p)
+        before = snapshot(out)
+        for extra in ([], ["--overwrite"]):
+            line = _one_line_error(train_cli.main, TRAIN_BASE + FIXED_DECAY + ["--out", str(out)] + extra, capsys,
+                                   f"run directory {str(out)!r} is in use by pid {p.pid} (since ")
+            assert "pass another --out" in line, line
+        _one_line_error(train_cli.main, ["--out", str(out), "--resume"], capsys, f"being trained by pid {p.pid} (since ")
+        assert snapshot(out) == before
+    finally:
+        p.send_signal(signal.SIGKILL)  # the way a run dies that cannot clean up
+        p.communicate(timeout=120)
+    assert json.loads((out / LOCK_FILE).read_text())["pid"] == p.pid  # left behind, no longer held
+    capsys.readouterr()
+    assert train_cli.main(TRAIN_BASE + FIXED_DECAY + ["--out", str(out), "--overwrite"]) == 0
+    err = capsys.readouterr().err
+    assert f"note: took over the lock of {str(out)!r} left by pid {p.pid} (since " in err and "no longer running" in err
+    assert [r["train/env_steps"] for r in rows(out)] == [50] and not (out / LOCK_FILE).exists()
+
+
+def test_a_run_before_its_first_checkpoint_is_named_as_such(tmp_path, capsys):
+    """Evaluating (or resuming) a run that has not saved yet said `no checkpoint None under ...;
+    have []`: now it says whether the run is being trained (by which pid) or was stopped before its
+    first checkpoint, and what to do."""
+    from commq_mjx.checkpoint import RunCheckpoints
+    from commq_mjx.config import dump_yaml
+    from commq_mjx.runs import RunLock
+    from eval import evaluate as ev
+    from tests.conftest import tiny_run
+    from train import train as train_cli
+
+    d = tmp_path / "run"
+    d.mkdir()
+    RunCheckpoints(str(d), create=True).close()  # what a run has written before its first save
+    (d / "run.yaml").write_text(dump_yaml(tiny_run(**{"loop.steps": 100, "loop.checkpoint_every": 50})))
+    before = snapshot(d)
+    with RunLock(str(d)):
+        for main, argv in ((ev.main, [str(d)]), (train_cli.main, ["--out", str(d), "--resume"])):
+            line = _one_line_error(main, argv, capsys, f"{str(d)!r} has no checkpoint yet: it is being trained by "
+                                                       f"pid {os.getpid()} (since ")
+            assert "its first checkpoint (step 50)" in line and "once" in line, line
+    line = _one_line_error(ev.main, [str(d)], capsys, f"{str(d)!r} has no checkpoint: its training stopped before "
+                                                      f"the first one (step 50)")
+    assert f"--config {d / 'run.yaml'} --out {d} --overwrite" in line, line
+    assert snapshot(d) == before and sorted(os.listdir(d)) == ["best", "latest", "run.yaml"]
+
+
 def _cut(path, size):
     with open(path, "r+b") as f:
         f.truncate(size)
