@@ -22,7 +22,7 @@ from commq_mjx import cli, layout
 from commq_mjx import metrics as M
 from commq_mjx.config import RESUMABLE, RunConfig, differing, dump_yaml, identity, resolve, validate
 from commq_mjx.runs import (CONFIG_FILE, CURVE_FILE, FORMAT, METRICS_FILE, SUMMARY_FILE, RunDir, RunError, RunLock,
-                            is_run_dir, plan_run_dir, read_metrics, stored_run, trim_metrics)
+                            check_config_file, is_run_dir, plan_run_dir, read_metrics, stored_run, trim_metrics)
 
 IMPORTED = time.perf_counter()  # "launch" in the start-up timings when the caller gives none
 
@@ -219,6 +219,7 @@ def _resumable_step(run: RunConfig, run_dir: str) -> int:
     if diff:
         detail = ", ".join(f"{k}: run {a!r} vs now {b!r}" for k, a, b in diff)
         raise RunError(f"--resume with options that differ from the run's: {detail}")
+    check_config_file(run_dir, meta)
     reached = int(meta["step"])
     _verify(run_dir, reached)
     if run.loop.steps < reached:

@@ -96,6 +96,28 @@ def _check_has_checkpoint(run_dir: str, best: bool) -> None:
                    f"{shlex.quote(os.path.join(run_dir, CONFIG_FILE))} --out {shlex.quote(run_dir)} --overwrite`")
 
 
+def check_config_file(run_dir: str, meta: dict) -> None:
+    """--resume continues the run its checkpoint holds (`meta`): a run.yaml deleted or edited
+    since is refused, naming the fields, rather than written over without a word."""
+    path = os.path.join(run_dir, CONFIG_FILE)
+    back = (f"`python -m train.train --out {shlex.quote(run_dir)} --resume --print-config > {shlex.quote(path)}` "
+            f"writes the checkpoint's back; a run with other options needs its own --out "
+            f"(`--config FILE --out NEW_DIR`)")
+    if not os.path.exists(path):
+        raise RunError(f"{path} is missing: --resume continues the run as its checkpoint holds it, and {back}")
+    try:
+        written = validate(from_dict(read_file(path)))
+    except ValueError as e:
+        raise RunError(f"{path} differs from the run's checkpoint ({e}): --resume continues the run as its "
+                       f"checkpoint holds it, and {back}") from None
+    diff = differing(meta["run"], written, ignore=RESUMABLE)
+    if diff:
+        shown = ", ".join(f"{k}: checkpoint {a!r}, {CONFIG_FILE} {b!r}" for k, a, b in diff[:4])
+        raise RunError(f"{path} differs from the run's checkpoint in {len(diff)} field(s) ({shown}"
+                       f"{', ...' if len(diff) > 4 else ''}): --resume continues the run as its checkpoint holds it, "
+                       f"and {back}")
+
+
 def _writable_parent(path: str, field: str) -> None:
     parent = os.path.dirname(os.path.abspath(path))
     while not os.path.exists(parent):

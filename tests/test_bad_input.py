@@ -650,6 +650,42 @@ def test_resume_to_fewer_steps_than_reached_is_refused_before_any_work(tmp_path,
     assert snapshot(d) == before  # run.yaml included
 
 
+def test_resume_refuses_a_run_yaml_edited_or_deleted_since(tmp_path, capsys, run100):
+    """--resume read the checkpoint's config, ignored a run.yaml edited or deleted by hand and
+    wrote it over: now it refuses, naming the fields, and says how to write the checkpoint's back."""
+    import shutil
+
+    import yaml
+
+    from commq_mjx import driver
+    from commq_mjx.runs import stored_run
+    from train import train as train_cli
+
+    d = tmp_path / "run"
+    shutil.copytree(run100, d)
+    written = (d / "run.yaml").read_text()
+    edited = yaml.safe_load(written)
+    edited["community"]["lam"], edited["loop"]["steps"] = 0.6, 400  # loop.steps may change on --resume
+    resume = ["--out", str(d), "--resume", "--steps", "150", "--no-progress", "--no-tensorboard"]
+    for text, word in ((yaml.safe_dump(edited), "differs from the run's checkpoint in 1 field(s) (community.lam: "
+                                                "checkpoint 0.4, run.yaml 0.6)"),
+                       ("community:\n  lam: lots\n", "differs from the run's checkpoint (community.lam='lots' is"),
+                       (None, "run.yaml is missing")):
+        if text is None:
+            (d / "run.yaml").unlink()
+        else:
+            (d / "run.yaml").write_text(text)
+        before = snapshot(d)
+        line = _one_line_error(train_cli.main, resume, capsys, word)
+        assert f"--out {d} --resume --print-config > {d / 'run.yaml'}` writes the checkpoint's back" in line, line
+        assert snapshot(d) == before
+    assert train_cli.main(["--out", str(d), "--resume", "--print-config"]) == 0  # the command it gives
+    (d / "run.yaml").write_text(capsys.readouterr().out)
+    stored, _ = stored_run(str(d))
+    assert driver._resumable_step(stored.replace(**{"loop.steps": 150}), str(d)) == 100
+    assert yaml.safe_load((d / "run.yaml").read_text()) == yaml.safe_load(written)
+
+
 def _read_only(path, monkeypatch):
     """Makes the folder read-only for this process: chmod, and (as root, whom modes do not stop)
     the immutable attribute where the file system has one, else os.access answering so. Returns
