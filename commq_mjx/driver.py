@@ -20,6 +20,7 @@ import time
 
 from commq_mjx import cli, layout
 from commq_mjx import metrics as M
+from commq_mjx.checkpoint import CheckpointError
 from commq_mjx.config import RESUMABLE, RunConfig, differing, dump_yaml, identity, resolve, validate
 from commq_mjx.runs import (CONFIG_FILE, CURVE_FILE, FORMAT, METRICS_FILE, SUMMARY_FILE, RunDir, RunError, RunLock,
                             check_config_file, is_run_dir, plan_run_dir, read_metrics, stored_run, trim_metrics)
@@ -181,10 +182,14 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
                                launched=IMPORTED if launched is None else launched, lock=lock)
             try:
                 trainer.start(tensorboard)
-                trainer.loop(progress)
+                try:
+                    trainer.loop(progress)
+                except (CheckpointError, OSError) as e:  # a full disk, a folder gone read-only: what is kept
+                    trainer.stop()
+                    raise RunError(f"{e}; {trainer.stopped_line('stopped')}") from e
             except KeyboardInterrupt:
                 trainer.stop()
-                raise cli.Interrupted(trainer.interrupted_line()) from None
+                raise cli.Interrupted(trainer.stopped_line("interrupted (Ctrl-C)")) from None
             except BaseException:
                 trainer.stop()
                 raise
@@ -406,8 +411,9 @@ class _Trainer:
         if self.where is not None:
             self.where.abandon()
 
-    def interrupted_line(self) -> str:
-        at = f"interrupted (Ctrl-C) at step {self.steps} of {self.run.loop.steps}"
+    def stopped_line(self, how: str) -> str:
+        """What a run stopped before its end kept, and the command that continues it."""
+        at = f"{how} at step {self.steps} of {self.run.loop.steps}"
         if self.saved is not None:
             folder = os.path.join(self.run_dir, "latest", str(self.saved))
             return (f"{at}; the last checkpoint is step {self.saved} in {folder}; continue with: "

@@ -216,7 +216,10 @@ def test_damaged_runs_fail_in_one_line_or_are_read_past(tmp_path, capsys, run_di
 
 def test_a_failed_save_leaves_no_temporary_folder_and_loses_no_best_score(tmp_path, monkeypatch, capsys):
     """Disk full during the save of step 100: the run stops with one line, no *.orbax-checkpoint-tmp
-    stays behind, and the resumed run saves step 100 to best/ when it is the best."""
+    stays behind, the line names the last checkpoint and the command that continues the run, and
+    the resumed run saves step 100 to best/ when it is the best."""
+    import shlex
+
     import orbax.checkpoint as ocp
 
     from train import train as train_cli
@@ -232,11 +235,16 @@ def test_a_failed_save_leaves_no_temporary_folder_and_loses_no_best_score(tmp_pa
         return real(self, step, *a, **k)
 
     monkeypatch.setattr(ocp.CheckpointManager, "save", full_disk)
-    _one_line_error(train_cli.main, argv, capsys, "No space left")
+    line = _one_line_error(train_cli.main, argv, capsys, "No space left")
     leftovers = [p for p in (list((out / "latest").iterdir()) + list((out / "best").iterdir())) if "tmp" in p.name]
     assert leftovers == []
+    # the line says what was kept and how to go on, as the Ctrl-C line does
+    tail = f"; stopped at step 100 of 100; the last checkpoint is step 50 in {out / 'latest' / '50'}; continue with: "
+    assert tail in line, line
+    cmd = shlex.split(line.split(tail)[1])
+    assert cmd[:3] == ["python", "-m", "train.train"] and cmd[-1] == "--resume", cmd
     monkeypatch.setattr(ocp.CheckpointManager, "save", real)
-    assert train_cli.main(["--out", str(out), "--resume", "--steps", "100", "--no-progress", "--no-tensorboard"]) == 0
+    assert train_cli.main(cmd[3:] + ["--no-progress", "--no-tensorboard"]) == 0  # the command it printed
     assert sorted(int(p.name) for p in (out / "latest").iterdir()) == [50, 100]
     assert len(list((out / "best").iterdir())) == 1
 
