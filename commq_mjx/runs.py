@@ -188,18 +188,18 @@ def plan_run_dir(run_dir: str, resume: bool, overwrite: bool, run: RunConfig | N
 
 def _what_works(run_dir: str, run: RunConfig | None) -> str:
     """What to pass where a run directory is in the way: --resume only if it would be accepted."""
-    other = "pass --out DIR for a new run or --overwrite to replace it"
+    other = "--out DIR for a new run or --overwrite to replace it"
     try:
         stored, _ = stored_run(run_dir)
     except (RunError, CheckpointError):
-        return f" (with no checkpoint to resume): {other}"
+        return f" (with no checkpoint to resume): pass {other}"
     if run is None:
-        return f": pass --resume to continue it, or {other}"
+        return f": pass --resume to continue it, {other}"
     diff = differing(identity(stored), run, ignore=RESUMABLE)
     if not diff:
-        return f" with the same options: pass --resume to continue it, or {other}"
+        return f" with the same options: pass --resume to continue it, {other}"
     shown = ", ".join(f"{k} {a!r} there, {b!r} here" for k, a, b in diff[:3]) + (", ..." if len(diff) > 3 else "")
-    return f" and holds a run with other options ({shown}): {other}"
+    return f" and holds a run with other options ({shown}): pass {other}"
 
 
 def swap_in(staged: str, final: str) -> None:

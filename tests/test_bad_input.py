@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from commq_mjx.config import ScenarioConfig
+from commq_mjx.runs import RunError
 from commq_mjx.env import CommqNavEnv
 from tests.conftest import ROOT, SMALL, rows, snapshot, train_tiny
 
@@ -656,6 +657,32 @@ def test_resume_to_fewer_steps_than_reached_is_refused_before_any_work(tmp_path,
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert len(err) == 1 and err[0].startswith("error: loop.steps=50 is invalid with --resume: allowed >= 100"), err
     assert snapshot(d) == before  # run.yaml included
+
+
+def test_a_run_directory_in_the_way_is_met_with_what_works(tmp_path, capsys, monkeypatch, run_dir):
+    """"already exists: pass --resume to continue it" was said to a run with other options, whose
+    --resume is refused: --resume is offered only where the options are the run's; --out and
+    --overwrite always. A --resume without --out looks where the run with those options went."""
+    from commq_mjx.runs import plan_run_dir, stored_run
+    from train import train as train_cli
+
+    stored, _ = stored_run(run_dir)
+    before = snapshot(run_dir)
+    for run, words in ((stored.replace(**{"loop.steps": 100}), " already exists with the same options: pass --resume "
+                                                               "to continue it, --out DIR for a new run or "
+                                                               "--overwrite to replace it"),
+                       (stored.replace(**{"community.lam": 0.6}), " already exists and holds a run with other options "
+                                                                  "(community.lam 0.4 there, 0.6 here): pass --out DIR "
+                                                                  "for a new run or --overwrite to replace it")):
+        with pytest.raises(RunError) as e:
+            plan_run_dir(run_dir, resume=False, overwrite=False, run=run)
+        assert str(e.value) == f"run directory {run_dir!r}{words}", str(e.value)
+    line = _one_line_error(train_cli.main, TRAIN_BASE + ["--out", run_dir, "--lam", "0.6"], capsys, "other options")
+    assert "--resume" not in line and "--out DIR" in line and "--overwrite" in line, line
+    assert snapshot(run_dir) == before
+    monkeypatch.chdir(tmp_path)
+    _one_line_error(train_cli.main, ["--agent", "community", "--lam", "0.6", "--resume"], capsys,
+                    "no run directory at 'checkpoints/community-crossing-n30-k3-s0-c")
 
 
 def test_resume_refuses_a_run_yaml_edited_or_deleted_since(tmp_path, capsys, run100):

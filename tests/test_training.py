@@ -249,6 +249,41 @@ def test_resume_reads_the_options_from_the_run(tmp_path):
     assert train_cli.main(["--out", str(out), "--resume", "--steps", "200", "--num-robots", "6"]) == 2
 
 
+def test_the_readme_run_configuration_block_runs_in_order(tmp_path, monkeypatch, capsys):
+    """After the set-up run, `--config my.yaml --lam 0.6`, `--config table1` and `--formation-blend 0
+    --safety-filter False` all stopped on "run directory ... already exists": each command of the
+    README's block, taken in order after the set-up run, gets a run directory of its own (the
+    documented default ones unchanged), and each --resume there continues a run made before it
+    with nothing but RESUMABLE fields given."""
+    import re
+    import shlex
+
+    from commq_mjx.config import RESUMABLE
+
+    text = open(os.path.join(ROOT, "README.md")).read()
+    block = re.search(r"## One run configuration.*?```bash\n(.*?)```", text, flags=re.S)[1]
+    monkeypatch.chdir(tmp_path)
+    made = {"checkpoints/dqn-crossing-n30-k3-s0": "python -m train.train"}  # the set-up run
+    assert driver.default_run_dir(train_cli._parse([]).run) in made
+    resumable = {"--" + f.split(".")[1].replace("_", "-") for f in RESUMABLE} | {"--out", "--resume"}
+    for line in block.strip().splitlines():
+        argv = shlex.split(line, comments=True)[3:]
+        if ">" in argv:  # --print-config > my.yaml
+            capsys.readouterr()
+            assert train_cli.main(argv[:argv.index(">")]) == 0
+            (tmp_path / argv[argv.index(">") + 1]).write_text(capsys.readouterr().out)
+            continue
+        out = argv[argv.index("--out") + 1] if "--out" in argv else None
+        if "--resume" in argv:
+            assert out in made and set(argv[::2]) <= resumable, line
+            continue
+        run_dir = out or driver.default_run_dir(train_cli._parse(argv).run)
+        assert run_dir not in made, (line, "would stop on the run directory of", made.get(run_dir))
+        made[run_dir] = line
+    assert "checkpoints/community-crossing-n30-k3-s0" in made  # the README's evaluation example
+    assert len(made) == 10, made  # the set-up run and the nine in the block
+
+
 def test_old_format_checkpoint_fails_in_one_line(tmp_path, capsys):
     out = tmp_path / "run"
     train_tiny(out, **{"loop.steps": 50, "loop.checkpoint_every": 50})

@@ -40,7 +40,9 @@ class TrainArgs:
     reward), 'baseline' (tabular independent Q-learning), 'dqn' / 'dqn-baseline' (a deep
     Q-network with / without the community part). Default: --learner.name and --learner.state."""
     out: Optional[str] = None
-    """Run directory; default checkpoints/<agent>-<scenario>-n<N>-k<K>-s<seed>."""
+    """Run directory; default checkpoints/<agent>-<scenario>-n<N>-k<K>-s<seed>, with -c<hash> where other
+    options differ from their defaults (loop.steps, checkpoint_every and keep aside), so that runs with
+    different options never share one."""
     resume: bool = False
     """Continue the run in `out` from its latest checkpoint, with its stored config (flags may
     change only loop.steps, loop.checkpoint_every and loop.keep)."""
@@ -83,8 +85,10 @@ def _parse(argv: list[str]) -> TrainArgs:
                                  "(pass the options it may change as flags)")
         base = load_file(where.config)
     if where.resume:
-        out = where.out or driver.default_run_dir(cli.parse(TrainArgs, argv).run)
-        base, _ = stored_run(out)
+        if where.out is None:
+            given = cli.parse(TrainArgs, argv)
+            out = driver.default_run_dir(validate(cli.apply_agent_alias(given.run, given.agent, argv)))
+        base, _ = stored_run(where.out or out)
     args = cli.parse(TrainArgs, argv, default=TrainArgs(run=base))
     return dataclasses.replace(args, run=validate(cli.apply_agent_alias(args.run, args.agent, argv)))
 
