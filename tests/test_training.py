@@ -281,6 +281,7 @@ def test_the_readme_run_configuration_block_runs_in_order(tmp_path, monkeypatch,
         assert run_dir not in made, (line, "would stop on the run directory of", made.get(run_dir))
         made[run_dir] = line
     assert "checkpoints/community-crossing-n30-k3-s0" in made  # the README's evaluation example
+    assert f"`--lam 0.6` gives\n`{driver.default_run_dir(train_cli._parse(['--lam', '0.6']).run)}`" in text
     assert len(made) == 10, made  # the set-up run and the nine in the block
 
 
