@@ -186,10 +186,16 @@ class RunCheckpoints:
                                  f"latest {latest or 'none'}, best {'none' if b is None else b}", step, latest, b)
 
     def _pick(self, mgr, step, best):
+        which = "best" if best else "latest"
         if step is None:
             step = mgr.best_step() if best else mgr.latest_step()
-        if step is None or step not in mgr.all_steps():
-            raise CheckpointError(f"no checkpoint {'best' if best else step} under {self.run_dir!r}; "
+            if step is None:  # none in the folder asked for: say what the other one holds
+                other, flag = (self._latest, "--step N") if best else (self._best, "--best")
+                there = (f"; {'latest' if best else 'best'}/ holds {sorted(other.all_steps())} ({flag})"
+                         if other.all_steps() else "")
+                raise CheckpointError(f"no checkpoint in {which}/ under {self.run_dir!r}{there}")
+        if step not in mgr.all_steps():
+            raise CheckpointError(f"no checkpoint {step} in {which}/ under {self.run_dir!r}; "
                                   f"have {sorted(mgr.all_steps())}")
         return step
 

@@ -76,9 +76,11 @@ def stored_run(run_dir: str, best: bool = False, step: int | None = None) -> tup
 
 
 def _check_has_checkpoint(run_dir: str, best: bool) -> None:
-    """A run that has not saved yet (training, or stopped before its first save) is named as such."""
+    """A run that has not saved yet (training, or stopped before its first save) is named as such;
+    one with checkpoints in latest/ or best/ (if not the one asked for) is left to RunCheckpoints."""
     which = os.path.join(run_dir, "best" if best else "latest")
-    if os.path.isdir(which) and any(n.isdigit() for n in os.listdir(which)):
+    if any(os.path.isdir(d) and any(n.isdigit() for n in os.listdir(d))
+           for d in (os.path.join(run_dir, "latest"), os.path.join(run_dir, "best"))):
         return
     holder = in_use(run_dir)
     if holder is None and not os.path.exists(os.path.join(run_dir, CONFIG_FILE)):

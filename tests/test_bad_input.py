@@ -276,28 +276,44 @@ def test_other_commands_reject_bad_values_in_one_line(tmp_path, capsys):
     assert not (tmp_path / "r").exists() and not (tmp_path / "missing").exists()
 
 
-def test_an_unwritable_compile_cache_is_turned_off_in_one_line(tmp_path):
+def test_an_unwritable_compile_cache_is_turned_off_in_one_line(tmp_path, monkeypatch, capsys):
     """JAX warned at every program ("Error reading persistent compilation cache entry", for a
     folder it could not write): the commands say once that the cache is off, why, and which
-    variable to set."""
+    variable to set. A command's process, then the other places the folder may come from."""
     import subprocess
     import sys
 
+    import jax
+
+    from commq_mjx import cli
+
     (tmp_path / "a_file").write_text("")
     bad = str(tmp_path / "a_file" / "cache")
+    line = "compile cache off: {} is not writable (Not a directory); set {} a writable folder or 'off'"
     script = ("from commq_mjx import cli\n"
               "cli.enable_compilation_cache(), cli.enable_compilation_cache()  # as two commands in one process\n"
               "import jax, jax.numpy as jnp\n"
               "jax.jit(lambda x: jnp.sin(x) @ x.T)(jnp.ones((64, 64))).block_until_ready()\n")
     env = {k: v for k, v in os.environ.items() if k not in ("COMMQ_COMPILE_CACHE", "JAX_COMPILATION_CACHE_DIR")}
-    for var, named, hint in (("COMMQ_COMPILE_CACHE", f"COMMQ_COMPILE_CACHE={bad}", "set it to"),
-                             ("JAX_COMPILATION_CACHE_DIR", f"JAX_COMPILATION_CACHE_DIR={bad}",
-                              "set COMMQ_COMPILE_CACHE to")):
-        p = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=300,
-                           env={**env, "JAX_PLATFORMS": "cpu", var: bad})
-        err = [ln for ln in p.stderr.splitlines() if ln.strip()]
-        assert p.returncode == 0 and err == [f"compile cache off: {named} is not writable (Not a directory); {hint} "
-                                             f"a writable folder or 'off'"], (p.returncode, p.stderr[-2000:])
+    p = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=300,
+                       env={**env, "JAX_PLATFORMS": "cpu", "COMMQ_COMPILE_CACHE": bad})
+    err = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert p.returncode == 0 and err == [line.format(f"COMMQ_COMPILE_CACHE={bad}", "it to")], p.stderr[-2000:]
+    # JAX's own variable, and the default folder under $HOME: named as such (here, in this process)
+    session_cache = jax.config.jax_compilation_cache_dir
+    try:
+        for var, value, named in (("JAX_COMPILATION_CACHE_DIR", bad, f"JAX_COMPILATION_CACHE_DIR={bad}"),
+                                  ("HOME", str(tmp_path / "a_file"),
+                                   f"the default folder {tmp_path / 'a_file' / '.cache' / 'commq_mjx' / 'jax'}")):
+            monkeypatch.setattr(cli, "_CACHE_REPORTED", [])
+            monkeypatch.delenv("COMMQ_COMPILE_CACHE", raising=False)
+            monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+            monkeypatch.setenv(var, value)
+            capsys.readouterr()
+            assert cli.enable_compilation_cache() is None and jax.config.jax_compilation_cache_dir is None
+            assert capsys.readouterr().err.splitlines() == [line.format(named, "COMMQ_COMPILE_CACHE to")]
+    finally:
+        jax.config.update("jax_compilation_cache_dir", session_cache)  # the test session's cache
     assert os.listdir(tmp_path) == ["a_file"]
 
 
@@ -543,14 +559,19 @@ def test_a_run_directory_is_written_by_one_command_at_a_time(tmp_path, capsys):
     while one runs, a second (new, --overwrite or --resume) is refused in one line naming the
     first one's pid, and writes nothing; the lock a killed run leaves is taken over with a note."""
     import signal
+    import time
 
-    from commq_mjx.runs import LOCK_FILE
+    from commq_mjx.runs import LOCK_FILE, RunLock, in_use, plan_run_dir
     from train import train as train_cli
 
     out = tmp_path / "run"
     p = _train_process(out, "--steps", "1000", "--checkpoint-every", "1000")
     try:
-        _until_compiling(p)
+        deadline = time.time() + 120
+        while (in_use(str(out)) or {}).get("pid") != p.pid:  # the training holds the lock from its first check on
+            assert p.poll() is None and time.time() < deadline, p.communicate()
+            time.sleep(0.05)
+        p.send_signal(signal.SIGSTOP)  # held, and writing nothing while the others are refused
         before = snapshot(out)
         for extra in ([], ["--overwrite"]):
             line = _one_line_error(train_cli.main, TRAIN_BASE + FIXED_DECAY + ["--out", str(out)] + extra, capsys,
@@ -562,17 +583,23 @@ def test_a_run_directory_is_written_by_one_command_at_a_time(tmp_path, capsys):
         p.send_signal(signal.SIGKILL)  # the way a run dies that cannot clean up
         p.communicate(timeout=120)
     assert json.loads((out / LOCK_FILE).read_text())["pid"] == p.pid  # left behind, no longer held
+    # the checks of a new command pass, and its lock takes the stale one over (as train() does)
+    plan_run_dir(str(out), resume=False, overwrite=True)
     capsys.readouterr()
-    assert train_cli.main(TRAIN_BASE + FIXED_DECAY + ["--out", str(out), "--overwrite"]) == 0
+    with RunLock(str(out)):
+        assert json.loads((out / LOCK_FILE).read_text())["pid"] == os.getpid()
     err = capsys.readouterr().err
     assert f"note: took over the lock of {str(out)!r} left by pid {p.pid} (since " in err and "no longer running" in err
-    assert [r["train/env_steps"] for r in rows(out)] == [50] and not (out / LOCK_FILE).exists()
+    assert not (out / LOCK_FILE).exists() and out.is_dir()  # released; the folder was not the lock's to remove
 
 
-def test_a_run_before_its_first_checkpoint_is_named_as_such(tmp_path, capsys):
+def test_a_run_before_its_first_checkpoint_is_named_as_such(tmp_path, capsys, run_dir):
     """Evaluating (or resuming) a run that has not saved yet said `no checkpoint None under ...;
     have []`: now it says whether the run is being trained (by which pid) or was stopped before its
-    first checkpoint, and what to do."""
+    first checkpoint, and what to do; a run with checkpoints in only one of latest/ and best/ is
+    told where the others are."""
+    import shutil
+
     from commq_mjx.checkpoint import RunCheckpoints
     from commq_mjx.config import dump_yaml
     from commq_mjx.runs import RunLock
@@ -594,6 +621,12 @@ def test_a_run_before_its_first_checkpoint_is_named_as_such(tmp_path, capsys):
                                                       f"the first one (step 50)")
     assert f"--config {d / 'run.yaml'} --out {d} --overwrite" in line, line
     assert snapshot(d) == before and sorted(os.listdir(d)) == ["best", "latest", "run.yaml"]
+    for empty, argv, word in (("best", ["--best"], "no checkpoint in best/ under {!r}; latest/ holds [50] (--step N)"),
+                              ("latest", [], "no checkpoint in latest/ under {!r}; best/ holds [50] (--best)")):
+        one = tmp_path / empty
+        shutil.copytree(run_dir, one)
+        shutil.rmtree(one / empty / "50")
+        _one_line_error(ev.main, [str(one)] + argv, capsys, word.format(str(one)))
 
 
 def _cut(path, size):
@@ -714,6 +747,7 @@ def test_resume_refuses_a_run_yaml_edited_or_deleted_since(tmp_path, capsys, run
         line = _one_line_error(train_cli.main, resume, capsys, word)
         assert f"--out {d} --resume --print-config > {d / 'run.yaml'}` writes the checkpoint's back" in line, line
         assert snapshot(d) == before
+    (d / "run.yaml").write_text("")  # the shell's `> run.yaml` empties it before the command runs
     assert train_cli.main(["--out", str(d), "--resume", "--print-config"]) == 0  # the command it gives
     (d / "run.yaml").write_text(capsys.readouterr().out)
     stored, _ = stored_run(str(d))

@@ -42,10 +42,11 @@ class TrainArgs:
     out: Optional[str] = None
     """Run directory; default checkpoints/<agent>-<scenario>-n<N>-k<K>-s<seed>, with -c<hash> where other
     options differ from their defaults (loop.steps, checkpoint_every and keep aside), so that runs with
-    different options never share one."""
+    different options never share one. One command at a time trains in it (RUN_DIR/.lock)."""
     resume: bool = False
     """Continue the run in `out` from its latest checkpoint, with its stored config (flags may
-    change only loop.steps, loop.checkpoint_every and loop.keep)."""
+    change only loop.steps, loop.checkpoint_every and loop.keep); a run.yaml edited or deleted
+    since the checkpoint is refused."""
     overwrite: bool = False
     """Replace an existing run directory at `out` (swapped in once the new run has saved)."""
     config: Optional[str] = None
