@@ -249,6 +249,26 @@ def test_resume_reads_the_options_from_the_run(tmp_path):
     assert train_cli.main(["--out", str(out), "--resume", "--steps", "200", "--num-robots", "6"]) == 2
 
 
+def test_resume_without_out_to_more_steps_continues_the_default_run_directory(monkeypatch):
+    """`--steps 8000 --resume` found the default run, then trained into another folder: the stored
+    run's epsilon schedule, resolved from its first loop.steps, differs from the one a longer
+    run resolves, so the folder named from it got a -c<hash> ("no run to resume at ...")."""
+    from commq_mjx.config import RunConfig, resolve
+
+    stored = resolve(RunConfig())  # what a default run stores
+    asked = []
+
+    def stored_run(run_dir, *a, **k):
+        asked.append(run_dir)
+        return stored, {"step": 5000, "run": {}}
+
+    monkeypatch.setattr(train_cli, "stored_run", stored_run)
+    args = train_cli._parse(["--steps", "8000", "--resume"])
+    assert asked == ["checkpoints/dqn-crossing-n30-k3-s0"] and args.out == asked[0], (asked, args.out)
+    assert args.run.loop.steps == 8000 and args.run.learner.eps_decay_steps == stored.learner.eps_decay_steps
+    assert driver.default_run_dir(args.run) != asked[0]  # why the folder found must be kept
+
+
 def test_the_readme_run_configuration_block_runs_in_order(tmp_path, monkeypatch, capsys):
     """After the set-up run, `--config my.yaml --lam 0.6`, `--config table1` and `--formation-blend 0
     --safety-filter False` all stopped on "run directory ... already exists": each command of the

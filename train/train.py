@@ -85,13 +85,16 @@ def _parse(argv: list[str]) -> TrainArgs:
             raise cli.UsageError("config is invalid with --resume: a resumed run keeps its own config "
                                  "(pass the options it may change as flags)")
         base = load_file(where.config)
+    out = where.out
     if where.resume:
-        if where.out is None:
+        if out is None:  # where the run of these options went (kept: the stored run, its epsilon
+            # schedule resolved from its first loop.steps, would name another folder with a longer one)
             given = cli.parse(TrainArgs, argv)
             out = driver.default_run_dir(validate(cli.apply_agent_alias(given.run, given.agent, argv)))
-        base, _ = stored_run(where.out or out)
+        base, _ = stored_run(out)
     args = cli.parse(TrainArgs, argv, default=TrainArgs(run=base))
-    return dataclasses.replace(args, run=validate(cli.apply_agent_alias(args.run, args.agent, argv)))
+    return dataclasses.replace(args, run=validate(cli.apply_agent_alias(args.run, args.agent, argv)),
+                               out=args.out or (out if where.resume else None))
 
 
 def _main(argv) -> int:
