@@ -197,12 +197,13 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
     from commq_mjx import devices
 
     started = time.perf_counter()
-    run = resolve(validate(run, jax.device_count(), devices.memory()))
+    asked = validate(run, jax.device_count(), devices.memory())  # as given: what it derives from loop.steps unset
+    run = resolve(asked)
     run_dir = out or default_run_dir(run)
     if is_primary():
-        plan_run_dir(run_dir, resume, overwrite, run)
+        plan_run_dir(run_dir, resume, overwrite, asked)
     reached = _resumable_step(run, run_dir) if resume else None
-    lock = _lock(run, run_dir, resume, overwrite, reached) if is_primary() else None
+    lock = _lock(asked, run_dir, resume, overwrite, reached) if is_primary() else None
     try:
         with cli.interruptible():
             trainer = _Trainer(run, run_dir, reached, replacing=overwrite and is_run_dir(run_dir), started=started,

@@ -200,6 +200,10 @@ def _what_works(run_dir: str, run: RunConfig | None) -> str:
     diff = differing(identity(stored), run, ignore=RESUMABLE)
     if not diff:
         return f" with the same options: pass --resume to continue it, {other}"
+    if not differing(identity(stored), run.replace(**{"loop.steps": stored.loop.steps}), ignore=RESUMABLE):
+        # other only in what loop.steps derives (the epsilon schedule): --resume --steps N lengthens it
+        return (f" and holds this run at loop.steps {stored.loop.steps}: pass --resume --steps {run.loop.steps} to "
+                f"continue it to {run.loop.steps} steps (with the run's own schedule), {other}")
     shown = ", ".join(f"{k} {a!r} there, {b!r} here" for k, a, b in diff[:3]) + (", ..." if len(diff) > 3 else "")
     return f" and holds a run with other options ({shown}): pass {other}"
 

@@ -695,7 +695,8 @@ def test_resume_to_fewer_steps_than_reached_is_refused_before_any_work(tmp_path,
 def test_a_run_directory_in_the_way_is_met_with_what_works(tmp_path, capsys, monkeypatch, run_dir):
     """"already exists: pass --resume to continue it" was said to a run with other options, whose
     --resume is refused: --resume is offered only where the options are the run's; --out and
-    --overwrite always. A --resume without --out looks where the run with those options went."""
+    --overwrite always, and --resume --steps N where only loop.steps differs. A --resume without
+    --out looks where the run with those options went."""
     from commq_mjx.runs import plan_run_dir, stored_run
     from train import train as train_cli
 
@@ -713,6 +714,19 @@ def test_a_run_directory_in_the_way_is_met_with_what_works(tmp_path, capsys, mon
     line = _one_line_error(train_cli.main, TRAIN_BASE + ["--out", run_dir, "--lam", "0.6"], capsys, "other options")
     assert "--resume" not in line and "--out DIR" in line and "--overwrite" in line, line
     assert snapshot(run_dir) == before
+    # the same run with more steps differs only in what it derives from them (its epsilon
+    # schedule): --resume --steps N lengthens it, and is offered
+    from commq_mjx import runs
+    from commq_mjx.config import resolve
+
+    same = resolve(train_cli._parse(TRAIN_BASE).run)  # as the run there would have stored it
+    monkeypatch.setattr(runs, "stored_run", lambda d, *a, **k: (same, {"step": 50, "run": {}}))
+    line = _one_line_error(train_cli.main, TRAIN_BASE + ["--out", run_dir, "--steps", "400"], capsys,
+                           f"run directory {run_dir!r} already exists and holds this run at loop.steps 50: pass "
+                           f"--resume --steps 400 to continue it to 400 steps")
+    assert "--out DIR" in line and "--overwrite" in line, line
+    assert snapshot(run_dir) == before
+    monkeypatch.undo()
     monkeypatch.chdir(tmp_path)
     _one_line_error(train_cli.main, ["--agent", "community", "--lam", "0.6", "--resume"], capsys,
                     "no run directory at 'checkpoints/community-crossing-n30-k3-s0-c")
