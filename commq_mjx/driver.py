@@ -10,7 +10,6 @@ closing summary.json says per seed what the run reached. `train/` is its command
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -27,7 +26,7 @@ import commq_mjx
 from commq_mjx import cli, devices, evaluation, layout
 from commq_mjx import metrics as M
 from commq_mjx.checkpoint import CheckpointError, DamagedCheckpoint, RunCheckpoints, write_text_atomic
-from commq_mjx.config import RESUMABLE, RunConfig, differing, dump_yaml, flatten, identity, resolve, validate
+from commq_mjx.config import RESUMABLE, RunConfig, differing, dump_yaml, identity, resolve, validate
 from commq_mjx.runs import (
     CONFIG_FILE,
     CURVE_FILE,
@@ -38,6 +37,7 @@ from commq_mjx.runs import (
     RunError,
     RunLock,
     check_config_file,
+    default_run_dir,
     is_run_dir,
     plan_run_dir,
     read_metrics,
@@ -57,38 +57,6 @@ def code_version() -> str:
     except (OSError, subprocess.SubprocessError):
         sha = ""
     return f"commq_mjx {commq_mjx.__version__}" + (f" ({sha})" if sha else "")
-
-
-# What the default run directory's name spells out; with RESUMABLE, left out of its options' hash.
-NAMED = ("learner.name", "learner.state", "scenario.name", "scenario.num_robots", "scenario.num_communities",
-         "loop.seed", "loop.num_seeds")
-
-
-def default_run_dir(run: RunConfig) -> str:
-    """checkpoints/<agent>-<scenario>-n<N>-k<K>-s<seed>[-<last seed>], with `-c<hash>` of every
-    other option that differs from its default: runs with different options get different
-    folders, and a resumed run's longer loop.steps (RESUMABLE) finds its own."""
-    name = run.run_name
-    if run.loop.num_seeds > 1:
-        name += f"-{run.loop.seed + run.loop.num_seeds - 1}"
-    other = options_beyond_defaults(run)
-    if other:
-        name += "-c" + hashlib.sha256(json.dumps(other, sort_keys=True).encode()).hexdigest()[:6]
-    return os.path.join("checkpoints", name)
-
-
-def options_beyond_defaults(run: RunConfig) -> dict:
-    """The dotted fields of the run's identity that differ from the defaults', besides NAMED and
-    RESUMABLE (both resolved, so that what follows from loop.steps is no difference)."""
-    base = RunConfig().replace(**{k: _field(run, k) for k in NAMED + RESUMABLE})
-    mine, theirs = flatten(identity(resolve(run))), flatten(identity(resolve(base)))
-    return {k: v for k, v in mine.items() if k not in NAMED + RESUMABLE and theirs.get(k) != v}
-
-
-def _field(run: RunConfig, dotted: str):
-    for name in dotted.split("."):
-        run = getattr(run, name)
-    return run
 
 
 def init_distributed(coordinator: str | None, num_processes: int | None, process_id: int | None) -> None:

@@ -13,24 +13,21 @@ A command that replaces a run (`--overwrite`) builds the new one beside it and s
 once the new run has written its first checkpoint, so a run that fails early loses nothing; it
 never replaces a directory that is not a run directory. A new run that stops before its first
 checkpoint (an error, Ctrl-C) removes what it wrote, so the same command can simply run again.
-One command at a time writes a run directory: the second is refused with the first one's pid.
+One command at a time writes a run directory (`runlock`): the second is refused with the first one's pid.
 """
 
 from __future__ import annotations
 
-import errno
-import fcntl
+import hashlib
 import json
 import os
 import shlex
 import shutil
-import socket
-import sys
 import tempfile
-import time
 
 from commq_mjx.checkpoint import CheckpointError, RunCheckpoints, write_text_atomic
-from commq_mjx.config import RESUMABLE, RunConfig, differing, from_dict, identity, read_file, validate
+from commq_mjx.config import RESUMABLE, RunConfig, differing, flatten, from_dict, identity, read_file, resolve, validate
+from commq_mjx.runlock import LOCK_FILE, RunError, RunLock, check_not_in_use, describe_holder, in_use
 
 FORMAT = 2  # of a checkpoint's meta; 1 = written before the run config (no 'run' key)
 METRICS_FILE = "metrics.jsonl"
@@ -39,15 +36,42 @@ CONFIG_FILE = "run.yaml"
 SUMMARY_FILE = "summary.json"
 RUN_MARKERS = ("latest", METRICS_FILE, CURVE_FILE, CONFIG_FILE)
 RUN_FILES = RUN_MARKERS + ("best", "tb", SUMMARY_FILE)  # every name a run writes in its folder
-LOCK_FILE = ".lock"
-
-
-class RunError(RuntimeError):
-    """A run cannot start or be read: the message says why and what to pass."""
 
 
 def is_run_dir(path: str) -> bool:
     return os.path.isdir(path) and any(os.path.exists(os.path.join(path, m)) for m in RUN_MARKERS)
+
+
+# What the default run directory's name spells out; with RESUMABLE, left out of its options' hash.
+NAMED = ("learner.name", "learner.state", "scenario.name", "scenario.num_robots", "scenario.num_communities",
+         "loop.seed", "loop.num_seeds")
+
+
+def default_run_dir(run: RunConfig) -> str:
+    """checkpoints/<agent>-<scenario>-n<N>-k<K>-s<seed>[-<last seed>], with `-c<hash>` of every
+    other option that differs from its default: runs with different options get different
+    folders, and a resumed run's longer loop.steps (RESUMABLE) finds its own."""
+    name = run.run_name
+    if run.loop.num_seeds > 1:
+        name += f"-{run.loop.seed + run.loop.num_seeds - 1}"
+    other = options_beyond_defaults(run)
+    if other:
+        name += "-c" + hashlib.sha256(json.dumps(other, sort_keys=True).encode()).hexdigest()[:6]
+    return os.path.join("checkpoints", name)
+
+
+def options_beyond_defaults(run: RunConfig) -> dict:
+    """The dotted fields of the run's identity that differ from the defaults', besides NAMED and
+    RESUMABLE (both resolved, so that what follows from loop.steps is no difference)."""
+    base = RunConfig().replace(**{k: _field(run, k) for k in NAMED + RESUMABLE})
+    mine, theirs = flatten(identity(resolve(run))), flatten(identity(resolve(base)))
+    return {k: v for k, v in mine.items() if k not in NAMED + RESUMABLE and theirs.get(k) != v}
+
+
+def _field(run: RunConfig, dotted: str):
+    for name in dotted.split("."):
+        run = getattr(run, name)
+    return run
 
 
 def check_format(meta: dict, where: str) -> None:
@@ -91,7 +115,7 @@ def _check_has_checkpoint(run_dir: str, best: bool) -> None:
     except (ValueError, KeyError, TypeError, AttributeError):
         first = ""
     if holder is not None:
-        raise RunError(f"{run_dir!r} has no checkpoint yet: it is being trained by {_describe_holder(holder)}, which "
+        raise RunError(f"{run_dir!r} has no checkpoint yet: it is being trained by {describe_holder(holder)}, which "
                        f"has not reached its first checkpoint{first}; evaluate or resume it once {which}/ holds one")
     raise RunError(f"{run_dir!r} has no checkpoint: its training stopped before the first one{first}, so there is "
                    f"nothing to evaluate or resume; train it again with `python -m train.train --config "
@@ -272,157 +296,6 @@ def _remove(path: str) -> None:
         shutil.rmtree(path, ignore_errors=True)
     elif os.path.exists(path):
         os.remove(path)
-
-
-class RunLock:
-    """The lock of a run directory: RUN_DIR/.lock, flock'ed by the one command writing the run
-    for as long as it runs, holding its pid, host and start for the message a second writer gets.
-    The kernel lets go of a flock when its process dies, so the file a killed command leaves is
-    stale, not held: the next command takes it over and says so."""
-
-    def __init__(self, run_dir: str):
-        self.run_dir = run_dir
-        self.created = not os.path.exists(run_dir)  # the folder is this command's to remove
-        self._fds: list[int] = []
-
-    def acquire(self) -> "RunLock":
-        """Takes the lock (making the folder); RunError naming the holder if another command has it."""
-        os.makedirs(self.run_dir, exist_ok=True)
-        self._fds.append(_take(self.run_dir))
-        return self
-
-    def also(self, folder: str) -> None:
-        """Locks `folder` too: a staged run that is about to replace the run directory."""
-        self._fds.append(_take(folder))
-
-    def release(self) -> None:
-        """Removes the lock file (where it is still this lock's) and then lets go; removes the
-        folder if the lock made it and nothing else was written there."""
-        path = os.path.join(self.run_dir, LOCK_FILE)
-        try:
-            mine = os.stat(path).st_ino in {os.fstat(fd).st_ino for fd in self._fds}
-        except OSError:
-            mine = False
-        if mine:
-            os.remove(path)  # before the flock goes: a command that opened it now finds it unlinked
-        for fd in self._fds:
-            os.close(fd)
-        self._fds = []
-        if self.created and os.path.isdir(self.run_dir) and not os.listdir(self.run_dir):
-            os.rmdir(self.run_dir)
-
-    def __enter__(self) -> "RunLock":
-        return self.acquire()
-
-    def __exit__(self, *exc) -> None:
-        self.release()
-
-
-def _take(folder: str) -> int:
-    path = os.path.join(folder, LOCK_FILE)
-    while True:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            had = _flock(fd, fcntl.LOCK_EX)
-            if had is False:
-                raise _in_use(folder, _holder_info(fd))
-            if had is None:  # no locks on this file system: the pid in the file is all there is
-                old = _holder_info(fd)
-                if old.get("pid") is not None and old.get("pid") != os.getpid() and _alive(old):
-                    raise _in_use(folder, old)
-                print(f"note: {path}: this file system takes no locks, so only the pid written there keeps a second "
-                      f"command out", file=sys.stderr)
-            if os.path.exists(path) and os.stat(path).st_ino == os.fstat(fd).st_ino:
-                break  # else the holder removed the file between our open and our flock: open the new one
-        except BaseException:
-            os.close(fd)
-            raise
-        os.close(fd)
-    old = _holder_info(fd)
-    if old.get("pid") is not None:
-        gone = "is no longer running" if not _alive(old) else "no longer holds it"
-        print(f"note: took over the lock of {folder!r} left by {_describe_holder(old)}, which {gone}",
-              file=sys.stderr)
-    mine = json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
-                       "since": time.strftime("%Y-%m-%d %H:%M:%S"), "command": " ".join(sys.argv)})
-    os.ftruncate(fd, 0)
-    os.pwrite(fd, (mine + "\n").encode(), 0)
-    return fd
-
-
-def _flock(fd: int, how: int) -> bool | None:
-    """Whether the flock was had, trying for a moment (a probe, `in_use`, holds it for
-    microseconds); None where the file system takes no locks."""
-    for attempt in range(5):
-        try:
-            fcntl.flock(fd, how | fcntl.LOCK_NB)
-            return True
-        except OSError as e:
-            if e.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                return None
-        time.sleep(0.05)
-    return False
-
-
-def _in_use(folder: str, holder: dict) -> RunError:
-    return RunError(f"run directory {folder!r} is in use by {_describe_holder(holder)}: wait for it to end, or "
-                    f"pass another --out")
-
-
-def _holder_info(fd: int) -> dict:
-    try:
-        info = json.loads(os.pread(fd, 4096, 0).decode() or "{}")
-    except (OSError, ValueError):
-        return {}
-    return info if isinstance(info, dict) else {}
-
-
-def _alive(info: dict) -> bool:
-    if info.get("host") != socket.gethostname():
-        return True  # another machine's process: it cannot be asked
-    try:
-        os.kill(int(info["pid"]), 0)
-    except ProcessLookupError:
-        return False
-    except (PermissionError, OverflowError):
-        return True
-    except (TypeError, ValueError, KeyError):
-        return False
-    return True
-
-
-def _describe_holder(info: dict) -> str:
-    host = info.get("host")
-    where = f" on {host}" if host and host != socket.gethostname() else ""
-    since = f" (since {info['since']})" if info.get("since") else ""
-    return f"pid {info.get('pid', '?')}{where}{since}"
-
-
-def in_use(run_dir: str) -> dict | None:
-    """The holder of the run directory's lock (pid, host, since), or None when no command holds
-    it; writes nothing."""
-    path = os.path.join(run_dir, LOCK_FILE)
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return None
-    try:
-        had = _flock(fd, fcntl.LOCK_SH)
-        if had:
-            fcntl.flock(fd, fcntl.LOCK_UN)
-            return None
-        info = _holder_info(fd)
-        if had is None:  # no locks here: what the file says
-            return info if info.get("pid") is not None and _alive(info) else None
-        return info
-    finally:
-        os.close(fd)
-
-
-def check_not_in_use(run_dir: str) -> None:
-    holder = in_use(run_dir)
-    if holder is not None:
-        raise _in_use(run_dir, holder)
 
 
 def read_metrics(path: str) -> list[dict]:

@@ -4,6 +4,7 @@ checkpoints and logs, and NaN / Inf: each answer is a one-line error with exit s
 traceback), or a fault that is contained and logged; no file outside the command's own output
 changes."""
 
+import dataclasses
 import json
 import os
 import re
@@ -13,24 +14,27 @@ import signal
 import subprocess
 import sys
 import time
+import typing
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 import pytest
+import yaml
 
 from bench import bench
-from commq_mjx import cli, config, devices, training
-from commq_mjx.checkpoint import FILE_LIST
-from commq_mjx.config import INT32_MAX, MAX_ROBOTS, RunConfig, ScenarioConfig, validate
+from commq_mjx import cli, config, devices, driver, runs, training
+from commq_mjx.checkpoint import FILE_LIST, RunCheckpoints
+from commq_mjx.config import INT32_MAX, MAX_ROBOTS, RunConfig, ScenarioConfig, dump_yaml, from_dict, resolve, validate
 from commq_mjx.env import CommqNavEnv
-from commq_mjx.runs import RunError, plan_run_dir
+from commq_mjx.runlock import LOCK_FILE, RunLock, in_use
+from commq_mjx.runs import RunError, plan_run_dir, stored_run
 from eval import compare, controller
 from eval import evaluate as ev
 from eval.compare import CompareArgs
 from eval.evaluate import EvalCLI
-from tests.conftest import ROOT, SMALL, rows, snapshot, train_tiny
+from tests.conftest import ROOT, SMALL, rows, snapshot, tiny_run, train_tiny
 from train import train as train_cli
 from train.train import TrainArgs
 
@@ -103,9 +107,6 @@ def test_train_rejects_bad_paths_and_files(tmp_path, capsys, run_dir):
 
 def _config_fields(cls, prefix=""):
     """(dotted name, annotation) of every field of a config tree, its parts included."""
-    import dataclasses
-    import typing
-
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         yield prefix + f.name, hints[f.name]
@@ -124,12 +125,6 @@ def test_wrong_shapes_in_config_files_get_the_one_line_error_flags_get(tmp_path,
     where one value goes, a string where a list goes, a value where a part goes): a ValueError
     naming the field, in one line, never a TypeError or a string split into characters. One
     number where a list goes is taken as the flag takes it (`--hidden 128`: (128,))."""
-    import dataclasses
-    import typing
-
-    from commq_mjx.config import RunConfig, from_dict, validate
-    from train import train as train_cli
-
     seen = set()
     for path, hint in _config_fields(RunConfig):
         if path == "scenario.obstacles":  # its own shape: test_train_rejects_bad_paths_and_files
@@ -278,13 +273,6 @@ def test_an_unwritable_compile_cache_is_turned_off_in_one_line(tmp_path, monkeyp
     """JAX warned at every program ("Error reading persistent compilation cache entry", for a
     folder it could not write): the commands say once that the cache is off, why, and which
     variable to set. A command's process, then the other places the folder may come from."""
-    import subprocess
-    import sys
-
-    import jax
-
-    from commq_mjx import cli
-
     (tmp_path / "a_file").write_text("")
     bad = str(tmp_path / "a_file" / "cache")
     line = "compile cache off: {} is not writable (Not a directory); set {} a writable folder or 'off'"
@@ -518,12 +506,6 @@ def test_a_run_directory_is_written_by_one_command_at_a_time(tmp_path, capsys):
     """Two trainings on one --out corrupted it (duplicated rows, a FileExistsError in orbax):
     while one runs, a second (new, --overwrite or --resume) is refused in one line naming the
     first one's pid, and writes nothing; the lock a killed run leaves is taken over with a note."""
-    import signal
-    import time
-
-    from commq_mjx.runs import LOCK_FILE, RunLock, in_use, plan_run_dir
-    from train import train as train_cli
-
     out = tmp_path / "run"
     p = _train_process(out, "--steps", "1000", "--checkpoint-every", "1000")
     try:
@@ -537,7 +519,8 @@ def test_a_run_directory_is_written_by_one_command_at_a_time(tmp_path, capsys):
             line = _one_line_error(train_cli.main, TRAIN_BASE + FIXED_DECAY + ["--out", str(out)] + extra, capsys,
                                    f"run directory {str(out)!r} is in use by pid {p.pid} (since ")
             assert "pass another --out" in line, line
-        _one_line_error(train_cli.main, ["--out", str(out), "--resume"], capsys, f"being trained by pid {p.pid} (since ")
+        _one_line_error(train_cli.main, ["--out", str(out), "--resume"], capsys,
+                        f"being trained by pid {p.pid} (since ")
         assert snapshot(out) == before
     finally:
         p.send_signal(signal.SIGKILL)  # the way a run dies that cannot clean up
@@ -558,15 +541,6 @@ def test_a_run_before_its_first_checkpoint_is_named_as_such(tmp_path, capsys, ru
     have []`: now it says whether the run is being trained (by which pid) or was stopped before its
     first checkpoint, and what to do; a run with checkpoints in only one of latest/ and best/ is
     told where the others are."""
-    import shutil
-
-    from commq_mjx.checkpoint import RunCheckpoints
-    from commq_mjx.config import dump_yaml
-    from commq_mjx.runs import RunLock
-    from eval import evaluate as ev
-    from tests.conftest import tiny_run
-    from train import train as train_cli
-
     d = tmp_path / "run"
     d.mkdir()
     RunCheckpoints(str(d), create=True).close()  # what a run has written before its first save
@@ -648,9 +622,6 @@ def test_a_run_directory_in_the_way_is_met_with_what_works(tmp_path, capsys, mon
     --resume is refused: --resume is offered only where the options are the run's; --out and
     --overwrite always, and --resume --steps N where only loop.steps differs. A --resume without
     --out looks where the run with those options went."""
-    from commq_mjx.runs import plan_run_dir, stored_run
-    from train import train as train_cli
-
     stored, _ = stored_run(run_dir)
     before = snapshot(run_dir)
     for run, words in ((stored.replace(**{"loop.steps": 100}), " already exists with the same options: pass --resume "
@@ -667,9 +638,6 @@ def test_a_run_directory_in_the_way_is_met_with_what_works(tmp_path, capsys, mon
     assert snapshot(run_dir) == before
     # the same run with more steps differs only in what it derives from them (its epsilon
     # schedule): --resume --steps N lengthens it, and is offered
-    from commq_mjx import runs
-    from commq_mjx.config import resolve
-
     same = resolve(train_cli._parse(TRAIN_BASE).run)  # as the run there would have stored it
     monkeypatch.setattr(runs, "stored_run", lambda d, *a, **k: (same, {"step": 50, "run": {}}))
     line = _one_line_error(train_cli.main, TRAIN_BASE + ["--out", run_dir, "--steps", "400"], capsys,
@@ -686,14 +654,6 @@ def test_a_run_directory_in_the_way_is_met_with_what_works(tmp_path, capsys, mon
 def test_resume_refuses_a_run_yaml_edited_or_deleted_since(tmp_path, capsys, run100):
     """--resume read the checkpoint's config, ignored a run.yaml edited or deleted by hand and
     wrote it over: now it refuses, naming the fields, and says how to write the checkpoint's back."""
-    import shutil
-
-    import yaml
-
-    from commq_mjx import driver
-    from commq_mjx.runs import stored_run
-    from train import train as train_cli
-
     d = tmp_path / "run"
     shutil.copytree(run100, d)
     written = (d / "run.yaml").read_text()

@@ -3,6 +3,8 @@ bad input."""
 
 import json
 import os
+import re
+import shlex
 import socket
 import subprocess
 import sys
@@ -15,7 +17,7 @@ import yaml
 from commq_mjx import driver, training
 from commq_mjx.agents import tabular
 from commq_mjx.checkpoint import CheckpointError, RunCheckpoints
-from commq_mjx.config import identity, load_file
+from commq_mjx.config import RESUMABLE, RunConfig, identity, load_file, resolve
 from commq_mjx.runs import RunError
 from eval import evaluate as ev
 from tests.conftest import ROOT, restore_final, returns, rows, snapshot, tiny_run, train_tiny
@@ -244,8 +246,6 @@ def test_resume_without_out_to_more_steps_continues_the_default_run_directory(mo
     """`--steps 8000 --resume` found the default run, then trained into another folder: the stored
     run's epsilon schedule, resolved from its first loop.steps, differs from the one a longer
     run resolves, so the folder named from it got a -c<hash> ("no run to resume at ...")."""
-    from commq_mjx.config import RunConfig, resolve
-
     stored = resolve(RunConfig())  # what a default run stores
     asked = []
 
@@ -266,11 +266,6 @@ def test_the_readme_run_configuration_block_runs_in_order(tmp_path, monkeypatch,
     README's block, taken in order after the set-up run, gets a run directory of its own (the
     documented default ones unchanged), and each --resume there continues a run made before it
     with nothing but RESUMABLE fields given."""
-    import re
-    import shlex
-
-    from commq_mjx.config import RESUMABLE
-
     text = open(os.path.join(ROOT, "README.md")).read()
     block = re.search(r"## One run configuration.*?```bash\n(.*?)```", text, flags=re.S)[1]
     monkeypatch.chdir(tmp_path)
