@@ -25,7 +25,7 @@ from tqdm import tqdm
 import commq_mjx
 from commq_mjx import cli, devices, evaluation, layout
 from commq_mjx import metrics as M
-from commq_mjx.checkpoint import DamagedCheckpoint, RunCheckpoints, write_text_atomic
+from commq_mjx.checkpoint import CheckpointError, DamagedCheckpoint, RunCheckpoints, write_text_atomic
 from commq_mjx.config import RESUMABLE, RunConfig, differing, dump_yaml, identity, resolve, validate
 from commq_mjx.runs import (
     CONFIG_FILE,
@@ -35,6 +35,9 @@ from commq_mjx.runs import (
     SUMMARY_FILE,
     RunDir,
     RunError,
+    RunLock,
+    check_config_file,
+    default_run_dir,
     is_run_dir,
     plan_run_dir,
     read_metrics,
@@ -54,13 +57,6 @@ def code_version() -> str:
     except (OSError, subprocess.SubprocessError):
         sha = ""
     return f"commq_mjx {commq_mjx.__version__}" + (f" ({sha})" if sha else "")
-
-
-def default_run_dir(run: RunConfig) -> str:
-    name = run.run_name
-    if run.loop.num_seeds > 1:
-        name += f"-{run.loop.seed + run.loop.num_seeds - 1}"
-    return os.path.join("checkpoints", name)
 
 
 def init_distributed(coordinator: str | None, num_processes: int | None, process_id: int | None) -> None:
@@ -171,27 +167,52 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
     `cli.Interrupted`, whose line says what was kept and how to continue. `launched`: the
     process's start (perf_counter), for the start-up timings printed."""
     started = time.perf_counter()
-    run = resolve(validate(run, jax.device_count(), devices.memory()))
+    asked = validate(run, jax.device_count(), devices.memory())  # as given: what it derives from loop.steps unset
+    run = resolve(asked)
     run_dir = out or default_run_dir(run)
     if is_primary():
-        plan_run_dir(run_dir, resume, overwrite)
+        plan_run_dir(run_dir, resume, overwrite, asked)
     reached = _resumable_step(run, run_dir) if resume else None
-    with cli.interruptible():
-        trainer = _Trainer(run, run_dir, reached, replacing=overwrite and is_run_dir(run_dir), started=started,
-                           launched=IMPORTED if launched is None else launched)
-        try:
-            trainer.start(tensorboard)
-            trainer.loop(progress)
-        except KeyboardInterrupt:
+    lock = _lock(asked, run_dir, resume, overwrite, reached) if is_primary() else None
+    try:
+        with cli.interruptible():
+            trainer = _Trainer(run, run_dir, reached, replacing=overwrite and is_run_dir(run_dir), started=started,
+                               launched=IMPORTED if launched is None else launched, lock=lock)
+            try:
+                trainer.start(tensorboard)
+                try:
+                    trainer.loop(progress)
+                except (CheckpointError, OSError) as e:  # a full disk, a folder gone read-only: what is kept
+                    trainer.stop()
+                    raise RunError(f"{e}; {trainer.stopped_line('stopped')}") from e
+            except KeyboardInterrupt:
+                trainer.stop()
+                raise cli.Interrupted(trainer.stopped_line("interrupted (Ctrl-C)")) from None
+            except BaseException:
+                trainer.stop()
+                raise
             trainer.stop()
-            raise cli.Interrupted(trainer.interrupted_line()) from None
-        except BaseException:
-            trainer.stop()
-            raise
-        trainer.stop()
-    if trainer.primary:
-        write_summary(run_dir, run, trainer.startup)
+        if trainer.primary:
+            write_summary(run_dir, run, trainer.startup)
+    finally:
+        if lock is not None:
+            lock.release()
     return trainer.result()
+
+
+def _lock(run: RunConfig, run_dir: str, resume: bool, overwrite: bool, reached: int | None) -> RunLock:
+    """The run directory's lock, for the whole run; the checks are made again once it is held,
+    since another command may have written there after they were first made."""
+    lock = RunLock(run_dir).acquire()
+    try:
+        plan_run_dir(run_dir, resume, overwrite, run, locked=True)
+        if resume and int(stored_run(run_dir)[1]["step"]) != reached:
+            raise RunError(f"the run in {run_dir!r} went on from step {reached} while this command started: run it "
+                           f"again")
+    except BaseException:
+        lock.release()
+        raise
+    return lock
 
 
 def _resumable_step(run: RunConfig, run_dir: str) -> int:
@@ -201,6 +222,7 @@ def _resumable_step(run: RunConfig, run_dir: str) -> int:
     if diff:
         detail = ", ".join(f"{k}: run {a!r} vs now {b!r}" for k, a, b in diff)
         raise RunError(f"--resume with options that differ from the run's: {detail}")
+    check_config_file(run_dir, meta)
     reached = int(meta["step"])
     _verify(run_dir, reached)
     if run.loop.steps < reached:
@@ -223,10 +245,10 @@ class _Trainer:
     compiled chunk. `steps` is the step reached, `saved` the last checkpoint in the run folder."""
 
     def __init__(self, run: RunConfig, run_dir: str, reached: int | None, replacing: bool, started: float,
-                 launched: float):
+                 launched: float, lock: RunLock | None = None):
         from commq_mjx import training
 
-        self.run, self.run_dir, self.reached, self.replacing = run, run_dir, reached, replacing
+        self.run, self.run_dir, self.reached, self.replacing, self.lock = run, run_dir, reached, replacing, lock
         self.started, self.launched = started, launched
         # seconds: launch -> train(), compiling the chunk, launch -> the first training step
         self.startup = {"launch_to_train_s": started - launched}
@@ -251,7 +273,7 @@ class _Trainer:
         """Opens the run folder (restoring the checkpoint of a resumed run) and compiles the chunk.
         In a multi-host run every process computes; process 0 alone writes the run directory."""
         if self.primary:
-            self.where = RunDir(self.run_dir, replace=self.replacing)
+            self.where = RunDir(self.run_dir, replace=self.replacing, lock=self.lock)
         out_dir = self.where.path if self.primary else self.run_dir
         if self.reached is not None:
             self.carry = self._restore(out_dir)
@@ -375,8 +397,9 @@ class _Trainer:
         if self.where is not None:
             self.where.abandon()
 
-    def interrupted_line(self) -> str:
-        at = f"interrupted (Ctrl-C) at step {self.steps} of {self.run.loop.steps}"
+    def stopped_line(self, how: str) -> str:
+        """What a run stopped before its end kept, and the command that continues it."""
+        at = f"{how} at step {self.steps} of {self.run.loop.steps}"
         if self.saved is not None:
             folder = os.path.join(self.run_dir, "latest", str(self.saved))
             return (f"{at}; the last checkpoint is step {self.saved} in {folder}; continue with: "

@@ -3,6 +3,8 @@ bad input."""
 
 import json
 import os
+import re
+import shlex
 import socket
 import subprocess
 import sys
@@ -15,7 +17,7 @@ import yaml
 from commq_mjx import driver, training
 from commq_mjx.agents import tabular
 from commq_mjx.checkpoint import CheckpointError, RunCheckpoints
-from commq_mjx.config import identity, load_file
+from commq_mjx.config import RESUMABLE, RunConfig, identity, load_file, resolve
 from commq_mjx.runs import RunError
 from eval import evaluate as ev
 from tests.conftest import ROOT, restore_final, returns, rows, snapshot, tiny_run, train_tiny
@@ -238,6 +240,55 @@ def test_resume_reads_the_options_from_the_run(tmp_path):
     assert train_cli.main(["--out", str(out), "--resume", "--steps", "150", "--no-progress", "--no-tensorboard"]) == 0
     assert [r["train/env_steps"] for r in rows(out)] == [50, 100, 150]
     assert train_cli.main(["--out", str(out), "--resume", "--steps", "200", "--num-robots", "6"]) == 2
+
+
+def test_resume_without_out_to_more_steps_continues_the_default_run_directory(monkeypatch):
+    """`--steps 8000 --resume` found the default run, then trained into another folder: the stored
+    run's epsilon schedule, resolved from its first loop.steps, differs from the one a longer
+    run resolves, so the folder named from it got a -c<hash> ("no run to resume at ...")."""
+    stored = resolve(RunConfig())  # what a default run stores
+    asked = []
+
+    def stored_run(run_dir, *a, **k):
+        asked.append(run_dir)
+        return stored, {"step": 5000, "run": {}}
+
+    monkeypatch.setattr(train_cli, "stored_run", stored_run)
+    args = train_cli._parse(["--steps", "8000", "--resume"])
+    assert asked == ["checkpoints/dqn-crossing-n30-k3-s0"] and args.out == asked[0], (asked, args.out)
+    assert args.run.loop.steps == 8000 and args.run.learner.eps_decay_steps == stored.learner.eps_decay_steps
+    assert driver.default_run_dir(args.run) != asked[0]  # why the folder found must be kept
+
+
+def test_the_readme_run_configuration_block_runs_in_order(tmp_path, monkeypatch, capsys):
+    """After the set-up run, `--config my.yaml --lam 0.6`, `--config table1` and `--formation-blend 0
+    --safety-filter False` all stopped on "run directory ... already exists": each command of the
+    README's block, taken in order after the set-up run, gets a run directory of its own (the
+    documented default ones unchanged), and each --resume there continues a run made before it
+    with nothing but RESUMABLE fields given."""
+    text = open(os.path.join(ROOT, "README.md")).read()
+    block = re.search(r"## One run configuration.*?```bash\n(.*?)```", text, flags=re.S)[1]
+    monkeypatch.chdir(tmp_path)
+    made = {"checkpoints/dqn-crossing-n30-k3-s0": "python -m train.train"}  # the set-up run
+    assert driver.default_run_dir(train_cli._parse([]).run) in made
+    resumable = {"--" + f.split(".")[1].replace("_", "-") for f in RESUMABLE} | {"--out", "--resume"}
+    for line in block.strip().splitlines():
+        argv = shlex.split(line, comments=True)[3:]
+        if ">" in argv:  # --print-config > my.yaml
+            capsys.readouterr()
+            assert train_cli.main(argv[:argv.index(">")]) == 0
+            (tmp_path / argv[argv.index(">") + 1]).write_text(capsys.readouterr().out)
+            continue
+        out = argv[argv.index("--out") + 1] if "--out" in argv else None
+        if "--resume" in argv:
+            assert out in made and set(argv[::2]) <= resumable, line
+            continue
+        run_dir = out or driver.default_run_dir(train_cli._parse(argv).run)
+        assert run_dir not in made, (line, "would stop on the run directory of", made.get(run_dir))
+        made[run_dir] = line
+    assert "checkpoints/community-crossing-n30-k3-s0" in made  # the README's evaluation example
+    assert f"`--lam 0.6` gives\n`{driver.default_run_dir(train_cli._parse(['--lam', '0.6']).run)}`" in text
+    assert len(made) == 10, made  # the set-up run and the nine in the block
 
 
 def test_old_format_checkpoint_fails_in_one_line(tmp_path, capsys):

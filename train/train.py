@@ -40,10 +40,13 @@ class TrainArgs:
     reward), 'baseline' (tabular independent Q-learning), 'dqn' / 'dqn-baseline' (a deep
     Q-network with / without the community part). Default: --learner.name and --learner.state."""
     out: Optional[str] = None
-    """Run directory; default checkpoints/<agent>-<scenario>-n<N>-k<K>-s<seed>."""
+    """Run directory; default checkpoints/<agent>-<scenario>-n<N>-k<K>-s<seed>, with -c<hash> where other
+    options differ from their defaults (loop.steps, checkpoint_every and keep aside), so that runs with
+    different options never share one. One command at a time trains in it (RUN_DIR/.lock)."""
     resume: bool = False
     """Continue the run in `out` from its latest checkpoint, with its stored config (flags may
-    change only loop.steps, loop.checkpoint_every and loop.keep)."""
+    change only loop.steps, loop.checkpoint_every and loop.keep); a run.yaml edited or deleted
+    since the checkpoint is refused."""
     overwrite: bool = False
     """Replace an existing run directory at `out` (swapped in once the new run has saved)."""
     config: Optional[str] = None
@@ -82,11 +85,16 @@ def _parse(argv: list[str]) -> TrainArgs:
             raise cli.UsageError("config is invalid with --resume: a resumed run keeps its own config "
                                  "(pass the options it may change as flags)")
         base = load_file(where.config)
+    out = where.out
     if where.resume:
-        out = where.out or driver.default_run_dir(cli.parse(TrainArgs, argv).run)
+        if out is None:  # where the run of these options went (kept: the stored run, its epsilon
+            # schedule resolved from its first loop.steps, would name another folder with a longer one)
+            given = cli.parse(TrainArgs, argv)
+            out = driver.default_run_dir(validate(cli.apply_agent_alias(given.run, given.agent, argv)))
         base, _ = stored_run(out)
     args = cli.parse(TrainArgs, argv, default=TrainArgs(run=base))
-    return dataclasses.replace(args, run=validate(cli.apply_agent_alias(args.run, args.agent, argv)))
+    return dataclasses.replace(args, run=validate(cli.apply_agent_alias(args.run, args.agent, argv)),
+                               out=args.out or (out if where.resume else None))
 
 
 def _main(argv) -> int:
