@@ -4,6 +4,7 @@ checkpoints and logs, and NaN / Inf: each answer is a one-line error with exit s
 traceback), or a fault that is contained and logged; no file outside the command's own output
 changes."""
 
+import dataclasses
 import json
 import os
 import re
@@ -13,24 +14,27 @@ import signal
 import subprocess
 import sys
 import time
+import typing
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 import pytest
+import yaml
 
 from bench import bench
-from commq_mjx import cli, config, devices, training
-from commq_mjx.checkpoint import FILE_LIST
-from commq_mjx.config import INT32_MAX, MAX_ROBOTS, RunConfig, ScenarioConfig, validate
+from commq_mjx import cli, config, devices, driver, runs, training
+from commq_mjx.checkpoint import FILE_LIST, RunCheckpoints
+from commq_mjx.config import INT32_MAX, MAX_ROBOTS, RunConfig, ScenarioConfig, dump_yaml, from_dict, resolve, validate
 from commq_mjx.env import CommqNavEnv
-from commq_mjx.runs import plan_run_dir
+from commq_mjx.runlock import LOCK_FILE, RunLock, in_use
+from commq_mjx.runs import RunError, plan_run_dir, stored_run
 from eval import compare, controller
 from eval import evaluate as ev
 from eval.compare import CompareArgs
 from eval.evaluate import EvalCLI
-from tests.conftest import ROOT, SMALL, rows, snapshot, train_tiny
+from tests.conftest import ROOT, SMALL, rows, snapshot, tiny_run, train_tiny
 from train import train as train_cli
 from train.train import TrainArgs
 
@@ -101,6 +105,64 @@ def test_train_rejects_bad_paths_and_files(tmp_path, capsys, run_dir):
     _one_line_error(train_cli.main, TRAIN_BASE + ["--config", str(bad_yaml), "--print-config"], capsys, "cone")
 
 
+def _config_fields(cls, prefix=""):
+    """(dotted name, annotation) of every field of a config tree, its parts included."""
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        yield prefix + f.name, hints[f.name]
+        if dataclasses.is_dataclass(hints[f.name]):
+            yield from _config_fields(hints[f.name], prefix + f.name + ".")
+
+
+def _nested(path, value):
+    for key in reversed(path.split(".")):
+        value = {key: value}
+    return value
+
+
+def test_wrong_shapes_in_config_files_get_the_one_line_error_flags_get(tmp_path, capsys):
+    """Every field of the run config, given in a file a shape it cannot take (a mapping, a list
+    where one value goes, a string where a list goes, a value where a part goes): a ValueError
+    naming the field, in one line, never a TypeError or a string split into characters. One
+    number where a list goes is taken as the flag takes it (`--hidden 128`: (128,))."""
+    seen = set()
+    for path, hint in _config_fields(RunConfig):
+        if path == "scenario.obstacles":  # its own shape: test_train_rejects_bad_paths_and_files
+            continue
+        optional = type(None) in typing.get_args(hint)
+        kind = next((h for h in typing.get_args(hint) if h is not type(None)), hint) if optional else hint
+        is_tuple = typing.get_origin(kind) is tuple
+        part = dataclasses.is_dataclass(kind)
+        bad = [[[1]], None] if part or not optional else [[[1]]]
+        bad += [7, [7], "x"] if part else [{"a": 1}]
+        bad += ["128", "x", True] if is_tuple else [] if part else [[1, 2]]
+        bad += ["yes", 1] if kind is bool else []
+        seen.add("tuple" if is_tuple else "part" if part else "optional" if optional else
+                 "literal" if typing.get_origin(kind) is typing.Literal else kind.__name__)
+        for value in bad:
+            with pytest.raises(ValueError) as e:
+                validate(from_dict(_nested(path, value)))
+            msg = str(e.value)
+            assert msg.startswith(f"{path}=") and " is invalid: allowed " in msg and "\n" not in msg, (path, value, msg)
+        if is_tuple:
+            got = validate(from_dict(_nested(path, 3)))
+            for key in path.split("."):
+                got = getattr(got, key)
+            assert got == (3,) and type(got[0]) is typing.get_args(kind)[0], (path, got)
+    assert seen == {"tuple", "part", "optional", "literal", "bool", "int", "float", "str"}, seen
+    for text, word in (("learner:\n  dqn:\n    hidden: '128'\n", "learner.dqn.hidden='128' is invalid: allowed a list"),
+                       ("control: 7\n", "control=7 is invalid: allowed a mapping"),
+                       ("community:\n  lam: {a: 1}\n", "community.lam={'a': 1} is invalid: allowed a number")):
+        (tmp_path / "run.yaml").write_text(text)
+        _one_line_error(train_cli.main, ["--config", str(tmp_path / "run.yaml"), "--print-config"], capsys, word)
+    (tmp_path / "run.yaml").write_text("learner:\n  dqn:\n    hidden: 128\n")
+    capsys.readouterr()
+    assert train_cli.main(["--config", str(tmp_path / "run.yaml"), "--print-config"]) == 0
+    from_file = capsys.readouterr().out
+    assert train_cli.main(["--hidden", "128", "--print-config"]) == 0
+    assert capsys.readouterr().out == from_file and "hidden: [128]" in from_file
+
+
 def test_evaluate_rejects_bad_input_in_one_line(tmp_path, capsys, run_dir):
     before = snapshot(os.path.dirname(run_dir))
     a_file = tmp_path / "f.txt"
@@ -157,7 +219,8 @@ def test_damaged_runs_fail_in_one_line_or_are_read_past(tmp_path, capsys, run_di
 
 def test_a_failed_save_leaves_no_temporary_folder_and_loses_no_best_score(tmp_path, monkeypatch, capsys):
     """Disk full during the save of step 100: the run stops with one line, no *.orbax-checkpoint-tmp
-    stays behind, and the resumed run saves step 100 to best/ when it is the best."""
+    stays behind, the line names the last checkpoint and the command that continues the run, and
+    the resumed run saves step 100 to best/ when it is the best."""
     out = tmp_path / "run"
     argv = TRAIN_BASE + ["--out", str(out), "--steps", "100"]
     real = ocp.CheckpointManager.save
@@ -169,11 +232,16 @@ def test_a_failed_save_leaves_no_temporary_folder_and_loses_no_best_score(tmp_pa
         return real(self, step, *a, **k)
 
     monkeypatch.setattr(ocp.CheckpointManager, "save", full_disk)
-    _one_line_error(train_cli.main, argv, capsys, "No space left")
+    line = _one_line_error(train_cli.main, argv, capsys, "No space left")
     leftovers = [p for p in (list((out / "latest").iterdir()) + list((out / "best").iterdir())) if "tmp" in p.name]
     assert leftovers == []
+    # the line says what was kept and how to go on, as the Ctrl-C line does
+    tail = f"; stopped at step 100 of 100; the last checkpoint is step 50 in {out / 'latest' / '50'}; continue with: "
+    assert tail in line, line
+    cmd = shlex.split(line.split(tail)[1])
+    assert cmd[:3] == ["python", "-m", "train.train"] and cmd[-1] == "--resume", cmd
     monkeypatch.setattr(ocp.CheckpointManager, "save", real)
-    assert train_cli.main(["--out", str(out), "--resume", "--steps", "100", "--no-progress", "--no-tensorboard"]) == 0
+    assert train_cli.main(cmd[3:] + ["--no-progress", "--no-tensorboard"]) == 0  # the command it printed
     assert sorted(int(p.name) for p in (out / "latest").iterdir()) == [50, 100]
     assert len(list((out / "best").iterdir())) == 1
 
@@ -201,6 +269,40 @@ def test_other_commands_reject_bad_values_in_one_line(tmp_path, capsys):
     ):
         _one_line_error(main, argv, capsys, word)
     assert not (tmp_path / "r").exists() and not (tmp_path / "missing").exists()
+
+
+def test_an_unwritable_compile_cache_is_turned_off_in_one_line(tmp_path, monkeypatch, capsys):
+    """JAX warned at every program ("Error reading persistent compilation cache entry", for a
+    folder it could not write): the commands say once that the cache is off, why, and which
+    variable to set. A command's process, then the other places the folder may come from."""
+    (tmp_path / "a_file").write_text("")
+    bad = str(tmp_path / "a_file" / "cache")
+    line = "compile cache off: {} is not writable (Not a directory); set {} a writable folder or 'off'"
+    script = ("from commq_mjx import cli\n"
+              "cli.enable_compilation_cache(), cli.enable_compilation_cache()  # as two commands in one process\n"
+              "import jax, jax.numpy as jnp\n"
+              "jax.jit(lambda x: jnp.sin(x) @ x.T)(jnp.ones((64, 64))).block_until_ready()\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("COMMQ_COMPILE_CACHE", "JAX_COMPILATION_CACHE_DIR")}
+    p = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=300,
+                       env={**env, "JAX_PLATFORMS": "cpu", "COMMQ_COMPILE_CACHE": bad})
+    err = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert p.returncode == 0 and err == [line.format(f"COMMQ_COMPILE_CACHE={bad}", "it to")], p.stderr[-2000:]
+    # JAX's own variable, and the default folder under $HOME: named as such (here, in this process)
+    session_cache = jax.config.jax_compilation_cache_dir
+    try:
+        for var, value, named in (("JAX_COMPILATION_CACHE_DIR", bad, f"JAX_COMPILATION_CACHE_DIR={bad}"),
+                                  ("HOME", str(tmp_path / "a_file"),
+                                   f"the default folder {tmp_path / 'a_file' / '.cache' / 'commq_mjx' / 'jax'}")):
+            monkeypatch.setattr(cli, "_CACHE_REPORTED", [])
+            monkeypatch.delenv("COMMQ_COMPILE_CACHE", raising=False)
+            monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+            monkeypatch.setenv(var, value)
+            capsys.readouterr()
+            assert cli.enable_compilation_cache() is None and jax.config.jax_compilation_cache_dir is None
+            assert capsys.readouterr().err.splitlines() == [line.format(named, "COMMQ_COMPILE_CACHE to")]
+    finally:
+        jax.config.update("jax_compilation_cache_dir", session_cache)  # the test session's cache
+    assert os.listdir(tmp_path) == ["a_file"]
 
 
 def test_env_api_rejects_bad_values_and_contains_nan_commands():
@@ -402,6 +504,67 @@ def test_ctrl_c_before_the_first_checkpoint_empties_a_folder_it_did_not_create(t
     assert empty.is_dir() and os.listdir(empty) == []
 
 
+def test_a_run_directory_is_written_by_one_command_at_a_time(tmp_path, capsys):
+    """Two trainings on one --out corrupted it (duplicated rows, a FileExistsError in orbax):
+    while one runs, a second (new, --overwrite or --resume) is refused in one line naming the
+    first one's pid, and writes nothing; the lock a killed run leaves is taken over with a note."""
+    out = tmp_path / "run"
+    p = _train_process(out, "--steps", "1000", "--checkpoint-every", "1000")
+    try:
+        deadline = time.time() + 120
+        while (in_use(str(out)) or {}).get("pid") != p.pid:  # the training holds the lock from its first check on
+            assert p.poll() is None and time.time() < deadline, p.communicate()
+            time.sleep(0.05)
+        p.send_signal(signal.SIGSTOP)  # held, and writing nothing while the others are refused
+        before = snapshot(out)
+        for extra in ([], ["--overwrite"]):
+            line = _one_line_error(train_cli.main, TRAIN_BASE + FIXED_DECAY + ["--out", str(out)] + extra, capsys,
+                                   f"run directory {str(out)!r} is in use by pid {p.pid} (since ")
+            assert "pass another --out" in line, line
+        _one_line_error(train_cli.main, ["--out", str(out), "--resume"], capsys,
+                        f"being trained by pid {p.pid} (since ")
+        assert snapshot(out) == before
+    finally:
+        p.send_signal(signal.SIGKILL)  # the way a run dies that cannot clean up
+        p.communicate(timeout=120)
+    assert json.loads((out / LOCK_FILE).read_text())["pid"] == p.pid  # left behind, no longer held
+    # the checks of a new command pass, and its lock takes the stale one over (as train() does)
+    plan_run_dir(str(out), resume=False, overwrite=True)
+    capsys.readouterr()
+    with RunLock(str(out)):
+        assert json.loads((out / LOCK_FILE).read_text())["pid"] == os.getpid()
+    err = capsys.readouterr().err
+    assert f"note: took over the lock of {str(out)!r} left by pid {p.pid} (since " in err and "no longer running" in err
+    assert not (out / LOCK_FILE).exists() and out.is_dir()  # released; the folder was not the lock's to remove
+
+
+def test_a_run_before_its_first_checkpoint_is_named_as_such(tmp_path, capsys, run_dir):
+    """Evaluating (or resuming) a run that has not saved yet said `no checkpoint None under ...;
+    have []`: now it says whether the run is being trained (by which pid) or was stopped before its
+    first checkpoint, and what to do; a run with checkpoints in only one of latest/ and best/ is
+    told where the others are."""
+    d = tmp_path / "run"
+    d.mkdir()
+    RunCheckpoints(str(d), create=True).close()  # what a run has written before its first save
+    (d / "run.yaml").write_text(dump_yaml(tiny_run(**{"loop.steps": 100, "loop.checkpoint_every": 50})))
+    before = snapshot(d)
+    with RunLock(str(d)):
+        for main, argv in ((ev.main, [str(d)]), (train_cli.main, ["--out", str(d), "--resume"])):
+            line = _one_line_error(main, argv, capsys, f"{str(d)!r} has no checkpoint yet: it is being trained by "
+                                                       f"pid {os.getpid()} (since ")
+            assert "its first checkpoint (step 50)" in line and "once" in line, line
+    line = _one_line_error(ev.main, [str(d)], capsys, f"{str(d)!r} has no checkpoint: its training stopped before "
+                                                      f"the first one (step 50)")
+    assert f"--config {d / 'run.yaml'} --out {d} --overwrite" in line, line
+    assert snapshot(d) == before and sorted(os.listdir(d)) == ["best", "latest", "run.yaml"]
+    for empty, argv, word in (("best", ["--best"], "no checkpoint in best/ under {!r}; latest/ holds [50] (--step N)"),
+                              ("latest", [], "no checkpoint in latest/ under {!r}; best/ holds [50] (--best)")):
+        one = tmp_path / empty
+        shutil.copytree(run_dir, one)
+        shutil.rmtree(one / empty / "50")
+        _one_line_error(ev.main, [str(one)] + argv, capsys, word.format(str(one)))
+
+
 def _cut(path, size):
     with open(path, "r+b") as f:
         f.truncate(size)
@@ -454,6 +617,69 @@ def test_resume_to_fewer_steps_than_reached_is_refused_before_any_work(tmp_path,
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert len(err) == 1 and err[0].startswith("error: loop.steps=50 is invalid with --resume: allowed >= 100"), err
     assert snapshot(d) == before  # run.yaml included
+
+
+def test_a_run_directory_in_the_way_is_met_with_what_works(tmp_path, capsys, monkeypatch, run_dir):
+    """"already exists: pass --resume to continue it" was said to a run with other options, whose
+    --resume is refused: --resume is offered only where the options are the run's; --out and
+    --overwrite always, and --resume --steps N where only loop.steps differs. A --resume without
+    --out looks where the run with those options went."""
+    stored, _ = stored_run(run_dir)
+    before = snapshot(run_dir)
+    for run, words in ((stored.replace(**{"loop.steps": 100}), " already exists with the same options: pass --resume "
+                                                               "to continue it, --out DIR for a new run or "
+                                                               "--overwrite to replace it"),
+                       (stored.replace(**{"community.lam": 0.6}), " already exists and holds a run with other options "
+                                                                  "(community.lam 0.4 there, 0.6 here): pass --out DIR "
+                                                                  "for a new run or --overwrite to replace it")):
+        with pytest.raises(RunError) as e:
+            plan_run_dir(run_dir, resume=False, overwrite=False, run=run)
+        assert str(e.value) == f"run directory {run_dir!r}{words}", str(e.value)
+    line = _one_line_error(train_cli.main, TRAIN_BASE + ["--out", run_dir, "--lam", "0.6"], capsys, "other options")
+    assert "--resume" not in line and "--out DIR" in line and "--overwrite" in line, line
+    assert snapshot(run_dir) == before
+    # the same run with more steps differs only in what it derives from them (its epsilon
+    # schedule): --resume --steps N lengthens it, and is offered
+    same = resolve(train_cli._parse(TRAIN_BASE).run)  # as the run there would have stored it
+    monkeypatch.setattr(runs, "stored_run", lambda d, *a, **k: (same, {"step": 50, "run": {}}))
+    line = _one_line_error(train_cli.main, TRAIN_BASE + ["--out", run_dir, "--steps", "400"], capsys,
+                           f"run directory {run_dir!r} already exists and holds this run at loop.steps 50: pass "
+                           f"--resume --steps 400 to continue it to 400 steps")
+    assert "--out DIR" in line and "--overwrite" in line, line
+    assert snapshot(run_dir) == before
+    monkeypatch.undo()
+    monkeypatch.chdir(tmp_path)
+    _one_line_error(train_cli.main, ["--agent", "community", "--lam", "0.6", "--resume"], capsys,
+                    "no run directory at 'checkpoints/community-crossing-n30-k3-s0-c")
+
+
+def test_resume_refuses_a_run_yaml_edited_or_deleted_since(tmp_path, capsys, run100):
+    """--resume read the checkpoint's config, ignored a run.yaml edited or deleted by hand and
+    wrote it over: now it refuses, naming the fields, and says how to write the checkpoint's back."""
+    d = tmp_path / "run"
+    shutil.copytree(run100, d)
+    written = (d / "run.yaml").read_text()
+    edited = yaml.safe_load(written)
+    edited["community"]["lam"], edited["loop"]["steps"] = 0.6, 400  # loop.steps may change on --resume
+    resume = ["--out", str(d), "--resume", "--steps", "150", "--no-progress", "--no-tensorboard"]
+    for text, word in ((yaml.safe_dump(edited), "differs from the run's checkpoint in 1 field(s) (community.lam: "
+                                                "checkpoint 0.4, run.yaml 0.6)"),
+                       ("community:\n  lam: lots\n", "differs from the run's checkpoint (community.lam='lots' is"),
+                       (None, "run.yaml is missing")):
+        if text is None:
+            (d / "run.yaml").unlink()
+        else:
+            (d / "run.yaml").write_text(text)
+        before = snapshot(d)
+        line = _one_line_error(train_cli.main, resume, capsys, word)
+        assert f"--out {d} --resume --print-config > {d / 'run.yaml'}` writes the checkpoint's back" in line, line
+        assert snapshot(d) == before
+    (d / "run.yaml").write_text("")  # the shell's `> run.yaml` empties it before the command runs
+    assert train_cli.main(["--out", str(d), "--resume", "--print-config"]) == 0  # the command it gives
+    (d / "run.yaml").write_text(capsys.readouterr().out)
+    stored, _ = stored_run(str(d))
+    assert driver._resumable_step(stored.replace(**{"loop.steps": 150}), str(d)) == 100
+    assert yaml.safe_load((d / "run.yaml").read_text()) == yaml.safe_load(written)
 
 
 def _read_only(path, monkeypatch):
