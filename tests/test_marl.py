@@ -9,6 +9,10 @@ import pytest
 
 pytest.importorskip("jaxmarl", reason="the marl extra (jaxmarl) is not installed")
 
+from jaxmarl.environments.multi_agent_env import MultiAgentEnv  # noqa: E402
+from jaxmarl.environments.spaces import Box, Discrete  # noqa: E402
+from jaxmarl.wrappers.baselines import LogWrapper  # noqa: E402
+
 from commq_mjx import control  # noqa: E402
 from commq_mjx.env import CommqNavEnv  # noqa: E402
 from commq_mjx.marl import CommqNavMARL  # noqa: E402
@@ -24,9 +28,6 @@ def env():
 
 
 def test_is_a_jaxmarl_env_with_per_agent_spaces(env):
-    from jaxmarl.environments.multi_agent_env import MultiAgentEnv
-    from jaxmarl.environments.spaces import Box, Discrete
-
     assert isinstance(env, MultiAgentEnv)
     assert env.num_agents == 4 and env.agents == [f"agent_{i}" for i in range(4)]
     for a in env.agents:
@@ -47,8 +48,6 @@ def test_reset_step_and_auto_reset_under_jaxmarl_code(env):
     """JaxMARL's LogWrapper and IPPO's batchify, unchanged, over 2 vmapped worlds for 12 steps
     (episodes of 5): the dictionaries hold the Brax env's per-robot values, a robot's done
     follows its arrival and the episode's end, and the world restarts on its own."""
-    from jaxmarl.wrappers.baselines import LogWrapper
-
     log = LogWrapper(env)
     worlds, steps = 2, 12
 

@@ -2,16 +2,21 @@
 community detection (and networkx), the control layer's pair terms, and whole trajectories of
 the env with scenario.neighbors 'all_pairs' and 'grid' where no cell overflows."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import networkx as nx
 import numpy as np
 import pytest
 
-from commq_mjx import control, neighbors, network
-from commq_mjx.config import CommunityConfig, ControlConfig, ScenarioConfig
+from commq_mjx import cli, control, neighbors, network
+from commq_mjx.benchmarks.env_step import EnvBench, env_batches
+from commq_mjx.config import AUTO_GRID_FROM, CommunityConfig, ControlConfig, ScenarioConfig
 from commq_mjx.env import CommqNavEnv
+from commq_mjx.stages.spec import neighbourhood
 from tests.test_network import _nx_graph, _partition, planted_points
+from train.train import TrainArgs
 
 
 def _clustered(rng, n, arena, clusters=4, spread=3.0):
@@ -309,14 +314,6 @@ def test_auto_takes_all_pairs_below_the_measured_crossover_and_the_grid_from_it(
     crossover docs/BENCHMARKS.md measured at equal robots in total), the grid from it on; an
     explicit mode is kept at any size. The env builds what it resolves to, and its --help and
     the env's start line say so."""
-    import dataclasses
-
-    from commq_mjx import cli
-    from commq_mjx.benchmarks.env_step import EnvBench, env_batches
-    from commq_mjx.config import AUTO_GRID_FROM
-    from commq_mjx.stages.spec import neighbourhood
-    from train.train import TrainArgs
-
     assert ScenarioConfig().neighbors == "auto"
     below = ScenarioConfig(num_robots=AUTO_GRID_FROM - 1, num_communities=5)
     at = ScenarioConfig(num_robots=AUTO_GRID_FROM, num_communities=5)

@@ -9,7 +9,10 @@ import tomllib
 import pytest
 
 import commq_mjx
+from bench import bench
+from commq_mjx import version
 from tests.conftest import ROOT
+from train import train
 
 COMMANDS = ("train.train", "eval.evaluate", "eval.compare", "eval.controller", "eval.tabular_diagnosis", "bench.bench")
 
@@ -31,9 +34,6 @@ def test_every_command_prints_its_version_and_exits_0(module, capsys):
 
 
 def test_version_flag_is_in_the_help_and_works_after_a_subcommand(capsys):
-    from bench import bench
-    from train import train
-
     with pytest.raises(SystemExit):
         train.main(["--help"])
     assert "--version prints the version" in capsys.readouterr().out
@@ -43,8 +43,6 @@ def test_version_flag_is_in_the_help_and_works_after_a_subcommand(capsys):
 
 
 def test_version_is_declared_once_and_the_package_is_licensed_and_typed():
-    from commq_mjx import version
-
     meta = _pyproject()
     assert "version" not in meta["project"] and "version" in meta["project"]["dynamic"]
     assert meta["tool"]["setuptools"]["dynamic"]["version"] == {"attr": "commq_mjx.version.__version__"}
