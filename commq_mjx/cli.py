@@ -1,6 +1,6 @@
 """What every command line of the project shares: parsing with tyro into frozen dataclasses,
-bad input reported in one line (`error: ...`, exit status 2, no traceback), Ctrl-C reported in
-one line (exit status 130), and the run-config options (`--config FILE`, `--agent` alias).
+bad input reported in one line (`error: ...`, exit status 2, no traceback), Ctrl-C (or SIGTERM)
+reported in one line (exit status 130, or 143), and the run-config options (`--config FILE`, `--agent` alias).
 
 Host-side only (no JAX work here).
 """
@@ -302,34 +302,51 @@ def _unwritable(path: str) -> str | None:
 # ----------------------------------------------------------------------------- Ctrl-C
 
 INTERRUPTED = 130  # the exit status of a command stopped by SIGINT (128 + 2)
+TERMINATED = 143  # ... by SIGTERM (128 + 15)
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)  # both stop a command the same way
 
 
 class Interrupted(RuntimeError):
-    """Ctrl-C stopped a command; the message (one line) says what was kept and how to go on."""
+    """Ctrl-C (or SIGTERM) stopped a command; the message (one line) says what was kept and how
+    to go on."""
 
 
 _REQUEST = threading.Event()
+_HEARD = [signal.SIGINT]  # the stop signal last heard (a KeyboardInterrupt raised in code counts as Ctrl-C)
 _DEPTH = [0]
 
 
-def _on_sigint(signum, frame):
+def _on_stop_signal(signum, frame):
+    _HEARD[0] = signum
     _REQUEST.set()
     raise KeyboardInterrupt
 
 
+def interruption() -> str:
+    """How the command was stopped, for its one line: 'Ctrl-C' or 'SIGTERM'."""
+    return "Ctrl-C" if _HEARD[0] == signal.SIGINT else signal.Signals(_HEARD[0]).name
+
+
+def interrupted_status() -> int:
+    return TERMINATED if _HEARD[0] == signal.SIGTERM else INTERRUPTED
+
+
 @contextlib.contextmanager
 def interruptible():
-    """Within it, Ctrl-C is recorded before KeyboardInterrupt is raised: while XLA compiles it
-    calls back into Python (its gc callback), and an exception raised there is printed and
-    dropped, so the request must outlive the exception (`check_interrupt`). Outside the main
-    thread signals cannot be handled, and the default handler stays."""
+    """Within it, Ctrl-C (and SIGTERM, which a scheduler or `timeout` sends and which would
+    otherwise kill the process with its run folder half written) is recorded before
+    KeyboardInterrupt is raised: while XLA compiles it calls back into Python (its gc callback),
+    and an exception raised there is printed and dropped, so the request must outlive the
+    exception (`check_interrupt`). Outside the main thread signals cannot be handled, and the
+    default handlers stay."""
     outer = _DEPTH[0] == 0
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     if outer:
         _REQUEST.clear()
-        previous = signal.signal(signal.SIGINT, _on_sigint), sys.unraisablehook
+        _HEARD[0] = signal.SIGINT
+        previous = [signal.signal(s, _on_stop_signal) for s in STOP_SIGNALS], sys.unraisablehook
         sys.unraisablehook = _quiet_interrupts(previous[1])
     _DEPTH[0] += 1
     try:
@@ -337,9 +354,39 @@ def interruptible():
     finally:
         _DEPTH[0] -= 1
         if outer:
-            signal.signal(signal.SIGINT, previous[0])
+            for s, handler in zip(STOP_SIGNALS, previous[0]):
+                signal.signal(s, handler)
             sys.unraisablehook = previous[1]
             _REQUEST.clear()
+
+
+def call_interruptibly(fn: Callable[..., T], *args, **kwargs) -> T:
+    """fn(*args, **kwargs) run in a helper thread while this one waits where Ctrl-C is heard.
+    JAX polls for signals in some of its waits but not all: handing a result to numpy
+    (device_get, np.asarray) can block in native code, where no handler runs, until the programs
+    queued ahead of it end (the CPU runs one at a time: minutes behind a large run's chunk,
+    forever behind one that deadlocked). A compilation's callbacks into Python run in the helper
+    too, where no handler raises, so none swallows the interrupt. After Ctrl-C the helper is
+    left to the process's end. Outside `interruptible` (or off the main thread) fn simply runs
+    here."""
+    if _DEPTH[0] == 0 or threading.current_thread() is not threading.main_thread():
+        return fn(*args, **kwargs)
+    done, out = threading.Event(), {}
+
+    def work():
+        try:
+            out["value"] = fn(*args, **kwargs)
+        except BaseException as e:  # raised again in the caller
+            out["error"] = e
+        finally:
+            done.set()
+
+    threading.Thread(target=work, name="commq-call", daemon=True).start()
+    while not done.wait(0.25):  # timed: a signal that another thread took is handled at the next turn
+        check_interrupt()  # and one whose exception a callback swallowed
+    if "error" in out:
+        raise out["error"]
+    return out["value"]
 
 
 def _quiet_interrupts(hook):
@@ -368,18 +415,18 @@ _KEPT: list[BaseException] = []
 
 def exit_process(code: int) -> None:
     """Ends a command's process with `code`. After Ctrl-C the interpreter's teardown, which
-    would free what `_KEPT` holds, is skipped: the command has closed and removed what it had
-    open by then."""
+    would free what `_KEPT` holds (and tear XLA down under a helper thread of `call_interruptibly`
+    that still compiles or waits), is skipped: the command has closed and removed what it had open by then."""
     sys.stdout.flush()
     sys.stderr.flush()
-    if code == INTERRUPTED:
+    if code in (INTERRUPTED, TERMINATED):
         os._exit(code)
     sys.exit(code)
 
 
 def run_command(main: Callable[[], int], errors: tuple[type, ...]) -> int:
     """Runs a command's body with the compilation cache on; an expected error (bad input,
-    unreadable run) prints one line and returns 2, Ctrl-C one line and returns 130."""
+    unreadable run) prints one line and returns 2, Ctrl-C one line and returns 130 (SIGTERM 143)."""
     enable_compilation_cache()
     try:
         with interruptible():
@@ -390,11 +437,11 @@ def run_command(main: Callable[[], int], errors: tuple[type, ...]) -> int:
     except Interrupted as e:
         _KEPT.append(e)
         print(f"error: {_one_line(e)}", file=sys.stderr)
-        return INTERRUPTED
+        return interrupted_status()
     except KeyboardInterrupt as e:
         _KEPT.append(e)
-        print("error: interrupted (Ctrl-C); this command's output was not written", file=sys.stderr)
-        return INTERRUPTED
+        print(f"error: interrupted ({interruption()}); this command's output was not written", file=sys.stderr)
+        return interrupted_status()
     except errors as e:
         print(f"error: {_one_line(e)}", file=sys.stderr)
         return 2

@@ -113,7 +113,7 @@ class _GreedyCurve:
         return self.on and steps % self.loop.eval_every == 0
 
     def __call__(self, agent_states, steps: int, seeds: list[int]) -> list[dict]:
-        _, traj, final = self.rollout(agent_states, self.key)
+        _, traj, final = cli.call_interruptibly(self.rollout, agent_states, self.key)
         now = time.perf_counter()
         wall, since_launch = now - self.started, now - self.launched  # compilation included
         rows = []
@@ -153,7 +153,7 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
           progress: bool = True, tensorboard: bool = False, launched: float | None = None) -> list[dict]:
     """Runs (or resumes) a training run of `run.loop.num_seeds` seeds in one program; returns,
     per seed, the last chunk's metrics with the episode statistics of the last chunk that
-    finished episodes. Every check runs before anything is written. Ctrl-C raises
+    finished episodes. Every check runs before anything is written. Ctrl-C (or SIGTERM) raises
     `cli.Interrupted`, whose line says what was kept and how to continue. `launched`: the
     process's start (perf_counter), for the start-up timings printed."""
     started = time.perf_counter()
@@ -177,7 +177,7 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
                     raise RunError(f"{e}; {trainer.stopped_line('stopped')}") from e
             except KeyboardInterrupt:
                 trainer.stop()
-                raise cli.Interrupted(trainer.stopped_line("interrupted (Ctrl-C)")) from None
+                raise cli.Interrupted(trainer.stopped_line(f"interrupted ({cli.interruption()})")) from None
             except BaseException:
                 trainer.stop()
                 raise
@@ -256,8 +256,8 @@ class _Trainer:
               f"  {episode_line(run, self.env)}; gamma {run.learner.gamma:g}; {learning_line(run, self.agent)}",
               file=sys.stderr)
         self.mesh = training.make_mesh(loop.num_seeds, loop.num_worlds)
-        self.carry = training.init_carry(self.env, self.agent, loop.num_worlds,
-                                         training.seed_keys(loop.seed, loop.num_seeds))
+        self.carry = cli.call_interruptibly(training.init_carry, self.env, self.agent, loop.num_worlds,
+                                            training.seed_keys(loop.seed, loop.num_seeds))
 
     def start(self, tensorboard: bool) -> None:
         """Opens the run folder (restoring the checkpoint of a resumed run) and compiles the chunk.
@@ -286,11 +286,11 @@ class _Trainer:
         from commq_mjx import training
 
         loop = self.run.loop
-        self.carry = training.shard_carry(self.carry, self.mesh)
+        self.carry = cli.call_interruptibly(training.shard_carry, self.carry, self.mesh)
         self.line_open, t0 = True, time.perf_counter()
         print("compiling the training chunk (once per run)...", file=sys.stderr, end="", flush=True)
         chunk = training.make_chunk(self.env, self.agent, loop.num_worlds, loop.chunk, rollout_steps=loop.rollout_steps)
-        self.step_fn = training.compile_chunk(chunk, self.carry, self.mesh)
+        self.step_fn = cli.call_interruptibly(training.compile_chunk, chunk, self.carry, self.mesh)
         self.startup["compile_chunk_s"] = time.perf_counter() - t0
         print(f" {self.startup['compile_chunk_s']:.1f} s", file=sys.stderr)
         self.line_open = False
@@ -319,15 +319,17 @@ class _Trainer:
         print(f"training from step {self.steps}, {t0 - self.launched:.1f} s after launch", file=sys.stderr)
         while self.steps < loop.steps:
             cli.check_interrupt()
-            self.carry, m = self.step_fn(self.carry)  # dispatched: runs while the step-0 evaluation compiles
+            # dispatched: runs while the step-0 evaluation compiles. Every wait on XLA below is in a
+            # helper thread, so that Ctrl-C is heard while this one waits (cli.call_interruptibly).
+            self.carry, m = cli.call_interruptibly(self.step_fn, self.carry)
             if initial is not None:
                 self._greedy(0, initial)
                 initial = None
-            self.steps = training.step_count(self.carry)
+            self.steps = cli.call_interruptibly(training.step_count, self.carry)
             if self.steps == done_before + loop.chunk:
                 print(f"first training chunk done {time.perf_counter() - self.launched:.1f} s after launch",
                       file=sys.stderr)
-            self._log(training.to_host(m))
+            self._log(cli.call_interruptibly(training.to_host, m))
             if self.curve.due(self.steps):
                 self._greedy(self.steps)
             rate = (self.steps - done_before) / max(time.perf_counter() - t0, 1e-9)
@@ -361,7 +363,7 @@ class _Trainer:
         from commq_mjx import training
         score = sum(r["train/mean_reward"] for r in self.last) / len(self.last)
         rows = [{a: _finite(b) for a, b in r.items()} for r in self.last]
-        state = training.to_host(training.pack(self.env, self.carry))  # every process gathers
+        state = cli.call_interruptibly(training.to_host, training.pack(self.env, self.carry))  # every process gathers
         if not self.primary:
             return
         self.ckpt.save(self.steps, state, _meta(self.run, self.env, self.agent, rows), score=score)

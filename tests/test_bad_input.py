@@ -22,14 +22,16 @@ import numpy as np
 import orbax.checkpoint as ocp
 import pytest
 import yaml
+from jax.interpreters import mlir
 
 from bench import bench
-from commq_mjx import cli, config, devices, driver, runs, training
+from commq_mjx import _mjx, cli, config, devices, driver, runs, training
 from commq_mjx.checkpoint import FILE_LIST, RunCheckpoints
 from commq_mjx.config import INT32_MAX, MAX_ROBOTS, RunConfig, ScenarioConfig, dump_yaml, from_dict, resolve, validate
 from commq_mjx.env import CommqNavEnv
 from commq_mjx.runlock import LOCK_FILE, RunLock, in_use
 from commq_mjx.runs import RunError, plan_run_dir, stored_run
+from commq_mjx.stages import physics
 from eval import compare, controller
 from eval import evaluate as ev
 from eval.compare import CompareArgs
@@ -398,39 +400,79 @@ def test_the_memory_bound_is_the_devices(run_dir):
     assert limit > 2**28 and what == "physical RAM"  # the CPU devices of the tests
 
 
-def _train_process(out, *extra):
-    return subprocess.Popen([sys.executable, "-m", "train.train", *TRAIN_BASE, *FIXED_DECAY, "--out", str(out), *extra],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "JAX_PLATFORMS": "cpu"})
+# Python code run in place of the training command (`_train_process(runner=...)`): from its chunk
+# number `chunks` on, a program of minutes runs ahead of each chunk (XLA's CPU runs one program at a
+# time), so that the command waits on XLA as behind a large run's chunk without compiling one.
+_AFTER_CHUNKS = """
+import jax, jax.numpy as jnp
+from commq_mjx import training
+from train import train
+
+real, chunks = training.compile_chunk, {chunks}
+busy = jax.jit(lambda x: jax.lax.fori_loop(0, 10_000_000, lambda i, a: jnp.tanh(a @ a), x))
+
+def compile_chunk(*a, **k):
+    step, calls = real(*a, **k), [0]
+
+    def behind(carry):
+        calls[0] += 1
+        if calls[0] > chunks:
+            busy(jnp.ones((64, 64)))
+        return step(carry)
+    return behind
+
+training.compile_chunk = compile_chunk
+train.command()
+"""
 
 
-def _until_compiling(p):
-    """Reads the process's stderr up to "compiling" (that line ends only once it compiled)."""
-    seen = ""
-    while not seen.endswith("compiling"):
+def _train_process(out, *extra, log_compiles=False, runner=None):
+    """The training command on TRAIN_BASE in a process of its own; `runner`: Python code run in
+    its place (`-c`), which ends in the command. `log_compiles`: JAX logs each compilation as it
+    starts ("CACHE MISS for 'jit_chunk'") and ends ("'jit_chunk' took"), or its program's load
+    from the cache ("cache hit for 'jit_chunk'")."""
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    if log_compiles:
+        env["JAX_DEBUG_LOG_MODULES"] = "jax._src.compiler"
+    command = ["-c", runner] if runner else ["-m", "train.train"]
+    return subprocess.Popen([sys.executable, *command, *TRAIN_BASE, *FIXED_DECAY, "--out", str(out), *extra],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+
+def _until_compiling(p, *texts):
+    """Reads the process's stderr up to "compiling" (that line ends only once it compiled), or
+    up to any of `texts`."""
+    seen, texts = "", texts or ("compiling",)
+    while not seen.endswith(texts):
         ch = p.stderr.read(1)
         assert ch, seen
         seen += ch
     return seen
 
 
-def _ctrl_c(p, seen=""):
-    """Sends SIGINT (Ctrl-C) to the process; (exit status, its stderr lines)."""
-    p.send_signal(signal.SIGINT)
+def _ctrl_c(p, seen="", signum=None):
+    """Sends SIGINT (Ctrl-C), or `signum`, to the process; (exit status, its stderr lines,
+    seconds from the signal to the process's end)."""
+    t0 = time.perf_counter()
+    p.send_signal(signal.SIGINT if signum is None else signum)
     rest = p.stderr.read()  # through the text buffer that _until_compiling filled (communicate would skip it)
     p.stdout.read()
-    p.wait(timeout=120)
-    return p.returncode, [ln for ln in (seen + rest).splitlines() if ln.strip()]
+    p.wait(timeout=300)
+    return p.returncode, [ln for ln in (seen + rest).splitlines() if ln.strip()], time.perf_counter() - t0
 
 
 def test_ctrl_c_while_training_says_where_it_stopped_and_how_to_continue(tmp_path, capsys):
+    """Ctrl-C while the command waits for a chunk's results (the second chunk, queued behind a
+    long program): within seconds, one line naming the last checkpoint and the command that
+    continues it."""
     out = tmp_path / "run"
-    p = _train_process(out, "--steps", "1000", "--checkpoint-every", "50")
+    p = _train_process(out, "--steps", "1000", "--checkpoint-every", "50", runner=_AFTER_CHUNKS.format(chunks=1))
     deadline = time.time() + 120
     while not (out / "latest" / "50" / FILE_LIST).exists() and p.poll() is None and time.time() < deadline:
         time.sleep(0.05)
-    code, err = _ctrl_c(p)
-    assert code == 130 and err[-1].startswith("error: interrupted (Ctrl-C) at step"), err
+    time.sleep(0.5)  # the command is waiting for the second chunk
+    code, err, took = _ctrl_c(p)
+    assert code == 130 and took < 5 and err[-1].startswith("error: interrupted (Ctrl-C) at step 50 of"), (took, err)
     assert not any("Traceback" in ln or "Exception ignored" in ln for ln in err), err
     m = re.search(r"the last checkpoint is step (\d+) in (\S+); continue with: (.+)$", err[-1])
     assert m and m[2] == str(out / "latest" / m[1]) and os.path.isdir(m[2]), err[-1]
@@ -442,18 +484,30 @@ def test_ctrl_c_while_training_says_where_it_stopped_and_how_to_continue(tmp_pat
 
 
 def test_ctrl_c_before_the_first_checkpoint_leaves_nothing_in_the_way(tmp_path, run_dir):
-    """Ctrl-C while compiling: one line and exit 130; the run folder it created is gone (so the
-    same command runs again), and a run it was to replace (--overwrite) is exactly as it was."""
+    """SIGTERM while compiling (a new run) and Ctrl-C while the step-0 greedy evaluation's result
+    waits behind a long program (an --overwrite run): within seconds, one line and exit status
+    143 or 130; the run folder it created is gone (so the same command runs again), and a run it
+    was to replace is exactly as it was. Before issue 31 SIGTERM killed the process and left a
+    run folder that blocked the same command, and this Ctrl-C was heard only once the program
+    ahead had ended (200 s here)."""
     old = tmp_path / "old"
     shutil.copytree(run_dir, old)
     before = snapshot(old)
-    far = ["--steps", "1000", "--checkpoint-every", "1000"]  # Ctrl-C reaches it long before its first save
+    far = ["--steps", "1000", "--checkpoint-every", "1000"]  # stopped long before its first save
     new = _train_process(tmp_path / "new", *far)
-    over = _train_process(old, *far, "--overwrite")
-    for p, kept in ((new, f"nothing was kept in {tmp_path / 'new'}"), (over, f"the run in {old} is as it was")):
-        code, err = _ctrl_c(p, _until_compiling(p))
-        assert code == 130 and err[-1].startswith("error: interrupted (Ctrl-C) at step 0 of 1000, before the first "
-                                                   "checkpoint (step 1000)") and kept in err[-1], err
+    over = _train_process(old, *far, "--overwrite", "--eval-every", "500", "--loop.eval-episodes", "1",
+                          log_compiles=True, runner=_AFTER_CHUNKS.format(chunks=0))
+    evaluation = ("'jit_one_seed' took", "cache hit for 'jit_one_seed'")  # its result is waited for next
+    for p, stage, signum, kept in ((new, ("compiling",), signal.SIGTERM, f"nothing was kept in {tmp_path / 'new'}"),
+                                   (over, evaluation, signal.SIGINT, f"the run in {old} is as it was")):
+        seen = _until_compiling(p, *stage)
+        time.sleep(0.5)
+        code, err, took = _ctrl_c(p, seen, signum)
+        by = "Ctrl-C" if signum == signal.SIGINT else "SIGTERM"
+        assert code == 128 + signum and took < 5, (code, took, err[-3:])
+        assert [ln for ln in err if ln.startswith("error:")] == [
+            f"error: interrupted ({by}) at step 0 of 1000, before the first checkpoint (step 1000): {kept}; "
+            "run the same command again to start over"], err[-3:]
         assert not any("Traceback" in ln or "Exception ignored" in ln for ln in err), err
     assert sorted(os.listdir(tmp_path)) == ["old"] and snapshot(old) == before
     plan_run_dir(str(tmp_path / "new"), resume=False, overwrite=False)
@@ -462,21 +516,22 @@ def test_ctrl_c_before_the_first_checkpoint_leaves_nothing_in_the_way(tmp_path, 
 def test_ctrl_c_swallowed_while_compiling_still_stops_an_overwrite(tmp_path, monkeypatch, capsys, run_dir):
     """XLA calls back into Python while it compiles, and a KeyboardInterrupt raised there is
     printed and dropped: the run went on and replaced the old one. Here SIGINT is handled inside
-    such a callback (a __del__) during compilation: exit 130, one line, the old run as it was."""
+    such a callback (a __del__) as the chunk is built for compiling: exit 130, one line, the old
+    run as it was."""
     old = tmp_path / "old"
     shutil.copytree(run_dir, old)
     before = snapshot(old)
-    real = training.compile_chunk
+    real = training.make_chunk
 
     class Callback:
         def __del__(self):
             signal.raise_signal(signal.SIGINT)  # its handler runs here, where exceptions are dropped
 
-    def compile_chunk(*a, **k):
+    def make_chunk(*a, **k):
         Callback()
         return real(*a, **k)
 
-    monkeypatch.setattr(training, "compile_chunk", compile_chunk)
+    monkeypatch.setattr(training, "make_chunk", make_chunk)
     capsys.readouterr()
     code = train_cli.main(TRAIN_BASE + FIXED_DECAY + ["--out", str(old), "--overwrite", "--steps", "100"])
     err = capsys.readouterr().err
@@ -563,6 +618,84 @@ def test_a_run_before_its_first_checkpoint_is_named_as_such(tmp_path, capsys, ru
         shutil.copytree(run_dir, one)
         shutil.rmtree(one / empty / "50")
         _one_line_error(ev.main, [str(one)] + argv, capsys, word.format(str(one)))
+
+
+# ----------------------------------------------------------------------------- issue 31
+# 1 024 worlds of 30 robots slept at 0 % CPU forever on the project's 2-core CPU, deaf to Ctrl-C,
+# and SIGTERM left a run folder that blocked the same command.
+
+_TWO_CHAINS = """
+import os
+os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:2])  # XLA's pool: two threads, as on a 2-core CPU
+import jax, jax.numpy as jnp
+import commq_mjx._mjx  # noqa: F401  (what the env imports first)
+
+def body(i, x):  # MJX's step: two independent factor-and-solve chains
+    a, b = x
+    out = 0.0
+    for k in (1.0, 2.0):
+        c = jax.scipy.linalg.cho_factor(jnp.exp(jnp.sin(a * k) * 0.01) * jnp.eye(3) + jnp.eye(3))
+        out = out + jax.scipy.linalg.cho_solve(c, b[..., None])[..., 0]
+    return a + 1e-3, out / 2
+
+n = 1024 * 30  # one 3x3 mass matrix per robot of 1 024 worlds
+x = (jnp.broadcast_to(2 * jnp.eye(3), (n, 3, 3)), jnp.ones((n, 3)))
+jax.block_until_ready(jax.jit(lambda x: jax.lax.fori_loop(0, 10, body, x))(x))
+"""
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="a pool of one thread never splits a batch")
+def test_batched_cholesky_solves_finish_on_a_two_thread_pool():
+    """The hang: jaxlib's LAPACK kernels split a batch of 22 223 3x3 matrices or more over
+    XLA's thread pool and block a pool thread until the pieces are done; MJX's step runs two of
+    them at once, and on two threads nothing is left to run the pieces (without the project's
+    lowering this program hung 3 times of 3, at ~0 % CPU). With the project's MJX import it
+    finishes in seconds."""
+    try:
+        p = subprocess.run([sys.executable, "-c", _TWO_CHAINS], cwd=ROOT, capture_output=True, text=True,
+                           timeout=120, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    except subprocess.TimeoutExpired:
+        pytest.fail("the batched Cholesky solves deadlocked: still waiting after 120 s")
+    assert p.returncode == 0, p.stderr[-2000:]
+
+
+def test_the_physics_calls_no_lapack_kernel_on_the_cpu():
+    """A decision's MJX substeps lower their Cholesky factorisations and triangular solves (the
+    integrator's and, with contacts, the constraint solver's) to XLA's own ops, never to a
+    LAPACK kernel (the ones that deadlocked, or any other that splits its batch the same way)."""
+    env, _ = training.build(tiny_run("community", **{"scenario.contact_mode": "obstacles"}))
+    data = jax.eval_shape(lambda k: env.reset(k).pipeline_state, jax.random.PRNGKey(0))
+    cmd = jax.ShapeDtypeStruct((env.num_robots, 2), jnp.float32)
+    text = jax.jit(lambda d, c: physics.advance(env.spec, env.mjx_model, d, c)).lower(data, cmd).as_text()
+    assert "stablehlo.cholesky" in text and "stablehlo.triangular_solve" in text
+    assert "lapack" not in text
+
+
+def test_the_gpu_keeps_its_own_cholesky():
+    """Only the CPU's lowering is replaced (on importing commq_mjx._mjx): on CUDA the
+    factorisation still calls cuSOLVER."""
+    def solve(a, b):
+        return jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(a), b)
+
+    args = (jnp.broadcast_to(2 * jnp.eye(3), (8, 3, 3)), jnp.ones((8, 3, 1)))
+    gpu = jax.export.export(jax.jit(solve), platforms=["cuda"])(*args).mlir_module()
+    cpu = jax.export.export(jax.jit(solve), platforms=["cpu"])(*args).mlir_module()
+    assert "cusolver_potrf" in gpu and "stablehlo.cholesky" not in gpu
+    assert "stablehlo.cholesky" in cpu and "lapack" not in cpu
+
+
+def test_a_jax_without_the_generic_lowering_fails_at_import(monkeypatch):
+    """The override reads JAX's private table of generic lowerings; where it is missing (on a
+    jax of 0.11.0 or before, whose jaxlib splits the batch) the import fails in one message
+    instead of letting a large run hang."""
+    monkeypatch.setattr(jax, "__version__", "0.10.2")
+    monkeypatch.setattr(mlir, "_lowerings", {})
+    with pytest.raises(RuntimeError, match=r"no longer has the generic lowering of cholesky.*deadlock"):
+        _mjx.cpu_linear_algebra_without_lapack()
+    monkeypatch.delattr(mlir, "_lowerings")
+    with pytest.raises(RuntimeError, match="_lowerings"):
+        _mjx.cpu_linear_algebra_without_lapack()
 
 
 def _cut(path, size):
