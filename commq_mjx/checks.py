@@ -122,3 +122,13 @@ def unit(part, names, lo_open=False, hi_open=False):
 def flags(part, names):
     for name in names:
         require(isinstance(getattr(part, name), bool), name, getattr(part, name), "True or False")
+
+
+def widths(part, name="hidden"):
+    v = getattr(part, name)
+    require(len(v) >= 1 and all(is_integer(h) and h >= 1 for h in v), name, v, "one or more positive layer widths")
+
+
+def count_or_none(part, name, none_means):
+    v = getattr(part, name)
+    require(v is None or (is_integer(v) and v >= 1), name, v, f"None ({none_means}) or an integer >= 1")

@@ -39,7 +39,7 @@ from commq_mjx.agents.base import (
     linear_epsilon,
     rollout_steps,
 )
-from commq_mjx.checks import Part, counts, is_integer, positive, require, short, unit
+from commq_mjx.checks import Part, counts, positive, short, unit, widths
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,8 +67,7 @@ class DQNConfig(Part):
         object.__setattr__(self, "hidden", tuple(self.hidden))
 
     def _check(self):
-        require(len(self.hidden) >= 1 and all(is_integer(h) and h >= 1 for h in self.hidden),
-                "hidden", self.hidden, "one or more positive layer widths")
+        widths(self)
         positive(self, ("lr", "max_grad_norm"))
         unit(self, ("lr_end_frac", "update_fraction"), lo_open=True)
         counts(self, ("lr_decay_steps", "target_every"))

@@ -40,8 +40,8 @@ from commq_mjx.agents.base import (
     masked_mean,
     rollout_steps,
 )
-from commq_mjx.agents.rollouts import flat_samples, gae, minibatch_epochs, trace_lambdas
-from commq_mjx.checks import Part, counts, is_integer, nonnegative, positive, require, unit
+from commq_mjx.agents.rollouts import flat_samples, gae, gradient_steps, minibatch_epochs, trace_lambdas
+from commq_mjx.checks import Part, count_or_none, counts, flags, nonnegative, positive, unit, widths
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,15 +73,13 @@ class IPPOConfig(Part):
         object.__setattr__(self, "hidden", tuple(self.hidden))
 
     def _check(self):
-        require(len(self.hidden) >= 1 and all(is_integer(h) and h >= 1 for h in self.hidden),
-                "hidden", self.hidden, "one or more positive layer widths")
+        widths(self)
         positive(self, ("lr", "max_grad_norm", "vf_coef"))
         nonnegative(self, ("ent_coef",))
         unit(self, ("clip_eps",), lo_open=True)
         counts(self, ("epochs", "minibatches"))
-        require(isinstance(self.anneal_lr, bool), "anneal_lr", self.anneal_lr, "True or False")
-        require(self.lr_decay_steps is None or (is_integer(self.lr_decay_steps) and self.lr_decay_steps >= 1),
-                "lr_decay_steps", self.lr_decay_steps, "None (the run's gradient steps) or an integer >= 1")
+        flags(self, ("anneal_lr",))
+        count_or_none(self, "lr_decay_steps", "the run's gradient steps")
 
 
 class ActorCritic(nn.Module):
@@ -218,7 +216,7 @@ def resolve(run) -> dict:
     p, loop = run.learner.ippo, run.loop
     if p.lr_decay_steps is not None or not p.anneal_lr:
         return {}
-    return {"learner.ippo.lr_decay_steps": max(1, loop.steps // loop.rollout_steps) * p.epochs * p.minibatches}
+    return {"learner.ippo.lr_decay_steps": gradient_steps(loop, p.epochs, p.minibatches)}
 
 
 SPEC = LearnerSpec(

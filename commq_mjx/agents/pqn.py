@@ -40,8 +40,8 @@ from commq_mjx.agents.base import (
     rollout_steps,
 )
 from commq_mjx.agents.dqn import QNetwork
-from commq_mjx.agents.rollouts import flat_samples, lambda_returns, minibatch_epochs, trace_lambdas
-from commq_mjx.checks import Part, counts, is_integer, positive, require, unit
+from commq_mjx.agents.rollouts import flat_samples, gradient_steps, lambda_returns, minibatch_epochs, trace_lambdas
+from commq_mjx.checks import Part, count_or_none, counts, positive, unit, widths
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,14 +71,12 @@ class PQNConfig(Part):
         object.__setattr__(self, "hidden", tuple(self.hidden))
 
     def _check(self):
-        require(len(self.hidden) >= 1 and all(is_integer(h) and h >= 1 for h in self.hidden),
-                "hidden", self.hidden, "one or more positive layer widths")
+        widths(self)
         positive(self, ("lr", "max_grad_norm"))
         unit(self, ("lr_end_frac",))
         counts(self, ("epochs", "minibatches"))
         counts(self, ("target_every",), low=0)
-        require(self.lr_decay_steps is None or (is_integer(self.lr_decay_steps) and self.lr_decay_steps >= 1),
-                "lr_decay_steps", self.lr_decay_steps, "None (the run's gradient steps) or an integer >= 1")
+        count_or_none(self, "lr_decay_steps", "the run's gradient steps")
 
 
 @struct.dataclass
@@ -202,7 +200,7 @@ def resolve(run) -> dict:
     p, loop = run.learner.pqn, run.loop
     if p.lr_decay_steps is not None:
         return {}
-    return {"learner.pqn.lr_decay_steps": max(1, loop.steps // loop.rollout_steps) * p.epochs * p.minibatches}
+    return {"learner.pqn.lr_decay_steps": gradient_steps(loop, p.epochs, p.minibatches)}
 
 
 SPEC = LearnerSpec(

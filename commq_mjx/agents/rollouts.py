@@ -91,3 +91,9 @@ def flat_samples(tree, trailing: int = 0):
     """(…, T, N, ...) arrays as (P, ...) samples, P = every leading entry (worlds, steps, robots);
     `trailing` is the number of per-sample axes (1 for observation features)."""
     return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[x.ndim - trailing:]), tree)
+
+
+def gradient_steps(loop, epochs: int, minibatches: int) -> int:
+    """The gradient steps of a run that takes `epochs` x `minibatches` of them on every rollout
+    (what a learning-rate schedule over the whole run spans)."""
+    return max(1, loop.steps // loop.rollout_steps) * epochs * minibatches
