@@ -35,12 +35,12 @@ def _limit(device) -> int | None:
 _SYNCS = [0]
 
 
-def _wait_for_all_processes() -> None:
-    """A barrier of the coordination service (minutes of patience): processes reach a gather
-    after compiling at different speeds, and the CPU collectives (gloo) give up after 30 s."""
+def wait_for_all_processes() -> None:
+    """A barrier of the coordination service (minutes of patience), before the first collective
+    of a program the processes compiled at different speeds: the CPU collectives (gloo) give up
+    when a peer is more than 30 s late. Every process calls it at the same points."""
     _SYNCS[0] += 1
     distributed.global_state.client.wait_at_barrier(f"commq_mjx_gather_{_SYNCS[0]}", 30 * 60 * 1000)
-
 
 
 def to_host(tree):
@@ -48,7 +48,7 @@ def to_host(tree):
     processes (multi-host runs) are gathered, a collective every process must join."""
     spread = any(isinstance(x, jax.Array) and not x.is_fully_addressable for x in jax.tree.leaves(tree))
     if spread:
-        _wait_for_all_processes()
+        wait_for_all_processes()
 
     def one(x):
         if isinstance(x, jax.Array) and not x.is_fully_addressable:

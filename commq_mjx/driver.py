@@ -291,6 +291,8 @@ class _Trainer:
         print("compiling the training chunk (once per run)...", file=sys.stderr, end="", flush=True)
         chunk = training.make_chunk(self.env, self.agent, loop.num_worlds, loop.chunk, rollout_steps=loop.rollout_steps)
         self.step_fn = cli.call_interruptibly(training.compile_chunk, chunk, self.carry, self.mesh)
+        if jax.process_count() > 1:  # the chunk's collectives start together, however long each compiled
+            cli.call_interruptibly(devices.wait_for_all_processes)
         self.startup["compile_chunk_s"] = time.perf_counter() - t0
         print(f" {self.startup['compile_chunk_s']:.1f} s", file=sys.stderr)
         self.line_open = False
