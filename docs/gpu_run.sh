@@ -3,6 +3,12 @@
 # comparison step, copying its results to $OUT as soon as each part finishes.
 # Usage: bash docs/gpu_run.sh STEP [ARGS]; STEP is bench, scale, solution, compare, paper or merge.
 set -uo pipefail
+# The step and its argument are checked before anything is installed or written.
+case "${1:-}" in
+  bench|scale|crossover|solution|compare|merge) ;;
+  paper) [[ "${2:-}" =~ ^[1-9][0-9]*$ ]] || { echo "error: paper K: K must be a call number >= 1, got '${2:-}'" >&2; exit 2; } ;;
+  *) echo "error: step '${1:-}' is invalid: allowed bench, scale, crossover, solution, compare, paper K, merge" >&2; exit 2 ;;
+esac
 # WHL: the carried wheels (default .whl; a snapshot of the tree under .gpu/ passes ../../.whl).
 # A warm machine that installed the same wheels skips the install.
 WHL=${WHL:-.whl}

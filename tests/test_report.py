@@ -411,3 +411,15 @@ def test_gpu_run_paper_call_runs_its_items_records_walls_archives_and_skips_what
     assert (work / "runs" / "gpu" / "report" / "plan.md").exists()
     again = run()
     assert again.returncode == 0 and "call 1: 0 item(s) to run" in again.stdout, again.stdout + again.stderr
+
+
+@pytest.mark.parametrize("argv", [[], ["nope"], ["paper"], ["paper", "0"], ["paper", "x"]])
+def test_gpu_run_refuses_a_bad_step_before_it_installs_or_writes(tmp_path, argv):
+    """A step the script does not have, or `paper` without a call number, is one line and exit
+    status 2, with nothing installed, written to $OUT or made under runs/."""
+    out = tmp_path / "out"
+    out.mkdir()
+    p = subprocess.run(["bash", os.path.join(ROOT, "docs", "gpu_run.sh"), *argv], cwd=tmp_path, capture_output=True,
+                       text=True, env={**os.environ, "OUT": str(out), "HOME": str(tmp_path / "home")}, timeout=60)
+    assert p.returncode == 2 and p.stderr.startswith("error: ") and len(p.stderr.splitlines()) == 1, p.stderr
+    assert sorted(os.listdir(tmp_path)) == ["out"] and os.listdir(out) == []
