@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import errno
 import inspect
 import os
 import signal
 import sys
-import tempfile
 import threading
 import typing
 from typing import Any, Callable, TypeVar
@@ -286,16 +286,20 @@ _CACHE_REPORTED: list[str] = []
 
 
 def _unwritable(path: str) -> str | None:
-    """Why a file cannot be written in the folder `path` (made if missing); None if it can."""
-    if os.path.exists(path) and not os.path.isdir(path):
+    """Why the folder `path` could not be made or written in; None if it can. Nothing is made
+    here (JAX makes the folder at its first compilation), so a command refused for bad input
+    or asked for --help touches no disk."""
+    p = os.path.abspath(path)
+    if os.path.exists(p) and not os.path.isdir(p):
         return "it is a file"
-    try:
-        os.makedirs(path, exist_ok=True)
-        fd, probe = tempfile.mkstemp(dir=path, prefix=".write-test-")
-        os.close(fd)
-        os.remove(probe)
-    except OSError as e:
-        return e.strerror or type(e).__name__
+    while not os.path.exists(p):  # the nearest folder that exists is where it would be made
+        p = os.path.dirname(p)
+    if not os.path.isdir(p):
+        return os.strerror(errno.ENOTDIR)
+    if os.statvfs(p).f_flag & os.ST_RDONLY:
+        return os.strerror(errno.EROFS)
+    if not os.access(p, os.W_OK | os.X_OK):
+        return os.strerror(errno.EACCES)
     return None
 
 

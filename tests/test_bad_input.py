@@ -307,6 +307,21 @@ def test_an_unwritable_compile_cache_is_turned_off_in_one_line(tmp_path, monkeyp
     assert os.listdir(tmp_path) == ["a_file"]
 
 
+def test_turning_the_compile_cache_on_makes_no_folder(tmp_path, monkeypatch):
+    """Every command turns the cache on before it parses its options: that made the default
+    folder (and wrote a probe file in it) even for --help and bad input. JAX makes the folder
+    at its first compilation."""
+    monkeypatch.delenv("COMMQ_COMPILE_CACHE", raising=False)
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path))
+    session_cache = jax.config.jax_compilation_cache_dir
+    try:
+        assert cli.enable_compilation_cache() == str(tmp_path / ".cache" / "commq_mjx" / "jax")
+    finally:
+        jax.config.update("jax_compilation_cache_dir", session_cache)
+    assert os.listdir(tmp_path) == []
+
+
 def test_env_api_rejects_bad_values_and_contains_nan_commands():
     with pytest.raises(ValueError, match="num_robots"):
         CommqNavEnv(num_robots=1)
