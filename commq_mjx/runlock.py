@@ -33,7 +33,8 @@ class RunLock:
 
     def __init__(self, run_dir: str):
         self.run_dir = run_dir
-        self.created = not os.path.exists(run_dir)  # the folder is this command's to remove
+        self.made = _missing(run_dir)  # the folder and the parents it lacks: this command's to remove
+        self.created = bool(self.made)
         self._fds: list[int] = []
 
     def acquire(self) -> "RunLock":
@@ -59,14 +60,26 @@ class RunLock:
         for fd in self._fds:
             os.close(fd)
         self._fds = []
-        if self.created and os.path.isdir(self.run_dir) and not os.listdir(self.run_dir):
-            os.rmdir(self.run_dir)
+        for folder in self.made:  # the run folder first, then the parents made for it
+            if os.path.isdir(folder):
+                if os.listdir(folder):
+                    break
+                os.rmdir(folder)
 
     def __enter__(self) -> "RunLock":
         return self.acquire()
 
     def __exit__(self, *exc) -> None:
         self.release()
+
+
+def _missing(folder: str) -> list[str]:
+    """`folder` and each parent of it that does not exist yet, innermost first."""
+    out, p = [], os.path.abspath(folder)
+    while not os.path.exists(p):
+        out.append(p)
+        p = os.path.dirname(p)
+    return out
 
 
 def _take(folder: str) -> int:

@@ -574,6 +574,20 @@ def test_ctrl_c_before_the_first_checkpoint_empties_a_folder_it_did_not_create(t
     assert empty.is_dir() and os.listdir(empty) == []
 
 
+def test_a_run_stopped_before_its_first_checkpoint_removes_the_parents_it_made(tmp_path, monkeypatch, capsys):
+    """--out a/b/run made a/ and a/b/ for the run; stopped before its first checkpoint, the run
+    removed its own folder only and left the two behind."""
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(training, "compile_chunk", interrupted)
+    assert train_cli.main(TRAIN_BASE + ["--out", str(tmp_path / "a" / "b" / "run")]) == 130
+    assert os.listdir(tmp_path) == []
+    with RunLock(str(tmp_path / "kept" / "run")):  # a parent holding anything else stays
+        (tmp_path / "kept" / "note").write_text("")
+    assert os.listdir(tmp_path) == ["kept"] and os.listdir(tmp_path / "kept") == ["note"]
+
+
 def test_a_run_directory_is_written_by_one_command_at_a_time(tmp_path, capsys):
     """Two trainings on one --out corrupted it (duplicated rows, a FileExistsError in orbax):
     while one runs, a second (new, --overwrite or --resume) is refused in one line naming the
