@@ -45,7 +45,7 @@ from commq_mjx.config import (
     read_file,
     validate,
 )
-from commq_mjx.driver import code_version, train
+from commq_mjx.driver import train
 from commq_mjx.experiments import (
     ARMS,
     EXPERIMENTS,
@@ -59,6 +59,7 @@ from commq_mjx.experiments import (
     fixed_policy_loop,
 )
 from commq_mjx.runs import CURVE_FILE, RunError, check_output_dir, read_metrics, stored_run
+from commq_mjx.version import code_version
 from eval import plan as device_plan
 from eval.evaluate import EvalArgs, EvalError, evaluate
 from eval.report import (

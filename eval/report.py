@@ -273,7 +273,7 @@ def write_generalisation(out: str, found: dict[str, dict]) -> str:
     os.makedirs(out, exist_ok=True)
     write_text_atomic(os.path.join(out, "generalisation.md"), text)
     for tag, rec in found.items():  # one JSON per setting: the merge reads it back
-        where = out if len(found) == 1 else os.path.join(out, tag)
+        where = report_dir(out, tag, found)
         os.makedirs(where, exist_ok=True)
         write_text_atomic(os.path.join(where, "generalisation.json"), json.dumps(rec, indent=1, default=str))
     return text
