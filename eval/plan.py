@@ -335,11 +335,6 @@ def _done_in(index: dict, item: dict, loop: dict) -> Optional[str]:
     return None
 
 
-def is_done(runs_dir: str, item: dict, plan: dict) -> bool:
-    """Whether the item's report is in RUNS_DIR/reports, of the plan's seeds, worlds, steps, episodes."""
-    return _done_in(index_reports([os.path.join(runs_dir, "reports")]), item, plan["loop"]) is not None
-
-
 def call_lines(plan: dict, k: int, runs_dir: str) -> list[str]:
     """The items of call `k` still to run, one shell-readable line each:
     `arm SETTINGS TAG ARM STEPS` (STEPS '-' for a fixed policy) or `generalise SETTINGS TAG ARM -`."""
