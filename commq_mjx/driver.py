@@ -173,15 +173,11 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
                 try:
                     trainer.loop(progress)
                 except (CheckpointError, OSError) as e:  # a full disk, a folder gone read-only: what is kept
-                    trainer.stop()
                     raise RunError(f"{e}; {trainer.stopped_line('stopped')}") from e
             except KeyboardInterrupt:
-                trainer.stop()
                 raise cli.Interrupted(trainer.stopped_line(f"interrupted ({cli.interruption()})")) from None
-            except BaseException:
+            finally:
                 trainer.stop()
-                raise
-            trainer.stop()
         if trainer.primary:
             write_summary(run_dir, run, trainer.startup)
     finally:
