@@ -77,5 +77,5 @@ def test_one_declaration_reaches_evaluation_the_comparison_and_its_reports(monke
     assert "| goal_distance |" in report.markdown(stats, ["near", "far"])
     text = report.write_summary(str(tmp_path), [("near", "far")], {"n6-k2-lam0.5": stats})
     header = next(line for line in text.splitlines() if line.startswith("| setting |"))
-    assert header.endswith(" | goal_distance |")  # a column of the summary across settings
+    assert header.endswith(" | goal_distance (↓) |")  # a column of the summary, lower is better
     assert "goal_distance" in M.names("printed")
