@@ -68,8 +68,46 @@ def _joined_field_help(info: StructTypeInfo):
         _INSIDE.on = False
     if spec is None or not hasattr(spec, "fields"):
         return spec
-    return dataclasses.replace(spec, fields=tuple(dataclasses.replace(f, helptext=_joined(f.helptext))
-                                                  for f in spec.fields))
+    hint = getattr(_INSIDE, "run_hint", None) if info.type in getattr(_INSIDE, "run_parts", ()) else None
+    return dataclasses.replace(spec, fields=tuple(dataclasses.replace(
+        f, helptext=_joined(f.helptext), type=_hinted(f.type, hint)) for f in spec.fields))
+
+
+def _hinted(typ, hint):
+    """A field's type with --help's "(default: ...)" replaced by `hint` (a struct's own fields get theirs)."""
+    if hint is None or dataclasses.is_dataclass(typing.get_args(typ)[0] if typing.get_origin(typ) is typing.Annotated
+                                                else typ):
+        return typ
+    return typing.Annotated[typ, tyro.conf.arg(help_behavior_hint=hint)]
+
+
+def _dataclasses_in(types) -> tuple[type, ...]:
+    """The dataclasses `types` are made of, themselves included."""
+    out: list[type] = []
+    todo = list(types)
+    while todo:
+        cls = todo.pop()
+        if cls in out:
+            continue
+        out.append(cls)
+        hints = typing.get_type_hints(cls, include_extras=True)
+        for f in dataclasses.fields(cls):
+            base = hints[f.name]
+            base = typing.get_args(base)[0] if typing.get_origin(base) is typing.Annotated else base
+            if dataclasses.is_dataclass(base):
+                todo.append(base)
+    return tuple(out)
+
+
+def command_name() -> str | None:
+    """How the running command was started, for --help's usage line: `python -m eval.evaluate`
+    (not the file's path, which is what tyro would show) or the console script `commq-eval`."""
+    spec = getattr(sys.modules.get("__main__"), "__spec__", None)
+    name = spec.name.removesuffix(".__main__") if spec is not None else ""
+    if name.split(".")[0] in ("train", "eval", "bench", "commq_mjx"):
+        return f"python -m {name}"
+    script = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else ""
+    return script if script.startswith("commq-") else None
 
 
 def _joined(helptext):
@@ -166,27 +204,34 @@ def _explicit_bools(argv: list[str], flags: set[str]) -> list[str]:
 
 
 def parse(cls: Callable[..., T], argv: list[str] | None, default: T | None = None, prog: str | None = None,
-          known_only: bool = False) -> Any:
+          known_only: bool = False, run_parts: tuple[type, ...] = (), run_hint: str | Callable[[str], str] = "",
+          ) -> Any:
     """tyro.cli with the configs' own checks deferred (`config.validate` runs them after) and
     tyro's usage errors turned into UsageError; --help and --version print and exit 0. A bool option also
     takes an explicit value (`--safety-filter True`, `--exchange False`).
-    With `known_only`, returns (parsed, unknown argv)."""
+    With `known_only`, returns (parsed, unknown argv). The fields of the dataclasses `run_parts`
+    (and of those they hold) show `run_hint` in --help instead of "(default: X)": their default is
+    another run's, not the one the dataclass declares."""
     argv = _explicit_bools(list(sys.argv[1:] if argv is None else argv), bool_flags(cls))
     if VERSION_FLAG in argv[:argv.index("--") if "--" in argv else None]:  # before any other check, as --help
         print(code_version())
         raise SystemExit(0)
     # no `default` at all for None: tyro would offer a Union of subcommands a "none" one
     given = {} if default is None else {"default": default}
-    for attempt in range(3):
-        try:
-            with deferred_checks(), tyro_errors.on_parse_error(_raise_usage_error):
-                return tyro.cli(cls, args=argv, prog=prog, return_unknown_args=known_only, add_help=not known_only,
-                                registry=_HELP, description=_description(cls), **given)
-        except SystemError as e:
-            # CPython 3.11 shares one AST recursion counter between threads (gh-106905): tyro's
-            # docstring parsing can collide with a traceback another thread formats. Retry.
-            if "recursion depth mismatch" not in str(e) or attempt == 2:
-                raise
+    _INSIDE.run_parts, _INSIDE.run_hint = _dataclasses_in(run_parts), run_hint
+    try:
+        for attempt in range(3):
+            try:
+                with deferred_checks(), tyro_errors.on_parse_error(_raise_usage_error):
+                    return tyro.cli(cls, args=argv, prog=prog or command_name(), return_unknown_args=known_only,
+                                    add_help=not known_only, registry=_HELP, description=_description(cls), **given)
+            except SystemError as e:
+                # CPython 3.11 shares one AST recursion counter between threads (gh-106905): tyro's
+                # docstring parsing can collide with a traceback another thread formats. Retry.
+                if "recursion depth mismatch" not in str(e) or attempt == 2:
+                    raise
+    finally:
+        _INSIDE.run_parts, _INSIDE.run_hint = (), ""
 
 
 def merge_repeated(argv: list[str], flags: tuple[str, ...]) -> list[str]:

@@ -311,10 +311,10 @@ class _Trainer:
         initial = None
         if self.steps == 0 and self.curve.due(0):  # the untrained policy, copied before the chunk donates it
             initial = jax.tree.map(jnp.copy, self.carry.agent)
-        self.bar = tqdm(total=loop.steps, initial=self.steps, disable=not progress, unit="step", dynamic_ncols=True)
         t0, done_before = time.perf_counter(), self.steps
         self.startup["launch_to_first_step_s"] = t0 - self.launched
         print(f"training from step {self.steps}, {t0 - self.launched:.1f} s after launch", file=sys.stderr)
+        self.bar = tqdm(total=loop.steps, initial=self.steps, disable=not progress, unit="step", dynamic_ncols=True)
         while self.steps < loop.steps:
             cli.check_interrupt()
             # dispatched: runs while the step-0 evaluation compiles. Every wait on XLA below is in a
@@ -325,8 +325,9 @@ class _Trainer:
                 initial = None
             self.steps = cli.call_interruptibly(training.step_count, self.carry)
             if self.steps == done_before + loop.chunk:
-                print(f"first training chunk done {time.perf_counter() - self.launched:.1f} s after launch",
-                      file=sys.stderr)
+                # above the bar, not into its line
+                tqdm.write(f"first training chunk done {time.perf_counter() - self.launched:.1f} s after launch",
+                           file=sys.stderr)
             self._log(cli.call_interruptibly(training.to_host, m))
             if self.curve.due(self.steps):
                 self._greedy(self.steps)

@@ -45,14 +45,14 @@ OUTPUTS = ("metrics.json",) + FIGURES
 class EvalArgs:
     """Evaluate a checkpoint with greedy episodes."""
 
-    checkpoint: tyro.conf.Positional[str]
+    checkpoint: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="RUN_DIR")]
     """A run directory written by `python -m train.train`."""
     episodes: int = 8
     """Greedy episodes per seed, run in parallel from fresh random layouts."""
     seed: int = 12345
     """Seed of the evaluation layouts (training never used it)."""
-    device: Literal["cpu", "gpu"] = "cpu"
-    """Where to run; 'gpu' fails when JAX sees no GPU."""
+    device: Literal["auto", "cpu", "gpu"] = "auto"
+    """Where to run: 'auto' a GPU where JAX sees one, else the CPU; 'gpu' fails when JAX sees none."""
     out: Optional[str] = None
     """Output folder; default RUN_DIR/eval."""
     best: bool = False
@@ -208,9 +208,28 @@ def _refuse_fixed_options(unknown: list[str], trained: RunConfig) -> None:
                             f"cannot be overridden at evaluation: allowed options of scenario, community and control")
 
 
+RUN_PARTS = (ScenarioConfig, CommunityConfig, ControlConfig)  # their defaults are the run's
+
+
+def _help(argv: list[str]) -> None:
+    """Prints --help and exits. The world's options default to the run's values, not the training
+    defaults: with a readable RUN_DIR, --help shows that run's; without, it says so."""
+    trained = None
+    try:
+        pre, _ = cli.parse(EvalCLI, [a for a in argv if a not in ("-h", "--help")], known_only=True)
+        trained, _ = stored_run(pre.args.checkpoint, best=pre.args.best, step=pre.args.step)
+    except (cli.UsageError, RunError, CheckpointError, ValueError, OSError):
+        pass
+    if trained is None:
+        cli.parse(EvalCLI, argv, run_parts=RUN_PARTS, run_hint="(default: the run's value)")
+    default = EvalCLI(args=EvalArgs(pre.args.checkpoint), scenario=trained.scenario, community=trained.community,
+                      control=trained.control)
+    cli.parse(EvalCLI, argv, default=default, run_parts=RUN_PARTS, run_hint=lambda v: f"(default: the run's, {v})")
+
+
 def _parse(argv: list[str]) -> EvalArgs:
     if cli.has_flag(argv, "-h", "--help"):
-        cli.parse(EvalCLI, argv)  # prints the help and exits
+        _help(argv)
     pre, unknown = cli.parse(EvalCLI, argv, known_only=True)
     trained, _ = stored_run(pre.args.checkpoint, best=pre.args.best, step=pre.args.step)
     _refuse_fixed_options(unknown, trained)
@@ -223,7 +242,7 @@ def _parse(argv: list[str]) -> EvalArgs:
 
 def _main(argv) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if cli.flag_value(argv, "--device") == "cpu" or not cli.has_flag(argv, "--device"):
+    if cli.flag_value(argv, "--device") == "cpu":
         os.environ["JAX_PLATFORMS"] = "cpu"
     args = _parse(argv)
     if args.device == "gpu":

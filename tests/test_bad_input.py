@@ -357,6 +357,7 @@ def test_commands_run_from_any_folder(tmp_path):
         p = subprocess.run([sys.executable, "-m", module, "--help"], cwd=tmp_path, capture_output=True, text=True,
                            timeout=300, env={**os.environ, "JAX_PLATFORMS": "cpu"})
         assert p.returncode == 0 and "usage" in p.stdout.lower(), (module, p.stderr[-500:])
+        assert p.stdout.startswith(f"usage: python -m {module} [-h]"), p.stdout[:200]  # the command, not its file
         assert "warp" not in p.stdout + p.stderr
 
 

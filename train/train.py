@@ -21,7 +21,7 @@ from typing import Annotated, Literal, Optional
 
 import tyro
 
-from commq_mjx import cli, driver
+from commq_mjx import agents, cli, driver, experiments
 from commq_mjx.agents import aliases
 from commq_mjx.checkpoint import CheckpointError
 from commq_mjx.config import RunConfig, dump_yaml, load_file, validate
@@ -30,15 +30,23 @@ from commq_mjx.runs import RunError, stored_run
 AGENTS = Literal[tuple(aliases())]  # type: ignore[valid-type]
 
 
+def _agent_help() -> str:
+    """--agent's help, from the registered learners (a learner added later is listed too)."""
+    seen = {"community": "community state and reward", "independent": "independent state"}
+    said = ", ".join(f"'{a}' ({name}, {seen.get(state, state)})" if agents.learns(name)
+                     else f"'{a}' ({name}: a fixed policy, trained one chunk for its checkpoint)"
+                     for a, (name, state) in aliases().items())
+    return f"Short for a learner and the state it sees: {said}."
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainArgs:
     """Train a community-aware (or independent baseline) Q-learner on batched MJX worlds."""
 
     run: Annotated[RunConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=RunConfig)
-    agent: Optional[AGENTS] = None
-    """Short for a learner and the state it sees: 'community' (tabular, community state and
-    reward), 'baseline' (tabular independent Q-learning), 'dqn' / 'dqn-baseline' (a deep
-    Q-network with / without the community part). Default: --learner.name and --learner.state."""
+    agent: Annotated[Optional[AGENTS], tyro.conf.arg(metavar="{" + ",".join(aliases()) + "}",
+                                                     help=_agent_help(), help_behavior_hint="(default: "
+                                                     "--learner.name and --learner.state)")] = None
     out: Optional[str] = None
     """Run directory; default checkpoints/<agent>-<scenario>-n<N>-k<K>-s<seed>, with -c<hash> where other
     options differ from their defaults (loop.steps, checkpoint_every and keep aside), so that runs with
@@ -106,6 +114,11 @@ def _main(argv) -> int:
     if args.distributed:
         driver.init_distributed(args.coordinator, args.num_processes, args.process_id)
     run_dir = args.out or driver.default_run_dir(args.run)
+    if not args.resume and not agents.learns(args.run.learner.name) and args.run.loop.steps > args.run.loop.chunk:
+        print(f"{args.run.learner.name} learns nothing: training it for one chunk ({args.run.loop.chunk} steps), for "
+              f"its checkpoint and the one point of its flat learning curve, not loop.steps={args.run.loop.steps}",
+              file=sys.stderr)
+        args = dataclasses.replace(args, run=experiments.fixed_policy_loop(args.run))
     driver.train(args.run, run_dir, resume=args.resume, overwrite=args.overwrite, progress=args.progress,
                  tensorboard=args.tensorboard, launched=LAUNCH)
     if driver.is_primary():

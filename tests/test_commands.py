@@ -1,0 +1,78 @@
+"""What the commands' --help says and how a run talks while its progress bar is up (issue 31, item 9)."""
+
+import json
+import re
+
+import pytest
+
+from eval import evaluate as ev
+from tests.conftest import train_tiny
+from train import train as train_cli
+
+TINY_FLAGS = ["--formation-blend", "0", "--safety-filter", "False", "--scenario", "formation",
+              "--num-robots", "4", "--num-communities", "2", "--arena-size", "20", "--region-half-size", "2",
+              "--episode-steps", "100", "--num-worlds", "4", "--chunk", "50", "--checkpoint-every", "50",
+              "--eval-every", "0", "--no-tensorboard"]
+
+
+def _help(main, argv, capsys) -> str:
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        main(argv + ["--help"])
+    assert e.value.code == 0
+    return capsys.readouterr().out
+
+
+def _option(text: str, flag: str) -> str:
+    """The help entry of `flag`: its option lines and the description lines under them, joined."""
+    lines = [ln.strip("│").rstrip(" │") for ln in text.splitlines()]
+    entry = [len(ln) - len(ln.lstrip()) <= 2 and ln.lstrip().startswith("-") for ln in lines]
+    start = next(i for i, ln in enumerate(lines) if entry[i] and re.match(re.escape(flag) + r"(,| [{A-Z]|$)",
+                                                                            ln.lstrip()))
+    end = next((j for j in range(start + 1, len(lines)) if entry[j] and not lines[j - 1].endswith(",")), len(lines))
+    return " ".join(" ".join(lines[start:end]).split())
+
+
+@pytest.fixture(scope="module")
+def four_robot_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("help") / "run"
+    train_tiny(d, **{"loop.steps": 50, "loop.checkpoint_every": 50, "loop.num_worlds": 4})
+    return str(d)
+
+
+def test_evaluate_help_shows_the_runs_values_not_the_training_defaults(four_robot_run, capsys):
+    bare = _help(ev.main, [], capsys)
+    assert "RUN_DIR" in bare.splitlines()[0] and "STR" not in bare.splitlines()[0]
+    assert "(default: 30)" not in bare  # scenario.num_robots' training default is not the evaluation's
+    assert _option(bare, "--num-robots").endswith("(default: the run's value)")
+    assert _option(bare, "--lam").endswith("(default: the run's value)")
+    assert _option(bare, "--episodes").endswith("(default: 8)")  # the evaluation's own options keep theirs
+    assert _option(bare, "--device").startswith("--device {auto,cpu,gpu}") and "(default: auto)" in _option(
+        bare, "--device")
+    of_run = _help(ev.main, [four_robot_run], capsys)
+    assert _option(of_run, "--num-robots").endswith("(default: the run's, 4)")
+    assert _option(of_run, "--scenario").endswith("(default: the run's, formation)")
+    assert _option(of_run, "--safety-filter").endswith("(default: the run's, False)")
+
+
+def test_train_help_offers_the_agents_and_not_none(capsys):
+    text = _help(train_cli.main, [], capsys)
+    agent = _option(text, "--agent")
+    choices = agent.split("}")[0]
+    assert "None" not in choices and "controller" in choices and "ippo-baseline" in choices
+    assert "'controller' (scripted: a fixed policy" in agent and "'ippo' (ippo, community state and reward)" in agent
+
+
+def test_a_fixed_policy_trains_one_chunk_and_lines_stay_off_the_progress_bar(tmp_path, capsys):
+    out = tmp_path / "ctl"
+    capsys.readouterr()
+    assert train_cli.main(["--agent", "controller", "--steps", "200", "--out", str(out)] + TINY_FLAGS) == 0
+    err = capsys.readouterr().err
+    assert "scripted learns nothing: training it for one chunk (50 steps)" in err
+    assert "a fixed policy (nothing learned)" in err and "eps=" not in err.split("\r")[-1]  # it does not explore
+    rows = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["train/env_steps"] for r in rows] == [50]
+    # the bar redraws itself with '\r'; a line said while it is up must start a line of its own
+    for line in ("training from step 0", "first training chunk done"):
+        said = [seg.split("\r")[-1] for seg in err.split("\n") if line in seg]
+        assert len(said) == 1 and said[0].startswith(line), err[-800:]
