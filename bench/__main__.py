@@ -1,3 +1,3 @@
-from bench.bench import command
+from .bench import command
 
 command()

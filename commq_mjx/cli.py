@@ -24,6 +24,7 @@ from tyro import _errors as tyro_errors  # tyro has no public parse-error event:
 from tyro.constructors import ConstructorRegistry, StructTypeInfo
 
 from commq_mjx.agents import aliases
+from commq_mjx.commands import command_name
 from commq_mjx.config import deferred_checks
 from commq_mjx.version import code_version
 
@@ -97,17 +98,6 @@ def _dataclasses_in(types) -> tuple[type, ...]:
             if dataclasses.is_dataclass(base):
                 todo.append(base)
     return tuple(out)
-
-
-def command_name() -> str | None:
-    """How the running command was started, for --help's usage line: `python -m eval.evaluate`
-    (not the file's path, which is what tyro would show) or the console script `commq-eval`."""
-    spec = getattr(sys.modules.get("__main__"), "__spec__", None)
-    name = spec.name.removesuffix(".__main__") if spec is not None else ""
-    if name.split(".")[0] in ("train", "eval", "bench", "commq_mjx"):
-        return f"python -m {name}"
-    script = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else ""
-    return script if script.startswith("commq-") else None
 
 
 def _joined(helptext):

@@ -24,6 +24,7 @@ from tqdm import tqdm
 from commq_mjx import cli, devices, evaluation, layout
 from commq_mjx import metrics as M
 from commq_mjx.checkpoint import CheckpointError, DamagedCheckpoint, RunCheckpoints, write_text_atomic
+from commq_mjx.commands import suggest
 from commq_mjx.config import RESUMABLE, RunConfig, differing, dump_yaml, identity, resolve, validate
 from commq_mjx.runs import (
     CONFIG_FILE,
@@ -394,7 +395,7 @@ class _Trainer:
         if self.saved is not None:
             folder = os.path.join(self.run_dir, "latest", str(self.saved))
             return (f"{at}; the last checkpoint is step {self.saved} in {folder}; continue with: "
-                    f"python -m train.train --out {shlex.quote(self.run_dir)} --resume")
+                    f"{suggest('train.train')} --out {shlex.quote(self.run_dir)} --resume")
         first = min(self.run.loop.checkpoint_every, self.run.loop.steps)
         kept = f"the run in {self.run_dir} is as it was" if self.replacing else f"nothing was kept in {self.run_dir}"
         return f"{at}, before the first checkpoint (step {first}): {kept}; run the same command again to start over"
@@ -413,10 +414,10 @@ class _Trainer:
 def _resume_hint(run_dir: str, e) -> str:
     if e.latest:
         return (f"to resume from step {e.latest[-1]}, move {os.path.join(run_dir, 'latest', str(e.step))} aside "
-                f"and pass --resume again; `python -m eval.evaluate {shlex.quote(run_dir)} --step N` (or --best) "
+                f"and pass --resume again; `{suggest('eval.evaluate')} {shlex.quote(run_dir)} --step N` (or --best) "
                 f"evaluates an intact one")
     if e.best is not None:
-        return f"`python -m eval.evaluate {shlex.quote(run_dir)} --best` evaluates the intact best one"
+        return f"`{suggest('eval.evaluate')} {shlex.quote(run_dir)} --best` evaluates the intact best one"
     return "no intact checkpoint is left: train it again with --overwrite"
 
 

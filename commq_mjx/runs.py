@@ -26,6 +26,7 @@ import shutil
 import tempfile
 
 from commq_mjx.checkpoint import CheckpointError, RunCheckpoints, write_text_atomic
+from commq_mjx.commands import suggest
 from commq_mjx.config import RESUMABLE, RunConfig, differing, flatten, from_dict, identity, read_file, resolve, validate
 from commq_mjx.runlock import LOCK_FILE, RunError, RunLock, check_not_in_use, describe_holder, in_use
 
@@ -79,7 +80,7 @@ def check_format(meta: dict, where: str) -> None:
     if fmt != FORMAT or "run" not in meta:
         raise CheckpointError(
             f"{where} was written in checkpoint format {fmt} (commq_mjx before 0.2, flat training options); "
-            f"this version reads format {FORMAT}: retrain it with `python -m train.train --out {where}` "
+            f"this version reads format {FORMAT}: retrain it with `{suggest('train.train')} --out {where}` "
             f"and the options it was made with")
 
 
@@ -118,7 +119,7 @@ def _check_has_checkpoint(run_dir: str, best: bool) -> None:
         raise RunError(f"{run_dir!r} has no checkpoint yet: it is being trained by {describe_holder(holder)}, which "
                        f"has not reached its first checkpoint{first}; evaluate or resume it once {which}/ holds one")
     raise RunError(f"{run_dir!r} has no checkpoint: its training stopped before the first one{first}, so there is "
-                   f"nothing to evaluate or resume; train it again with `python -m train.train --config "
+                   f"nothing to evaluate or resume; train it again with `{suggest('train.train')} --config "
                    f"{shlex.quote(os.path.join(run_dir, CONFIG_FILE))} --out {shlex.quote(run_dir)} --overwrite`")
 
 
@@ -126,7 +127,7 @@ def check_config_file(run_dir: str, meta: dict) -> None:
     """--resume continues the run its checkpoint holds (`meta`): a run.yaml deleted or edited
     since is refused, naming the fields, rather than written over without a word."""
     path = os.path.join(run_dir, CONFIG_FILE)
-    back = (f"`python -m train.train --out {shlex.quote(run_dir)} --resume --print-config > {shlex.quote(path)}` "
+    back = (f"`{suggest('train.train')} --out {shlex.quote(run_dir)} --resume --print-config > {shlex.quote(path)}` "
             f"writes the checkpoint's back; a run with other options needs its own --out "
             f"(`--config FILE --out NEW_DIR`)")
     if not os.path.exists(path):

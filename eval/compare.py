@@ -60,9 +60,10 @@ from commq_mjx.experiments import (
 )
 from commq_mjx.runs import CURVE_FILE, RunError, check_output_dir, read_metrics, stored_run
 from commq_mjx.version import code_version
-from eval import plan as device_plan
-from eval.evaluate import EvalArgs, EvalError, evaluate
-from eval.report import (
+
+from . import plan as device_plan
+from .evaluate import EvalArgs, EvalError, evaluate
+from .report import (
     GENERALISED,
     REPORT_NAMES,
     fixed_arms,

@@ -22,7 +22,7 @@ from typing import Annotated, Literal, Optional
 import jax
 import tyro
 
-from commq_mjx import cli, devices, evaluation, metrics
+from commq_mjx import cli, comparison, devices, evaluation, metrics
 from commq_mjx.checkpoint import CheckpointError, DamagedCheckpoint, RunCheckpoints
 from commq_mjx.config import (
     INT32_MAX,
@@ -51,6 +51,11 @@ class EvalArgs:
     """Greedy episodes per seed, run in parallel from fresh random layouts."""
     seed: int = 12345
     """Seed of the evaluation layouts (training never used it)."""
+    eval_seeds: int = 1
+    """Layout seeds `seed`, `seed`+1, ... of `episodes` episodes each. With more than one, what is
+    printed is the mean over them with a 95 % bootstrap interval (`interval_95`): CPUs differ in
+    floating-point rounding, so one seed's episodes can end differently on another machine, and a
+    figure that should hold anywhere is a mean over several with its interval."""
     device: Literal["auto", "cpu", "gpu"] = "auto"
     """Where to run: 'auto' a GPU where JAX sees one, else the CPU; 'gpu' fails when JAX sees none."""
     out: Optional[str] = None
@@ -70,6 +75,8 @@ class EvalArgs:
         if not isinstance(self.episodes, int) or not 1 <= self.episodes <= INT32_MAX:
             raise ValueError(f"episodes={self.episodes!r} is invalid: allowed an integer in [1, {INT32_MAX}] "
                              f"(the episode counter is int32)")
+        if not isinstance(self.eval_seeds, int) or not 1 <= self.eval_seeds <= 1000:
+            raise ValueError(f"eval_seeds={self.eval_seeds!r} is invalid: allowed an integer in [1, 1000]")
         if self.step is not None and (not isinstance(self.step, int) or self.step < 0 or self.best):
             raise ValueError(f"step={self.step!r} is invalid{' with --best' if self.best else ''}: allowed one "
                              f"step of RUN_DIR/latest/ (an integer >= 0), without --best")
@@ -151,13 +158,23 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None) -> dict:
     first, traj, final = rollout(packed["agent"], jax.random.PRNGKey(args.seed))
     per_seed = evaluation.summarize_seeds(env, traj, final)
     seeds = [loop.seed + k for k in range(loop.num_seeds)]
+    more = {}
+    if args.eval_seeds > 1:  # the figures draw the first layout seed's episodes; the others need no trajectories
+        rest = evaluation.make_rollout(env, agent, args.episodes, trajectories=False) if args.figures else rollout
+        by_eval_seed = [per_seed] + [evaluation.summarize_seeds(env, *rest(packed["agent"], jax.random.PRNGKey(
+            args.seed + j))[1:]) for j in range(1, args.eval_seeds)]
+        per_seed = [evaluation.mean_over_seeds([e[k] for e in by_eval_seed]) for k in range(len(seeds))]
+        means = [evaluation.mean_over_seeds(e) for e in by_eval_seed]  # over training seeds, per layout seed
+        more = {"per_eval_seed": means, "interval_95": {
+            name: comparison.summarize([m[name] for m in means])["ci95"] for name in metrics.names("printed")}}
     result = {
         "agent": trained.learner.agent, "scenario": run.scenario.name, "train_scenario": trained.scenario.name,
         "num_robots": run.scenario.num_robots, "num_communities": run.scenario.num_communities,
-        "lam": env.lam, "episodes": args.episodes, "eval_seed": args.seed, "train_seeds": seeds,
+        "lam": env.lam, "episodes": args.episodes, "eval_seed": args.seed,
+        "eval_seeds": [args.seed + j for j in range(args.eval_seeds)], "train_seeds": seeds,
         "checkpoint_step": meta["step"], "best": args.best, "code_version": meta.get("code_version"),
         "device": str(jax.devices()[0]), "control": dataclasses.asdict(run.control),
-        **evaluation.mean_over_seeds(per_seed), "per_seed": per_seed, **learning_summary(run_dir),
+        **evaluation.mean_over_seeds(per_seed), "per_seed": per_seed, **more, **learning_summary(run_dir),
     }
     parent = os.path.dirname(os.path.abspath(out))
     os.makedirs(parent, exist_ok=True)
@@ -167,7 +184,7 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None) -> dict:
         with open(os.path.join(tmp, "metrics.json"), "w") as f:
             json.dump(result, f, indent=1, allow_nan=False, default=lambda x: None)
         if args.figures:
-            from eval import figures  # matplotlib: 3-4 s of import, for the figures alone
+            from . import figures  # matplotlib: 3-4 s of import, for the figures alone
 
             one = lambda tree: jax.tree.map(lambda x: x[0], tree)
             figures.draw_all(env, one(first), one(traj), one(final), result, tmp)
@@ -249,7 +266,11 @@ def _main(argv) -> int:
         if not any(d.platform == "gpu" for d in jax.devices()):
             raise EvalError(f"device='gpu' is invalid here: JAX sees only {[str(d) for d in jax.devices()]}")
     result = evaluate(args)
-    print(json.dumps({k: result[k] for k in metrics.names("printed")}, indent=1))
+    shown = {k: result[k] for k in metrics.names("printed")}
+    if "interval_95" in result:
+        shown["interval_95"] = result["interval_95"]
+        shown["eval_seeds"] = result["eval_seeds"]
+    print(json.dumps(shown, indent=1))
     out = args.out or os.path.join(args.checkpoint, "eval")
     print(f"wrote {out} (metrics.json{', figures' if args.figures else ''}; checkpoint step "
           f"{result['checkpoint_step']})", file=sys.stderr)

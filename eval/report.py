@@ -135,7 +135,7 @@ def fixed_arms(arms: dict[str, dict]) -> set[str]:
 def write_report(out: str, header: str, record: dict, results: dict[str, list[dict]], pairs) -> dict:
     """The report of one setting in `out`: the statistics of `results` (arm -> per-seed dicts,
     each with its "curve"), as markdown after `header`, as JSON after `record`, and as figures."""
-    from eval import figures  # matplotlib: 3-4 s of import, for the figures alone
+    from . import figures  # matplotlib: 3-4 s of import, for the figures alone
 
     stats = statistics(results, pairs)
     os.makedirs(out, exist_ok=True)

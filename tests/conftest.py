@@ -73,6 +73,23 @@ TINY = {"scenario.name": "formation", "scenario.num_robots": 4, "scenario.num_co
         "loop.checkpoint_every": 100, "loop.eval_every": 0}
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
+# Where the longest tests are (multi-process training, seeds in one program, the notebook, the
+# learning tests): collected first, so that two xdist workers do not end on them one after another.
+FIRST = ("test_training.py", "test_walkthrough.py", "test_rollouts.py", "test_dqn.py")
+
+
+def pytest_collection_modifyitems(items):
+    rank = {name: i for i, name in enumerate(FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(FIRST)))  # stable: each module keeps its order
+
+
+def with_xla_flags(*flags: str) -> dict:
+    """The environment for a subprocess of tiny runs, with `flags` added to XLA's: LLVM without its
+    optimisation passes, which compiles a tiny run's programs in about a third less time (they run
+    ~2.5x slower, which tens of steps do not notice)."""
+    return {**os.environ, "JAX_PLATFORMS": "cpu",
+            "XLA_FLAGS": " ".join((os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=0") + flags)}
+
 
 def tiny_run(agent: str = "community", **overrides):
     """The tiny run config, with dotted overrides ({'loop.steps': 100})."""

@@ -177,6 +177,7 @@ def test_evaluate_rejects_bad_input_in_one_line(tmp_path, capsys, run_dir):
         ([str(a_file)], "no run directory"),
         ([run_dir, "--episodes", "0"], "episodes=0"),
         ([run_dir, "--episodes", "x"], "--episodes"),
+        ([run_dir, "--eval-seeds", "0"], "eval_seeds=0"),
         ([run_dir, "--out", run_dir], "write over"),
         ([run_dir, "--out", os.path.join(run_dir, "latest")], "write over"),
         ([run_dir, "--out", str(a_file)], "file"),
@@ -352,13 +353,22 @@ def test_env_api_rejects_bad_values_and_contains_nan_commands():
         np.testing.assert_allclose(np.asarray(w.pos[0]), np.asarray(s.info["world"].pos[0]), atol=1e-4)  # it stopped
 
 
-def test_commands_run_from_any_folder(tmp_path):
-    for module in ("train.train", "eval.evaluate", "eval.compare"):
+def test_commands_run_from_any_folder_and_claim_no_top_level_name(tmp_path):
+    """Installed, the commands are commq_mjx.train/eval/bench (and commq-*); `train`, `eval` and
+    `bench` are names of a checkout only (issue 31, item 13)."""
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": ""}
+    for module in ("commq_mjx.train.train", "commq_mjx.eval.evaluate", "commq_mjx.eval.compare"):
         p = subprocess.run([sys.executable, "-m", module, "--help"], cwd=tmp_path, capture_output=True, text=True,
-                           timeout=300, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+                           timeout=300, env=env)
         assert p.returncode == 0 and "usage" in p.stdout.lower(), (module, p.stderr[-500:])
         assert p.stdout.startswith(f"usage: python -m {module} [-h]"), p.stdout[:200]  # the command, not its file
         assert "warp" not in p.stdout + p.stderr
+    probe = "import importlib.util as u; print([n for n in ('train', 'eval', 'bench') if u.find_spec(n)])"
+    p = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, capture_output=True, text=True, env=env)
+    assert p.returncode == 0 and p.stdout.strip() == "[]", p.stdout + p.stderr
+    p = subprocess.run([sys.executable, "-m", "train.train", "--help"], cwd=ROOT, capture_output=True, text=True,
+                       timeout=300, env=env)
+    assert p.returncode == 0 and p.stdout.startswith("usage: python -m train.train [-h]"), p.stderr[-500:]
 
 
 # ----------------------------------------------------------------------------- huge sizes, Ctrl-C, damage (issue 25)

@@ -76,3 +76,18 @@ def test_a_fixed_policy_trains_one_chunk_and_lines_stay_off_the_progress_bar(tmp
     for line in ("training from step 0", "first training chunk done"):
         said = [seg.split("\r")[-1] for seg in err.split("\n") if line in seg]
         assert len(said) == 1 and said[0].startswith(line), err[-800:]
+
+
+def test_several_layout_seeds_give_their_mean_and_an_interval(four_robot_run, tmp_path):
+    one = [ev.evaluate(ev.EvalArgs(four_robot_run, episodes=2, seed=s, figures=False, out=str(tmp_path / f"s{s}")))
+           for s in (5, 6)]
+    both = ev.evaluate(ev.EvalArgs(four_robot_run, episodes=2, seed=5, eval_seeds=2, figures=False,
+                                   out=str(tmp_path / "both")))
+    assert both["eval_seeds"] == [5, 6] and len(both["per_eval_seed"]) == 2
+    for name in ("robot_arrival_rate", "path_efficiency", "individual_return"):
+        assert [e[name] for e in both["per_eval_seed"]] == pytest.approx([r[name] for r in one])
+        assert both[name] == pytest.approx((one[0][name] + one[1][name]) / 2)
+        low, high = both["interval_95"][name]
+        assert low <= both[name] <= high
+    assert one[0]["individual_return"] != one[1]["individual_return"]  # the seeds are other layouts
+    assert "interval_95" not in one[0]

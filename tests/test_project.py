@@ -63,3 +63,23 @@ def test_extras_hold_tensorboard_the_notebook_and_jaxmarl():
     assert "tensorboard" in names["tensorboard"]
     assert {"nbclient", "ipykernel"} <= names["notebook"] and names["marl"] == {"jaxmarl"}
     assert {"pytest", "nbclient", "ipykernel", "jaxmarl"} <= names["test"]  # CI runs the notebook and the JaxMARL view
+
+
+def test_the_wheel_ships_every_package_folder_under_commq_mjx_alone():
+    """`packages` is a list (the command folders install inside commq_mjx): a folder added to the
+    package and not to it would be missing from the wheel; the console scripts start what is shipped."""
+    tool = _pyproject()["tool"]["setuptools"]
+    mapped = {"commq_mjx": "commq_mjx", **tool["package-dir"]}
+    assert set(tool["package-dir"]) == {"commq_mjx.train", "commq_mjx.eval", "commq_mjx.bench"}
+    on_disk = set()
+    for name, folder in mapped.items():
+        for root, dirs, files in os.walk(os.path.join(ROOT, folder)):
+            dirs[:] = [d for d in dirs if not d.startswith((".", "__"))]
+            if any(f.endswith((".py", ".yaml")) for f in files):
+                rel = os.path.relpath(root, os.path.join(ROOT, folder))
+                on_disk.add(name if rel == "." else name + "." + rel.replace(os.sep, "."))
+    assert set(tool["packages"]) == on_disk and all(p.split(".")[0] == "commq_mjx" for p in tool["packages"])
+    for script, target in _pyproject()["project"]["scripts"].items():
+        module, _, func = target.partition(":")
+        local = module.removeprefix("commq_mjx.")
+        assert module.startswith("commq_mjx.") and callable(getattr(importlib.import_module(local), func)), script

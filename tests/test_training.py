@@ -20,7 +20,7 @@ from commq_mjx.checkpoint import CheckpointError, RunCheckpoints
 from commq_mjx.config import RESUMABLE, RunConfig, identity, load_file, resolve
 from commq_mjx.runs import RunError
 from eval import evaluate as ev
-from tests.conftest import ROOT, restore_final, returns, rows, snapshot, tiny_run, train_tiny
+from tests.conftest import ROOT, restore_final, returns, rows, snapshot, tiny_run, train_tiny, with_xla_flags
 from train import train as train_cli
 
 LEARNING_MARGIN = {"baseline": 5.0, "community": 5.0}  # observed: 14 and 15
@@ -325,7 +325,7 @@ print(json.dumps(out))
 
 def _run_sharded(tmp_path, n):
     out = str(tmp_path / f"dev{n}")
-    env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": f"--xla_force_host_platform_device_count={n}"}
+    env = with_xla_flags(f"--xla_force_host_platform_device_count={n}")
     p = subprocess.run([sys.executable, "-c", _SHARD_SCRIPT.format(root=ROOT, out=out)], env=env,
                        cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
@@ -365,14 +365,13 @@ def test_two_processes_learn_what_one_process_with_four_devices_learns(tmp_path)
              "--scenario", "formation", "--num-robots", "4", "--num-communities", "2", "--arena-size", "20",
              "--region-half-size", "2", "--episode-steps", "200", "--num-worlds", "8", "--steps", "100",
              "--chunk", "50", "--checkpoint-every", "50", "--eval-every", "50", "--no-progress", "--no-tensorboard"]
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     port = _free_port()
     procs = []
     for pid in range(2):
         argv = flags + ["--out", str(tmp_path / "two"), "--distributed", "--coordinator", f"127.0.0.1:{port}",
                         "--num-processes", "2", "--process-id", str(pid)]
         procs.append(subprocess.Popen([sys.executable, "-c", _MP_SCRIPT.format(root=ROOT, argv=argv)], cwd=ROOT,
-                                      env={**env, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"},
+                                      env=with_xla_flags("--xla_force_host_platform_device_count=2"),
                                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
     try:
         outs = [p.communicate(timeout=600) for p in procs]
@@ -381,7 +380,7 @@ def test_two_processes_learn_what_one_process_with_four_devices_learns(tmp_path)
             p.kill()
     script = _MP_SCRIPT.format(root=ROOT, argv=flags + ["--out", str(tmp_path / "one")])
     one = subprocess.run([sys.executable, "-c", script],
-                         cwd=ROOT, env={**env, "XLA_FLAGS": "--xla_force_host_platform_device_count=4"},
+                         cwd=ROOT, env=with_xla_flags("--xla_force_host_platform_device_count=4"),
                          capture_output=True, text=True, timeout=600)
     assert one.returncode == 0, one.stderr[-2000:]
     for p, (_, err) in zip(procs, outs):

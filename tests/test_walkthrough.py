@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from tests.conftest import ROOT
+from tests.conftest import ROOT, with_xla_flags
 
 NOTEBOOK = os.path.join(ROOT, "examples", "walkthrough.ipynb")
 
@@ -21,8 +21,7 @@ def test_walkthrough_notebook_runs_as_written():
                                      resources={"metadata": {"path": os.path.dirname(NOTEBOOK)}})
     started = time.perf_counter()
     # the kernel imports this checkout (the worktree under test), on the CPU, with the suite's compilation cache
-    client.execute(env={**os.environ, "PYTHONPATH": os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]),
-                        "JAX_PLATFORMS": "cpu"})
+    client.execute(env={**with_xla_flags(), "PYTHONPATH": os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")])})
     print(f"\nwalkthrough executed in {time.perf_counter() - started:.0f} s")
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs]
     assert not [o for o in outputs if o.output_type == "error"]
