@@ -74,11 +74,13 @@ def test_the_schema_stands_under_the_layout_and_the_face_defines_nothing():
 
 
 def test_no_library_module_imports_an_app():
-    """train/, eval/ and bench/ stand on the library, never under it."""
+    """train/, eval/ and bench/ stand on the library, never under it (by either name: a checkout's
+    `eval`, or `commq_mjx.eval` where the wheel installs it)."""
     apps = ("train", "eval", "bench")
     for path in glob.glob(os.path.join(ROOT, "commq_mjx", "**", "*.py"), recursive=True):
         rel = os.path.relpath(path, ROOT)
-        bad = {m for m in _imports(rel) if m.split(".")[0] in apps}
+        bad = {m for m in _imports(rel) if m.split(".")[0] in apps or m.removeprefix("commq_mjx.").split(".")[0]
+               in apps and m.startswith("commq_mjx.")}
         assert not bad, (rel, bad)
 
 
