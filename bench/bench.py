@@ -28,7 +28,7 @@ Bench = Union[tuple(Annotated[params, tyro.conf.subcommand(name)]  # type: ignor
 
 
 def _main(argv) -> int:
-    params = cli.parse(Bench, list(sys.argv[1:] if argv is None else argv), prog="bench")
+    params = cli.parse(Bench, list(sys.argv[1:] if argv is None else argv))
     result = benchmarks.run(params, train=driver.train)
     benchmarks.print_table(result)
     if params.out:  # through a temporary file: an interrupted write leaves no half-written JSON

@@ -31,6 +31,6 @@ def suggest(module: str) -> str:
     running = command_name() or ""
     if running in SCRIPTS.values() and module in SCRIPTS:
         return SCRIPTS[module]
-    if running.startswith("python -m " + INSTALLED):
+    if running.startswith("python -m " + INSTALLED) or running in SCRIPTS.values():  # installed: no checkout names
         return f"python -m {INSTALLED}{module}"
     return f"python -m {module}"

@@ -158,15 +158,16 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None) -> dict:
     first, traj, final = rollout(packed["agent"], jax.random.PRNGKey(args.seed))
     per_seed = evaluation.summarize_seeds(env, traj, final)
     seeds = [loop.seed + k for k in range(loop.num_seeds)]
+    overall = evaluation.mean_over_seeds(per_seed)
     more = {}
-    if args.eval_seeds > 1:  # the figures draw the first layout seed's episodes; the others need no trajectories
-        rest = evaluation.make_rollout(env, agent, args.episodes, trajectories=False) if args.figures else rollout
-        by_eval_seed = [per_seed] + [evaluation.summarize_seeds(env, *rest(packed["agent"], jax.random.PRNGKey(
+    if args.eval_seeds > 1:  # the same program for every layout seed: `--seed S` alone gives seed S's figures
+        by_eval_seed = [per_seed] + [evaluation.summarize_seeds(env, *rollout(packed["agent"], jax.random.PRNGKey(
             args.seed + j))[1:]) for j in range(1, args.eval_seeds)]
         per_seed = [evaluation.mean_over_seeds([e[k] for e in by_eval_seed]) for k in range(len(seeds))]
         means = [evaluation.mean_over_seeds(e) for e in by_eval_seed]  # over training seeds, per layout seed
-        more = {"per_eval_seed": means, "interval_95": {
-            name: comparison.summarize([m[name] for m in means])["ci95"] for name in metrics.names("printed")}}
+        overall = evaluation.mean_over_seeds(means)  # the mean the interval is of (a None left out alike)
+        more = {"per_eval_seed": means, "interval_95": {name: _interval([m[name] for m in means])
+                                                        for name in metrics.names("printed")}}
     result = {
         "agent": trained.learner.agent, "scenario": run.scenario.name, "train_scenario": trained.scenario.name,
         "num_robots": run.scenario.num_robots, "num_communities": run.scenario.num_communities,
@@ -174,7 +175,7 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None) -> dict:
         "eval_seeds": [args.seed + j for j in range(args.eval_seeds)], "train_seeds": seeds,
         "checkpoint_step": meta["step"], "best": args.best, "code_version": meta.get("code_version"),
         "device": str(jax.devices()[0]), "control": dataclasses.asdict(run.control),
-        **evaluation.mean_over_seeds(per_seed), "per_seed": per_seed, **more, **learning_summary(run_dir),
+        **overall, "per_seed": per_seed, **more, **learning_summary(run_dir),
     }
     parent = os.path.dirname(os.path.abspath(out))
     os.makedirs(parent, exist_ok=True)
@@ -193,6 +194,12 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None) -> dict:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return result
+
+
+def _interval(values: list) -> list:
+    """The 95 % bootstrap interval of the mean of `values` over layout seeds; [None, None] with
+    fewer than two values (one value is no interval)."""
+    return comparison.summarize(values)["ci95"] if sum(v is not None for v in values) >= 2 else [None, None]
 
 
 def _restore(run_dir: str, template, args: EvalArgs):
@@ -245,7 +252,7 @@ def _help(argv: list[str]) -> None:
 
 
 def _parse(argv: list[str]) -> EvalArgs:
-    if cli.has_flag(argv, "-h", "--help"):
+    if cli.has_flag(argv[:argv.index("--")] if "--" in argv else argv, "-h", "--help"):
         _help(argv)
     pre, unknown = cli.parse(EvalCLI, argv, known_only=True)
     trained, _ = stored_run(pre.args.checkpoint, best=pre.args.best, step=pre.args.step)

@@ -357,7 +357,7 @@ def test_commands_run_from_any_folder_and_claim_no_top_level_name(tmp_path):
     """Installed, the commands are commq_mjx.train/eval/bench (and commq-*); `train`, `eval` and
     `bench` are names of a checkout only (issue 31, item 13)."""
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": ""}
-    for module in ("commq_mjx.train.train", "commq_mjx.eval.evaluate", "commq_mjx.eval.compare"):
+    for module in ("commq_mjx.train.train", "commq_mjx.eval.evaluate", "commq_mjx.eval.compare", "commq_mjx.bench"):
         p = subprocess.run([sys.executable, "-m", module, "--help"], cwd=tmp_path, capture_output=True, text=True,
                            timeout=300, env=env)
         assert p.returncode == 0 and "usage" in p.stdout.lower(), (module, p.stderr[-500:])

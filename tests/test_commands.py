@@ -2,9 +2,12 @@
 
 import json
 import re
+import sys
+import types
 
 import pytest
 
+from commq_mjx import commands
 from eval import evaluate as ev
 from tests.conftest import train_tiny
 from train import train as train_cli
@@ -40,6 +43,7 @@ def four_robot_run(tmp_path_factory):
     return str(d)
 
 
+@pytest.mark.xdist_group("four_robot_run")  # one worker trains the module's run
 def test_evaluate_help_shows_the_runs_values_not_the_training_defaults(four_robot_run, capsys):
     bare = _help(ev.main, [], capsys)
     assert "RUN_DIR" in bare.splitlines()[0] and "STR" not in bare.splitlines()[0]
@@ -78,6 +82,7 @@ def test_a_fixed_policy_trains_one_chunk_and_lines_stay_off_the_progress_bar(tmp
         assert len(said) == 1 and said[0].startswith(line), err[-800:]
 
 
+@pytest.mark.xdist_group("four_robot_run")
 def test_several_layout_seeds_give_their_mean_and_an_interval(four_robot_run, tmp_path):
     one = [ev.evaluate(ev.EvalArgs(four_robot_run, episodes=2, seed=s, figures=False, out=str(tmp_path / f"s{s}")))
            for s in (5, 6)]
@@ -91,3 +96,22 @@ def test_several_layout_seeds_give_their_mean_and_an_interval(four_robot_run, tm
         assert low <= both[name] <= high
     assert one[0]["individual_return"] != one[1]["individual_return"]  # the seeds are other layouts
     assert "interval_95" not in one[0]
+
+
+@pytest.mark.parametrize("main_module, argv0, running, resume, evaluate", [
+    ("train.train", "/src/train/train.py", "python -m train.train", "python -m train.train", "python -m eval.evaluate"),
+    ("commq_mjx.train.train", "/site/commq_mjx/train/train.py", "python -m commq_mjx.train.train",
+     "python -m commq_mjx.train.train", "python -m commq_mjx.eval.evaluate"),
+    (None, "/venv/bin/commq-train", "commq-train", "commq-train", "commq-eval"),
+    ("bench.__main__", "/src/bench/__main__.py", "python -m bench", "python -m train.train", "python -m eval.evaluate"),
+    ("pytest.__main__", "/venv/bin/pytest", None, "python -m train.train", "python -m eval.evaluate"),
+])
+def test_messages_suggest_commands_in_the_form_the_running_one_was_started(monkeypatch, main_module, argv0, running,
+                                                                           resume, evaluate):
+    spec = None if main_module is None else types.SimpleNamespace(name=main_module)
+    monkeypatch.setitem(sys.modules, "__main__", types.SimpleNamespace(__spec__=spec))
+    monkeypatch.setattr(sys, "argv", [argv0])
+    assert commands.command_name() == running
+    assert commands.suggest("train.train") == resume and commands.suggest("eval.evaluate") == evaluate
+    if running == "commq-train":  # installed, a module without a script of its own
+        assert commands.suggest("eval.tabular_diagnosis") == "python -m commq_mjx.eval.tabular_diagnosis"

@@ -79,7 +79,10 @@ def test_no_library_module_imports_an_app():
     apps = ("train", "eval", "bench")
     for path in glob.glob(os.path.join(ROOT, "commq_mjx", "**", "*.py"), recursive=True):
         rel = os.path.relpath(path, ROOT)
-        bad = {m for m in _imports(rel) if m.split(".")[0] in apps or m.removeprefix("commq_mjx.").split(".")[0]
+        tree = ast.parse(open(path).read())
+        names = _imports(rel) + [f"{n.module or ''}.{a.name}".lstrip(".") for n in ast.walk(tree)
+                                 if isinstance(n, ast.ImportFrom) for a in n.names]  # `from commq_mjx import eval`
+        bad = {m for m in names if m.split(".")[0] in apps or m.removeprefix("commq_mjx.").split(".")[0]
                in apps and m.startswith("commq_mjx.")}
         assert not bad, (rel, bad)
 
