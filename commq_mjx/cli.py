@@ -74,10 +74,17 @@ def _joined_field_help(info: StructTypeInfo):
         f, helptext=_joined(f.helptext), type=_hinted(f.type, hint)) for f in spec.fields))
 
 
+def _unannotated(hint) -> tuple[Any, tuple]:
+    """(the type, its Annotated metadata) of a field's type hint."""
+    if typing.get_origin(hint) is typing.Annotated:
+        base, *extras = typing.get_args(hint)
+        return base, tuple(extras)
+    return hint, ()
+
+
 def _hinted(typ, hint):
     """A field's type with --help's "(default: ...)" replaced by `hint` (a struct's own fields get theirs)."""
-    if hint is None or dataclasses.is_dataclass(typing.get_args(typ)[0] if typing.get_origin(typ) is typing.Annotated
-                                                else typ):
+    if hint is None or dataclasses.is_dataclass(_unannotated(typ)[0]):
         return typ
     return typing.Annotated[typ, tyro.conf.arg(help_behavior_hint=hint)]
 
@@ -93,8 +100,7 @@ def _dataclasses_in(types) -> tuple[type, ...]:
         out.append(cls)
         hints = typing.get_type_hints(cls, include_extras=True)
         for f in dataclasses.fields(cls):
-            base = hints[f.name]
-            base = typing.get_args(base)[0] if typing.get_origin(base) is typing.Annotated else base
+            base = _unannotated(hints[f.name])[0]
             if dataclasses.is_dataclass(base):
                 todo.append(base)
     return tuple(out)
@@ -138,15 +144,11 @@ def bool_flags(cls, prefix: str = "") -> set[str]:
     """The flags (with their aliases) of every plain bool field of a dataclass tree, or of every
     subcommand of a Union of them."""
     if typing.get_origin(cls) is typing.Union:
-        return set().union(*(bool_flags(typing.get_args(c)[0] if typing.get_origin(c) is typing.Annotated else c,
-                                        prefix) for c in typing.get_args(cls)))
+        return set().union(*(bool_flags(_unannotated(c)[0], prefix) for c in typing.get_args(cls)))
     hints = typing.get_type_hints(cls, include_extras=True)
     out = set()
     for f in dataclasses.fields(cls):
-        hint = hints[f.name]
-        base, extras = hint, ()
-        if typing.get_origin(hint) is typing.Annotated:
-            base, *extras = typing.get_args(hint)
+        base, extras = _unannotated(hints[f.name])
         if dataclasses.is_dataclass(base):
             name = next((getattr(e, "name", None) for e in extras if getattr(e, "name", None) is not None), f.name)
             out |= bool_flags(base, f"{prefix}{name}." if name else prefix)
@@ -162,9 +164,7 @@ def option_fields(cls, prefix: str = "") -> dict[str, str]:
     hints = typing.get_type_hints(cls, include_extras=True)
     out = {}
     for f in dataclasses.fields(cls):
-        base, extras = hints[f.name], ()
-        if typing.get_origin(base) is typing.Annotated:
-            base, *extras = typing.get_args(base)
+        base, extras = _unannotated(hints[f.name])
         if dataclasses.is_dataclass(base):
             out.update(option_fields(base, f"{prefix}{f.name}."))
             continue

@@ -75,9 +75,6 @@ class TrainArgs:
     """With --distributed: the number of processes (default: found by JAX)."""
     process_id: Optional[int] = None
     """With --distributed: this process's index (default: found by JAX)."""
-    asked: Annotated[Optional[RunConfig], tyro.conf.Suppress] = None
-    """The run as the options gave it, before a fixed policy's run is cut to one chunk: what names
-    its default directory, so that `--resume` with the same options finds it."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,13 +102,14 @@ def _parse(argv: list[str]) -> TrainArgs:
             out = driver.default_run_dir(validate(cli.apply_agent_alias(given.run, given.agent, argv)))
         base, _ = stored_run(out)
     args = cli.parse(TrainArgs, argv, default=TrainArgs(run=base))
-    run = asked = validate(cli.apply_agent_alias(args.run, args.agent, argv))
+    run = validate(cli.apply_agent_alias(args.run, args.agent, argv))
+    out = args.out or out or driver.default_run_dir(run)  # named by the options as given: --resume finds it
     if not where.resume and not agents.learns(run.learner.name) and run.loop.steps > run.loop.chunk:
         print(f"{run.learner.name} learns nothing: training it for one chunk ({run.loop.chunk} steps), for its "
               f"checkpoint and the one point of its flat learning curve, not loop.steps={run.loop.steps}",
               file=sys.stderr)
         run = validate(experiments.fixed_policy_loop(run))
-    return dataclasses.replace(args, run=run, asked=asked, out=args.out or (out if where.resume else None))
+    return dataclasses.replace(args, run=run, out=out)
 
 
 def _main(argv) -> int:
@@ -121,7 +119,7 @@ def _main(argv) -> int:
         return 0
     if args.distributed:
         driver.init_distributed(args.coordinator, args.num_processes, args.process_id)
-    run_dir = args.out or driver.default_run_dir(args.asked)
+    run_dir = args.out
     driver.train(args.run, run_dir, resume=args.resume, overwrite=args.overwrite, progress=args.progress,
                  tensorboard=args.tensorboard, launched=LAUNCH)
     if driver.is_primary():
