@@ -1,13 +1,16 @@
 #!/usr/bin/env bash
 # One device call: install the carried wheels (once per machine), then run the given benchmark or
-# comparison step, copying its results to $OUT as soon as each part finishes.
-# Usage: bash docs/gpu_run.sh STEP [ARGS]; STEP is bench, scale, solution, compare, paper or merge.
+# comparison step, copying its results to $OUT as soon as each part finishes. Every name written
+# under $OUT is fixed or passed through safe_name: the device returns no file whose name holds
+# anything but letters, digits, '-', '_' and '.' (tests/test_gpu_run.py checks each step's names).
+# Usage: bash docs/gpu_run.sh STEP [ARGS]; STEP is bench, scale, crossover, solution, worlds,
+# compare, paper K or merge.
 set -uo pipefail
 # The step and its argument are checked before anything is installed or written.
 case "${1:-}" in
-  bench|scale|crossover|solution|compare|merge) ;;
+  bench|scale|crossover|solution|worlds|compare|merge) ;;
   paper) [[ "${2:-}" =~ ^[1-9][0-9]*$ ]] || { echo "error: paper K: K must be a call number >= 1, got '${2:-}'" >&2; exit 2; } ;;
-  *) echo "error: step '${1:-}' is invalid: allowed bench, scale, crossover, solution, compare, paper K, merge" >&2; exit 2 ;;
+  *) echo "error: step '${1:-}' is invalid: allowed bench, scale, crossover, solution, worlds, compare, paper K, merge" >&2; exit 2 ;;
 esac
 # WHL: the carried wheels (default .whl; a snapshot of the tree under .gpu/ passes ../../.whl).
 # A warm machine that installed the same wheels skips the install.
@@ -32,9 +35,12 @@ mkdir -p "$RUNS/logs" "$RUNS/reports"
 # everything so far (reports, logs, the arms' metrics, curves and configs; no checkpoints) as one
 # archive: the device returns few files, so one archive per call, rewritten after each part
 archive() {
-  tar czf "$OUT/results-$1.tgz" "$RUNS/logs" "$RUNS/reports" $(ls -d "$RUNS"/report "$RUNS"/*/*/eval/metrics.json \
+  tar czf "$OUT/results-$(safe_name "$1").tgz" "$RUNS/logs" "$RUNS/reports" $(ls -d "$RUNS"/report "$RUNS"/*/*/eval/metrics.json \
     "$RUNS"/*/*/eval_params.json "$RUNS"/*/*/curve.jsonl "$RUNS"/*/*/run.yaml "$RUNS"/*/*/summary.json 2>/dev/null)
 }
+
+# a name that comes back from the device: letters, digits, '-', '_' and '.' only (40,5,0.6 -> 40_5_0.6)
+safe_name() { printf '%s' "$1" | tr -c 'A-Za-z0-9._-' '_'; }
 
 # seconds since a `date +%s%N` stamp, to the millisecond
 since() { local ms=$(( ($(date +%s%N) - $1) / 1000000 )); printf '%d.%03d' $((ms / 1000)) $((ms % 1000)); }
@@ -96,10 +102,25 @@ case "$1" in
     shift
     python -m bench solution "$@" --out "$OUT/bench_solution.json" 2>&1 | tee "$OUT/bench_solution.log"
     ;;
+  worlds)
+    # bash docs/gpu_run.sh worlds [ARGS]: time to solution at each of WORLDS (default 128 256 512
+    # 1024) worlds per seed, first with the compile cache each size fills, then again warm while
+    # the call has time (WARM_UNTIL_S, default 420 s since the first size began). ARGS go to bench
+    # solution (the arm, steps, evaluation interval). One JSON and one log per run in $OUT.
+    shift; t_call=$(date +%s)
+    for pass in cold warm; do
+      for w in ${WORLDS:-128 256 512 1024}; do
+        if [ "$pass" = warm ] && [ $(( $(date +%s) - t_call )) -ge "${WARM_UNTIL_S:-420}" ]; then break 2; fi
+        name=solution-w$(safe_name "$w")-$pass
+        python -m bench solution --worlds "$w" "$@" --out "$OUT/$name.json" 2>&1 | tee "$OUT/$name.log" | tail -2
+      done
+    done
+    ;;
   compare)
     # bash docs/gpu_run.sh compare SETTING ARM [ARM...]: each arm's 10 seeds in one program, one
     # report per arm (merged later with eval.compare --merge); STEPS (default 10000) sets the budget.
-    # After every arm, everything so far is copied out as one archive, $OUT/results-SETTING.tgz.
+    # After every arm, everything so far is copied out as one archive, $OUT/results-SETTING.tgz
+    # (SETTING through safe_name: 40,5,0.6 -> results-40_5_0.6.tgz).
     shift; setting=$1; shift
     IFS=, read -r n c lam <<< "$setting"; tag="n$n-k$c-lam$lam"
     for spec in "$@"; do
@@ -134,6 +155,6 @@ case "$1" in
     tar czf "$OUT/report.tgz" "$RUNS/report" "$RUNS/logs"
     ;;
   *)
-    echo "unknown step '$1': allowed bench, scale, solution, compare, paper, merge" >&2; exit 2
+    echo "unknown step '$1': allowed bench, scale, crossover, solution, worlds, compare, paper K, merge" >&2; exit 2
     ;;
 esac
