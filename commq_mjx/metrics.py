@@ -88,12 +88,36 @@ def path_efficiency(start, goal, path_length, arrived, goal_radius):
     return np.where(ok, straight / np.maximum(np.asarray(path_length), 1e-6), np.nan)
 
 
+def stays_from(values, threshold: float) -> int | None:
+    """The index of the first evaluation after which `values` stay >= `threshold` to the end of
+    the curve (None when the last one is below it): "solved and stays solved"."""
+    v = np.asarray(values, float)
+    below = np.flatnonzero(~(v >= threshold))  # NaN counts as below
+    if len(v) == 0 or (len(below) and below[-1] == len(v) - 1):
+        return None
+    return int(below[-1] + 1) if len(below) else 0
+
+
+def flattened(values, k: int, tol: float) -> bool:
+    """The stop rule `loop.stop flat` applies per seed: the last `k` greedy evaluations lie within
+    `tol` of each other and of the best of `values` (so a curve still rising, or fallen from a
+    higher level, has not flattened)."""
+    v = np.asarray(values, float)
+    if len(v) < k or not np.isfinite(v[-k:]).all():
+        return False
+    last = v[-k:]
+    return bool(last.max() - last.min() <= tol + 1e-12 and np.nanmax(v) - last.min() <= tol + 1e-12)
+
+
 def convergence(values, steps, plateau_frac: float = 0.2, level: float = 0.9) -> dict:
     """Convergence of a learning curve (greedy evaluations `values` at training `steps`).
 
     plateau: the mean of the last `plateau_frac` of the evaluations (at least one);
-    steps_to_convergence: the first step at which the curve has covered `level` (90 %) of the way
-      from its first value to that plateau (None when it never rises, or falls, toward it);
+    steps_to_convergence: the first step from which the curve stays, to the end of the run, at
+      least `level` (90 %) of the way from its first value to that plateau (None when it never
+      rises, or falls, toward it): a curve that touches the level and falls back has not converged
+      there;
+    first_touch: the first step at which the curve reaches that level at all;
     auc: the curve's time-average, the trapezoid area over the training steps divided by their span;
     spread_last: max - min of the evaluations in the last `plateau_frac` of the training steps (at
       least two evaluations): a learner that solves and then forgets has a large spread.
@@ -103,21 +127,23 @@ def convergence(values, steps, plateau_frac: float = 0.2, level: float = 0.9) ->
     ok = np.isfinite(v)
     v, s = v[ok], s[ok]
     if len(v) < 2:
-        return {"plateau": float(v[-1]) if len(v) else None, "steps_to_convergence": None, "auc": None,
-                "spread_last": None}
+        return {"plateau": float(v[-1]) if len(v) else None, "steps_to_convergence": None, "first_touch": None,
+                "auc": None, "spread_last": None}
     late = s >= s[-1] - plateau_frac * (s[-1] - s[0]) - 1e-9
     late[-2:] = True
     spread = float(v[late].max() - v[late].min())
     tail = max(1, int(round(plateau_frac * len(v))))
     plateau = float(v[-tail:].mean())
     rise = plateau - v[0]
-    if abs(rise) < 1e-9:
-        first = None
-    else:
-        reached = (v - v[0]) / rise >= level
-        first = int(s[np.argmax(reached)]) if reached.any() else None
+    first = touch = None
+    if abs(rise) >= 1e-9:
+        progress = (v - v[0]) / rise
+        stays = stays_from(progress, level)
+        first = None if stays is None else int(s[stays])
+        touch = int(s[np.argmax(progress >= level)]) if (progress >= level).any() else None
     auc = float(np.trapezoid(v, s) / (s[-1] - s[0]))
-    return {"plateau": plateau, "steps_to_convergence": first, "auc": auc, "spread_last": spread}
+    return {"plateau": plateau, "steps_to_convergence": first, "first_touch": touch, "auc": auc,
+            "spread_last": spread}
 
 
 # ----------------------------------------------------------------------------- the table

@@ -348,6 +348,9 @@ def test_convergence_finds_a_plateau_at_40_percent():
     assert 3000 <= c["steps_to_convergence"] <= 4000 and c["plateau"] == pytest.approx(0.9, abs=0.01)
     assert c["auc"] == pytest.approx(np.trapezoid(curve, steps) / 10000, abs=0.01)
     assert convergence([0.5] * 10, range(10))["steps_to_convergence"] is None  # nothing to converge to
+    dip = [0.0, 0.95, 0.2, 0.92, 0.95, 0.96, 0.95]  # touches 90 % early, falls back, stays from 300
+    c = convergence(dip, [0, 100, 200, 300, 400, 500, 600])
+    assert c["first_touch"] == 100 and c["steps_to_convergence"] == 300
     late = np.minimum(steps / 9500.0, 1.0)
     assert convergence(late, steps)["steps_to_convergence"] >= 8000  # a late rise is found late
 
@@ -399,7 +402,14 @@ def test_time_to_solution_reads_the_mean_curve_and_never_counts_a_decline():
     # never reaching the target: 90 % of the way to the plateau (mean of the last 20 %, here the last point)
     mid = curve({0: [0.0], 100: [0.2], 200: [0.5], 300: [0.55], 400: [0.6]})
     p = solution_point(mid, 0.95)
-    assert p["reached"] == "90 % of the plateau" and p["at_step"] == 300
+    assert p["reached"] == "90 % of the plateau to the end" and p["at_step"] == 300
+    # touching the target and falling back is not a solution there; the first touch is kept beside
+    dip = curve({0: [0.0], 100: [0.96], 200: [0.7], 300: [0.97], 400: [0.99]})
+    p = solution_point(dip, 0.95)
+    assert p["at_step"] == 300 and p["first_touch_step"] == 100 and p["wall_s_to_solution"] == 60.0
+    assert p["reached"] == "success >= 0.95 to the end"
+    fell = solution_point(curve({0: [0.0], 100: [0.96], 200: [0.5]}), 0.95)  # ends below: its own plateau only
+    assert fell["reached"] == "90 % of the plateau to the end" and fell["first_touch_step"] == 100
     for flat_or_down in ({0: [0.5], 100: [0.4], 200: [0.2], 300: [0.1], 400: [0.1]},
                          {0: [0.0], 100: [0.0], 200: [0.02], 300: [0.02], 400: [0.02]}):
         p = solution_point(curve(flat_or_down), 0.95)

@@ -49,24 +49,30 @@ class SolutionBench:
 
 
 def solution_point(curve: list[dict], target: float, min_rise: float = 0.05) -> dict:
-    """Where a run's greedy curve (curve.jsonl rows, one per (step, seed)) first reaches a
-    solution: the mean success over the seeds at each evaluation step, the first step at which it
-    is >= `target`; else, if the curve rises by at least `min_rise` to its plateau, the first step
-    90 % of the way there (`metrics.convergence`); else none. `wall_s` is the time since launch
-    where the curve has it (`time/since_launch_s`), else since training began; compilation and every
-    greedy evaluation before it are included."""
+    """Where a run's greedy curve (curve.jsonl rows, one per (step, seed)) is solved and stays
+    solved: the mean success over the seeds at each evaluation step, the first step from which
+    it stays >= `target` to the end of the run; else, if the curve rises by at least `min_rise` to
+    its plateau, the first step from which it stays 90 % of the way there
+    (`metrics.convergence`); else none. The first evaluation at >= `target` at all is kept beside
+    it (`first_touch_*`): a curve that touches the target and falls back is not solved there.
+    `wall_s` is the time since launch where the curve has it (`time/since_launch_s`), else since
+    training began; compilation and every greedy evaluation before it are included."""
     steps = sorted({r["train/env_steps"] for r in curve})
     mean = [float(np.mean([r["eval/success_rate"] for r in curve if r["train/env_steps"] == s])) for s in steps]
     key = "time/since_launch_s" if all("time/since_launch_s" in r for r in curve) else "time/wall_s"
     wall = [max(r[key] for r in curve if r["train/env_steps"] == s) for s in steps]
     conv = metrics.convergence(mean, steps)
     out = {"curve_steps": steps, "curve_success": mean, "curve_wall_s": wall, "plateau_success": conv["plateau"],
-           "reached": "never", "at_step": None, "wall_s_to_solution": None, "success_there": None}
-    hit = next((i for i, m in enumerate(mean) if m >= target), None)
-    how = f"success >= {target}"
+           "reached": "never", "at_step": None, "wall_s_to_solution": None, "success_there": None,
+           "first_touch_step": None, "first_touch_wall_s": None}
+    touch = next((i for i, m in enumerate(mean) if m >= target), None)
+    if touch is not None:
+        out.update(first_touch_step=steps[touch], first_touch_wall_s=wall[touch])
+    hit = metrics.stays_from(mean, target)
+    how = f"success >= {target} to the end"
     rises = conv["plateau"] is not None and conv["plateau"] - mean[0] >= min_rise
     if hit is None and rises and conv["steps_to_convergence"] is not None:
-        hit, how = steps.index(conv["steps_to_convergence"]), "90 % of the plateau"
+        hit, how = steps.index(conv["steps_to_convergence"]), "90 % of the plateau to the end"
     if hit is not None:
         out.update(reached=how, at_step=steps[hit], wall_s_to_solution=wall[hit], success_there=mean[hit])
     return out
@@ -111,6 +117,8 @@ def run_solution(args, train: Callable) -> list[dict]:
           f"{args.seeds} seeds x {args.worlds} worlds: " + (
               f"{point['reached']} (mean success {point['success_there']:.2f}) at step {point['at_step']}, "
               f"{point['wall_s_to_solution']:.1f} s after launch" if hit else "no solution reached")
+          + (f" (first at >= {args.target} at step {point['first_touch_step']}, {point['first_touch_wall_s']:.1f} s)"
+             if point["first_touch_step"] is not None and point["first_touch_step"] != point["at_step"] else "")
           + f"; plateau {point['plateau_success']:.2f}; whole run {total:.1f} s; launch -> first training step "
           f"{row['launch_to_first_step_s']:.1f} s, of it compiling the chunk {row['compile_s']:.1f} s", flush=True)
     return [row]
