@@ -146,6 +146,20 @@ def statistics(results: dict[str, list[dict]], pairs) -> dict:
     return {"table": table, "tests": tests, "p_floor": floors, "best": best_arms(table)}
 
 
+def _longest_budget(st: dict, aware: str, base: str) -> tuple[str, str]:
+    """The tested pair of these two arms in a setting's statistics: the pair itself, or, in a
+    merged report that ran them at several budgets (columns ARM@STEPS), the pair at the longest
+    budget both ran at."""
+    if f"{aware} vs {base}" in st.get("p_floor", {}):
+        return aware, base
+    found = []
+    for key in st.get("p_floor", {}):
+        a, b = key.split(" vs ")
+        if a.split("@")[0] == aware and b.split("@")[0] == base and "@" in a:
+            found.append((int(a.split("@")[1]), a, b))
+    return max(found)[1:] if found else (aware, base)
+
+
 def claims(found: dict[str, dict], claims_table, pairs: dict, expected: dict | None = None) -> list[dict]:
     """The paper's claims, one row per (claim, setting, pair): the community-aware arm against its
     baseline on the claim's metric. `found`: setting tag -> its statistics; `claims_table`:
@@ -162,8 +176,9 @@ def claims(found: dict[str, dict], claims_table, pairs: dict, expected: dict | N
     for claim, m in claims_table:
         for tag in tags:
             st = found.get(tag)
-            for (aware, base), family in pairs.items():
-                wanted = expected is not None and (aware, base) in expected.get(tag, ())
+            for (plain_aware, plain_base), family in pairs.items():
+                wanted = expected is not None and (plain_aware, plain_base) in expected.get(tag, ())
+                aware, base = _longest_budget(st, plain_aware, plain_base) if st else (plain_aware, plain_base)
                 test = st["tests"].get(f"{aware} vs {base}: {m}") if st else None
                 if test is None and not wanted:
                     continue
@@ -189,25 +204,30 @@ def claims(found: dict[str, dict], claims_table, pairs: dict, expected: dict | N
     return rows
 
 
+def curve_statistics(curve: dict, learns: bool = True) -> dict:
+    """The table's learning-curve statistics of one seed's greedy curve (a report's "curve": its
+    env_steps and eval/<metric> lists): steps to 90 % of the greedy-success and r_ind plateaus
+    (from where the curve stays there), each curve's AUC, plateau and the spread of its last 20 %;
+    for a policy that learns nothing not those it learns, it converges at 0."""
+    steps = list(curve.get("env_steps") or [])
+    curves: dict[str, dict] = {}  # curve metric -> its convergence()
+    res = {}
+    for m in (m for m in M.METRICS if m.of_curve):
+        of = m.reduce.of
+        if of not in curves:
+            curves[of] = M.convergence(curve.get(f"eval/{of}") or [None] * len(steps), steps)  # None: not logged
+        res[m.name] = None if m.reduce.learned and not learns else curves[of][m.reduce.statistic]
+    return res
+
+
 def convergence_of(run_dir: str, seeds: list[int], learns: bool = True) -> list[dict]:
-    """Per seed: the table's learning-curve statistics (`metrics.Convergence`: steps to 90 % of
-    the greedy-success and r_ind plateaus, each curve's AUC, plateau and the spread of its last
-    20 %; for a policy that learns nothing not those it learns, it converges at 0) and the curve."""
+    """Per seed: `curve_statistics` of its greedy curve, and the curve (with the wall clock at each
+    of its points, compilation included)."""
     rows = read_metrics(os.path.join(run_dir, CURVE_FILE))
-    stats = [m for m in M.METRICS if m.of_curve]
     out = []
     for seed in seeds:
         mine = sorted((r for r in rows if r["seed"] == seed), key=lambda r: r["train/env_steps"])
-        steps = [r["train/env_steps"] for r in mine]
-        curves: dict[str, dict] = {}  # curve metric -> its convergence()
-        res = {}
-        for m in stats:
-            of = m.reduce.of
-            if of not in curves:
-                curves[of] = M.convergence([r.get(f"eval/{of}") for r in mine], steps)  # None: not logged
-            res[m.name] = None if m.reduce.learned and not learns else curves[of][m.reduce.statistic]
-        # the greedy curve and the wall clock at each of its points (compilation included)
-        res["curve"] = {"env_steps": steps, **{k: [r.get(k) for r in mine] for k in mine[0]
-                                               if k.startswith(("eval/", "time/"))}} if mine else {}
-        out.append(res)
+        curve = {"env_steps": [r["train/env_steps"] for r in mine],
+                 **{k: [r.get(k) for r in mine] for k in mine[0] if k.startswith(("eval/", "time/"))}} if mine else {}
+        out.append({**curve_statistics(curve, learns), "curve": curve})
     return out

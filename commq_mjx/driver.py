@@ -180,7 +180,7 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
             finally:
                 trainer.stop()
         if trainer.primary:
-            write_summary(run_dir, run, trainer.startup)
+            write_summary(run_dir, run, trainer.startup, trainer.ended)
     finally:
         if lock is not None:
             lock.release()
@@ -245,6 +245,8 @@ class _Trainer:
         self.steps, self.saved = reached or 0, reached
         self.where = self.ckpt = self.tb = self.log = self.bar = None
         self.line_open = False  # the "compiling..." line awaits its time
+        self.ended = None  # (what ended the run: "flat" or "budget", the step)
+        self.greedy: dict[int, list[tuple[int, float]]] = {s: [] for s in self.seeds}  # (step, success)
         self.last: list[dict] = [{} for _ in self.seeds]
         self.finished: list[dict] = [{} for _ in self.seeds]  # the last chunk that finished episodes
         self.env, self.agent = training.build(run)
@@ -273,6 +275,11 @@ class _Trainer:
         if self.reached is not None and self.primary:
             for path in (metrics_path, self.curve.path):
                 trim_metrics(path, self.reached)
+        kept = os.path.join(self.run_dir, CURVE_FILE)  # every process: the stop rule must agree across them
+        if self.reached is not None and os.path.isfile(kept):  # it reads the evaluations made before the resume
+            for r in read_metrics(kept):
+                if r.get("seed") in self.greedy and r["train/env_steps"] <= self.reached:
+                    self.greedy[r["seed"]].append((r["train/env_steps"], r.get("eval/success_rate")))
         if self.primary:
             write_text_atomic(os.path.join(out_dir, CONFIG_FILE), dump_yaml(self.run))
         self._compile()
@@ -338,8 +345,24 @@ class _Trainer:
             if self.agent.exploration == "epsilon-greedy":
                 shown["eps"] = f"{self.last[0]['train/epsilon']:.2f}"
             self.bar.set_postfix(shown, refresh=False)
-            if self.steps % loop.checkpoint_every == 0 or self.steps >= loop.steps:
+            flat = self.curve.due(self.steps) and self._flat()
+            if self.steps % loop.checkpoint_every == 0 or self.steps >= loop.steps or flat:
                 self._save()
+            if flat:
+                self.ended = ("flat", self.steps)
+                tqdm.write(f"every seed's greedy success has flattened at step {self.steps} (loop.stop flat: the "
+                           f"last {loop.flat_evals} evaluations within {loop.flat_tol:g}): stopping before "
+                           f"loop.steps={loop.steps}", file=sys.stderr)
+                break
+        else:
+            self.ended = ("budget", self.steps)
+
+    def _flat(self) -> bool:
+        """loop.stop flat: every seed's greedy success has flattened since exploration ended."""
+        loop = self.run.loop
+        if loop.stop != "flat" or self.steps < (self.run.learner.eps_decay_steps or 0):
+            return False
+        return all(M.flattened([v for _, v in self.greedy[s]], loop.flat_evals, loop.flat_tol) for s in self.seeds)
 
     def _log(self, host: dict) -> None:
         steps, loop = self.steps, self.run.loop
@@ -358,6 +381,7 @@ class _Trainer:
         agent_states = self.carry.agent if agent_states is None else agent_states
         for row in self.curve(agent_states, steps, self.seeds):
             self.tb.write(row["seed"], row, steps)
+            self.greedy[row["seed"]].append((steps, row.get("eval/success_rate")))
 
     def _save(self) -> None:
         from commq_mjx import training
@@ -445,9 +469,12 @@ def summary(run_dir: str, run: RunConfig) -> dict:
             "greedy_episodes": run.loop.eval_episodes, "seeds": seeds}
 
 
-def write_summary(run_dir: str, run: RunConfig, startup: dict | None = None) -> None:
-    """summary.json; `startup`: this invocation's start-up timings (a resumed run's are its own)."""
+def write_summary(run_dir: str, run: RunConfig, startup: dict | None = None, ended: tuple | None = None) -> None:
+    """summary.json; `startup`: this invocation's start-up timings (a resumed run's are its own);
+    `ended`: what ended the run ("flat": loop.stop's rule, or "budget": loop.steps) and the step."""
     s = summary(run_dir, run) | ({"startup": startup} if startup else {})
+    if ended is not None:
+        s["stop"] = {"rule": run.loop.stop, "ended_by": ended[0], "at_step": ended[1], "max_steps": run.loop.steps}
     write_text_atomic(os.path.join(run_dir, SUMMARY_FILE), json.dumps(s, indent=1) + "\n")
 
 

@@ -32,7 +32,7 @@ import yaml
 
 from commq_mjx import agents, cli, devices
 from commq_mjx.checkpoint import CheckpointError, RunCheckpoints, write_text_atomic
-from commq_mjx.comparison import convergence_of
+from commq_mjx.comparison import convergence_of, curve_statistics
 from commq_mjx.config import (
     INT32_MAX,
     RECORDING,
@@ -58,7 +58,7 @@ from commq_mjx.experiments import (
     QUICK_EPISODES,
     fixed_policy_loop,
 )
-from commq_mjx.runs import CURVE_FILE, RunError, check_output_dir, read_metrics, stored_run
+from commq_mjx.runs import CURVE_FILE, SUMMARY_FILE, RunError, check_output_dir, read_metrics, stored_run
 from commq_mjx.version import code_version
 
 from . import plan as device_plan
@@ -236,10 +236,21 @@ def _finished(run: RunConfig, run_dir: str) -> bool:
     try:
         stored, meta = stored_run(run_dir)
         with RunCheckpoints(run_dir, create=False) as ck:
-            done = ck.latest_step() == run.loop.steps
+            latest = ck.latest_step()
+        done = latest == run.loop.steps or (run.loop.stop == "flat" and stop_of(run_dir).get("at_step") == latest)
     except (RunError, CheckpointError, KeyError):
         return False
     return done and not differing(identity(stored), run, ignore=RECORDING)
+
+
+def stop_of(run_dir: str) -> dict:
+    """What ended the run in `run_dir` (summary.json's "stop": rule, ended_by, at_step,
+    max_steps); {} for a run that has not recorded it."""
+    try:
+        with open(os.path.join(run_dir, SUMMARY_FILE)) as f:
+            return json.load(f).get("stop") or {}
+    except (OSError, ValueError):
+        return {}
 
 
 def train_or_reuse(run: RunConfig, run_dir: str) -> bool:
@@ -321,12 +332,22 @@ def write_setting(plan: Plan, tag: str, results: dict, out: str, status: str, wa
     header = (f"# Comparison {tag}{status}\n\n{budget}. This invocation ran on {device} for {wall:.0f} s: "
               + "; ".join(f"{k} {', '.join(v)}" for k, v in what.items()) + ". Arms (overrides of the run config): "
               + "; ".join(f"**{a}** {json.dumps(plan.arms[a])}" for a in results) + "\n\n")
+    dirs = {a: plan.settings[tag][a][1] for a in results}
     record = {"setting": tag, "budget": budget, "arms": {a: plan.arms[a] for a in results},
               "run_config": identity(run0), "steps": steps, "episodes": plan.args.episodes, "device": device,
-              "devices": {a: device for a in results}, "wall_s": wall, "done": done,
+              "devices": {a: device for a in results}, "commits": {a: _trained_by(d) for a, d in dirs.items()},
+              "stops": {a: stop_of(d) for a, d in dirs.items()}, "wall_s": wall, "done": done,
               "runs": _without_curves(results),
               "curves": {a: [r.get("curve") for r in rs] for a, rs in results.items()}}
     return write_report(out, header, record, results, plan.pairs)
+
+
+def _trained_by(run_dir: str) -> str | None:
+    """The code version that trained the run's checkpoint (`version.code_version`)."""
+    try:
+        return stored_run(run_dir)[1].get("code_version")
+    except (RunError, CheckpointError, KeyError):
+        return None
 
 
 def _steps_text(steps: dict, arms: dict) -> str:
@@ -390,13 +411,36 @@ def _parse(argv: list[str]) -> tuple[CompareArgs, dict]:
     return dataclasses.replace(args, run=validate(args.run)), file_arms
 
 
+def budget_name(arm: str, steps) -> str:
+    """An arm's name in a merged report where the same arm was run at several budgets."""
+    return f"{arm}@{steps}"
+
+
+def base_arm(name: str) -> str:
+    """The arm of a report's column name (`budget_name`'s inverse)."""
+    return name.split("@", 1)[0]
+
+
+def _provenance(path: str) -> dict:
+    """provenance.json beside a report: what a report written before the report recorded it
+    says of itself (device, commit), given when it was brought into the project."""
+    side = os.path.join(os.path.dirname(path), "provenance.json")
+    if not os.path.isfile(side):
+        return {}
+    with open(side) as f:
+        return json.load(f)
+
+
 def _read_reports(folders: tuple[str, ...]) -> tuple[dict[str, dict], dict[str, dict]]:
     """(per setting tag the runs, curves and arms of every comparison.json under `folders`; per
-    setting the generalisation.json rows). An arm held by several reports is kept once: the copy
-    with more seeds, else the later one (in the order of `folders`, then of the paths within
-    one); a warning line says which, and the setting records it."""
+    setting the generalisation.json rows). An arm run at several budgets is one column per
+    budget, named ARM@STEPS (`budget_name`), never one replacing the other. An arm held by several
+    reports at one budget is kept once: the copy with more seeds, else the later one (in the
+    order of `folders`, then of the paths within one); a warning line says which, and the setting
+    records it."""
     settings: dict[str, dict] = {}
     general: dict[str, dict] = {}
+    entries: dict[str, dict[tuple[str, int], dict]] = {}  # tag -> (arm, steps) -> what one report holds of it
     for folder in folders:
         found = sorted(os.path.join(r, n) for r, _, files in os.walk(folder) for n in files
                        if n in ("comparison.json", "generalisation.json"))
@@ -413,33 +457,60 @@ def _read_reports(folders: tuple[str, ...]) -> tuple[dict[str, dict], dict[str, 
                 g["arms"].update(rec.get("arms", {}))
                 g["sources"].append(path)
                 continue
-            s = settings.setdefault(tag, {"runs": {}, "curves": {}, "arms": {}, "steps": {}, "devices": {},
-                                          "budget": rec["budget"], "sources": [], "from": {}, "duplicates": [],
-                                          "max_steps": -1, "episodes": rec.get("episodes")})
+            s = settings.setdefault(tag, {"budget": rec["budget"], "sources": [], "duplicates": [], "max_steps": -1,
+                                          "episodes": rec.get("episodes")})
             steps = rec.get("run_config", {}).get("loop", {}).get("steps", 0)
             if steps > s["max_steps"]:  # the budget line of the longest-trained arm (a fixed policy runs one chunk)
                 s["budget"], s["max_steps"] = rec["budget"], steps
+            prov = _provenance(path)
+            mine = entries.setdefault(tag, {})
             for arm, runs in rec["runs"].items():
-                if arm in s["runs"]:
-                    old = s["from"][arm]
-                    keep = len(runs) >= len(s["runs"][arm])
-                    why = "more seeds" if len(runs) != len(s["runs"][arm]) else "the later one given"
-                    kept, dropped = (path, old) if keep else (old, path)
-                    n_kept, n_dropped = (len(runs), len(s["runs"][arm])) if keep else (len(s["runs"][arm]), len(runs))
-                    s["duplicates"].append({"arm": arm, "kept": kept, "dropped": dropped, "why": why})
-                    print(f"warning: {tag} {arm} is in more than one report: kept {kept} ({n_kept} seeds) over "
-                          f"{dropped} ({n_dropped} seeds): {why}", file=sys.stderr)
+                n = (rec.get("steps") or {}).get(arm, steps)
+                new = {"runs": runs, "path": path, "arm": rec["arms"][arm],
+                       "curves": _with_clock(rec["curves"][arm], [r.get("seed") for r in runs], path,
+                                             len(rec["runs"]) == 1),
+                       "device": (rec.get("devices") or {}).get(arm, rec.get("device") or prov.get("device")),
+                       "commit": (rec.get("commits") or {}).get(arm, prov.get("commit")),
+                       "stop": (rec.get("stops") or {}).get(arm, {})}
+                old = mine.get((arm, n))
+                if old is not None:
+                    keep = len(runs) >= len(old["runs"])
+                    why = "more seeds" if len(runs) != len(old["runs"]) else "the later one given"
+                    kept, dropped = (new, old) if keep else (old, new)
+                    s["duplicates"].append({"arm": arm, "kept": kept["path"], "dropped": dropped["path"], "why": why})
+                    print(f"warning: {tag} {arm} at {n} steps is in more than one report: kept {kept['path']} "
+                          f"({len(kept['runs'])} seeds) over {dropped['path']} ({len(dropped['runs'])} seeds): {why}",
+                          file=sys.stderr)
                     if not keep:
                         continue
-                s["runs"][arm] = runs
-                s["curves"][arm] = _with_clock(rec["curves"][arm], [r.get("seed") for r in runs], path,
-                                               len(rec["runs"]) == 1)
-                s["arms"][arm] = rec["arms"][arm]
-                s["steps"][arm] = (rec.get("steps") or {}).get(arm, steps)
-                s["devices"][arm] = (rec.get("devices") or {}).get(arm, rec.get("device"))
-                s["from"][arm] = path
+                mine[(arm, n)] = new
             s["sources"].append(path)
+    for tag, mine in entries.items():
+        s = settings[tag]
+        budgets: dict[str, set] = {}
+        for arm, n in mine:
+            budgets.setdefault(arm, set()).add(n)
+        s["names"] = {}
+        for key in ("runs", "curves", "arms", "steps", "devices", "commits", "stops", "from"):
+            s[key] = {}
+        for (arm, n), e in sorted(mine.items(), key=lambda kv: (list(budgets).index(kv[0][0]), kv[0][1])):
+            name = budget_name(arm, n) if len(budgets[arm]) > 1 else arm
+            s["names"][(arm, n)] = name
+            s["runs"][name], s["curves"][name], s["arms"][name] = e["runs"], e["curves"], e["arm"]
+            s["steps"][name], s["devices"][name], s["commits"][name] = n, e["device"], e["commit"]
+            s["stops"][name], s["from"][name] = e["stop"], e["path"]
     return settings, general
+
+
+def budget_pairs(pairs, names: dict[tuple[str, int], str]) -> tuple[tuple[str, str], ...]:
+    """`pairs` of arms over the columns of a merged setting (`names`: (arm, steps) -> column):
+    each pair once per budget at which both of its arms ran, never across budgets."""
+    out = []
+    for a, b in pairs:
+        for (arm, n), name in names.items():
+            if arm == a and (b, n) in names:
+                out.append((name, names[(b, n)]))
+    return tuple(out)
 
 
 def _with_clock(curves: list, seeds: list, path: str, alone: bool) -> list:
@@ -466,9 +537,14 @@ def merge_reports(folders: tuple[str, ...], out: str, pairs=PAIRS, expected: dic
     summary.md across them (with `expected`: setting -> pairs, the claims' rows not run), and
     generalisation.md from the generalisation.json files."""
     settings, general = _read_reports(folders)
-    found = {}
+    found, every_pair = {}, list(pairs)
     for tag, s in settings.items():
-        results = {a: [{**r, "curve": c} for r, c in zip(s["runs"][a], s["curves"][a])] for a in s["runs"]}
+        fixed = fixed_arms(s["arms"])
+        # the curve statistics anew from the curves: a report of an earlier version counted them otherwise
+        results = {a: [{**r, **(curve_statistics(c, a not in fixed) if c else {}), "curve": c}
+                       for r, c in zip(s["runs"][a], s["curves"][a])] for a in s["runs"]}
+        tested = budget_pairs(pairs, s["names"])
+        every_pair += [p for p in tested if p not in every_pair]
         devices = {d: [a for a, x in s["devices"].items() if x == d] for d in dict.fromkeys(s["devices"].values())}
         ran = "; ".join(f"{d or 'an unnamed device'} ({', '.join(a)})" for d, a in devices.items())
         dup = "".join(f" {d['arm']} was in several reports: kept {d['kept']} ({d['why']})." for d in s["duplicates"])
@@ -477,11 +553,11 @@ def merge_reports(folders: tuple[str, ...], out: str, pairs=PAIRS, expected: dic
                                                                        for a, v in s["arms"].items()) + "\n\n")
         record = {"setting": tag, "budget": s["budget"], "arms": s["arms"], "steps": s["steps"],
                   "episodes": s["episodes"], "device": next(iter(devices), None), "devices": s["devices"],
-                  "runs": s["runs"], "curves": s["curves"], "merged_from": s["sources"],
-                  "merge_duplicates": s["duplicates"]}
-        found[tag] = write_report(report_dir(out, tag, settings), header, record, results, pairs)
+                  "commits": s["commits"], "stops": s["stops"], "runs": s["runs"], "curves": s["curves"],
+                  "merged_from": s["from"], "merge_sources": s["sources"], "merge_duplicates": s["duplicates"]}
+        found[tag] = write_report(report_dir(out, tag, settings), header, record, results, tested)
     if len(found) > 1 or expected:
-        write_summary(out, pairs, found, expected=expected, missing_note=missing_note)
+        write_summary(out, tuple(every_pair), found, expected=expected, missing_note=missing_note)
     if general:
         write_generalisation(out, general)
     return found

@@ -101,10 +101,65 @@ def headline(stats: dict, arms: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def markdown(stats: dict, arms: list[str], figures=FIGURES) -> str:
-    """The report of one setting: the headline, the figures, every metric per arm, every pair's tests."""
+# An arm whose greedy success moves by more than this over the last 20 % of its training (the mean
+# over seeds of `spread_last20_success`) is flagged "not converged": its budget was not enough.
+CONVERGED_SPREAD = 0.1
+
+
+def _commit(version) -> str:
+    """The commit of a `code_version` line ("commq_mjx 0.2.0 (0d84548)" -> 0d84548), else the line."""
+    if not version:
+        return "not recorded"
+    v = str(version)
+    return v[v.index("(") + 1:v.index(")")] if "(" in v and ")" in v else v
+
+
+def _ended(stop: dict, steps) -> str:
+    if not stop:
+        return f"budget ({steps}; no stop rule recorded)"
+    if stop.get("ended_by") == "flat":
+        return f"flat at step {stop['at_step']} (of at most {stop.get('max_steps', steps)})"
+    return f"budget ({stop.get('at_step', steps)}; rule {stop.get('rule', 'budget')})"
+
+
+def converged(spread) -> bool | None:
+    """Whether an arm's mean spread of the last 20 % is within `CONVERGED_SPREAD` (None: unknown)."""
+    return None if spread is None else spread <= CONVERGED_SPREAD
+
+
+def arms_table(record: dict, stats: dict, arms: list[str]) -> str:
+    """One row per arm: its training steps, what ended its training, the device and commit it ran
+    at, and whether its greedy curve had flattened (the spread of its last 20 %)."""
+    fixed = fixed_arms(record.get("arms", {}))
+    lines = ["## Arms", "",
+             f"Spread: max − min of each seed's greedy success over the last 20 % of its training, mean over seeds; "
+             f"an arm above {CONVERGED_SPREAD:g} is **not converged** (its budget was not enough).", "",
+             "| arm | steps | ended by | device | commit | seeds | spread of the last 20 % | converged |",
+             "|---|---|---|---|---|---|---|---|"]
+    spread = stats["table"].get("spread_last20_success", {})
+    for a in arms:
+        steps = (record.get("steps") or {}).get(a)
+        sp = (spread.get(a) or {}).get("mean")
+        if a in fixed:
+            ended, conv = "one chunk (a fixed policy)", "— (learns nothing)"
+        else:
+            ended = _ended((record.get("stops") or {}).get(a) or {}, steps)
+            c = converged(sp)
+            conv = "n/a" if c is None else "yes" if c else "**not converged**"
+        lines.append(f"| {a} | {steps} | {ended} | {(record.get('devices') or {}).get(a) or 'not recorded'} | "
+                     f"{_commit((record.get('commits') or {}).get(a))} | {stats['table']['success_rate'][a]['n']} | "
+                     f"{_num(sp)} | {conv} |")
+    return "\n".join(lines) + "\n"
+
+
+def markdown(stats: dict, arms: list[str], figures=FIGURES, record: dict | None = None) -> str:
+    """The report of one setting: the headline, the arms (budgets, stops, provenance,
+    convergence), the figures, every metric per arm, every pair's tests."""
     table, tests = stats["table"], stats["tests"]
-    lines = [headline(stats, arms), "## Figures", ""]
+    lines = [headline(stats, arms)]
+    if record is not None:
+        lines += [arms_table(record, stats, arms)]
+    lines += ["## Figures", ""]
     lines += [f"- [{f}]({f})" for f in figures]
     lines += ["", "## Every metric", "",
               "| metric | " + " | ".join(arms) + " |", "|---|" + "---|" * len(arms)]
@@ -148,7 +203,7 @@ def write_report(out: str, header: str, record: dict, results: dict[str, list[di
         drawn.append("success_wallclock.png")
     elif os.path.exists(clock):
         os.remove(clock)  # an earlier report's, of other curves
-    write_text_atomic(os.path.join(out, "comparison.md"), header + markdown(stats, list(results), drawn))
+    write_text_atomic(os.path.join(out, "comparison.md"), header + markdown(stats, list(results), drawn, record))
     write_text_atomic(os.path.join(out, "comparison.json"), json.dumps({**record, **stats}, indent=1, default=str))
     return stats
 

@@ -56,6 +56,39 @@ def test_resume_equals_uninterrupted(tmp_path):
     assert ra == rb
 
 
+def test_flat_stop_rule_ends_the_run_where_every_seed_flattened_and_resume_goes_on(tmp_path):
+    """loop.stop flat ends the run at the first greedy evaluation, from the end of exploration on,
+    at which every seed's last flat_evals evaluations agree (a tolerance of 1.0 accepts any two),
+    saves a checkpoint there (not a multiple of checkpoint_every) and says so in summary.json; a
+    comparison takes it as finished; resumed with the budget rule it goes on to loop.steps."""
+    from eval.compare import _finished
+
+    out = tmp_path / "flat"
+    run, _ = train_tiny(out, **{"loop.num_seeds": 2, "loop.steps": 300, "loop.eval_every": 50,
+                                "loop.eval_episodes": 2, "learner.eps_decay_steps": 120, "loop.stop": "flat",
+                                "loop.flat_evals": 2, "loop.flat_tol": 1.0})
+    stop = driver.read_summary(str(out))["stop"]
+    assert stop == {"rule": "flat", "ended_by": "flat", "at_step": 150, "max_steps": 300}
+    with RunCheckpoints(str(out), create=False) as ck:
+        assert ck.latest_step() == 150
+    assert max(r["train/env_steps"] for r in rows(out)) == 150 and _finished(run, str(out))
+    assert not _finished(run.replace(**{"loop.stop": "budget"}), str(out))  # a budget run of 300 is not done
+    driver.train(run.replace(**{"loop.stop": "budget"}), str(out), resume=True, progress=False)
+    assert driver.read_summary(str(out))["stop"] == {"rule": "budget", "ended_by": "budget", "at_step": 300,
+                                                     "max_steps": 300}
+
+
+def test_flat_rule_needs_agreeing_evaluations_near_the_best():
+    from commq_mjx.metrics import flattened
+
+    assert flattened([0.0, 0.9, 0.92, 0.91], 3, 0.05) and not flattened([0.9, 0.92], 3, 0.05)
+    assert not flattened([0.0, 0.5, 0.7, 0.9], 3, 0.05)  # still rising
+    assert not flattened([1.0, 0.8, 0.8, 0.8], 3, 0.05)  # flat, but below its best: it forgot
+    assert not flattened([0.9, None, 0.9, 0.9], 3, 0.05)
+    with pytest.raises(ValueError, match="loop.stop='flat' is invalid"):
+        tiny_run(**{"loop.stop": "flat", "loop.eval_every": 0})
+
+
 @pytest.mark.parametrize("agent", ["community", "dqn"])
 def test_seed_k_of_a_multi_seed_program_is_the_run_of_seed_k_alone(tmp_path, agent):
     """Three seeds in one compiled program; seed 1 of it equals a one-seed run with seed 1 (to

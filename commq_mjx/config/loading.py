@@ -157,7 +157,7 @@ def identity(run: RunConfig) -> dict:
 
 # Fields that may differ between a run and its resumption (they change how long it runs and what
 # it keeps, not what it learns step by step).
-RESUMABLE = ("loop.steps", "loop.checkpoint_every", "loop.keep")
+RESUMABLE = ("loop.steps", "loop.checkpoint_every", "loop.keep", "loop.stop", "loop.flat_evals", "loop.flat_tol")
 # Fields that change what a run records, not what it learns: a finished run that differs from
 # a requested one only in these (and loop.steps equal) is the same run.
 RECORDING = ("loop.checkpoint_every", "loop.keep")

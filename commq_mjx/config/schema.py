@@ -50,6 +50,7 @@ from commq_mjx.experiments import FULL_CONTROL
 from commq_mjx.geometry import Obstacle
 
 State = Literal["community", "independent"]
+StopRule = Literal["budget", "flat"]
 STATES = get_args(State)
 
 # The learners a run may name, each declared by its module (`agents.SPECS`, with their aliases):
@@ -162,9 +163,24 @@ class LoopConfig(Part):
     seed, learner and evaluation (drawn from `eval_layout_seed`)."""
     eval_layout_seed: int = 2_000_003
     """Seed of those held-out layouts (no training world is drawn from it)."""
+    stop: Annotated[StopRule, short("--stop")] = "budget"
+    """When the run ends. budget: at loop.steps. flat: as soon as every seed's greedy success has
+    flattened (its last flat_evals evaluations within flat_tol of each other and of the seed's
+    best), counted only from the end of exploration (learner.eps_decay_steps), else at
+    loop.steps, which is then the maximum; summary.json says which ended it and at what step.
+    flat needs eval_every > 0."""
+    flat_evals: int = 4
+    """With stop flat: how many consecutive greedy evaluations must agree."""
+    flat_tol: float = 0.05
+    """With stop flat: how far (in success rate) those evaluations may lie from each other and
+    from the seed's best."""
 
     def _check(self):
-        counts(self, ("num_worlds", "steps", "chunk", "checkpoint_every", "keep", "num_seeds", "eval_episodes"))
+        counts(self, ("num_worlds", "steps", "chunk", "checkpoint_every", "keep", "num_seeds", "eval_episodes",
+                      "flat_evals"))
+        one_of(self, "stop", get_args(StopRule))
+        require(is_number(self.flat_tol) and 0.0 <= self.flat_tol <= 1.0, "flat_tol", self.flat_tol,
+                "a success rate in [0, 1]")
         require(self.rollout_steps is None or (is_integer(self.rollout_steps) and self.rollout_steps >= 1),
                 "rollout_steps", self.rollout_steps, "None (the learner's default) or an integer >= 1")
         require(self.steps <= INT32_MAX, "steps", self.steps,

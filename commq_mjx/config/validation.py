@@ -39,6 +39,8 @@ def validate(run: RunConfig, device_count: int | None = None, memory: tuple[int,
     require(loop.checkpoint_every % loop.chunk == 0, "checkpoint_every", loop.checkpoint_every,
             f"a multiple of chunk={loop.chunk}")
     require(loop.eval_every % loop.chunk == 0, "eval_every", loop.eval_every, f"0 or a multiple of chunk={loop.chunk}")
+    require(loop.stop != "flat" or loop.eval_every > 0, "loop.stop", loop.stop,
+            "'budget' when loop.eval_every is 0 (the flat rule reads the greedy evaluations)")
     if device_count is not None:
         per_seed_group = device_count // math.gcd(loop.num_seeds, device_count)
         require(loop.num_worlds % per_seed_group == 0, "num_worlds", loop.num_worlds,
