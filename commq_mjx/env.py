@@ -130,10 +130,11 @@ class CommqNavEnv(Env):
         """One line: the state the learners see, and how pairs are found."""
         sizes = " x ".join(map(str, features.digit_sizes(self.discretizer, self.community_state,
                                                           self.control.safety_filter)))
-        auto = " (auto)" if self.scenario.neighbors == "auto" else ""
+        pairs, why = self.scenario.neighbor_choice()
+        auto = f" ({why})" if self.scenario.neighbors == "auto" else ""
         return (f"{self.state_kind} state: {self.num_states} tabular states ({sizes}) or "
                 f"{self.observation_size} features; {self.num_actions} actions; lambda {self.lam:g}; "
-                f"pairs: {self.scenario.neighbor_structure}{auto}")
+                f"pairs: {pairs}{auto}")
 
     @staticmethod
     def world(state: State) -> World:

@@ -17,7 +17,8 @@ K = 9 * capacity slots of those 9 cells; each holds one index into the cell-sort
 In both, p_i - p_j is kept as separate x / y arrays (several times faster on the CPU than
 (N, K, 2) arrays) and invalid slots (i itself, padding) sit FAR away, beyond every range.
 Everything is pure JAX over one world. `scenario.neighbors auto` (the default) takes all pairs
-below `config.AUTO_GRID_FROM` robots and the grid from there on.
+below the cut `config.AUTO_GRID_FROM` holds for the JAX backend in use and the grid from there on
+(each backend's crossover: docs/BENCHMARKS.md, "where scenario.neighbors auto switches").
 """
 
 from __future__ import annotations

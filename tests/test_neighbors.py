@@ -9,10 +9,11 @@ import jax.numpy as jnp
 import networkx as nx
 import numpy as np
 import pytest
+import yaml
 
 from commq_mjx import cli, control, neighbors, network
 from commq_mjx.benchmarks.env_step import EnvBench, env_batches
-from commq_mjx.config import AUTO_GRID_FROM, CommunityConfig, ControlConfig, ScenarioConfig
+from commq_mjx.config import AUTO_GRID_FROM, CommunityConfig, ControlConfig, RunConfig, ScenarioConfig, dump_yaml
 from commq_mjx.env import CommqNavEnv
 from commq_mjx.stages.spec import neighbourhood
 from tests.test_network import _nx_graph, _partition, planted_points
@@ -310,13 +311,14 @@ def test_pairs_beyond_the_filter_reach_never_change_its_output():
 
 
 def test_auto_takes_all_pairs_below_the_measured_crossover_and_the_grid_from_it(monkeypatch, capsys):
-    """scenario.neighbors defaults to 'auto': all pairs below config.AUTO_GRID_FROM robots (the
-    crossover docs/BENCHMARKS.md measured at equal robots in total), the grid from it on; an
-    explicit mode is kept at any size. The env builds what it resolves to, and its --help and
-    the env's start line say so."""
+    """scenario.neighbors defaults to 'auto': all pairs below config.AUTO_GRID_FROM robots of the
+    backend it runs on (the crossover docs/BENCHMARKS.md measured at equal robots in total; the
+    tests run on the CPU), the grid from it on; an explicit mode is kept at any size. The env
+    builds what it resolves to, and its --help and the env's start line say so."""
     assert ScenarioConfig().neighbors == "auto"
-    below = ScenarioConfig(num_robots=AUTO_GRID_FROM - 1, num_communities=5)
-    at = ScenarioConfig(num_robots=AUTO_GRID_FROM, num_communities=5)
+    cut = AUTO_GRID_FROM["cpu"]
+    below = ScenarioConfig(num_robots=cut - 1, num_communities=5)
+    at = ScenarioConfig(num_robots=cut, num_communities=5)
     assert (below.neighbor_structure, at.neighbor_structure) == ("all_pairs", "grid")
     assert neighbourhood(below, ControlConfig()).everyone and not neighbourhood(at, ControlConfig()).everyone
     for mode in ("all_pairs", "grid"):
@@ -326,9 +328,45 @@ def test_auto_takes_all_pairs_below_the_measured_crossover_and_the_grid_from_it(
     with pytest.raises(SystemExit):
         cli.parse(TrainArgs, ["--help"])
     help_text = " ".join(capsys.readouterr().out.replace("│", " ").split())
-    assert f"all_pairs below {AUTO_GRID_FROM} robots, grid from {AUTO_GRID_FROM} on" in help_text
-    assert CommqNavEnv(num_robots=6, num_communities=2).describe().endswith("pairs: all_pairs (auto)")
+    assert f"on the CPU all_pairs below {cut} robots, grid from {cut} on" in help_text
+    gpu = AUTO_GRID_FROM["gpu"]
+    assert f"on a GPU all_pairs up to {gpu - 1} robots, grid above" in help_text
+    assert CommqNavEnv(num_robots=6, num_communities=2).describe().endswith(
+        f"pairs: all_pairs (auto on cpu: all_pairs below {cut} robots per world, grid from {cut} on)")
     # the crossover's measurement: equal robots in total, not equal worlds
     bench = EnvBench(robots=(30, 500), robots_total=1500)
     assert [env_batches(bench, n) for n in bench.robots] == [(50,), (3,)]
     assert env_batches(EnvBench(batch=(16,)), 500) == (16,)
+
+
+def test_auto_resolves_against_the_backend_it_runs_on(monkeypatch):
+    """On a GPU (the H100 crossover in docs/BENCHMARKS.md: the grid never faster up to 500 robots
+    per world) 'auto' keeps all pairs at 500 robots where the CPU's cut takes the grid; a backend
+    not measured takes the CPU's cut. The backend is asked when the config is used, so the env
+    built under a 'gpu' backend builds all pairs, and its start line and the printed run config
+    say why."""
+    cpu, gpu = AUTO_GRID_FROM["cpu"], AUTO_GRID_FROM["gpu"]
+    assert gpu > 500 >= cpu
+    big = ScenarioConfig(num_robots=500, num_communities=5)
+    assert big.neighbor_choice("gpu")[0] == "all_pairs"
+    assert big.neighbor_choice("cpu")[0] == "grid"
+    assert ScenarioConfig(num_robots=gpu, num_communities=5).neighbor_choice("gpu")[0] == "grid"
+    assert ScenarioConfig(num_robots=cpu - 1, num_communities=5).neighbor_choice("cpu")[0] == "all_pairs"
+    structure, why = big.neighbor_choice("tpu")
+    assert structure == "grid" and "tpu, not measured: the cpu's cut" in why
+    assert dataclasses.replace(big, neighbors="grid").neighbor_choice("gpu") == ("grid", "scenario.neighbors")
+    run = RunConfig().replace(**{"scenario.num_robots": 500, "scenario.num_communities": 5})
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert big.neighbor_structure == "all_pairs" and neighbourhood(big, ControlConfig()).everyone
+    assert CommqNavEnv(num_robots=6, num_communities=2).describe().endswith(
+        f"pairs: all_pairs (auto on gpu: all_pairs below {gpu} robots per world, grid from {gpu} on)")
+    # the printed and stored config keeps 'auto' and says what it took here
+    text = dump_yaml(run)
+    assert yaml.safe_load(text)["scenario"]["neighbors"] == "auto"
+    assert text.endswith(f"# scenario.neighbors auto takes all_pairs here (auto on gpu: all_pairs below {gpu} "
+                         f"robots per world, grid from {gpu} on)\n")
+    monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
+    assert big.neighbor_structure == "grid" and not neighbourhood(big, ControlConfig()).everyone
+    assert dump_yaml(run).endswith(f"# scenario.neighbors auto takes grid here (auto on cpu: all_pairs below {cpu} "
+                                   f"robots per world, grid from {cpu} on)\n")
+    assert "# scenario.neighbors" not in dump_yaml(run.replace(**{"scenario.neighbors": "grid"}))

@@ -100,7 +100,14 @@ def load_file(path: str, base: RunConfig | None = None) -> RunConfig:
 
 
 def dump_yaml(run: RunConfig) -> str:
-    return yaml.safe_dump(to_dict(run), sort_keys=False, default_flow_style=None)
+    """The run as YAML (--print-config, RUN_DIR/run.yaml). scenario.neighbors 'auto' stays as
+    asked, so another device resolves it to its own cut; a closing comment says what it takes on
+    the backend in use here, and why."""
+    text = yaml.safe_dump(to_dict(run), sort_keys=False, default_flow_style=None)
+    if run.scenario.neighbors == "auto":
+        structure, why = run.scenario.neighbor_choice()
+        text += f"# scenario.neighbors auto takes {structure} here ({why})\n"
+    return text
 
 
 # ----------------------------------------------------------------------------- a run's identity

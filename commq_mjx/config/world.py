@@ -3,7 +3,7 @@ physics), the community layer (graph, labels, exchange, the Formula 2 reward), t
 (section 5) and the tabular state's discretizer, with the Literals that spell their named values.
 `schema` puts them together with the learner and the loop into `RunConfig`.
 
-This module needs neither brax nor MuJoCo nor JAX.
+This module needs neither brax nor MuJoCo nor JAX (JAX only to resolve 'auto' neighbours: `jax_backend`).
 """
 
 from __future__ import annotations
@@ -59,10 +59,32 @@ FORMATION_REWARDS = get_args(FormationReward)
 ACTION_FRAMES = get_args(ActionFrame)
 SCHEMES = get_args(Scheme)
 
-# scenario.neighbors "auto": all pairs below this many robots per world, the grid from it on: where
-# the grid's per-robot rate overtakes all pairs' at equal robots in total with the safety filter on
-# (CPU; docs/BENCHMARKS.md, "where scenario.neighbors auto switches").
-AUTO_GRID_FROM = 300
+# scenario.neighbors "auto", per JAX backend: all pairs below this many robots per world, the grid
+# from it on. The crossover at equal robots in total with the safety filter on is measured on each
+# backend (docs/BENCHMARKS.md, "where scenario.neighbors auto switches"). The GPU's grid never won
+# up to the largest size measured there, so it starts just above that size.
+AUTO_GRID_FROM = {"cpu": 300, "gpu": 501}
+# A backend not measured takes the CPU's cut, the rule every backend had before the GPU's.
+AUTO_UNMEASURED = "cpu"
+
+
+def jax_backend() -> str:
+    """The JAX backend in use ('cpu', 'gpu', 'tpu'), which scenario.neighbors 'auto' is resolved
+    against. JAX is imported here, not at the top: the config itself loads without it."""
+    import jax
+
+    return jax.default_backend()
+
+
+def auto_neighbors(num_robots: int, backend: str) -> tuple[str, str]:
+    """What scenario.neighbors 'auto' takes for `num_robots` robots per world on `backend`
+    ('all_pairs' or 'grid'), and why in a few words: the backend's own cut (`AUTO_GRID_FROM`,
+    measured: docs/BENCHMARKS.md), or the CPU's for a backend not measured."""
+    measured = backend in AUTO_GRID_FROM
+    cut = AUTO_GRID_FROM[backend if measured else AUTO_UNMEASURED]
+    on = backend if measured else f"{backend}, not measured: the {AUTO_UNMEASURED}'s cut"
+    choice = "grid" if num_robots >= cut else "all_pairs"
+    return choice, f"auto on {on}: all_pairs below {cut} robots per world, grid from {cut} on"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -129,9 +151,12 @@ class ScenarioConfig(Part):
     formation repulsion) find their pairs: 'all_pairs' (every pair, O(N^2): the reference),
     'grid' (uniform grids whose cells are at least as wide as the ranges they serve, O(N K): the
     same results while no cell overflows; env/grid_overflow counts robots left out) or 'auto'
-    (default): all_pairs below 300 robots, grid from 300 on, where the grid overtakes all pairs at
-    equal robots in total (docs/BENCHMARKS.md, "where scenario.neighbors auto switches"). On the
-    grid the nearest-robot percept and env/min_separation see robots within the communication range."""
+    (default): all_pairs below the crossover measured on the JAX backend the run uses, the grid
+    from it on (`config.AUTO_GRID_FROM`): on the CPU all_pairs below 300 robots, grid from 300
+    on; on a GPU all_pairs up to 500 robots, grid above; other backends take the CPU's
+    (docs/BENCHMARKS.md, "where scenario.neighbors auto switches"). The start line and the end of
+    --print-config and run.yaml say which it took and why. On the grid the nearest-robot percept
+    and env/min_separation see robots within the communication range."""
     grid_cell_capacity: int = 16
     """grid: robots one cell of the communication-range grid holds (a robot's candidates are the
     9 cells around it: 9x this many slots). Robots beyond it drop out of the graph, its metrics,
@@ -169,11 +194,17 @@ class ScenarioConfig(Part):
 
     @property
     def neighbor_structure(self) -> str:
-        """The neighbour structure in use: 'all_pairs' or 'grid' (neighbors, 'auto' resolved by
-        the robot count against AUTO_GRID_FROM)."""
+        """The neighbour structure in use: 'all_pairs' or 'grid' (neighbors, 'auto' resolved now,
+        on the backend in use: `neighbor_choice`)."""
+        return self.neighbor_choice()[0]
+
+    def neighbor_choice(self, backend: str | None = None) -> tuple[str, str]:
+        """(structure, why): neighbors as given, or 'auto' resolved by the robot count against
+        the cut of `backend` (default: the JAX backend in use now; `auto_neighbors`)."""
         if self.neighbors != "auto":
-            return self.neighbors
-        return "grid" if is_integer(self.num_robots) and self.num_robots >= AUTO_GRID_FROM else "all_pairs"
+            return self.neighbors, "scenario.neighbors"
+        n = self.num_robots if is_integer(self.num_robots) else 0
+        return auto_neighbors(n, jax_backend() if backend is None else backend)
 
     @property
     def obstacle_set(self) -> tuple[Obstacle, ...]:
