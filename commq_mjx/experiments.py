@@ -21,6 +21,7 @@ import os
 from typing import Optional
 
 from commq_mjx import agents
+from commq_mjx.agents.base import DEFAULT_MAX_STEPS
 
 # A run's control layer by default (`config.RunConfig.control`): the community system's.
 FULL_CONTROL = {"formation_blend": 0.1, "safety_filter": True, "exchange": True}
@@ -99,23 +100,18 @@ QUICK = {"scenario.name": "formation", "scenario.num_robots": 4, "scenario.num_c
 # little data for it); an IPPO arm took about 5-6 minutes there, most of it compiling.
 QUICK_ARMS = ("controller", "ippo-system", "ippo-fair-baseline-system")
 QUICK_EPISODES = 4
-# The full form's loop (the paper's experiment: 10 seeds, learning curves every 500 steps).
-FULL_DEFAULTS = {"loop.num_seeds": 10, "loop.checkpoint_every": 8000, "loop.eval_every": 500}
+# The full form's loop (the paper's experiment: 10 seeds, learning curves every 500 steps, each arm
+# stopped once every seed's greedy success has flattened, at most at its budget).
+FULL_DEFAULTS = {"loop.num_seeds": 10, "loop.checkpoint_every": 8000, "loop.eval_every": 500, "loop.stop": "flat"}
 
 # ----------------------------------------------------------------------------- the paper's experiment
-# Training steps of an arm of the paper's experiment, by arm family (`arm_family`: the learner's
-# arm stem, or its name for the learner's own stem ""); a fixed policy runs one chunk
-# (`fixed_policy_loop`), a family not named here DEFAULT_STEPS. The learners that move each
-# estimate once per env step get the paper's 10 000 (the DQN systems' greedy success plateaus
-# from about 6000 at 40/5, docs/results/gpu-h200-n40-k5-lam0.6): the table of Formula 3, the DQN,
-# and the table's Q(0.9) over rollouts of 25 steps (qlambda), which still takes one Formula-3
-# step per env step of its rollout (docs/LEARNERS.md), so its rollouts do not shorten it. The
-# rollout learners with epochs of minibatches 3000: with 1024 worlds a rollout of 25 steps holds
-# about a million robot transitions, and the PQN default run (64 worlds, 30/3) reached greedy
-# success 1.00 by 4000 steps. None of these is measured at 1024 worlds but the DQN's: the
-# report's spread of success over the last 20 % of training says whether a budget was enough.
-STEPS = {"tabular": 10_000, "qlambda": 10_000, "dqn": 10_000, "pqn": 3_000, "ippo": 3_000}
-DEFAULT_STEPS = 10_000
+# Training steps of an arm of the paper's experiment: its learner's declared budget for the arm's
+# family (`LearnerSpec.max_steps`, each set from a committed curve named in the learner's module);
+# the experiment's loop.stop flat may end an arm before it. A system and its fair baseline are of
+# one family, so they always get the same budget.
+STEPS = {stem or spec.name: spec.max_steps.get(stem, DEFAULT_MAX_STEPS) for spec in agents.SPECS.values()
+         for stem in spec.arms if spec.learns}
+DEFAULT_STEPS = DEFAULT_MAX_STEPS
 
 
 def arm_family(name: str) -> str | None:
@@ -141,7 +137,9 @@ class Experiment:
     generalise_from: Optional[tuple[int, int, float]]
     generalise: dict
     num_seeds: int = 10
-    num_worlds: int = 1024
+    # the cheapest count that reaches the largest's success (`bench worlds`, docs/BENCHMARKS.md
+    # "Worlds per seed")
+    num_worlds: int = 512
     episodes: int = 64
 
 

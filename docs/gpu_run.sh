@@ -59,8 +59,11 @@ run_arm() {
   if [ "$arm" = "$spec" ]; then how=(--arms "$arm"); else how=(--arms "$arm" --arm "$spec"); fi
   [ "$steps" = "-" ] || how+=(--steps "$steps")
   t0=$(date +%s%N)
-  python -m eval.compare --num-seeds 10 --num-worlds 1024 --episodes 64 --runs-dir "$RUNS" --settings "$setting" \
-    "${how[@]}" --out "$RUNS/reports/$tag/$arm" > "$RUNS/logs/compare-$tag-$arm.log" 2>&1
+  # WORLDS_PER_SEED (default: the experiment's, experiments.Experiment.num_worlds) and COMPARE_ARGS
+  # (extra options, e.g. "--eval-every 250") change every arm
+  python -m eval.compare --num-seeds 10 --num-worlds "${WORLDS_PER_SEED:-512}" --episodes 64 --runs-dir "$RUNS" \
+    --settings "$setting" "${how[@]}" ${COMPARE_ARGS:-} --out "$RUNS/reports/$tag/$arm" \
+    > "$RUNS/logs/compare-$tag-$arm.log" 2>&1
   rc=$?
   wall "$call" arm "$tag" "$arm" "$rc" "$(since "$t0")"
   tail -3 "$RUNS/logs/compare-$tag-$arm.log"
@@ -72,7 +75,7 @@ run_generalise() {
   local call=$1 setting=$2 tag=$3 arm=$4 steps=$5 how=() t0 rc
   [ "$steps" = "-" ] || how+=(--steps "$steps")
   t0=$(date +%s%N)
-  python -m eval.compare --generalise --num-seeds 10 --num-worlds 1024 --episodes 64 --runs-dir "$RUNS" \
+  python -m eval.compare --generalise --num-seeds 10 --num-worlds "${WORLDS_PER_SEED:-512}" --episodes 64 --runs-dir "$RUNS" \
     --settings "$setting" --arms "$arm" "${how[@]}" --out "$RUNS/reports/generalise/$arm" \
     > "$RUNS/logs/generalise-$tag-$arm.log" 2>&1
   rc=$?

@@ -14,7 +14,7 @@ import pytest
 from PIL import Image
 from scipy import stats as sps
 
-from commq_mjx import comparison
+from commq_mjx import agents, comparison
 from commq_mjx import metrics as M
 from commq_mjx.experiments import ARMS, CLAIMS, EXPERIMENTS, STEPS, arm_family, claim_pairs
 from eval import compare, figures, report
@@ -175,7 +175,8 @@ def test_paper_plan_covers_every_arm_once_in_priority_order_under_the_call_limit
             assert i["steps"] == STEPS[arm_family(i["arm"])]
     steps = {i["arm"]: i["steps"] for i in items}
     assert steps["qlambda-system"] == steps["community-system"] == steps["dqn-system"] == 10_000
-    assert steps["pqn-system"] == steps["ippo-baseline-system"] == 3_000
+    assert steps["pqn-system"] == steps["pqn-fair-baseline-system"] == agents.SPECS["pqn"].max_steps["pqn"]
+    assert steps["ippo-system"] == steps["ippo-baseline-system"] == agents.SPECS["ippo"].max_steps["ippo"]
     assert items[[i["arm"] for i in items].index("controller")]["steps"] is None  # one chunk
     gen = [i for i in items if i["kind"] == "generalise"]
     assert {i["arm"] for i in gen} == {"controller"} | {a for a, _ in claim_pairs() if a.endswith("-system")}
@@ -220,7 +221,7 @@ def test_plan_skips_what_is_done_and_the_merge_writes_measured_walls(tmp_path):
                                                    f"{first['steps'] or '-'}")
     # its report, as docs/gpu_run.sh writes it: the item is done; another step count is not
     _arm_report(os.path.dirname(P.report_path(str(runs), first)), first["arm"], 90.0, [60.0, 61.0],
-                steps=first["steps"] or 50, robots=first["robots"], worlds=1024, seeds=10)
+                steps=first["steps"] or 50, robots=first["robots"], worlds=EXPERIMENTS["paper"].num_worlds, seeds=10)
     rec_path = P.report_path(str(runs), first)
     rec = json.load(open(rec_path))
     rec["setting"], rec["episodes"] = first["setting"], 64
@@ -268,6 +269,41 @@ def test_merge_warns_about_an_arm_in_several_reports_and_keeps_the_one_with_more
     assert len(rec["runs"]["dqn-system"]) == 5 and len(rec["merge_duplicates"]) == 2
     assert found["n20-k3-lam0.3"]["table"]["success_rate"]["dqn-system"]["n"] == 5
     assert "was in several reports" in (tmp_path / "out" / "comparison.md").read_text()
+
+
+def test_merge_keeps_one_arm_at_two_budgets_as_two_rows_paired_only_at_equal_budgets(tmp_path):
+    """Issue 34 item 1: an arm run at two budgets is two columns (ARM@STEPS), never one replacing
+    the other; pairs are tested only at one budget; the claims take the longest; the Arms table
+    names each one's steps, device, commit and whether it converged."""
+    src = os.path.join(ROOT, "docs", "results", "cpu-n20-k3-lam0.3-systems", "comparison.json")
+    for name, steps in (("short", 2000), ("long", 4000)):
+        os.makedirs(tmp_path / name)
+        rec = json.load(open(src))
+        keep = ("dqn-system", "dqn-fair-baseline-system")
+        rec["runs"] = {a: rec["runs"][a] for a in keep}
+        rec["curves"] = {a: rec["curves"][a] for a in keep}
+        rec["steps"] = {a: steps for a in keep}
+        rec["run_config"]["loop"]["steps"] = steps
+        rec.pop("devices", None), rec.pop("device", None)
+        json.dump(rec, open(tmp_path / name / "comparison.json", "w"))
+        json.dump({"device": f"card {name}", "commit": f"c{steps}"}, open(tmp_path / name / "provenance.json", "w"))
+    found = compare.merge_reports((str(tmp_path / "short"), str(tmp_path / "long")), str(tmp_path / "out"))
+    st = found["n20-k3-lam0.3"]
+    assert set(st["table"]["success_rate"]) == {"dqn-system@2000", "dqn-system@4000", "dqn-fair-baseline-system@2000",
+                                                "dqn-fair-baseline-system@4000"}
+    assert set(st["p_floor"]) == {"dqn-system@2000 vs dqn-fair-baseline-system@2000",
+                                  "dqn-system@4000 vs dqn-fair-baseline-system@4000"}
+    rows = comparison.claims({"n20-k3-lam0.3": st}, CLAIMS, claim_pairs())
+    assert {(r["aware"], r["base"]) for r in rows} == {("dqn-system@4000", "dqn-fair-baseline-system@4000")}
+    md = (tmp_path / "out" / "comparison.md").read_text()
+    table = md.split("## Arms")[1].split("## Figures")[0]
+    spread = st["table"]["spread_last20_success"]
+    for arm, steps in (("dqn-system@2000", 2000), ("dqn-fair-baseline-system@4000", 4000)):
+        line = next(ln for ln in table.splitlines() if ln.startswith(f"| {arm} |"))
+        flag = "**not converged**" if spread[arm]["mean"] > report.CONVERGED_SPREAD else "| yes |"
+        assert f"| {steps} | budget ({steps}; no stop rule recorded) | card " in line and f"c{steps}" in line
+        assert flag in line
+    assert any(spread[a]["mean"] > report.CONVERGED_SPREAD for a in spread)  # the flag is exercised
 
 
 def test_merge_takes_the_wall_clock_of_an_old_one_arm_report_from_its_curve(tmp_path):
@@ -365,7 +401,7 @@ if "--generalise" in a:
     name = "generalisation.json"
 else:
     rec = {"setting": tag, "runs": {arm: [{"seed": s} for s in range(10)]}, "steps": {arm: steps}, "episodes": 64,
-           "run_config": {"loop": {"num_worlds": 1024, "steps": steps}}}
+           "run_config": {"loop": {"num_worlds": int(get("--num-worlds")), "steps": steps}}}
     name = "comparison.json"
 json.dump(rec, open(os.path.join(out, name), "w"))
 print("fake", arm, tag)

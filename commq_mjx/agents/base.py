@@ -99,6 +99,10 @@ class LearnerSpec:
     rollout_steps: int = 1  # loop.rollout_steps where the run leaves it None
     td_lambda: float = 0.0  # learner.td_lambda where the run leaves it None
     arms: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=dict)
+    # arm stem -> its training budget in the paper's experiment: the most steps an arm of that
+    # family trains (the experiment's loop.stop flat may end it earlier); each learner's module says
+    # which committed learning curve sets it. A stem not named here takes `DEFAULT_MAX_STEPS`.
+    max_steps: Mapping[str, int] = dataclasses.field(default_factory=dict)
     # (arm, reference arm) pairs the comparison tests beside each family's own (what a learner
     # changes against the form it replaces)
     pairs: tuple[tuple[str, str], ...] = ()
@@ -111,9 +115,17 @@ class LearnerSpec:
         unknown = set(self.needs) - set(EXTRAS)
         if unknown:
             raise ValueError(f"needs={self.needs!r} of learner {self.name!r} is invalid: allowed names of {EXTRAS}")
+        unknown = set(self.max_steps) - set(self.arms)
+        if unknown:
+            raise ValueError(f"max_steps of learner {self.name!r} names stems {sorted(unknown)} that are not its "
+                             f"arms: allowed {sorted(self.arms)}")
         if sorted(self.aliases.values()) not in ([], ["community"], ["community", "independent"]):
             raise ValueError(f"aliases={dict(self.aliases)!r} of learner {self.name!r} is invalid: allowed at "
                              f"most one alias per state (community, independent)")
+
+
+# The budget of an arm family with no curve of its own to set it: the paper's 10 000 steps.
+DEFAULT_MAX_STEPS = 10_000
 
 
 def linear_epsilon(start: float, end: float, decay_steps: int, step: jax.Array) -> jax.Array:

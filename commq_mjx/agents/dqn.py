@@ -189,7 +189,10 @@ def make(cfg: LearnerConfig, spec: EnvSpec) -> Agent:
     )
 
 
+# The budget (`LearnerSpec.max_steps`): the dqn-system curve at 40/5 on the GPU flattens within
+# 10 000 steps (docs/results/gpu/n40-k5-lam0.6, from docs/results/gpu-h200-n40-k5-lam0.6).
 SPEC = LearnerSpec(
     name="dqn", make=make, config=DQNConfig, aliases={"dqn": "community", "dqn-baseline": "independent"},
-    arms={"dqn": {}}, describe="a deep Q-network with one-step Double-DQN targets and a target network",
+    arms={"dqn": {}}, max_steps={"dqn": 10_000},
+    describe="a deep Q-network with one-step Double-DQN targets and a target network",
 )

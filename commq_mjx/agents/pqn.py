@@ -203,8 +203,13 @@ def resolve(run) -> dict:
     return {"learner.pqn.lr_decay_steps": gradient_steps(loop, p.epochs, p.minibatches)}
 
 
+# The budget (`LearnerSpec.max_steps`): at 40/5 on the GPU the pqn-system curves of 6 000 steps
+# stay at their plateau from two thirds of the run at every world count measured
+# (docs/bench/worlds_h100/, docs/BENCHMARKS.md "Worlds per seed"), where 3 000 steps had not
+# converged (docs/results/gpu/n40-k5-lam0.6).
 SPEC = LearnerSpec(
     name="pqn", make=make, config=PQNConfig, aliases={"pqn": "community", "pqn-baseline": "independent"},
-    rollout_steps=25, td_lambda=0.65, arms={"pqn": {}}, pairs=(("pqn-system", "dqn-system"),), resolve=resolve,
+    rollout_steps=25, td_lambda=0.65, arms={"pqn": {}}, max_steps={"pqn": 6000},
+    pairs=(("pqn-system", "dqn-system"),), resolve=resolve,
     describe="PQN: a deep Q-network with Q(lambda) targets over rollouts, no target network",
 )

@@ -1,4 +1,4 @@
-"""Benchmarks (not tests): what `python -m bench env|train|control|scaling|solution` measures.
+"""Benchmarks (not tests): what `python -m bench env|train|control|scaling|solution|worlds` measures.
 
 Robot-decisions/s = worlds x robots x steps / wall time of a jitted `lax.scan` of vmapped steps,
 timed after a warm-up call (compile time reported apart); the median of `repeats` runs.
@@ -25,6 +25,7 @@ from commq_mjx.benchmarks.scaling import ScalingBench, run_scaling
 from commq_mjx.benchmarks.solution import SolutionBench, run_solution, solution_point
 from commq_mjx.benchmarks.timing import device_name
 from commq_mjx.benchmarks.train_step import TrainBench, bench_train
+from commq_mjx.benchmarks.worlds import WorldsBench, run_worlds
 
 # One line per benchmark: its subcommand, its parameters (the command line is generated from
 # them) and what measures them; a measure takes the parameters, and `train` where it asks for it.
@@ -34,8 +35,9 @@ BENCHMARKS = {
     "control": (ControlBench, run_control),
     "scaling": (ScalingBench, run_scaling),
     "solution": (SolutionBench, run_solution),
+    "worlds": (WorldsBench, run_worlds),
 }
-NEEDS_TRAINER = (SolutionBench,)  # measured by training through the trainer the caller gives
+NEEDS_TRAINER = (SolutionBench, WorldsBench)  # measured by training through the trainer the caller gives
 POSITIVE = ("batch", "robots_total", "steps", "repeats", "worlds_per_device", "devices", "seeds", "worlds",
             "eval_episodes", "eval_every")
 

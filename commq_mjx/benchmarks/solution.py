@@ -24,8 +24,8 @@ from commq_mjx.runs import CURVE_FILE, SUMMARY_FILE, read_metrics
 class SolutionBench:
     """Wall clock until the greedy success of one arm reaches a target."""
 
-    arm: str = "dqn-system"
-    """An arm of `commq_mjx.experiments.ARMS` (default: the community DQN system)."""
+    arm: str = "pqn-system"
+    """An arm of `commq_mjx.experiments.ARMS` (default: the community PQN system)."""
     robots: int = 40
     """Robots per world."""
     communities: int = 5
@@ -34,11 +34,11 @@ class SolutionBench:
     """community.lam."""
     seeds: int = 10
     """Seeds trained in one program."""
-    worlds: int = 1024
-    """Worlds per seed."""
-    steps: int = 10000
-    """Training steps."""
-    eval_every: int = 500
+    worlds: int = 512
+    """Worlds per seed (default: the count `bench worlds` chose, docs/BENCHMARKS.md "Worlds per seed")."""
+    steps: int = 6000
+    """Training steps (default: the PQN family's budget, `LearnerSpec.max_steps`)."""
+    eval_every: int = 250
     """Steps between greedy evaluations."""
     eval_episodes: int = 8
     """Greedy episodes per evaluation."""
