@@ -27,7 +27,7 @@ import jax.numpy as jnp
 from brax import envs as _brax_envs
 from brax.envs.base import Env, State
 
-from commq_mjx import control, features, reward
+from commq_mjx import ENV_NAME, control, features, reward
 from commq_mjx.config import (
     CommunityConfig,
     ControlConfig,
@@ -43,7 +43,6 @@ from commq_mjx.stages.episode import FILTER_METRICS, STEP_METRICS  # noqa: F401 
 from commq_mjx.stages.spec import Spec
 from commq_mjx.stages.state import Kinematics, Observed, Outcome, World
 
-ENV_NAME = "commq_nav"
 # Flat keywords that set fields of the learner part (what the robots see, the discount).
 LEARNER_KEYWORDS = ("state", "gamma")
 

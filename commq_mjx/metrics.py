@@ -27,23 +27,6 @@ def formation_error(pos: jax.Array, labels: jax.Array, offsets: jax.Array, num_l
     return jnp.sum(jnp.where(present, jnp.sqrt(ms), 0.0)) / jnp.maximum(jnp.sum(present), 1.0)
 
 
-def collision_matrix(dist: jax.Array, robot_radius: float) -> jax.Array:
-    """Robot pairs (N, N) closer than two radii (their discs overlap)."""
-    n = dist.shape[0]
-    return (dist < 2 * robot_radius) & ~jnp.eye(n, dtype=bool)
-
-
-def conflict_matrix(dist: jax.Array, labels: jax.Array, safety_distance: float) -> jax.Array:
-    """Pairs (N, N) of robots of different communities within the safety distance."""
-    return (dist < safety_distance) & (labels[:, None] != labels[None, :])
-
-
-def min_separation(dist: jax.Array) -> jax.Array:
-    """Smallest distance (scalar) between two different robots."""
-    n = dist.shape[0]
-    return jnp.min(jnp.where(jnp.eye(n, dtype=bool), jnp.inf, dist))
-
-
 def _pairs(n):
     """Pairs among n items, for counts n >= 0 (scipy.special.comb(n, 2))."""
     return n * (n - 1) / 2

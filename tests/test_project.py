@@ -83,3 +83,22 @@ def test_the_wheel_ships_every_package_folder_under_commq_mjx_alone():
         module, _, func = target.partition(":")
         local = module.removeprefix("commq_mjx.")
         assert module.startswith("commq_mjx.") and callable(getattr(importlib.import_module(local), func)), script
+
+
+def test_the_brax_name_is_declared_once_and_registers_the_env():
+    import ast
+
+    from brax import envs
+
+    from commq_mjx.env import CommqNavEnv
+
+    declared = []
+    for root, _, files in os.walk(os.path.join(ROOT, "commq_mjx")):
+        for f in files:
+            if f.endswith(".py"):
+                with open(os.path.join(root, f)) as src:
+                    tree = ast.parse(src.read())
+                declared += [f for node in tree.body if isinstance(node, ast.Assign)
+                             for t in node.targets if getattr(t, "id", None) == "ENV_NAME"]
+    assert declared == ["__init__.py"]
+    assert isinstance(envs.get_environment(commq_mjx.ENV_NAME, num_robots=4, num_communities=2), CommqNavEnv)
