@@ -204,8 +204,7 @@ def parse(cls: Callable[..., T], argv: list[str] | None, default: T | None = Non
     another run's, not the one the dataclass declares."""
     argv = _explicit_bools(list(sys.argv[1:] if argv is None else argv), bool_flags(cls))
     if VERSION_FLAG in argv[:argv.index("--") if "--" in argv else None]:  # before any other check, as --help
-        print(code_version())
-        raise SystemExit(0)
+        _answered(lambda: print(code_version()))
     # no `default` at all for None: tyro would offer a Union of subcommands a "none" one
     given = {} if default is None else {"default": default}
     _INSIDE.run_parts, _INSIDE.run_hint = _dataclasses_in(run_parts), run_hint
@@ -215,6 +214,13 @@ def parse(cls: Callable[..., T], argv: list[str] | None, default: T | None = Non
                 with deferred_checks(), tyro_errors.on_parse_error(_raise_usage_error):
                     return tyro.cli(cls, args=argv, prog=prog or command_name(), return_unknown_args=known_only,
                                     add_help=not known_only, registry=_HELP, description=_description(cls), **given)
+            except BrokenPipeError:  # tyro writes to stdout only to answer --help (or completion), then exits 0
+                _stdout_closed()
+                raise SystemExit(0) from None
+            except SystemExit as e:
+                if e.code == 0:
+                    _answered(lambda: None)
+                raise
             except SystemError as e:
                 # CPython 3.11 shares one AST recursion counter between threads (gh-106905): tyro's
                 # docstring parsing can collide with a traceback another thread formats. Retry.
@@ -222,6 +228,26 @@ def parse(cls: Callable[..., T], argv: list[str] | None, default: T | None = Non
                     raise
     finally:
         _INSIDE.run_parts, _INSIDE.run_hint = (), ""
+
+
+def _answered(say: Callable[[], None]) -> None:
+    """Prints an answer (--help, --version) and exits 0, also when the reader of stdout has gone
+    before it was all written (`--help | head`): what it wanted, it read."""
+    try:
+        say()
+        sys.stdout.flush()
+    except BrokenPipeError:
+        _stdout_closed()
+    raise SystemExit(0)
+
+
+def _stdout_closed() -> None:
+    """The reader of stdout has gone: what stdout still buffers can never be written, and Python
+    would report that at exit (a traceback, status 120). As Python's docs recommend for SIGPIPE,
+    stdout is pointed at devnull."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
 
 
 def merge_repeated(argv: list[str], flags: tuple[str, ...]) -> list[str]:
@@ -456,7 +482,10 @@ def exit_process(code: int) -> None:
     """Ends a command's process with `code`. After Ctrl-C the interpreter's teardown, which
     would free what `_KEPT` holds (and tear XLA down under a helper thread of `call_interruptibly`
     that still compiles or waits), is skipped: the command has closed and removed what it had open by then."""
-    sys.stdout.flush()
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
+        _stdout_closed()
     sys.stderr.flush()
     if code in (INTERRUPTED, TERMINATED):
         os._exit(code)
@@ -465,11 +494,18 @@ def exit_process(code: int) -> None:
 
 def run_command(main: Callable[[], int], errors: tuple[type, ...]) -> int:
     """Runs a command's body with the compilation cache on; an expected error (bad input,
-    unreadable run) prints one line and returns 2, Ctrl-C one line and returns 130 (SIGTERM 143)."""
+    unreadable run) prints one line and returns 2, Ctrl-C one line and returns 130 (SIGTERM 143).
+    A closed stdout (`| head`) ends it quietly: 0 after --help or --version, else 1 (Python's
+    status for EPIPE), since the rest of the output was lost."""
     enable_compilation_cache()
     try:
         with interruptible():
-            return main()
+            code = main()
+        sys.stdout.flush()  # here a closed stdout can still be told from a failure
+        return code
+    except BrokenPipeError:  # an OSError: before `errors`
+        _stdout_closed()
+        return 1
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -482,8 +518,21 @@ def run_command(main: Callable[[], int], errors: tuple[type, ...]) -> int:
         print(f"error: interrupted ({interruption()}); this command's output was not written", file=sys.stderr)
         return interrupted_status()
     except errors as e:
+        if _from_broken_pipe(e):  # a command's own error that wraps the closed stdout
+            _stdout_closed()
+            return 1
         print(f"error: {_one_line(e)}", file=sys.stderr)
         return 2
+
+
+def _from_broken_pipe(e: BaseException | None) -> bool:
+    seen = set()
+    while e is not None and id(e) not in seen:
+        if isinstance(e, BrokenPipeError):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
 
 
 def _one_line(e: BaseException) -> str:

@@ -4,6 +4,9 @@ printed by every command's --version), the typing marker in the package, and the
 import importlib
 import os
 import re
+import shlex
+import subprocess
+import sys
 import tomllib
 
 import pytest
@@ -102,3 +105,32 @@ def test_the_brax_name_is_declared_once_and_registers_the_env():
                              for t in node.targets if getattr(t, "id", None) == "ENV_NAME"]
     assert declared == ["__init__.py"]
     assert isinstance(envs.get_environment(commq_mjx.ENV_NAME, num_robots=4, num_communities=2), CommqNavEnv)
+
+
+def _closed_stdout(argv: list[str]) -> subprocess.CompletedProcess:
+    """The command run with the reader of its stdout gone before it writes (as `| head` after its
+    first line, without the race)."""
+    r, w = os.pipe()
+    os.close(r)
+    try:
+        return subprocess.run([sys.executable, "-m", *argv], stdout=w, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                              env={**os.environ, "JAX_PLATFORMS": "cpu"}, timeout=300)
+    finally:
+        os.close(w)
+
+
+@pytest.mark.parametrize("module", COMMANDS)
+def test_every_command_exits_quietly_on_a_closed_stdout(module):
+    """--help into a pipe whose reader has gone: status 0 and nothing on stderr (it was "error:
+    [Errno 32] Broken pipe" and status 2)."""
+    done = _closed_stdout([module, "--help"])
+    assert (done.returncode, done.stderr) == (0, "")
+    if module == "train.train":
+        done = _closed_stdout([module, "--version"])
+        assert (done.returncode, done.stderr) == (0, "")
+        done = _closed_stdout([module, "--print-config"])  # not an answer to --help: its output was cut
+        assert (done.returncode, done.stderr) == (1, "")
+        piped = subprocess.run(f"set -o pipefail; {shlex.quote(sys.executable)} -m {module} --help | head -1",
+                               shell=True, executable="bash", capture_output=True, text=True, cwd=ROOT,
+                               env={**os.environ, "JAX_PLATFORMS": "cpu"}, timeout=300)
+        assert piped.returncode == 0 and piped.stderr == "" and piped.stdout.startswith("usage: "), piped
