@@ -4,13 +4,13 @@
 # under $OUT is fixed or passed through safe_name: the device returns no file whose name holds
 # anything but letters, digits, '-', '_' and '.' (tests/test_gpu_run.py checks each step's names).
 # Usage: bash docs/gpu_run.sh STEP [ARGS]; STEP is bench, scale, crossover, solution, worlds,
-# compare, paper K or merge.
+# compare, distill, paper K or merge.
 set -uo pipefail
 # The step and its argument are checked before anything is installed or written.
 case "${1:-}" in
-  bench|scale|crossover|solution|worlds|compare|merge) ;;
+  bench|scale|crossover|solution|worlds|compare|distill|merge) ;;
   paper) [[ "${2:-}" =~ ^[1-9][0-9]*$ ]] || { echo "error: paper K: K must be a call number >= 1, got '${2:-}'" >&2; exit 2; } ;;
-  *) echo "error: step '${1:-}' is invalid: allowed bench, scale, crossover, solution, worlds, compare, paper K, merge" >&2; exit 2 ;;
+  *) echo "error: step '${1:-}' is invalid: allowed bench, scale, crossover, solution, worlds, compare, distill, paper K, merge" >&2; exit 2 ;;
 esac
 # WHL: the carried wheels (default .whl; a snapshot of the tree under .gpu/ passes ../../.whl).
 # A warm machine that installed the same wheels skips the install.
@@ -130,6 +130,15 @@ case "$1" in
       run_arm compare "$setting" "$tag" "$spec" "${STEPS:-10000}"
       archive "$setting"
     done
+    ;;
+  distill)
+    # bash docs/gpu_run.sh distill SETTING [ARGS]: the table's upper bound from the pqn-system run
+    # of SETTING that a compare step trained under $RUNS (eval.distill ARGS), to $OUT/distill-TAG.json
+    shift; setting=$1; shift
+    IFS=, read -r n c lam <<< "$setting"; tag="n$n-k$c-lam$lam"
+    python -m eval.distill "$RUNS/$tag/pqn-system" "$@" --out "$RUNS/distill/$tag" 2>&1 \
+      | tee "$OUT/distill-$(safe_name "$tag").log" | tail -8
+    cp "$RUNS/distill/$tag/distill.json" "$OUT/distill-$(safe_name "$tag").json"
     ;;
   paper)
     # bash docs/gpu_run.sh paper K: call K of the plan (python -m eval.compare --plan paper: every

@@ -28,6 +28,10 @@ STUB = textwrap.dedent("""\
     if module == "bench":
         json.dump({"stub": args}, open(opt("--out"), "w"))
         print("stub bench", args[2])
+    elif module == "eval.distill":
+        os.makedirs(opt("--out"), exist_ok=True)
+        json.dump({"stub": args}, open(os.path.join(opt("--out"), "distill.json"), "w"))
+        print("stub distill")
     elif module == "eval.compare" and "--call" in args:
         print("arm 40,5,0.6 n40-k5-lam0.6 pqn-system 10000")
         print("generalise 40,5,0.6 n40-k5-lam0.6 pqn-system 10000")
@@ -53,6 +57,7 @@ STEPS = [
     (["worlds"], {},
      {f"solution-w{w}-{p}.{e}" for w in (128, 256, 512, 1024) for p in ("cold", "warm") for e in ("json", "log")}),
     (["worlds"], {"WORLDS": "1,024", "WARM_UNTIL_S": "0"}, {"solution-w1_024-cold.json", "solution-w1_024-cold.log"}),
+    (["distill", "40,5,0.6", "--episodes", "2"], {}, {"distill-n40-k5-lam0.6.json", "distill-n40-k5-lam0.6.log"}),
     (["paper", "1"], {}, {"results-call-1.tgz"}),
     (["merge"], {}, {"report.tgz"}),
 ]
