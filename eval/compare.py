@@ -128,6 +128,11 @@ class CompareArgs:
     done: tuple[str, ...] = ()
     """With --plan: folders of reports already made; the items they hold (of the plan's seeds,
     worlds, steps and episodes) go into no call, and --merge with the plan merges them."""
+    job_limit: float = 540.0
+    """With --plan: the most seconds one job may run (a cluster's job time limit, or a device's
+    per-command limit); every call of the plan is packed under it."""
+    gpu_budget: float = 1800.0
+    """With --plan: the GPU seconds to spend; the plan says which calls fit in them."""
     walls: Optional[str] = None
     """With --merge and --plan: the wall times `docs/gpu_run.sh` wrote (runs/gpu/logs/walls.jsonl)."""
     generalise: bool = False
@@ -406,6 +411,10 @@ def _parse(argv: list[str]) -> tuple[CompareArgs, dict]:
     args = cli.parse(CompareArgs, argv, default=default)
     if args.plan is not None and args.plan not in EXPERIMENTS:
         raise ValueError(f"plan={args.plan!r} is invalid: allowed one of {sorted(EXPERIMENTS)}")
+    for name in ("job_limit", "gpu_budget"):
+        v = getattr(args, name)
+        if not (isinstance(v, (int, float)) and 0 < v < float("inf")):
+            raise ValueError(f"{name}={v!r} is invalid: allowed seconds > 0")
     if args.call is not None and args.plan is None:
         raise ValueError(f"call={args.call!r} is invalid without --plan: allowed with --plan NAME")
     return dataclasses.replace(args, run=validate(args.run)), file_arms
@@ -603,7 +612,8 @@ def _main(argv) -> int:
     args, file_arms = _parse(list(sys.argv[1:] if argv is None else argv))
     out = args.out or os.path.join(args.runs_dir, "report")
     if args.plan is not None and not args.merge:
-        p = device_plan.make_plan(args.plan, args.measured or device_plan.MEASURED, done=args.done)
+        p = device_plan.make_plan(args.plan, args.measured or device_plan.MEASURED, limit_s=args.job_limit,
+                                  budget_s=args.gpu_budget, done=args.done)
         if args.call is not None:
             print("\n".join(device_plan.call_lines(p, args.call, args.runs_dir)))
             return 0
@@ -617,6 +627,7 @@ def _main(argv) -> int:
         expected, note = None, ""
         if args.plan is not None:
             p = device_plan.with_measured(device_plan.make_plan(args.plan, args.measured or device_plan.MEASURED,
+                                                                limit_s=args.job_limit, budget_s=args.gpu_budget,
                                                                 done=args.done), device_plan.read_walls(args.walls))
             device_plan.write(p, out)
             expected = device_plan.expected_pairs(p, PAIRS)

@@ -45,7 +45,8 @@ from commq_mjx.runs import CURVE_FILE, read_metrics
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # Where the committed measurements of whole arms on a device live.
-MEASURED = tuple(sorted(glob.glob(os.path.join(ROOT, "docs", "results", "gpu-*", "arms"))))
+MEASURED = tuple(sorted(glob.glob(os.path.join(ROOT, "docs", "results", "gpu-*", "arms"))
+                        + glob.glob(os.path.join(ROOT, "docs", "results", "gpu-*", "n*-k*-lam*"))))
 CALL_LIMIT_S = 540  # each device call under 9 minutes (the device stops a command at 10)
 BUDGET_S = 1800  # the device minutes a session is lent
 # Not measured yet (walls.jsonl records every call): installing the carried wheels on a fresh

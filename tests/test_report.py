@@ -194,7 +194,11 @@ def test_plan_costs_every_learner_family_and_says_which_costs_are_measured():
     """The plan's cost table has a row per arm family it runs (the table's Q(lambda) apart from
     the table; PQN and IPPO), the committed device arms measured, the rest assumed and scaled by
     the update passes the learners declare."""
-    plan = P.make_plan("paper")
+    h200 = (os.path.join(ROOT, "docs", "results", "gpu-h200-n40-k5-lam0.6", "arms"),)
+    measured = P.make_plan("paper")["costs"]  # the committed reports of both devices
+    assert {f for f, c in measured.items() if c["source"].startswith("measured")} == {
+        "controller", "dqn", "qlambda", "pqn", "ippo"}
+    plan = P.make_plan("paper", h200)  # the H200's alone: the rest assumed, as scaled below
     costs = plan["costs"]
     assert set(costs) == {"controller", "tabular", "qlambda", "dqn", "pqn", "ippo"}
     assert {f for f, c in costs.items() if c["source"].startswith("measured")} == {"controller", "dqn"}
@@ -459,3 +463,12 @@ def test_gpu_run_refuses_a_bad_step_before_it_installs_or_writes(tmp_path, argv)
                        text=True, env={**os.environ, "OUT": str(out), "HOME": str(tmp_path / "home")}, timeout=60)
     assert p.returncode == 2 and p.stderr.startswith("error: ") and len(p.stderr.splitlines()) == 1, p.stderr
     assert sorted(os.listdir(tmp_path)) == ["out"] and os.listdir(out) == []
+
+
+def test_the_plan_packs_under_the_job_limit_it_is_given_and_refuses_a_bad_one(tmp_path):
+    """A cluster's job time limit and a GPU budget are options of the plan, not constants."""
+    short, long = P.make_plan("paper", limit_s=540), P.make_plan("paper", limit_s=3600, budget_s=7200)
+    assert len(long["calls"]) < len(short["calls"])
+    assert all(c["est_s"] <= 3600 for c in long["calls"] if len(c["items"]) > 1)
+    with pytest.raises(ValueError, match=r"job_limit=0.0 is invalid: allowed seconds > 0"):
+        compare._parse(["--plan", "paper", "--job-limit", "0", "--runs-dir", str(tmp_path)])
