@@ -75,6 +75,29 @@ def test_rollouts_of_one_step_are_the_per_step_loop_bit_for_bit(agent_name):
     assert int(b.env_steps) == 40 and int(jax.tree.leaves(b.agent)[-1][0]) == 40  # the learner's step count
 
 
+@pytest.mark.parametrize("name,kw", [("dqn", {"hidden": (4,)}), ("pqn", {"hidden": (4,), "lr_decay_steps": 10}),
+                                     ("ippo", {"hidden": (4,), "lr_decay_steps": 10}), ("tabular", {})])
+def test_a_one_step_batch_without_its_t_axis_is_refused_at_trace_time(name, kw):
+    """A (B, N) batch has no T axis: the DQN read B as T (its step counter moved by B per
+    update). Every learner's update names the shape it takes; (B, 1, N) is one step."""
+    b, n, d = 8, 2, 3
+    spec = EnvSpec(num_robots=n, num_actions=3, num_states=5, observation_size=d)
+    agent = agents.make_agent(learner_config(name, **kw), spec)
+    ts = agent.init(jax.random.PRNGKey(0))
+    obs = Observation(jnp.zeros((b, n, d)), jnp.zeros((b, n), jnp.int32))
+    zeros = jnp.zeros((b, n))
+    extras = {"value": zeros, "log_prob": zeros} if name == "ippo" else {}
+    flat = Transition(obs=obs, a=jnp.zeros((b, n), jnp.int32), r=zeros, next_obs=obs, terminal=zeros > 0,
+                      mask=zeros == 0, last=zeros > 0, extras=extras)
+    with pytest.raises(ValueError, match=r"a rollout is \(\.\.\., T, N\).*got r of shape \(8, 2\)"):
+        jax.eval_shape(agent.update, ts, flat)
+    one = jax.tree.map(lambda x: x[:, None], flat)
+    new, _ = agent.update(ts, one)
+    assert int(new.step) == int(ts.step) + 1
+    with pytest.raises(ValueError, match=r"mask is \(8, 1\) where r is \(8, 1, 2\)"):
+        agent.update(ts, one._replace(mask=one.mask[..., 0]))
+
+
 # ----------------------------------------------------------------------------- returns by hand
 
 

@@ -6,8 +6,9 @@ pytree of its own, built by a factory `make(learner_config, spec)`. It sees arra
 batched discrete-action problem. Arrays carry the robots on their last batch axis: (..., N).
 
 The loop collects a rollout of T steps of every world (`loop.rollout_steps`), then calls
-`update` once on it: every field of the `Transition` is stacked (..., T, N, ...). T = 1 is a
-learner that learns from one step at a time.
+`update` once on it: every field of the `Transition` is stacked (..., T, N, ...), with at least
+one axis of worlds before T (`rollout_steps` checks it). T = 1 is a learner that learns from one
+step at a time.
 
 What a learner is (its names, its config part, what it needs per step, whether it learns) is
 declared once, in its own module, as a `LearnerSpec`; `commq_mjx.agents` registers the modules.
@@ -145,8 +146,22 @@ def epsilon_greedy(best: jax.Array, eps: jax.Array, num_actions: int, key: jax.A
 
 
 def rollout_steps(tr: Transition) -> int:
-    """T of a rollout (..., T, N)."""
-    return tr.r.shape[-2]
+    """T of a rollout (B..., T, N), checked from its static shapes (so at trace time): every
+    field has the shape of `r` (a trailing feature or command axis aside), and there is an axis
+    of worlds before T. A one-step batch (B, N) has no T axis, and would read as B steps of
+    one world."""
+    shape = tuple(tr.r.shape)
+    if len(shape) < 3:
+        raise ValueError(f"a rollout is (..., T, N): worlds, steps, robots; got r of shape {shape}: a one-step "
+                         f"batch (B, N) needs its T axis (x[:, None] on every field: (B, 1, N))")
+    fields = {"obs.state": tr.obs.state.shape, "next_obs.state": tr.next_obs.state.shape, "terminal": tr.terminal.shape,
+              "mask": tr.mask.shape, "last": tr.last.shape, "obs.features": tr.obs.features.shape[:-1],
+              "next_obs.features": tr.next_obs.features.shape[:-1], "a": tr.a.shape[:len(shape)],
+              **{f"extras[{k!r}]": v.shape[:len(shape)] for k, v in tr.extras.items()}}
+    for name, got in fields.items():
+        if tuple(got) != shape:
+            raise ValueError(f"a rollout is (..., T, N) in every field: {name} is {tuple(got)} where r is {shape}")
+    return shape[-2]
 
 
 def masked_mean(x: jax.Array, w: jax.Array) -> jax.Array:

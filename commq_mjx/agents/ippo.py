@@ -148,6 +148,7 @@ def explore(cfg: LearnerConfig, ts: IPPOState, obs: Observation, key: jax.Array,
 
 def update(cfg: LearnerConfig, ts: IPPOState, tr: Transition, num_actions: int) -> tuple[IPPOState, dict]:
     """A rollout (…, T, N): GAE(λ), then epochs x minibatches of PPO gradient steps."""
+    t = rollout_steps(tr)  # first: it checks the shapes
     p, net, opt = cfg.ippo, _net(cfg, num_actions), _optimizer(cfg)
     tm = lambda x: jnp.moveaxis(x, -2, 0)
     _, next_value = net.apply(ts.params, tr.next_obs.features)
@@ -190,7 +191,7 @@ def update(cfg: LearnerConfig, ts: IPPOState, tr: Transition, num_actions: int) 
     (params, opt_state), m = minibatch_epochs(k_mb, data, p.epochs, p.minibatches, grad_step,
                                               (ts.params, ts.opt_state))
     m["train/value_target"] = masked_mean(data["target"], data["w"])
-    return IPPOState(params=params, opt_state=opt_state, step=ts.step + rollout_steps(tr), key=key), m
+    return IPPOState(params=params, opt_state=opt_state, step=ts.step + t, key=key), m
 
 
 def make(cfg: LearnerConfig, spec: EnvSpec) -> Agent:

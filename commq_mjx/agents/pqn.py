@@ -144,6 +144,7 @@ def lambda_targets(cfg: LearnerConfig, ts: PQNState, tr: Transition, num_actions
 
 def update(cfg: LearnerConfig, ts: PQNState, tr: Transition, num_actions: int) -> tuple[PQNState, dict]:
     """A rollout (…, T, N): Q(λ) targets, then epochs x minibatches of gradient steps."""
+    t = rollout_steps(tr)  # first: it checks the shapes
     net, opt = _net(cfg, num_actions), _optimizer(cfg)
     g = lambda_targets(cfg, ts, tr, num_actions)
     data = {"obs": flat_samples(tr.obs.features, 1), "a": flat_samples(tr.a), "g": flat_samples(g),
@@ -172,7 +173,6 @@ def update(cfg: LearnerConfig, ts: PQNState, tr: Transition, num_actions: int) -
     (params, opt_state, target, n), m = minibatch_epochs(k_mb, data, cfg.pqn.epochs, cfg.pqn.minibatches,
                                                          grad_step, c0)
     m["train/lambda_return"] = masked_mean(data["g"], data["w"])
-    t = rollout_steps(tr)
     return PQNState(params=params, target_params=target, opt_state=opt_state, step=ts.step + t, grad_steps=n,
                     key=key), m
 
