@@ -100,8 +100,8 @@ def _json_line(row: dict) -> str:
 
 
 class _GreedyCurve:
-    """Greedy evaluations of every seed on the same held-out layouts, every `eval_every` steps
-    (and before the first step): one row per (step, seed) in curve.jsonl."""
+    """Greedy evaluations of every seed on the same held-out layouts, every `eval_every` steps,
+    before the first step and at the last: one row per (step, seed) in curve.jsonl."""
 
     def __init__(self, env, agent, run: RunConfig, path: str, started: float, launched: float):
         self.loop, self.path, self.env, self.started, self.launched = run.loop, path, env, started, launched
@@ -111,7 +111,8 @@ class _GreedyCurve:
             self.key = jax.random.PRNGKey(run.loop.eval_layout_seed)
 
     def due(self, steps: int) -> bool:
-        return self.on and steps % self.loop.eval_every == 0
+        # the last step too: a run shorter than eval_every would end on the untrained policy's score
+        return self.on and (steps % self.loop.eval_every == 0 or steps >= self.loop.steps)
 
     def __call__(self, agent_states, steps: int, seeds: list[int]) -> list[dict]:
         _, traj, final = cli.call_interruptibly(self.rollout, agent_states, self.key)
@@ -337,7 +338,8 @@ class _Trainer:
                 tqdm.write(f"first training chunk done {time.perf_counter() - self.launched:.1f} s after launch",
                            file=sys.stderr)
             self._log(cli.call_interruptibly(training.to_host, m))
-            if self.curve.due(self.steps):
+            evaluated = self.curve.due(self.steps)
+            if evaluated:
                 self._greedy(self.steps)
             rate = (self.steps - done_before) / max(time.perf_counter() - t0, 1e-9)
             self.bar.update(loop.chunk)
@@ -345,7 +347,8 @@ class _Trainer:
             if self.agent.exploration == "epsilon-greedy":
                 shown["eps"] = f"{self.last[0]['train/epsilon']:.2f}"
             self.bar.set_postfix(shown, refresh=False)
-            flat = self.curve.due(self.steps) and self._flat()
+            # the flat rule reads evaluations only, and stops a run early: at the last step the budget ends it
+            flat = evaluated and self.steps < loop.steps and self._flat()
             if self.steps % loop.checkpoint_every == 0 or self.steps >= loop.steps or flat:
                 self._save()
             if flat:

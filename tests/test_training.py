@@ -78,6 +78,21 @@ def test_flat_stop_rule_ends_the_run_where_every_seed_flattened_and_resume_goes_
                                                      "max_steps": 300}
 
 
+def test_a_run_shorter_than_eval_every_is_evaluated_at_its_last_step(tmp_path):
+    """The greedy curve has the last step too: a run of 100 steps with --eval-every 1000 ended on
+    the untrained policy ("greedy success ... at step 0"). With stop flat, an evaluation at the
+    last step ends the run by its budget, not by the flat rule."""
+    out = tmp_path / "short"
+    train_tiny(out, **{"loop.steps": 100, "loop.checkpoint_every": 100, "loop.eval_every": 1000,
+                       "loop.eval_episodes": 1, "loop.stop": "flat", "loop.flat_evals": 2, "loop.flat_tol": 1.0,
+                       "learner.eps_decay_steps": 50})
+    curve = [json.loads(x)["train/env_steps"] for x in (out / "curve.jsonl").read_text().splitlines()]
+    assert curve == [0, 100]
+    s = driver.read_summary(str(out))
+    assert s["seeds"][0]["greedy_at_step"] == 100 and "at step 100" in driver.summary_table(s)
+    assert s["stop"]["ended_by"] == "budget" and s["stop"]["at_step"] == 100
+
+
 def test_flat_rule_needs_agreeing_evaluations_near_the_best():
     from commq_mjx.metrics import flattened
 

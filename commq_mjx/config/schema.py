@@ -156,8 +156,9 @@ class LoopConfig(Part):
     keep: Annotated[int, short("--keep")] = 3
     """Latest checkpoints kept (the best, by mean reward, is kept apart)."""
     eval_every: Annotated[int, short("--eval-every")] = 1000
-    """Env steps between greedy evaluations on held-out layouts during training (the learning
-    curve of success, arrival, collisions and formation error; 0 = none). A multiple of chunk."""
+    """Env steps between greedy evaluations on held-out layouts during training, which also
+    evaluates before the first step and at the last (the learning curve of success, arrival,
+    collisions and formation error; 0 = none). A multiple of chunk."""
     eval_episodes: int = 8
     """Held-out layouts (episodes) of each greedy evaluation during training; the same for every
     seed, learner and evaluation (drawn from `eval_layout_seed`)."""
