@@ -490,7 +490,7 @@ def summary_table(s: dict) -> str:
     """The summary as a few lines of text: one row per seed."""
     fmt = lambda v, spec: "n/a" if v is None else format(v, spec)
     shown = M.shown_in("run_summary")
-    head = ("seed", "steps", "episodes", "train success", *(f"greedy {m.label}" for m in shown))
+    head = ("seed", "steps", "episodes", "train success", *(f"greedy {m.titled}" for m in shown))
     rows = [[str(r["seed"]), str(r["steps"]), str(r["episodes"]), fmt(r["train_success_rate"], ".2f"),
              *(fmt(r.get(f"greedy_{m.name}"), m.fmt) for m in shown)] for r in s["seeds"]]
     widths = [max(len(x) for x in col) for col in zip(head, *rows)]

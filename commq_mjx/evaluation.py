@@ -20,7 +20,8 @@ def make_rollout(env, agent, episodes: int, trajectories: bool = True):
     """A jitted (agent_states (S, ...), key) -> (first, traj, final): `episodes` greedy episodes
     per seed on the layouts drawn from `key`; traj holds the per-step metrics the table reads
     (S, T, E) and, with `trajectories`, positions and headings (S, T, E, N, ...); final the world
-    fields it reads at the episodes' end (S, E, ...)."""
+    fields it reads at the episodes' end (S, E, ...). Its `compile(agent_states, key)` compiles
+    the program ahead of the first call (a command times it apart from the episodes)."""
     steps = env.episode_steps
     vreset, vstep = jax.vmap(env.reset), jax.vmap(env.step)
     final_keys = M.final_reads()
@@ -44,7 +45,16 @@ def make_rollout(env, agent, episodes: int, trajectories: bool = True):
         return first, traj, {k: getattr(wT, k) for k in final_keys}
 
     run = jax.jit(jax.vmap(one_seed, in_axes=(0, None)))
-    return lambda agent_states, key: to_host(run(agent_states, key))
+    compiled = []
+
+    def rollout(agent_states, key):
+        return to_host((compiled[0] if compiled else run)(agent_states, key))
+
+    def compile_ahead(agent_states, key) -> None:
+        compiled[:] = [run.lower(agent_states, key).compile()]
+
+    rollout.compile = compile_ahead
+    return rollout
 
 
 def summarize(env, traj: dict, final: dict) -> dict:

@@ -269,7 +269,9 @@ class Metric:
     final: the end-of-episode world fields it reads (`env.World` names); a rollout keeps these.
     higher_is_better: the direction a comparison's "better" takes; None: a count of how episodes
       ran, with no direction (such a metric cannot be compared).
-    label: axis and column text, unit included; fmt: its number format in the run summary table.
+    label: what it is, without its unit; unit: the unit of its value ('m', 's', 'per episode'; ''
+      for a share or a ratio); `titled` joins the two for axes and column heads. fmt: its number
+      format in the run summary table.
     shown: the PLACES it appears in.
     optional: its reads are emitted only in some configurations (the safety filter's); without
       them it is left out, where a missing read of any other metric is an error.
@@ -281,6 +283,7 @@ class Metric:
     final: tuple[str, ...] = ()
     higher_is_better: Optional[bool] = None
     label: str = ""
+    unit: str = ""
     fmt: str = ".3g"
     shown: tuple[str, ...] = ()
     optional: bool = False
@@ -303,6 +306,13 @@ class Metric:
             object.__setattr__(self, "label", self.name.replace("_", " "))
 
     @property
+    def titled(self) -> str:
+        """The label with its unit: 'formation error (m)', 'collision events per episode'."""
+        if not self.unit:
+            return self.label
+        return f"{self.label} {self.unit}" if self.unit.startswith("per ") else f"{self.label} ({self.unit})"
+
+    @property
     def of_curve(self) -> bool:
         """A statistic of a learning curve (comparison), not of episodes (evaluation)."""
         return isinstance(self.reduce, Convergence)
@@ -318,65 +328,70 @@ METRICS: tuple[Metric, ...] = (
     Metric("robot_arrival_rate", lambda ep: float(ep.arrived.mean()), final=("arrived",), higher_is_better=True,
            label="robots arrived", shown=("curve", "comparison", "sweep", "bars", "printed")),
     Metric("completion_time", lambda ep: _nanmean(np.where(ep.success, ep.completion_time, np.nan)),
-           final=_ARRIVAL + ("arrival_step",), higher_is_better=False, label="completion time (s)",
+           final=_ARRIVAL + ("arrival_step",), higher_is_better=False, label="completion time", unit="s",
            shown=("comparison", "printed")),
     Metric("path_length", lambda ep: float(np.mean(ep.final["path_length"])), final=("path_length",),
-           label="path length (m)"),
+           label="path length", unit="m"),
     Metric("path_efficiency", lambda ep: float(np.mean(np.where(ep.arrived, np.nan_to_num(ep.efficiency), 0.0))),
            final=_PATHS, higher_is_better=True, shown=("curve", "comparison", "sweep", "bars", "printed")),
     Metric("path_efficiency_arrived", lambda ep: _nanmean(ep.efficiency), final=_PATHS, higher_is_better=True,
            shown=("comparison",)),
     Metric("formation_error", per_step, reads=("env/formation_error",), higher_is_better=False,
-           label="formation error (m)", fmt=".2f", shown=_EVERYWHERE),
+           label="formation error", unit="m", fmt=".2f", shown=_EVERYWHERE),
     Metric("collision_events", per_episode, reads=("env/collision_onsets",), higher_is_better=False,
-           label="collision events per episode", fmt=".1f", shown=_EVERYWHERE),
+           label="collision events", unit="per episode", fmt=".1f", shown=_EVERYWHERE),
     Metric("collision_events_within", per_episode, reads=("env/collision_onsets_within",), higher_is_better=False,
-           shown=("comparison",)),
+           unit="per episode", shown=("comparison",)),
     Metric("collision_events_between", per_episode, reads=("env/collision_onsets_between",),
-           higher_is_better=False, shown=("comparison",)),
+           higher_is_better=False, unit="per episode", shown=("comparison",)),
     Metric("collision_pair_steps", per_episode, reads=("env/collisions",), higher_is_better=False,
-           shown=("comparison",)),
-    Metric("collision_pair_steps_within", per_episode, reads=("env/collisions_within",), higher_is_better=False),
-    Metric("collision_pair_steps_between", per_episode, reads=("env/collisions_between",), higher_is_better=False),
+           unit="per episode", shown=("comparison",)),
+    Metric("collision_pair_steps_within", per_episode, reads=("env/collisions_within",), higher_is_better=False,
+           unit="per episode"),
+    Metric("collision_pair_steps_between", per_episode, reads=("env/collisions_between",), higher_is_better=False,
+           unit="per episode"),
     Metric("conflict_events", per_episode, reads=("env/conflict_onsets",), higher_is_better=False,
-           label="conflict events per episode", shown=("curve", "comparison")),
+           label="conflict events", unit="per episode", shown=("curve", "comparison")),
     Metric("conflict_rate", per_1000_robot_steps, reads=("env/conflict_onsets",), higher_is_better=False,
-           label="conflict onsets per 1000 robot-steps", shown=("comparison", "sweep", "bars", "printed")),
-    Metric("conflict_steps_per_1000", per_1000_robot_steps, reads=("env/conflicts",), higher_is_better=False),
+           label="conflict onsets", unit="per 1000 robot-steps", shown=("comparison", "sweep", "bars", "printed")),
+    Metric("conflict_steps_per_1000", per_1000_robot_steps, reads=("env/conflicts",), higher_is_better=False,
+           label="conflict steps", unit="per 1000 robot-steps"),
     Metric("obstacle_contacts", per_episode, reads=("env/obstacle_contacts", "env/wall_contacts"),
-           higher_is_better=False, label="obstacle and wall contacts per episode"),
+           higher_is_better=False, label="obstacle and wall contacts", unit="per episode"),
     Metric("min_separation", lambda ep: float(ep.min_separation.mean()), reads=("env/min_separation",),
-           higher_is_better=True, label="min separation (m)", shown=("comparison", "printed")),
+           higher_is_better=True, label="min separation", unit="m", shown=("comparison", "printed")),
     Metric("min_separation_overall", lambda ep: float(ep.min_separation.min()), reads=("env/min_separation",),
-           higher_is_better=True),
+           higher_is_better=True, unit="m"),
     # r_ind alone: the part of the reward every learner optimises, so it compares them fairly
     Metric("individual_return", per_episode, reads=("reward/individual",), higher_is_better=True,
-           label="r_ind per episode", shown=("curve", "comparison", "sweep", "curve_panels", "printed")),
+           label="r_ind", unit="per episode", shown=("curve", "comparison", "sweep", "curve_panels", "printed")),
     Metric("episode_return", lambda ep: float((ep.reward * ep.running).sum() / ep.episodes), higher_is_better=True,
            shown=("comparison",)),
     Metric("messages_per_step", per_step, reads=("env/messages_community",), higher_is_better=False,
-           shown=("comparison", "printed")),
+           label="messages", unit="per step", shown=("comparison", "printed")),
     Metric("messages_per_step_all_neighbours", per_step, reads=("env/messages_all_neighbours",),
            higher_is_better=False),
     Metric("messages_per_step_all_to_all", per_step, reads=("env/messages_all_to_all",), higher_is_better=False),
-    Metric("nonfinite_commands", per_episode, reads=("env/nonfinite_commands",), higher_is_better=False),
-    Metric("mean_episode_steps", lambda ep: float(ep.running.sum(axis=0).mean())),
-    Metric("episode_limit", lambda ep: int(ep.running.shape[0])),
+    Metric("nonfinite_commands", per_episode, reads=("env/nonfinite_commands",), higher_is_better=False,
+           unit="per episode"),
+    Metric("mean_episode_steps", lambda ep: float(ep.running.sum(axis=0).mean()), label="mean episode length",
+           unit="steps"),
+    Metric("episode_limit", lambda ep: int(ep.running.shape[0]), label="episode limit", unit="steps"),
     Metric("mean_arrival_time_s", lambda ep: _nanmean(ep.arrival_time), final=("arrival_step",),
-           higher_is_better=False),
+           higher_is_better=False, label="mean arrival time", unit="s"),
     Metric("last_arrival_time_s", lambda ep: float(np.nanmax(ep.arrival_time)) if np.isfinite(ep.arrival_time).any()
-           else None, final=("arrival_step",), higher_is_better=False),
+           else None, final=("arrival_step",), higher_is_better=False, label="last arrival time", unit="s"),
     Metric("filter_interventions_per_robot_step", per_robot_step, reads=("env/filter_interventions",),
            optional=True),
     Metric("filter_speed_cut_per_robot_step", per_robot_step, reads=("env/filter_speed_cut",), optional=True),
     Metric("filter_waiting_per_robot_step", per_robot_step, reads=("env/filter_waiting",), optional=True),
     # statistics of the greedy learning curves of success and r_ind (comparison.convergence_of)
     Metric("steps_to_convergence_success", Convergence("success_rate", "steps_to_convergence", learned=True),
-           higher_is_better=False, shown=("comparison", "sweep")),
+           higher_is_better=False, unit="steps", shown=("comparison", "sweep")),
     Metric("auc_success", Convergence("success_rate", "auc", learned=True), higher_is_better=True,
            shown=("comparison",)),
     Metric("steps_to_convergence_r_ind", Convergence("individual_return", "steps_to_convergence", learned=True),
-           higher_is_better=False, shown=("comparison",)),
+           higher_is_better=False, unit="steps", shown=("comparison",)),
     Metric("auc_r_ind", Convergence("individual_return", "auc", learned=True), higher_is_better=True,
            shown=("comparison",)),
     Metric("spread_last20_success", Convergence("success_rate", "spread_last"), higher_is_better=False,

@@ -2,11 +2,13 @@
 
 Restores the run's latest (or best, or `--step N`) checkpoint, runs greedy episodes from fresh
 random layouts (seeds training never used) for every seed of the run in one program, and writes
-`metrics.json` plus figures to RUN_DIR/eval/ (or --out). The world can be changed from the one
-trained on by the same flags training takes (`--num-robots 40 --num-communities 5`,
-`--scenario dense`, `--control.safety-filter`, `--lam`, ...) where the learner allows it. The
-checkpoint is only read; outputs are written to a temporary folder and moved into place when
-complete, and --out never replaces a folder holding anything but an earlier evaluation.
+`metrics.json` plus figures to RUN_DIR/eval/ (or --out), and prints the metrics as a short
+table. The world can be changed from the one trained on by the same flags training takes
+(`--num-robots 40 --num-communities 5`, `--scenario dense`, `--control.safety-filter`, `--lam`,
+...) where the learner allows it. The checkpoint is only read; outputs are written to a
+temporary folder and moved into place when complete, and --out never replaces a folder holding
+anything but an earlier evaluation (with --no-figures, that evaluation's figures are kept, and
+metrics.json says which evaluation drew them).
 """
 
 from __future__ import annotations
@@ -17,10 +19,12 @@ import os
 import shutil
 import sys
 import tempfile
+import time
 from typing import Annotated, Literal, Optional
 
 import jax
 import tyro
+from tqdm import tqdm
 
 from commq_mjx import cli, comparison, devices, evaluation, metrics
 from commq_mjx.checkpoint import CheckpointError, DamagedCheckpoint, RunCheckpoints
@@ -52,10 +56,11 @@ class EvalArgs:
     seed: int = 12345
     """Seed of the evaluation layouts (training never used it)."""
     eval_seeds: int = 1
-    """Layout seeds `seed`, `seed`+1, ... of `episodes` episodes each. With more than one, what is
-    printed is the mean over them with a 95 % bootstrap interval (`interval_95`): CPUs differ in
-    floating-point rounding, so one seed's episodes can end differently on another machine, and a
-    figure that should hold anywhere is a mean over several with its interval."""
+    """Layout seeds `seed`, `seed`+1, ... of `episodes` episodes each. With more than one, the
+    table printed gives the mean over them with a 95 % bootstrap interval (`interval_95` in
+    metrics.json): CPUs differ in floating-point rounding, so one seed's episodes can end
+    differently on another machine, and a figure that should hold anywhere is a mean over
+    several with its interval."""
     device: Literal["auto", "cpu", "gpu"] = "auto"
     """Where to run: 'auto' a GPU where JAX sees one, else the CPU; 'gpu' fails when JAX sees none."""
     out: Optional[str] = None
@@ -66,7 +71,8 @@ class EvalArgs:
     """Restore the checkpoint of this step in RUN_DIR/latest/ (one of the last `keep` kept)
     instead of the latest."""
     figures: bool = True
-    """Draw the figures and the animation (of the first seed)."""
+    """Draw the figures and the animation (of the first seed). --no-figures keeps the figures of
+    an earlier evaluation in the output folder."""
     overrides: Annotated[dict, tyro.conf.Suppress] = dataclasses.field(default_factory=dict)
     """Fields (dotted, e.g. {'scenario.num_robots': 40}) or whole parts of the run config to
     change for the evaluation; the run's config otherwise."""
@@ -135,8 +141,10 @@ def learning_summary(run_dir: str) -> dict:
     return {**out, "greedy_curves": {str(k): v for k, v in greedy.items()}} if greedy else out
 
 
-def evaluate(args: EvalArgs, trained: RunConfig | None = None) -> dict:
-    """Evaluates every seed of the run; returns the mean over seeds with `per_seed` beside it."""
+def evaluate(args: EvalArgs, trained: RunConfig | None = None, progress: bool = False) -> dict:
+    """Evaluates every seed of the run; returns the mean over seeds with `per_seed` beside it.
+    `progress`: lines on stderr (the evaluation it replaces, the compilation, a bar over the
+    layout seeds), for the command."""
     from commq_mjx import training  # brax, MuJoCo and MJX: seconds of import that --help need not wait for
 
     args.check()
@@ -148,6 +156,10 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None) -> dict:
     out = args.out or os.path.join(run_dir, "eval")
     check_output_dir(out, "out", run_dir=run_dir if args.out else None, replaceable=OUTPUTS)
     _restore(run_dir, None, args)  # a damaged checkpoint is named before the env is built
+    earlier = _earlier_evaluation(out)
+    kept = [] if args.figures else earlier["figures"]
+    if progress and earlier["line"]:
+        print(earlier["line"] + ("; its figures are kept (--no-figures)" if kept else ""), file=sys.stderr)
 
     env_t, agent_t = training.build(trained)
     loop = trained.loop
@@ -155,14 +167,26 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None) -> dict:
     packed, meta = _restore(run_dir, {"agent": training.agent_template(agent_t, loop.num_seeds)}, args)
     env, agent = training.build(run)
     rollout = evaluation.make_rollout(env, agent, args.episodes, trajectories=args.figures)
-    first, traj, final = rollout(packed["agent"], jax.random.PRNGKey(args.seed))
-    per_seed = evaluation.summarize_seeds(env, traj, final)
+    keys = [jax.random.PRNGKey(args.seed + j) for j in range(args.eval_seeds)]
+    if progress:
+        _compile(rollout, packed["agent"], keys[0])
+    bar = tqdm(total=len(keys), disable=not progress, unit="seed", desc="layout seeds", dynamic_ncols=True,
+               file=sys.stderr)
+    by_eval_seed = []
+    try:
+        for j, key in enumerate(keys):  # one program for every layout seed: `--seed S` alone gives seed S's figures
+            got = cli.call_interruptibly(rollout, packed["agent"], key)
+            if j == 0:
+                first, traj, final = got  # the figures are of the first layout seed
+            by_eval_seed.append(evaluation.summarize_seeds(env, *got[1:]))
+            bar.update(1)
+    finally:
+        bar.close()
+    per_seed = by_eval_seed[0]
     seeds = [loop.seed + k for k in range(loop.num_seeds)]
     overall = evaluation.mean_over_seeds(per_seed)
     more = {}
-    if args.eval_seeds > 1:  # the same program for every layout seed: `--seed S` alone gives seed S's figures
-        by_eval_seed = [per_seed] + [evaluation.summarize_seeds(env, *rollout(packed["agent"], jax.random.PRNGKey(
-            args.seed + j))[1:]) for j in range(1, args.eval_seeds)]
+    if args.eval_seeds > 1:
         per_seed = [evaluation.mean_over_seeds([e[k] for e in by_eval_seed]) for k in range(len(seeds))]
         means = [evaluation.mean_over_seeds(e) for e in by_eval_seed]  # over training seeds, per layout seed
         overall = evaluation.mean_over_seeds(means)  # the mean the interval is of (a None left out alike)
@@ -177,6 +201,10 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None) -> dict:
         "device": str(jax.devices()[0]), "control": dataclasses.asdict(run.control),
         **overall, "per_seed": per_seed, **more, **learning_summary(run_dir),
     }
+    # which evaluation drew the figures beside this metrics.json: this one, or the earlier one kept
+    drew = {k: result[k] for k in ("checkpoint_step", "best", "eval_seed", "episodes", "scenario")}
+    result["figures"] = ({"files": list(FIGURES), "of": drew} if args.figures else
+                         {"files": kept, "of": earlier["figures_of"]} if kept else None)
     parent = os.path.dirname(os.path.abspath(out))
     os.makedirs(parent, exist_ok=True)
     tmp = tempfile.mkdtemp(prefix=".eval-", dir=parent)
@@ -187,13 +215,86 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None) -> dict:
         if args.figures:
             from . import figures  # matplotlib: 3-4 s of import, for the figures alone
 
+            if progress:
+                print("drawing the figures and the animation...", file=sys.stderr, flush=True)
             one = lambda tree: jax.tree.map(lambda x: x[0], tree)
             figures.draw_all(env, one(first), one(traj), one(final), result, tmp)
+        for name in kept:  # linked, not moved: the earlier folder stays whole until the swap
+            _link_or_copy(os.path.join(out, name), os.path.join(tmp, name))
         swap_in(tmp, out)  # over an earlier evaluation at most: check_output_dir allowed nothing else
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return result
+
+
+def _compile(rollout, agent_states, key) -> None:
+    """Compiles the rollout on a line of its own (seconds to minutes, with no other sign of life)."""
+    print("compiling the evaluation (once per command)...", end="", flush=True, file=sys.stderr)
+    t0, done = time.perf_counter(), False
+    try:
+        cli.call_interruptibly(rollout.compile, agent_states, key)
+        done = True
+    finally:
+        print(f" {time.perf_counter() - t0:.1f} s" if done else "", file=sys.stderr)
+
+
+def _earlier_evaluation(out: str) -> dict:
+    """What the folder `out` holds of an earlier evaluation: the line saying it is replaced (None
+    if there is none), its figures and which evaluation drew them."""
+    if not os.path.isdir(out) or not os.listdir(out):
+        return {"line": None, "figures": [], "figures_of": None}
+    figs = [f for f in FIGURES if os.path.isfile(os.path.join(out, f))]
+    try:
+        with open(os.path.join(out, "metrics.json")) as f:
+            old = json.load(f)
+        seeds = old.get("eval_seeds") or [old["eval_seed"]]
+        what = (f"checkpoint step {old['checkpoint_step']}{' (best)' if old.get('best') else ''}, "
+                f"{_count(old['episodes'], 'episode')} x {_count(len(seeds), 'layout seed')} from "
+                f"{seeds[0]}")
+        drew = old["figures"]["of"] if isinstance(old.get("figures"), dict) else {
+            k: old.get(k) for k in ("checkpoint_step", "best", "eval_seed", "episodes", "scenario")}
+    except (OSError, ValueError, KeyError, TypeError):
+        what, drew = "unreadable metrics.json", None
+    return {"line": f"replacing the earlier evaluation in {out} ({what})", "figures": figs, "figures_of": drew}
+
+
+def _count(n: int, what: str) -> str:
+    return f"{n} {what}{'' if n == 1 else 's'}"
+
+
+def _link_or_copy(src: str, dst: str) -> None:
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
+
+
+def result_table(result: dict) -> str:
+    """The evaluation as a short table: per metric the table prints (`metrics.METRICS`), its
+    value, its 95 % interval over the layout seeds where there are several, its unit and the
+    episodes it is over; a line above says what was evaluated and one below what the numbers are."""
+    intervals = result.get("interval_95", {})
+    n_eval, n_train = len(result["eval_seeds"]), len(result["train_seeds"])
+    episodes = str(result["episodes"] * n_eval * n_train)
+    num = lambda v: "n/a" if v is None else format(v, ".3g")
+    rows = [("metric", "value", "95 % interval", "unit", "episodes")]
+    for m in metrics.shown_in("printed"):
+        low, high = intervals.get(m.name) or (None, None)
+        rows.append((m.label, num(result.get(m.name)), "" if low is None or high is None else
+                     f"[{num(low)}, {num(high)}]", m.unit, episodes))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    just = (str.ljust, str.rjust, str.ljust, str.ljust, str.rjust)
+    lines = ["  ".join(j(c, w) for j, c, w in zip(just, r, widths)).rstrip() for r in rows]
+    step = f"checkpoint step {result['checkpoint_step']}{' (best)' if result.get('best') else ''}"
+    head = (f"{result['agent']}, {step}, on {result['scenario']} ({result['num_robots']} robots, "
+            f"{result['num_communities']} communities): {_count(result['episodes'], 'greedy episode')} x "
+            f"{_count(n_eval, 'layout seed')} from {result['eval_seeds'][0]} x {_count(n_train, 'training seed')}")
+    if n_eval > 1:
+        foot = f"value: the mean over the {n_eval} layout seeds; interval: 95 % bootstrap over them"
+    else:
+        foot = "one layout seed: no interval (--eval-seeds K gives the mean over K with its 95 % interval)"
+    return "\n".join([head, *lines, foot])
 
 
 def _interval(values: list) -> list:
@@ -272,14 +373,11 @@ def _main(argv) -> int:
     if args.device == "gpu":
         if not any(d.platform == "gpu" for d in jax.devices()):
             raise EvalError(f"device='gpu' is invalid here: JAX sees only {[str(d) for d in jax.devices()]}")
-    result = evaluate(args)
-    shown = {k: result[k] for k in metrics.names("printed")}
-    if "interval_95" in result:
-        shown["interval_95"] = result["interval_95"]
-        shown["eval_seeds"] = result["eval_seeds"]
-    print(json.dumps(shown, indent=1))
+    result = evaluate(args, progress=True)
+    print(result_table(result))
     out = args.out or os.path.join(args.checkpoint, "eval")
-    print(f"wrote {out} (metrics.json{', figures' if args.figures else ''}; checkpoint step "
+    figs = ", figures" if args.figures else ", beside the earlier evaluation's figures" if result["figures"] else ""
+    print(f"wrote {out} (metrics.json{figs}; checkpoint step "
           f"{result['checkpoint_step']})", file=sys.stderr)
     return 0
 

@@ -226,7 +226,7 @@ def comparison_curves(results: dict[str, list[dict]], path: str, fixed=()) -> No
     "curve_panels": mean over seeds with a 95 % bootstrap band. An arm in `fixed` (its learner
     learns nothing) is a horizontal reference line across the whole plot at its level on the
     same layouts."""
-    panels = [(f"eval/{m.name}", f"greedy {m.label}") for m in M.shown_in("curve_panels")]
+    panels = [(f"eval/{m.name}", f"greedy {m.titled}") for m in M.shown_in("curve_panels")]
     fig, axs = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.4), squeeze=False)
     axs = axs[0]
     for i, (arm, runs) in enumerate(results.items()):

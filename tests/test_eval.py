@@ -124,6 +124,67 @@ def test_evaluate_never_writes_over_the_run_or_a_foreign_folder(trained, tmp_pat
     assert ev.main([trained, "--out", str(again), "--no-figures", "--episodes", "1"]) == 0
 
 
+def test_no_figures_keeps_the_figures_of_the_evaluation_it_replaces_and_says_so(trained, tmp_path, capsys):
+    """Issue 37 item 5: --no-figures after a plain evaluation removed that evaluation's figures and
+    GIF. They stay, metrics.json says which evaluation drew them, and one line says what is replaced."""
+    out = tmp_path / "ev"
+    assert ev.main([trained, "--episodes", "1", "--out", str(out)]) == 0
+    drawn = {f: (out / f).read_bytes() for f in ev.FIGURES}
+    assert "replacing" not in capsys.readouterr().err
+    assert ev.main([trained, "--episodes", "2", "--seed", "7", "--no-figures", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    said = [line for line in err.splitlines() if "replacing" in line]
+    assert said == [f"replacing the earlier evaluation in {out} (checkpoint step 100, 1 episode x 1 layout seed "
+                    f"from 12345); its figures are kept (--no-figures)"], err
+    assert {f: (out / f).read_bytes() for f in ev.FIGURES} == drawn
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["episodes"] == 2 and m["eval_seed"] == 7
+    assert m["figures"] == {"files": list(ev.FIGURES), "of": {"checkpoint_step": 100, "best": False,
+                                                              "eval_seed": 12345, "episodes": 1,
+                                                              "scenario": "formation"}}
+    assert sorted(os.listdir(tmp_path)) == ["ev"]  # nothing staged is left beside it
+    fresh = tmp_path / "fresh"
+    assert ev.main([trained, "--episodes", "1", "--no-figures", "--out", str(fresh)]) == 0
+    assert json.loads((fresh / "metrics.json").read_text())["figures"] is None and os.listdir(fresh) == [
+        "metrics.json"]
+
+
+def test_evaluate_prints_a_short_table_with_units_and_says_it_compiles(trained, tmp_path, capsys):
+    """Issue 37 item 10: the printout was one seed's raw JSON (16-digit floats, no units, no
+    episode count) after a silent compilation. A table from the metric table: label, value, 95 %
+    interval where there is one, unit and episodes; the JSON stays in metrics.json."""
+    capsys.readouterr()
+    assert ev.main([trained, "--episodes", "2", "--eval-seeds", "2", "--no-figures", "--out",
+                    str(tmp_path / "two")]) == 0
+    out, err = capsys.readouterr()
+    assert "compiling the evaluation (once per command)... " in err and "layout seeds: 100%" in err
+    assert err.index("compiling") < err.index("layout seeds") < err.index("wrote ")
+    lines = out.strip().splitlines()
+    assert not out.lstrip().startswith("{")
+    assert lines[0] == ("community, checkpoint step 100, on formation (4 robots, 2 communities): 2 greedy episodes "
+                        "x 2 layout seeds from 12345 x 1 training seed")
+    assert lines[1].split() == ["metric", "value", "95", "%", "interval", "unit", "episodes"]
+    m = json.loads((tmp_path / "two" / "metrics.json").read_text())
+    rows = dict(zip([x.name for x in M.shown_in("printed")], lines[2:-1]))
+    assert len(rows) == len(lines) - 3 == len(M.shown_in("printed"))
+    for metric in M.shown_in("printed"):
+        row = rows[metric.name]
+        assert row.startswith(metric.label) and row.endswith(" 4"), row  # 2 episodes x 2 layout seeds
+        value = m[metric.name]
+        assert (f" {value:.3g} " if value is not None else " n/a ") in row
+        low, high = m["interval_95"][metric.name]
+        if low is not None:
+            assert f"[{low:.3g}, {high:.3g}]" in row
+        if metric.unit:
+            assert f" {metric.unit} " in row
+    assert M.METRICS[[x.name for x in M.METRICS].index("formation_error")].unit == "m"
+    assert " m " in rows["formation_error"] and "per 1000 robot-steps" in rows["conflict_rate"]
+    assert lines[-1] == "value: the mean over the 2 layout seeds; interval: 95 % bootstrap over them"
+    assert ev.main([trained, "--episodes", "1", "--no-figures", "--out", str(tmp_path / "one")]) == 0
+    out = capsys.readouterr().out
+    assert "[" not in out and out.strip().splitlines()[-1].startswith("one layout seed: no interval")
+
+
 def test_evaluate_overrides_the_world_where_the_learner_allows(trained, tmp_path, capsys):
     assert ev.main([trained, "--num-robots", "6", "--num-communities", "3", "--episodes", "2", "--no-figures",
                     "--out", str(tmp_path / "six")]) == 0
@@ -140,7 +201,7 @@ def test_shipped_default_checkpoint_evaluates(tmp_path):
     larger world than it was trained on."""
     d = os.path.join(ROOT, "checkpoints", "default")
     res = ev.evaluate(ev.EvalArgs(d, episodes=1, figures=False, out=str(tmp_path / "ev")))
-    assert res["agent"] == "dqn" and res["num_robots"] == 30 and res["checkpoint_step"] == 5000
+    assert res["agent"] == "pqn" and res["num_robots"] == 30 and res["checkpoint_step"] == 6000
     assert res["robot_arrival_rate"] > 0.9
     assert ev.main([d, "--num-robots", "40", "--num-communities", "5", "--episodes", "1", "--no-figures",
                     "--out", str(tmp_path / "big")]) == 0
