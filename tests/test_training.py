@@ -303,7 +303,7 @@ def test_resume_without_out_to_more_steps_continues_the_default_run_directory(mo
 
     monkeypatch.setattr(train_cli, "stored_run", stored_run)
     args = train_cli._parse(["--steps", "8000", "--resume"])
-    assert asked == ["checkpoints/dqn-crossing-n30-k3-s0"] and args.out == asked[0], (asked, args.out)
+    assert asked == ["checkpoints/pqn-crossing-n30-k3-s0"] and args.out == asked[0], (asked, args.out)
     assert args.run.loop.steps == 8000 and args.run.learner.eps_decay_steps == stored.learner.eps_decay_steps
     assert driver.default_run_dir(args.run) != asked[0]  # why the folder found must be kept
 
@@ -317,7 +317,7 @@ def test_the_readme_run_configuration_block_runs_in_order(tmp_path, monkeypatch,
     text = open(os.path.join(ROOT, "README.md")).read()
     block = re.search(r"## One run configuration.*?```bash\n(.*?)```", text, flags=re.S)[1]
     monkeypatch.chdir(tmp_path)
-    made = {"checkpoints/dqn-crossing-n30-k3-s0": "python -m train.train"}  # the set-up run
+    made = {"checkpoints/pqn-crossing-n30-k3-s0": "python -m train.train"}  # the set-up run
     assert driver.default_run_dir(train_cli._parse([]).run) in made
     resumable = {"--" + f.split(".")[1].replace("_", "-") for f in RESUMABLE} | {"--out", "--resume"}
     for line in block.strip().splitlines():

@@ -2,7 +2,7 @@ scenario: {name: crossing, num_robots: 30, num_communities: 3, arena_size: null,
   max_turn_rate: 1.0, decision_dt: 0.1, episode_steps: null, time_limit_factor: 3.5,
   robot_radius: 0.3, comm_range: 8.0, safety_distance: 1.5, goal_radius: 0.5, region_half_size: null,
   formation_shape: grid, formation_spacing: 2.0, goal_assignment: nearest, obstacles: null,
-  contact_mode: none, mjx_layout: per_robot, substeps: 1, neighbors: all_pairs, grid_cell_capacity: 16,
+  contact_mode: none, mjx_layout: per_robot, substeps: 1, neighbors: auto, grid_cell_capacity: 16,
   grid_near_capacity: 12}
 community: {lam: 0.4, community_reward: null, label_source: assigned, detect_every: 10,
   detect_iters: 8, exchange_every: 10, link_drop_prob: 0.0, w_progress: 1.0, arrival_bonus: 5.0,
@@ -24,15 +24,16 @@ discretizer:
   place_tolerance: 1.0
   alert_margin: 3.0
 learner:
-  name: dqn
+  name: pqn
   state: community
   gamma: 0.99
+  td_lambda: 0.65
   eps_start: 1.0
   eps_end: 0.05
   eps_decay_frac: 0.4
-  eps_decay_steps: 2000
+  eps_decay_steps: 2400
   tabular: {alpha: 0.1, tables: shared, q_init: 0.0, step_size: constant, alpha_min: 0.01,
-    alpha_decay_steps: null}
+    alpha_decay_steps: null, trace: watkins}
   dqn:
     hidden: [128, 128]
     lr: 0.001
@@ -41,5 +42,27 @@ learner:
     max_grad_norm: 10.0
     target_every: 50
     update_fraction: 1.0
-loop: {num_worlds: 64, steps: 5000, chunk: 50, seed: 0, num_seeds: 1, checkpoint_every: 1000,
-  keep: 1, eval_every: 1000, eval_episodes: 8, eval_layout_seed: 2000003}
+  pqn:
+    hidden: [128, 128]
+    lr: 0.001
+    lr_end_frac: 0.0
+    lr_decay_steps: 7680
+    epochs: 2
+    minibatches: 16
+    max_grad_norm: 10.0
+    target_every: 0
+  ippo:
+    hidden: [128, 128]
+    lr: 0.0005
+    anneal_lr: true
+    lr_decay_steps: null
+    epochs: 4
+    minibatches: 4
+    clip_eps: 0.2
+    ent_coef: 0.01
+    vf_coef: 0.5
+    max_grad_norm: 0.5
+loop: {num_worlds: 32, steps: 6000, chunk: 50, rollout_steps: 25, seed: 0, num_seeds: 1,
+  checkpoint_every: 1000, keep: 1, eval_every: 1000, eval_episodes: 8, eval_layout_seed: 2000003,
+  stop: budget, flat_evals: 4, flat_tol: 0.05}
+# scenario.neighbors auto takes all_pairs here (auto on cpu: all_pairs below 300 robots per world, grid from 300 on)

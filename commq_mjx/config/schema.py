@@ -70,7 +70,7 @@ def _learners_help() -> str:
 class LearnerSettings(Part):
     """What every learner shares; `LearnerConfig` adds each registered learner's own part."""
 
-    name: Annotated[str, tyro.conf.arg(help=_learners_help())] = "dqn"
+    name: Annotated[str, tyro.conf.arg(help=_learners_help())] = "pqn"
     """A registered learner (`agents.SPECS`); --help lists them from their declarations."""
     state: State = "community"
     """'community': s_i = [x_i, x̄_c(i)] (Formula 1) and, by default, the community reward;
@@ -135,9 +135,9 @@ LEARNER_PARTS = tuple(f.name for f in dataclasses.fields(LearnerConfig) if f.nam
 class LoopConfig(Part):
     """The batched training loop."""
 
-    num_worlds: Annotated[int, short("--num-worlds")] = 64
+    num_worlds: Annotated[int, short("--num-worlds")] = 32
     """Worlds simulated in parallel (B); split over all visible devices."""
-    steps: Annotated[int, short("--steps")] = 5000
+    steps: Annotated[int, short("--steps")] = 6000
     """Batched env steps to train for (each is B x N robot decisions)."""
     chunk: Annotated[int, short("--chunk")] = 50
     """Env steps per jitted chunk (one lax.scan); steps and checkpoint_every are multiples of it,

@@ -62,7 +62,7 @@ def rollout_steps(run: RunConfig) -> int:
 # WORLD_BYTES_PER_PAIR * N^2. Measured once (jax 0.10.2, CPU; docs/bench/cpu_memory.json) with
 # jax.jit(chunk, donate_argnums=0).lower(carry).compile().memory_analysis() of the training chunk
 # (argument + output + temp - alias bytes), at N = 8, 32 and 128 robots (2 communities) and 4 and
-# 8 worlds; a world costs a quarter of the difference between 8 and 4 worlds. The default run
+# 8 worlds; a world costs a quarter of the difference between 8 and 4 worlds. The DQN system
 # (dqn 128x128, full control layer) costs 63 kB, 306 kB and 1.59 MB, nearly all per robot (the
 # network's activations: 8.6 kB + 30 B x N per robot); tabular with detected communities 21 kB,
 # 150 kB and 2.15 MB, mostly per pair (the graph: 126 B x N^2). The constants are the sum of the
