@@ -341,7 +341,8 @@ def write_setting(plan: Plan, tag: str, results: dict, out: str, status: str, wa
     record = {"setting": tag, "budget": budget, "arms": {a: plan.arms[a] for a in results},
               "run_config": identity(run0), "steps": steps, "episodes": plan.args.episodes, "device": device,
               "devices": {a: device for a in results}, "commits": {a: _trained_by(d) for a, d in dirs.items()},
-              "stops": {a: stop_of(d) for a, d in dirs.items()}, "wall_s": wall, "done": done,
+              "stops": {a: stop_of(d) for a, d in dirs.items()},
+              "worlds": {a: plan.settings[tag][a][0].loop.num_worlds for a in results}, "wall_s": wall, "done": done,
               "runs": _without_curves(results),
               "curves": {a: [r.get("curve") for r in rs] for a, rs in results.items()}}
     return write_report(out, header, record, results, plan.pairs)
@@ -431,8 +432,8 @@ def base_arm(name: str) -> str:
 
 
 def _provenance(path: str) -> dict:
-    """provenance.json beside a report: what a report written before the report recorded it
-    says of itself (device, commit), given when it was brought into the project."""
+    """provenance.json beside a report: its device and commit, given when it was brought into the
+    project (for a report that recorded neither, or recorded the commit of a stale checkout)."""
     side = os.path.join(os.path.dirname(path), "provenance.json")
     if not os.path.isfile(side):
         return {}
@@ -478,8 +479,10 @@ def _read_reports(folders: tuple[str, ...]) -> tuple[dict[str, dict], dict[str, 
                 new = {"runs": runs, "path": path, "arm": rec["arms"][arm],
                        "curves": _with_clock(rec["curves"][arm], [r.get("seed") for r in runs], path,
                                              len(rec["runs"]) == 1),
-                       "device": (rec.get("devices") or {}).get(arm, rec.get("device") or prov.get("device")),
-                       "commit": (rec.get("commits") or {}).get(arm, prov.get("commit")),
+                       # provenance.json, written when a report was brought in, corrects what it recorded
+                       "device": prov.get("device") or (rec.get("devices") or {}).get(arm, rec.get("device")),
+                       "commit": prov.get("commit") or (rec.get("commits") or {}).get(arm),
+                       "worlds": rec.get("run_config", {}).get("loop", {}).get("num_worlds"),
                        "stop": (rec.get("stops") or {}).get(arm, {})}
                 old = mine.get((arm, n))
                 if old is not None:
@@ -500,13 +503,14 @@ def _read_reports(folders: tuple[str, ...]) -> tuple[dict[str, dict], dict[str, 
         for arm, n in mine:
             budgets.setdefault(arm, set()).add(n)
         s["names"] = {}
-        for key in ("runs", "curves", "arms", "steps", "devices", "commits", "stops", "from"):
+        for key in ("runs", "curves", "arms", "steps", "worlds", "devices", "commits", "stops", "from"):
             s[key] = {}
         for (arm, n), e in sorted(mine.items(), key=lambda kv: (list(budgets).index(kv[0][0]), kv[0][1])):
             name = budget_name(arm, n) if len(budgets[arm]) > 1 else arm
             s["names"][(arm, n)] = name
             s["runs"][name], s["curves"][name], s["arms"][name] = e["runs"], e["curves"], e["arm"]
             s["steps"][name], s["devices"][name], s["commits"][name] = n, e["device"], e["commit"]
+            s["worlds"][name] = e["worlds"]
             s["stops"][name], s["from"][name] = e["stop"], e["path"]
     return settings, general
 
@@ -562,7 +566,8 @@ def merge_reports(folders: tuple[str, ...], out: str, pairs=PAIRS, expected: dic
                                                                        for a, v in s["arms"].items()) + "\n\n")
         record = {"setting": tag, "budget": s["budget"], "arms": s["arms"], "steps": s["steps"],
                   "episodes": s["episodes"], "device": next(iter(devices), None), "devices": s["devices"],
-                  "commits": s["commits"], "stops": s["stops"], "runs": s["runs"], "curves": s["curves"],
+                  "commits": s["commits"], "stops": s["stops"], "worlds": s["worlds"], "runs": s["runs"],
+                  "curves": s["curves"],
                   "merged_from": s["from"], "merge_sources": s["sources"], "merge_duplicates": s["duplicates"]}
         found[tag] = write_report(report_dir(out, tag, settings), header, record, results, tested)
     if len(found) > 1 or expected:

@@ -134,8 +134,9 @@ def arms_table(record: dict, stats: dict, arms: list[str]) -> str:
     lines = ["## Arms", "",
              f"Spread: max − min of each seed's greedy success over the last 20 % of its training, mean over seeds; "
              f"an arm above {CONVERGED_SPREAD:g} is **not converged** (its budget was not enough).", "",
-             "| arm | steps | ended by | device | commit | seeds | spread of the last 20 % | converged |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| arm | steps | ended by | worlds per seed | device | commit | seeds | spread of the last 20 % "
+             "| converged |",
+             "|---|---|---|---|---|---|---|---|---|"]
     spread = stats["table"].get("spread_last20_success", {})
     for a in arms:
         steps = (record.get("steps") or {}).get(a)
@@ -146,9 +147,11 @@ def arms_table(record: dict, stats: dict, arms: list[str]) -> str:
             ended = _ended((record.get("stops") or {}).get(a) or {}, steps)
             c = converged(sp)
             conv = "n/a" if c is None else "yes" if c else "**not converged**"
-        lines.append(f"| {a} | {steps} | {ended} | {(record.get('devices') or {}).get(a) or 'not recorded'} | "
-                     f"{_commit((record.get('commits') or {}).get(a))} | {stats['table']['success_rate'][a]['n']} | "
-                     f"{_num(sp)} | {conv} |")
+        worlds = (record.get("worlds") or {}).get(a) or "not recorded"
+        device = (record.get("devices") or {}).get(a) or "not recorded"
+        commit = _commit((record.get("commits") or {}).get(a))
+        lines.append(f"| {a} | {steps} | {ended} | {worlds} | {device} | {commit} "
+                     f"| {stats['table']['success_rate'][a]['n']} | {_num(sp)} | {conv} |")
     return "\n".join(lines) + "\n"
 
 

@@ -305,7 +305,7 @@ def test_merge_keeps_one_arm_at_two_budgets_as_two_rows_paired_only_at_equal_bud
     for arm, steps in (("dqn-system@2000", 2000), ("dqn-fair-baseline-system@4000", 4000)):
         line = next(ln for ln in table.splitlines() if ln.startswith(f"| {arm} |"))
         flag = "**not converged**" if spread[arm]["mean"] > report.CONVERGED_SPREAD else "| yes |"
-        assert f"| {steps} | budget ({steps}; no stop rule recorded) | card " in line and f"c{steps}" in line
+        assert f"| {steps} | budget ({steps}; no stop rule recorded) | 64 | card " in line and f"c{steps}" in line
         assert flag in line
     assert any(spread[a]["mean"] > report.CONVERGED_SPREAD for a in spread)  # the flag is exercised
 
