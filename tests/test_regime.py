@@ -78,6 +78,8 @@ def test_table1_preset_holds_the_papers_values_and_the_defaults_depart_where_doc
     assert 0.3 <= t.community.lam <= 0.6 and 5000 <= t.loop.steps <= 10000
     assert t.scenario.episode_steps is None  # Table 1 gives no episode length
     assert load_file("table1-60s").scenario.episode_steps == 600
+    for name in ("table1", "table1-60s"):  # the paper's learner, so its alpha is used
+        assert (load_file(name).learner.name, load_file(name).learner.state) == ("tabular", "community"), name
     d = RunConfig()
     assert d.learner.gamma == 0.99 and d.learner.tabular.alpha == 0.1
     assert d.control.safety_filter and d.control.exchange and d.control.formation_blend == 0.1
@@ -92,6 +94,16 @@ def test_a_preset_is_one_flag_away_and_a_wrong_name_is_one_line(capsys):
     assert tr.main(["--config", "table7", "--print-config"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "config='table7' is invalid" in err[0] and "table1" in err[0]
+
+
+def test_table1_trains_the_papers_learner_and_flags_on_top_of_it_win():
+    """`--config table1` kept the default deep learner, so its tabular alpha did nothing."""
+    run = tr._parse(["--config", "table1"]).run
+    assert (run.learner.name, run.learner.state, run.learner.gamma) == ("tabular", "community", 0.95)
+    for flags in (["--agent", "pqn"], ["--learner.name", "pqn"]):  # the deep variant, beside it
+        run = tr._parse(["--config", "table1", *flags]).run
+        assert (run.learner.name, run.learner.state, run.learner.gamma) == ("pqn", "community", 0.95), flags
+    assert tr._parse(["--config", "table1", "--gamma", "0.9", "--agent", "baseline"]).run.learner.gamma == 0.9
 
 
 def test_epsilon_decays_over_a_fraction_of_the_run_and_a_resumed_run_keeps_it(tmp_path):

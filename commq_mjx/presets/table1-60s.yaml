@@ -11,6 +11,8 @@ scenario:
 community:
   lam: 0.4
 learner:
+  name: tabular
+  state: community
   gamma: 0.95
   tabular:
     alpha: 0.1
