@@ -257,11 +257,14 @@ def comparison_curves(results: dict[str, list[dict]], path: str, fixed=()) -> No
 
 def success_against_wallclock(results: dict[str, list[dict]], path: str, fixed=()) -> bool:
     """Greedy success (mean over seeds) against the wall-clock seconds of its evaluation since
-    the arm's launch (compilation and evaluations included; since training began for a curve
-    written without the launch time), one line per learning arm: cost beside quality. An arm in
-    `fixed` is a horizontal reference line. False (nothing written) when no curve has times."""
+    the arm's own training began (`time/wall_s`: its train() call, compilation and evaluations
+    included), one line per learning arm: cost beside quality. Not since the process launched
+    (`time/since_launch_s`): a comparison trains its arms one after another in one process, so
+    that clock would charge each arm the ones before it. A curve without `time/wall_s` falls back
+    to it, marked in the legend. An arm in `fixed` is a horizontal reference line. False (nothing
+    written) when no curve has times."""
     fig, ax = plt.subplots(figsize=(6.4, 3.8))
-    drawn, clocks = 0, set()
+    drawn = 0
     for i, (arm, runs) in enumerate(results.items()):
         curves = [r["curve"] for r in runs if r.get("curve") and r["curve"].get("env_steps")]
         if not curves:
@@ -272,17 +275,18 @@ def success_against_wallclock(results: dict[str, list[dict]], path: str, fixed=(
         if arm in fixed:
             ax.axhline(float(np.nanmean(y)), color=color, ls="--", lw=1.2, label=f"{arm} (fixed policy)")
             continue
-        key = "time/since_launch_s" if all(c.get("time/since_launch_s") for c in curves) else "time/wall_s"
+        key = "time/wall_s" if all(c.get("time/wall_s") for c in curves) else "time/since_launch_s"
         if not all(c.get(key) for c in curves):
             continue  # a curve written before the wall clock was kept
         t = np.nanmean(np.asarray([_values(c, key, n) for c in curves], float), axis=0)  # one program: one clock
-        ax.plot(t, np.nanmean(y, axis=0), marker=".", ms=3, color=color, label=arm)
-        drawn, clocks = drawn + 1, clocks | {key}
+        label = arm if key == "time/wall_s" else f"{arm} (since its process launched)"
+        ax.plot(t, np.nanmean(y, axis=0), marker=".", ms=3, color=color, label=label)
+        drawn += 1
     if not drawn:
         plt.close(fig)
         return False
-    since = "launch" if clocks == {"time/since_launch_s"} else "training began" if clocks else "launch"
-    ax.set_xlabel(f"wall-clock seconds since {since} (compilation included)")
+    ax.set_xlabel("wall-clock seconds since each arm's own training began (compilation and evaluations included)",
+                  fontsize=8)
     ax.set_ylabel("greedy success (mean over seeds)")
     ax.set_ylim(-0.03, 1.03)
     ax.set_title("Success against wall-clock time", fontsize=9)

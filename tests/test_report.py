@@ -355,6 +355,21 @@ def test_a_fixed_policy_is_a_reference_line_across_the_learning_curves(tmp_path,
     assert not (tmp_path / "none.png").exists()
 
 
+def test_each_arm_of_success_against_wallclock_starts_at_its_own_training(tmp_path, monkeypatch):
+    """A comparison trains its arms one after another in one process: since_launch grew across
+    them, so the arm that ran second was drawn as if it had cost the first arm's time too."""
+    def curve(before):  # the same arm's evaluations, after `before` s of the arms that ran first
+        wall = [5.0, 10.0, 15.0]
+        return {"env_steps": [0, 500, 1000], "eval/success_rate": [0.0, 0.5, 1.0], "time/wall_s": wall,
+                "time/since_launch_s": [before + 2.0 + w for w in wall]}
+    results = {"first": [{"curve": curve(0.0)}] * 2, "second": [{"curve": curve(100.0)}] * 2}
+    plots = _recording(monkeypatch, "plot")
+    labels = _recording(monkeypatch, "set_xlabel")
+    assert figures.success_against_wallclock(results, str(tmp_path / "w.png"))
+    assert [list(a[0]) for _, a, _ in plots] == [[5.0, 10.0, 15.0]] * 2
+    assert "each arm's own training began" in labels[0][1][0]
+
+
 def test_a_runs_learning_curve_shows_its_greedy_evaluations(tmp_path, monkeypatch):
     result = {"agent": "dqn",
               "greedy_curves": {"0": {"env_steps": [0, 100, 200], "eval/success_rate": [0.0, 0.5, 1.0]}},
