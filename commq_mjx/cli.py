@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import difflib
 import errno
 import inspect
 import os
@@ -116,12 +117,14 @@ def _message(event: tyro_errors.ParseErrorEvent) -> str:
     """One line for a parse error tyro reports (it would draw a box of several)."""
     if isinstance(event, tyro_errors.InstantiationFailure):
         where = event.argument.display_name() if event.argument is not None else None
-        return f"{where}: {event.message}" if where else event.message
+        return f"{where}: {_conversion(event.message)}" if where else event.message
     if isinstance(event, tyro_errors.UnrecognizedArgs):
-        return f"unrecognized options: {' '.join(event.tokens)}"
+        return _unrecognized(event.tokens)
     if isinstance(event, tyro_errors.InvalidChoice):
+        # sorted (tyro's order is a set's), and no 'None': an Optional's None is the flag left out
+        choices = tuple(sorted(c for c in event.choices if c != "None"))
         return (f"invalid choice {event.value!r} for {event.argument.display_name()}: "
-                f"allowed one of {event.choices}")
+                f"allowed one of {choices}")
     if isinstance(event, tyro_errors.BadValue):
         if event.offending_value is None:
             return f"{event.argument.display_name()} is missing a value"
@@ -136,6 +139,36 @@ def _message(event: tyro_errors.ParseErrorEvent) -> str:
     return f"the command line is invalid ({type(event).__name__}); see {event.prog} --help"
 
 
+# Python's own words for a value that is not a number, and what the field allows instead.
+_NOT_A_NUMBER = (("invalid literal for int() with base 10: ", "an integer"),
+                 ("could not convert string to float: ", "a number"))
+
+
+def _conversion(message: str) -> str:
+    """`invalid literal for int() with base 10: 'abc'` -> `'abc' is invalid: allowed an integer`."""
+    for words, allowed in _NOT_A_NUMBER:
+        if message.startswith(words):
+            return f"{message[len(words):]} is invalid: allowed {allowed}"
+    return message
+
+
+def _unrecognized(tokens: list[str]) -> str:
+    """The line for tokens tyro did not take: a word after a bool flag is a bad value of that
+    flag, and a flag close to a known one is likely its typo."""
+    argv, bools = getattr(_INSIDE, "argv", ()), getattr(_INSIDE, "bools", set())
+    for i, tok in enumerate(argv):
+        flag, eq, value = tok.partition("=")
+        if eq and flag in bools and value in tokens:  # --flag=maybe
+            return f"{flag}={value!r} is invalid: allowed True or False"
+        if i and tok in tokens and not tok.startswith("-") and argv[i - 1] in bools:
+            return f"{argv[i - 1]}={tok!r} is invalid: allowed True or False"
+    line = f"unrecognized options: {' '.join(tokens)}"
+    names = [f[2:] for f in getattr(_INSIDE, "flags", ())]  # without "--", which every one shares
+    near = ["--" + m for tok in tokens if tok.startswith("--")
+            for m in difflib.get_close_matches(tok.split("=", 1)[0][2:], names, n=1)]
+    return f"{line} (did you mean {' or '.join(dict.fromkeys(near))}?)" if near else line
+
+
 def _raise_usage_error(event: tyro_errors.ParseErrorEvent) -> None:
     raise UsageError(" ".join(_message(event).split()))
 
@@ -143,16 +176,30 @@ def _raise_usage_error(event: tyro_errors.ParseErrorEvent) -> None:
 def bool_flags(cls, prefix: str = "") -> set[str]:
     """The flags (with their aliases) of every plain bool field of a dataclass tree, or of every
     subcommand of a Union of them."""
+    return _flags(cls, prefix, lambda base: base is bool)
+
+
+def known_flags(cls) -> set[str]:
+    """Every flag of a dataclass tree (or of the subcommands of a Union of them), with its aliases
+    and the --no- form of a bool's: what a mistyped flag is compared with."""
+    bools = bool_flags(cls)
+    return _flags(cls, "", lambda base: True) | {
+        "--" + (head + "." if head else "") + "no-" + name
+        for head, _, name in (f[2:].rpartition(".") for f in bools)} | {"--help"}
+
+
+def _flags(cls, prefix: str, keep: Callable[[Any], bool]) -> set[str]:
     if typing.get_origin(cls) is typing.Union:
-        return set().union(*(bool_flags(_unannotated(c)[0], prefix) for c in typing.get_args(cls)))
+        return set().union(*(_flags(_unannotated(c)[0], prefix, keep) for c in typing.get_args(cls)
+                             if dataclasses.is_dataclass(_unannotated(c)[0])))
     hints = typing.get_type_hints(cls, include_extras=True)
     out = set()
     for f in dataclasses.fields(cls):
         base, extras = _unannotated(hints[f.name])
         if dataclasses.is_dataclass(base):
             name = next((getattr(e, "name", None) for e in extras if getattr(e, "name", None) is not None), f.name)
-            out |= bool_flags(base, f"{prefix}{name}." if name else prefix)
-        elif base is bool:
+            out |= _flags(base, f"{prefix}{name}." if name else prefix, keep)
+        elif keep(base):
             out.add("--" + (prefix + f.name).replace("_", "-"))
             for e in extras:
                 out |= set(getattr(e, "aliases", None) or ())
@@ -202,12 +249,14 @@ def parse(cls: Callable[..., T], argv: list[str] | None, default: T | None = Non
     With `known_only`, returns (parsed, unknown argv). The fields of the dataclasses `run_parts`
     (and of those they hold) show `run_hint` in --help instead of "(default: X)": their default is
     another run's, not the one the dataclass declares."""
-    argv = _explicit_bools(list(sys.argv[1:] if argv is None else argv), bool_flags(cls))
+    bools = bool_flags(cls)
+    argv = _explicit_bools(list(sys.argv[1:] if argv is None else argv), bools)
     if VERSION_FLAG in argv[:argv.index("--") if "--" in argv else None]:  # before any other check, as --help
         _answered(lambda: print(code_version()))
     # no `default` at all for None: tyro would offer a Union of subcommands a "none" one
     given = {} if default is None else {"default": default}
     _INSIDE.run_parts, _INSIDE.run_hint = _dataclasses_in(run_parts), run_hint
+    _INSIDE.argv, _INSIDE.bools, _INSIDE.flags = argv, bools, known_flags(cls)  # for the error line
     try:
         for attempt in range(3):
             try:
@@ -228,6 +277,7 @@ def parse(cls: Callable[..., T], argv: list[str] | None, default: T | None = Non
                     raise
     finally:
         _INSIDE.run_parts, _INSIDE.run_hint = (), ""
+        _INSIDE.argv, _INSIDE.bools, _INSIDE.flags = (), set(), set()
 
 
 def _answered(say: Callable[[], None]) -> None:

@@ -107,6 +107,34 @@ def test_train_rejects_bad_paths_and_files(tmp_path, capsys, run_dir):
     _one_line_error(train_cli.main, TRAIN_BASE + ["--config", str(bad_yaml), "--print-config"], capsys, "cone")
 
 
+@pytest.mark.parametrize("argv,line", [
+    (["--safety-filter", "maybe"], "--safety-filter='maybe' is invalid: allowed True or False"),
+    (["--exchange=no"], "--exchange='no' is invalid: allowed True or False"),
+    (["--num-robots", "abc"], "--num-robots/--scenario.num-robots: 'abc' is invalid: allowed an integer"),
+    (["--lam", "x"], "--lam/--community.lam: 'x' is invalid: allowed a number"),
+    (["--agent", "foo"], "invalid choice 'foo' for --agent: allowed one of ('baseline', 'community', 'controller', "
+                         "'dqn', 'dqn-baseline', 'ippo', 'ippo-baseline', 'pqn', 'pqn-baseline')"),
+    (["--num-robot", "3"], "unrecognized options: --num-robot 3 (did you mean --num-robots?)"),
+    (["--no-safety-filte"], "unrecognized options: --no-safety-filte (did you mean --no-safety-filter?)"),
+    (["--bogus", "1"], "unrecognized options: --bogus 1"),  # nothing close: no guess
+])
+def test_a_bad_flag_is_named_with_what_it_allows_or_what_was_meant(capsys, argv, line):
+    """Issue 37: "unrecognized options: maybe", "invalid literal for int() with base 10",
+    choices in a set's order with 'None', and no "did you mean" for a typo."""
+    assert _one_line_error(train_cli.main, argv + ["--print-config"], capsys) == f"error: {line}"
+
+
+def test_a_broken_config_file_is_named_with_its_line_and_column(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("scenario:\n  num_robots: [1\n")
+    line = _one_line_error(train_cli.main, ["--config", str(bad), "--print-config"], capsys)
+    assert line.endswith("allowed a YAML file (ParserError at line 3, column 1: expected ',' or ']', but got "
+                         "'<stream end>')"), line
+    bad.write_text("scenario:\n  name: a: b\n")
+    line = _one_line_error(train_cli.main, ["--config", str(bad), "--print-config"], capsys)
+    assert "(ScannerError at line 2, column 10: mapping values are not allowed here)" in line, line
+
+
 def _config_fields(cls, prefix=""):
     """(dotted name, annotation) of every field of a config tree, its parts included."""
     hints = typing.get_type_hints(cls)

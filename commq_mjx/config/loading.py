@@ -89,9 +89,19 @@ def read_file(path: str) -> dict:
         raise ValueError(f"config={path!r} is invalid: allowed a readable file ({e.strerror})") from None
     except Exception as e:  # a parser's error: the file is not YAML / TOML
         raise ValueError(f"config={path!r} is invalid: allowed a {ext[1:].upper()} file "
-                         f"({type(e).__name__}: {str(e).splitlines()[0][:200]})") from None
+                         f"({_parse_error(e)[:240]})") from None
     require(isinstance(d, dict), "config", path, "a file holding a mapping of run-config parts")
     return d
+
+
+def _parse_error(e: Exception) -> str:
+    """A parser's error in one line: a YAML error's problem at its line and column (1-based; its
+    first message line is the context, and names no place), else the first line (TOML's names
+    the place itself)."""
+    mark = getattr(e, "problem_mark", None) if isinstance(e, yaml.MarkedYAMLError) else None
+    if mark is not None:
+        return f"{type(e).__name__} at line {mark.line + 1}, column {mark.column + 1}: {e.problem or e.context}"
+    return f"{type(e).__name__}: {str(e).splitlines()[0]}"
 
 
 def load_file(path: str, base: RunConfig | None = None) -> RunConfig:
