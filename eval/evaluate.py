@@ -26,7 +26,7 @@ import jax
 import tyro
 from tqdm import tqdm
 
-from commq_mjx import cli, comparison, devices, evaluation, metrics
+from commq_mjx import agents, cli, comparison, devices, evaluation, metrics
 from commq_mjx.checkpoint import CheckpointError, DamagedCheckpoint, RunCheckpoints
 from commq_mjx.config import (
     INT32_MAX,
@@ -113,10 +113,11 @@ def eval_run(trained: RunConfig, overrides: dict) -> RunConfig:
     if fixed:
         raise EvalError(f"{fixed[0]} cannot change at evaluation: allowed fields of scenario, community, control")
     run = validate(apply_overrides(trained, overrides))
-    tables = trained.learner.tabular.tables if trained.learner.name == "tabular" else "shared"
-    if tables == "per_robot" and run.scenario.num_robots != trained.scenario.num_robots:
-        raise EvalError(f"num_robots={run.scenario.num_robots} is invalid for this run: its learner keeps one "
-                        f"Q-table per robot, so it evaluates on {trained.scenario.num_robots} robots only")
+    spec = agents.SPECS.get(trained.learner.name)
+    why = spec.per_robot(trained.learner) if spec is not None and spec.per_robot is not None else None
+    if why and run.scenario.num_robots != trained.scenario.num_robots:
+        raise EvalError(f"num_robots={run.scenario.num_robots} is invalid for this run: its learner {why}, so it "
+                        f"evaluates on {trained.scenario.num_robots} robots only")
     return run
 
 

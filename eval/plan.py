@@ -64,14 +64,10 @@ ASSUMED = (f"a call's own start ({CALL_S} s), installing the carried wheels on a
 # Where the share of the DQN's training step its update takes was measured (`bench train`).
 UPDATE_SHARE_FROM = os.path.join(ROOT, "docs", "bench_train_h100.json")
 # Per arm family without a measured arm: how many times its update goes over each transition
-# through a network, relative to the DQN's one gradient step per transition (its learner's
-# declared defaults), and why. A family not named here is taken as one pass.
-UPDATE_PASSES = {
-    "pqn": (2, "2 epochs over each rollout (learner.pqn.epochs)"),
-    "ippo": (8, "4 epochs over each rollout (learner.ippo.epochs) through two trunks (actor and critic)"),
-    "tabular": (1, "a table update, cheaper than one gradient step: an upper bound"),
-    "qlambda": (1, "a table update per step of the rollout, cheaper than one gradient step: an upper bound"),
-}
+# through a network, relative to the DQN's one gradient step per transition, and why, as each
+# learner declares it (`LearnerSpec.update_passes`). A family not named is taken as one pass.
+UPDATE_PASSES = {stem or spec.name: passes for spec in agents.SPECS.values()
+                 for stem, passes in spec.update_passes.items()}
 
 
 def tag(n: int, k: int, lam: float) -> str:

@@ -118,3 +118,34 @@ def test_a_learner_of_another_package_is_its_module_and_one_entry_point(tmp_path
     arms = subprocess.run([sys.executable, "-c", "from commq_mjx import experiments as e; print(sorted(e.ARMS))"],
                           capture_output=True, text=True, cwd=ROOT, env=env, timeout=300).stdout
     assert "'steady-system'" in arms and "'steady-fair-baseline-system'" in arms
+
+
+def test_every_learner_rule_is_declared_in_its_learners_module():
+    """Issue 37: the DQN's td_lambda rule, the table's resolve and per-robot tables, the families'
+    update passes and the DQN's update-fraction sweep sat in the config, evaluation, plan and
+    benchmark modules, each naming its learner; they are `LearnerSpec` fields now."""
+    import pytest
+
+    from commq_mjx.config import RunConfig, resolve, validate
+    from eval import plan
+    from eval.evaluate import EvalError, eval_run
+
+    with pytest.raises(ValueError, match=r"0 or None for learner.name='dqn' \(one-step targets; 'pqn' learns"):
+        validate(RunConfig().replace(**{"learner.name": "dqn", "learner.td_lambda": 0.5}))
+    table = RunConfig().replace(**{"learner.name": "tabular", "learner.tabular.tables": "per_robot",
+                                   "learner.tabular.step_size": "decay", "loop.steps": 700})
+    assert resolve(table).learner.tabular.alpha_decay_steps == 700
+    with pytest.raises(EvalError, match="its learner keeps one Q-table per robot, so it evaluates on 30 robots only"):
+        eval_run(table, {"scenario.num_robots": 20})
+    assert plan.UPDATE_PASSES == {stem or s.name: p for s in agents.SPECS.values()
+                                  for stem, p in s.update_passes.items()}
+    assert agents.spec("dqn").update_fraction == "learner.dqn.update_fraction"
+    outside = ["commq_mjx/config/schema.py", "commq_mjx/config/loading.py", "eval/evaluate.py", "eval/plan.py",
+               "commq_mjx/benchmarks/train_step.py"]
+    for path in outside:  # no comparison with a learner's name, no rule keyed by one
+        tree = ast.parse(open(os.path.join(ROOT, path)).read())
+        names = {c.value for node in ast.walk(tree) if isinstance(node, ast.Compare)
+                 for c in [node.left, *node.comparators] if isinstance(c, ast.Constant)}
+        keys = {k.value for node in ast.walk(tree) if isinstance(node, ast.Dict) for k in node.keys
+                if isinstance(k, ast.Constant)}
+        assert not (names | keys) & set(agents.SPECS), (path, (names | keys) & set(agents.SPECS))

@@ -9,7 +9,6 @@ config); `register` adds one without a config part at run time.
 
 from __future__ import annotations
 
-import dataclasses
 import importlib.metadata
 
 from commq_mjx.agents import dqn, ippo, pqn, scripted, tabular
@@ -64,6 +63,4 @@ def make_agent(learner, env_spec):
     """The Agent for a `config.LearnerConfig` (of a resolved run: `config.resolve`) acting in a
     world described by `env_spec`; a trace decay left None takes the learner's default."""
     spec = SPECS[learner.name]
-    if learner.td_lambda is None:
-        learner = dataclasses.replace(learner, td_lambda=float(spec.td_lambda))
-    return spec.make(learner, env_spec)
+    return spec.make(spec.fill(learner), env_spec)

@@ -111,15 +111,34 @@ class LearnerSpec:
     # it starts (after loop.rollout_steps and learner.td_lambda are resolved)
     resolve: Optional[Callable[[Any], dict]] = None
     describe: str = ""  # one line for --help
+    # (learner config) -> None: its own checks of the shared settings, raising as `checks.require`
+    # does (run in the learner config's validate, after the shared settings' own)
+    check: Optional[Callable[[Any], None]] = None
+    # (learner config) -> why the learner holds one thing per robot (evaluated only on the robot
+    # count it trained on), or None where it does not
+    per_robot: Optional[Callable[[Any], Optional[str]]] = None
+    # arm stem -> (passes, why): how many times its update goes over each transition through a
+    # network, relative to the DQN's one gradient step per transition (`eval.plan`'s cost of a
+    # family without a measured arm; a stem not named is taken as one pass)
+    update_passes: Mapping[str, tuple[float, str]] = dataclasses.field(default_factory=dict)
+    # the dotted field of the share of worlds it updates per step, swept by `bench train
+    # --update-fraction`; None: it updates every world
+    update_fraction: Optional[str] = None
+
+    def fill(self, learner):
+        """The learner config with what it leaves None taken from this spec (learner.td_lambda)."""
+        if learner.td_lambda is None:
+            learner = dataclasses.replace(learner, td_lambda=float(self.td_lambda))
+        return learner
 
     def __post_init__(self):
         unknown = set(self.needs) - set(EXTRAS)
         if unknown:
             raise ValueError(f"needs={self.needs!r} of learner {self.name!r} is invalid: allowed names of {EXTRAS}")
-        unknown = set(self.max_steps) - set(self.arms)
+        unknown = (set(self.max_steps) | set(self.update_passes)) - set(self.arms)
         if unknown:
-            raise ValueError(f"max_steps of learner {self.name!r} names stems {sorted(unknown)} that are not its "
-                             f"arms: allowed {sorted(self.arms)}")
+            raise ValueError(f"max_steps or update_passes of learner {self.name!r} names stems {sorted(unknown)} that "
+                             f"are not its arms: allowed {sorted(self.arms)}")
         if sorted(self.aliases.values()) not in ([], ["community"], ["community", "independent"]):
             raise ValueError(f"aliases={dict(self.aliases)!r} of learner {self.name!r} is invalid: allowed at "
                              f"most one alias per state (community, independent)")

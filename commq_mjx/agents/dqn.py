@@ -39,7 +39,7 @@ from commq_mjx.agents.base import (
     linear_epsilon,
     rollout_steps,
 )
-from commq_mjx.checks import Part, counts, positive, short, unit, widths
+from commq_mjx.checks import Part, counts, positive, require, short, unit, widths
 
 
 @dataclasses.dataclass(frozen=True)
@@ -191,8 +191,14 @@ def make(cfg: LearnerConfig, spec: EnvSpec) -> Agent:
 
 # The budget (`LearnerSpec.max_steps`): the dqn-system curve at 40/5 on the GPU flattens within
 # 10 000 steps (docs/results/gpu/n40-k5-lam0.6, from docs/results/gpu-h200-n40-k5-lam0.6).
+def check(cfg: LearnerConfig) -> None:
+    """One-step targets only: a trace decay would be read by no update."""
+    require(cfg.td_lambda in (None, 0, 0.0), "td_lambda", cfg.td_lambda,
+            "0 or None for learner.name='dqn' (one-step targets; 'pqn' learns from lambda-returns)")
+
+
 SPEC = LearnerSpec(
     name="dqn", make=make, config=DQNConfig, aliases={"dqn": "community", "dqn-baseline": "independent"},
-    arms={"dqn": {}}, max_steps={"dqn": 10_000},
+    arms={"dqn": {}}, max_steps={"dqn": 10_000}, check=check, update_fraction="learner.dqn.update_fraction",
     describe="a deep Q-network with one-step Double-DQN targets and a target network",
 )

@@ -227,5 +227,7 @@ SPEC = LearnerSpec(
     name="ippo", make=make, config=IPPOConfig, aliases={"ippo": "community", "ippo-baseline": "independent"},
     needs=("value", "log_prob"), rollout_steps=25, td_lambda=0.95, arms={"ippo": {}}, max_steps={"ippo": 10_000},
     pairs=(("ippo-system", "pqn-system"),), resolve=resolve,
+    update_passes={"ippo": (8, "4 epochs over each rollout (learner.ippo.epochs) through two trunks (actor and "
+                               "critic)")},
     describe="IPPO: a shared actor-critic with GAE(lambda) and PPO's clipped surrogate",
 )

@@ -211,5 +211,6 @@ SPEC = LearnerSpec(
     name="pqn", make=make, config=PQNConfig, aliases={"pqn": "community", "pqn-baseline": "independent"},
     rollout_steps=25, td_lambda=0.65, arms={"pqn": {}}, max_steps={"pqn": 6000},
     pairs=(("pqn-system", "dqn-system"),), resolve=resolve,
+    update_passes={"pqn": (2, "2 epochs over each rollout (learner.pqn.epochs)")},
     describe="PQN: a deep Q-network with Q(lambda) targets over rollouts, no target network",
 )

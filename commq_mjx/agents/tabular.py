@@ -244,8 +244,24 @@ def make(cfg: LearnerConfig, spec: EnvSpec) -> Agent:
     )
 
 
+def resolve(run) -> dict:
+    """The 'decay' step size's alpha_decay_steps (None -> the run's loop.steps); only where it is
+    used, so runs of the other step sizes stay equal."""
+    tab = run.learner.tabular
+    if tab.step_size == "decay" and tab.alpha_decay_steps is None:
+        return {"learner.tabular.alpha_decay_steps": run.loop.steps}
+    return {}
+
+
+def per_robot(cfg: LearnerConfig) -> Optional[str]:
+    return "keeps one Q-table per robot" if cfg.tabular.tables == "per_robot" else None
+
+
 SPEC = LearnerSpec(
-    name="tabular", make=make, config=TabularConfig,
+    name="tabular", make=make, config=TabularConfig, resolve=resolve, per_robot=per_robot,
+    update_passes={"": (1, "a table update, cheaper than one gradient step: an upper bound"),
+                   "qlambda": (1, "a table update per step of the rollout, cheaper than one gradient step: an upper "
+                                  "bound")},
     aliases={"community": "community", "baseline": "independent"},
     # "": the paper's learner (Formula 3, one step at a time); qlambda: Watkins's Q(0.9) over
     # rollouts of 25 steps

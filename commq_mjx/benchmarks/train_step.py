@@ -60,9 +60,9 @@ def train_run(agent_name: str, robots: int, worlds: int, steps: int, **more):
 def _train_settings(args):
     """(alias, batch, overrides, row name) of every row the training benchmark times."""
     for agent_name in args.agents:
-        deep = agents.aliases()[agent_name][0] == "dqn"
-        for frac in args.update_fraction if deep else (1.0,):
-            more = {"learner.dqn.update_fraction": frac} if deep else {}
+        field = agents.spec(agents.aliases()[agent_name][0]).update_fraction  # None: it updates every world
+        for frac in args.update_fraction if field else (1.0,):
+            more = {field: frac} if field else {}
             name = f"train {agent_name}" + (f" (update {frac:g} of the worlds)" if frac != 1.0 else "")
             for b in args.batch:
                 yield agent_name, b, more, name

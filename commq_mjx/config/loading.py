@@ -127,21 +127,18 @@ def resolve(run: RunConfig) -> RunConfig:
     """The run with what its learner defaults to and what it derives from its own length fixed:
     loop.rollout_steps and learner.td_lambda (None -> the learner's own, `LearnerSpec`),
     eps_decay_steps (None -> eps_decay_frac * loop.steps), with the 'decay' step size
-    alpha_decay_steps (None -> loop.steps), then what the learner's spec resolves (its learning
-    rate's schedule). Training stores the resolved config, so resuming with a longer loop.steps
+    then what the learner's spec resolves (a learning rate's schedule, the table's
+    alpha_decay_steps). Training stores the resolved config, so resuming with a longer loop.steps
     keeps the schedule the run started with."""
     spec = agents.SPECS.get(run.learner.name)
     if spec is not None:
         if run.loop.rollout_steps is None:
             run = run.replace(**{"loop.rollout_steps": spec.rollout_steps})
         if run.learner.td_lambda is None:
-            run = run.replace(**{"learner.td_lambda": float(spec.td_lambda)})
+            run = run.replace(**{"learner.td_lambda": spec.fill(run.learner).td_lambda})
     if run.learner.eps_decay_steps is None:
         steps = max(1, round(run.learner.eps_decay_frac * run.loop.steps))
         run = run.replace(**{"learner.eps_decay_steps": steps})
-    tab = run.learner.tabular
-    if tab.step_size == "decay" and tab.alpha_decay_steps is None:  # only where it is used: old runs stay equal
-        run = run.replace(**{"learner.tabular.alpha_decay_steps": run.loop.steps})
     if spec is not None and spec.resolve is not None:
         derived = spec.resolve(run)
         if derived:

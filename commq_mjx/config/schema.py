@@ -100,8 +100,8 @@ class LearnerSettings(Part):
         require(is_number(self.gamma) and 0.0 <= self.gamma < 1.0, "gamma", self.gamma, "in [0, 1)")
         require(self.td_lambda is None or (is_number(self.td_lambda) and 0.0 <= self.td_lambda <= 1.0), "td_lambda",
                 self.td_lambda, "None (the learner's default) or a number in [0, 1]")
-        require(self.td_lambda in (None, 0, 0.0) or self.name != "dqn", "td_lambda", self.td_lambda,
-                "0 or None for learner.name='dqn' (one-step targets; 'pqn' learns from lambda-returns)")
+        if LEARNERS[self.name].check is not None:  # the learner's own rules of these settings
+            LEARNERS[self.name].check(self)
         unit(self, ("eps_start", "eps_end"))
         unit(self, ("eps_decay_frac",), lo_open=True)
         require(self.eps_decay_steps is None or (is_integer(self.eps_decay_steps) and self.eps_decay_steps >= 1),
