@@ -26,12 +26,12 @@ from commq_mjx import metrics as M
 from commq_mjx.checkpoint import CheckpointError, DamagedCheckpoint, RunCheckpoints, write_text_atomic
 from commq_mjx.commands import suggest
 from commq_mjx.config import RESUMABLE, RunConfig, differing, dump_yaml, identity, resolve, validate
+from commq_mjx.run_summary import read_summary, summary, summary_table, write_summary  # noqa: F401  (driver.*)
 from commq_mjx.runs import (
     CONFIG_FILE,
     CURVE_FILE,
     FORMAT,
     METRICS_FILE,
-    SUMMARY_FILE,
     RunDir,
     RunError,
     RunLock,
@@ -120,8 +120,8 @@ class _GreedyCurve:
         wall, since_launch = now - self.started, now - self.launched  # compilation included
         rows = []
         with open(self.path, "a") as f:
-            for seed, summary in zip(seeds, evaluation.summarize_seeds(self.env, traj, final)):
-                row = {"train/env_steps": steps, "seed": seed, **{f"eval/{k}": summary[k] for k in M.names("curve")},
+            for seed, one in zip(seeds, evaluation.summarize_seeds(self.env, traj, final)):
+                row = {"train/env_steps": steps, "seed": seed, **{f"eval/{k}": one[k] for k in M.names("curve")},
                        "time/wall_s": wall, "time/since_launch_s": since_launch}
                 f.write(_json_line(row))
                 rows.append(row)
@@ -446,57 +446,3 @@ def _resume_hint(run_dir: str, e) -> str:
     if e.best is not None:
         return f"`{suggest('eval.evaluate')} {shlex.quote(run_dir)} --best` evaluates the intact best one"
     return "no intact checkpoint is left: train it again with --overwrite"
-
-
-# ----------------------------------------------------------------------------- the closing summary
-
-
-def summary(run_dir: str, run: RunConfig) -> dict:
-    """Per seed, from the run's logs: steps, episodes, the training success of the last chunk that
-    finished episodes, and the last greedy evaluation on held-out layouts."""
-    metrics = read_metrics(os.path.join(run_dir, METRICS_FILE))
-    curve = read_metrics(os.path.join(run_dir, CURVE_FILE))
-    seeds = []
-    for k in range(run.loop.num_seeds):
-        seed = run.loop.seed + k
-        mine = [r for r in metrics if r.get("seed") == seed]
-        done = [r for r in mine if r.get("train/episodes")]
-        greedy = max((r for r in curve if r.get("seed") == seed), key=lambda r: r["train/env_steps"], default={})
-        seeds.append({
-            "seed": seed, "steps": mine[-1]["train/env_steps"] if mine else 0,
-            "episodes": int(sum(r.get("train/episodes") or 0 for r in mine)),
-            "train_success_rate": done[-1].get("train/success_rate") if done else None,
-            "greedy_at_step": greedy.get("train/env_steps"),
-            **{f"greedy_{key}": greedy.get(f"eval/{key}") for key in M.names("run_summary")}})
-    return {"run_dir": run_dir, "agent": run.learner.agent, "steps": run.loop.steps,
-            "greedy_episodes": run.loop.eval_episodes, "seeds": seeds}
-
-
-def write_summary(run_dir: str, run: RunConfig, startup: dict | None = None, ended: tuple | None = None) -> None:
-    """summary.json; `startup`: this invocation's start-up timings (a resumed run's are its own);
-    `ended`: what ended the run ("flat": loop.stop's rule, or "budget": loop.steps) and the step."""
-    s = summary(run_dir, run) | ({"startup": startup} if startup else {})
-    if ended is not None:
-        s["stop"] = {"rule": run.loop.stop, "ended_by": ended[0], "at_step": ended[1], "max_steps": run.loop.steps}
-    write_text_atomic(os.path.join(run_dir, SUMMARY_FILE), json.dumps(s, indent=1) + "\n")
-
-
-def read_summary(run_dir: str) -> dict:
-    with open(os.path.join(run_dir, SUMMARY_FILE)) as f:
-        return json.load(f)
-
-
-def summary_table(s: dict) -> str:
-    """The summary as a few lines of text: one row per seed."""
-    fmt = lambda v, spec: "n/a" if v is None else format(v, spec)
-    shown = M.shown_in("run_summary")
-    head = ("seed", "steps", "episodes", "train success", *(f"greedy {m.titled}" for m in shown))
-    rows = [[str(r["seed"]), str(r["steps"]), str(r["episodes"]), fmt(r["train_success_rate"], ".2f"),
-             *(fmt(r.get(f"greedy_{m.name}"), m.fmt) for m in shown)] for r in s["seeds"]]
-    widths = [max(len(x) for x in col) for col in zip(head, *rows)]
-    line = lambda cells: "  ".join(c.rjust(w) for c, w in zip(cells, widths)).rstrip()
-    at = sorted({r["greedy_at_step"] for r in s["seeds"] if r["greedy_at_step"] is not None})
-    note = (f"greedy: {s['greedy_episodes']} held-out layouts at step {', '.join(map(str, at))}"
-            if at else "greedy: no evaluation on held-out layouts (--eval-every 0)")
-    return "\n".join([line(head)] + [line(r) for r in rows] +
-                     [note, f"wrote {s['run_dir']} ({SUMMARY_FILE}, {METRICS_FILE}, {CURVE_FILE}, latest/, best/)"])
