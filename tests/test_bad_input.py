@@ -445,7 +445,8 @@ def test_the_memory_bound_is_the_devices(run_dir):
     """The estimate scales with worlds x seeds x robots and is checked against what it is given."""
     run = RunConfig()
     need = run.loop.num_worlds * config.world_bytes(run) + run.loop.eval_episodes * config.episode_bytes(run, False)
-    with pytest.raises(ValueError, match=r"64 x 1 x 30 is invalid: allowed what fits in the .* of a small device"):
+    shape = f"{run.loop.num_worlds} x {run.loop.num_seeds} x {run.scenario.num_robots}"
+    with pytest.raises(ValueError, match=rf"{shape} is invalid: allowed what fits in the .* of a small device"):
         validate(run, memory=(int(need) - 1, "a small device"))
     validate(run, memory=(int(need) + 1, "a small device"))
     bigger = run.replace(**{"scenario.num_robots": 60})
