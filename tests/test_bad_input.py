@@ -444,7 +444,8 @@ def test_huge_sizes_are_refused_in_one_line_before_any_work(tmp_path, capsys, ru
 def test_the_memory_bound_is_the_devices(run_dir):
     """The estimate scales with worlds x seeds x robots and is checked against what it is given."""
     run = RunConfig()
-    need = run.loop.num_worlds * config.world_bytes(run) + run.loop.eval_episodes * config.episode_bytes(run, False)
+    need = (run.loop.num_worlds * config.world_bytes(run, True)  # with the learner's rollout of T steps
+            + run.loop.eval_episodes * config.episode_bytes(run, False))
     shape = f"{run.loop.num_worlds} x {run.loop.num_seeds} x {run.scenario.num_robots}"
     with pytest.raises(ValueError, match=rf"{shape} is invalid: allowed what fits in the .* of a small device"):
         validate(run, memory=(int(need) - 1, "a small device"))
