@@ -1,6 +1,6 @@
-"""A whole experiment as device calls (`python -m eval.compare --plan paper`): every (setting,
+"""A whole experiment as GPU jobs (`python -m eval.compare --plan paper`): every (setting,
 arm) with its steps and estimated seconds, the generalisation evaluations, packed in priority
-order into calls under the device's per-call limit; the measured wall time of each call beside
+order into calls (jobs) under a job time limit; the measured wall time of each call beside
 the estimate once they ran (`--merge ... --walls`). `docs/gpu_run.sh paper K` runs call K.
 
 The estimate is a stated model fitted to measured arms (comparison.json reports of one arm,
@@ -47,15 +47,15 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # Where the committed measurements of whole arms on a device live.
 MEASURED = tuple(sorted(glob.glob(os.path.join(ROOT, "docs", "results", "gpu-*", "arms"))
                         + glob.glob(os.path.join(ROOT, "docs", "results", "gpu-*", "n*-k*-lam*"))))
-CALL_LIMIT_S = 540  # each device call under 9 minutes (the device stops a command at 10)
-BUDGET_S = 1800  # the device minutes a session is lent
-# Not measured yet (walls.jsonl records every call): installing the carried wheels on a fresh
-# machine (gpu_run.sh skips it on a warm one that has them), and a call's own start.
+CALL_LIMIT_S = 540  # the default --job-limit: under a GPU machine that stops a command at 10 minutes
+BUDGET_S = 1800  # the default --gpu-budget: the 30 GPU minutes the experiment aims at
+# Not measured yet (walls.jsonl records every call): installing the dependencies on a fresh
+# machine (gpu_run.sh skips it on one that has them), and a call's own start.
 INSTALL_S = 60
 CALL_S = 10
 ARM_PROCESS_S = 15  # per arm: the Python process and JAX start before the comparison's clock starts (not measured)
 # What the model takes without a measurement (plan.md lists it beside the costs).
-ASSUMED = (f"a call's own start ({CALL_S} s), installing the carried wheels on a fresh machine ({INSTALL_S} s, "
+ASSUMED = (f"a call's own start ({CALL_S} s), installing the dependencies on a fresh machine ({INSTALL_S} s, "
            f"the first call), the Python process and JAX start before an arm's comparison clock starts "
            f"({ARM_PROCESS_S} s per arm) and the machine's start (not counted) are not measured (walls.jsonl "
            f"records every call, so the merged plan.md sets them against the measured seconds); every family "
@@ -222,7 +222,7 @@ def estimate(item: dict, exp: Experiment, costs: dict[str, Cost]) -> tuple[float
 
 def make_plan(name: str, measured=MEASURED, limit_s: float = CALL_LIMIT_S, budget_s: float = BUDGET_S,
               done=()) -> dict:
-    """The experiment `name` (`experiments.EXPERIMENTS`) as device calls: its items in priority
+    """The experiment `name` (`experiments.EXPERIMENTS`) as GPU jobs: its items in priority
     order, each with its estimate, packed greedily (in that order) into calls whose estimate
     stays under `limit_s`; the calls whose running total fits `budget_s` marked. Items whose
     report is already in one of the folders `done` (the plan's seeds, worlds, steps and
@@ -395,15 +395,15 @@ def markdown(plan: dict) -> str:
     """plan.md: the model, every call and its items with estimated (and, once run, measured)
     seconds, the totals against the budget, and the calls still to run."""
     measured = "measured_total_s" in plan
-    lines = [f"# Device plan: {plan['experiment']}", "",
+    lines = [f"# GPU plan: {plan['experiment']}", "",
              f"Settings {', '.join(plan['settings'])}; every arm {plan['loop']['num_seeds']} seeds x "
-             f"{plan['loop']['num_worlds']} worlds, {plan['loop']['episodes']} held-out episodes per seed. Calls "
-             f"packed in priority order under {plan['limit_s']} s each; budget {plan['budget_s']} s of device time "
-             f"(the machine's start is not counted here).", "",
+             f"{plan['loop']['num_worlds']} worlds, {plan['loop']['episodes']} held-out episodes per seed. Jobs "
+             f"packed in priority order under {plan['limit_s']} s each (--job-limit); budget {plan['budget_s']} s of "
+             f"GPU time (--gpu-budget; a job's wait in a queue and its machine's start are not counted).", "",
              "Estimate: arm = fixed(family) + per_step(family) x steps x robots x worlds x seeds + "
              f"{plan['arm_process_s']} s process start; generalisation = {plan['arm_process_s']} s + variations x "
              f"tail(family); call = {plan['call_s']} s + its items, the first also {plan['install_s']} s to "
-             "install the wheels (eval/plan.py). Costs per arm family (the learner's arm stem):", "",
+             "install the dependencies (eval/plan.py). Costs per arm family (the learner's arm stem):", "",
              "| family | fixed s | per step (µs per robot-world-seed step) | tail s | source |",
              "|---|---|---|---|---|"]
     for name, c in plan["costs"].items():

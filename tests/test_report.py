@@ -487,3 +487,11 @@ def test_the_plan_packs_under_the_job_limit_it_is_given_and_refuses_a_bad_one(tm
     assert all(c["est_s"] <= 3600 for c in long["calls"] if len(c["items"]) > 1)
     with pytest.raises(ValueError, match=r"job_limit=0.0 is invalid: allowed seconds > 0"):
         compare._parse(["--plan", "paper", "--job-limit", "0", "--runs-dir", str(tmp_path)])
+
+
+def test_the_plan_speaks_of_gpu_jobs_not_of_how_machines_are_lent():
+    """Issue 37 item 1: the plan is read by a user with a GPU or a cluster."""
+    text = P.markdown(P.make_plan("paper"))
+    assert "# GPU plan: paper" in text and "--job-limit" in text and "--gpu-budget" in text
+    for word in ("lent", "session", "device tool", "carried wheels", "device time"):
+        assert word not in text, word
