@@ -200,9 +200,10 @@ def draw_all(env, first, traj, final, result, out_dir):
 def comparison_bars(stats: dict, arms: list, path: str) -> None:
     """Each arm's mean of the metrics the table shows in "bars", with its 95 % bootstrap interval
     (`comparison.statistics`)."""
-    bars = M.names("bars")
-    fig, axs = plt.subplots(1, len(bars), figsize=(2.7 * len(bars), 3.1), squeeze=False)
-    for ax, m in zip(axs[0], bars):
+    shown = M.shown_in("bars")
+    fig, axs = plt.subplots(1, len(shown), figsize=(2.7 * len(shown), 3.3), squeeze=False)
+    for ax, metric in zip(axs[0], shown):
+        m = metric.name
         cells = [(i, stats["table"][m][a]) for i, a in enumerate(arms) if stats["table"][m][a]["mean"] is not None]
         x = np.asarray([i for i, _ in cells])
         mv = np.asarray([c["mean"] for _, c in cells])
@@ -210,7 +211,13 @@ def comparison_bars(stats: dict, arms: list, path: str) -> None:
         err = np.maximum(np.asarray([[c["mean"] - c["ci95"][0], c["ci95"][1] - c["mean"]] for _, c in cells]).T, 0.0)
         ax.bar(x, mv, yerr=err if len(mv) else None, capsize=3, color=[COLOURS[i % 10] for i in x])
         ax.set_xticks(np.arange(len(arms)), arms, rotation=40, fontsize=6, ha="right")
-        ax.set_title(m, fontsize=8)
+        arrow = "" if metric.higher_is_better is None else " (higher is better)" if metric.higher_is_better else \
+            " (lower is better)"
+        ax.set_title(metric.label + arrow, fontsize=8)
+        ax.set_ylabel("mean over seeds" + (f", {metric.unit}" if metric.unit else ""), fontsize=7)
+        if len(mv) and np.allclose(mv, 0.0) and np.allclose(err, 0.0):  # all zero: no band of +-0.04 around it
+            ax.set_ylim(0.0, 1.0)
+            ax.text(0.5, 0.5, "0 for every arm", transform=ax.transAxes, ha="center", fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=90, bbox_inches="tight")
     plt.close(fig)

@@ -495,3 +495,20 @@ def test_the_plan_speaks_of_gpu_jobs_not_of_how_machines_are_lent():
     assert "# GPU plan: paper" in text and "--job-limit" in text and "--gpu-budget" in text
     for word in ("lent", "session", "device tool", "carried wheels", "device time"):
         assert word not in text, word
+
+
+def test_comparison_bars_have_labels_units_and_no_band_around_zero(tmp_path, monkeypatch):
+    """Issue 37 item 11: each panel is titled by the metric's label and direction, its y axis says
+    what and in which unit, and a metric at 0 for every arm is drawn from 0, not as +-0.04."""
+    titles, ylabels, ylims = (_recording(monkeypatch, n) for n in ("set_title", "set_ylabel", "set_ylim"))
+    results = {a: [{m: (0.0 if m == "collision_events" else 0.5 + 0.1 * k) for m in comparison.METRICS}
+                   for k in range(3)] for a in ("controller", "pqn-system")}
+    stats = comparison.statistics(results, [])
+    figures.comparison_bars(stats, list(results), str(tmp_path / "comparison.png"))
+    shown = M.shown_in("bars")
+    assert [a[0] for _, a, _ in titles] == [m.label + (" (higher is better)" if m.higher_is_better else
+                                                       " (lower is better)") for m in shown]
+    assert len(ylabels) == len(shown) and all(a[0].startswith("mean over seeds") for _, a, _ in ylabels)
+    formation = next(a[0] for (_, a, _), m in zip(ylabels, shown) if m.name == "formation_error")
+    assert formation == "mean over seeds, m"
+    assert [a for _, a, _ in ylims if len(a) == 2] == [(0.0, 1.0)]  # collision events alone: 0 for both arms
