@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# One device call: install the carried wheels (once per machine), then run the given benchmark or
+# One GPU job: install the dependency wheels of .whl/ (once per machine), then run the given benchmark or
 # comparison step, copying its results to $OUT as soon as each part finishes. Every name written
 # under $OUT is fixed or passed through safe_name: the device returns no file whose name holds
 # anything but letters, digits, '-', '_' and '.' (tests/test_gpu_run.py checks each step's names).
@@ -12,8 +12,8 @@ case "${1:-}" in
   paper) [[ "${2:-}" =~ ^[1-9][0-9]*$ ]] || { echo "error: paper K: K must be a call number >= 1, got '${2:-}'" >&2; exit 2; } ;;
   *) echo "error: step '${1:-}' is invalid: allowed bench, scale, crossover, solution, worlds, compare, distill, paper K, merge" >&2; exit 2 ;;
 esac
-# WHL: the carried wheels (default .whl; a snapshot of the tree under .gpu/ passes ../../.whl).
-# A warm machine that installed the same wheels skips the install.
+# WHL: the folder of dependency wheels (default .whl; a snapshot of the tree under .gpu/ passes
+# ../../.whl). A machine that installed the same wheels before skips the install.
 WHL=${WHL:-.whl}
 stamp=$(ls "$WHL"/*.whl 2>/dev/null | xargs -n1 basename | sort | md5sum | cut -d' ' -f1)
 if [ "$(cat "$HOME/site/.wheels" 2>/dev/null)" != "$stamp" ]; then
