@@ -155,8 +155,8 @@ def _longest_budget(st: dict, aware: str, base: str) -> tuple[str, str]:
     found = []
     for key in st.get("p_floor", {}):
         a, b = key.split(" vs ")
-        if a.split("@")[0] == aware and b.split("@")[0] == base and "@" in a:
-            found.append((int(a.split("@")[1]), a, b))
+        if a.split("@")[0] == aware and b.split("@")[0] == base and ("@" in a or "@" in b):
+            found.append((int((a if "@" in a else b).split("@")[1]), a, b))  # either side may carry the budget
     return max(found)[1:] if found else (aware, base)
 
 

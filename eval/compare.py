@@ -482,7 +482,8 @@ def _read_reports(folders: tuple[str, ...]) -> tuple[dict[str, dict], dict[str, 
                        # provenance.json, written when a report was brought in, corrects what it recorded
                        "device": prov.get("device") or (rec.get("devices") or {}).get(arm, rec.get("device")),
                        "commit": prov.get("commit") or (rec.get("commits") or {}).get(arm),
-                       "worlds": rec.get("run_config", {}).get("loop", {}).get("num_worlds"),
+                       "worlds": (rec.get("worlds") or {}).get(
+                           arm, rec.get("run_config", {}).get("loop", {}).get("num_worlds")),
                        "stop": (rec.get("stops") or {}).get(arm, {})}
                 old = mine.get((arm, n))
                 if old is not None:
@@ -515,15 +516,19 @@ def _read_reports(folders: tuple[str, ...]) -> tuple[dict[str, dict], dict[str, 
     return settings, general
 
 
-def budget_pairs(pairs, names: dict[tuple[str, int], str]) -> tuple[tuple[str, str], ...]:
+def budget_pairs(pairs, names: dict[tuple[str, int], str], fixed=()) -> tuple[tuple[str, str], ...]:
     """`pairs` of arms over the columns of a merged setting (`names`: (arm, steps) -> column):
-    each pair once per budget at which both of its arms ran, never across budgets."""
+    each pair once per budget at which both of its arms ran, never across budgets; an arm in
+    `fixed` (a policy that learns nothing, run for one chunk) pairs with every budget of the other."""
     out = []
     for a, b in pairs:
-        for (arm, n), name in names.items():
-            if arm == a and (b, n) in names:
-                out.append((name, names[(b, n)]))
-    return tuple(out)
+        left = [(n, name) for (arm, n), name in names.items() if arm == a]
+        right = [(n, name) for (arm, n), name in names.items() if arm == b]
+        for n, x in left:
+            for m, y in right:
+                if n == m or a in fixed or b in fixed:
+                    out.append((x, y))
+    return tuple(dict.fromkeys(out))
 
 
 def _with_clock(curves: list, seeds: list, path: str, alone: bool) -> list:
@@ -556,7 +561,7 @@ def merge_reports(folders: tuple[str, ...], out: str, pairs=PAIRS, expected: dic
         # the curve statistics anew from the curves: a report of an earlier version counted them otherwise
         results = {a: [{**r, **(curve_statistics(c, a not in fixed) if c else {}), "curve": c}
                        for r, c in zip(s["runs"][a], s["curves"][a])] for a in s["runs"]}
-        tested = budget_pairs(pairs, s["names"])
+        tested = budget_pairs(pairs, s["names"], fixed_arms({a: s["arms"][n] for (a, _), n in s["names"].items()}))
         every_pair += [p for p in tested if p not in every_pair]
         devices = {d: [a for a, x in s["devices"].items() if x == d] for d in dict.fromkeys(s["devices"].values())}
         ran = "; ".join(f"{d or 'an unnamed device'} ({', '.join(a)})" for d, a in devices.items())

@@ -512,3 +512,17 @@ def test_comparison_bars_have_labels_units_and_no_band_around_zero(tmp_path, mon
     formation = next(a[0] for (_, a, _), m in zip(ylabels, shown) if m.name == "formation_error")
     assert formation == "mean over seeds, m"
     assert [a for _, a, _ in ylims if len(a) == 2] == [(0.0, 1.0)]  # collision events alone: 0 for both arms
+
+
+def test_budget_pairs_pair_a_fixed_policy_with_every_budget_and_claims_find_a_budget_on_either_side():
+    names = {("community-system", 5000): "community-system@5000", ("community-system", 2000): "community-system@2000",
+             ("controller", 100): "controller", ("fair-baseline-system", 5000): "fair-baseline-system"}
+    pairs = [("community-system", "controller"), ("community-system", "fair-baseline-system")]
+    assert compare.budget_pairs(pairs, names, fixed={"controller"}) == (
+        ("community-system@5000", "controller"), ("community-system@2000", "controller"),
+        ("community-system@5000", "fair-baseline-system"))
+    assert compare.budget_pairs(pairs[:1], names) == ()  # a learner pairs only at an equal budget
+    st = {"p_floor": {"community-system vs fair-baseline-system@2000": 0.1,
+                      "community-system vs fair-baseline-system@5000": 0.1}}
+    assert comparison._longest_budget(st, "community-system", "fair-baseline-system") == (
+        "community-system", "fair-baseline-system@5000")
