@@ -526,3 +526,21 @@ def test_budget_pairs_pair_a_fixed_policy_with_every_budget_and_claims_find_a_bu
                       "community-system vs fair-baseline-system@5000": 0.1}}
     assert comparison._longest_budget(st, "community-system", "fair-baseline-system") == (
         "community-system", "fair-baseline-system@5000")
+
+
+def test_bench_worlds_reads_the_committed_sweep_and_picks_the_cheapest_size_of_the_same_success():
+    """`bench worlds --read`: each size's solution counted anew where it stays solved, and the
+    fewest whole-run seconds within tol of the largest size's plateau (512 of the H100 sweep)."""
+    import glob
+
+    from commq_mjx.benchmarks import worlds
+
+    paths = tuple(sorted(glob.glob(os.path.join(ROOT, "docs", "bench", "worlds_h100", "solution_pqn_system_w*.json"))))
+    rows = worlds._rows_from(paths, 0.95)
+    assert [r["batch"] for r in rows] == [128, 256, 512, 1024]
+    for r in rows:
+        after = r["curve_success"][r["curve_steps"].index(r["at_step"]):]
+        assert r["at_step"] >= r["first_touch_step"] and min(after) >= 0.95
+    assert worlds.cheapest(rows, 0.01)["batch"] == 512
+    assert worlds.cheapest(rows, 0.02)["batch"] == 128  # a looser tolerance takes the cheapest run
+    assert worlds.cheapest(rows, 0.0)["batch"] == 1024
