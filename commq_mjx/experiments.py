@@ -1,4 +1,4 @@
-"""Experiments as data: the comparison's arms, their groups and pairs, and the shipped presets.
+"""Experiments as data: the comparison's arms, their groups and pairs.
 
 An arm is a named set of dotted overrides of the run config. The paper's comparison is a pair
 that differs only in the community state and reward; the control layer is a separate switch:
@@ -10,21 +10,17 @@ that differs only in the community state and reward; the control layer is a sepa
 * the no-community-anywhere ablation `baseline-system` (the independent learner + the filter
   without community information: no exchange, hence no priority, no formation term);
 * `controller`: the scripted goal-seeking policy under the full control layer, no learning.
-
-A preset is a run config shipped as a YAML file in `commq_mjx/presets/` (`--config table1`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import os
 from typing import Optional
 
 from commq_mjx import agents
 from commq_mjx.agents.base import DEFAULT_MAX_STEPS
+from commq_mjx.config.schema import FULL_CONTROL
 
-# A run's control layer by default (`config.RunConfig.control`): the community system's.
-FULL_CONTROL = {"formation_blend": 0.1, "safety_filter": True, "exchange": True}
 CONTROL_OFF = {"control.formation_blend": 0.0, "control.safety_filter": False, "control.exchange": True}
 # Blend 0.1: at 0.3 the formation term held communities at their start (10 seeds, CPU: arrival 0.008;
 # 0.1: 0.26 with formation error below the baseline system's; docs/ABLATIONS.md).
@@ -177,20 +173,6 @@ def claim_pairs() -> dict[tuple[str, str], str]:
             out[(names[2], names[3])] = stem or spec.name
             out[(names[0], names[1])] = stem or spec.name
     return out
-
-
-PRESETS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "presets")
-
-
-def presets() -> tuple[str, ...]:
-    """The shipped presets' names."""
-    return tuple(sorted(os.path.splitext(f)[0] for f in os.listdir(PRESETS_DIR) if f.endswith(".yaml")))
-
-
-def preset_path(name: str) -> str | None:
-    """The file of a shipped preset, or None when `name` is not one."""
-    path = os.path.join(PRESETS_DIR, f"{name}.yaml")
-    return path if os.path.isfile(path) else None
 
 
 def fixed_policy_loop(run):

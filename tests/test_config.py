@@ -5,6 +5,8 @@ import ast
 import dataclasses
 import glob
 import os
+import subprocess
+import sys
 import typing
 
 import pytest
@@ -65,12 +67,21 @@ def test_the_schema_stands_under_the_layout_and_the_face_defines_nothing():
     project = lambda path: {m for m in _imports(path) if m.startswith(("commq_mjx", "train", "eval"))}
     assert project("commq_mjx/checks.py") == set()
     # the learners declare their own parts (agents), which stand on the checks alone
-    assert project("commq_mjx/config/schema.py") == {"commq_mjx", "commq_mjx.checks", "commq_mjx.experiments",
-                                                      "commq_mjx.geometry", "commq_mjx.config.world"}
+    assert project("commq_mjx/config/schema.py") == {"commq_mjx", "commq_mjx.checks", "commq_mjx.geometry",
+                                                      "commq_mjx.config.world"}
     assert project("commq_mjx/config/world.py") == {"commq_mjx.checks", "commq_mjx.geometry"}  # schema's world parts
     assert project("commq_mjx/layout.py") == set()  # the package's validation imports layout
     face = ast.parse(open(os.path.join(ROOT, "commq_mjx/config/__init__.py")).read())
     assert all(isinstance(n, (ast.ImportFrom, ast.Expr)) for n in face.body)
+
+
+def test_the_config_imports_no_experiment():
+    """The experiment stands on the config (its arms are overrides of a run config), never under
+    it: the config's defaults and presets are its own."""
+    code = ("import sys, commq_mjx.config; "
+            "print(sorted(m for m in sys.modules if m.startswith(('commq_mjx.experiment', 'eval', 'commq_mjx.eval'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
 
 
 def test_no_library_module_imports_an_app():

@@ -10,6 +10,7 @@ from commq_mjx.agents.tabular import STEP_SIZES, TABLE_MODES, TabularConfig
 from commq_mjx.checks import deferred_checks
 from commq_mjx.config.loading import (
     ENV_PARTS,
+    PRESETS_DIR,
     RECORDING,
     RESUMABLE,
     differing,
@@ -19,6 +20,8 @@ from commq_mjx.config.loading import (
     from_dict,
     identity,
     load_file,
+    preset_path,
+    presets,
     read_file,
     resolve,
     split_overrides,

@@ -11,7 +11,7 @@ from typing import Any
 
 import yaml
 
-from commq_mjx import agents, experiments
+from commq_mjx import agents
 from commq_mjx.checks import require
 from commq_mjx.config.schema import (
     LEARNER_PARTS,
@@ -22,6 +22,21 @@ from commq_mjx.config.schema import (
     ScenarioConfig,
     apply_overrides,
 )
+
+# The shipped presets: run configs as YAML files in `commq_mjx/presets/` (`--config table1`).
+PRESETS_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "presets")
+
+
+def presets() -> tuple[str, ...]:
+    """The shipped presets' names."""
+    return tuple(sorted(os.path.splitext(f)[0] for f in os.listdir(PRESETS_DIR) if f.endswith(".yaml")))
+
+
+def preset_path(name: str) -> str | None:
+    """The file of a shipped preset, or None when `name` is not one."""
+    path = os.path.join(PRESETS_DIR, f"{name}.yaml")
+    return path if os.path.isfile(path) else None
+
 
 # ----------------------------------------------------------------------------- dicts and files
 
@@ -69,15 +84,15 @@ def flatten(d: dict, prefix: str = "") -> dict:
 
 def read_file(path: str) -> dict:
     """The mapping in a YAML (.yaml, .yml) or TOML (.toml) file, or in a shipped preset named
-    without extension (`table1`: `experiments.presets()`)."""
+    without extension (`table1`: `presets()`)."""
     ext = os.path.splitext(path)[1].lower()
     if not ext and not os.path.exists(path):
-        preset = experiments.preset_path(path)
+        preset = preset_path(path)
         require(preset is not None, "config", path,
-                f"a .yaml, .yml or .toml file or a preset: one of {experiments.presets()}")
+                f"a .yaml, .yml or .toml file or a preset: one of {presets()}")
         path, ext = preset, ".yaml"
     require(ext in (".yaml", ".yml", ".toml"), "config", path,
-            f"a .yaml, .yml or .toml file or a preset: one of {experiments.presets()}")
+            f"a .yaml, .yml or .toml file or a preset: one of {presets()}")
     try:
         if ext == ".toml":
             with open(path, "rb") as f:

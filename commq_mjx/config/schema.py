@@ -46,8 +46,11 @@ from commq_mjx.config.world import (
     ScenarioConfig,
     ScenarioName,  # noqa: F401 (read as schema.ScenarioName)
 )
-from commq_mjx.experiments import FULL_CONTROL
 from commq_mjx.geometry import Obstacle
+
+# A run's control layer by default (`RunConfig.control`): the community system's (the experiment's
+# arms switch parts of it off).
+FULL_CONTROL = {"formation_blend": 0.1, "safety_filter": True, "exchange": True}
 
 State = Literal["community", "independent"]
 StopRule = Literal["budget", "flat"]
