@@ -250,7 +250,7 @@ def per_1000_robot_steps(ep: Episodes) -> float:
 @dataclasses.dataclass(frozen=True)
 class Convergence:
     """A statistic of a curve metric's greedy learning curve (`convergence`, read by
-    `comparison.convergence_of`): `of` names the curve metric, `statistic` one of convergence()'s
+    `experiment.statistics.convergence_of`): `of` names the curve metric, `statistic` one of convergence()'s
     keys; `learned`: None for a policy that learns nothing (it converges at step 0)."""
 
     of: str
@@ -385,7 +385,7 @@ METRICS: tuple[Metric, ...] = (
            optional=True),
     Metric("filter_speed_cut_per_robot_step", per_robot_step, reads=("env/filter_speed_cut",), optional=True),
     Metric("filter_waiting_per_robot_step", per_robot_step, reads=("env/filter_waiting",), optional=True),
-    # statistics of the greedy learning curves of success and r_ind (comparison.convergence_of)
+    # statistics of the greedy learning curves of success and r_ind (experiment.statistics.convergence_of)
     Metric("steps_to_convergence_success", Convergence("success_rate", "steps_to_convergence", learned=True),
            higher_is_better=False, unit="steps", shown=("comparison", "sweep")),
     Metric("auc_success", Convergence("success_rate", "auc", learned=True), higher_is_better=True,

@@ -10,7 +10,7 @@ interquartile mean, a 95 % bootstrap interval of the mean, a permutation test of
 (exact when the seed counts allow, Monte-Carlo otherwise) and Benjamini-Hochberg q over the
 pair's metrics; convergence (steps to 90 % of the greedy-success and r_ind plateaus, and the
 area under each curve) comes from the greedy evaluations during training (the statistics:
-`commq_mjx.comparison`). Outputs go to `runs/compare/report/` by default (`eval.report`):
+`commq_mjx.experiment.statistics`). Outputs go to `runs/compare/report/` by default (`eval.report`):
 comparison.{md,json,png}, learning_curves.png per setting and summary.md across settings.
 """
 
@@ -32,7 +32,6 @@ import yaml
 
 from commq_mjx import agents, cli, devices
 from commq_mjx.checkpoint import CheckpointError, RunCheckpoints, write_text_atomic
-from commq_mjx.comparison import convergence_of, curve_statistics
 from commq_mjx.config import (
     INT32_MAX,
     RECORDING,
@@ -46,7 +45,7 @@ from commq_mjx.config import (
     validate,
 )
 from commq_mjx.driver import train
-from commq_mjx.experiments import (
+from commq_mjx.experiment.arms import (
     ARMS,
     EXPERIMENTS,
     FULL_DEFAULTS,
@@ -58,6 +57,7 @@ from commq_mjx.experiments import (
     QUICK_EPISODES,
     fixed_policy_loop,
 )
+from commq_mjx.experiment.statistics import convergence_of, curve_statistics
 from commq_mjx.runs import CURVE_FILE, SUMMARY_FILE, RunError, check_output_dir, read_metrics, stored_run
 from commq_mjx.version import code_version
 
@@ -81,7 +81,7 @@ class CompareArgs:
 
     run: Annotated[RunConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=RunConfig)
     arms: tuple[str, ...] = ("full",)
-    """Arms or groups of arms to compare (`commq_mjx.experiments`): full (controller,
+    """Arms or groups of arms to compare (`commq_mjx.experiment.arms`): full (controller,
     community-system, fair-baseline-system, baseline-system and their DQN twins), learners
     (community, baseline, dqn, dqn-baseline; control layer off), paper (both), tabular, deep,
     tabular-systems, deep-systems, or any single arm name."""

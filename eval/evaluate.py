@@ -26,7 +26,7 @@ import jax
 import tyro
 from tqdm import tqdm
 
-from commq_mjx import agents, cli, comparison, devices, evaluation, metrics
+from commq_mjx import agents, cli, devices, evaluation, metrics
 from commq_mjx.checkpoint import CheckpointError, DamagedCheckpoint, RunCheckpoints
 from commq_mjx.config import (
     INT32_MAX,
@@ -38,6 +38,7 @@ from commq_mjx.config import (
     check_eval_memory,
     validate,
 )
+from commq_mjx.experiment import statistics
 from commq_mjx.runs import CURVE_FILE, METRICS_FILE, RunError, check_output_dir, read_metrics, stored_run, swap_in
 
 FIGURES = ("layout.png", "trajectories.png", "episode.gif", "learning_curve.png", "path_efficiency.png",
@@ -301,7 +302,7 @@ def result_table(result: dict) -> str:
 def _interval(values: list) -> list:
     """The 95 % bootstrap interval of the mean of `values` over layout seeds; [None, None] with
     fewer than two values (one value is no interval)."""
-    return comparison.summarize(values)["ci95"] if sum(v is not None for v in values) >= 2 else [None, None]
+    return statistics.summarize(values)["ci95"] if sum(v is not None for v in values) >= 2 else [None, None]
 
 
 def _restore(run_dir: str, template, args: EvalArgs):

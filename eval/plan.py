@@ -40,7 +40,7 @@ from typing import Optional
 
 from commq_mjx import agents
 from commq_mjx.checkpoint import write_text_atomic
-from commq_mjx.experiments import ARMS, EXPERIMENTS, Experiment, arm_family, arm_steps, family_names
+from commq_mjx.experiment.arms import ARMS, EXPERIMENTS, Experiment, arm_family, arm_steps, family_names
 from commq_mjx.runs import CURVE_FILE, read_metrics
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

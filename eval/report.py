@@ -1,5 +1,5 @@
 """The written reports of a comparison: per setting comparison.{md,json,png}, learning_curves.png
-and success_wallclock.png, and summary.md across settings (statistics: `commq_mjx.comparison`)."""
+and success_wallclock.png, and summary.md across settings (statistics: `commq_mjx.experiment.statistics`)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import os
 from commq_mjx import agents
 from commq_mjx import metrics as M
 from commq_mjx.checkpoint import write_text_atomic
-from commq_mjx.comparison import claims, statistics, summarize
-from commq_mjx.experiments import CLAIMS, claim_pairs
+from commq_mjx.experiment.arms import CLAIMS, claim_pairs
+from commq_mjx.experiment.statistics import claims, statistics, summarize
 
 FIGURES = ("comparison.png", "learning_curves.png", "success_wallclock.png")
 REPORT_NAMES = ("comparison.md", "comparison.json", *FIGURES, "summary.md", "summary.json", "plan.json", "plan.md",

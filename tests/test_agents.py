@@ -115,7 +115,7 @@ def test_a_learner_of_another_package_is_its_module_and_one_entry_point(tmp_path
     assert saved["learner"]["steady"] == {"action": 7} and saved["loop"]["rollout_steps"] == 10
     rows_ = [r for r in rows(tmp_path / "run")]
     assert rows_[-1]["train/rollout"] == 10.0 and rows_[-1]["train/seen"] > 0
-    arms = subprocess.run([sys.executable, "-c", "from commq_mjx import experiments as e; print(sorted(e.ARMS))"],
+    arms = subprocess.run([sys.executable, "-c", "from commq_mjx.experiment import arms as e; print(sorted(e.ARMS))"],
                           capture_output=True, text=True, cwd=ROOT, env=env, timeout=300).stdout
     assert "'steady-system'" in arms and "'steady-fair-baseline-system'" in arms
 

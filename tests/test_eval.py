@@ -11,11 +11,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from commq_mjx import cli, comparison
+from commq_mjx import cli
 from commq_mjx import metrics as M
 from commq_mjx.benchmarks import solution_point
-from commq_mjx.comparison import p_floor, permutation_p, summarize
-from commq_mjx.experiments import ARMS, GENERALISE
+from commq_mjx.experiment import statistics
+from commq_mjx.experiment.arms import ARMS, GENERALISE
+from commq_mjx.experiment.statistics import p_floor, permutation_p, summarize
 from commq_mjx.metrics import convergence
 from eval import compare as cmp
 from eval import evaluate as ev
@@ -422,9 +423,9 @@ def test_sweep_summary_marks_significant_cells(tmp_path):
     found = {}
     for tag in plan.settings:  # stands in for training: the aware arm wins clearly at n40 only
         shift = 0.5 if tag.startswith("n40") else 0.0
-        results = {"community": [{m: 0.2 + shift + 0.01 * i for m in comparison.METRICS} for i in range(5)],
-                   "baseline": [{m: 0.2 + 0.01 * i for m in comparison.METRICS} for i in range(5)]}
-        found[tag] = comparison.statistics(results, plan.pairs)
+        results = {"community": [{m: 0.2 + shift + 0.01 * i for m in statistics.METRICS} for i in range(5)],
+                   "baseline": [{m: 0.2 + 0.01 * i for m in statistics.METRICS} for i in range(5)]}
+        found[tag] = statistics.statistics(results, plan.pairs)
     text = report.write_summary(plan.out, plan.pairs, found)
     pairs = text.split("### community vs baseline")[1]
     rows = {line.split(" |")[0]: line for line in pairs.splitlines() if line.startswith("| n")}

@@ -6,10 +6,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from commq_mjx import comparison, evaluation, training
+from commq_mjx import evaluation, training
 from commq_mjx import metrics as M
 from commq_mjx.config import ControlConfig, RunConfig, ScenarioConfig, validate
 from commq_mjx.env import CommqNavEnv
+from commq_mjx.experiment import statistics
 from eval import report
 from tests.conftest import SMALL
 
@@ -46,7 +47,7 @@ def test_the_table_holds_together():
     assert len(names) == len(set(names))
     curve = set(M.names("curve"))
     assert all(m.reduce.of in curve for m in M.METRICS if m.of_curve)  # a curve statistic reads a logged curve
-    assert comparison.METRICS == M.names("comparison")
+    assert statistics.METRICS == M.names("comparison")
     with pytest.raises(ValueError, match="metric 'speed': a compared metric needs higher_is_better"):
         M.Metric("speed", M.per_step, reads=("env/speed",), shown=("comparison",))
     with pytest.raises(ValueError, match=r"metric 'speed': shown=\('figure',\) is invalid"):
@@ -71,7 +72,7 @@ def test_one_declaration_reaches_evaluation_the_comparison_and_its_reports(monke
 
     per_seed = lambda shift: [{**summary, "goal_distance": summary["goal_distance"] + shift + 0.1 * i}
                               for i in range(3)]
-    stats = comparison.statistics({"near": per_seed(0.0), "far": per_seed(5.0)}, [("near", "far")])
+    stats = statistics.statistics({"near": per_seed(0.0), "far": per_seed(5.0)}, [("near", "far")])
     assert stats["table"]["goal_distance"]["far"]["mean"] == pytest.approx(summary["goal_distance"] + 5.1)
     assert stats["tests"]["near vs far: goal_distance"]["better"] == "near"  # lower is better
     assert "| goal_distance |" in report.markdown(stats, ["near", "far"])

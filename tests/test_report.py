@@ -14,9 +14,10 @@ import pytest
 from PIL import Image
 from scipy import stats as sps
 
-from commq_mjx import agents, comparison
+from commq_mjx import agents
 from commq_mjx import metrics as M
-from commq_mjx.experiments import ARMS, CLAIMS, EXPERIMENTS, STEPS, arm_family, claim_pairs
+from commq_mjx.experiment import statistics
+from commq_mjx.experiment.arms import ARMS, CLAIMS, EXPERIMENTS, STEPS, arm_family, claim_pairs
 from eval import compare, figures, report
 from eval import plan as P
 from tests.conftest import ROOT
@@ -26,28 +27,28 @@ PAIR = ("dqn-system", "dqn-fair-baseline-system")
 
 def _seeds(base: float, n: int = 6, **shift) -> list[dict]:
     """n seeds of every compared metric at `base` + 0.01 i, with `shift` added to named metrics."""
-    return [{m: base + shift.get(m, 0.0) + 0.01 * i for m in comparison.METRICS} for i in range(n)]
+    return [{m: base + shift.get(m, 0.0) + 0.01 * i for m in statistics.METRICS} for i in range(n)]
 
 
 def test_difference_and_its_interval_by_hand():
-    d = comparison.difference([1.0, 2.0, 3.0, 4.0], [0.0, 0.5, 1.0, 1.5])
+    d = statistics.difference([1.0, 2.0, 3.0, 4.0], [0.0, 0.5, 1.0, 1.5])
     assert d["diff"] == pytest.approx(1.75) and d["ci95"][0] < 1.75 < d["ci95"][1]
-    assert comparison.difference([0.0, 0.0], [0.0, 0.0]) == {"diff": 0.0, "ci95": [0.0, 0.0]}
-    assert comparison.difference([], [1.0])["diff"] is None
-    far = comparison.difference([10.0, 10.1, 10.2, 10.3], [0.0, 0.1, 0.2, 0.3])
+    assert statistics.difference([0.0, 0.0], [0.0, 0.0]) == {"diff": 0.0, "ci95": [0.0, 0.0]}
+    assert statistics.difference([], [1.0])["diff"] is None
+    far = statistics.difference([10.0, 10.1, 10.2, 10.3], [0.0, 0.1, 0.2, 0.3])
     assert far["ci95"][0] > 9.5  # well-separated arms: the interval excludes 0 by far
 
 
 def test_p_floor_is_the_monte_carlo_floor_beyond_the_exact_test():
-    assert comparison.p_floor(5, 5) == pytest.approx(2 / 252)  # exact: C(10, 5) = 252 relabellings
-    assert comparison.p_floor(10, 10) == pytest.approx(2 / (comparison.PERMUTATIONS + 1))  # C(20, 10) > 20000
-    p = comparison.permutation_p(list(range(10, 20)), list(range(10)))
-    assert p == pytest.approx(comparison.p_floor(10, 10))
+    assert statistics.p_floor(5, 5) == pytest.approx(2 / 252)  # exact: C(10, 5) = 252 relabellings
+    assert statistics.p_floor(10, 10) == pytest.approx(2 / (statistics.PERMUTATIONS + 1))  # C(20, 10) > 20000
+    p = statistics.permutation_p(list(range(10, 20)), list(range(10)))
+    assert p == pytest.approx(statistics.p_floor(10, 10))
 
 
 def test_best_arm_follows_each_metrics_direction():
     results = {"a": _seeds(1.0, formation_error=2.0), "b": _seeds(2.0), "c": _seeds(2.0)}
-    best = comparison.statistics(results, [])["best"]
+    best = statistics.statistics(results, [])["best"]
     assert best["success_rate"]["best"] == ["b", "c"] and best["success_rate"]["runner_up"] == "a"  # a tie named
     assert best["formation_error"]["best"] == ["b", "c"]  # a's 3.0 is worse: lower is better
     assert best["collision_events"]["best"] == ["a"]  # 1.0 against 2.0: lower is better
@@ -60,14 +61,14 @@ def _two_settings():
     for tag, gap in (("n40-k5-lam0.6", 1.0), ("n20-k3-lam0.3", 0.0)):
         results = {PAIR[0]: _seeds(2.0, formation_error=-gap, steps_to_convergence_success=500 * gap),
                    PAIR[1]: _seeds(2.0)}
-        found[tag] = comparison.statistics(results, [PAIR])
+        found[tag] = statistics.statistics(results, [PAIR])
     return found
 
 
 def test_claims_reproduced_not_tied_and_not_run_with_q_over_the_claims():
     found = _two_settings()
     expected = {t: [PAIR] for t in found} | {"n30-k3-lam0.4": [PAIR]}
-    rows = comparison.claims(found, CLAIMS, claim_pairs(), expected)
+    rows = statistics.claims(found, CLAIMS, claim_pairs(), expected)
     by = {(r["claim"], r["setting"]): r for r in rows}
     assert by[("formation deviation", "n40-k5-lam0.6")]["verdict"] == "reproduced"  # lower error, aware arm
     assert by[("convergence", "n40-k5-lam0.6")]["verdict"] == "not"  # the baseline converges sooner
@@ -107,7 +108,7 @@ def test_comparison_md_headline_defines_better_links_figures_and_says_the_floor_
     results = {PAIR[0]: _seeds(2.0, formation_error=-1.0), PAIR[1]: _seeds(2.0),
                "dqn-baseline-system": _seeds(1.0, formation_error=2.0)}
     pairs = [PAIR, ("dqn-system", "dqn-baseline-system")]
-    stats = comparison.statistics(results, pairs)
+    stats = statistics.statistics(results, pairs)
     md = report.markdown(stats, list(results), ["comparison.png", "learning_curves.png"])
     head = md.split("## Figures")[0]
     assert "## Headline" in head and "higher is better for success_rate" in head
@@ -297,7 +298,7 @@ def test_merge_keeps_one_arm_at_two_budgets_as_two_rows_paired_only_at_equal_bud
                                                 "dqn-fair-baseline-system@4000"}
     assert set(st["p_floor"]) == {"dqn-system@2000 vs dqn-fair-baseline-system@2000",
                                   "dqn-system@4000 vs dqn-fair-baseline-system@4000"}
-    rows = comparison.claims({"n20-k3-lam0.3": st}, CLAIMS, claim_pairs())
+    rows = statistics.claims({"n20-k3-lam0.3": st}, CLAIMS, claim_pairs())
     assert {(r["aware"], r["base"]) for r in rows} == {("dqn-system@4000", "dqn-fair-baseline-system@4000")}
     md = (tmp_path / "out" / "comparison.md").read_text()
     table = md.split("## Arms")[1].split("## Figures")[0]
@@ -501,9 +502,9 @@ def test_comparison_bars_have_labels_units_and_no_band_around_zero(tmp_path, mon
     """Issue 37 item 11: each panel is titled by the metric's label and direction, its y axis says
     what and in which unit, and a metric at 0 for every arm is drawn from 0, not as +-0.04."""
     titles, ylabels, ylims = (_recording(monkeypatch, n) for n in ("set_title", "set_ylabel", "set_ylim"))
-    results = {a: [{m: (0.0 if m == "collision_events" else 0.5 + 0.1 * k) for m in comparison.METRICS}
+    results = {a: [{m: (0.0 if m == "collision_events" else 0.5 + 0.1 * k) for m in statistics.METRICS}
                    for k in range(3)] for a in ("controller", "pqn-system")}
-    stats = comparison.statistics(results, [])
+    stats = statistics.statistics(results, [])
     figures.comparison_bars(stats, list(results), str(tmp_path / "comparison.png"))
     shown = M.shown_in("bars")
     assert [a[0] for _, a, _ in titles] == [m.label + (" (higher is better)" if m.higher_is_better else
@@ -524,7 +525,7 @@ def test_budget_pairs_pair_a_fixed_policy_with_every_budget_and_claims_find_a_bu
     assert compare.budget_pairs(pairs[:1], names) == ()  # a learner pairs only at an equal budget
     st = {"p_floor": {"community-system vs fair-baseline-system@2000": 0.1,
                       "community-system vs fair-baseline-system@5000": 0.1}}
-    assert comparison._longest_budget(st, "community-system", "fair-baseline-system") == (
+    assert statistics._longest_budget(st, "community-system", "fair-baseline-system") == (
         "community-system", "fair-baseline-system@5000")
 
 

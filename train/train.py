@@ -21,10 +21,11 @@ from typing import Annotated, Literal, Optional
 
 import tyro
 
-from commq_mjx import agents, cli, driver, experiments
+from commq_mjx import agents, cli, driver
 from commq_mjx.agents import aliases
 from commq_mjx.checkpoint import CheckpointError
 from commq_mjx.config import RunConfig, dump_yaml, load_file, validate
+from commq_mjx.experiment.arms import fixed_policy_loop
 from commq_mjx.runs import RunError, stored_run
 
 AGENTS = Literal[tuple(aliases())]  # type: ignore[valid-type]
@@ -108,7 +109,7 @@ def _parse(argv: list[str]) -> TrainArgs:
         print(f"{run.learner.name} learns nothing: training it for one chunk ({run.loop.chunk} steps), for its "
               f"checkpoint and the one point of its flat learning curve, not loop.steps={run.loop.steps}",
               file=sys.stderr)
-        run = validate(experiments.fixed_policy_loop(run))
+        run = validate(fixed_policy_loop(run))
     return dataclasses.replace(args, run=run, out=out)
 
 

@@ -86,7 +86,7 @@ class Agent(NamedTuple):
 @dataclasses.dataclass(frozen=True)
 class LearnerSpec:
     """What a learner is, declared once in its module; the config, the loop and the experiments
-    read it. Arms (`experiments`): each family is a stem and the overrides it adds to the
+    read it. Arms (`experiment.arms`): each family is a stem and the overrides it adds to the
     learner's defaults; stem S gives the arms S, S-baseline, S-system, S-fair-baseline-system and
     S-baseline-system (stem "" the paper's: community, baseline, community-system,
     fair-baseline-system, baseline-system), a fixed policy's stem one arm, its system."""

@@ -16,7 +16,7 @@ import numpy as np
 
 from commq_mjx import metrics
 from commq_mjx.config import RunConfig, apply_overrides, validate
-from commq_mjx.experiments import ARMS
+from commq_mjx.experiment.arms import ARMS
 from commq_mjx.runs import CURVE_FILE, SUMMARY_FILE, read_metrics
 
 
@@ -25,7 +25,7 @@ class SolutionBench:
     """Wall clock until the greedy success of one arm reaches a target."""
 
     arm: str = "pqn-system"
-    """An arm of `commq_mjx.experiments.ARMS` (default: the community PQN system)."""
+    """An arm of `commq_mjx.experiment.arms.ARMS` (default: the community PQN system)."""
     robots: int = 40
     """Robots per world."""
     communities: int = 5

@@ -16,7 +16,7 @@ class WorldsBench:
     """Greedy success against training steps and wall seconds at several worlds per seed."""
 
     arm: str = "pqn-system"
-    """An arm of `commq_mjx.experiments.ARMS`."""
+    """An arm of `commq_mjx.experiment.arms.ARMS`."""
     robots: int = 40
     """Robots per world."""
     communities: int = 5
