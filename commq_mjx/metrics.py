@@ -140,9 +140,9 @@ PLACES = {
     "curve": "the greedy learning curve during training: curve.jsonl, as eval/<name> (driver)",
     "run_summary": "a training run's closing summary.json and its table, as greedy_<name> (driver)",
     "comparison": "the comparison's statistics and pair tests: comparison.md and .json (comparison)",
-    "sweep": "a column of the summary across settings, summary.md (eval.report)",
-    "bars": "a panel of comparison.png, the means with their intervals (eval.figures)",
-    "curve_panels": "a panel of learning_curves.png, the greedy curves of a comparison (eval.figures)",
+    "sweep": "a column of the summary across settings, summary.md (experiment.report)",
+    "bars": "a panel of comparison.png, the means with their intervals (experiment.figures)",
+    "curve_panels": "a panel of learning_curves.png, the greedy curves of a comparison (experiment.figures)",
     "printed": "what `python -m eval.evaluate` prints",
 }
 

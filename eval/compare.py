@@ -10,7 +10,7 @@ interquartile mean, a 95 % bootstrap interval of the mean, a permutation test of
 (exact when the seed counts allow, Monte-Carlo otherwise) and Benjamini-Hochberg q over the
 pair's metrics; convergence (steps to 90 % of the greedy-success and r_ind plateaus, and the
 area under each curve) comes from the greedy evaluations during training (the statistics:
-`commq_mjx.experiment.statistics`). Outputs go to `runs/compare/report/` by default (`eval.report`):
+`commq_mjx.experiment.statistics`). Outputs go to `runs/compare/report/` by default (`experiment.report`):
 comparison.{md,json,png}, learning_curves.png per setting and summary.md across settings.
 """
 
@@ -45,6 +45,7 @@ from commq_mjx.config import (
     validate,
 )
 from commq_mjx.driver import train
+from commq_mjx.experiment import plan as device_plan
 from commq_mjx.experiment.arms import (
     ARMS,
     EXPERIMENTS,
@@ -57,13 +58,7 @@ from commq_mjx.experiment.arms import (
     QUICK_EPISODES,
     fixed_policy_loop,
 )
-from commq_mjx.experiment.statistics import convergence_of, curve_statistics
-from commq_mjx.runs import CURVE_FILE, SUMMARY_FILE, RunError, check_output_dir, read_metrics, stored_run
-from commq_mjx.version import code_version
-
-from . import plan as device_plan
-from .evaluate import EvalArgs, EvalError, evaluate
-from .report import (
+from commq_mjx.experiment.report import (
     GENERALISED,
     REPORT_NAMES,
     fixed_arms,
@@ -73,6 +68,11 @@ from .report import (
     write_summary,
     wrote,
 )
+from commq_mjx.experiment.statistics import convergence_of, curve_statistics
+from commq_mjx.runs import CURVE_FILE, SUMMARY_FILE, RunError, check_output_dir, read_metrics, stored_run
+from commq_mjx.version import code_version
+
+from .evaluate import EvalArgs, EvalError, evaluate
 
 
 @dataclasses.dataclass(frozen=True)
@@ -622,8 +622,8 @@ def _main(argv) -> int:
     args, file_arms = _parse(list(sys.argv[1:] if argv is None else argv))
     out = args.out or os.path.join(args.runs_dir, "report")
     if args.plan is not None and not args.merge:
-        p = device_plan.make_plan(args.plan, args.measured or device_plan.MEASURED, limit_s=args.job_limit,
-                                  budget_s=args.gpu_budget, done=args.done)
+        p = device_plan.make_plan(args.plan, args.job_limit, args.gpu_budget, args.measured or device_plan.MEASURED,
+                                  args.done)
         if args.call is not None:
             print("\n".join(device_plan.call_lines(p, args.call, args.runs_dir)))
             return 0
@@ -636,9 +636,9 @@ def _main(argv) -> int:
         check_output_dir(out, "out", replaceable=REPORT_NAMES + _tags_in(out))
         expected, note = None, ""
         if args.plan is not None:
-            p = device_plan.with_measured(device_plan.make_plan(args.plan, args.measured or device_plan.MEASURED,
-                                                                limit_s=args.job_limit, budget_s=args.gpu_budget,
-                                                                done=args.done), device_plan.read_walls(args.walls))
+            p = device_plan.with_measured(device_plan.make_plan(args.plan, args.job_limit, args.gpu_budget,
+                                                                args.measured or device_plan.MEASURED, args.done),
+                                          device_plan.read_walls(args.walls))
             device_plan.write(p, out)
             expected = device_plan.expected_pairs(p, PAIRS)
             note = device_plan.missing_note(p)

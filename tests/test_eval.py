@@ -14,13 +14,12 @@ import pytest
 from commq_mjx import cli
 from commq_mjx import metrics as M
 from commq_mjx.benchmarks import solution_point
-from commq_mjx.experiment import statistics
+from commq_mjx.experiment import report, statistics
 from commq_mjx.experiment.arms import ARMS, GENERALISE
 from commq_mjx.experiment.statistics import p_floor, permutation_p, summarize
 from commq_mjx.metrics import convergence
 from eval import compare as cmp
 from eval import evaluate as ev
-from eval import report
 from tests.conftest import ROOT, snapshot, train_tiny
 
 KEY = jax.random.PRNGKey(0)

@@ -10,8 +10,7 @@ from commq_mjx import evaluation, training
 from commq_mjx import metrics as M
 from commq_mjx.config import ControlConfig, RunConfig, ScenarioConfig, validate
 from commq_mjx.env import CommqNavEnv
-from commq_mjx.experiment import statistics
-from eval import report
+from commq_mjx.experiment import report, statistics
 from tests.conftest import SMALL
 
 

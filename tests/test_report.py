@@ -2,8 +2,10 @@
 headline and summary with the paper's claims, differences with intervals, the plan's model and
 packing, merging reports, and the figures' reference lines."""
 
+import inspect
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -16,10 +18,10 @@ from scipy import stats as sps
 
 from commq_mjx import agents
 from commq_mjx import metrics as M
-from commq_mjx.experiment import statistics
+from commq_mjx.experiment import figures, report, statistics
+from commq_mjx.experiment import plan as P
 from commq_mjx.experiment.arms import ARMS, CLAIMS, EXPERIMENTS, STEPS, arm_family, claim_pairs
-from eval import compare, figures, report
-from eval import plan as P
+from eval import compare
 from tests.conftest import ROOT
 
 PAIR = ("dqn-system", "dqn-fair-baseline-system")
@@ -156,8 +158,14 @@ def test_plan_model_by_hand(tmp_path):
     assert g == pytest.approx(P.ARM_PROCESS_S + 2 * 50.0)
 
 
+def _plan(**kw) -> dict:
+    """The paper's plan under the command line's default job limit and GPU budget."""
+    return P.make_plan("paper", **{"limit_s": compare.CompareArgs.job_limit,
+                                   "budget_s": compare.CompareArgs.gpu_budget, **kw})
+
+
 def test_paper_plan_covers_every_arm_once_in_priority_order_under_the_call_limit():
-    plan = P.make_plan("paper")
+    plan = _plan()
     exp = EXPERIMENTS["paper"]
     items = [i for c in plan["calls"] for i in c["items"]]
     arms = [(i["setting"], i["arm"]) for i in items if i["kind"] == "arm"]
@@ -183,11 +191,11 @@ def test_paper_plan_covers_every_arm_once_in_priority_order_under_the_call_limit
     assert {i["arm"] for i in gen} == {"controller"} | {a for a, _ in claim_pairs() if a.endswith("-system")}
     assert all(set(i["variations"]) == set(exp.generalise) for i in gen)
     for c in plan["calls"]:
-        assert c["est_s"] <= P.CALL_LIMIT_S or len(c["items"]) == 1
+        assert c["est_s"] <= compare.CompareArgs.job_limit or len(c["items"]) == 1
         own = P.CALL_S + P.INSTALL_S * (c["call"] == 1)
         assert c["est_s"] == pytest.approx(own + sum(i["est_s"] for i in c["items"]), abs=0.2)
     total = np.cumsum([c["est_s"] for c in plan["calls"]])
-    assert [c["within_budget"] for c in plan["calls"]] == list(total <= P.BUDGET_S + 1e-6)
+    assert [c["within_budget"] for c in plan["calls"]] == list(total <= compare.CompareArgs.gpu_budget + 1e-6)
     assert plan["est_total_s"] == pytest.approx(total[-1], abs=0.5)
 
 
@@ -196,10 +204,10 @@ def test_plan_costs_every_learner_family_and_says_which_costs_are_measured():
     the table; PQN and IPPO), the committed device arms measured, the rest assumed and scaled by
     the update passes the learners declare."""
     h200 = (os.path.join(ROOT, "docs", "results", "gpu-h200-n40-k5-lam0.6", "arms"),)
-    measured = P.make_plan("paper")["costs"]  # the committed reports of both devices
+    measured = _plan()["costs"]  # the committed reports of both devices
     assert {f for f, c in measured.items() if c["source"].startswith("measured")} == {
         "controller", "dqn", "qlambda", "pqn", "ippo"}
-    plan = P.make_plan("paper", h200)  # the H200's alone: the rest assumed, as scaled below
+    plan = _plan(measured=h200)  # the H200's alone: the rest assumed, as scaled below
     costs = plan["costs"]
     assert set(costs) == {"controller", "tabular", "qlambda", "dqn", "pqn", "ippo"}
     assert {f for f, c in costs.items() if c["source"].startswith("measured")} == {"controller", "dqn"}
@@ -219,7 +227,7 @@ def test_plan_costs_every_learner_family_and_says_which_costs_are_measured():
 
 
 def test_plan_skips_what_is_done_and_the_merge_writes_measured_walls(tmp_path):
-    plan = P.make_plan("paper")
+    plan = _plan()
     first = plan["calls"][0]["items"][0]
     runs = tmp_path / "runs"
     assert P.call_lines(plan, 1, str(runs))[0] == (f"arm {first['settings_arg']} {first['setting']} {first['arm']} "
@@ -232,13 +240,13 @@ def test_plan_skips_what_is_done_and_the_merge_writes_measured_walls(tmp_path):
     rec["setting"], rec["episodes"] = first["setting"], 64
     json.dump(rec, open(rec_path, "w"))
     assert all(first["arm"] not in line.split() for line in P.call_lines(plan, 1, str(runs)))
-    again = P.make_plan("paper", done=[str(runs / "reports")])
+    again = _plan(done=[str(runs / "reports")])
     assert [d["arm"] for d in again["done"]] == [first["arm"]]
     assert all(i["arm"] != first["arm"] or i["setting"] != first["setting"] or i["kind"] != "arm"
                for c in again["calls"] for i in c["items"])
     rec["episodes"] = 16
     json.dump(rec, open(rec_path, "w"))
-    assert not P.make_plan("paper", done=[str(runs / "reports")])["done"]  # other episodes: not this plan's
+    assert not _plan(done=[str(runs / "reports")])["done"]  # other episodes: not this plan's
     with pytest.raises(ValueError, match="call=0 is invalid"):
         P.call_lines(plan, 0, str(runs))
     walls = [{"call": "1", "kind": "arm", "setting": first["setting"], "arm": first["arm"], "rc": 0, "wall_s": 93.5},
@@ -455,7 +463,7 @@ def test_gpu_run_paper_call_runs_its_items_records_walls_archives_and_skips_what
                                  capture_output=True, text=True, timeout=600)
     p = run()
     assert p.returncode == 0, p.stdout + p.stderr
-    items = P.make_plan("paper")["calls"][0]["items"]
+    items = _plan()["calls"][0]["items"]
     assert f"call 1: {len(items)} item(s) to run" in p.stdout
     walls = P.read_walls(str(work / "runs" / "gpu" / "logs" / "walls.jsonl"))
     assert [(w["kind"], w["arm"]) for w in walls] == [("arm", i["arm"]) for i in items] + [("call", "-")]
@@ -483,16 +491,22 @@ def test_gpu_run_refuses_a_bad_step_before_it_installs_or_writes(tmp_path, argv)
 
 def test_the_plan_packs_under_the_job_limit_it_is_given_and_refuses_a_bad_one(tmp_path):
     """A cluster's job time limit and a GPU budget are options of the plan, not constants."""
-    short, long = P.make_plan("paper", limit_s=540), P.make_plan("paper", limit_s=3600, budget_s=7200)
+    short, long = _plan(limit_s=540), _plan(limit_s=3600, budget_s=7200)
     assert len(long["calls"]) < len(short["calls"])
     assert all(c["est_s"] <= 3600 for c in long["calls"] if len(c["items"]) > 1)
     with pytest.raises(ValueError, match=r"job_limit=0.0 is invalid: allowed seconds > 0"):
         compare._parse(["--plan", "paper", "--job-limit", "0", "--runs-dir", str(tmp_path)])
+    with pytest.raises(ValueError, match=r"gpu_budget=-1 is invalid: allowed seconds > 0"):
+        _plan(budget_s=-1)
+    # the library holds no default of either: the command line gives them
+    params = inspect.signature(P.make_plan).parameters
+    assert all(params[k].default is inspect.Parameter.empty for k in ("limit_s", "budget_s"))
+    assert not [n for n in vars(P) if re.search(r"LIMIT|BUDGET", n)]
 
 
 def test_the_plan_speaks_of_gpu_jobs_not_of_how_machines_are_lent():
     """Issue 37 item 1: the plan is read by a user with a GPU or a cluster."""
-    text = P.markdown(P.make_plan("paper"))
+    text = P.markdown(_plan())
     assert "# GPU plan: paper" in text and "--job-limit" in text and "--gpu-budget" in text
     for word in ("lent", "session", "device tool", "carried wheels", "device time"):
         assert word not in text, word

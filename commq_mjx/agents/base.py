@@ -118,7 +118,7 @@ class LearnerSpec:
     # count it trained on), or None where it does not
     per_robot: Optional[Callable[[Any], Optional[str]]] = None
     # arm stem -> (passes, why): how many times its update goes over each transition through a
-    # network, relative to the DQN's one gradient step per transition (`eval.plan`'s cost of a
+    # network, relative to the DQN's one gradient step per transition (`experiment.plan`'s cost of a
     # family without a measured arm; a stem not named is taken as one pass)
     update_passes: Mapping[str, tuple[float, str]] = dataclasses.field(default_factory=dict)
     # the dotted field of the share of worlds it updates per step, swept by `bench train

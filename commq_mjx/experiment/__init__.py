@@ -1,3 +1,4 @@
 """The experiment: `arms` (arms as data, their groups and pairs, the paper's experiment and its
-claims) and `statistics` (of arms over seeds). Import the modules: this face loads none of them
+claims), `statistics` (of arms over seeds), `plan` (a whole experiment as GPU jobs), `report`
+and `figures` (what a comparison writes). Import the modules: this face loads none of them
 (scipy and matplotlib cost seconds of import)."""

@@ -16,7 +16,7 @@ set-up, compilation, the first greedy evaluation, the final evaluation and the r
 part after the last curve point (the final evaluation of 64 episodes per seed and the report),
 which one more evaluation costs. per_step: the training span (greedy evaluations during training
 included) per robot-world-seed step, i.e. linear in robots, worlds and seeds. Costs are per arm
-family (`experiments.arm_family`: tabular, qlambda, dqn, pqn, ippo, controller), so the table's
+family (`arms.arm_family`: tabular, qlambda, dqn, pqn, ippo, controller), so the table's
 Q(lambda) over rollouts is not taken for the table of Formula 3.
 
 A family with no measured arm is assumed (and marked so): fixed and tail the largest measured;
@@ -43,12 +43,11 @@ from commq_mjx.checkpoint import write_text_atomic
 from commq_mjx.experiment.arms import ARMS, EXPERIMENTS, Experiment, arm_family, arm_steps, family_names
 from commq_mjx.runs import CURVE_FILE, read_metrics
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# the checkout: its committed measurements and benchmarks
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 # Where the committed measurements of whole arms on a device live.
 MEASURED = tuple(sorted(glob.glob(os.path.join(ROOT, "docs", "results", "gpu-*", "arms"))
                         + glob.glob(os.path.join(ROOT, "docs", "results", "gpu-*", "n*-k*-lam*"))))
-CALL_LIMIT_S = 540  # the default --job-limit: under a GPU machine that stops a command at 10 minutes
-BUDGET_S = 1800  # the default --gpu-budget: the 30 GPU minutes the experiment aims at
 # Not measured yet (walls.jsonl records every call): installing the dependencies on a fresh
 # machine (gpu_run.sh skips it on one that has them), and a call's own start.
 INSTALL_S = 60
@@ -59,7 +58,7 @@ ASSUMED = (f"a call's own start ({CALL_S} s), installing the dependencies on a f
            f"the first call), the Python process and JAX start before an arm's comparison clock starts "
            f"({ARM_PROCESS_S} s per arm) and the machine's start (not counted) are not measured (walls.jsonl "
            f"records every call, so the merged plan.md sets them against the measured seconds); every family "
-           f"whose cost says \"assumed\"; the rollout learners' step budgets (`experiments.STEPS`), not measured "
+           f"whose cost says \"assumed\"; the rollout learners' step budgets (`arms.STEPS`), not measured "
            f"at 1024 worlds")
 # Where the share of the DQN's training step its update takes was measured (`bench train`).
 UPDATE_SHARE_FROM = os.path.join(ROOT, "docs", "bench_train_h100.json")
@@ -91,7 +90,7 @@ class Cost:
 
 def _arm_measurement(path: str) -> Optional[dict]:
     """(family, fixed, per_step, tail) of a report of one arm with a wall time and a timed curve
-    (the family of a built-in arm, `experiments.arm_family`; else the arm's learner)."""
+    (the family of a built-in arm, `arms.arm_family`; else the arm's learner)."""
     with open(path) as f:
         rec = json.load(f)
     if len(rec.get("runs", {})) != 1 or not rec.get("wall_s"):
@@ -220,13 +219,16 @@ def estimate(item: dict, exp: Experiment, costs: dict[str, Cost]) -> tuple[float
     return c.fixed + c.per_step * size + ARM_PROCESS_S, c.source
 
 
-def make_plan(name: str, measured=MEASURED, limit_s: float = CALL_LIMIT_S, budget_s: float = BUDGET_S,
-              done=()) -> dict:
-    """The experiment `name` (`experiments.EXPERIMENTS`) as GPU jobs: its items in priority
-    order, each with its estimate, packed greedily (in that order) into calls whose estimate
-    stays under `limit_s`; the calls whose running total fits `budget_s` marked. Items whose
-    report is already in one of the folders `done` (the plan's seeds, worlds, steps and
-    episodes) are listed as done and in no call."""
+def make_plan(name: str, limit_s: float, budget_s: float, measured=MEASURED, done=()) -> dict:
+    """The experiment `name` (`arms.EXPERIMENTS`) as GPU jobs: its items in priority order,
+    each with its estimate, packed greedily (in that order) into calls whose estimate stays
+    under `limit_s` (the most seconds one job may run: a cluster's job time limit, a device's
+    per-command limit); the calls whose running total fits `budget_s` (the GPU seconds to
+    spend) marked. Items whose report is already in one of the folders `done` (the plan's
+    seeds, worlds, steps and episodes) are listed as done and in no call."""
+    for what, v in (("job_limit", limit_s), ("gpu_budget", budget_s)):
+        if not (isinstance(v, (int, float)) and 0 < v < float("inf")):
+            raise ValueError(f"{what}={v!r} is invalid: allowed seconds > 0")
     exp = EXPERIMENTS[name]
     measured_only = measured_costs(measured)
     share = update_share()
@@ -403,12 +405,14 @@ def markdown(plan: dict) -> str:
              "Estimate: arm = fixed(family) + per_step(family) x steps x robots x worlds x seeds + "
              f"{plan['arm_process_s']} s process start; generalisation = {plan['arm_process_s']} s + variations x "
              f"tail(family); call = {plan['call_s']} s + its items, the first also {plan['install_s']} s to "
-             "install the dependencies (eval/plan.py). Costs per arm family (the learner's arm stem):", "",
+             "install the dependencies (commq_mjx/experiment/plan.py). Costs per arm family (the learner's arm "
+             "stem):", "",
              "| family | fixed s | per step (µs per robot-world-seed step) | tail s | source |",
              "|---|---|---|---|---|"]
     for name, c in plan["costs"].items():
         lines.append(f"| {name} | {c['fixed']:.0f} | {c['per_step'] * 1e6:.4f} | {c['tail']:.0f} | {c['source']} |")
-    lines += ["", f"Measured: the costs whose source says so. Assumed: {plan.get('assumed', 'see eval/plan.py')}.", "",
+    assumed = plan.get("assumed", "see commq_mjx/experiment/plan.py")
+    lines += ["", f"Measured: the costs whose source says so. Assumed: {assumed}.", "",
               "| call | item | steps | est. s | " + ("measured s | status | " if measured else "") + "cost from |",
               "|---|---|---|---|" + ("---|---|" if measured else "") + "---|"]
     for c in plan["calls"]:

@@ -199,7 +199,7 @@ def draw_all(env, first, traj, final, result, out_dir):
 
 def comparison_bars(stats: dict, arms: list, path: str) -> None:
     """Each arm's mean of the metrics the table shows in "bars", with its 95 % bootstrap interval
-    (`comparison.statistics`)."""
+    (`statistics.statistics`)."""
     shown = M.shown_in("bars")
     fig, axs = plt.subplots(1, len(shown), figsize=(2.7 * len(shown), 3.3), squeeze=False)
     for ax, metric in zip(axs[0], shown):

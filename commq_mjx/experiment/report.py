@@ -39,7 +39,7 @@ def better_defined(metrics=None) -> str:
 
 
 def p_floor_line(floors: dict) -> str:
-    """One line for the smallest p the seed counts allow (`comparison.p_floor`), each value once
+    """One line for the smallest p the seed counts allow (`statistics.p_floor`), each value once
     with what it holds for (a pair, or "every pair" where all share it)."""
     if not floors:
         return ""
@@ -193,7 +193,7 @@ def fixed_arms(arms: dict[str, dict]) -> set[str]:
 def write_report(out: str, header: str, record: dict, results: dict[str, list[dict]], pairs) -> dict:
     """The report of one setting in `out`: the statistics of `results` (arm -> per-seed dicts,
     each with its "curve"), as markdown after `header`, as JSON after `record`, and as figures."""
-    from . import figures  # matplotlib: 3-4 s of import, for the figures alone
+    from commq_mjx.experiment import figures  # matplotlib: 3-4 s of import, for the figures alone
 
     stats = statistics(results, pairs)
     os.makedirs(out, exist_ok=True)
@@ -232,7 +232,7 @@ def write_summary(out: str, pairs, found: dict[str, dict], expected: dict | None
                   missing_note: str = "") -> str:
     """summary.md (and summary.json) in `out` across settings (tag -> its statistics in `found`):
     per setting and metric the best arm; the paper's claims per setting and learner pair
-    (`comparison.claims`; `expected`: setting -> the pairs it should hold, so that a pair not run
+    (`statistics.claims`; `expected`: setting -> the pairs it should hold, so that a pair not run
     is a row that says so); then per pair one row per setting, one column per metric the table
     shows in "sweep"."""
     columns = M.shown_in("sweep")
@@ -303,7 +303,7 @@ def write_generalisation(out: str, found: dict[str, dict]) -> str:
     the formation error; a variation the learner cannot take says why."""
     lines = ["# Generalisation", "",
              "Policies evaluated without retraining on worlds they were not trained on (`eval.compare "
-             "--generalise`; `experiments.GENERALISE`). Cell: greedy success, mean over seeds [95 % bootstrap "
+             "--generalise`; `experiment.arms.GENERALISE`). Cell: greedy success, mean over seeds [95 % bootstrap "
              "interval] · formation error (m); \"trained\": the arm's own setting and scenario.", ""]
     for tag, rec in found.items():
         variations = list(rec["variations"])
