@@ -69,10 +69,9 @@ from commq_mjx.experiment.report import (
     wrote,
 )
 from commq_mjx.experiment.statistics import convergence_of, curve_statistics
+from commq_mjx.run_evaluation import EvalArgs, EvalError, evaluate
 from commq_mjx.runs import CURVE_FILE, SUMMARY_FILE, RunError, check_output_dir, read_metrics, stored_run
 from commq_mjx.version import code_version
-
-from .evaluate import EvalArgs, EvalError, evaluate
 
 
 @dataclasses.dataclass(frozen=True)

@@ -128,7 +128,7 @@ def test_every_learner_rule_is_declared_in_its_learners_module():
 
     from commq_mjx.config import RunConfig, resolve, validate
     from commq_mjx.experiment import plan
-    from eval.evaluate import EvalError, eval_run
+    from commq_mjx.run_evaluation import EvalError, eval_run
 
     with pytest.raises(ValueError, match=r"0 or None for learner.name='dqn' \(one-step targets; 'pqn' learns"):
         validate(RunConfig().replace(**{"learner.name": "dqn", "learner.td_lambda": 0.5}))
@@ -140,7 +140,7 @@ def test_every_learner_rule_is_declared_in_its_learners_module():
     assert plan.UPDATE_PASSES == {stem or s.name: p for s in agents.SPECS.values()
                                   for stem, p in s.update_passes.items()}
     assert agents.spec("dqn").update_fraction == "learner.dqn.update_fraction"
-    outside = ["commq_mjx/config/schema.py", "commq_mjx/config/loading.py", "eval/evaluate.py",
+    outside = ["commq_mjx/config/schema.py", "commq_mjx/config/loading.py", "commq_mjx/run_evaluation.py",
                "commq_mjx/experiment/plan.py", "commq_mjx/benchmarks/train_step.py"]
     for path in outside:  # no comparison with a learner's name, no rule keyed by one
         tree = ast.parse(open(os.path.join(ROOT, path)).read())

@@ -8,6 +8,7 @@ import types
 import pytest
 
 from commq_mjx import commands
+from commq_mjx.run_evaluation import EvalArgs, evaluate
 from eval import evaluate as ev
 from tests.conftest import train_tiny
 from train import train as train_cli
@@ -84,10 +85,10 @@ def test_a_fixed_policy_trains_one_chunk_and_lines_stay_off_the_progress_bar(tmp
 
 @pytest.mark.xdist_group("four_robot_run")
 def test_several_layout_seeds_give_their_mean_and_an_interval(four_robot_run, tmp_path):
-    one = [ev.evaluate(ev.EvalArgs(four_robot_run, episodes=2, seed=s, figures=False, out=str(tmp_path / f"s{s}")))
+    one = [evaluate(EvalArgs(four_robot_run, episodes=2, seed=s, figures=False, out=str(tmp_path / f"s{s}")))
            for s in (5, 6)]
-    both = ev.evaluate(ev.EvalArgs(four_robot_run, episodes=2, seed=5, eval_seeds=2, figures=False,
-                                   out=str(tmp_path / "both")))
+    both = evaluate(EvalArgs(four_robot_run, episodes=2, seed=5, eval_seeds=2, figures=False,
+                             out=str(tmp_path / "both")))
     assert both["eval_seeds"] == [5, 6] and len(both["per_eval_seed"]) == 2
     for name in ("robot_arrival_rate", "path_efficiency", "individual_return"):
         assert [e[name] for e in both["per_eval_seed"]] == pytest.approx([r[name] for r in one])

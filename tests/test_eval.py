@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from commq_mjx import cli
+from commq_mjx import cli, run_evaluation
 from commq_mjx import metrics as M
 from commq_mjx.benchmarks import solution_point
 from commq_mjx.experiment import report, statistics
@@ -89,7 +89,7 @@ def test_evaluate_in_fresh_process_writes_metrics_and_figures(trained, tmp_path)
     # the community learner's return adds lambda r_com to r_ind; both are recorded
     assert m["agent"] == "community" and np.isfinite(m["individual_return"]) and np.isfinite(m["episode_return"])
     assert m["episodes"] == 3 and len(m["per_seed"]) == 1
-    for f in ev.FIGURES:
+    for f in run_evaluation.FIGURES:
         assert (out / f).stat().st_size > 1000, f
     assert oct(os.stat(out).st_mode & 0o777) == "0o755"
 
@@ -129,17 +129,17 @@ def test_no_figures_keeps_the_figures_of_the_evaluation_it_replaces_and_says_so(
     GIF. They stay, metrics.json says which evaluation drew them, and one line says what is replaced."""
     out = tmp_path / "ev"
     assert ev.main([trained, "--episodes", "1", "--out", str(out)]) == 0
-    drawn = {f: (out / f).read_bytes() for f in ev.FIGURES}
+    drawn = {f: (out / f).read_bytes() for f in run_evaluation.FIGURES}
     assert "replacing" not in capsys.readouterr().err
     assert ev.main([trained, "--episodes", "2", "--seed", "7", "--no-figures", "--out", str(out)]) == 0
     err = capsys.readouterr().err
     said = [line for line in err.splitlines() if "replacing" in line]
     assert said == [f"replacing the earlier evaluation in {out} (checkpoint step 100, 1 episode x 1 layout seed "
                     f"from 12345); its figures are kept (--no-figures)"], err
-    assert {f: (out / f).read_bytes() for f in ev.FIGURES} == drawn
+    assert {f: (out / f).read_bytes() for f in run_evaluation.FIGURES} == drawn
     m = json.loads((out / "metrics.json").read_text())
     assert m["episodes"] == 2 and m["eval_seed"] == 7
-    assert m["figures"] == {"files": list(ev.FIGURES), "of": {"checkpoint_step": 100, "best": False,
+    assert m["figures"] == {"files": list(run_evaluation.FIGURES), "of": {"checkpoint_step": 100, "best": False,
                                                               "eval_seed": 12345, "episodes": 1,
                                                               "scenario": "formation"}}
     assert sorted(os.listdir(tmp_path)) == ["ev"]  # nothing staged is left beside it
@@ -200,7 +200,7 @@ def test_shipped_default_checkpoint_evaluates(tmp_path):
     """checkpoints/default (made by the documented command) restores into this code, also on a
     larger world than it was trained on."""
     d = os.path.join(ROOT, "checkpoints", "default")
-    res = ev.evaluate(ev.EvalArgs(d, episodes=1, figures=False, out=str(tmp_path / "ev")))
+    res = run_evaluation.evaluate(run_evaluation.EvalArgs(d, episodes=1, figures=False, out=str(tmp_path / "ev")))
     assert res["agent"] == "pqn" and res["num_robots"] == 30 and res["checkpoint_step"] == 6000
     assert res["robot_arrival_rate"] > 0.9
     assert ev.main([d, "--num-robots", "40", "--num-communities", "5", "--episodes", "1", "--no-figures",
@@ -349,7 +349,7 @@ def test_generalise_evaluates_finished_runs_on_held_out_worlds_without_training(
                                                                            and "baseline" not in a])
     for run, _ in cmp.make_plan(paper).settings["n40-k5-lam0.6"].values():
         for over in GENERALISE.values():
-            ev.eval_run(run, over)  # raises where the learner cannot take the world
+            run_evaluation.eval_run(run, over)  # raises where the learner cannot take the world
 
 
 def test_compare_rejects_bad_options_before_training(tmp_path, capsys):

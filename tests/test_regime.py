@@ -17,7 +17,7 @@ from commq_mjx.agents.base import EnvSpec, Observation
 from commq_mjx.agents.scripted import goal_seeking
 from commq_mjx.config import RunConfig, ScenarioConfig, load_file, resolve
 from commq_mjx.env import CommqNavEnv
-from eval.evaluate import EvalArgs, evaluate
+from commq_mjx.run_evaluation import EvalArgs, evaluate
 from tests.conftest import ROOT, train_tiny
 from train import train as tr
 
