@@ -14,7 +14,7 @@ import pytest
 from commq_mjx import cli, run_evaluation
 from commq_mjx import metrics as M
 from commq_mjx.benchmarks import solution_point
-from commq_mjx.experiment import report, statistics
+from commq_mjx.experiment import merge, pipeline, report, statistics
 from commq_mjx.experiment.arms import ARMS, GENERALISE
 from commq_mjx.experiment.statistics import p_floor, permutation_p, summarize
 from commq_mjx.metrics import convergence
@@ -217,8 +217,8 @@ def quick(tmp_path_factory):
     flags, run once for the tests below (they reuse its runs)."""
     argv = QUICKER + QUICK_ARMS + ["--runs-dir", str(tmp_path_factory.mktemp("quick") / "runs")]
     args, arms = cmp._parse(argv)
-    plan = cmp.make_plan(args, arms)
-    return argv, plan, cmp.compare(plan)
+    plan = pipeline.make_plan(args, arms)
+    return argv, plan, pipeline.compare(plan)
 
 
 @pytest.mark.xdist_group("quick")  # one worker makes the quick comparison once
@@ -261,21 +261,21 @@ def test_compare_quick_runs_reuses_and_reports(quick, tmp_path, monkeypatch):
     tag = next(iter(plan.settings))
     run, run_dir = plan.settings[tag]["community-system"]
     before = snapshot(os.path.join(run_dir, "latest"))
-    assert not cmp.train_or_reuse(run, run_dir)
-    assert not cmp.train_or_reuse(run.replace(**{"loop.keep": 1}), run_dir)
+    assert not pipeline.train_or_reuse(run, run_dir)
+    assert not pipeline.train_or_reuse(run.replace(**{"loop.keep": 1}), run_dir)
     assert snapshot(os.path.join(run_dir, "latest")) == before
     # cut short after the first arm: a valid report of that arm, marked partial
-    real = cmp.run_arm
+    real = pipeline.run_arm
 
     def cut(run, run_dir, *a):
         if run.learner.state == "independent":
             raise KeyboardInterrupt
         return real(run, run_dir, *a)
 
-    monkeypatch.setattr(cmp, "run_arm", cut)
+    monkeypatch.setattr(pipeline, "run_arm", cut)
     cut_args, _ = cmp._parse(argv + ["--out", str(tmp_path / "cut")])
     with pytest.raises(KeyboardInterrupt):
-        cmp.compare(cmp.make_plan(cut_args))
+        pipeline.compare(pipeline.make_plan(cut_args))
     assert "(partial: 2 of 3 arms so far)" in (tmp_path / "cut" / "comparison.md").read_text()
     assert list(json.loads((tmp_path / "cut" / "comparison.json").read_text())["runs"]) == ["controller",
                                                                                            "community-system"]
@@ -292,8 +292,8 @@ def test_rerunning_a_finished_comparison_reuses_every_evaluation_and_says_so(qui
     def evaluated(*a, **k):
         raise AssertionError("evaluated again")
 
-    monkeypatch.setattr(cmp, "evaluate", evaluated)
-    again = cmp.compare(cmp.make_plan(cmp._parse(argv)[0]))
+    monkeypatch.setattr(pipeline, "evaluate", evaluated)
+    again = pipeline.compare(pipeline.make_plan(cmp._parse(argv)[0]))
     tag = next(iter(again))
     assert again[tag]["table"] == found[tag]["table"]
     err = capsys.readouterr().err
@@ -307,7 +307,7 @@ def test_rerunning_a_finished_comparison_reuses_every_evaluation_and_says_so(qui
     metrics = Path(run_dir) / "eval" / "metrics.json"
     metrics.write_text(metrics.read_text().replace("{", '{"edited": 1, ', 1))
     with pytest.raises(AssertionError, match="evaluated again"):
-        cmp.run_arm(run, run_dir, plan.args.episodes, plan.args.eval_seed)
+        pipeline.run_arm(run, run_dir, plan.args.episodes, plan.args.eval_seed)
 
 
 @pytest.mark.xdist_group("quick")  # one worker makes the quick comparison once
@@ -321,13 +321,13 @@ def test_generalise_evaluates_finished_runs_on_held_out_worlds_without_training(
     def trained(*a, **k):
         raise AssertionError("trained again")
 
-    monkeypatch.setattr(cmp, "train", trained)
+    monkeypatch.setattr(pipeline, "train", trained)
     gen = tmp_path / "gen"
     args, _ = cmp._parse(QUICKER + ["--arms", "community-system", "--generalise", "--runs-dir",
                                     quick_plan.args.runs_dir, "--out", str(gen)])
-    plan = cmp.make_plan(args)
+    plan = pipeline.make_plan(args)
     variations = {"six": {"scenario.num_robots": 6, "scenario.num_communities": 3}, "gamma": {"learner.gamma": 0.9}}
-    found = cmp.generalise(plan, variations)
+    found = pipeline.generalise(plan, variations)
     tag = next(iter(found))
     row = found[tag]["arms"]["community-system"]
     cells = row["variations"]
@@ -339,15 +339,15 @@ def test_generalise_evaluates_finished_runs_on_held_out_worlds_without_training(
     line = next(ln for ln in md.splitlines() if ln.startswith("| community-system"))
     assert line.count(" | ") == 3 and "n/a: learner.gamma cannot change" in line
     assert json.loads((gen / "generalisation.json").read_text())["arms"]["community-system"]["variations"]["six"]
-    assert cmp.generalise(plan, variations)[tag]["arms"]["community-system"]["variations"]["six"]["reused"]
+    assert pipeline.generalise(plan, variations)[tag]["arms"]["community-system"]["variations"]["six"]["reused"]
     # merged with the comparison (a folder of generalisation reports alone is taken too)
-    cmp.merge_reports((quick_plan.out, str(gen)), str(tmp_path / "merged"))
+    merge.merge_reports((quick_plan.out, str(gen)), str(tmp_path / "merged"))
     assert "| community-system |" in (tmp_path / "merged" / "generalisation.md").read_text()
     # the paper's variations at the setting it generalises from: every arm takes each of them
     paper, _ = cmp._parse(["--settings", "40,5,0.6", "--num-worlds", "1024", "--episodes", "64", "--runs-dir",
                            str(tmp_path / "p"), "--arms", "controller"] + [a for a in ARMS if a.endswith("-system")
                                                                            and "baseline" not in a])
-    for run, _ in cmp.make_plan(paper).settings["n40-k5-lam0.6"].values():
+    for run, _ in pipeline.make_plan(paper).settings["n40-k5-lam0.6"].values():
         for over in GENERALISE.values():
             run_evaluation.eval_run(run, over)  # raises where the learner cannot take the world
 
@@ -371,7 +371,7 @@ def test_arms_are_run_config_overrides(tmp_path):
     args, arms = cmp._parse(["--arms", "full", "lam6", "--arm", "tight:control.safety_margin=0.3",
                              "--pair", "lam6:tight", "--config", str(tmp_path / "c.yaml"),
                              "--runs-dir", str(tmp_path / "r"), "--settings", "20,3,0.3", "40,5,0.6"])
-    plan = cmp.make_plan(args, arms)
+    plan = pipeline.make_plan(args, arms)
     assert set(plan.settings) == {"n20-k3-lam0.3", "n40-k5-lam0.6"}
     runs = plan.settings["n40-k5-lam0.6"]
     systems = [f"{stem}{x}" for stem in ("", "qlambda-", "dqn-", "pqn-", "ippo-")
@@ -394,7 +394,7 @@ def test_repeated_list_options_add_up_instead_of_replacing(tmp_path):
     args, arms = cmp._parse(["--arms", "controller", "--arms", "dqn-system", "--arm", "g95:learner.gamma=0.95",
                              "--steps", "400", "--arm", "e60:scenario.episode_steps=600", "--pair", "dqn-system:g95",
                              "--pair", "dqn-system:e60", "--runs-dir", str(tmp_path)])
-    plan = cmp.make_plan(args, arms)
+    plan = pipeline.make_plan(args, arms)
     runs = plan.settings[next(iter(plan.settings))]
     assert list(runs) == ["controller", "dqn-system", "g95", "e60"] and args.run.loop.steps == 400
     assert ("dqn-system", "g95") in plan.pairs and ("dqn-system", "e60") in plan.pairs
@@ -418,7 +418,7 @@ def test_convergence_finds_a_plateau_at_40_percent():
 
 def test_sweep_summary_marks_significant_cells(tmp_path):
     args, _ = cmp._parse(["--arms", "tabular", "--settings", "20,3,0.3", "40,5,0.6", "--runs-dir", str(tmp_path)])
-    plan = cmp.make_plan(args)
+    plan = pipeline.make_plan(args)
     found = {}
     for tag in plan.settings:  # stands in for training: the aware arm wins clearly at n40 only
         shift = 0.5 if tag.startswith("n40") else 0.0
@@ -483,7 +483,7 @@ def test_quick_form_defaults_to_a_fair_system_pair_and_its_help_names_the_scenar
     and the controller; the help says it runs on the formation scenario."""
     args, _ = cmp._parse(["--quick", "--runs-dir", str(tmp_path)])
     assert args.arms == ("controller", "ippo-system", "ippo-fair-baseline-system")
-    assert ("ippo-system", "ippo-fair-baseline-system") in cmp.make_plan(args).pairs
+    assert ("ippo-system", "ippo-fair-baseline-system") in pipeline.make_plan(args).pairs
     assert args.run.scenario.name == "formation" and args.episodes == 4
     with pytest.raises(SystemExit):
         cli.parse(cmp.CompareArgs, ["--help"])

@@ -18,7 +18,7 @@ from scipy import stats as sps
 
 from commq_mjx import agents
 from commq_mjx import metrics as M
-from commq_mjx.experiment import figures, report, statistics
+from commq_mjx.experiment import figures, merge, report, statistics
 from commq_mjx.experiment import plan as P
 from commq_mjx.experiment.arms import ARMS, CLAIMS, EXPERIMENTS, STEPS, arm_family, claim_pairs
 from eval import compare
@@ -271,7 +271,7 @@ def test_merge_warns_about_an_arm_in_several_reports_and_keeps_the_one_with_more
         rec["runs"] = {"controller": rec["runs"]["controller"], "dqn-system": rec["runs"]["dqn-system"][drop:]}
         rec["curves"] = {a: rec["curves"][a][:len(rec["runs"][a])] for a in rec["runs"]}
         json.dump(rec, open(tmp_path / name / "comparison.json", "w"))
-    found = compare.merge_reports((str(tmp_path / "a"), str(tmp_path / "b")), str(tmp_path / "out"))
+    found = merge.merge_reports((str(tmp_path / "a"), str(tmp_path / "b")), str(tmp_path / "out"))
     err = capsys.readouterr().err
     lines = [ln for ln in err.splitlines() if ln.startswith("warning:")]
     assert len(lines) == 2, err  # controller and dqn-system
@@ -300,7 +300,7 @@ def test_merge_keeps_one_arm_at_two_budgets_as_two_rows_paired_only_at_equal_bud
         rec.pop("devices", None), rec.pop("device", None)
         json.dump(rec, open(tmp_path / name / "comparison.json", "w"))
         json.dump({"device": f"card {name}", "commit": f"c{steps}"}, open(tmp_path / name / "provenance.json", "w"))
-    found = compare.merge_reports((str(tmp_path / "short"), str(tmp_path / "long")), str(tmp_path / "out"))
+    found = merge.merge_reports((str(tmp_path / "short"), str(tmp_path / "long")), str(tmp_path / "out"))
     st = found["n20-k3-lam0.3"]
     assert set(st["table"]["success_rate"]) == {"dqn-system@2000", "dqn-system@4000", "dqn-fair-baseline-system@2000",
                                                 "dqn-fair-baseline-system@4000"}
@@ -323,7 +323,7 @@ def test_merge_takes_the_wall_clock_of_an_old_one_arm_report_from_its_curve(tmp_
     arms = os.path.join(ROOT, "docs", "results", "gpu-h200-n40-k5-lam0.6", "arms")
     for arm in ("controller", "dqn-system"):
         shutil.copytree(os.path.join(arms, arm), tmp_path / "in" / arm)
-    compare.merge_reports((str(tmp_path / "in"),), str(tmp_path / "out"))
+    merge.merge_reports((str(tmp_path / "in"),), str(tmp_path / "out"))
     rec = json.loads((tmp_path / "out" / "comparison.json").read_text())
     t = rec["curves"]["dqn-system"][3]["time/wall_s"]
     assert len(t) == len(rec["curves"]["dqn-system"][3]["env_steps"]) and t == sorted(t) and t[0] > 0
@@ -533,10 +533,10 @@ def test_budget_pairs_pair_a_fixed_policy_with_every_budget_and_claims_find_a_bu
     names = {("community-system", 5000): "community-system@5000", ("community-system", 2000): "community-system@2000",
              ("controller", 100): "controller", ("fair-baseline-system", 5000): "fair-baseline-system"}
     pairs = [("community-system", "controller"), ("community-system", "fair-baseline-system")]
-    assert compare.budget_pairs(pairs, names, fixed={"controller"}) == (
+    assert merge.budget_pairs(pairs, names, fixed={"controller"}) == (
         ("community-system@5000", "controller"), ("community-system@2000", "controller"),
         ("community-system@5000", "fair-baseline-system"))
-    assert compare.budget_pairs(pairs[:1], names) == ()  # a learner pairs only at an equal budget
+    assert merge.budget_pairs(pairs[:1], names) == ()  # a learner pairs only at an equal budget
     st = {"p_floor": {"community-system vs fair-baseline-system@2000": 0.1,
                       "community-system vs fair-baseline-system@5000": 0.1}}
     assert statistics._longest_budget(st, "community-system", "fair-baseline-system") == (

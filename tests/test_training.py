@@ -61,7 +61,7 @@ def test_flat_stop_rule_ends_the_run_where_every_seed_flattened_and_resume_goes_
     at which every seed's last flat_evals evaluations agree (a tolerance of 1.0 accepts any two),
     saves a checkpoint there (not a multiple of checkpoint_every) and says so in summary.json; a
     comparison takes it as finished; resumed with the budget rule it goes on to loop.steps."""
-    from eval.compare import _finished
+    from commq_mjx.experiment.pipeline import _finished
 
     out = tmp_path / "flat"
     run, _ = train_tiny(out, **{"loop.num_seeds": 2, "loop.steps": 300, "loop.eval_every": 50,
