@@ -14,14 +14,19 @@ actions inside such states says what the discretization drops.
 from __future__ import annotations
 
 import dataclasses
+import json
+import os
+import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from commq_mjx import features
+from commq_mjx import evaluation, features
 from commq_mjx.agents.base import observation
+from commq_mjx.checkpoint import RunCheckpoints, write_text_atomic
 from commq_mjx.devices import to_host
+from commq_mjx.runs import stored_run
 
 
 def make_counts(env, agent, episodes: int):
@@ -139,3 +144,55 @@ def table_states(tabular_agent, table: np.ndarray, num_actions: int):
     states = jax.vmap(tabular_agent.init)(keys)
     q = jax.nn.one_hot(jnp.asarray(table), num_actions, dtype=states.q.dtype)[:, None]  # (S, 1, states, A)
     return states.replace(q=jnp.broadcast_to(q, states.q.shape))
+
+
+# What a distilled table and its network are compared on (`distill_run`'s "network" and "table").
+COMPARED = ("success_rate", "robot_arrival_rate", "formation_error", "collision_events", "path_efficiency")
+
+
+def distill_run(run_dir: str, episodes: int = 64, seed: int = 777, eval_episodes: int = 16, eval_seed: int = 12345,
+                out: str | None = None) -> dict:
+    """A deep run's (PQN, DQN) greedy policy distilled from `episodes` episodes per seed on the
+    layouts of `seed`, then the table and the network evaluated as fixed policies on
+    `eval_episodes` episodes per seed of `eval_seed`, every seed of the run in one program;
+    distill.json and table.npy written in `out` (default RUN_DIR/distill)."""
+    from commq_mjx import training  # brax, MuJoCo and MJX: seconds of import that --help need not wait for
+
+    for name, v in (("episodes", episodes), ("eval_episodes", eval_episodes)):
+        if not isinstance(v, int) or not 1 <= v <= 1_000_000:
+            raise ValueError(f"{name}={v!r} is invalid: allowed an integer in [1, 1000000]")
+    trained, _ = stored_run(run_dir)
+    if trained.learner.name not in ("pqn", "dqn"):
+        raise ValueError(f"run_dir={run_dir!r} is invalid: allowed a run of a deep Q-learner (pqn, dqn); "
+                         f"this one's learner is {trained.learner.name!r}")
+    env, agent = training.build(trained)
+    with RunCheckpoints(run_dir, create=False) as ck:
+        packed, meta = ck.restore({"agent": training.agent_template(agent, trained.loop.num_seeds)}, partial=True)
+    community = trained.learner.state == "community"
+    print(f"distilling {trained.loop.num_seeds} seed(s) of {run_dir} (step {meta['step']}) from "
+          f"{episodes} episodes each into {env.num_states} table states...", file=sys.stderr, flush=True)
+    d = distill(env, agent, packed["agent"], episodes, jax.random.PRNGKey(seed), community)
+    table_run = trained.replace(**{"learner.name": "tabular", "learner.td_lambda": 0.0, "loop.rollout_steps": 1})
+    _, table_agent = training.build(table_run)
+    tables = table_states(table_agent, d.table, env.num_actions)
+    key = jax.random.PRNGKey(eval_seed)
+    print("evaluating the network and its table on held-out layouts...", file=sys.stderr, flush=True)
+    deep = evaluation.summarize_seeds(env, *evaluation.make_rollout(env, agent, eval_episodes, False)(
+        packed["agent"], key)[1:])
+    table = evaluation.summarize_seeds(env, *evaluation.make_rollout(env, table_agent, eval_episodes, False)(
+        tables, key)[1:])
+    mean = lambda rows, k: float(np.mean([r[k] for r in rows if r[k] is not None])) if rows else None
+    result = {"run_dir": run_dir, "learner": trained.learner.agent, "checkpoint_step": meta["step"],
+              "num_robots": trained.scenario.num_robots, "num_communities": trained.scenario.num_communities,
+              "lam": trained.community.lam, "num_states": env.num_states, "num_actions": env.num_actions,
+              "episodes": episodes, "seed": seed, "eval_episodes": eval_episodes,
+              "eval_seed": eval_seed, "device": str(jax.devices()[0]),
+              "network": {k: mean(deep, k) for k in COMPARED}, "table": {k: mean(table, k) for k in COMPARED},
+              "per_seed": [{"network": {k: a[k] for k in COMPARED}, "table": {k: b[k] for k in COMPARED}}
+                           for a, b in zip(deep, table)],
+              "aliasing": d.aliasing, "separating_features": d.separating}
+    out = out or os.path.join(run_dir, "distill")
+    os.makedirs(out, exist_ok=True)
+    write_text_atomic(os.path.join(out, "distill.json"), json.dumps(result, indent=1, default=str) + "\n")
+    np.save(os.path.join(out, "table.npy"), d.table)
+    return result

@@ -107,3 +107,13 @@ def test_no_library_module_is_over_500_lines():
         if n > 500:
             long[os.path.relpath(path, ROOT)] = n
     assert not long, long
+
+
+def test_the_apps_together_are_at_most_700_lines():
+    """Issue 35's limit: eval/ holds command lines (parsing, calling the library, printing); the
+    experiment and the evaluations are the library's."""
+    counts = {}
+    for path in glob.glob(os.path.join(ROOT, "eval", "*.py")):
+        with open(path) as f:
+            counts[os.path.basename(path)] = sum(1 for _ in f)
+    assert sum(counts.values()) <= 700, counts
