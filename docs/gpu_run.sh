@@ -59,7 +59,7 @@ run_arm() {
   if [ "$arm" = "$spec" ]; then how=(--arms "$arm"); else how=(--arms "$arm" --arm "$spec"); fi
   [ "$steps" = "-" ] || how+=(--steps "$steps")
   t0=$(date +%s%N)
-  # WORLDS_PER_SEED (default: the experiment's, experiments.Experiment.num_worlds) and COMPARE_ARGS
+  # WORLDS_PER_SEED (default: the experiment's, experiment.arms.Experiment.num_worlds) and COMPARE_ARGS
   # (extra options, e.g. "--eval-every 250") change every arm
   python -m eval.compare --num-seeds 10 --num-worlds "${WORLDS_PER_SEED:-512}" --episodes 64 --runs-dir "$RUNS" \
     --settings "$setting" "${how[@]}" ${COMPARE_ARGS:-} --out "$RUNS/reports/$tag/$arm" \
