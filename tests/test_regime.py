@@ -83,7 +83,7 @@ def test_table1_preset_holds_the_papers_values_and_the_defaults_depart_where_doc
     d = RunConfig()
     assert d.learner.gamma == 0.99 and d.learner.tabular.alpha == 0.1
     assert d.control.safety_filter and d.control.exchange and d.control.formation_blend == 0.1
-    readme = open(os.path.join(ROOT, "README.md")).read()
+    readme = open(os.path.join(ROOT, "docs", "GUIDE.md")).read()
     assert "--config table1" in readme and "Defaults and Table 1" in readme
 
 

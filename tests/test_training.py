@@ -314,7 +314,7 @@ def test_the_readme_run_configuration_block_runs_in_order(tmp_path, monkeypatch,
     README's block, taken in order after the set-up run, gets a run directory of its own (the
     documented default ones unchanged), and each --resume there continues a run made before it
     with nothing but RESUMABLE fields given."""
-    text = open(os.path.join(ROOT, "README.md")).read()
+    text = open(os.path.join(ROOT, "docs", "GUIDE.md")).read()
     block = re.search(r"## One run configuration.*?```bash\n(.*?)```", text, flags=re.S)[1]
     monkeypatch.chdir(tmp_path)
     made = {"checkpoints/pqn-crossing-n30-k3-s0": "python -m train.train"}  # the set-up run

@@ -1,5 +1,5 @@
 # Table 1 (`table1`) with the 60 s episode (600 decisions) every result before this version was
-# made with: the regime in which no learner brings communities in (README, "Defaults and Table 1").
+# made with: the regime in which no learner brings communities in (docs/GUIDE.md, "Defaults and Table 1").
 scenario:
   arena_size: 50.0
   num_robots: 30

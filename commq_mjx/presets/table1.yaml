@@ -1,7 +1,7 @@
 # The paper's Table 1, exactly where it gives a value, with the paper's learner (`--config table1`;
 # flags go on top: `--config table1 --agent pqn` is the deep variant). Table 1 gives no
 # episode length: the derived time limit stays (`table1-60s` is the 60 s episode of earlier rounds).
-# Where the defaults depart from it and why: README, "Defaults and Table 1".
+# Where the defaults depart from it and why: docs/GUIDE.md, "Defaults and Table 1".
 scenario:
   arena_size: 50.0      # 50 m x 50 m
   num_robots: 30        # 20-40
