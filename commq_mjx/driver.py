@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 from tqdm import tqdm
 
-from commq_mjx import cli, devices, evaluation, layout
+from commq_mjx import cli, devices, evaluation, interrupts, layout
 from commq_mjx import metrics as M
 from commq_mjx.checkpoint import CheckpointError, DamagedCheckpoint, RunCheckpoints, write_text_atomic
 from commq_mjx.commands import suggest
@@ -36,6 +36,7 @@ from commq_mjx.runs import (
     RunError,
     RunLock,
     check_config_file,
+    clear_stale_staging,
     default_run_dir,
     is_run_dir,
     plan_run_dir,
@@ -165,12 +166,16 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
     if is_primary():
         plan_run_dir(run_dir, resume, overwrite, asked)
     reached = _resumable_step(run, run_dir) if resume else None
-    lock = _lock(asked, run_dir, resume, overwrite, reached) if is_primary() else None
+    trainer = _Trainer(run, run_dir, reached, replacing=overwrite and is_run_dir(run_dir), started=started,
+                       launched=IMPORTED if launched is None else launched)
+    # Ctrl-C anywhere from here on gives the one line of what was kept: the clean-up runs with
+    # stop signals deferred, so that no signal, however timed, leaves half a run folder behind.
     try:
         with cli.interruptible():
-            trainer = _Trainer(run, run_dir, reached, replacing=overwrite and is_run_dir(run_dir), started=started,
-                               launched=IMPORTED if launched is None else launched, lock=lock)
             try:
+                if trainer.primary:
+                    _lock(trainer, asked, resume, overwrite)
+                trainer.prepare()
                 trainer.start(tensorboard)
                 try:
                     trainer.loop(progress)
@@ -179,28 +184,30 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
             except KeyboardInterrupt:
                 raise cli.Interrupted(trainer.stopped_line(f"interrupted ({cli.interruption()})")) from None
             finally:
-                trainer.stop()
-        if trainer.primary:
-            write_summary(run_dir, run, trainer.startup, trainer.ended)
+                with interrupts.deferred():
+                    trainer.stop()
+            if trainer.primary:
+                write_summary(run_dir, run, trainer.startup, trainer.ended)
     finally:
-        if lock is not None:
-            lock.release()
+        with interrupts.deferred():
+            if trainer.lock is not None:
+                trainer.lock.release()
     return trainer.result()
 
 
-def _lock(run: RunConfig, run_dir: str, resume: bool, overwrite: bool, reached: int | None) -> RunLock:
-    """The run directory's lock, for the whole run; the checks are made again once it is held,
-    since another command may have written there after they were first made."""
-    lock = RunLock(run_dir).acquire()
-    try:
-        plan_run_dir(run_dir, resume, overwrite, run, locked=True)
-        if resume and int(stored_run(run_dir)[1]["step"]) != reached:
-            raise RunError(f"the run in {run_dir!r} went on from step {reached} while this command started: run it "
-                           f"again")
-    except BaseException:
-        lock.release()
-        raise
-    return lock
+def _lock(trainer: "_Trainer", run: RunConfig, resume: bool, overwrite: bool) -> None:
+    """Takes the run directory's lock for the whole run (train() releases it); the checks are
+    made again once it is held, since another command may have written there after they were
+    first made."""
+    run_dir, reached = trainer.run_dir, trainer.reached
+    with interrupts.deferred():  # held and known to train(), or neither: a signal here cannot lose it
+        trainer.lock = RunLock(run_dir).acquire()
+    cli.check_interrupt()
+    plan_run_dir(run_dir, resume, overwrite, run, locked=True)
+    clear_stale_staging(run_dir)  # under the lock: no live command is writing them
+    if resume and int(stored_run(run_dir)[1]["step"]) != reached:
+        raise RunError(f"the run in {run_dir!r} went on from step {reached} while this command started: run it "
+                       f"again")
 
 
 def _resumable_step(run: RunConfig, run_dir: str) -> int:
@@ -233,11 +240,10 @@ class _Trainer:
     compiled chunk. `steps` is the step reached, `saved` the last checkpoint in the run folder."""
 
     def __init__(self, run: RunConfig, run_dir: str, reached: int | None, replacing: bool, started: float,
-                 launched: float, lock: RunLock | None = None):
-        from commq_mjx import training
-
-        self.run, self.run_dir, self.reached, self.replacing, self.lock = run, run_dir, reached, replacing, lock
+                 launched: float):
+        self.run, self.run_dir, self.reached, self.replacing = run, run_dir, reached, replacing
         self.started, self.launched = started, launched
+        self.lock: RunLock | None = None  # taken by train(), released once the run folder is closed
         # seconds: launch -> train(), compiling the chunk, launch -> the first training step
         self.startup = {"launch_to_train_s": started - launched}
         self.primary = is_primary()
@@ -250,6 +256,12 @@ class _Trainer:
         self.greedy: dict[int, list[tuple[int, float]]] = {s: [] for s in self.seeds}  # (step, success)
         self.last: list[dict] = [{} for _ in self.seeds]
         self.finished: list[dict] = [{} for _ in self.seeds]  # the last chunk that finished episodes
+
+    def prepare(self) -> None:
+        """Builds the env and the learner and their initial state (nothing is written yet)."""
+        from commq_mjx import training
+
+        run, loop = self.run, self.run.loop
         self.env, self.agent = training.build(run)
         print(f"{run.learner.agent}: {self.env.describe()}\n  {self.agent.describe}; {loop.num_seeds} seed(s) x "
               f"{loop.num_worlds} worlds x {self.env.num_robots} robots on {jax.device_count()} device(s)\n"
@@ -263,7 +275,9 @@ class _Trainer:
         """Opens the run folder (restoring the checkpoint of a resumed run) and compiles the chunk.
         In a multi-host run every process computes; process 0 alone writes the run directory."""
         if self.primary:
-            self.where = RunDir(self.run_dir, replace=self.replacing, lock=self.lock)
+            with interrupts.deferred():  # a staging folder made is one stop() knows of
+                self.where = RunDir(self.run_dir, replace=self.replacing, lock=self.lock)
+            cli.check_interrupt()
         out_dir = self.where.path if self.primary else self.run_dir
         if self.reached is not None:
             self.carry = self._restore(out_dir)
@@ -409,12 +423,14 @@ class _Trainer:
         if self.line_open:
             print(file=sys.stderr)  # whatever is said next gets a line of its own
             self.line_open = False
-        for thing in (self.bar, self.log, self.ckpt, self.tb):
-            if thing is not None:
-                thing.close()
-        self.bar = self.log = self.ckpt = self.tb = None
-        if self.where is not None:
-            self.where.abandon()
+        try:
+            for thing in (self.bar, self.log, self.ckpt, self.tb):
+                if thing is not None:
+                    thing.close()
+        finally:
+            self.bar = self.log = self.ckpt = self.tb = None
+            if self.where is not None:
+                self.where.abandon()
 
     def stopped_line(self, how: str) -> str:
         """What a run stopped before its end kept, and the command that continues it."""

@@ -26,12 +26,26 @@ class Interrupted(RuntimeError):
 _REQUEST = threading.Event()
 _HEARD = [signal.SIGINT]  # the stop signal last heard (a KeyboardInterrupt raised in code counts as Ctrl-C)
 _DEPTH = [0]
+_DEFERRED = [0]  # > 0: a stop signal is recorded, not raised (`deferred`)
 
 
 def _on_stop_signal(signum, frame):
     _HEARD[0] = signum
     _REQUEST.set()
-    raise KeyboardInterrupt
+    if not _DEFERRED[0]:
+        raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def deferred():
+    """Within it a stop signal is recorded (`check_interrupt` raises it later) but not raised:
+    for the clean-up of a stopped command, which a second Ctrl-C (or the first one, arriving
+    there) would otherwise cut short, leaving half of what it was removing."""
+    _DEFERRED[0] += 1
+    try:
+        yield
+    finally:
+        _DEFERRED[0] -= 1
 
 
 def interruption() -> str:

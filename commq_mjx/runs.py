@@ -12,7 +12,9 @@ before touching anything, whether it may write where it was asked to.
 A command that replaces a run (`--overwrite`) builds the new one beside it and swaps it in only
 once the new run has written its first checkpoint, so a run that fails early loses nothing; it
 never replaces a directory that is not a run directory. A new run that stops before its first
-checkpoint (an error, Ctrl-C) removes what it wrote, so the same command can simply run again.
+checkpoint (an error, Ctrl-C) removes what it wrote, so the same command can simply run again;
+what a killed (SIGKILL) `--overwrite` run leaves beside the folder, the next run on it removes
+and says so (`clear_stale_staging`).
 One command at a time writes a run directory (`runlock`): the second is refused with the first one's pid.
 """
 
@@ -23,6 +25,7 @@ import json
 import os
 import shlex
 import shutil
+import sys
 import tempfile
 
 from commq_mjx.checkpoint import CheckpointError, RunCheckpoints, write_text_atomic
@@ -233,13 +236,39 @@ def _what_works(run_dir: str, run: RunConfig | None) -> str:
     return f" and holds a run with other options ({shown}): pass {other}"
 
 
+def _staging_prefix(final: str, kind: str) -> str:
+    """The name of the folder beside `final` that `RunDir` stages a replacing run in ("new") or
+    `swap_in` moves the replaced run to ("old"), up to its random part."""
+    return f".{os.path.basename(os.path.abspath(final))}.{kind}-"
+
+
+def clear_stale_staging(run_dir: str) -> None:
+    """Removes, saying so, what a killed `--overwrite` run left beside `run_dir`: its staging
+    folder (`.NAME.new-*`, a run that never reached its first checkpoint), and the replaced run
+    (`.NAME.old-*`) once `run_dir` holds the run that replaced it. The caller holds the run
+    directory's lock, so no live command is writing them."""
+    parent = os.path.dirname(os.path.abspath(run_dir))
+    for name in sorted(os.listdir(parent)):
+        path = os.path.join(parent, name)
+        if not os.path.isdir(path):
+            continue
+        if name.startswith(_staging_prefix(run_dir, "new")):
+            why = "the staging folder of an --overwrite run killed before its first checkpoint"
+        elif name.startswith(_staging_prefix(run_dir, "old")) and is_run_dir(run_dir):
+            why = "the run an --overwrite run replaced, left by a kill while it was being swapped in"
+        else:
+            continue
+        shutil.rmtree(path, ignore_errors=True)
+        print(f"note: removed {path!r}: {why}", file=sys.stderr)
+
+
 def swap_in(staged: str, final: str) -> None:
     """Puts the folder `staged` at `final`, replacing what is there: the old folder is renamed
     aside first and removed only once the new one is in place, so no failure loses both."""
     if not os.path.exists(final):
         os.replace(staged, final)
         return
-    old = tempfile.mkdtemp(prefix=f".{os.path.basename(os.path.abspath(final))}.old-",
+    old = tempfile.mkdtemp(prefix=_staging_prefix(final, "old"),
                            dir=os.path.dirname(os.path.abspath(final)))
     os.rmdir(old)
     os.replace(final, old)
@@ -263,21 +292,21 @@ class RunDir:
         self.saved = False
         if self.replacing:
             parent = os.path.dirname(os.path.abspath(run_dir))
-            self.path = tempfile.mkdtemp(prefix=f".{os.path.basename(os.path.abspath(run_dir))}.new-", dir=parent)
+            self.path = tempfile.mkdtemp(prefix=_staging_prefix(run_dir, "new"), dir=parent)
             os.chmod(self.path, 0o755)
         else:
             os.makedirs(run_dir, exist_ok=True)
             self.path = run_dir
 
     def commit(self) -> None:
-        """Marks the run as saved and swaps the staged run in for the old one (once)."""
+        """Swaps the staged run in for the old one (once) and marks the run as saved: only then,
+        so that a run stopped before the swap still removes its staging folder."""
+        if self.replacing:
+            if self.lock is not None:
+                self.lock.also(self.path)  # the staged folder holds the lock once it is the run directory
+            swap_in(self.path, self.final)
+            self.path, self.replacing = self.final, False
         self.saved = True
-        if not self.replacing:
-            return
-        if self.lock is not None:
-            self.lock.also(self.path)  # the staged folder holds the lock once it is the run directory
-        swap_in(self.path, self.final)
-        self.path, self.replacing = self.final, False
 
     def abandon(self) -> None:
         """Removes what a run that never saved a checkpoint wrote: its staging folder, the run
