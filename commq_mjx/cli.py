@@ -23,7 +23,7 @@ from tyro import _errors as tyro_errors  # tyro has no public parse-error event:
 from tyro.constructors import ConstructorRegistry, StructTypeInfo
 
 from commq_mjx.agents import aliases
-from commq_mjx.commands import command_name
+from commq_mjx.commands import command_name, suggest
 from commq_mjx.config import deferred_checks
 from commq_mjx.interrupts import (  # noqa: F401  (the commands' Ctrl-C handling, under its old names too)
     INTERRUPTED,
@@ -49,11 +49,25 @@ VERSION_FLAG = "--version"
 VERSION_HELP = "--version prints the version (commq_mjx X.Y.Z, with the git commit in a checkout) and exits."
 
 
-def _description(cls) -> str:
-    """The command's --help description: its docstring (tyro's default) and the --version line,
-    which tyro cannot list among the options (it is answered before tyro parses)."""
+def _description(cls, first: str | None = None) -> str:
+    """The command's --help description: its docstring (tyro's default), `first` (examples and
+    the everyday options, `help_first`) and the --version line, which tyro cannot list among the
+    options (it is answered before tyro parses)."""
     own = inspect.getdoc(cls) if dataclasses.is_dataclass(cls) else None
-    return f"{own}\n{VERSION_HELP}" if own else VERSION_HELP
+    return "\n\n".join(p for p in (own, first, VERSION_HELP) if p)
+
+
+def help_first(module: str, examples: list[tuple[str, str]], options: list[tuple[str, str]]) -> str:
+    """The top of a command's --help: examples (arguments, what they do) spelled as the command
+    `module` ('train.train') is started here, then the options a user types first; the rest
+    follow in tyro's groups."""
+    prog = suggest(module)
+    ex = [f"{prog} {a}".rstrip() for a, _ in examples]
+    wide, flag = max(map(len, ex)), max(len(f) for f, _ in options)
+    lines = ["examples:"] + [f"    {e:<{wide}}  # {what}" for e, (_, what) in zip(ex, examples)]
+    lines += ["", "everyday options (every option, in groups, below):"]
+    lines += [f"    {f:<{flag}}  {what}" for f, what in options]
+    return "\n".join(lines)
 
 
 def _one_paragraph_per_line(text: str | None) -> str | None:
@@ -251,13 +265,14 @@ def _explicit_bools(argv: list[str], flags: set[str]) -> list[str]:
 
 def parse(cls: Callable[..., T], argv: list[str] | None, default: T | None = None, prog: str | None = None,
           known_only: bool = False, run_parts: tuple[type, ...] = (), run_hint: str | Callable[[str], str] = "",
-          ) -> Any:
+          first: str | None = None) -> Any:
     """tyro.cli with the configs' own checks deferred (`config.validate` runs them after) and
     tyro's usage errors turned into UsageError; --help and --version print and exit 0. A bool option also
     takes an explicit value (`--safety-filter True`, `--exchange False`).
     With `known_only`, returns (parsed, unknown argv). The fields of the dataclasses `run_parts`
     (and of those they hold) show `run_hint` in --help instead of "(default: X)": their default is
-    another run's, not the one the dataclass declares."""
+    another run's, not the one the dataclass declares. `first`: what --help says before the
+    options (`help_first`)."""
     bools = bool_flags(cls)
     argv = _explicit_bools(list(sys.argv[1:] if argv is None else argv), bools)
     if VERSION_FLAG in argv[:argv.index("--") if "--" in argv else None]:  # before any other check, as --help
@@ -271,7 +286,8 @@ def parse(cls: Callable[..., T], argv: list[str] | None, default: T | None = Non
             try:
                 with deferred_checks(), tyro_errors.on_parse_error(_raise_usage_error):
                     return tyro.cli(cls, args=argv, prog=prog or command_name(), return_unknown_args=known_only,
-                                    add_help=not known_only, registry=_HELP, description=_description(cls), **given)
+                                    add_help=not known_only, registry=_HELP, description=_description(cls, first),
+                                    **given)
             except BrokenPipeError:  # tyro writes to stdout only to answer --help (or completion), then exits 0
                 _stdout_closed()
                 raise SystemExit(0) from None

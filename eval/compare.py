@@ -409,7 +409,19 @@ def _parse(argv: list[str]) -> tuple[CompareArgs, dict]:
         base = from_dict(raw, base)
     default = CompareArgs(run=base, episodes=QUICK_EPISODES if where.quick else CompareArgs.episodes,
                           arms=QUICK_ARMS if where.quick else CompareArgs.arms)
-    args = cli.parse(CompareArgs, argv, default=default)
+    loop = default.run.loop
+    args = cli.parse(CompareArgs, argv, default=default, first=cli.help_first(
+        "eval.compare",
+        [("--quick", "the controller, the IPPO system and its fair baseline on a small world: a CPU form"),
+         ("--arms pqn-system pqn-fair-baseline-system --num-seeds 5", "the default learner's fair pair, 5 seeds"),
+         ("--merge runs/a/report runs/b/report --out runs/all/report", "arms run in separate calls, one report")],
+        [("--arms NAME ...", f"arms or groups of arms (default {' '.join(default.arms)}); list below"),
+         ("--steps N", f"training steps per world (default {loop.steps})"),
+         ("--seed N", f"the first seed (default {loop.seed})"),
+         ("--num-worlds N", f"worlds per seed (default {loop.num_worlds})"),
+         ("--num-seeds N", f"seeds per arm (default {loop.num_seeds})"),
+         ("--out DIR", "the report folder (default RUNS_DIR/report)"),
+         ("--config FILE", "a YAML or TOML run config for every arm, with an optional arms: mapping")]))
     if args.plan is not None and args.plan not in EXPERIMENTS:
         raise ValueError(f"plan={args.plan!r} is invalid: allowed one of {sorted(EXPERIMENTS)}")
     for name in ("job_limit", "gpu_budget"):

@@ -21,7 +21,7 @@ import dataclasses
 import json
 import os
 import sys
-from typing import Optional
+from typing import Annotated, Optional
 
 import jax
 import numpy as np
@@ -40,7 +40,7 @@ TOP_FLIPS = 50
 class DiagnosisArgs:
     """Diagnose a tabular run from its kept checkpoints."""
 
-    run_dir: tyro.conf.Positional[str]
+    run_dir: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="RUN_DIR")]
     """A tabular run directory (trained with --keep large enough to hold its history)."""
     episodes: int = 8
     """Greedy episodes per checkpoint (held-out layouts, the same for every checkpoint)."""

@@ -115,3 +115,28 @@ def test_messages_suggest_commands_in_the_form_the_running_one_was_started(monke
     assert commands.suggest("train.train") == resume and commands.suggest("eval.evaluate") == evaluate
     if running == "commq-train":  # installed, a module without a script of its own
         assert commands.suggest("eval.tabular_diagnosis") == "python -m commq_mjx.eval.tabular_diagnosis"
+
+
+@pytest.mark.parametrize("command", ["train", "compare"])
+def test_help_opens_with_examples_and_the_everyday_options(command, capsys):
+    """Issue 37 item 12: --help was 533 (train) and 555 (compare) lines with no examples, and
+    --steps, --seed, --num-worlds and --num-seeds came after ~440 lines of reward weights."""
+    from eval import compare
+
+    text = _help(train_cli.main if command == "train" else compare.main, [], capsys)
+    head = text[:text.index("--version prints")]  # the description, before the groups of options
+    assert head.count(f"python -m {'train.train' if command == 'train' else 'eval.compare'}") >= 3, head
+    for flag in ("--steps N", "--seed N", "--num-worlds N", "--num-seeds N", "--out DIR", "--config FILE",
+                 "--agent NAME" if command == "train" else "--arms NAME"):
+        assert f"    {flag} " in head, flag
+    if command == "train":
+        assert "default learner is PQN (`--agent pqn`)" in " ".join(head.split())
+        assert "--agent NAME    the learner (default pqn;" in head
+
+
+def test_tabular_diagnosis_names_its_positional(capsys):
+    from eval import tabular_diagnosis
+
+    text = _help(tabular_diagnosis.main, [], capsys)
+    usage = text.splitlines()[0]
+    assert "[-h] RUN_DIR [--episodes" in usage, usage  # was "[-h] STR [--episodes"

@@ -39,9 +39,28 @@ def _agent_help() -> str:
     return f"Short for a learner and the state it sees: {said}."
 
 
+def _help_first() -> str:
+    """Examples and the everyday options, with today's defaults, before the groups of --help."""
+    d = RunConfig()
+    return cli.help_first(
+        "train.train",
+        [("", f"the default run ({d.learner.agent}, {d.loop.num_worlds} worlds x {d.loop.steps} steps; "
+              f"2-4 min on a 2-core CPU)"),
+         ("--agent community --seed 1", "the paper's tabular learner (Formula 3), another seed"),
+         ("--out runs/a --steps 8000 --resume", "continue the run in runs/a to 8000 steps")],
+        [("--agent NAME", f"the learner (default {d.learner.agent}; the paper's is community); list below"),
+         ("--steps N", f"training steps per world (default {d.loop.steps})"),
+         ("--seed N", f"the first seed (default {d.loop.seed})"),
+         ("--num-worlds N", f"worlds per seed, trained in parallel (default {d.loop.num_worlds})"),
+         ("--num-seeds N", f"independent seeds in one program (default {d.loop.num_seeds})"),
+         ("--out DIR", "the run directory (default checkpoints/<agent>-<scenario>-n<N>-k<K>-s<seed>...)"),
+         ("--config FILE", "a YAML or TOML run config, or a preset (table1); flags go on top")])
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainArgs:
-    """Train a community-aware (or independent baseline) Q-learner on batched MJX worlds."""
+    """Train a community-aware (or independent baseline) Q-learner on batched MJX worlds. The
+    default learner is PQN (`--agent pqn`); the paper's is the table, `--agent community`."""
 
     run: Annotated[RunConfig, tyro.conf.arg(name="")] = dataclasses.field(default_factory=RunConfig)
     agent: Annotated[Optional[AGENTS], tyro.conf.arg(metavar="{" + ",".join(aliases()) + "}",
@@ -98,10 +117,10 @@ def _parse(argv: list[str]) -> TrainArgs:
     if where.resume:
         if out is None:  # where the run of these options went (kept: the stored run, its epsilon
             # schedule resolved from its first loop.steps, would name another folder with a longer one)
-            given = cli.parse(TrainArgs, argv)
+            given = cli.parse(TrainArgs, argv, first=_help_first())
             out = driver.default_run_dir(validate(cli.apply_agent_alias(given.run, given.agent, argv)))
         base, _ = stored_run(out)
-    args = cli.parse(TrainArgs, argv, default=TrainArgs(run=base))
+    args = cli.parse(TrainArgs, argv, default=TrainArgs(run=base), first=_help_first())
     run = validate(cli.apply_agent_alias(args.run, args.agent, argv))
     out = args.out or out or driver.default_run_dir(run)  # named by the options as given: --resume finds it
     if not where.resume and not agents.learns(run.learner.name) and run.loop.steps > run.loop.chunk:
