@@ -29,11 +29,24 @@ Bench = Union[tuple(Annotated[params, tyro.conf.subcommand(name)]  # type: ignor
 
 def _main(argv) -> int:
     params = cli.parse(Bench, list(sys.argv[1:] if argv is None else argv))
-    result = benchmarks.run(params, train=driver.train)
+    finished: list[dict] = []  # appended to as each row is measured
+    try:
+        result = benchmarks.run(params, train=driver.train, rows=finished)
+    except KeyboardInterrupt:
+        if not finished:
+            raise
+        how = f"interrupted ({cli.interruption()}) after {len(finished)} row(s)"
+        _write(params, benchmarks.result(list(finished), partial=f"{how}; the rest were not measured"))
+        where = f"; wrote them to {params.out}, marked partial" if params.out else ""
+        raise cli.Interrupted(f"{how}: the rows above are the ones finished{where}") from None
+    _write(params, result)
+    return 0
+
+
+def _write(params, result: dict) -> None:
     benchmarks.print_table(result)
     if params.out:  # through a temporary file: an interrupted write leaves no half-written JSON
         write_text_atomic(params.out, json.dumps(result, indent=1) + "\n")
-    return 0
 
 
 def main(argv=None) -> int:

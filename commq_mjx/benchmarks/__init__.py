@@ -50,9 +50,11 @@ def _check_out(path: str) -> None:
         raise ValueError(f"out={path!r} is invalid: allowed a file path in an existing, writable folder")
 
 
-def run(params, train: Callable | None = None) -> dict:
+def run(params, train: Callable | None = None, rows: list[dict] | None = None) -> dict:
     """Runs the benchmark `params` (the parameters of one of `BENCHMARKS`) and returns its result:
-    the rows, with the device, versions and date. `train`: the trainer a SolutionBench measures."""
+    the rows, with the device, versions and date. `train`: the trainer a SolutionBench measures.
+    `rows`: a list the rows are appended to as each is measured, which the caller keeps when the
+    benchmark is interrupted (`result`)."""
     for f in dataclasses.fields(params):
         if getattr(params, f.name) == ():  # a list option given without values
             raise ValueError(f"{f.name}=() is invalid: allowed one or more values")
@@ -68,11 +70,19 @@ def run(params, train: Callable | None = None) -> dict:
     if isinstance(params, NEEDS_TRAINER):
         if train is None:
             raise ValueError(f"{type(params).__name__} needs the trainer it measures (train=driver.train)")
-        rows = measure(params, train)
+        rows = measure(params, train, rows=rows)
     else:
-        rows = measure(params)
-    return {"device": device_name(), "jax": jax.__version__, "python": platform.python_version(),
-            "date": time.strftime("%Y-%m-%d"), "rows": rows}
+        rows = measure(params, rows=rows)
+    return result(rows)
+
+
+def result(rows: list[dict], partial: str | None = None) -> dict:
+    """The rows with the device, versions and date; `partial`: why some rows are missing."""
+    out = {"device": device_name(), "jax": jax.__version__, "python": platform.python_version(),
+           "date": time.strftime("%Y-%m-%d"), "rows": rows}
+    if partial:
+        out["partial"] = partial
+    return out
 
 
 def print_table(result: dict) -> None:

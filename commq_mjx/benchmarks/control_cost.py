@@ -34,9 +34,9 @@ CONTROL_VARIANTS = {
 }
 
 
-def run_control(args) -> list[dict]:
+def run_control(args, rows: list[dict] | None = None) -> list[dict]:
     """Env step cost of each coordination mechanism (section 5), per robot count."""
-    rows = []
+    rows = [] if rows is None else rows  # the caller's list: the rows finished so far survive an interrupt
     for n in args.robots:
         for b in args.batch:
             base = None

@@ -190,10 +190,12 @@ def _env_settings(args):
                         yield robots, layout, contact, filt, pairs
 
 
-def run_env(args) -> list[dict]:
+def run_env(args, rows: list[dict] | None = None) -> list[dict]:
     for robots in args.robots:  # refused before any work
         env_batches(args, robots)
-    rows = _run_env_interleaved(args) if args.interleave else []
+    rows = [] if rows is None else rows  # the caller's list: the rows finished so far survive an interrupt
+    if args.interleave:
+        rows.extend(_run_env_interleaved(args))
     for robots, layout, contact, filt, pairs in ([] if args.interleave else _env_settings(args)):
         cfg = _scenario(robots, contact_mode=contact, mjx_layout=layout, neighbors=pairs)
         env = env_from_run(RunConfig(), cfg, control=ControlConfig(safety_filter=filt == "on"))

@@ -37,12 +37,12 @@ class ScalingBench:
     """Write the result as JSON here."""
 
 
-def run_scaling(args) -> list[dict]:
+def run_scaling(args, rows: list[dict] | None = None) -> list[dict]:
     """Weak (fixed worlds per device) and strong (fixed total) scaling of the training chunk over
     the first n visible devices, plus the largest difference of the learned state from 1 device."""
     devices = jax.devices()
     counts = [n for n in args.devices if n <= len(devices)]
-    rows = []
+    rows = [] if rows is None else rows  # the caller's list: the rows finished so far survive an interrupt
     for agent_name in args.agents:
         ref = {}
         for mode in ("weak", "strong"):

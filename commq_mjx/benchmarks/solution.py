@@ -78,7 +78,7 @@ def solution_point(curve: list[dict], target: float, min_rise: float = 0.05) -> 
     return out
 
 
-def run_solution(args, train: Callable) -> list[dict]:
+def run_solution(args, train: Callable, rows: list[dict] | None = None) -> list[dict]:
     """Time to solution: train one arm of `seeds` seeds in one program with periodic greedy
     evaluations, then read from its curve when the mean greedy success reached `target`
     (`solution_point`). The wall clock includes compilation and the evaluations themselves, so
@@ -121,4 +121,6 @@ def run_solution(args, train: Callable) -> list[dict]:
              if point["first_touch_step"] is not None and point["first_touch_step"] != point["at_step"] else "")
           + f"; plateau {point['plateau_success']:.2f}; whole run {total:.1f} s; launch -> first training step "
           f"{row['launch_to_first_step_s']:.1f} s, of it compiling the chunk {row['compile_s']:.1f} s", flush=True)
+    if rows is not None:
+        rows.append(row)
     return [row]

@@ -68,10 +68,10 @@ def _train_settings(args):
                 yield agent_name, b, more, name
 
 
-def bench_train(args) -> list[dict]:
+def bench_train(args, rows: list[dict] | None = None) -> list[dict]:
     """Training throughput (act + env step + update + resets) against the honest env step of the
     same worlds, with stages switched off one at a time to show where the time goes."""
-    rows = []
+    rows = [] if rows is None else rows  # the caller's list: the rows finished so far survive an interrupt
     for agent_name, b, more, name in _train_settings(args):
         run = resolve(train_run(agent_name, args.robots, b, args.steps, **more))
         env, agent = training.build(run)

@@ -95,18 +95,18 @@ def figure(rows: list[dict], path: str, chosen: int) -> None:
     plt.close(fig)
 
 
-def run_worlds(args: WorldsBench, train: Callable) -> list[dict]:
+def run_worlds(args: WorldsBench, train: Callable, rows: list[dict] | None = None) -> list[dict]:
     """One `bench solution` run per world count (or the files of `read`), a table of where each
     is solved and stays solved, and the cheapest count that reaches the largest's success."""
+    rows = [] if rows is None else rows  # the caller's list: the rows finished so far survive an interrupt
     if args.read:
-        rows = _rows_from(args.read, args.target)
+        rows.extend(_rows_from(args.read, args.target))
     else:
-        rows = []
         for w in args.worlds:
             one = SolutionBench(arm=args.arm, robots=args.robots, communities=args.communities, lam=args.lam,
                                 seeds=args.seeds, worlds=w, steps=args.steps, eval_every=args.eval_every,
                                 eval_episodes=args.eval_episodes, target=args.target)
-            rows += run_solution(one, train)
+            run_solution(one, train, rows)
     pick = cheapest(rows, args.tol)
     for r in rows:
         r["chosen"] = r is pick
