@@ -33,3 +33,16 @@ def test_the_readme_first_screen_says_what_a_newcomer_asks_first():
         assert os.path.exists(os.path.join(ROOT, target)), target
     assert "pip install -e . && python -m train.train" in text
     assert "pip install -e '.[test]' && JAX_PLATFORMS=cpu python -m pytest" in text
+
+
+def test_gpu_sized_commands_say_so_and_their_output_folder_is_ignored():
+    """Issue 37 item 15: `bench env --robots 30 100 200 500` and `--num-worlds 1024` lines ran for
+    hours on a CPU with nothing saying so, and `--out results/dense` wrote into the checkout."""
+    for page in PAGES:
+        text = open(os.path.join(ROOT, page)).read()
+        for block in re.findall(r"```bash\n(.*?)```", text, flags=re.S):
+            for command in block.replace("\\\n", " ").splitlines():
+                if "--num-worlds 1024" in command or re.search(r"bench env --robots [\d ]*500", command):
+                    assert "GPU-sized" in command, (page, command)
+                    assert "CPU" in command, (page, command)  # with its CPU cost
+    assert "/results/" in open(os.path.join(ROOT, ".gitignore")).read().split()
