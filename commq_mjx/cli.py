@@ -15,6 +15,7 @@ import os
 import sys
 import threading
 import typing
+import warnings
 from typing import Any, Callable, TypeVar
 
 import jax
@@ -284,7 +285,10 @@ def parse(cls: Callable[..., T], argv: list[str] | None, default: T | None = Non
     try:
         for attempt in range(3):
             try:
-                with deferred_checks(), tyro_errors.on_parse_error(_raise_usage_error):
+                with deferred_checks(), tyro_errors.on_parse_error(_raise_usage_error), warnings.catch_warnings():
+                    # a config file's wrong-typed value ('abc' for an int) is tyro's default here: it warns in
+                    # two lines, then `validate` says it in the one line that names the field
+                    warnings.filterwarnings("ignore", "The field .* but the default value", UserWarning)
                     return tyro.cli(cls, args=argv, prog=prog or command_name(), return_unknown_args=known_only,
                                     add_help=not known_only, registry=_HELP, description=_description(cls, first),
                                     **given)

@@ -90,6 +90,8 @@ def check_format(meta: dict, where: str) -> None:
 def stored_run(run_dir: str, best: bool = False, step: int | None = None) -> tuple[RunConfig, dict]:
     """The run config and checkpoint meta of a run directory (latest, or best, checkpoint; or
     checkpoint `step` of latest/)."""
+    if os.path.exists(run_dir) and not os.path.isdir(run_dir):
+        raise RunError(f"run directory {run_dir!r} is invalid: it is a file, not a folder")
     if not os.path.isdir(run_dir):
         raise RunError(f"no run directory at {run_dir!r}")
     if step is None:
@@ -154,8 +156,20 @@ def _writable_parent(path: str, field: str) -> None:
         parent = os.path.dirname(parent)
     if not os.path.isdir(parent):
         raise RunError(f"{field}={path!r} is invalid: {parent!r} is a file, not a folder")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise RunError(f"{field}={path!r} is invalid: cannot write under {parent!r} (read-only or no permission)")
+    if not os.access(parent, os.W_OK | os.X_OK) or not _can_create_in(parent):
+        raise RunError(f"{field}={path!r} is invalid: nothing can be created under {parent!r} (read-only, no "
+                       f"permission, or a kernel file system such as /proc or /sys); allowed a folder this user "
+                       f"can write")
+
+
+def _can_create_in(folder: str) -> bool:
+    """Whether a folder can be made in `folder`: os.access answers yes for root under /proc and
+    /sys, where every write then fails, so a probe is made and removed at once."""
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".commq-probe-", dir=folder))
+    except OSError:
+        return False
+    return True
 
 
 def check_output_dir(path: str, field: str = "out", run_dir: str | None = None,

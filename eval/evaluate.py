@@ -155,7 +155,13 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None, progress: bool = 
     run = eval_run(trained, args.overrides)
     check_eval_memory(run, args.episodes, trained.loop.num_seeds, args.figures, *devices.memory())
     out = args.out or os.path.join(run_dir, "eval")
-    check_output_dir(out, "out", run_dir=run_dir if args.out else None, replaceable=OUTPUTS)
+    try:
+        check_output_dir(out, "out", run_dir=run_dir if args.out else None, replaceable=OUTPUTS)
+    except RunError as e:
+        if args.out:
+            raise
+        raise RunError(f"{e} (the default, inside the run directory); pass --out DIR to write the evaluation "
+                       f"elsewhere") from None
     _restore(run_dir, None, args)  # a damaged checkpoint is named before the env is built
     earlier = _earlier_evaluation(out)
     kept = [] if args.figures else earlier["figures"]

@@ -202,7 +202,7 @@ def test_evaluate_rejects_bad_input_in_one_line(tmp_path, capsys, run_dir):
     (foreign / "mine.txt").write_text("keep")
     for argv, word in (
         ([str(tmp_path / "missing")], "no run directory"),
-        ([str(a_file)], "no run directory"),
+        ([str(a_file)], "it is a file, not a folder"),  # as train says it
         ([run_dir, "--episodes", "0"], "episodes=0"),
         ([run_dir, "--episodes", "x"], "--episodes"),
         ([run_dir, "--eval-seeds", "0"], "eval_seeds=0"),
@@ -990,3 +990,44 @@ def test_gitignore_names_only_files_that_exist():
     with open(os.path.join(ROOT, ".gitignore")) as f:
         kept = [ln[1:].strip().strip("/") for ln in f if ln.startswith("!")]
     assert kept and all(os.path.exists(os.path.join(ROOT, k)) for k in kept), kept
+
+
+def test_the_last_error_lines_of_issue_37_are_one_clear_line(tmp_path, capsys, monkeypatch, run_dir):
+    """Issue 37 item 13: a string in a config file's integer field printed two lines of tyro's
+    warning first; --out /proc/x and /sys/x gave raw errno lines (root passes os.access there),
+    and evaluate compiled for a minute before it failed; a read-only run without --out did not
+    suggest --out; a file given as RUN_DIR said "no run directory"."""
+    import warnings
+
+    from commq_mjx import evaluation
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("scenario:\n  num_robots: abc\n")
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        _one_line_error(train_cli.main, ["--config", str(bad), "--print-config"], capsys, "num_robots='abc'")
+    assert not [w for w in seen if "default value" in str(w.message)], [str(w.message) for w in seen]
+
+    def compiled(*a, **k):
+        raise AssertionError("evaluate compiled before it checked where it writes")
+
+    monkeypatch.setattr(evaluation, "make_rollout", compiled)
+    for place in ("/proc/commq-x", "/sys/commq-x"):
+        for main, argv in ((train_cli.main, TRAIN_BASE + ["--out", place]), (ev.main, [run_dir, "--out", place])):
+            line = _one_line_error(main, argv, capsys, f"out={place!r} is invalid: nothing can be created under")
+            assert "Errno" not in line, line
+
+    ro = tmp_path / "ro"
+    shutil.copytree(run_dir, ro)
+    undo = _read_only(ro, monkeypatch)
+    try:
+        line = _one_line_error(ev.main, [str(ro)], capsys, "pass --out DIR")
+    finally:
+        undo()
+    assert line.startswith(f"error: out={str(ro / 'eval')!r} is invalid"), line
+
+    a_file = tmp_path / "notes.txt"
+    a_file.write_text("keep")
+    for main, argv in ((ev.main, [str(a_file)]), (train_cli.main, ["--out", str(a_file), "--resume"])):
+        _one_line_error(main, argv, capsys, "it is a file, not a folder")
+    assert sorted(os.listdir(tmp_path)) == ["bad.yaml", "notes.txt", "ro"]
