@@ -65,6 +65,9 @@ class CommqNavEnv(Env):
     gamma Phi' - Phi uses: the learner's own, one field for both
     (`brax.envs.get_environment("commq_nav", gamma=0.95)` shapes with 0.95).
     `community_reward` (default: with the community state) adds lambda r_com to the reward.
+    The control part defaults to the full layer a run trains with (`ControlConfig()` ==
+    `RunConfig().control`: formation term, safety filter, exchange), so the registry's env is the
+    system that trains by default; `control=ControlConfig.off()` is the learner alone.
     """
 
     def __init__(self, scenario: ScenarioConfig | str | None = None, community: CommunityConfig | None = None,

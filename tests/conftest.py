@@ -19,7 +19,15 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 from commq_mjx import training
 from commq_mjx.agents import aliases
 from commq_mjx.checkpoint import RunCheckpoints
-from commq_mjx.config import LEARNERS, CommunityConfig, LearnerConfig, RunConfig, ScenarioConfig, validate
+from commq_mjx.config import (
+    LEARNERS,
+    CommunityConfig,
+    ControlConfig,
+    LearnerConfig,
+    RunConfig,
+    ScenarioConfig,
+    validate,
+)
 from commq_mjx.driver import train
 from commq_mjx.env import CommqNavEnv
 from commq_mjx.runs import read_metrics
@@ -41,17 +49,18 @@ class Jitted:
 
 @pytest.fixture(scope="session")
 def small():
-    return Jitted(CommqNavEnv(ScenarioConfig(**SMALL)))
+    return Jitted(CommqNavEnv(ScenarioConfig(**SMALL), control=ControlConfig.off()))
 
 
 @pytest.fixture(scope="session")
 def small_joint():
-    return Jitted(CommqNavEnv(ScenarioConfig(**SMALL, mjx_layout="joint")))
+    return Jitted(CommqNavEnv(ScenarioConfig(**SMALL, mjx_layout="joint"), control=ControlConfig.off()))
 
 
 @pytest.fixture(scope="session")
 def small_detected():
-    return Jitted(CommqNavEnv(ScenarioConfig(**SMALL), CommunityConfig(label_source="detected", detect_every=2)))
+    return Jitted(CommqNavEnv(ScenarioConfig(**SMALL), CommunityConfig(label_source="detected", detect_every=2),
+                              ControlConfig.off()))
 
 
 def learner_config(name: str = "tabular", **kw):

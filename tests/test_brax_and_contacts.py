@@ -8,7 +8,7 @@ from brax import envs
 from brax.envs.wrappers.training import AutoResetWrapper, EpisodeWrapper, VmapWrapper
 
 import commq_mjx
-from commq_mjx.config import Obstacle, ScenarioConfig
+from commq_mjx.config import ControlConfig, Obstacle, ScenarioConfig
 from commq_mjx.env import CommqNavEnv
 from commq_mjx.wrappers import FreshAutoResetWrapper
 from tests.conftest import SMALL
@@ -32,7 +32,7 @@ def test_an_env_from_the_registry_shapes_with_the_gamma_it_is_given():
     pos = jnp.stack([jnp.linspace(10.0, 40.0, n), jnp.full((n,), 25.0)], -1)
     act = jnp.asarray([12, 10, 14, 12, 11, 13], jnp.int32)
     for gamma in (0.95, 0.5):
-        env = envs.get_environment(commq_mjx.ENV_NAME, gamma=gamma, lam=1.0, **SMALL)
+        env = envs.get_environment(commq_mjx.ENV_NAME, gamma=gamma, lam=1.0, control=ControlConfig.off(), **SMALL)
         assert env.learner.gamma == gamma == env.spec.gamma
         s0 = env.reset_to(KEY, pos, jnp.zeros((n,)), goal=jnp.full((n, 2), 2.0))
         s1 = jax.jit(env.step)(s0, act)
@@ -44,7 +44,7 @@ def test_an_env_from_the_registry_shapes_with_the_gamma_it_is_given():
 
 
 def _episode_stack(wrapper, length=8, batch=3):
-    env = CommqNavEnv(ScenarioConfig(**SMALL))
+    env = CommqNavEnv(ScenarioConfig(**SMALL), control=ControlConfig.off())
     wrapped = wrapper(VmapWrapper(EpisodeWrapper(env, episode_length=length, action_repeat=1)))
     return env, jax.jit(wrapped.reset), jax.jit(wrapped.step), batch
 
@@ -100,7 +100,7 @@ WALL_BOX = (Obstacle("box", (25.0, 25.0), (1.0, 1.0)),)
 
 @pytest.mark.parametrize("mode", ["none", "obstacles"])
 def test_contact_modes(mode):
-    env = CommqNavEnv(ScenarioConfig(**SMALL, obstacles=WALL_BOX, contact_mode=mode))
+    env = CommqNavEnv(ScenarioConfig(**SMALL, obstacles=WALL_BOX, contact_mode=mode), control=ControlConfig.off())
     reset_to, step = jax.jit(env.reset_to), jax.jit(env.step)
     n = env.num_robots
     # Robot 0 drives straight at the box's west face; the others idle far away.

@@ -49,8 +49,8 @@ def _make_rollout(env, steps, policy):
 @pytest.fixture(scope="session")
 def safety_envs():
     """Filter on (exchange on) and filter off (exchange off) on the same scene."""
-    on = CommqNavEnv(SAFE_SCENE, control=ControlConfig(safety_filter=True))
-    off = CommqNavEnv(SAFE_SCENE, control=ControlConfig(safety_filter=False, exchange=False))
+    on = CommqNavEnv(SAFE_SCENE, control=ControlConfig.off(safety_filter=True))
+    off = CommqNavEnv(SAFE_SCENE, control=ControlConfig.off(exchange=False))
     return {name: (env, jax.jit(jax.vmap(env.reset_to)), _make_rollout(env, 400, _goal_seeker))
             for name, env in (("on", on), ("off", off))}
 
@@ -107,7 +107,7 @@ def test_action_mapping_settles_at_goal_under_a_greedy_policy(small):
 def test_formation_error_falls_below_bound_with_learned_commands_zero():
     """From random placement, the formation term alone brings every community to its shape:
     formation error < 0.1 m in every one of 64 worlds within 30 s."""
-    env = CommqNavEnv(ScenarioConfig(**SMALL), control=ControlConfig(formation_blend=1.0))
+    env = CommqNavEnv(ScenarioConfig(**SMALL), control=ControlConfig.off(formation_blend=1.0))
     b = 64
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(7), b))
     stop = jnp.full((b, env.num_robots), control.STOP_ACTION, jnp.int32)
@@ -234,4 +234,18 @@ def test_invalid_control_values_raise_naming_the_field(field, value):
 
 def test_sensing_range_too_short_for_the_filter_raises():
     with pytest.raises(ValueError, match="sensing_range"):
-        CommqNavEnv(ScenarioConfig(**SMALL), control=ControlConfig(safety_filter=True, sensing_range=0.5))
+        CommqNavEnv(ScenarioConfig(**SMALL), control=ControlConfig.off(safety_filter=True, sensing_range=0.5))
+
+
+def test_one_default_control_layer_for_the_env_and_the_run():
+    """Issue 37 item 19: ControlConfig() had the filter off and blend 0 while RunConfig().control
+    was the full layer, so Brax's `commq_nav` was not the system that trains by default."""
+    from brax import envs
+
+    import commq_mjx
+    from commq_mjx.config import FULL_CONTROL, RunConfig
+
+    assert ControlConfig() == RunConfig().control == ControlConfig(**FULL_CONTROL)
+    assert envs.get_environment(commq_mjx.ENV_NAME, num_robots=4, num_communities=2).control == RunConfig().control
+    off = ControlConfig.off()
+    assert (off.formation_blend, off.safety_filter, off.exchange) == (0.0, False, True)

@@ -236,7 +236,7 @@ def test_scenarios_build_for_paper_ranges():
 def test_a_restored_checkpoint_with_the_filter_steps_exactly_as_the_original():
     """A checkpoint keeps the world without the filter's surfaces (they follow from the
     positions); the restored state rebuilds them and steps bit for bit as the one saved."""
-    env = CommqNavEnv(ScenarioConfig(**SMALL), control=ControlConfig(safety_filter=True))
+    env = CommqNavEnv(ScenarioConfig(**SMALL), control=ControlConfig.off(safety_filter=True))
     reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
     a = jnp.full((2, env.num_robots), 12, jnp.int32)
     s = step(reset(jax.random.split(KEY, 2)), a)

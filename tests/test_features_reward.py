@@ -39,7 +39,7 @@ def test_formula1_observation_by_hand(small):
     assert np.isclose(o(1, "centroid_dist"), 0.1) and np.isclose(o(1, "centroid_sin"), 1.0)
     # community progress: mean goal distance (10 + 10) / 2 minus own 10 = 0
     assert np.isclose(o(0, "community_progress"), 0.0, atol=1e-6)
-    baseline = CommqNavEnv(env.scenario, state="independent")
+    baseline = CommqNavEnv(env.scenario, control=env.control, state="independent")
     assert baseline.observation_size == len(features.IND_FEATURES)
     assert baseline.num_states < env.num_states and baseline.lam == 0.0
 

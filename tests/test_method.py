@@ -36,7 +36,7 @@ def test_assignment_never_travels_more_than_index_order_and_keeps_an_arrangement
 
 
 def test_reset_assigns_each_community_its_own_goal_places():
-    env = CommqNavEnv(ScenarioConfig(**SMALL))
+    env = CommqNavEnv(ScenarioConfig(**SMALL), control=ControlConfig.off())
     s = jax.jit(jax.vmap(env.reset))(jax.random.split(KEY, 16))
     w = s.info["world"]
     places = np.asarray(env.spec.places.goals)
@@ -54,7 +54,7 @@ def test_formation_shaping_changes_a_fixed_policy_return_by_the_boundary_terms_o
     a fixed policy's discounted return with and without the formation term differs by exactly
     that (no robot arrives, so every robot stays active)."""
     gamma = 0.9
-    env = CommqNavEnv(ScenarioConfig(**SMALL), CommunityConfig(lam=1.0), gamma=gamma)
+    env = CommqNavEnv(ScenarioConfig(**SMALL), CommunityConfig(lam=1.0), ControlConfig.off(), gamma=gamma)
     n = env.num_robots
     s = env.reset_to(KEY, jnp.stack([jnp.linspace(10, 40, n), jnp.full((n,), 25.0)], -1), jnp.zeros((n,)),
                      goal=jnp.full((n, 2), 2.0))
@@ -83,7 +83,7 @@ def _percepts_of(env, pos, heading, labels, vel_cmd):
 def test_danger_state_by_hand_closing_and_community():
     """Two robots 1.2 m apart on a line: closing when they drive at each other, not when they
     drive apart; same or other community. Digits and DQN features both say so."""
-    env = CommqNavEnv(ScenarioConfig(**SMALL), discretizer=DiscretizerConfig())
+    env = CommqNavEnv(ScenarioConfig(**SMALL), control=ControlConfig.off(), discretizer=DiscretizerConfig())
     n = env.num_robots
     far = [[5.0 + 6 * i, 45.0] for i in range(n - 2)]
     pos = [[10.0, 25.0], [11.2, 25.0]] + far
@@ -112,7 +112,7 @@ def test_danger_state_by_hand_closing_and_community():
 
 
 def test_held_digit_says_when_the_filter_acts():
-    env = CommqNavEnv(ScenarioConfig(**SMALL), control=ControlConfig(safety_filter=True))
+    env = CommqNavEnv(ScenarioConfig(**SMALL), control=ControlConfig.off(safety_filter=True))
     n = env.num_robots
     far = [[5.0 + 6 * i, 45.0] for i in range(n - 2)]
     pos = [[10.0, 25.0], [10.9, 25.0]] + far

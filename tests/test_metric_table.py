@@ -24,7 +24,7 @@ def _emitted(env) -> set[str]:
 @pytest.fixture(scope="module")
 def emitted() -> dict[bool, set[str]]:
     """safety filter on/off -> the keys a step emits."""
-    return {on: _emitted(CommqNavEnv(ScenarioConfig(**SMALL), control=ControlConfig(safety_filter=on)))
+    return {on: _emitted(CommqNavEnv(ScenarioConfig(**SMALL), control=ControlConfig.off(safety_filter=on)))
             for on in (False, True)}
 
 

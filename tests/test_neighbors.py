@@ -222,7 +222,7 @@ def _rollout(env, steps, worlds=2):
 
 
 def _both(steps, community=None, **scenario):
-    ctl = ControlConfig(safety_filter=True, formation_blend=0.3)
+    ctl = ControlConfig.off(safety_filter=True, formation_blend=0.3)
     runs = [_rollout(CommqNavEnv(ScenarioConfig(neighbors=m, **scenario), community, ctl), steps)
             for m in ("all_pairs", "grid")]
     (m0_ref, ref), (m0_grid, grid) = runs
@@ -254,7 +254,7 @@ def test_all_pairs_and_grid_give_the_same_trajectories(n, communities, steps, la
 
 def test_grid_overflow_is_reported_when_cells_are_too_small():
     env = CommqNavEnv(ScenarioConfig(num_robots=30, neighbors="grid", grid_cell_capacity=2, grid_near_capacity=1),
-                      control=ControlConfig(safety_filter=True))
+                      control=ControlConfig.off(safety_filter=True))
     s = jax.jit(env.reset)(jax.random.PRNGKey(0))
     assert float(s.metrics["env/grid_overflow"]) > 0
     ref = jax.jit(CommqNavEnv(ScenarioConfig(num_robots=30)).reset)(jax.random.PRNGKey(0))
@@ -320,7 +320,7 @@ def test_auto_takes_all_pairs_below_the_measured_crossover_and_the_grid_from_it(
     below = ScenarioConfig(num_robots=cut - 1, num_communities=5)
     at = ScenarioConfig(num_robots=cut, num_communities=5)
     assert (below.neighbor_structure, at.neighbor_structure) == ("all_pairs", "grid")
-    assert neighbourhood(below, ControlConfig()).everyone and not neighbourhood(at, ControlConfig()).everyone
+    assert neighbourhood(below, ControlConfig.off()).everyone and not neighbourhood(at, ControlConfig.off()).everyone
     for mode in ("all_pairs", "grid"):
         for cfg in (below, at):
             assert dataclasses.replace(cfg, neighbors=mode).neighbor_structure == mode
@@ -357,7 +357,7 @@ def test_auto_resolves_against_the_backend_it_runs_on(monkeypatch):
     assert dataclasses.replace(big, neighbors="grid").neighbor_choice("gpu") == ("grid", "scenario.neighbors")
     run = RunConfig().replace(**{"scenario.num_robots": 500, "scenario.num_communities": 5})
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
-    assert big.neighbor_structure == "all_pairs" and neighbourhood(big, ControlConfig()).everyone
+    assert big.neighbor_structure == "all_pairs" and neighbourhood(big, ControlConfig.off()).everyone
     assert CommqNavEnv(num_robots=6, num_communities=2).describe().endswith(
         f"pairs: all_pairs (auto on gpu: all_pairs below {gpu} robots per world, grid from {gpu} on)")
     # the printed and stored config keeps 'auto' and says what it took here
@@ -366,7 +366,7 @@ def test_auto_resolves_against_the_backend_it_runs_on(monkeypatch):
     assert text.endswith(f"# scenario.neighbors auto takes all_pairs here (auto on gpu: all_pairs below {gpu} "
                          f"robots per world, grid from {gpu} on)\n")
     monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
-    assert big.neighbor_structure == "grid" and not neighbourhood(big, ControlConfig()).everyone
+    assert big.neighbor_structure == "grid" and not neighbourhood(big, ControlConfig.off()).everyone
     assert dump_yaml(run).endswith(f"# scenario.neighbors auto takes grid here (auto on cpu: all_pairs below {cpu} "
                                    f"robots per world, grid from {cpu} on)\n")
     assert "# scenario.neighbors" not in dump_yaml(run.replace(**{"scenario.neighbors": "grid"}))

@@ -15,7 +15,7 @@ import yaml
 from commq_mjx import agents, layout
 from commq_mjx.agents.base import EnvSpec, Observation
 from commq_mjx.agents.scripted import goal_seeking
-from commq_mjx.config import RunConfig, ScenarioConfig, load_file, resolve
+from commq_mjx.config import ControlConfig, RunConfig, ScenarioConfig, load_file, resolve
 from commq_mjx.env import CommqNavEnv
 from eval.evaluate import EvalArgs, evaluate
 from tests.conftest import ROOT, train_tiny
@@ -59,7 +59,7 @@ def test_time_limit_rule_by_hand_on_the_crossing():
 def test_the_env_truncates_at_the_derived_limit():
     cfg = ScenarioConfig(name="formation", num_robots=2, num_communities=2, arena_size=20.0, region_half_size=2.0,
                          time_limit_factor=0.1)  # ceil(0.1 * 16.52 / 0.1) = 17 decisions
-    env = CommqNavEnv(cfg)
+    env = CommqNavEnv(cfg, control=ControlConfig.off())
     assert env.episode_steps == 17
     step = jax.jit(env.step)
     s = env.reset(jax.random.PRNGKey(0))

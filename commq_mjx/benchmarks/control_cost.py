@@ -27,10 +27,10 @@ class ControlBench:
 
 
 CONTROL_VARIANTS = {
-    "none": ControlConfig(),
-    "safety filter": ControlConfig(safety_filter=True),
-    "formation term": ControlConfig(formation_blend=0.5),
-    "filter + formation": ControlConfig(safety_filter=True, formation_blend=0.5),
+    "none": ControlConfig.off(),
+    "safety filter": ControlConfig.off(safety_filter=True),
+    "formation term": ControlConfig.off(formation_blend=0.5),
+    "filter + formation": ControlConfig.off(safety_filter=True, formation_blend=0.5),
 }
 
 

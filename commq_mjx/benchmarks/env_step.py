@@ -198,7 +198,7 @@ def run_env(args, rows: list[dict] | None = None) -> list[dict]:
         rows.extend(_run_env_interleaved(args))
     for robots, layout, contact, filt, pairs in ([] if args.interleave else _env_settings(args)):
         cfg = _scenario(robots, contact_mode=contact, mjx_layout=layout, neighbors=pairs)
-        env = env_from_run(RunConfig(), cfg, control=ControlConfig(safety_filter=filt == "on"))
+        env = env_from_run(RunConfig(), cfg, control=ControlConfig.off(safety_filter=filt == "on"))
         for b in env_batches(args, robots):
             jobs = [(f"env.step (consume {c})", lambda e, bb, c=c: bench_env_step(e, bb, args.steps, args.repeats, c))
                     for c in args.consume]
@@ -281,7 +281,7 @@ def _run_env_interleaved(args) -> list[dict]:
     jobs = []
     for robots, layout, contact, filt, pairs in _env_settings(args):
         env = env_from_run(RunConfig(), _scenario(robots, contact_mode=contact, mjx_layout=layout, neighbors=pairs),
-                           control=ControlConfig(safety_filter=filt == "on"))
+                           control=ControlConfig.off(safety_filter=filt == "on"))
         for b in env_batches(args, robots):
             for c in args.consume:
                 jobs.append(({"what": f"env.step (consume {c})", "layout": layout, "contact_mode": contact,

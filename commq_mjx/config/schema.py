@@ -46,7 +46,7 @@ from commq_mjx.config.world import (
     ScenarioConfig,
     ScenarioName,  # noqa: F401 (read as schema.ScenarioName)
 )
-from commq_mjx.experiments import FULL_CONTROL
+from commq_mjx.experiments import FULL_CONTROL  # noqa: F401 (config.FULL_CONTROL: what ControlConfig() is)
 from commq_mjx.geometry import Obstacle
 
 State = Literal["community", "independent"]
@@ -197,10 +197,10 @@ class RunConfig(Part):
 
     scenario: ScenarioConfig = dataclasses.field(default_factory=ScenarioConfig)
     community: CommunityConfig = dataclasses.field(default_factory=CommunityConfig)
-    control: ControlConfig = dataclasses.field(default_factory=lambda: ControlConfig(**FULL_CONTROL))
-    """The control layer; a run has the full one by default (formation term, safety filter with
-    community priority, exchange: the paper's method is the learner with it), a bare
-    ControlConfig() none."""
+    control: ControlConfig = dataclasses.field(default_factory=ControlConfig)
+    """The control layer; a run has the full one by default, ControlConfig's own defaults
+    (formation term, safety filter with community priority, exchange: the paper's method is the
+    learner with it); `ControlConfig.off()` is none."""
     discretizer: DiscretizerConfig = dataclasses.field(default_factory=DiscretizerConfig)
     learner: LearnerConfig = dataclasses.field(default_factory=LearnerConfig)
     loop: LoopConfig = dataclasses.field(default_factory=LoopConfig)

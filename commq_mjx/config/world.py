@@ -332,9 +332,11 @@ class CommunityConfig(Part):
 @dataclasses.dataclass(frozen=True)
 class ControlConfig(Part):
     """Motion control and coordination (paper section 5): the formation-keeping term, the safety
-    filter and the exchange of community aggregates, each switched on and off here."""
+    filter and the exchange of community aggregates, each switched on and off here. The defaults
+    are the full layer a run trains with (`RunConfig().control`); `ControlConfig.off()` is the
+    learner alone."""
 
-    formation_blend: Annotated[float, short("--formation-blend")] = 0.0
+    formation_blend: Annotated[float, short("--formation-blend")] = 0.1
     """beta in [0, 1]: command = (1 - beta) * learned + beta * formation-keeping term; 0 = off."""
     formation_gain: float = 0.5
     """1/s: gain of the formation term on the error between a robot's projected point and its place."""
@@ -345,7 +347,7 @@ class ControlConfig(Part):
     repulsion_range (0 = none), so that keeping formation never drives two members together."""
     repulsion_range: float = 1.0
     """Metres (surface gap) within which the formation term repels community members."""
-    safety_filter: Annotated[bool, short("--safety-filter")] = False
+    safety_filter: Annotated[bool, short("--safety-filter")] = True
     """Discrete-time barrier filter on robot pairs, obstacles and walls (see `control.safety_filter`)."""
     safety_margin: float = 0.1
     """Metres the filter keeps between robot discs (and between a disc and an obstacle or wall)."""
@@ -378,6 +380,12 @@ class ControlConfig(Part):
     at 2 rad/s per rad (`control.goal_frame_command`). The speed levels are the same."""
     exchange: Annotated[bool, short("--exchange")] = True
     """Communities exchange aggregates over bridges; False: no community ever hears of another."""
+
+    @classmethod
+    def off(cls, **fields) -> "ControlConfig":
+        """The learner alone: no formation term, no safety filter (the exchange of aggregates
+        stays, as it only informs); `fields` on top."""
+        return cls(**{"formation_blend": 0.0, "safety_filter": False, **fields})
 
     def _check(self):
         unit(self, ("formation_blend",))
