@@ -27,16 +27,16 @@ class ControlBench:
 
 
 CONTROL_VARIANTS = {
-    "none": ControlConfig(),
-    "safety filter": ControlConfig(safety_filter=True),
-    "formation term": ControlConfig(formation_blend=0.5),
-    "filter + formation": ControlConfig(safety_filter=True, formation_blend=0.5),
+    "none": ControlConfig.off(),
+    "safety filter": ControlConfig.off(safety_filter=True),
+    "formation term": ControlConfig.off(formation_blend=0.5),
+    "filter + formation": ControlConfig.off(safety_filter=True, formation_blend=0.5),
 }
 
 
-def run_control(args) -> list[dict]:
+def run_control(args, rows: list[dict] | None = None) -> list[dict]:
     """Env step cost of each coordination mechanism (section 5), per robot count."""
-    rows = []
+    rows = [] if rows is None else rows  # the caller's list: the rows finished so far survive an interrupt
     for n in args.robots:
         for b in args.batch:
             base = None
