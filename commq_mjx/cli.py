@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import errno
 import inspect
 import os
 import sys
@@ -18,7 +17,6 @@ import typing
 import warnings
 from typing import Any, Callable, TypeVar
 
-import jax
 import tyro
 from tyro import _errors as tyro_errors  # tyro has no public parse-error event: this private hook, pinned in pyproject
 from tyro.constructors import ConstructorRegistry, StructTypeInfo
@@ -385,63 +383,11 @@ def apply_agent_alias(run, agent: str | None, argv: list[str]):
     return run.replace(**{"learner.name": name, "learner.state": state})
 
 
-CACHE_ENV = "COMMQ_COMPILE_CACHE"  # a folder, or "off"
-
-
-def compilation_cache_dir() -> str | None:
-    """Where the commands keep JAX's persistent compilation cache: $COMMQ_COMPILE_CACHE, else
-    $JAX_COMPILATION_CACHE_DIR, else ~/.cache/commq_mjx/jax; None when $COMMQ_COMPILE_CACHE=off."""
-    mine = os.environ.get(CACHE_ENV)
-    if mine is not None and mine.lower() in ("off", "0", "none", ""):
-        return None
-    return mine or os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.path.join(
-        os.path.expanduser("~"), ".cache", "commq_mjx", "jax")
-
-
-def enable_compilation_cache() -> str | None:
-    """Turns JAX's persistent compilation cache on (a second run of the same shapes loads its
-    programs instead of compiling them: the training chunk alone takes 20-45 s to compile). A
-    folder that cannot be written turns it off, said once in one line: JAX would warn at every
-    program instead (and call a failed write a failed read)."""
-    path = compilation_cache_dir()
-    if path is None:
-        return None
-    why = _unwritable(path)
-    if why is not None:
-        jax.config.update("jax_compilation_cache_dir", None)  # also where it came from JAX's own variable
-        if not _CACHE_REPORTED:
-            _CACHE_REPORTED.append(path)
-            mine = os.environ.get(CACHE_ENV)
-            where = (f"{CACHE_ENV}={path}" if mine else f"JAX_COMPILATION_CACHE_DIR={path}"
-                     if os.environ.get("JAX_COMPILATION_CACHE_DIR") else f"the default folder {path}")
-            print(f"compile cache off: {where} is not writable ({why}); set {'it' if mine else CACHE_ENV} to a "
-                  f"writable folder or 'off'", file=sys.stderr)
-        return None
-    jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)  # small programs too: start-up is many of them
-    return path
-
-
-_CACHE_REPORTED: list[str] = []
-
-
-def _unwritable(path: str) -> str | None:
-    """Why the folder `path` could not be made or written in; None if it can. Nothing is made
-    here (JAX makes the folder at its first compilation), so a command refused for bad input
-    or asked for --help touches no disk."""
-    p = os.path.abspath(path)
-    if os.path.exists(p) and not os.path.isdir(p):
-        return "it is a file"
-    while not os.path.exists(p):  # the nearest folder that exists is where it would be made
-        p = os.path.dirname(p)
-    if not os.path.isdir(p):
-        return os.strerror(errno.ENOTDIR)
-    if os.statvfs(p).f_flag & os.ST_RDONLY:
-        return os.strerror(errno.EROFS)
-    if not os.access(p, os.W_OK | os.X_OK):
-        return os.strerror(errno.EACCES)
-    return None
-
+from commq_mjx.compile_cache import (  # noqa: E402, F401  (cli.*: the commands turn it on at start)
+    CACHE_ENV,
+    compilation_cache_dir,
+    enable_compilation_cache,
+)
 
 # Interrupts are kept with their tracebacks: when Ctrl-C came while XLA compiled, freeing the
 # frames it unwound can crash in XLA's destructors (a segfault once the line is printed).

@@ -324,7 +324,7 @@ def test_an_unwritable_compile_cache_is_turned_off_in_one_line(tmp_path, monkeyp
         for var, value, named in (("JAX_COMPILATION_CACHE_DIR", bad, f"JAX_COMPILATION_CACHE_DIR={bad}"),
                                   ("HOME", str(tmp_path / "a_file"),
                                    f"the default folder {tmp_path / 'a_file' / '.cache' / 'commq_mjx' / 'jax'}")):
-            monkeypatch.setattr(cli, "_CACHE_REPORTED", [])
+            monkeypatch.setattr(compile_cache, "_CACHE_REPORTED", [])
             monkeypatch.delenv("COMMQ_COMPILE_CACHE", raising=False)
             monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
             monkeypatch.setenv(var, value)
