@@ -130,6 +130,8 @@ def observation_size(community: bool) -> int:
 
 def digit_sizes(cfg: DiscretizerConfig, community: bool, held: bool = False) -> tuple[int, ...]:
     """Sizes of the state's digits (see `discretize`); `held` adds the filter digit."""
+    if cfg.scheme == "motion":
+        return _motion_sizes(cfg, community, held)
     goal = (cfg.goal_sectors, len(cfg.goal_dist_edges) + 1)
     if cfg.scheme == "basic":
         return goal + (4,) + ((5, 3) if community else ())
@@ -170,7 +172,10 @@ def discretize(p: Percepts, cfg: DiscretizerConfig, community: bool, held: bool 
     'basic', then: hazard side (0 clear, 1 ahead-left, 2 ahead-right, 3 behind); community state:
       formation place (0 at it, else sector 1 ahead, 2 left, 3 behind, 4 right) x other community
       (0 none near, 1 on the left, 2 on the right).
+    'motion': see `_motion_state`.
     """
+    if cfg.scheme == "motion":
+        return _motion_state(p, cfg, community, held)
     bearing = jnp.arctan2(p.goal_ego[:, 1], p.goal_ego[:, 0])
     width = 2 * jnp.pi / cfg.goal_sectors
     sector = jnp.mod(jnp.round(bearing / width), cfg.goal_sectors).astype(jnp.int32)
@@ -208,3 +213,68 @@ def discretize(p: Percepts, cfg: DiscretizerConfig, community: bool, held: bool 
     for d, size in zip(digits, digit_sizes(cfg, community, held)):
         idx = idx * size + d.astype(jnp.int32)
     return jnp.clip(idx, 0, num_states(cfg, community, held) - 1)
+
+
+# ---------------------------------------------------------------------------- the 'motion' scheme
+# Distilling a policy that solves the task into 'danger' showed the robot's own motion, the
+# nearest robot's bearing and the communities' velocities separate its actions inside one state
+# (docs/TABULAR.md); 'motion' adds them in Formula 1's shape [x_i, x̄_c].
+
+MOTION_TURNS = 3  # right, straight, left
+MOTION_COMMUNITY = 6
+
+
+def _motion_sizes(cfg: DiscretizerConfig, community: bool, held: bool) -> tuple[int, ...]:
+    speed = len(cfg.speed_edges) + 1 + (1 if held else 0)
+    hazard = 1 + 3 * 2 + cfg.robot_sectors * 2
+    return ((cfg.goal_sectors, len(cfg.goal_dist_edges) + 1, speed, MOTION_TURNS, hazard)
+            + ((MOTION_COMMUNITY,) if community else ()))
+
+
+def _motion_state(p: Percepts, cfg: DiscretizerConfig, community: bool, held: bool) -> jax.Array:
+    """'motion' state index (N,), digits most significant first:
+
+    goal bearing sector and distance bin (as 'danger');
+    speed: own speed binned at `speed_edges`; with the filter on, one more value for "the filter
+      changed my command" (the speed is then the filter's, not the robot's choice);
+    turn: 0 right (turn rate < -`turn_edge`), 1 straight, 2 left;
+    hazard (1 + 6 + 2 x robot_sectors values): 0 clear (nothing within `hazard_gap`); 1-6 an
+      obstacle or wall: side (ahead-left, ahead-right, behind) x grade (close, near); from 7 a
+      robot: its bearing sector x grade;
+    community (community state only): 0 at my place and the community moves along my heading
+      (its mean velocity's component > `community_speed`); 1 at my place, it does not; 2 my place
+      is ahead; 3 beside or behind; 4 another community is near (as 'danger') or the nearest
+      robot hazard is of another community, and it closes in (relative speed along the line >
+      `closing_speed`); 5 the same, not closing in.
+    """
+    bearing = jnp.arctan2(p.goal_ego[:, 1], p.goal_ego[:, 0])
+    sector = jnp.mod(jnp.round(bearing / (2 * jnp.pi / cfg.goal_sectors)), cfg.goal_sectors).astype(jnp.int32)
+    dbin = jnp.searchsorted(jnp.asarray(cfg.goal_dist_edges), jnp.linalg.norm(p.goal_ego, axis=-1))
+    speed = jnp.searchsorted(jnp.asarray(cfg.speed_edges), p.speed, side="right")
+    if held:
+        speed = jnp.where(p.held, len(cfg.speed_edges) + 1, speed)
+    turn = jnp.where(p.turn_rate < -cfg.turn_edge, 0, jnp.where(p.turn_rate > cfg.turn_edge, 2, 1))
+    use_robot = p.robot_gap < p.obstacle_gap
+    hz_gap = jnp.minimum(p.robot_gap, p.obstacle_gap)
+    hazardous = hz_gap < cfg.hazard_gap
+    grade = (hz_gap >= cfg.close_gap).astype(jnp.int32)
+    rb = jnp.mod(jnp.arctan2(p.robot_ego[:, 1], p.robot_ego[:, 0]), 2 * jnp.pi)
+    rsec = jnp.minimum(jnp.floor(rb / (2 * jnp.pi / cfg.robot_sectors)).astype(jnp.int32), cfg.robot_sectors - 1)
+    hazard = jnp.where(use_robot, 7 + rsec * 2 + grade, 1 + _side(p.obstacle_ego) * 2 + grade)
+    digits = [sector, dbin, speed, turn, jnp.where(hazardous, hazard, 0)]
+    if community:
+        od = jnp.linalg.norm(p.other_ego, axis=-1)
+        other_near = p.other_known & (od < p.other_radius + cfg.alert_margin)
+        other_closing = -jnp.sum(p.other_ego * p.other_vel_ego, -1) / jnp.maximum(od, 1e-6) > cfg.closing_speed
+        other_hazard = hazardous & use_robot & ~p.robot_same
+        approach = (other_near & other_closing) | (other_hazard & (p.robot_closing > cfg.closing_speed))
+        at_place = jnp.linalg.norm(p.place_ego, axis=-1) < cfg.place_tolerance
+        moving = p.community_vel_ego[:, 0] > cfg.community_speed
+        cue = jnp.where(at_place, jnp.where(moving, 0, 1),
+                        jnp.where(p.place_ego[:, 0] > 0.5 * cfg.place_tolerance, 2, 3))
+        digits.append(jnp.where(other_near | other_hazard, jnp.where(approach, 4, 5), cue))
+    sizes = _motion_sizes(cfg, community, held)
+    idx = jnp.zeros_like(sector)
+    for d, size in zip(digits, sizes):
+        idx = idx * size + jnp.clip(d.astype(jnp.int32), 0, size - 1)
+    return idx

@@ -22,6 +22,7 @@ import tyro
 
 from commq_mjx import cli, distill, evaluation
 from commq_mjx.checkpoint import CheckpointError, RunCheckpoints, write_text_atomic
+from commq_mjx.config.world import Scheme
 from commq_mjx.runs import RunError, stored_run
 
 
@@ -39,8 +40,11 @@ class DistillArgs:
     """Greedy episodes per seed on which the network and its table are compared."""
     eval_seed: int = 12345
     """Seed of the comparison's layouts."""
+    scheme: Optional[Scheme] = None
+    """The table's discretizer scheme (`--discretizer.scheme` of a run); default the run's own,
+    so that one deep run bounds every state design."""
     out: Optional[str] = None
-    """Output folder; default RUN_DIR/distill."""
+    """Output folder; default RUN_DIR/distill (RUN_DIR/distill-SCHEME with --scheme)."""
 
     def check(self) -> None:
         for name in ("episodes", "eval_episodes"):
@@ -54,6 +58,8 @@ def run_distill(args: DistillArgs) -> dict:
 
     args.check()
     trained, _ = stored_run(args.run_dir)
+    if args.scheme is not None:
+        trained = trained.replace(**{"discretizer.scheme": args.scheme})
     if trained.learner.name not in ("pqn", "dqn"):
         raise ValueError(f"run_dir={args.run_dir!r} is invalid: allowed a run of a deep Q-learner (pqn, dqn); "
                          f"this one's learner is {trained.learner.name!r}")
@@ -77,14 +83,15 @@ def run_distill(args: DistillArgs) -> dict:
     mean = lambda rows, k: float(np.mean([r[k] for r in rows if r[k] is not None])) if rows else None
     result = {"run_dir": args.run_dir, "learner": trained.learner.agent, "checkpoint_step": meta["step"],
               "num_robots": trained.scenario.num_robots, "num_communities": trained.scenario.num_communities,
-              "lam": trained.community.lam, "num_states": env.num_states, "num_actions": env.num_actions,
+              "lam": trained.community.lam, "scheme": trained.discretizer.scheme,
+              "num_states": env.num_states, "num_actions": env.num_actions,
               "episodes": args.episodes, "seed": args.seed, "eval_episodes": args.eval_episodes,
               "eval_seed": args.eval_seed, "device": str(jax.devices()[0]),
               "network": {k: mean(deep, k) for k in keys}, "table": {k: mean(table, k) for k in keys},
               "per_seed": [{"network": {k: a[k] for k in keys}, "table": {k: b[k] for k in keys}}
                            for a, b in zip(deep, table)],
               "aliasing": d.aliasing, "separating_features": d.separating}
-    out = args.out or os.path.join(args.run_dir, "distill")
+    out = args.out or os.path.join(args.run_dir, "distill" if args.scheme is None else f"distill-{args.scheme}")
     os.makedirs(out, exist_ok=True)
     write_text_atomic(os.path.join(out, "distill.json"), json.dumps(result, indent=1, default=str) + "\n")
     np.save(os.path.join(out, "table.npy"), d.table)

@@ -47,7 +47,7 @@ NeighborMode = Literal["auto", "all_pairs", "grid"]
 LabelSource = Literal["assigned", "detected"]
 FormationReward = Literal["shaping", "penalty"]
 ActionFrame = Literal["robot", "goal"]
-Scheme = Literal["danger", "basic"]
+Scheme = Literal["danger", "basic", "motion"]
 SCENARIOS = get_args(ScenarioName)
 FORMATION_SHAPES = get_args(FormationShape)
 GOAL_ASSIGNMENTS = get_args(GoalAssignment)
@@ -407,7 +407,10 @@ class DiscretizerConfig(Part):
     nearest robot or obstacle and says whether that robot is closing in, whether the safety
     filter is holding the robot back, and (community state) one compact community cue.
     'basic': the earlier state (goal bearing and distance, hazard side; formation-place sector
-    and other-community side), kept for ablations."""
+    and other-community side), kept for ablations.
+    'motion': danger's goal, hazard grade and filter, plus the robot's own speed and turn-rate
+    levels, the nearest robot's bearing in `robot_sectors` sectors, and a community digit that
+    says whether the community moves along my heading and whether another one closes in."""
     goal_sectors: int = 8
     """Sectors of the goal bearing, centred on straight ahead."""
     goal_dist_edges: tuple[float, ...] = (1.0, 3.0, 10.0)
@@ -422,9 +425,21 @@ class DiscretizerConfig(Part):
     """Metres: a robot nearer its formation place than this is at its place."""
     alert_margin: float = 3.0
     """Metres beyond another community's radius within which that community is reported."""
+    speed_edges: tuple[float, ...] = (0.25, 0.75)
+    """motion: m/s at which the own-speed digit changes (ascending; the defaults split the
+    action set's speed levels 0, 0.5 and 1 of max_speed 1)."""
+    turn_edge: float = 0.25
+    """motion: rad/s beyond which the robot counts as turning right or left."""
+    robot_sectors: int = 6
+    """motion: equal sectors of the nearest robot hazard's bearing, counter-clockwise from
+    straight ahead (so the first is ahead-left and the last ahead-right)."""
+    community_speed: float = 0.25
+    """motion: m/s of the community's mean velocity along my heading at which it counts as moving
+    with me."""
 
     def _normalize(self):
         object.__setattr__(self, "goal_dist_edges", tuple(self.goal_dist_edges))
+        object.__setattr__(self, "speed_edges", tuple(self.speed_edges))
 
     def _check(self):
         one_of(self, "scheme", SCHEMES)
@@ -432,5 +447,10 @@ class DiscretizerConfig(Part):
         e = self.goal_dist_edges
         require(len(e) >= 1 and all(is_number(x) and x > 0 for x in e) and list(e) == sorted(set(e)),
                 "goal_dist_edges", e, "one or more ascending positive distances")
-        positive(self, ("hazard_gap", "close_gap", "closing_speed", "place_tolerance", "alert_margin"))
+        positive(self, ("hazard_gap", "close_gap", "closing_speed", "place_tolerance", "alert_margin", "turn_edge",
+                        "community_speed"))
+        e = self.speed_edges
+        require(len(e) >= 1 and all(is_number(x) and x > 0 for x in e) and list(e) == sorted(set(e)),
+                "speed_edges", e, "one or more ascending positive speeds")
+        counts(self, ("robot_sectors",), low=2)
         require(self.close_gap < self.hazard_gap, "close_gap", self.close_gap, f"< hazard_gap={self.hazard_gap}")
