@@ -225,9 +225,15 @@ MOTION_COMMUNITY = 6
 
 
 def _motion_sizes(cfg: DiscretizerConfig, community: bool, held: bool) -> tuple[int, ...]:
+    return tuple(n for n in _motion_all_sizes(cfg, community, held) if n > 1)
+
+
+def _motion_all_sizes(cfg: DiscretizerConfig, community: bool, held: bool) -> tuple[int, ...]:
+    """Every digit's size, 1 for one switched off (`_motion_sizes` leaves those out)."""
     speed = len(cfg.speed_edges) + 1 + (1 if held else 0)
+    turn = 1 if cfg.turn_edge is None else MOTION_TURNS
     hazard = 1 + 3 * 2 + cfg.robot_sectors * 2
-    return ((cfg.goal_sectors, len(cfg.goal_dist_edges) + 1, speed, MOTION_TURNS, hazard)
+    return ((cfg.goal_sectors, len(cfg.goal_dist_edges) + 1, speed, turn, hazard)
             + ((MOTION_COMMUNITY,) if community else ()))
 
 
@@ -235,9 +241,10 @@ def _motion_state(p: Percepts, cfg: DiscretizerConfig, community: bool, held: bo
     """'motion' state index (N,), digits most significant first:
 
     goal bearing sector and distance bin (as 'danger');
-    speed: own speed binned at `speed_edges`; with the filter on, one more value for "the filter
-      changed my command" (the speed is then the filter's, not the robot's choice);
-    turn: 0 right (turn rate < -`turn_edge`), 1 straight, 2 left;
+    speed: own speed binned at `speed_edges` (none: one value); with the filter on, one more
+      value for "the filter changed my command" (the speed is then the filter's, not the robot's
+      choice); left out when it has one value;
+    turn (only with `turn_edge`): 0 right (turn rate < -`turn_edge`), 1 straight, 2 left;
     hazard (1 + 6 + 2 x robot_sectors values): 0 clear (nothing within `hazard_gap`); 1-6 an
       obstacle or wall: side (ahead-left, ahead-right, behind) x grade (close, near); from 7 a
       robot: its bearing sector x grade;
@@ -253,7 +260,8 @@ def _motion_state(p: Percepts, cfg: DiscretizerConfig, community: bool, held: bo
     speed = jnp.searchsorted(jnp.asarray(cfg.speed_edges), p.speed, side="right")
     if held:
         speed = jnp.where(p.held, len(cfg.speed_edges) + 1, speed)
-    turn = jnp.where(p.turn_rate < -cfg.turn_edge, 0, jnp.where(p.turn_rate > cfg.turn_edge, 2, 1))
+    edge = 0.0 if cfg.turn_edge is None else cfg.turn_edge
+    turn = jnp.where(p.turn_rate < -edge, 0, jnp.where(p.turn_rate > edge, 2, 1))
     use_robot = p.robot_gap < p.obstacle_gap
     hz_gap = jnp.minimum(p.robot_gap, p.obstacle_gap)
     hazardous = hz_gap < cfg.hazard_gap
@@ -273,8 +281,8 @@ def _motion_state(p: Percepts, cfg: DiscretizerConfig, community: bool, held: bo
         cue = jnp.where(at_place, jnp.where(moving, 0, 1),
                         jnp.where(p.place_ego[:, 0] > 0.5 * cfg.place_tolerance, 2, 3))
         digits.append(jnp.where(other_near | other_hazard, jnp.where(approach, 4, 5), cue))
-    sizes = _motion_sizes(cfg, community, held)
     idx = jnp.zeros_like(sector)
-    for d, size in zip(digits, sizes):
-        idx = idx * size + jnp.clip(d.astype(jnp.int32), 0, size - 1)
+    for d, size in zip(digits, _motion_all_sizes(cfg, community, held)):
+        if size > 1:
+            idx = idx * size + jnp.clip(d.astype(jnp.int32), 0, size - 1)
     return idx

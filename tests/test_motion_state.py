@@ -101,7 +101,18 @@ def test_community_digit():
         == [0, 1, 2, 3, 4, 5]
 
 
-@pytest.mark.parametrize("field,value", [("speed_edges", (0.75, 0.25)), ("speed_edges", ()), ("turn_edge", 0.0),
+def test_own_motion_digits_switch_off():
+    """No speed edges and no turn edge leave out the turn digit, and the speed digit unless the
+    filter's value needs it; the index still covers exactly num_states."""
+    cfg = dataclasses.replace(MOTION, speed_edges=(), turn_edge=None)
+    assert features.digit_sizes(cfg, True, True) == (8, 4, 2, 19, 6)
+    assert features.digit_sizes(cfg, False, False) == (8, 4, 19)
+    p = percepts(4, speed=[0.0, 1.0, 1.0, 1.0], turn_rate=[0.0, 0.0, 1.0, 1.0], held=[False, False, False, True])
+    idx = np.asarray(features.discretize(p, cfg, True, True)).tolist()
+    assert idx[0] == idx[1] == idx[2] != idx[3] and max(idx) < features.num_states(cfg, True, True)
+
+
+@pytest.mark.parametrize("field,value", [("speed_edges", (0.75, 0.25)), ("speed_edges", (-1.0,)), ("turn_edge", 0.0),
                                          ("robot_sectors", 1), ("community_speed", -1.0)])
 def test_bad_values_name_their_field(field, value):
     with pytest.raises(ValueError) as e:

@@ -426,10 +426,10 @@ class DiscretizerConfig(Part):
     alert_margin: float = 3.0
     """Metres beyond another community's radius within which that community is reported."""
     speed_edges: tuple[float, ...] = (0.25, 0.75)
-    """motion: m/s at which the own-speed digit changes (ascending; the defaults split the
-    action set's speed levels 0, 0.5 and 1 of max_speed 1)."""
-    turn_edge: float = 0.25
-    """motion: rad/s beyond which the robot counts as turning right or left."""
+    """motion: m/s at which the own-speed digit changes (ascending; (0.25, 0.75) splits the
+    action set's speed levels 0, 0.5 and 1 of max_speed 1; none: no speed levels)."""
+    turn_edge: Optional[float] = 0.25
+    """motion: rad/s beyond which the robot counts as turning right or left; None: no turn digit."""
     robot_sectors: int = 6
     """motion: equal sectors of the nearest robot hazard's bearing, counter-clockwise from
     straight ahead (so the first is ahead-left and the last ahead-right)."""
@@ -447,10 +447,12 @@ class DiscretizerConfig(Part):
         e = self.goal_dist_edges
         require(len(e) >= 1 and all(is_number(x) and x > 0 for x in e) and list(e) == sorted(set(e)),
                 "goal_dist_edges", e, "one or more ascending positive distances")
-        positive(self, ("hazard_gap", "close_gap", "closing_speed", "place_tolerance", "alert_margin", "turn_edge",
+        positive(self, ("hazard_gap", "close_gap", "closing_speed", "place_tolerance", "alert_margin",
                         "community_speed"))
+        if self.turn_edge is not None:
+            positive(self, ("turn_edge",))
         e = self.speed_edges
-        require(len(e) >= 1 and all(is_number(x) and x > 0 for x in e) and list(e) == sorted(set(e)),
-                "speed_edges", e, "one or more ascending positive speeds")
+        require(all(is_number(x) and x > 0 for x in e) and list(e) == sorted(set(e)),
+                "speed_edges", e, "ascending positive speeds")
         counts(self, ("robot_sectors",), low=2)
         require(self.close_gap < self.hazard_gap, "close_gap", self.close_gap, f"< hazard_gap={self.hazard_gap}")
