@@ -19,9 +19,11 @@ from typing import Annotated, Optional
 import jax
 import numpy as np
 import tyro
+import yaml
 
 from commq_mjx import cli, distill, evaluation
 from commq_mjx.checkpoint import CheckpointError, RunCheckpoints, write_text_atomic
+from commq_mjx.checks import check_part
 from commq_mjx.config.world import Scheme
 from commq_mjx.runs import RunError, stored_run
 
@@ -43,6 +45,9 @@ class DistillArgs:
     scheme: Optional[Scheme] = None
     """The table's discretizer scheme (`--discretizer.scheme` of a run); default the run's own,
     so that one deep run bounds every state design."""
+    set: tuple[str, ...] = ()
+    """Discretizer fields of the table's state, each FIELD=VALUE in YAML (e.g. turn_edge=null
+    'speed_edges=[]'), applied after --scheme."""
     out: Optional[str] = None
     """Output folder; default RUN_DIR/distill (RUN_DIR/distill-SCHEME with --scheme)."""
 
@@ -60,6 +65,12 @@ def run_distill(args: DistillArgs) -> dict:
     trained, _ = stored_run(args.run_dir)
     if args.scheme is not None:
         trained = trained.replace(**{"discretizer.scheme": args.scheme})
+    for item in args.set:
+        field, sep, value = item.partition("=")
+        if not sep or not field:
+            raise ValueError(f"set={item!r} is invalid: allowed FIELD=VALUE (a discretizer field)")
+        trained = trained.replace(**{f"discretizer.{field}": yaml.safe_load(value)})
+    check_part(trained.discretizer, "discretizer")
     if trained.learner.name not in ("pqn", "dqn"):
         raise ValueError(f"run_dir={args.run_dir!r} is invalid: allowed a run of a deep Q-learner (pqn, dqn); "
                          f"this one's learner is {trained.learner.name!r}")

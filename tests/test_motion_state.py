@@ -118,3 +118,13 @@ def test_bad_values_name_their_field(field, value):
     with pytest.raises(ValueError) as e:
         dataclasses.replace(MOTION, **{field: value})
     assert str(e.value).startswith(f"{field}=")
+
+
+@pytest.mark.parametrize("item,message", [("turn_edge", "set='turn_edge' is invalid"),
+                                          ("turn_edge=-1", "discretizer.turn_edge=-1.0 is invalid")])
+def test_distill_set_names_the_bad_field(item, message):
+    from eval.distill import DistillArgs, run_distill
+
+    with pytest.raises(ValueError) as e:
+        run_distill(DistillArgs(run_dir="tests/data/run-v0.2", scheme="motion", set=(item,)))
+    assert str(e.value).startswith(message)
