@@ -20,3 +20,8 @@ JAX_PLATFORMS=cpu python -m eval.compare $common --runs-dir runs/tab36-motion --
   --out runs/tab36/report-motion
 JAX_PLATFORMS=cpu python -m eval.compare $common --runs-dir runs/tab36-bearing --discretizer.scheme motion \
   --discretizer.speed-edges --discretizer.turn-edge None --out runs/tab36/report-bearing
+# Formula 3 community system on motion (formula3-motion.*); danger's seeds 0 and 1 are in
+# docs/results/cpu-n20-k3-lam0.3-tabular (community-system, same budget):
+JAX_PLATFORMS=cpu python -m eval.compare --settings 20,3,0.3 --num-seeds 2 --num-worlds 64 --steps 4000 --episodes 16 \
+  --eval-every 500 --loop.eval-episodes 8 --checkpoint-every 4000 --runs-dir runs/tab36-motion --arms community-system \
+  --discretizer.scheme motion --out runs/tab36/report-f3-motion
