@@ -21,10 +21,12 @@ import sys
 import jax
 import jax.numpy as jnp
 import numpy as np
+import yaml
 
 from commq_mjx import evaluation, features
 from commq_mjx.agents.base import observation
 from commq_mjx.checkpoint import RunCheckpoints, write_text_atomic
+from commq_mjx.checks import check_part
 from commq_mjx.devices import to_host
 from commq_mjx.runs import stored_run
 
@@ -151,17 +153,27 @@ COMPARED = ("success_rate", "robot_arrival_rate", "formation_error", "collision_
 
 
 def distill_run(run_dir: str, episodes: int = 64, seed: int = 777, eval_episodes: int = 16, eval_seed: int = 12345,
-                out: str | None = None) -> dict:
+                out: str | None = None, scheme: str | None = None, fields: tuple[str, ...] = ()) -> dict:
     """A deep run's (PQN, DQN) greedy policy distilled from `episodes` episodes per seed on the
     layouts of `seed`, then the table and the network evaluated as fixed policies on
     `eval_episodes` episodes per seed of `eval_seed`, every seed of the run in one program;
-    distill.json and table.npy written in `out` (default RUN_DIR/distill)."""
+    distill.json and table.npy written in `out` (default RUN_DIR/distill, RUN_DIR/distill-SCHEME
+    with `scheme`). `scheme` and `fields` (FIELD=VALUE in YAML, applied after it) set the
+    table's discretizer, so that one deep run bounds every state design."""
     from commq_mjx import training  # brax, MuJoCo and MJX: seconds of import that --help need not wait for
 
     for name, v in (("episodes", episodes), ("eval_episodes", eval_episodes)):
         if not isinstance(v, int) or not 1 <= v <= 1_000_000:
             raise ValueError(f"{name}={v!r} is invalid: allowed an integer in [1, 1000000]")
     trained, _ = stored_run(run_dir)
+    if scheme is not None:
+        trained = trained.replace(**{"discretizer.scheme": scheme})
+    for item in fields:
+        field, sep, value = item.partition("=")
+        if not sep or not field:
+            raise ValueError(f"set={item!r} is invalid: allowed FIELD=VALUE (a discretizer field)")
+        trained = trained.replace(**{f"discretizer.{field}": yaml.safe_load(value)})
+    check_part(trained.discretizer, "discretizer")
     if trained.learner.name not in ("pqn", "dqn"):
         raise ValueError(f"run_dir={run_dir!r} is invalid: allowed a run of a deep Q-learner (pqn, dqn); "
                          f"this one's learner is {trained.learner.name!r}")
@@ -184,15 +196,16 @@ def distill_run(run_dir: str, episodes: int = 64, seed: int = 777, eval_episodes
     mean = lambda rows, k: float(np.mean([r[k] for r in rows if r[k] is not None])) if rows else None
     result = {"run_dir": run_dir, "learner": trained.learner.agent, "checkpoint_step": meta["step"],
               "num_robots": trained.scenario.num_robots, "num_communities": trained.scenario.num_communities,
-              "lam": trained.community.lam, "num_states": env.num_states, "num_actions": env.num_actions,
+              "lam": trained.community.lam, "scheme": trained.discretizer.scheme, "num_states": env.num_states,
+              "num_actions": env.num_actions,
               "episodes": episodes, "seed": seed, "eval_episodes": eval_episodes,
               "eval_seed": eval_seed, "device": str(jax.devices()[0]),
               "network": {k: mean(deep, k) for k in COMPARED}, "table": {k: mean(table, k) for k in COMPARED},
               "per_seed": [{"network": {k: a[k] for k in COMPARED}, "table": {k: b[k] for k in COMPARED}}
                            for a, b in zip(deep, table)],
               "aliasing": d.aliasing, "separating_features": d.separating}
-    out = out or os.path.join(run_dir, "distill")
+    out = out or os.path.join(run_dir, "distill" if scheme is None else f"distill-{scheme}")
     os.makedirs(out, exist_ok=True)
     write_text_atomic(os.path.join(out, "distill.json"), json.dumps(result, indent=1, default=str) + "\n")
     np.save(os.path.join(out, "table.npy"), d.table)
-    return result
+    return {**result, "wrote": os.path.join(out, "distill.json")}

@@ -10,7 +10,6 @@ RUN_DIR/distill/ (or --out).
 from __future__ import annotations
 
 import dataclasses
-import os
 import sys
 from typing import Annotated, Optional
 
@@ -18,6 +17,7 @@ import tyro
 
 from commq_mjx import cli
 from commq_mjx.checkpoint import CheckpointError
+from commq_mjx.config.world import Scheme
 from commq_mjx.distill import distill_run
 from commq_mjx.runs import RunError
 
@@ -36,13 +36,20 @@ class DistillArgs:
     """Greedy episodes per seed on which the network and its table are compared."""
     eval_seed: int = 12345
     """Seed of the comparison's layouts."""
+    scheme: Optional[Scheme] = None
+    """The table's discretizer scheme (`--discretizer.scheme` of a run); default the run's own,
+    so that one deep run bounds every state design."""
+    set: tuple[str, ...] = ()
+    """Discretizer fields of the table's state, each FIELD=VALUE in YAML (e.g. turn_edge=null
+    'speed_edges=[]'), applied after --scheme."""
     out: Optional[str] = None
-    """Output folder; default RUN_DIR/distill."""
+    """Output folder; default RUN_DIR/distill (RUN_DIR/distill-SCHEME with --scheme)."""
 
 
 def _main(argv) -> int:
     args = cli.parse(DistillArgs, list(sys.argv[1:] if argv is None else argv))
-    r = distill_run(args.run_dir, args.episodes, args.seed, args.eval_episodes, args.eval_seed, args.out)
+    r = distill_run(args.run_dir, args.episodes, args.seed, args.eval_episodes, args.eval_seed, args.out,
+                    args.scheme, args.set)
     a, states = r["aliasing"], r["num_states"]
     print("| policy | success | robot arrival | formation error (m) | collisions |\n|---|---|---|---|---|\n"
           + "\n".join(f"| {name} | {m['success_rate']:.3f} | {m['robot_arrival_rate']:.3f} | "
@@ -53,7 +60,7 @@ def _main(argv) -> int:
             f"per state agrees with {a['agreement']:.1%} of its decisions\nfeatures that separate its actions "
             "inside split states (between-action share of their variance): "
           + ", ".join(f"{f['feature']} {f['between_action_share']:.2f}" for f in r["separating_features"][:6])
-          + f"\nwrote {os.path.join(args.out or os.path.join(args.run_dir, 'distill'), 'distill.json')}")
+          + f"\nwrote {r['wrote']}")
     return 0
 
 
