@@ -25,7 +25,7 @@ import yaml
 from jax.interpreters import mlir
 
 from bench import bench
-from commq_mjx import _mjx, cli, config, devices, driver, runs, training
+from commq_mjx import _mjx, cli, compile_cache, config, devices, driver, runs, training
 from commq_mjx.checkpoint import FILE_LIST, RunCheckpoints
 from commq_mjx.config import INT32_MAX, MAX_ROBOTS, RunConfig, ScenarioConfig, dump_yaml, from_dict, resolve, validate
 from commq_mjx.env import CommqNavEnv
