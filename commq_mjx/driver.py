@@ -10,8 +10,6 @@ closing summary.json says per seed what the run reached. `train/` is its command
 
 from __future__ import annotations
 
-import json
-import math
 import os
 import shlex
 import sys
@@ -21,16 +19,16 @@ import jax
 import jax.numpy as jnp
 from tqdm import tqdm
 
-from commq_mjx import cli, devices, evaluation, interrupts, layout
+from commq_mjx import cli, devices, interrupts, layout
 from commq_mjx import metrics as M
 from commq_mjx.checkpoint import CheckpointError, DamagedCheckpoint, RunCheckpoints, write_text_atomic
 from commq_mjx.commands import suggest
 from commq_mjx.config import RESUMABLE, RunConfig, differing, dump_yaml, identity, resolve, validate
+from commq_mjx.run_logs import GreedyCurve, TensorBoard, finite, json_line, meta
 from commq_mjx.run_summary import read_summary, summary, summary_table, write_summary  # noqa: F401  (driver.*)
 from commq_mjx.runs import (
     CONFIG_FILE,
     CURVE_FILE,
-    FORMAT,
     METRICS_FILE,
     RunDir,
     RunError,
@@ -44,7 +42,6 @@ from commq_mjx.runs import (
     stored_run,
     trim_metrics,
 )
-from commq_mjx.version import code_version
 
 IMPORTED = time.perf_counter()  # "launch" in the start-up timings when the caller gives none
 # commq_mjx.training (brax, MuJoCo, MJX: 5-7 s of import on the 2-core CPU) and tensorboardX (1.2 s)
@@ -82,74 +79,9 @@ def learning_line(run: RunConfig, agent) -> str:
     return f"{how}; {every}"
 
 
-def _meta(run: RunConfig, env, agent, metrics: list[dict]) -> dict:
-    return {
-        "format": FORMAT, "code_version": code_version(), "agent": run.learner.agent, "run": identity(run),
-        "episode_steps": env.episode_steps,
-        "num_seeds": run.loop.num_seeds, "num_states": env.num_states, "num_actions": env.num_actions,
-        "observation_size": env.observation_size, "learner": agent.describe,
-        "devices": [str(d) for d in jax.devices()], "metrics": metrics,
-    }
-
-
-def _finite(v):
-    return None if isinstance(v, float) and not math.isfinite(v) else v
-
-
-def _json_line(row: dict) -> str:
-    return json.dumps({a: _finite(b) for a, b in row.items()}) + "\n"
-
-
-class _GreedyCurve:
-    """Greedy evaluations of every seed on the same held-out layouts, every `eval_every` steps,
-    before the first step and at the last: one row per (step, seed) in curve.jsonl."""
-
-    def __init__(self, env, agent, run: RunConfig, path: str, started: float, launched: float):
-        self.loop, self.path, self.env, self.started, self.launched = run.loop, path, env, started, launched
-        self.on = run.loop.eval_every > 0
-        if self.on:
-            self.rollout = evaluation.make_rollout(env, agent, run.loop.eval_episodes, trajectories=False)
-            self.key = jax.random.PRNGKey(run.loop.eval_layout_seed)
-
-    def due(self, steps: int) -> bool:
-        # the last step too: a run shorter than eval_every would end on the untrained policy's score
-        return self.on and (steps % self.loop.eval_every == 0 or steps >= self.loop.steps)
-
-    def __call__(self, agent_states, steps: int, seeds: list[int]) -> list[dict]:
-        _, traj, final = cli.call_interruptibly(self.rollout, agent_states, self.key)
-        now = time.perf_counter()
-        wall, since_launch = now - self.started, now - self.launched  # compilation included
-        rows = []
-        with open(self.path, "a") as f:
-            for seed, one in zip(seeds, evaluation.summarize_seeds(self.env, traj, final)):
-                row = {"train/env_steps": steps, "seed": seed, **{f"eval/{k}": one[k] for k in M.names("curve")},
-                       "time/wall_s": wall, "time/since_launch_s": since_launch}
-                f.write(_json_line(row))
-                rows.append(row)
-        return rows
-
-
-class _TensorBoard:
-    """One event file per seed under RUN_DIR/tb/ (tensorboardX), written at each chunk."""
-
-    def __init__(self, run_dir: str, seeds: list[int], on: bool):
-        self.writers = {}
-        if on:
-            from tensorboardX import SummaryWriter
-
-            for s in seeds:
-                self.writers[s] = SummaryWriter(os.path.join(run_dir, "tb", f"seed{s}"))
-
-    def write(self, seed: int, row: dict, step: int) -> None:
-        w = self.writers.get(seed)
-        if w is not None:
-            for k, v in row.items():
-                if isinstance(v, (int, float)) and k != "seed" and math.isfinite(v):
-                    w.add_scalar(k, v, step)
-
-    def close(self) -> None:
-        for w in self.writers.values():
-            w.close()
+# What the arms of one fused program may differ in (`stages.spec.Variant`): everything else of their
+# configs is the same, so they share one env, one learner and one compiled chunk.
+FUSED_FIELDS = ("learner.state",)
 
 
 def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overwrite: bool = False,
@@ -159,22 +91,42 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
     finished episodes. Every check runs before anything is written. Ctrl-C (or SIGTERM) raises
     `cli.Interrupted`, whose line says what was kept and how to continue. `launched`: the
     process's start (perf_counter), for the start-up timings printed."""
+    return train_arms([run], [out], resume=resume, overwrite=overwrite, progress=progress, tensorboard=tensorboard,
+                      launched=launched)[0]
+
+
+def train_arms(runs: list[RunConfig], outs: list[str | None], *, resume: bool = False, overwrite: bool = False,
+               progress: bool = True, tensorboard: bool = False, launched: float | None = None) -> list[list[dict]]:
+    """`train` for several arms in one program: arms x seeds on the leading axis, the arms'
+    differences (`FUSED_FIELDS`) carried as per-lane data, one compilation and one evaluation
+    program for all. Each arm writes its own run directory, exactly as it would alone (run.yaml,
+    logs, checkpoints of its seeds, summary.json), so evaluation, resume and merging read it as
+    any run; lane (arm, seed k) computes what seed k of the arm computes alone. Resuming resumes
+    every arm from the same step. Returns `train`'s result per arm."""
     started = time.perf_counter()
-    asked = validate(run, jax.device_count(), devices.memory())  # as given: what it derives from loop.steps unset
-    run = resolve(asked)
-    run_dir = out or default_run_dir(run)
+    asked = [validate(r, jax.device_count(), devices.memory()) for r in runs]  # as given
+    runs = [resolve(a) for a in asked]
+    check_fusable(runs)
+    run_dirs = [out or default_run_dir(r) for r, out in zip(runs, outs)]
+    if len(set(map(os.path.abspath, run_dirs))) < len(run_dirs):
+        raise RunError(f"the fused arms' run directories {run_dirs} are invalid: allowed one folder per arm")
     if is_primary():
-        plan_run_dir(run_dir, resume, overwrite, asked)
-    reached = _resumable_step(run, run_dir) if resume else None
-    trainer = _Trainer(run, run_dir, reached, replacing=overwrite and is_run_dir(run_dir), started=started,
-                       launched=IMPORTED if launched is None else launched)
+        for d, a in zip(run_dirs, asked):
+            plan_run_dir(d, resume, overwrite, a)
+    reached = [_resumable_step(r, d) for r, d in zip(runs, run_dirs)] if resume else [None] * len(runs)
+    if len(set(reached)) > 1:
+        raise RunError(f"--resume of fused arms at different steps ({dict(zip(run_dirs, reached))}): allowed arms "
+                       f"that stopped together; resume each alone")
+    arms = [_Arm(r, d, overwrite and is_run_dir(d)) for r, d in zip(runs, run_dirs)]
+    trainer = _Trainer(arms, reached[0], started=started, launched=IMPORTED if launched is None else launched)
     # Ctrl-C anywhere from here on gives the one line of what was kept: the clean-up runs with
     # stop signals deferred, so that no signal, however timed, leaves half a run folder behind.
     try:
         with cli.interruptible():
             try:
                 if trainer.primary:
-                    _lock(trainer, asked, resume, overwrite)
+                    for arm, a in zip(arms, asked):
+                        _lock(arm, a, resume, overwrite, reached[0])
                 trainer.prepare()
                 trainer.start(tensorboard)
                 try:
@@ -187,21 +139,33 @@ def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overw
                 with interrupts.deferred():
                     trainer.stop()
             if trainer.primary:
-                write_summary(run_dir, run, trainer.startup, trainer.ended)
+                for arm in arms:
+                    write_summary(arm.run_dir, arm.run, trainer.startup, trainer.ended)
     finally:
         with interrupts.deferred():
-            if trainer.lock is not None:
-                trainer.lock.release()
+            for arm in arms:
+                if arm.lock is not None:
+                    arm.lock.release()
     return trainer.result()
 
 
-def _lock(trainer: "_Trainer", run: RunConfig, resume: bool, overwrite: bool) -> None:
-    """Takes the run directory's lock for the whole run (train() releases it); the checks are
-    made again once it is held, since another command may have written there after they were
-    first made."""
-    run_dir, reached = trainer.run_dir, trainer.reached
-    with interrupts.deferred():  # held and known to train(), or neither: a signal here cannot lose it
-        trainer.lock = RunLock(run_dir).acquire()
+def check_fusable(runs: list[RunConfig]) -> None:
+    """Arms fuse when their configs differ in `FUSED_FIELDS` alone."""
+    for r in runs[1:]:
+        diff = differing(identity(runs[0]), r, ignore=FUSED_FIELDS)
+        if diff:
+            detail = ", ".join(f"{k}: {a!r} vs {b!r}" for k, a, b in diff)
+            raise RunError(f"arms {runs[0].learner.agent!r} and {r.learner.agent!r} cannot run as one program: they "
+                           f"differ in {detail}; allowed differences: {', '.join(FUSED_FIELDS)}")
+
+
+def _lock(arm: "_Arm", run: RunConfig, resume: bool, overwrite: bool, reached: int | None) -> None:
+    """Takes the arm's run directory's lock for the whole run (train_arms() releases it); the
+    checks are made again once it is held, since another command may have written there after
+    they were first made."""
+    run_dir = arm.run_dir
+    with interrupts.deferred():  # held and known to train_arms(), or neither: a signal here cannot lose it
+        arm.lock = RunLock(run_dir).acquire()
     cli.check_interrupt()
     plan_run_dir(run_dir, resume, overwrite, run, locked=True)
     clear_stale_staging(run_dir)  # under the lock: no live command is writing them
@@ -235,71 +199,101 @@ def _verify(run_dir: str, step: int) -> None:
         raise e.with_hint(_resume_hint(run_dir, e)) from None
 
 
-class _Trainer:
-    """The Python outer loop of one run: its folder, checkpoints, logs, progress bar and the
-    compiled chunk. `steps` is the step reached, `saved` the last checkpoint in the run folder."""
+class _Arm:
+    """One arm of a (fused) run: its config, its folder and what it writes there; its seeds are
+    lanes `lanes` of the program."""
 
-    def __init__(self, run: RunConfig, run_dir: str, reached: int | None, replacing: bool, started: float,
-                 launched: float):
-        self.run, self.run_dir, self.reached, self.replacing = run, run_dir, reached, replacing
-        self.started, self.launched = started, launched
-        self.lock: RunLock | None = None  # taken by train(), released once the run folder is closed
+    def __init__(self, run: RunConfig, run_dir: str, replacing: bool):
+        self.run, self.run_dir, self.replacing = run, run_dir, replacing
+        self.lock: RunLock | None = None  # taken by train_arms(), released once the run folder is closed
+        self.seeds = [run.loop.seed + k for k in range(run.loop.num_seeds)]
+        self.lanes = range(0)
+        self.where = self.ckpt = self.tb = self.log = None
+        self.curve_path = os.devnull
+
+    def take(self, tree):
+        """This arm's lanes of a (host) carry: every array but the replicated step count."""
+        lo, hi = self.lanes.start, self.lanes.stop
+        return jax.tree.map(lambda x: x[lo:hi] if getattr(x, "ndim", 0) else x, tree)
+
+
+class _Trainer:
+    """The Python outer loop of one program of one or more arms: their folders, checkpoints,
+    logs, progress bar and the compiled chunk. `steps` is the step reached, `saved` the last
+    checkpoint in the arms' folders."""
+
+    def __init__(self, arms: list[_Arm], reached: int | None, started: float, launched: float):
+        self.arms, self.reached, self.started, self.launched = arms, reached, started, launched
+        self.run = run = arms[0].run  # the shapes and the loop: every arm's
         # seconds: launch -> train(), compiling the chunk, launch -> the first training step
         self.startup = {"launch_to_train_s": started - launched}
         self.primary = is_primary()
         loop = run.loop
-        self.seeds = [loop.seed + k for k in range(loop.num_seeds)]
+        k = loop.num_seeds
+        for i, arm in enumerate(arms):
+            arm.lanes = range(i * k, (i + 1) * k)
+        self.lanes = [(arm, seed) for arm in arms for seed in arm.seeds]
         self.steps, self.saved = reached or 0, reached
-        self.where = self.ckpt = self.tb = self.log = self.bar = None
+        self.bar = None
         self.line_open = False  # the "compiling..." line awaits its time
         self.ended = None  # (what ended the run: "flat" or "budget", the step)
-        self.greedy: dict[int, list[tuple[int, float]]] = {s: [] for s in self.seeds}  # (step, success)
-        self.last: list[dict] = [{} for _ in self.seeds]
-        self.finished: list[dict] = [{} for _ in self.seeds]  # the last chunk that finished episodes
+        self.greedy: list[list[tuple[int, float]]] = [[] for _ in self.lanes]  # (step, success) per lane
+        self.last: list[dict] = [{} for _ in self.lanes]
+        self.finished: list[dict] = [{} for _ in self.lanes]  # the last chunk that finished episodes
 
     def prepare(self) -> None:
         """Builds the env and the learner and their initial state (nothing is written yet)."""
         from commq_mjx import training
+        from commq_mjx.stages.spec import variant_of
 
-        run, loop = self.run, self.run.loop
+        run, arms, loop = self.run, self.arms, self.run.loop
+        k = loop.num_seeds
         self.env, self.agent = training.build(run)
-        print(f"{run.learner.agent}: {self.env.describe()}\n  {self.agent.describe}; {loop.num_seeds} seed(s) x "
+        self.variants = training.lane_variants(self.env, len(self.lanes), [
+            variant_of(a.run.community, a.run.learner) for a, _ in self.lanes])
+        names = ", ".join(a.run.learner.agent for a in arms)
+        fused = f"{len(arms)} arms ({names}) x " if len(arms) > 1 else ""
+        print(f"{names}: {self.env.describe()}\n  {self.agent.describe}; {fused}{k} seed(s) x "
               f"{loop.num_worlds} worlds x {self.env.num_robots} robots on {jax.device_count()} device(s)\n"
               f"  {episode_line(run, self.env)}; gamma {run.learner.gamma:g}; {learning_line(run, self.agent)}",
               file=sys.stderr)
-        self.mesh = training.make_mesh(loop.num_seeds, loop.num_worlds)
-        self.carry = cli.call_interruptibly(training.init_carry, self.env, self.agent, loop.num_worlds,
-                                            training.seed_keys(loop.seed, loop.num_seeds))
+        self.mesh = training.make_mesh(len(self.lanes), loop.num_worlds)
+        keys = jnp.concatenate([training.seed_keys(loop.seed, k)] * len(arms))  # lane (arm, k): seed k's key
+        self.carry = cli.call_interruptibly(training.init_carry, self.env, self.agent, loop.num_worlds, keys,
+                                            [variant_of(a.run.community, a.run.learner) for a, _ in self.lanes])
 
     def start(self, tensorboard: bool) -> None:
-        """Opens the run folder (restoring the checkpoint of a resumed run) and compiles the chunk.
-        In a multi-host run every process computes; process 0 alone writes the run directory."""
+        """Opens the arms' folders (restoring the checkpoints of a resumed run) and compiles the
+        chunk. In a multi-host run every process computes; process 0 alone writes the folders."""
         if self.primary:
-            with interrupts.deferred():  # a staging folder made is one stop() knows of
-                self.where = RunDir(self.run_dir, replace=self.replacing, lock=self.lock)
-            cli.check_interrupt()
-        out_dir = self.where.path if self.primary else self.run_dir
+            for arm in self.arms:
+                with interrupts.deferred():  # a staging folder made is one stop() knows of
+                    arm.where = RunDir(arm.run_dir, replace=arm.replacing, lock=arm.lock)
+                cli.check_interrupt()
+        out_dirs = [arm.where.path if self.primary else arm.run_dir for arm in self.arms]
         if self.reached is not None:
-            self.carry = self._restore(out_dir)
-        if self.primary:
-            self.ckpt = RunCheckpoints(out_dir, keep=self.run.loop.keep, create=True)
-        metrics_path = os.path.join(out_dir, METRICS_FILE) if self.primary else os.devnull
-        self.curve = _GreedyCurve(self.env, self.agent, self.run,
-                                  os.path.join(out_dir, CURVE_FILE) if self.primary else os.devnull, self.started,
-                                  self.launched)
-        if self.reached is not None and self.primary:
-            for path in (metrics_path, self.curve.path):
-                trim_metrics(path, self.reached)
-        kept = os.path.join(self.run_dir, CURVE_FILE)  # every process: the stop rule must agree across them
-        if self.reached is not None and os.path.isfile(kept):  # it reads the evaluations made before the resume
-            for r in read_metrics(kept):
-                if r.get("seed") in self.greedy and r["train/env_steps"] <= self.reached:
-                    self.greedy[r["seed"]].append((r["train/env_steps"], r.get("eval/success_rate")))
-        if self.primary:
-            write_text_atomic(os.path.join(out_dir, CONFIG_FILE), dump_yaml(self.run))
+            self.carry = self._restore(out_dirs)
+        for arm, out_dir in zip(self.arms, out_dirs):
+            if self.primary:
+                arm.ckpt = RunCheckpoints(out_dir, keep=arm.run.loop.keep, create=True)
+                arm.curve_path = os.path.join(out_dir, CURVE_FILE)
+            metrics_path = os.path.join(out_dir, METRICS_FILE) if self.primary else os.devnull
+            if self.reached is not None and self.primary:
+                for path in (metrics_path, arm.curve_path):
+                    trim_metrics(path, self.reached)
+            kept = os.path.join(arm.run_dir, CURVE_FILE)  # every process: the stop rule must agree across them
+            if self.reached is not None and os.path.isfile(kept):  # it reads the evaluations made before the resume
+                for r in read_metrics(kept):
+                    if r.get("seed") in arm.seeds and r["train/env_steps"] <= self.reached:
+                        lane = arm.lanes[arm.seeds.index(r["seed"])]
+                        self.greedy[lane].append((r["train/env_steps"], r.get("eval/success_rate")))
+            if self.primary:
+                write_text_atomic(os.path.join(out_dir, CONFIG_FILE), dump_yaml(arm.run))
+            arm.log = open(metrics_path, "a")
+        self.curve = GreedyCurve(self.env, self.agent, self.run, self.variants, self.started, self.launched)
         self._compile()
-        self.tb = _TensorBoard(out_dir, self.seeds, tensorboard and self.primary)
-        self.log = open(metrics_path, "a")
+        for arm, out_dir in zip(self.arms, out_dirs):
+            arm.tb = TensorBoard(out_dir, arm.seeds, tensorboard and self.primary)
 
     def _compile(self) -> None:
         from commq_mjx import training
@@ -317,15 +311,20 @@ class _Trainer:
         self.line_open = False
         cli.check_interrupt()  # Ctrl-C while compiling may have reached Python only in a callback XLA swallowed
 
-    def _restore(self, out_dir: str):
+    def _restore(self, out_dirs: list[str]):
         from commq_mjx import training
-        try:
-            with RunCheckpoints(out_dir, create=False) as reader:
-                packed, _ = reader.restore(training.pack(self.env, self.carry), step=self.reached,
-                                           verified=True)  # by _resumable_step
-        except DamagedCheckpoint as e:
-            raise e.with_hint(_resume_hint(self.run_dir, e)) from None
-        return training.unpack(self.env, packed, self.carry)
+
+        template, parts = training.pack(self.env, self.carry), []
+        for arm, out_dir in zip(self.arms, out_dirs):
+            try:
+                with RunCheckpoints(out_dir, create=False) as reader:
+                    packed, _ = reader.restore(arm.take(template), step=self.reached,
+                                               verified=True)  # by _resumable_step
+            except DamagedCheckpoint as e:
+                raise e.with_hint(_resume_hint(arm.run_dir, e)) from None
+            parts.append(packed)
+        whole = jax.tree.map(lambda *x: jnp.concatenate(x) if getattr(x[0], "ndim", 0) else x[0], *parts)
+        return training.unpack(self.env, whole, self.carry)
 
     def loop(self, progress: bool) -> None:
         from commq_mjx import training
@@ -375,75 +374,93 @@ class _Trainer:
             self.ended = ("budget", self.steps)
 
     def _flat(self) -> bool:
-        """loop.stop flat: every seed's greedy success has flattened since exploration ended."""
+        """loop.stop flat: every lane's greedy success has flattened since exploration ended (a
+        fused program stops when its last arm has flattened)."""
         loop = self.run.loop
         if loop.stop != "flat" or self.steps < (self.run.learner.eps_decay_steps or 0):
             return False
-        return all(M.flattened([v for _, v in self.greedy[s]], loop.flat_evals, loop.flat_tol) for s in self.seeds)
+        return all(M.flattened([v for _, v in g], loop.flat_evals, loop.flat_tol) for g in self.greedy)
 
     def _log(self, host: dict) -> None:
         steps, loop = self.steps, self.run.loop
-        for k, seed in enumerate(self.seeds):
+        for k, (arm, seed) in enumerate(self.lanes):
             row = {"train/env_steps": steps, "seed": seed,
                    "train/robot_transitions": steps * loop.num_worlds * self.env.num_robots}
             row.update({name: float(v[k]) for name, v in host.items()})
             self.last[k] = row
             if row["train/episodes"] > 0:
                 self.finished[k] = row
-            self.log.write(_json_line(row))
-            self.tb.write(seed, row, steps)
-        self.log.flush()
+            arm.log.write(json_line(row))
+            arm.tb.write(seed, row, steps)
+        for arm in self.arms:
+            arm.log.flush()
 
     def _greedy(self, steps: int, agent_states=None) -> None:
         agent_states = self.carry.agent if agent_states is None else agent_states
-        for row in self.curve(agent_states, steps, self.seeds):
-            self.tb.write(row["seed"], row, steps)
-            self.greedy[row["seed"]].append((steps, row.get("eval/success_rate")))
+        rows = self.curve(agent_states, steps, [seed for _, seed in self.lanes])
+        for arm in self.arms:
+            with open(arm.curve_path, "a") as f:
+                for k in arm.lanes:
+                    f.write(json_line(rows[k]))
+        for k, ((arm, seed), row) in enumerate(zip(self.lanes, rows)):
+            arm.tb.write(seed, row, steps)
+            self.greedy[k].append((steps, row.get("eval/success_rate")))
 
     def _save(self) -> None:
         from commq_mjx import training
-        score = sum(r["train/mean_reward"] for r in self.last) / len(self.last)
-        rows = [{a: _finite(b) for a, b in r.items()} for r in self.last]
         state = cli.call_interruptibly(training.to_host, training.pack(self.env, self.carry))  # every process gathers
         if not self.primary:
             return
-        self.ckpt.save(self.steps, state, _meta(self.run, self.env, self.agent, rows), score=score)
-        if self.where.replacing:  # the new run has a checkpoint: swap it in for the old one
-            cli.check_interrupt()  # but never once Ctrl-C was pressed, even if its exception was lost
-            self.ckpt.close()
-            self.where.commit()
-            self.ckpt = RunCheckpoints(self.where.path, keep=self.run.loop.keep, create=True)
-            self.curve.path = os.path.join(self.where.path, CURVE_FILE)  # open files moved with it
-        else:
-            self.where.commit()
+        for arm in self.arms:
+            last = [self.last[k] for k in arm.lanes]
+            score = sum(r["train/mean_reward"] for r in last) / len(last)
+            rows = [{a: finite(b) for a, b in r.items()} for r in last]
+            arm.ckpt.save(self.steps, arm.take(state), meta(arm.run, self.env, self.agent, rows), score=score)
+        for arm in self.arms:
+            if arm.where.replacing:  # the new run has a checkpoint: swap it in for the old one
+                cli.check_interrupt()  # but never once Ctrl-C was pressed, even if its exception was lost
+                arm.ckpt.close()
+                arm.where.commit()
+                arm.ckpt = RunCheckpoints(arm.where.path, keep=arm.run.loop.keep, create=True)
+                arm.curve_path = os.path.join(arm.where.path, CURVE_FILE)  # open files moved with it
+            else:
+                arm.where.commit()
         self.saved = self.steps
 
     def stop(self) -> None:
-        """Closes what the run holds open; a run that saved nothing removes what it wrote."""
+        """Closes what the run holds open; an arm that saved nothing removes what it wrote."""
         if self.line_open:
             print(file=sys.stderr)  # whatever is said next gets a line of its own
             self.line_open = False
         try:
-            for thing in (self.bar, self.log, self.ckpt, self.tb):
-                if thing is not None:
-                    thing.close()
+            if self.bar is not None:
+                self.bar.close()
         finally:
-            self.bar = self.log = self.ckpt = self.tb = None
-            if self.where is not None:
-                self.where.abandon()
+            self.bar = None
+            for arm in self.arms:
+                try:
+                    for thing in (arm.log, arm.ckpt, arm.tb):
+                        if thing is not None:
+                            thing.close()
+                finally:
+                    arm.log = arm.ckpt = arm.tb = None
+                    if arm.where is not None:
+                        arm.where.abandon()
 
     def stopped_line(self, how: str) -> str:
         """What a run stopped before its end kept, and the command that continues it."""
         at = f"{how} at step {self.steps} of {self.run.loop.steps}"
         if self.saved is not None:
-            folder = os.path.join(self.run_dir, "latest", str(self.saved))
-            return (f"{at}; the last checkpoint is step {self.saved} in {folder}; continue with: "
-                    f"{suggest('train.train')} --out {shlex.quote(self.run_dir)} --resume")
+            folders = ", ".join(os.path.join(a.run_dir, "latest", str(self.saved)) for a in self.arms)
+            how_on = " ".join(f"--out {shlex.quote(a.run_dir)}" for a in self.arms)
+            return (f"{at}; the last checkpoint is step {self.saved} in {folders}; continue with: "
+                    f"{suggest('train.train')} {how_on} --resume")
         first = min(self.run.loop.checkpoint_every, self.run.loop.steps)
-        kept = f"the run in {self.run_dir} is as it was" if self.replacing else f"nothing was kept in {self.run_dir}"
+        kept = "; ".join(f"the run in {a.run_dir} is as it was" if a.replacing else f"nothing was kept in {a.run_dir}"
+                         for a in self.arms)
         return f"{at}, before the first checkpoint (step {first}): {kept}; run the same command again to start over"
 
-    def result(self) -> list[dict]:
+    def result(self) -> list[list[dict]]:
         out = []
         for row, fin in zip(self.last, self.finished):
             row = dict(row)
@@ -451,7 +468,7 @@ class _Trainer:
                 row[key] = fin.get(key)
             row["train/last_finished_at"] = fin.get("train/env_steps")
             out.append(row)
-        return out
+        return [[out[k] for k in arm.lanes] for arm in self.arms]
 
 
 def _resume_hint(run_dir: str, e) -> str:

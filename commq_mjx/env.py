@@ -40,7 +40,7 @@ from commq_mjx.config import (
 )
 from commq_mjx.stages import commands, episode, events, physics, sensing, start
 from commq_mjx.stages.episode import FILTER_METRICS, STEP_METRICS  # noqa: F401  (their home for callers)
-from commq_mjx.stages.spec import Spec
+from commq_mjx.stages.spec import Spec, Variant, variant_of  # noqa: F401  (env.variant_of: an arm's variant)
 from commq_mjx.stages.state import Kinematics, Observed, Outcome, World
 
 # Flat keywords that set fields of the learner part (what the robots see, the discount).
@@ -105,7 +105,7 @@ class CommqNavEnv(Env):
 
     @property
     def observation_size(self) -> int:
-        return features.observation_size(self.community_state)
+        return features.observation_size()
 
     @property
     def action_size(self) -> int:
@@ -118,7 +118,7 @@ class CommqNavEnv(Env):
 
     @property
     def num_states(self) -> int:
-        return features.num_states(self.discretizer, self.community_state, self.control.safety_filter)
+        return features.num_states(self.discretizer, self.control.safety_filter)
 
     @property
     def backend(self) -> str:
@@ -130,8 +130,7 @@ class CommqNavEnv(Env):
 
     def describe(self) -> str:
         """One line: the state the learners see, and how pairs are found."""
-        sizes = " x ".join(map(str, features.digit_sizes(self.discretizer, self.community_state,
-                                                          self.control.safety_filter)))
+        sizes = " x ".join(map(str, features.digit_sizes(self.discretizer, self.control.safety_filter)))
         pairs, why = self.scenario.neighbor_choice()
         auto = f" ({why})" if self.scenario.neighbors == "auto" else ""
         return (f"{self.state_kind} state: {self.num_states} tabular states ({sizes}) or "
@@ -143,44 +142,48 @@ class CommqNavEnv(Env):
         return state.info["world"]
 
     # ------------------------------------------------------------------ reset
-    def reset(self, rng: jax.Array) -> State:
-        """Robots placed without overlap inside their community's region, random headings."""
+    def reset(self, rng: jax.Array, variant: Variant | None = None) -> State:
+        """Robots placed without overlap inside their community's region, random headings.
+        `variant`: this world's arm in a fused program (default: the env's own config); it is
+        kept in `info["variant"]`, and every step of the episode reads it there."""
         k_place, k_jit, k_head, k_rest = jax.random.split(rng, 4)
         pos, heading = start.placement(self.spec, k_place, k_jit, k_head)
         if self.scenario.goal_assignment == "index":
-            return self.reset_to(k_rest, pos, heading)
+            return self.reset_to(k_rest, pos, heading, variant=variant)
         goal, rank = start.assign_goals(self.spec, pos)
-        return self.reset_to(k_rest, pos, heading, goal=goal, rank=rank)
+        return self.reset_to(k_rest, pos, heading, goal=goal, rank=rank, variant=variant)
 
     def reset_to(self, rng: jax.Array, pos: jax.Array, heading: jax.Array, goal: jax.Array | None = None,
-                 task_labels: jax.Array | None = None, rank: jax.Array | None = None) -> State:
+                 task_labels: jax.Array | None = None, rank: jax.Array | None = None,
+                 variant: Variant | None = None) -> State:
         """A state with the given poses (N, 2), (N,) and optionally goals (N, 2), task
         communities (N,) and formation ranks (N,) (tests, figures, hand-made scenarios)."""
+        variant = self.spec.default_variant() if variant is None else variant
         k_obs, k_next = jax.random.split(rng)
         w = start.blank_world(self.spec, k_next, pos, heading, goal, task_labels, rank)
         qpos = jnp.concatenate([pos, heading[:, None]], -1)
         data = self.mjx_data0.replace(qpos=qpos.reshape(self.mjx_data0.qpos.shape))
-        o = self._observe(w, physics.kinematics(data, w.goal), k_obs, cold=True)
+        o = self._observe(w, physics.kinematics(data, w.goal), k_obs, variant, cold=True)
         m = {**episode.pair_metrics(self.spec, o.world, o.communities, o.pairs, o.exchange_now),
              **episode.outcome_metrics(self.spec, None)}
         return State(pipeline_state=data, obs=o.obs, reward=jnp.zeros(()), done=jnp.zeros(()), metrics=m,
-                     info={"world": o.world})
+                     info={"world": o.world, "variant": variant})
 
     # ------------------------------------------------------------------ step
     def step(self, state: State, action: jax.Array) -> State:
         """One decision of every robot: `action` int (N,) indices into `control.action_table`
         (clipped into range) or float (N, 2) (v, omega) commands (clipped to the limits; a
         non-finite command is replaced by stop and counted in env/nonfinite_commands)."""
-        sp, action, prev = self.spec, self._checked(action), self.world(state)
+        sp, action, prev, v = self.spec, self._checked(action), self.world(state), state.info["variant"]
         cmds = commands.decide(sp, prev, action)
         data = physics.advance(sp, self.mjx_model, state.pipeline_state, cmds.cmd)
         key, k_obs = jax.random.split(prev.rng)
         w = prev.replace(step=prev.step + 1, yield_timer=cmds.yield_timer, waited=cmds.waited, held=cmds.held, rng=key)
-        o = self._observe(w, physics.kinematics(data, w.goal), k_obs, cold=False)
+        o = self._observe(w, physics.kinematics(data, w.goal), k_obs, v, cold=False)
         w, ev = o.world, o.events
         arrived_now = episode.arrivals(sp, prev, w)
         robot_reward, terms = reward.community_reward(
-            sp.community, sp.lam, discount=sp.gamma, prev_goal_dist=prev.goal_dist, goal_dist=w.goal_dist,
+            sp.community, v.lam, discount=sp.gamma, prev_goal_dist=prev.goal_dist, goal_dist=w.goal_dist,
             active=~prev.arrived, arrived_now=arrived_now, collision_onset=ev.collision_onset,
             overlapping=ev.overlapping, near_gap=ev.near_gap, touching=ev.touching_obstacle | ev.touching_wall,
             filter_cut=cmds.filter_cut, prev_potential=prev.potential, potential=w.potential,
@@ -192,7 +195,7 @@ class CommqNavEnv(Env):
         return state.replace(pipeline_state=data, obs=o.obs, reward=jnp.mean(robot_reward), done=done, metrics=m,
                              info={**state.info, "world": w})
 
-    def _observe(self, w: World, kin: Kinematics, key: jax.Array, cold: bool) -> Observed:
+    def _observe(self, w: World, kin: Kinematics, key: jax.Array, v: Variant, cold: bool) -> Observed:
         """Sensing and events at the new positions (reset and step alike), and the world
         updated to what they found."""
         sp = self.spec
@@ -200,7 +203,7 @@ class CommqNavEnv(Env):
         exchange_now = jnp.asarray(cold) | (jnp.mod(w.step, sp.community.exchange_every) == 0)
         rx = sensing.exchange(sp, w, c, exchange_now)
         near = events.near_pairs(sp, w, kin.pos, c.labels)
-        sensed = sensing.percepts(sp, kin, w.goal, c, rx, w.held, near)
+        sensed = sensing.percepts(sp, kin, w.goal, c, rx, w.held, near, v.community)
         pe = events.pair_events(sp, w, c.labels, near, cold).replace(nearest=sensed.nearest_dist)
         collide, conflict = events.kept(pe)
         formation_dev = jnp.linalg.norm((kin.pos - c.centroid[c.labels]) - c.offsets, axis=-1)

@@ -9,6 +9,7 @@ summary holds is the metric table, `commq_mjx.metrics.METRICS` (formulas in docs
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from commq_mjx import metrics as M
@@ -17,8 +18,9 @@ from commq_mjx.devices import to_host
 
 
 def make_rollout(env, agent, episodes: int, trajectories: bool = True):
-    """A jitted (agent_states (S, ...), key) -> (first, traj, final): `episodes` greedy episodes
-    per seed on the layouts drawn from `key`; traj holds the per-step metrics the table reads
+    """A jitted (agent_states (S, ...), key[, variants (S,)]) -> (first, traj, final): `episodes`
+    greedy episodes per seed (lane) on the layouts drawn from `key`, each lane in its arm's
+    variant (`training.lane_variants`; default: the env's own); traj holds the per-step metrics the table reads
     (S, T, E) and, with `trajectories`, positions and headings (S, T, E, N, ...); final the world
     fields it reads at the episodes' end (S, E, ...). Its `compile(agent_states, key)` compiles
     the program ahead of the first call (a command times it apart from the episodes)."""
@@ -26,8 +28,8 @@ def make_rollout(env, agent, episodes: int, trajectories: bool = True):
     vreset, vstep = jax.vmap(env.reset), jax.vmap(env.step)
     final_keys = M.final_reads()
 
-    def one_seed(agent_state, key):
-        s0 = vreset(jax.random.split(key, episodes))
+    def one_seed(agent_state, key, variant):
+        s0 = vreset(jax.random.split(key, episodes), jax.tree.map(lambda x: jnp.broadcast_to(x, (episodes,)), variant))
 
         def body(s, _):
             a = agent.act(agent_state, observation(s), key, True)
@@ -44,14 +46,20 @@ def make_rollout(env, agent, episodes: int, trajectories: bool = True):
         first = {"pos": w0.pos, "heading": w0.heading}
         return first, traj, {k: getattr(wT, k) for k in final_keys}
 
-    run = jax.jit(jax.vmap(one_seed, in_axes=(0, None)))
+    run = jax.jit(jax.vmap(one_seed, in_axes=(0, None, 0)))
     compiled = []
 
-    def rollout(agent_states, key):
-        return to_host((compiled[0] if compiled else run)(agent_states, key))
+    def lanes(agent_states, variants):
+        if variants is None:
+            s = jax.tree.leaves(agent_states)[0].shape[0]
+            variants = jax.tree.map(lambda x: jnp.broadcast_to(x, (s,)), env.spec.default_variant())
+        return variants
 
-    def compile_ahead(agent_states, key) -> None:
-        compiled[:] = [run.lower(agent_states, key).compile()]
+    def rollout(agent_states, key, variants=None):
+        return to_host((compiled[0] if compiled else run)(agent_states, key, lanes(agent_states, variants)))
+
+    def compile_ahead(agent_states, key, variants=None) -> None:
+        compiled[:] = [run.lower(agent_states, key, lanes(agent_states, variants)).compile()]
 
     rollout.compile = compile_ahead
     return rollout

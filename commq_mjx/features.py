@@ -95,8 +95,10 @@ jax.tree_util.register_dataclass(Percepts, data_fields=[f.name for f in dataclas
 
 
 def observation(p: Percepts, arena_size: float, max_speed: float, max_turn_rate: float,
-                community: bool) -> jax.Array:
-    """s_i = [x_i, x̄_c(i)] as a float vector per robot (N, D); the independent state keeps x_i only."""
+                community) -> jax.Array:
+    """s_i = [x_i, x̄_c(i)] as a float vector per robot (N, D). The independent state
+    (`community` False; a traced () bool in a fused program) has zeros in x̄_c(i)'s place: one
+    size for both states, so a learner's community and independent arms share every shape."""
     gd, gdir = _dist_dir(p.goal_ego)
     od, odir = _dist_dir(p.obstacle_ego)
     rd, rdir = _dist_dir(p.robot_ego)
@@ -107,8 +109,6 @@ def observation(p: Percepts, arena_size: float, max_speed: float, max_turn_rate:
         sat(p.obstacle_gap), odir, sat(p.robot_gap), rdir,
         jnp.clip(p.robot_closing / (2 * max_speed), -1.0, 1.0)[:, None], p.held.astype(jnp.float32)[:, None],
     ], axis=-1)
-    if not community:
-        return ind
     cd, cdir = _dist_dir(p.centroid_ego)
     xd, xdir = _dist_dir(p.other_ego)
     known = p.other_known.astype(jnp.float32)[:, None]
@@ -118,30 +118,32 @@ def observation(p: Percepts, arena_size: float, max_speed: float, max_turn_rate:
         known, known * (xd / arena_size)[:, None], known * xdir, known * p.other_vel_ego / max_speed,
         p.robot_same.astype(jnp.float32)[:, None],
     ], axis=-1)
-    return jnp.concatenate([ind, com], axis=-1)
+    return jnp.concatenate([ind, jnp.where(community, com, 0.0)], axis=-1)
 
 
-def observation_size(community: bool) -> int:
-    return len(IND_FEATURES) + (len(COM_FEATURES) if community else 0)
+def observation_size() -> int:
+    """Both states' length: x_i, then x̄_c(i) (zeros in the independent state)."""
+    return len(IND_FEATURES) + len(COM_FEATURES)
 
 
 # ---------------------------------------------------------------------------- discretizer
 
 
-def digit_sizes(cfg: DiscretizerConfig, community: bool, held: bool = False) -> tuple[int, ...]:
-    """Sizes of the state's digits (see `discretize`); `held` adds the filter digit."""
+def digit_sizes(cfg: DiscretizerConfig, held: bool = False) -> tuple[int, ...]:
+    """Sizes of the state's digits (see `discretize`); `held` adds the filter digit. The
+    community digits are there in both states (0 in the independent one)."""
     goal = (cfg.goal_sectors, len(cfg.goal_dist_edges) + 1)
     if cfg.scheme == "basic":
-        return goal + (4,) + ((5, 3) if community else ())
-    return goal + (HAZARD_VALUES,) + ((2,) if held else ()) + ((4,) if community else ())
+        return goal + (4,) + (5, 3)
+    return goal + (HAZARD_VALUES,) + ((2,) if held else ()) + (4,)
 
 
 HAZARD_VALUES = 1 + 3 * 2 + 3 * 2 * 2  # clear; obstacle side x grade; robot side x grade x closing
 
 
-def num_states(cfg: DiscretizerConfig, community: bool, held: bool = False) -> int:
+def num_states(cfg: DiscretizerConfig, held: bool = False) -> int:
     n = 1
-    for s in digit_sizes(cfg, community, held):
+    for s in digit_sizes(cfg, held):
         n *= s
     return n
 
@@ -151,8 +153,10 @@ def _side(vec_ego: jax.Array) -> jax.Array:
     return jnp.where(vec_ego[:, 0] < 0, 2, jnp.where(vec_ego[:, 1] >= 0, 0, 1))
 
 
-def discretize(p: Percepts, cfg: DiscretizerConfig, community: bool, held: bool = False) -> jax.Array:
-    """State index (N,) int32 in [0, num_states): the digits, most significant first.
+def discretize(p: Percepts, cfg: DiscretizerConfig, community, held: bool = False) -> jax.Array:
+    """State index (N,) int32 in [0, num_states): the digits, most significant first. In the
+    independent state (`community` False, or a traced () bool) the community digits are 0: the
+    table has the community state's size, of which the independent learner visits a slice.
 
     Both schemes begin with the goal: its bearing in `goal_sectors` sectors centred on straight
     ahead, and its distance in bins split at `goal_dist_edges` metres.
@@ -163,7 +167,7 @@ def discretize(p: Percepts, cfg: DiscretizerConfig, community: bool, held: bool 
         (close: gap < `close_gap`, near) and, for a robot, whether it is closing in (relative
         speed along the line > `closing_speed`): 1-6 obstacle or wall, 7-18 robot;
       held (2 values, only when the safety filter is on): the filter changed my command;
-      community cue (4 values, community state only): 0 at my formation place (within
+      community cue (4 values; 0 in the independent state): 0 at my formation place (within
         `place_tolerance`) and nothing of another community near; 1 my place is ahead of me;
         2 it is beside or behind me; 3 another community is near (a known community within its
         radius + `alert_margin`) or the nearest robot hazard is not of my community.
@@ -185,12 +189,11 @@ def discretize(p: Percepts, cfg: DiscretizerConfig, community: bool, held: bool 
     digits = [sector, dbin]
     if cfg.scheme == "basic":
         digits.append(jnp.where(hazardous, 1 + _side(hz_vec), 0))
-        if community:
-            pd = jnp.linalg.norm(p.place_ego, axis=-1)
-            pa = jnp.arctan2(p.place_ego[:, 1], p.place_ego[:, 0])
-            psec = jnp.mod(jnp.round(pa / (jnp.pi / 2)), 4).astype(jnp.int32)
-            digits.append(jnp.where(pd < cfg.place_tolerance, 0, 1 + psec))
-            digits.append(jnp.where(other_near, jnp.where(p.other_ego[:, 1] >= 0, 1, 2), 0))
+        pd = jnp.linalg.norm(p.place_ego, axis=-1)
+        pa = jnp.arctan2(p.place_ego[:, 1], p.place_ego[:, 0])
+        psec = jnp.mod(jnp.round(pa / (jnp.pi / 2)), 4).astype(jnp.int32)
+        digits.append(jnp.where(community & (pd >= cfg.place_tolerance), 1 + psec, 0))
+        digits.append(jnp.where(community & other_near, jnp.where(p.other_ego[:, 1] >= 0, 1, 2), 0))
     else:
         grade = (hz_gap >= cfg.close_gap).astype(jnp.int32)
         closing = (p.robot_closing > cfg.closing_speed).astype(jnp.int32)
@@ -199,12 +202,11 @@ def discretize(p: Percepts, cfg: DiscretizerConfig, community: bool, held: bool 
         digits.append(jnp.where(hazardous, hazard, 0))
         if held:
             digits.append(p.held.astype(jnp.int32))
-        if community:
-            at_place = jnp.linalg.norm(p.place_ego, axis=-1) < cfg.place_tolerance
-            cue = jnp.where(at_place, 0, jnp.where(p.place_ego[:, 0] > 0.5 * cfg.place_tolerance, 1, 2))
-            other_hazard = hazardous & use_robot & ~p.robot_same
-            digits.append(jnp.where(other_near | other_hazard, 3, cue))
+        at_place = jnp.linalg.norm(p.place_ego, axis=-1) < cfg.place_tolerance
+        cue = jnp.where(at_place, 0, jnp.where(p.place_ego[:, 0] > 0.5 * cfg.place_tolerance, 1, 2))
+        other_hazard = hazardous & use_robot & ~p.robot_same
+        digits.append(jnp.where(community, jnp.where(other_near | other_hazard, 3, cue), 0))
     idx = jnp.zeros_like(sector)
-    for d, size in zip(digits, digit_sizes(cfg, community, held)):
+    for d, size in zip(digits, digit_sizes(cfg, held)):
         idx = idx * size + d.astype(jnp.int32)
-    return jnp.clip(idx, 0, num_states(cfg, community, held) - 1)
+    return jnp.clip(idx, 0, num_states(cfg, held) - 1)

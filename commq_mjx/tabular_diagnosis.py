@@ -53,7 +53,7 @@ def greedy_transitions(env, agent, q_state, episodes: int, key):
 
 def hazard_group(states, env):
     """Per state index: 0 clear, 1 obstacle or wall, 2 robot (the hazard digit); and the filter digit."""
-    sizes = features.digit_sizes(env.discretizer, env.community_state, env.control.safety_filter)
+    sizes = features.digit_sizes(env.discretizer, env.control.safety_filter)
     digits, rest = [], np.asarray(states)
     for size in reversed(sizes):
         digits.append(rest % size)

@@ -108,7 +108,7 @@ def make_chunk(env: CommqNavEnv, agent: Agent, num_worlds: int, chunk_len: int, 
     if chunk_len % rollout_steps:
         raise ValueError(f"loop.chunk={chunk_len} is invalid: allowed a multiple of rollout_steps={rollout_steps}")
     vstep = jax.vmap(jax.vmap(env.step))
-    vreset = jax.vmap(jax.vmap(env.reset))
+    vreset = jax.vmap(jax.vmap(env.reset))  # (keys (S, B), variants (S, B)): each world keeps its arm
     if agent.explore is None:
         explore = per_seed(lambda st, obs, key: (agent.act(st, obs, key, False), {}))
     else:
@@ -136,8 +136,8 @@ def make_chunk(env: CommqNavEnv, agent: Agent, num_worlds: int, chunk_len: int, 
         if pool is not None:
             es_next = _tree_where(done, pool, nxt)
         else:  # a real branch: the predicate is global, so the reset is only paid when some world finished
-            es_next = jax.lax.cond(jnp.any(done), lambda: _tree_where(done, vreset(split(k_reset, num_worlds)), nxt),
-                                   lambda: nxt)
+            es_next = jax.lax.cond(jnp.any(done), lambda: _tree_where(
+                done, vreset(split(k_reset, num_worlds), es.info["variant"]), nxt), lambda: nxt)
         step_m = {k: jnp.mean(v, axis=1) for k, v in nxt.metrics.items()} if metrics else {}
         step_m["train/mean_reward"] = jnp.mean(nxt.reward, axis=1)
         step_m["train/episodes"] = jnp.sum(fdone, axis=1)
@@ -159,7 +159,7 @@ def make_chunk(env: CommqNavEnv, agent: Agent, num_worlds: int, chunk_len: int, 
         if reset == "pool":
             keys = split(c.key, 2)
             c = c.replace(key=keys[:, 0])
-            pool = vreset(split(keys[:, 1], num_worlds))
+            pool = vreset(split(keys[:, 1], num_worlds), c.env.info["variant"])
         c, (step_ms, learn_ms) = jax.lax.scan(lambda cc, _: rollout(cc, pool), c, None,
                                               length=chunk_len // rollout_steps)
         step_ms = jax.tree.map(lambda v: v.reshape((chunk_len,) + v.shape[2:]), step_ms)  # (R, T, S) -> (R T, S)
@@ -220,13 +220,25 @@ def agent_template(agent: Agent, num_seeds: int):
     return jax.eval_shape(jax.vmap(agent.init), seed_keys(0, num_seeds))
 
 
-def init_carry(env: CommqNavEnv, agent: Agent, num_worlds: int, keys: jax.Array) -> Carry:
-    """The carry of S seeds from their keys (S, 2) (see `seed_keys`)."""
+def lane_variants(env: CommqNavEnv, num_seeds: int, variants=None):
+    """(S,) variants: one per lane (`variants`, stacked), or the env's own for every lane."""
+    if variants is None:
+        variants = [env.spec.default_variant()] * num_seeds
+    if len(variants) != num_seeds:
+        raise ValueError(f"{len(variants)} variants for {num_seeds} lanes: allowed one per lane")
+    return jax.tree.map(lambda *x: jnp.stack(x), *variants)
+
+
+def init_carry(env: CommqNavEnv, agent: Agent, num_worlds: int, keys: jax.Array, variants=None) -> Carry:
+    """The carry of S lanes from their keys (S, 2) (see `seed_keys`) and, in a fused program,
+    their arms' variants (a list of S `Variant`s; default: the env's own config in every lane).
+    A lane is the run of its key and variant alone: nothing is shared between lanes."""
     s = keys.shape[0]
     split = jax.vmap(lambda k: jax.random.split(k, 3))(keys)
     k_agent, k_env, k_loop = split[:, 0], split[:, 1], split[:, 2]
     env_keys = jax.vmap(lambda k: jax.random.split(k, num_worlds))(k_env)
-    es = jax.jit(jax.vmap(jax.vmap(env.reset)))(env_keys)
+    per_world = jax.tree.map(lambda x: jnp.repeat(x[:, None], num_worlds, 1), lane_variants(env, s, variants))
+    es = jax.jit(jax.vmap(jax.vmap(env.reset)))(env_keys, per_world)
     return Carry(agent=jax.jit(jax.vmap(agent.init))(k_agent), env=es, key=k_loop, ep_return=jnp.zeros((s, num_worlds)),
                  ep_len=jnp.zeros((s, num_worlds), jnp.int32), env_steps=jnp.zeros((), jnp.int32))
 

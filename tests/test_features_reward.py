@@ -40,8 +40,15 @@ def test_formula1_observation_by_hand(small):
     # community progress: mean goal distance (10 + 10) / 2 minus own 10 = 0
     assert np.isclose(o(0, "community_progress"), 0.0, atol=1e-6)
     baseline = CommqNavEnv(env.scenario, control=env.control, state="independent")
-    assert baseline.observation_size == len(features.IND_FEATURES)
-    assert baseline.num_states < env.num_states and baseline.lam == 0.0
+    # the independent state: x_i as above, zeros in x̄_c(i)'s place (one size for both, so the arms fuse)
+    b = np.asarray(baseline.reset_to(KEY, pos, heading, goal, labels).obs)
+    k = len(features.IND_FEATURES)
+    assert baseline.observation_size == env.observation_size == len(names)
+    np.testing.assert_array_equal(b[:, :k], obs[:, :k])
+    assert np.all(b[:, k:] == 0.0) and np.any(obs[:, k:] != 0.0)
+    assert baseline.num_states == env.num_states and baseline.lam == 0.0
+    assert np.all(np.asarray(baseline.reset_to(KEY, pos, heading, goal, labels).info["world"].state_index)
+                  % 4 == 0)  # the community cue, the last digit, is 0
 
 
 def test_formula2_reward_by_hand():

@@ -88,7 +88,7 @@ def test_danger_state_by_hand_closing_and_community():
     far = [[5.0 + 6 * i, 45.0] for i in range(n - 2)]
     pos = [[10.0, 25.0], [11.2, 25.0]] + far
     names = features.IND_FEATURES + features.COM_FEATURES
-    sizes = features.digit_sizes(env.discretizer, True)
+    sizes = features.digit_sizes(env.discretizer)
     for toward, same in ((True, True), (True, False), (False, True)):
         heading = [0.0, np.pi] if toward else [np.pi, 0.0]
         labels = [0, 0 if same else 1] + [0] * (n - 2)
@@ -121,6 +121,6 @@ def test_held_digit_says_when_the_filter_acts():
     w = s.info["world"]
     assert bool(w.held[0]) and not bool(w.held[2])
     assert float(s.metrics["env/filter_interventions"]) >= 1 and float(s.metrics["env/filter_speed_cut"]) > 0
-    sizes = features.digit_sizes(env.discretizer, True, held=True)
+    sizes = features.digit_sizes(env.discretizer, held=True)
     assert sizes[3] == 2 and (int(w.state_index[0]) // sizes[4]) % 2 == 1
     assert (int(w.state_index[2]) // sizes[4]) % 2 == 0

@@ -36,7 +36,7 @@ STAGES = [
     ("chunk built", training, "make_chunk", "after"),
     ("while compiling*", training, "compile_chunk", "instead"),
     ("just after compilation*", training, "compile_chunk", "after"),
-    ("TensorBoard opened", driver, "_TensorBoard", "after"),
+    ("TensorBoard opened", driver, "TensorBoard", "after"),
     ("first chunk ran*", training, "step_count", "instead"),
     ("metrics fetched*", training, "to_host", "after"),
     ("metrics logged", driver._Trainer, "_log", "after"),

@@ -66,9 +66,10 @@ def exchange(spec: Spec, w: World, c: Communities, now: jax.Array) -> network.Ex
 
 # ----------------------------------------------------------------------------- percepts and features
 def percepts(spec: Spec, kin: Kinematics, goal: jax.Array, c: Communities, rx: network.Exchange, held: jax.Array,
-             near: Candidates) -> Sensed:
-    """Each robot's percepts, its observation (Formula 1) and its tabular state index; also
-    the surface gaps and each robot's distance to its nearest robot."""
+             near: Candidates, community: jax.Array) -> Sensed:
+    """Each robot's percepts, its observation (Formula 1; `community` () bool: x̄_c(i) seen, else
+    zeros in its place) and its tabular state index; also the surface gaps and each robot's
+    distance to its nearest robot."""
     cfg, s = spec.scenario, spec.num_labels
     own = c.labels
     rc, rv = rx.centroid[own], rx.vel[own]  # (N, S, 2): what my community knows of each other one
@@ -105,8 +106,8 @@ def percepts(spec: Spec, kin: Kinematics, goal: jax.Array, c: Communities, rx: n
         other_radius=jnp.where(other_known, pick(rx.radius[own]), 0.0),
         other_vel_ego=jnp.where(other_known[:, None], ego(pick(rv) - kin.vel), 0.0),
     )
-    obs = features.observation(p, cfg.arena, cfg.max_speed, cfg.max_turn_rate, spec.community_state)
-    state_index = features.discretize(p, spec.discretizer, spec.community_state, spec.control.safety_filter)
+    obs = features.observation(p, cfg.arena, cfg.max_speed, cfg.max_turn_rate, community)
+    state_index = features.discretize(p, spec.discretizer, community, spec.control.safety_filter)
     # surface gaps: walls first (geometry.NUM_WALLS), then obstacles
     wall_gap = jnp.min(dists[:, :geometry.NUM_WALLS], -1) - cfg.robot_radius
     obstacle_gap = (jnp.min(dists[:, geometry.NUM_WALLS:], -1) - cfg.robot_radius

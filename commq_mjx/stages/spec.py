@@ -16,6 +16,26 @@ from commq_mjx import layout, neighbors
 from commq_mjx.config import CommunityConfig, ControlConfig, DiscretizerConfig, LearnerConfig, ScenarioConfig
 
 
+class Variant(NamedTuple):
+    """What the arms of one fused program may differ in, as data of each world (`env.reset`):
+    the arms of a learner family at one setting share every shape, so they run as lanes of one
+    program, each lane with its own variant."""
+
+    community: jax.Array  # () bool: the robots see x̄_c(i) (else zeros in its place)
+    lam: jax.Array  # () float32: the weight of r_com (0 where the community reward is off)
+
+
+def reward_weight(community: CommunityConfig, learner: LearnerConfig) -> float:
+    """lambda of Formula 2 for a learner seeing `learner.state` (0 where r_com is off)."""
+    return float(community.lam) if community.adds_community_reward(learner.state) else 0.0
+
+
+def variant_of(community: CommunityConfig, learner: LearnerConfig) -> Variant:
+    """The variant of an arm's config parts."""
+    return Variant(community=jnp.asarray(learner.state == "community"), lam=jnp.float32(reward_weight(community,
+                                                                                                  learner)))
+
+
 class Places(NamedTuple):
     """The task's fixed places (host-built once)."""
 
@@ -81,11 +101,15 @@ class Spec:
     def build(cls, scenario: ScenarioConfig, community: CommunityConfig, control: ControlConfig,
               discretizer: DiscretizerConfig, learner: LearnerConfig) -> "Spec":
         assigned = community.label_source == "assigned"
-        lam = float(community.lam) if community.adds_community_reward(learner.state) else 0.0
+        lam = reward_weight(community, learner)
         return cls(scenario=scenario, community=community, control=control, discretizer=discretizer, learner=learner,
                    num_labels=scenario.num_communities if assigned else scenario.num_robots, lam=lam,
                    episode_steps=layout.episode_limit(scenario), neighbourhood=neighbourhood(scenario, control),
                    places=places(scenario))
+
+    def default_variant(self) -> Variant:
+        """The variant of this spec's own config."""
+        return variant_of(self.community, self.learner)
 
     @property
     def num_robots(self) -> int:
