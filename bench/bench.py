@@ -5,6 +5,7 @@
   python -m bench control [--batch 4096] [--robots 30 100] [--out docs/bench_control.json]
   python -m bench scaling [--devices 1 2 4 8] [--worlds-per-device 4096] [--out ...]
   python -m bench solution [--arm dqn-system] [--robots 40] [--communities 5] [--seeds 10]
+  python -m bench fused [--arms pqn-system pqn-fair-baseline-system] [--ways alone fused]
 
 Each subcommand's options are the fields of its parameters in `commq_mjx.benchmarks` (one module
 per benchmark), which measures; this file is its command line (`commq-bench`).
@@ -31,7 +32,7 @@ def _main(argv) -> int:
     params = cli.parse(Bench, list(sys.argv[1:] if argv is None else argv))
     finished: list[dict] = []  # appended to as each row is measured
     try:
-        result = benchmarks.run(params, train=driver.train, rows=finished)
+        result = benchmarks.run(params, train=driver.train, train_arms=driver.train_arms, rows=finished)
     except KeyboardInterrupt:
         if not finished:
             raise

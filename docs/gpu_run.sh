@@ -4,13 +4,13 @@
 # under $OUT is fixed or passed through safe_name: the device returns no file whose name holds
 # anything but letters, digits, '-', '_' and '.' (tests/test_gpu_run.py checks each step's names).
 # Usage: bash docs/gpu_run.sh STEP [ARGS]; STEP is bench, scale, crossover, solution, worlds,
-# compare, distill, paper K or merge.
+# compare, fused, distill, paper K or merge.
 set -uo pipefail
 # The step and its argument are checked before anything is installed or written.
 case "${1:-}" in
-  bench|scale|crossover|solution|worlds|compare|distill|merge) ;;
+  bench|scale|crossover|solution|worlds|compare|fused|distill|merge) ;;
   paper) [[ "${2:-}" =~ ^[1-9][0-9]*$ ]] || { echo "error: paper K: K must be a call number >= 1, got '${2:-}'" >&2; exit 2; } ;;
-  *) echo "error: step '${1:-}' is invalid: allowed bench, scale, crossover, solution, worlds, compare, distill, paper K, merge" >&2; exit 2 ;;
+  *) echo "error: step '${1:-}' is invalid: allowed bench, scale, crossover, solution, worlds, compare, fused, distill, paper K, merge" >&2; exit 2 ;;
 esac
 # WHL: the folder of dependency wheels (default .whl; a snapshot of the tree under .gpu/ passes
 # ../../.whl). A machine that installed the same wheels before skips the install.
@@ -104,6 +104,11 @@ case "$1" in
   solution)
     shift
     python -m bench solution "$@" --out "$OUT/bench_solution.json" 2>&1 | tee "$OUT/bench_solution.log"
+    ;;
+  fused)
+    # bash docs/gpu_run.sh fused [ARGS]: a family's arms each alone, then as one program (bench fused)
+    shift
+    python -m bench fused "$@" --out "$OUT/bench_fused.json" 2>&1 | tee "$OUT/bench_fused.log"
     ;;
   worlds)
     # bash docs/gpu_run.sh worlds [ARGS]: time to solution at each of WORLDS (default 128 256 512

@@ -21,6 +21,7 @@ import jax
 
 from commq_mjx.benchmarks.control_cost import ControlBench, run_control
 from commq_mjx.benchmarks.env_step import EnvBench, run_env
+from commq_mjx.benchmarks.fused import FusedBench, run_fused
 from commq_mjx.benchmarks.scaling import ScalingBench, run_scaling
 from commq_mjx.benchmarks.solution import SolutionBench, run_solution, solution_point
 from commq_mjx.benchmarks.timing import device_name
@@ -36,8 +37,10 @@ BENCHMARKS = {
     "scaling": (ScalingBench, run_scaling),
     "solution": (SolutionBench, run_solution),
     "worlds": (WorldsBench, run_worlds),
+    "fused": (FusedBench, run_fused),
 }
 NEEDS_TRAINER = (SolutionBench, WorldsBench)  # measured by training through the trainer the caller gives
+NEEDS_ARMS_TRAINER = (FusedBench,)  # likewise, through its trainer of several arms
 POSITIVE = ("batch", "robots_total", "steps", "repeats", "worlds_per_device", "devices", "seeds", "worlds",
             "eval_episodes", "eval_every")
 
@@ -50,11 +53,13 @@ def _check_out(path: str) -> None:
         raise ValueError(f"out={path!r} is invalid: allowed a file path in an existing, writable folder")
 
 
-def run(params, train: Callable | None = None, rows: list[dict] | None = None) -> dict:
+def run(params, train: Callable | None = None, rows: list[dict] | None = None,
+        train_arms: Callable | None = None) -> dict:
     """Runs the benchmark `params` (the parameters of one of `BENCHMARKS`) and returns its result:
-    the rows, with the device, versions and date. `train`: the trainer a SolutionBench measures.
-    `rows`: a list the rows are appended to as each is measured, which the caller keeps when the
-    benchmark is interrupted (`result`)."""
+    the rows, with the device, versions and date. `train`: the trainer a SolutionBench measures;
+    `train_arms`: the trainer of several arms a FusedBench measures. `rows`: a list the rows are
+    appended to as each is measured, which the caller keeps when the benchmark is interrupted
+    (`result`)."""
     for f in dataclasses.fields(params):
         if getattr(params, f.name) == ():  # a list option given without values
             raise ValueError(f"{f.name}=() is invalid: allowed one or more values")
@@ -71,6 +76,10 @@ def run(params, train: Callable | None = None, rows: list[dict] | None = None) -
         if train is None:
             raise ValueError(f"{type(params).__name__} needs the trainer it measures (train=driver.train)")
         rows = measure(params, train, rows=rows)
+    elif isinstance(params, NEEDS_ARMS_TRAINER):
+        if train_arms is None:
+            raise ValueError(f"{type(params).__name__} needs the trainer it measures (train_arms=driver.train_arms)")
+        rows = measure(params, train_arms, rows=rows)
     else:
         rows = measure(params, rows=rows)
     return result(rows)
