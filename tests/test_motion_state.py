@@ -34,11 +34,11 @@ def digits_of(idx, sizes):
     return out[::-1]
 
 
-@pytest.mark.parametrize("community,held", [(True, True), (True, False), (False, True), (False, False)])
-def test_sizes_and_num_states(community, held):
-    sizes = features.digit_sizes(MOTION, community, held)
-    assert sizes == (8, 4, 3 + held, 3, 19) + ((6,) if community else ())
-    assert features.num_states(MOTION, community, held) == int(np.prod(sizes))
+@pytest.mark.parametrize("held", [True, False])
+def test_sizes_and_num_states(held):
+    sizes = features.digit_sizes(MOTION, held)
+    assert sizes == (8, 4, 3 + held, 3, 19, 6)  # the community digit in both states
+    assert features.num_states(MOTION, held) == int(np.prod(sizes))
 
 
 def test_every_digit_stays_in_range_on_random_percepts():
@@ -53,19 +53,19 @@ def test_every_digit_stays_in_range_on_random_percepts():
                  other_radius=rng.uniform(0, 3, n), other_vel_ego=v2(1))
     for community in (True, False):
         for held in (True, False):
-            sizes = features.digit_sizes(MOTION, community, held)
+            sizes = features.digit_sizes(MOTION, held)
             idx = np.asarray(features.discretize(p, MOTION, community, held))
-            assert idx.min() >= 0 and idx.max() < features.num_states(MOTION, community, held)
+            assert idx.min() >= 0 and idx.max() < features.num_states(MOTION, held)
             d = np.stack(digits_of(idx, sizes))
-            # every value of every digit is reached (the digits are not clipped into each other)
-            assert [len(np.unique(row)) for row in d] == list(sizes), (community, held)
+            # every value of every digit is reached; the community digit is 0 in the independent state
+            assert [len(np.unique(row)) for row in d] == list(sizes[:-1]) + [sizes[-1] if community else 1]
 
 
 def test_speed_and_turn_separate_what_danger_aliases():
     """Robots that differ only in their own speed, or only in their turn rate, share one
     'danger' state and get different 'motion' states, in the digit that says so."""
     danger = DiscretizerConfig()
-    sizes = features.digit_sizes(MOTION, True, True)
+    sizes = features.digit_sizes(MOTION, held=True)
     for field, values, expect in (("speed", [0.0, 0.5, 1.0], [0, 1, 2]), ("turn_rate", [-0.8, 0.0, 0.8], [0, 1, 2])):
         p = percepts(3, **{field: values})
         assert len(set(np.asarray(features.discretize(p, danger, True, True)).tolist())) == 1
@@ -82,7 +82,7 @@ def test_robot_bearing_sectors():
     deg = np.radians([30, 90, 150, 210, 270, 330])
     vec = 0.8 * np.stack([np.cos(deg), np.sin(deg)], -1)
     p = percepts(6, robot_ego=vec, robot_gap=[0.5] * 6)
-    sizes = features.digit_sizes(MOTION, True, True)
+    sizes = features.digit_sizes(MOTION, held=True)
     hazard = [digits_of(int(i), sizes)[4] for i in np.asarray(features.discretize(p, MOTION, True, True))]
     assert hazard == [7 + 2 * k + 1 for k in range(6)]
     danger = np.asarray(features.discretize(p, DiscretizerConfig(), True, True))
@@ -96,7 +96,7 @@ def test_community_digit():
                  place_ego=[[0, 0], [0, 0], [3, 0], [-3, 0], [0, 0], [0, 0]],
                  other_known=[False] * 4 + [True] * 2, other_ego=[[0, 0]] * 4 + [[4.0, 0], [4.0, 0]],
                  other_radius=[0, 0, 0, 0, 2.0, 2.0], other_vel_ego=[[0, 0]] * 4 + [[-0.5, 0], [0.5, 0]])
-    sizes = features.digit_sizes(MOTION, True, False)
+    sizes = features.digit_sizes(MOTION, held=False)
     assert [digits_of(int(i), sizes)[-1] for i in np.asarray(features.discretize(p, MOTION, True, False))] \
         == [0, 1, 2, 3, 4, 5]
 
@@ -105,11 +105,11 @@ def test_own_motion_digits_switch_off():
     """No speed edges and no turn edge leave out the turn digit, and the speed digit unless the
     filter's value needs it; the index still covers exactly num_states."""
     cfg = dataclasses.replace(MOTION, speed_edges=(), turn_edge=None)
-    assert features.digit_sizes(cfg, True, True) == (8, 4, 2, 19, 6)
-    assert features.digit_sizes(cfg, False, False) == (8, 4, 19)
+    assert features.digit_sizes(cfg, held=True) == (8, 4, 2, 19, 6)
+    assert features.digit_sizes(cfg, held=False) == (8, 4, 19, 6)
     p = percepts(4, speed=[0.0, 1.0, 1.0, 1.0], turn_rate=[0.0, 0.0, 1.0, 1.0], held=[False, False, False, True])
     idx = np.asarray(features.discretize(p, cfg, True, True)).tolist()
-    assert idx[0] == idx[1] == idx[2] != idx[3] and max(idx) < features.num_states(cfg, True, True)
+    assert idx[0] == idx[1] == idx[2] != idx[3] and max(idx) < features.num_states(cfg, held=True)
 
 
 @pytest.mark.parametrize("field,value", [("speed_edges", (0.75, 0.25)), ("speed_edges", (-1.0,)), ("turn_edge", 0.0),
@@ -123,8 +123,8 @@ def test_bad_values_name_their_field(field, value):
 @pytest.mark.parametrize("item,message", [("turn_edge", "set='turn_edge' is invalid"),
                                           ("turn_edge=-1", "discretizer.turn_edge=-1.0 is invalid")])
 def test_distill_set_names_the_bad_field(item, message):
-    from eval.distill import DistillArgs, run_distill
+    from commq_mjx.distill import distill_run
 
     with pytest.raises(ValueError) as e:
-        run_distill(DistillArgs(run_dir="tests/data/run-v0.2", scheme="motion", set=(item,)))
+        distill_run("tests/data/run-v0.2", scheme="motion", fields=(item,))
     assert str(e.value).startswith(message)
