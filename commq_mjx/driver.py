@@ -149,6 +149,11 @@ def train_arms(runs: list[RunConfig], outs: list[str | None], *, resume: bool = 
     return trainer.result()
 
 
+def fusable(a: RunConfig, b: RunConfig) -> bool:
+    """Whether two arms can run as one program (their configs differ in `FUSED_FIELDS` alone)."""
+    return not differing(identity(a), b, ignore=FUSED_FIELDS)
+
+
 def check_fusable(runs: list[RunConfig]) -> None:
     """Arms fuse when their configs differ in `FUSED_FIELDS` alone."""
     for r in runs[1:]:

@@ -224,8 +224,9 @@ def quick(tmp_path_factory):
 @pytest.mark.xdist_group("quick")  # one worker makes the quick comparison once
 def test_compare_quick_runs_reuses_and_reports(quick, tmp_path, monkeypatch):
     """The quick form (shortened further by flags, which it honours) trains each arm's seeds in
-    one program, reports intervals, convergence and curves, reuses finished runs, and a
-    comparison cut short leaves a report of the arms it finished."""
+    one program (a system and its fair baseline in one program together), reports intervals,
+    convergence and curves, reuses finished runs, and a comparison cut short leaves a report of
+    the arms it finished."""
     argv, plan, found = quick
     args, _ = cmp._parse(argv)
     assert args.run.loop.steps == 200 and args.run.loop.num_seeds == 2 and args.episodes == 4
@@ -241,6 +242,7 @@ def test_compare_quick_runs_reuses_and_reports(quick, tmp_path, monkeypatch):
     md = (out / "comparison.md").read_text()
     assert "community-system vs fair-baseline-system: collision_events" in md and "IQM" in md
     assert "partial" not in md
+    assert "trained in one program with fair-baseline-system" in md and "trained controller" in md
     st = found[next(iter(found))]
     s = st["table"]["individual_return"]["community-system"]
     assert s["n"] == 2 and s["ci95"][0] <= s["mean"] <= s["ci95"][1]
@@ -267,10 +269,10 @@ def test_compare_quick_runs_reuses_and_reports(quick, tmp_path, monkeypatch):
     # cut short after the first arm: a valid report of that arm, marked partial
     real = pipeline.run_arm
 
-    def cut(run, run_dir, *a):
+    def cut(run, run_dir, *a, **k):
         if run.learner.state == "independent":
             raise KeyboardInterrupt
-        return real(run, run_dir, *a)
+        return real(run, run_dir, *a, **k)
 
     monkeypatch.setattr(pipeline, "run_arm", cut)
     cut_args, _ = cmp._parse(argv + ["--out", str(tmp_path / "cut")])

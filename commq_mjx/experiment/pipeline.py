@@ -32,8 +32,8 @@ from commq_mjx.config import (
     identity,
     validate,
 )
-from commq_mjx.driver import train
-from commq_mjx.experiment.arms import ARMS, GENERALISE, GROUPS, PAIRS, fixed_policy_loop
+from commq_mjx.driver import fusable, train, train_arms
+from commq_mjx.experiment.arms import ARMS, GENERALISE, GROUPS, PAIRS, arm_steps, fixed_policy_loop
 from commq_mjx.experiment.report import (
     GENERALISED,
     REPORT_NAMES,
@@ -75,6 +75,14 @@ class CompareOptions:
     """Where the arms' runs live; a finished run of the same identity is reused."""
     out: Optional[str] = None
     """Report folder; default RUNS_DIR/report."""
+    family_budgets: bool = False
+    """Each learning arm trains for at most its learner family's budget (`LearnerSpec.max_steps`,
+    `arms.arm_steps`: PQN 6000, the others 10000) instead of loop.steps, so that one comparison
+    runs every family at the experiment's budgets."""
+    fuse: bool = True
+    """Train the arms of one learner at one setting that differ only in the state it sees (a
+    system and its fair baseline; the learner-only pair) as one program (`driver.train_arms`):
+    one compilation and one evaluation program for both, each arm's run directory as alone."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -152,7 +160,10 @@ def make_plan(args: CompareOptions, file_arms: dict | None = None) -> Plan:
         plan[tag] = {}
         for name in chosen:
             try:
-                run = validate(apply_overrides(base, arms[name]), jax.device_count(), memory)
+                run = apply_overrides(base, arms[name])
+                if args.family_budgets and agents.learns(run.learner.name):
+                    run = run.replace(**{"loop.steps": arm_steps(name)})
+                run = validate(run, jax.device_count(), memory)
                 if not agents.learns(run.learner.name):
                     run = validate(fixed_policy_loop(run), jax.device_count(), memory)
                 check_eval_memory(run, args.episodes, run.loop.num_seeds, False, *memory)
@@ -238,11 +249,37 @@ def evaluate_or_reuse(run: RunConfig, run_dir: str, out: str, episodes: int, eva
     return res, False
 
 
-def run_arm(run: RunConfig, run_dir: str, episodes: int, eval_seed: int) -> tuple[list[dict], str]:
+def fused_groups(arms: dict[str, tuple[RunConfig, str]]) -> list[list[str]]:
+    """The arms of one setting in groups that train as one program (`driver.fusable`), each
+    group in the order of its first arm; an arm that fuses with none is a group of its own."""
+    groups: list[list[str]] = []
+    for name, (run, _) in arms.items():
+        home = next((g for g in groups if agents.learns(run.learner.name) and fusable(arms[g[0]][0], run)), None)
+        if home is None:
+            groups.append([name])
+        else:
+            home.append(name)
+    return groups
+
+
+def train_group(arms: dict[str, tuple[RunConfig, str]], group: list[str]) -> list[str]:
+    """Trains the arms of `group` that have no finished run, as one program when there are
+    several (each alone otherwise); the names trained."""
+    todo = [n for n in group if not _finished(*arms[n])]
+    if len(todo) > 1:
+        dirs = [arms[n][1] for n in todo]
+        train_arms([arms[n][0] for n in todo], dirs, overwrite=any(os.path.exists(d) for d in dirs), progress=False)
+    elif todo:
+        train_or_reuse(*arms[todo[0]])
+    return todo
+
+
+def run_arm(run: RunConfig, run_dir: str, episodes: int, eval_seed: int,
+            trained: bool | None = None) -> tuple[list[dict], str]:
     """Trains (or reuses) and evaluates (or reuses the evaluation of) one arm; per-seed results
     (metrics, convergence, curve) and what was done: "trained", "reused run" (evaluated afresh)
-    or "reused run and evaluation"."""
-    trained = train_or_reuse(run, run_dir)
+    or "reused run and evaluation". `trained`: the caller trained it just now (`train_group`)."""
+    trained = train_or_reuse(run, run_dir) if trained is None else trained
     res, reused = evaluate_or_reuse(run, run_dir, os.path.join(run_dir, "eval"), episodes, eval_seed, {},
                                     reuse=not trained)
     seeds = res["train_seeds"]
@@ -257,7 +294,9 @@ def run_arm(run: RunConfig, run_dir: str, episodes: int, eval_seed: int) -> tupl
 def write_setting(plan: Plan, tag: str, results: dict, out: str, status: str, wall: float, done: dict) -> dict:
     run0 = max((r for r, _ in plan.settings[tag].values()), key=lambda r: r.loop.steps)  # a fixed policy runs one chunk
     steps = {a: plan.settings[tag][a][0].loop.steps for a in results}
-    budget = (f"{run0.loop.num_seeds} seeds per arm in one program each; {run0.loop.num_worlds} worlds x "
+    how = ("one program per learner and state-only difference (a system with its fair baseline)"
+           if plan.args.fuse else "one program per arm")
+    budget = (f"{run0.loop.num_seeds} seeds per arm, {how}; {run0.loop.num_worlds} worlds x "
               f"{_steps_text(steps, {a: plan.arms[a] for a in results})} steps; {plan.args.episodes} greedy "
               "episodes per seed; scenario "
               f"{run0.scenario.name}, {run0.scenario.num_robots} robots, {run0.scenario.num_communities} "
@@ -310,8 +349,18 @@ def compare(plan: Plan) -> dict[str, dict]:
         out = report_dir(plan.out, tag, plan.settings)
         results: dict[str, list[dict]] = {}
         done: dict[str, str] = {}
+        groups = fused_groups(arms) if plan.args.fuse else [[n] for n in arms]
+        group_of = {n: g for g in groups for n in g}
+        trained: dict[str, list[str]] = {}  # arm -> the arms of the program that trained it now
         for i, (name, (run, run_dir)) in enumerate(arms.items()):
-            per_seed, done[name] = run_arm(run, run_dir, plan.args.episodes, plan.args.eval_seed)
+            group = group_of[name]
+            if name == group[0]:  # the group trains when its first arm is reached
+                now = train_group(arms, group)
+                trained.update({n: now for n in now})
+            per_seed, done[name] = run_arm(run, run_dir, plan.args.episodes, plan.args.eval_seed,
+                                           trained=name in trained)
+            if len(trained.get(name, ())) > 1:
+                done[name] = f"trained in one program with {', '.join(n for n in trained[name] if n != name)}"
             results[name] = per_seed
             s = np.mean([r["success_rate"] for r in per_seed])
             print(f"{tag} {name}: {len(per_seed)} seeds, success {s:.2f} ({done[name]})", file=sys.stderr)
