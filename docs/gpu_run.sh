@@ -4,13 +4,13 @@
 # under $OUT is fixed or passed through safe_name: the device returns no file whose name holds
 # anything but letters, digits, '-', '_' and '.' (tests/test_gpu_run.py checks each step's names).
 # Usage: bash docs/gpu_run.sh STEP [ARGS]; STEP is bench, scale, crossover, solution, worlds,
-# compare, fused, distill, paper K or merge.
+# compare, group, fused, distill, paper K or merge.
 set -uo pipefail
 # The step and its argument are checked before anything is installed or written.
 case "${1:-}" in
-  bench|scale|crossover|solution|worlds|compare|fused|distill|merge) ;;
+  bench|scale|crossover|solution|worlds|compare|group|fused|distill|merge) ;;
   paper) [[ "${2:-}" =~ ^[1-9][0-9]*$ ]] || { echo "error: paper K: K must be a call number >= 1, got '${2:-}'" >&2; exit 2; } ;;
-  *) echo "error: step '${1:-}' is invalid: allowed bench, scale, crossover, solution, worlds, compare, fused, distill, paper K, merge" >&2; exit 2 ;;
+  *) echo "error: step '${1:-}' is invalid: allowed bench, scale, crossover, solution, worlds, compare, group, fused, distill, paper K, merge" >&2; exit 2 ;;
 esac
 # WHL: the folder of dependency wheels (default .whl; a snapshot of the tree under .gpu/ passes
 # ../../.whl). A machine that installed the same wheels before skips the install.
@@ -104,6 +104,21 @@ case "$1" in
   solution)
     shift
     python -m bench solution "$@" --out "$OUT/bench_solution.json" 2>&1 | tee "$OUT/bench_solution.log"
+    ;;
+  group)
+    # bash docs/gpu_run.sh group SETTING ARM [ARM...]: the arms in one comparison process (one compile
+    # cache; a learner's system and fair baseline trained as one program), each learning arm at its
+    # family's budget, one report for all in $RUNS/reports/TAG/group, archived as the compare step's
+    shift; setting=$1; shift
+    IFS=, read -r n c lam <<< "$setting"; tag="n$n-k$c-lam$lam"
+    t0=$(date +%s%N)
+    python -m eval.compare --num-seeds 10 --num-worlds "${WORLDS_PER_SEED:-512}" --episodes 64 --runs-dir "$RUNS" \
+      --settings "$setting" --arms "$@" --family-budgets ${COMPARE_ARGS:-} --out "$RUNS/reports/$tag/group" \
+      > "$RUNS/logs/group-$tag.log" 2>&1
+    rc=$?
+    wall group program "$tag" "$*" "$rc" "$(since "$t0")"
+    grep -v "^  \|it/s\|step/s" "$RUNS/logs/group-$tag.log" | tail -40
+    archive "$setting"
     ;;
   fused)
     # bash docs/gpu_run.sh fused [ARGS]: a family's arms each alone, then as one program (bench fused)

@@ -55,6 +55,7 @@ STEPS = [
     (["compare", "40,5,0.6", "pqn-system"], {}, {"results-40_5_0.6.tgz"}),
     (["solution", "--arm", "pqn-system"], {}, {"bench_solution.json", "bench_solution.log"}),
     (["fused"], {}, {"bench_fused.json", "bench_fused.log"}),
+    (["group", "40,5,0.6", "pqn-system", "pqn-fair-baseline-system"], {}, {"results-40_5_0.6.tgz"}),
     (["worlds"], {},
      {f"solution-w{w}-{p}.{e}" for w in (128, 256, 512, 1024) for p in ("cold", "warm") for e in ("json", "log")}),
     (["worlds"], {"WORLDS": "1,024", "WARM_UNTIL_S": "0"}, {"solution-w1_024-cold.json", "solution-w1_024-cold.log"}),
