@@ -158,6 +158,40 @@ def test_plan_model_by_hand(tmp_path):
     assert g == pytest.approx(P.ARM_PROCESS_S + 2 * 50.0)
 
 
+def test_plan_prices_a_fused_pair_from_its_measured_program(tmp_path):
+    """A report of two programs of one process, each a system and its fair baseline sharing one
+    timed curve: the program's fixed, per-step and tail seconds; a program that none follows
+    takes the others' tail; each arm of a pair is priced at half its program."""
+    arms = ["pqn-system", "pqn-fair-baseline-system", "dqn-system", "dqn-fair-baseline-system"]
+    # pqn's program starts 10 s after launch (points 30 and 130 s into it), dqn's at 180 s
+    curve = lambda start, t: [{"env_steps": [0, 1000], "time/wall_s": t, "time/since_launch_s": [start + x for x in t]}]
+    rec = {"setting": "n4-k2-lam0.4", "runs": {a: [{"seed": 0}] for a in arms}, "arms": {a: ARMS[a] for a in arms},
+           "wall_s": 400.0, "device": "test device", "episodes": 8, "steps": {a: 1000 for a in arms},
+           "run_config": {"loop": {"steps": 1000, "num_worlds": 2, "num_seeds": 1}, "scenario": {"num_robots": 4}},
+           "curves": {a: curve(10.0, [30.0, 130.0]) if a.startswith("pqn") else curve(180.0, [20.0, 60.0])
+                      for a in arms}}
+    os.makedirs(tmp_path / "m" / "group")
+    path = tmp_path / "m" / "group" / "comparison.json"
+    path.write_text(json.dumps(rec))
+    got = {m["learner"]: m for m in P.program_measurements(str(path))}
+    assert sorted(got["pqn"]["arms"]) == sorted(arms[:2])
+    assert got["pqn"]["fixed"] == 30.0 and got["pqn"]["per_step"] == pytest.approx(100.0 / (1000 * 4 * 2 * 1 * 2))
+    assert got["pqn"]["tail"] == pytest.approx((170.0 - 130.0) / 2) and got["dqn"]["tail"] is None
+    costs = P.measured_program_costs([str(tmp_path / "m")])
+    assert costs["dqn"].tail == pytest.approx(20.0) and "fused program" in costs["dqn"].source
+    exp = EXPERIMENTS["paper"]
+    item = {"kind": "arm", "family": "pqn", "learner": "pqn", "steps": 6000, "robots": 40, "program": "a + b"}
+    s, _ = P.estimate(item, exp, {}, costs)
+    size = 6000 * 40 * exp.num_worlds * exp.num_seeds
+    assert s == pytest.approx((30.0 + P.ARM_PROCESS_S) / 2 + costs["pqn"].per_step * size + 20.0)
+    # the paper's plan: every pair in one call, priced below the same arms one by one
+    plan, alone = _plan(), _plan(fused=False)
+    for c in plan["calls"]:
+        programs = [i["program"] for i in c["items"] if i.get("program")]
+        assert all(programs.count(x) == 2 for x in programs)
+    assert plan["est_total_s"] < alone["est_total_s"] and plan["program_costs"]
+
+
 def _plan(**kw) -> dict:
     """The paper's plan under the command line's default job limit and GPU budget."""
     return P.make_plan("paper", **{"limit_s": compare.CompareArgs.job_limit,

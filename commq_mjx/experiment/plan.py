@@ -11,6 +11,19 @@ docs/results/gpu-h200-n40-k5-lam0.6/arms):
     generalisation seconds = ARM_PROCESS_S + variations x tail(family)
     call seconds = CALL_S + its items (+ INSTALL_S for the first call, on a fresh machine)
 
+A learner's system and its fair baseline (and its learner-only pair) train as one program
+(`driver.train_arms`), and the plan prices them so where a fused program of the family was
+measured (a report of several arms, each program's arms sharing one timed curve):
+
+    pair seconds = fixed_p(family) + per_step_p(family) x steps x robots x worlds x seeds x 2
+                   + 2 x tail_p(family) + ARM_PROCESS_S
+
+half of it on each of the pair's two items (which go into one call); fixed_p is the program's
+start to its first curve point (compilation and the step-0 evaluation), per_step_p its training
+span per arm-robot-world-seed step, tail_p each arm's part after the last point (its held-out
+evaluation), read from where the next program of the report began. A family with no measured
+program is priced arm by arm (an upper bound: the pair shares one compilation).
+
 fixed: the arm's wall time less its training span (the curve's first to last point): process
 set-up, compilation, the first greedy evaluation, the final evaluation and the report; tail: the
 part after the last curve point (the final evaluation of 64 episodes per seed and the report),
@@ -32,7 +45,6 @@ per-step cost unchanged: an upper bound, the same benchmark ran the tabular trai
 from __future__ import annotations
 
 import dataclasses
-import glob
 import json
 import os
 import re
@@ -41,32 +53,21 @@ from typing import Optional
 from commq_mjx import agents
 from commq_mjx.checkpoint import write_text_atomic
 from commq_mjx.experiment.arms import ARMS, EXPERIMENTS, Experiment, arm_family, arm_steps, family_names
-from commq_mjx.runs import CURVE_FILE, read_metrics
-
-# the checkout: its committed measurements and benchmarks
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-# Where the committed measurements of whole arms on a device live.
-MEASURED = tuple(sorted(glob.glob(os.path.join(ROOT, "docs", "results", "gpu-*", "arms"))
-                        + glob.glob(os.path.join(ROOT, "docs", "results", "gpu-*", "n*-k*-lam*"))))
-# Not measured yet (walls.jsonl records every call): installing the dependencies on a fresh
-# machine (gpu_run.sh skips it on one that has them), and a call's own start.
-INSTALL_S = 60
-CALL_S = 10
-ARM_PROCESS_S = 15  # per arm: the Python process and JAX start before the comparison's clock starts (not measured)
-# What the model takes without a measurement (plan.md lists it beside the costs).
-ASSUMED = (f"a call's own start ({CALL_S} s), installing the dependencies on a fresh machine ({INSTALL_S} s, "
-           f"the first call), the Python process and JAX start before an arm's comparison clock starts "
-           f"({ARM_PROCESS_S} s per arm) and the machine's start (not counted) are not measured (walls.jsonl "
-           f"records every call, so the merged plan.md sets them against the measured seconds); every family "
-           f"whose cost says \"assumed\"; the rollout learners' step budgets (`arms.STEPS`), not measured "
-           f"at 1024 worlds")
-# Where the share of the DQN's training step its update takes was measured (`bench train`).
-UPDATE_SHARE_FROM = os.path.join(ROOT, "docs", "bench_train_h100.json")
-# Per arm family without a measured arm: how many times its update goes over each transition
-# through a network, relative to the DQN's one gradient step per transition, and why, as each
-# learner declares it (`LearnerSpec.update_passes`). A family not named is taken as one pass.
-UPDATE_PASSES = {stem or spec.name: passes for spec in agents.SPECS.values()
-                 for stem, passes in spec.update_passes.items()}
+from commq_mjx.experiment.costs import (  # noqa: F401  (plan.*: the model the plan prices with)
+    ARM_PROCESS_S,
+    ASSUMED,
+    CALL_S,
+    INSTALL_S,
+    MEASURED,
+    ROOT,
+    UPDATE_PASSES,
+    Cost,
+    cost_of,
+    measured_costs,
+    measured_program_costs,
+    program_measurements,
+    update_share,
+)
 
 
 def tag(n: int, k: int, lam: float) -> str:
@@ -75,103 +76,6 @@ def tag(n: int, k: int, lam: float) -> str:
 
 def setting_arg(n: int, k: int, lam: float) -> str:
     return f"{n},{k},{lam:g}"
-
-
-@dataclasses.dataclass(frozen=True)
-class Cost:
-    """The measured (or assumed) costs of one learner's arm: `fixed` and `tail` seconds,
-    `per_step` seconds per robot-world-seed step, and where they come from."""
-
-    fixed: float
-    per_step: float
-    tail: float
-    source: str
-
-
-def _arm_measurement(path: str) -> Optional[dict]:
-    """(family, fixed, per_step, tail) of a report of one arm with a wall time and a timed curve
-    (the family of a built-in arm, `arms.arm_family`; else the arm's learner)."""
-    with open(path) as f:
-        rec = json.load(f)
-    if len(rec.get("runs", {})) != 1 or not rec.get("wall_s"):
-        return None
-    arm = next(iter(rec["runs"]))
-    cfg = rec.get("run_config", {})
-    learner = (rec.get("arms", {}).get(arm) or {}).get("learner.name") or cfg.get("learner", {}).get("name")
-    curve = next((c for c in rec.get("curves", {}).get(arm, []) if c and c.get("time/wall_s")), None)
-    beside = os.path.join(os.path.dirname(path), CURVE_FILE)  # a report written before curves kept the clock
-    if curve is None and os.path.isfile(beside):
-        every = read_metrics(beside)
-        first = min((x.get("seed", 0) for x in every), default=0)
-        rows = [r for r in every if r.get("seed", 0) == first]
-        curve = {"time/wall_s": [r.get("time/wall_s") for r in sorted(rows, key=lambda r: r["train/env_steps"])]}
-    t = [x for x in (curve or {}).get("time/wall_s", []) if x is not None]
-    if learner is None or len(t) < 2:
-        return None
-    loop, scen = cfg.get("loop", {}), cfg.get("scenario", {})
-    size = loop["steps"] * scen["num_robots"] * loop["num_worlds"] * loop["num_seeds"]
-    span = t[-1] - t[0]
-    return {"learner": arm_family(arm) or learner, "arm": arm, "fixed": rec["wall_s"] - span, "per_step": span / size,
-            "tail": rec["wall_s"] - t[-1], "path": os.path.relpath(path, ROOT), "device": rec.get("device")}
-
-
-def measured_costs(folders=MEASURED) -> dict[str, Cost]:
-    """Per arm family, the mean costs of its measured arms under `folders` (comparison.json files)."""
-    rows = []
-    for folder in folders:
-        for root, _, files in sorted(os.walk(folder)):
-            if "comparison.json" in files:
-                m = _arm_measurement(os.path.join(root, "comparison.json"))
-                if m is not None:
-                    rows.append(m)
-    costs = {}
-    for learner in dict.fromkeys(r["learner"] for r in rows):
-        mine = [r for r in rows if r["learner"] == learner]
-        devices = sorted({r["device"] for r in mine if r["device"]})
-        costs[learner] = Cost(*(sum(r[k] for r in mine) / len(mine) for k in ("fixed", "per_step", "tail")),
-                              f"measured: {len(mine)} arm(s) on {', '.join(devices) or 'an unnamed device'} "
-                              f"({', '.join(r['arm'] for r in mine)})")
-    return costs
-
-
-def update_share(path: str = UPDATE_SHARE_FROM) -> tuple[float, str]:
-    """(the share of the DQN's training step its update takes, where it was measured); 1.0 (every
-    pass costs a whole step: the most an update can cost) when no measurement is there."""
-    try:
-        with open(path) as f:
-            rec = json.load(f)
-        row = next(r for r in rec["rows"] if r.get("what") == "train dqn" and r.get("update_share") is not None)
-    except (OSError, ValueError, KeyError, StopIteration):
-        return 1.0, "no measurement of the DQN's update share: taken as 1"
-    return float(row["update_share"]), (f"{row['update_share']:.0%} of the DQN's training step, measured on "
-                                        f"{rec.get('device', 'a device')} ({os.path.relpath(path, ROOT)})")
-
-
-def _learns(family: str) -> bool:
-    arms = [a for a, f in ((a, arm_family(a)) for a in ARMS) if f == family]
-    name = ARMS[arms[0]].get("learner.name") if arms else family
-    return name not in agents.SPECS or agents.learns(name)
-
-
-def cost_of(family: str, costs: dict[str, Cost], share: tuple[float, str] | None = None) -> Cost:
-    """The family's measured costs, or the assumed ones (this module's docstring) when it has none."""
-    if family in costs:
-        return costs[family]
-    learning = [c for n, c in costs.items() if _learns(n)] or list(costs.values())
-    if not learning:
-        raise ValueError("no measured arm to estimate from: pass --measured FOLDER of one-arm comparison reports")
-    fixed, tail = max(c.fixed for c in costs.values()), max(c.tail for c in costs.values())
-    if not _learns(family):
-        return Cost(fixed, 0.0, tail, "assumed: no measured arm of this fixed policy; the largest measured "
-                                      "fixed and tail seconds, no training")
-    u, where = share or update_share()
-    passes, why = UPDATE_PASSES.get(family, (1, "taken as the DQN's one pass"))
-    ref = max(learning, key=lambda c: c.per_step)
-    factor = (1 - u) + u * passes
-    return Cost(fixed, ref.per_step * factor, tail,
-                f"assumed: no measured arm of this family; fixed and tail the largest measured, per step the "
-                f"largest measured ({ref.source.removeprefix('measured: ')}) x {factor:.2f} = (1 - u) + u x "
-                f"{passes} passes ({why}), u = {where}")
 
 
 def _items(exp: Experiment) -> list[dict]:
@@ -184,21 +88,26 @@ def _items(exp: Experiment) -> list[dict]:
     learning = [names for learns, names in families if learns]
     items = []
 
-    def arm(setting, name):
+    def arm(setting, name, pair=None):
         over = ARMS[name]
         learner = over.get("learner.name")
         learns = learner not in agents.SPECS or agents.learns(learner)
         items.append({"kind": "arm", "setting": tag(*setting), "settings_arg": setting_arg(*setting), "arm": name,
                       "learner": learner, "family": arm_family(name), "steps": arm_steps(name) if learns else None,
-                      "robots": setting[0]})
+                      "robots": setting[0], "program": f"{tag(*setting)} {' + '.join(pair)}" if pair else None})
 
     for setting in exp.settings:
-        for name in fixed + [n for names in learning for n in names[2:4]] + [names[4] for names in learning]:
+        for name in fixed:
             arm(setting, name)
+        for names in learning:  # a system and its fair baseline: one program
+            for name in names[2:4]:
+                arm(setting, name, names[2:4])
+        for names in learning:
+            arm(setting, names[4])
     for setting in exp.learner_only_at:
         for names in learning:
             for name in names[:2]:
-                arm(setting, name)
+                arm(setting, name, names[:2])
     if exp.generalise_from is not None:
         s = exp.generalise_from
         for name in fixed + [names[2] for names in learning]:
@@ -210,22 +119,29 @@ def _items(exp: Experiment) -> list[dict]:
     return items
 
 
-def estimate(item: dict, exp: Experiment, costs: dict[str, Cost]) -> tuple[float, str]:
-    """(seconds, the source of the costs) of one item, by the model in this module's docstring."""
-    c = cost_of(item.get("family") or item["learner"], costs)
+def estimate(item: dict, exp: Experiment, costs: dict[str, Cost],
+             programs: dict[str, Cost] | None = None) -> tuple[float, str]:
+    """(seconds, the source of the costs) of one item, by the model in this module's docstring:
+    an arm of a fused pair whose family has a measured program takes half of the pair's cost."""
+    family = item.get("family") or item["learner"]
+    size = (item.get("steps") or 0) * item["robots"] * exp.num_worlds * exp.num_seeds
+    p = (programs or {}).get(family)
+    if item["kind"] == "arm" and item.get("program") and p is not None:
+        return (p.fixed + ARM_PROCESS_S) / 2 + p.per_step * size + p.tail, p.source
+    c = cost_of(family, costs)
     if item["kind"] == "generalise":
         return ARM_PROCESS_S + len(item["variations"]) * c.tail, c.source
-    size = (item["steps"] or 0) * item["robots"] * exp.num_worlds * exp.num_seeds
     return c.fixed + c.per_step * size + ARM_PROCESS_S, c.source
 
 
-def make_plan(name: str, limit_s: float, budget_s: float, measured=MEASURED, done=()) -> dict:
+def make_plan(name: str, limit_s: float, budget_s: float, measured=MEASURED, done=(), fused: bool = True) -> dict:
     """The experiment `name` (`arms.EXPERIMENTS`) as GPU jobs: its items in priority order,
     each with its estimate, packed greedily (in that order) into calls whose estimate stays
     under `limit_s` (the most seconds one job may run: a cluster's job time limit, a device's
     per-command limit); the calls whose running total fits `budget_s` (the GPU seconds to
     spend) marked. Items whose report is already in one of the folders `done` (the plan's
-    seeds, worlds, steps and episodes) are listed as done and in no call."""
+    seeds, worlds, steps and episodes) are listed as done and in no call. `fused`: a pair's two
+    arms priced as one program where its family's program was measured, and packed together."""
     for what, v in (("job_limit", limit_s), ("gpu_budget", budget_s)):
         if not (isinstance(v, (int, float)) and 0 < v < float("inf")):
             raise ValueError(f"{what}={v!r} is invalid: allowed seconds > 0")
@@ -236,13 +152,16 @@ def make_plan(name: str, limit_s: float, budget_s: float, measured=MEASURED, don
     # every family the plan runs, measured or assumed
     costs = {f: cost_of(f, measured_only, share)
              for f in dict.fromkeys(i.get("family") or i["learner"] for i in items)}
+    programs = measured_program_costs(measured) if fused else {}
     index = index_reports(done)
     loop = {"num_seeds": exp.num_seeds, "num_worlds": exp.num_worlds, "episodes": exp.episodes}
     calls, current, already = [], [], []
     overhead = lambda: CALL_S + (INSTALL_S if not calls else 0)
+    priced = []
     for item in items:
-        s, source = estimate(item, exp, costs)
-        item = {**item, "est_s": round(s, 1), "cost": source}
+        s, source = estimate(item, exp, costs, programs)
+        priced.append({**item, "est_s": round(s, 1), "cost": source})
+    for n, item in enumerate(priced):
         found = _done_in(index, item, loop)
         if found:
             already.append({**item, "done_in": found})
@@ -252,7 +171,11 @@ def make_plan(name: str, limit_s: float, budget_s: float, measured=MEASURED, don
             # its arm's report came from elsewhere: no checkpoint on the device, so it trains first
             arm_s, _ = estimate({**item, "kind": "arm"}, exp, costs)
             item = {**item, "est_s": round(item["est_s"] + arm_s, 1), "trains_first": True}
-        if current and overhead() + sum(i["est_s"] for i in current) + item["est_s"] > limit_s:
+        # a pair's first arm opens a new call unless both fit (they train as one program)
+        partner = [j for j in priced[n + 1:n + 2] if item.get("program") and j.get("program") == item["program"]]
+        need = item["est_s"] + sum(j["est_s"] for j in partner)
+        if current and overhead() + sum(i["est_s"] for i in current) + need > limit_s and not (
+                item.get("program") and current[-1].get("program") == item["program"]):
             calls.append(current)
             current = []
         current.append(item)
@@ -271,6 +194,7 @@ def make_plan(name: str, limit_s: float, budget_s: float, measured=MEASURED, don
     return {"experiment": name, "settings": [tag(*s) for s in exp.settings], "loop": loop,
             "limit_s": limit_s, "budget_s": budget_s, "call_s": CALL_S, "install_s": INSTALL_S,
             "arm_process_s": ARM_PROCESS_S, "costs": {k: dataclasses.asdict(v) for k, v in costs.items()},
+            "program_costs": {k: dataclasses.asdict(v) for k, v in programs.items()},
             "assumed": ASSUMED,
             "measured_from": [rel(m) for m in measured], "done_from": [rel(d) for d in done], "done": already,
             "calls": out, "est_total_s": round(total, 1), "est_training_s": round(train, 1)}
