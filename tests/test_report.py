@@ -364,6 +364,41 @@ def test_a_fixed_policy_is_a_reference_line_across_the_learning_curves(tmp_path,
     assert not (tmp_path / "none.png").exists()
 
 
+def _texts(fig) -> str:
+    """Every text of a figure: its suptitle and texts, its axes' titles, labels and legends."""
+    out = [t.get_text() for t in fig.texts] + ([fig._suptitle.get_text()] if fig._suptitle else [])
+    for ax in fig.axes:
+        out += [ax.get_title(), ax.get_xlabel(), ax.get_ylabel()]
+        if ax.get_legend():
+            out += [t.get_text() for t in ax.get_legend().get_texts()]
+    return "\n".join(out)
+
+
+def test_learning_curves_name_their_episodes_apart_from_the_tables(tmp_path, monkeypatch):
+    """Issue 37 item 7: the controller's line (0.5) and the curves' ends disagreed with the same
+    report's table (0.875) with nothing saying why: the curves are training's evaluations
+    (loop.eval_episodes), the table the held-out episodes (--episodes)."""
+    curve = lambda steps, v: {"env_steps": steps, **{f"eval/{m}": [v] * len(steps) for m in M.names("curve")}}
+    results = {"controller": [{**_seeds(0.875, 1)[0], "curve": curve([0, 50], 0.5)}] * 2,
+               "dqn-system": [{**_seeds(0.7, 1)[0], "curve": curve([0, 500, 1000], 0.25)}] * 2}
+    record = {"episodes": 16, "run_config": {"loop": {"eval_episodes": 4}},
+              "arms": {"controller": ARMS["controller"], "dqn-system": ARMS["dqn-system"]}}
+    drawn = []
+    real = figures.curves_figure
+    monkeypatch.setattr(figures, "curves_figure", lambda *a, **k: drawn.append(real(*a, **k)) or drawn[-1])
+    stats = report.write_report(str(tmp_path), "", record, results, [])
+    text = _texts(drawn[0])
+    assert "loop.eval_episodes: 4 episodes per seed" in text and "--episodes: 16 episodes per seed" in text
+    assert "during training" in text and "held-out evaluation after training" in text
+    assert stats["table"]["success_rate"]["controller"]["mean"] == pytest.approx(0.875)
+    line = [t for t in drawn[0].axes[0].get_legend().get_texts() if t.get_text().startswith("controller")]
+    assert line[0].get_text() == "controller (fixed policy: 0.5 during training; table 0.875)"
+    assert report.curve_episodes({"arms": {"a": {"loop.eval_episodes": 8}, "b": {}}}, ["a", "b"]) == \
+        {"a": 8, "b": None}
+    assert "episodes per seed: 8 (a), 4 (b)" in figures.curve_sources({"a": 8, "b": 4}, None)[1]
+    assert "not recorded" in figures.curve_sources({"a": None}, None)[1]
+
+
 def test_each_arm_of_success_against_wallclock_starts_at_its_own_training(tmp_path, monkeypatch):
     """A comparison trains its arms one after another in one process: since_launch grew across
     them, so the arm that ran second was drawn as if it had cost the first arm's time too."""

@@ -228,14 +228,33 @@ def _values(c: dict, key: str, n: int) -> list:
     return [np.nan if v is None else v for v in (c.get(key) or [None] * n)[:n]]
 
 
-def comparison_curves(results: dict[str, list[dict]], path: str, fixed=()) -> None:
-    """Greedy learning curves on the held-out layouts of the metrics the table shows in
-    "curve_panels": mean over seeds with a 95 % bootstrap band. An arm in `fixed` (its learner
-    learns nothing) is a horizontal reference line across the whole plot at its level on the
-    same layouts."""
-    panels = [(f"eval/{m.name}", f"greedy {m.titled}") for m in M.shown_in("curve_panels")]
-    fig, axs = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.4), squeeze=False)
+def curve_sources(curve_episodes: dict | None = None, table_episodes: int | None = None) -> tuple[str, str]:
+    """(title, caption) of learning_curves.png naming where its values come from: the curves
+    from training's greedy evaluations (loop.eval_episodes per seed, layouts of
+    loop.eval_layout_seed), the report's table from the held-out evaluation after training
+    (--episodes per seed, layouts of --eval-seed). Fewer, other episodes: their values differ."""
+    counts = {a: n for a, n in (curve_episodes or {}).items()}
+    if not counts or None in counts.values():
+        during = "episodes per seed not recorded"
+    elif len(set(counts.values())) == 1:
+        during = f"{next(iter(counts.values()))} episodes per seed"
+    else:
+        during = "episodes per seed: " + ", ".join(f"{n} ({a})" for a, n in counts.items())
+    after = "episodes per seed not recorded" if table_episodes is None else f"{table_episodes} episodes per seed"
+    title = "Greedy learning curves: training's evaluations, not the table's held-out episodes"
+    caption = (f"Curves and dashed fixed-policy lines: greedy evaluations during training (loop.eval_episodes: "
+               f"{during}, layouts of loop.eval_layout_seed).\nDiamonds and 'table' in the legend: the report's "
+               f"table, the held-out evaluation after training (--episodes: {after}, layouts of --eval-seed).")
+    return title, caption
+
+
+def curves_figure(results: dict[str, list[dict]], fixed=(), table: dict | None = None,
+                  curve_episodes: dict | None = None, table_episodes: int | None = None):
+    """The figure of `comparison_curves`."""
+    panels = [(m.name, f"greedy {m.titled}") for m in M.shown_in("curve_panels")]
+    fig, axs = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.9), squeeze=False)
     axs = axs[0]
+    held_out = lambda metric, arm: ((table or {}).get(metric, {}).get(arm) or {}).get("mean")
     for i, (arm, runs) in enumerate(results.items()):
         curves = [r["curve"] for r in runs if r.get("curve") and r["curve"].get("env_steps")]
         if not curves:
@@ -243,21 +262,43 @@ def comparison_curves(results: dict[str, list[dict]], path: str, fixed=()) -> No
         n = min(len(c["env_steps"]) for c in curves)
         x = np.asarray(curves[0]["env_steps"][:n], float)
         color = COLOURS[i % 10]
-        for ax, (key, title) in zip(axs, panels):
-            y = np.asarray([_values(c, key, n) for c in curves], float)
+        for ax, (metric, title) in zip(axs, panels):
+            y = np.asarray([_values(c, f"eval/{metric}", n) for c in curves], float)
+            after = held_out(metric, arm)
+            table_text = "" if after is None else f"; table {after:.3g}"
             if arm in fixed:
                 level = float(np.nanmean(y)) if np.isfinite(y).any() else np.nan
-                ax.axhline(level, color=color, ls="--", lw=1.2, label=f"{arm} (fixed policy: {level:.3g})")
+                ax.axhline(level, color=color, ls="--", lw=1.2,
+                           label=f"{arm} (fixed policy: {level:.3g} during training{table_text})")
             else:
                 mean = np.nanmean(y, axis=0)
                 lo, hi = _band(y)
-                ax.plot(x, mean, color=color, label=f"{arm} ({len(curves)} seeds)")
+                ax.plot(x, mean, color=color, label=f"{arm} ({len(curves)} seeds{table_text})")
                 ax.fill_between(x, lo, hi, color=color, alpha=0.18, lw=0)
+            if after is not None:  # the table's value where the curve ends (a line's: the right edge)
+                where = {"transform": ax.get_yaxis_transform()} if arm in fixed else {}
+                ax.scatter([0.98 if arm in fixed else x[-1]], [after], marker="D", s=22, facecolors="none",
+                           edgecolors=color, zorder=3, **where)
             ax.set_title(title, fontsize=9)
             ax.set_xlabel("training env steps")
             ax.set_ylabel(title, fontsize=8)
     axs[0].legend(fontsize=6)
-    fig.tight_layout()
+    title, caption = curve_sources(curve_episodes, table_episodes)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    fig.text(0.01, 0.01, caption, fontsize=6.5, ha="left", va="bottom")
+    return fig
+
+
+def comparison_curves(results: dict[str, list[dict]], path: str, fixed=(), table: dict | None = None,
+                      curve_episodes: dict | None = None, table_episodes: int | None = None) -> None:
+    """Greedy learning curves of the metrics the table shows in "curve_panels": mean over seeds
+    with a 95 % bootstrap band. They are training's evaluations (`curve_sources`), so they and
+    the report's table (`table`: statistics' table, its held-out means drawn as diamonds at the
+    curves' ends) disagree by their episodes; the figure says so. An arm in `fixed` (its learner
+    learns nothing) is a horizontal reference line across the whole plot at its level on the
+    curves' episodes, its table value in its legend."""
+    fig = curves_figure(results, fixed, table, curve_episodes, table_episodes)
     fig.savefig(path, dpi=90, bbox_inches="tight")
     plt.close(fig)
 

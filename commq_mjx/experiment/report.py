@@ -190,6 +190,13 @@ def fixed_arms(arms: dict[str, dict]) -> set[str]:
     return out
 
 
+def curve_episodes(record: dict, arms: list[str]) -> dict[str, int | None]:
+    """Per arm, the greedy episodes per seed of its learning curve (loop.eval_episodes: the run
+    config's, or the arm's override); None where the record does not say (a merged report)."""
+    base = ((record.get("run_config") or {}).get("loop") or {}).get("eval_episodes")
+    return {a: ((record.get("arms") or {}).get(a) or {}).get("loop.eval_episodes", base) for a in arms}
+
+
 def write_report(out: str, header: str, record: dict, results: dict[str, list[dict]], pairs) -> dict:
     """The report of one setting in `out`: the statistics of `results` (arm -> per-seed dicts,
     each with its "curve"), as markdown after `header`, as JSON after `record`, and as figures."""
@@ -199,7 +206,9 @@ def write_report(out: str, header: str, record: dict, results: dict[str, list[di
     os.makedirs(out, exist_ok=True)
     fixed = fixed_arms(record.get("arms", {}))
     figures.comparison_bars(stats, list(results), os.path.join(out, "comparison.png"))
-    figures.comparison_curves(results, os.path.join(out, "learning_curves.png"), fixed=fixed)
+    figures.comparison_curves(results, os.path.join(out, "learning_curves.png"), fixed=fixed, table=stats["table"],
+                              curve_episodes=curve_episodes(record, list(results)),
+                              table_episodes=record.get("episodes"))
     drawn = ["comparison.png", "learning_curves.png"]
     clock = os.path.join(out, "success_wallclock.png")
     if figures.success_against_wallclock(results, clock, fixed=fixed):
