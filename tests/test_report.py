@@ -9,8 +9,10 @@ import re
 import shutil
 import subprocess
 import sys
+import types
 
 import matplotlib.axes
+import matplotlib.pyplot
 import numpy as np
 import pytest
 from PIL import Image
@@ -447,6 +449,21 @@ def test_episode_gif_is_larger_with_goals_and_a_legend_and_cooperation_labels_bo
     labels_y = _recording(monkeypatch, "set_ylabel")
     figures.cooperation_figure(small.env, traj, str(tmp_path / "c.png"))
     assert len({id(ax) for ax, _, _ in labels_y}) == 2 and all(a[0] for _, a, _ in labels_y)
+
+
+def test_cooperations_right_label_keeps_out_of_the_left_panel():
+    """Issue 37 item 11: the right panel's y label ran into the left panel."""
+    t, rng = 12, np.random.default_rng(0)
+    env = types.SimpleNamespace(scenario=types.SimpleNamespace(decision_dt=0.1))
+    traj = {"running": np.ones((t, 2), bool),
+            "metrics": {k: rng.uniform(0, s, (t, 2)) for k, s in (("env/formation_error", 10.0),
+                                                                   ("env/conflicts", 1000.0), ("env/collisions", 1.0))}}
+    fig = figures._cooperation(env, traj)
+    fig.draw_without_rendering()
+    r = fig.canvas.get_renderer()
+    label = fig.axes[1].yaxis.label.get_window_extent(r)
+    assert label.width > 0 and not label.overlaps(fig.axes[0].get_tightbbox(r))
+    matplotlib.pyplot.close(fig)
 
 
 FAKE_ARM = r'''

@@ -164,25 +164,30 @@ def path_efficiency_figure(env, final, result, path):
 
 
 def cooperation_figure(env, traj, path):
+    fig = _cooperation(env, traj)
+    fig.savefig(path, dpi=90, bbox_inches="tight")
+    plt.close(fig)
+
+
+def _cooperation(env, traj):
     run = traj["running"].astype(float)
     t = np.arange(run.shape[0]) * env.scenario.decision_dt
     den = np.maximum(run.sum(1), 1)
     fe = (traj["metrics"]["env/formation_error"] * run).sum(1) / den
     cf = (traj["metrics"]["env/conflicts"] * run).sum(1) / den
     co = (traj["metrics"]["env/collisions"] * run).sum(1) / den
-    fig, axs = plt.subplots(1, 2, figsize=(7, 3))
+    # constrained: tight_layout left the right panel's y label inside the left panel
+    fig, axs = plt.subplots(1, 2, figsize=(7, 3), layout="constrained")
     axs[0].plot(t, fe)
     axs[0].set_xlabel("time (s)")
     axs[0].set_ylabel("formation error (m)")
     axs[1].plot(t, cf, label="conflict pairs")
     axs[1].plot(t, co, label="collision pairs")
     axs[1].set_xlabel("time (s)")
-    axs[1].set_ylabel("robot pairs (mean over episodes)")
+    axs[1].set_ylabel("robot pairs\n(mean over episodes)")
     axs[1].legend(fontsize=7)
     fig.suptitle("Cooperation and safety (mean over episodes)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90, bbox_inches="tight")
-    plt.close(fig)
+    return fig
 
 
 def draw_all(env, first, traj, final, result, out_dir):
