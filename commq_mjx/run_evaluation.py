@@ -30,6 +30,8 @@ from commq_mjx.config import (
     RunConfig,
     apply_overrides,
     check_eval_memory,
+    differing,
+    identity,
     validate,
 )
 from commq_mjx.experiment import statistics
@@ -101,6 +103,17 @@ def eval_run(trained: RunConfig, overrides: dict) -> RunConfig:
         raise EvalError(f"num_robots={run.scenario.num_robots} is invalid for this run: its learner {why}, so it "
                         f"evaluates on {trained.scenario.num_robots} robots only")
     return run
+
+
+def curves_note(trained: RunConfig, run: RunConfig) -> str | None:
+    """What the learning curves are of when the evaluated world is not the trained one: the
+    curves (metrics.jsonl, curve.jsonl) are training's, not this evaluation's; None otherwise."""
+    changed = differing(identity(trained), run)
+    if not changed:
+        return None
+    s = trained.scenario
+    return (f"learning curves: the training's, on {s.name} ({s.num_robots} robots, {s.num_communities} "
+            f"communities), not of this evaluation's world ({', '.join(f'{k} {new}' for k, _, new in changed)})")
 
 
 def learning_summary(run_dir: str) -> dict:
@@ -189,6 +202,7 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None, progress: bool = 
         "checkpoint_step": meta["step"], "best": args.best, "code_version": meta.get("code_version"),
         "device": str(jax.devices()[0]), "control": dataclasses.asdict(run.control),
         **overall, "per_seed": per_seed, **more, **learning_summary(run_dir),
+        "curves_note": curves_note(trained, run),
     }
     # which evaluation drew the figures beside this metrics.json: this one, or the earlier one kept
     drew = {k: result[k] for k in ("checkpoint_step", "best", "eval_seed", "episodes", "scenario")}
@@ -283,7 +297,7 @@ def result_table(result: dict) -> str:
         foot = f"value: the mean over the {n_eval} layout seeds; interval: 95 % bootstrap over them"
     else:
         foot = "one layout seed: no interval (--eval-seeds K gives the mean over K with its 95 % interval)"
-    return "\n".join([head, *lines, foot])
+    return "\n".join([head, *lines, foot] + ([result["curves_note"]] if result.get("curves_note") else []))
 
 
 def _interval(values: list) -> list:

@@ -190,6 +190,10 @@ def test_evaluate_overrides_the_world_where_the_learner_allows(trained, tmp_path
                     "--out", str(tmp_path / "six")]) == 0
     m = json.loads((tmp_path / "six" / "metrics.json").read_text())
     assert m["num_robots"] == 6 and m["num_communities"] == 3
+    # issue 37 item 11: the curves beside it are training's, and it says so
+    assert m["curves_note"].startswith("learning curves: the training's, on formation (4 robots, 2 communities)")
+    assert "scenario.num_robots 6" in m["curves_note"] and m["learning_curves"]
+    assert capsys.readouterr().out.strip().splitlines()[-1] == m["curves_note"]
     assert ev.main([trained, "--safety-filter", "True", "--exchange", "False", "--episodes", "1", "--no-figures",
                     "--out", str(tmp_path / "f")]) == 0
     m = json.loads((tmp_path / "f" / "metrics.json").read_text())

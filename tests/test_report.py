@@ -12,6 +12,7 @@ import sys
 import types
 
 import matplotlib.axes
+import matplotlib.figure
 import matplotlib.pyplot
 import numpy as np
 import pytest
@@ -464,6 +465,19 @@ def test_cooperations_right_label_keeps_out_of_the_left_panel():
     label = fig.axes[1].yaxis.label.get_window_extent(r)
     assert label.width > 0 and not label.overlaps(fig.axes[0].get_tightbbox(r))
     matplotlib.pyplot.close(fig)
+
+
+def test_a_runs_learning_curve_says_it_is_trainings_when_evaluated_on_another_world(tmp_path, monkeypatch):
+    """Issue 37 item 11: an evaluation on another scenario drew the training's curve unmarked."""
+    note = "learning curves: the training's, on formation (4 robots, 2 communities), not of this evaluation's world"
+    result = {"agent": "dqn", "curves_note": note,
+              "greedy_curves": {"0": {"env_steps": [0, 100], "eval/success_rate": [0.0, 0.5]}}}
+    titles = []
+    real = matplotlib.figure.Figure.suptitle
+    monkeypatch.setattr(matplotlib.figure.Figure, "suptitle", lambda f, t, **k: titles.append(t) or real(f, t, **k))
+    figures.learning_curve(result, str(tmp_path / "lc.png"))
+    figures.learning_curve({**result, "curves_note": None}, str(tmp_path / "same.png"))
+    assert note in titles[0] and titles[1] == "Learning curve (dqn)"
 
 
 FAKE_ARM = r'''

@@ -138,7 +138,9 @@ def learning_curve(result, path):
     for ax, curves in zip(axs, (greedy, train)):
         if curves and len(curves) <= 10:
             ax.legend(fontsize=6)
-    fig.suptitle(f"Learning curve ({result['agent']})")
+    note = result.get("curves_note")  # evaluated on another world: the curves are still training's
+    fig.suptitle(f"Learning curve ({result['agent']})" + (f"\n{note}" if note else ""),
+                 fontsize=9 if note else None)
     fig.tight_layout()
     fig.savefig(path, dpi=90, bbox_inches="tight")
     plt.close(fig)
