@@ -22,7 +22,6 @@ from tyro import _errors as tyro_errors  # tyro has no public parse-error event:
 from tyro.constructors import ConstructorRegistry, StructTypeInfo
 
 from commq_mjx.agents import aliases
-from commq_mjx.commands import command_name, suggest
 from commq_mjx.config import deferred_checks
 from commq_mjx.interrupts import (  # noqa: F401  (the commands' Ctrl-C handling, under its old names too)
     INTERRUPTED,
@@ -35,6 +34,7 @@ from commq_mjx.interrupts import (  # noqa: F401  (the commands' Ctrl-C handling
     interruptible,
     interruption,
 )
+from commq_mjx.launch import command_name, suggest
 from commq_mjx.version import code_version
 
 T = TypeVar("T")

@@ -22,8 +22,8 @@ from tqdm import tqdm
 from commq_mjx import cli, devices, interrupts, layout
 from commq_mjx import metrics as M
 from commq_mjx.checkpoint import CheckpointError, DamagedCheckpoint, RunCheckpoints, write_text_atomic
-from commq_mjx.commands import suggest
 from commq_mjx.config import RESUMABLE, RunConfig, differing, dump_yaml, identity, resolve, validate
+from commq_mjx.launch import suggest
 from commq_mjx.run_logs import GreedyCurve, TensorBoard, finite, json_line, meta
 from commq_mjx.run_summary import read_summary, summary, summary_table, write_summary  # noqa: F401  (driver.*)
 from commq_mjx.runs import (

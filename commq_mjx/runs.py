@@ -29,8 +29,8 @@ import sys
 import tempfile
 
 from commq_mjx.checkpoint import CheckpointError, RunCheckpoints, write_text_atomic
-from commq_mjx.commands import suggest
 from commq_mjx.config import RESUMABLE, RunConfig, differing, flatten, from_dict, identity, read_file, resolve, validate
+from commq_mjx.launch import suggest
 from commq_mjx.runlock import LOCK_FILE, RunError, RunLock, check_not_in_use, describe_holder, in_use
 
 FORMAT = 2  # of a checkpoint's meta; 1 = written before the run config (no 'run' key)

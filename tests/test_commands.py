@@ -7,7 +7,7 @@ import types
 
 import pytest
 
-from commq_mjx import commands
+from commq_mjx import launch
 from commq_mjx.run_evaluation import EvalArgs, evaluate
 from eval import evaluate as ev
 from tests.conftest import train_tiny
@@ -112,10 +112,10 @@ def test_messages_suggest_commands_in_the_form_the_running_one_was_started(monke
     spec = None if main_module is None else types.SimpleNamespace(name=main_module)
     monkeypatch.setitem(sys.modules, "__main__", types.SimpleNamespace(__spec__=spec))
     monkeypatch.setattr(sys, "argv", [argv0])
-    assert commands.command_name() == running
-    assert commands.suggest("train.train") == resume and commands.suggest("eval.evaluate") == evaluate
+    assert launch.command_name() == running
+    assert launch.suggest("train.train") == resume and launch.suggest("eval.evaluate") == evaluate
     if running == "commq-train":  # installed, a module without a script of its own
-        assert commands.suggest("eval.tabular_diagnosis") == "python -m commq_mjx.eval.tabular_diagnosis"
+        assert launch.suggest("eval.tabular_diagnosis") == "python -m commq_mjx.eval.tabular_diagnosis"
 
 
 @pytest.mark.parametrize("command", ["train", "compare"])
