@@ -8,8 +8,8 @@ per world, so `state.reward` is the mean over robots; everything per robot is in
 This class holds the Brax contract and the order of the stages; the stages live beside it in
 `commq_mjx.stages`, each a pure function of the world's static `Spec` and the typed state:
 
-    commands -> physics -> sensing (graph and communities -> exchange -> percepts)
-             -> events -> reward (`reward`, Formula 2) -> episode (and metrics)
+    drive -> physics -> sensing (graph and communities -> exchange -> percepts)
+          -> events -> reward (`reward`, Formula 2) -> episode (and metrics)
 
 Actions are int32 (N,) indices into `control.action_table` or float (N, 2) (v, omega) commands.
 The env of a run is built by `env_from_run`. Importing this module registers the env with Brax
@@ -38,7 +38,7 @@ from commq_mjx.config import (
     check_control_against,
     split_overrides,
 )
-from commq_mjx.stages import commands, episode, events, physics, sensing, start
+from commq_mjx.stages import drive, episode, events, physics, sensing, start
 from commq_mjx.stages.episode import FILTER_METRICS, STEP_METRICS  # noqa: F401  (their home for callers)
 from commq_mjx.stages.spec import Spec, Variant, variant_of  # noqa: F401  (env.variant_of: an arm's variant)
 from commq_mjx.stages.state import Kinematics, Observed, Outcome, World
@@ -175,7 +175,7 @@ class CommqNavEnv(Env):
         (clipped into range) or float (N, 2) (v, omega) commands (clipped to the limits; a
         non-finite command is replaced by stop and counted in env/nonfinite_commands)."""
         sp, action, prev, v = self.spec, self._checked(action), self.world(state), state.info["variant"]
-        cmds = commands.decide(sp, prev, action)
+        cmds = drive.decide(sp, prev, action)
         data = physics.advance(sp, self.mjx_model, state.pipeline_state, cmds.cmd)
         key, k_obs = jax.random.split(prev.rng)
         w = prev.replace(step=prev.step + 1, yield_timer=cmds.yield_timer, waited=cmds.waited, held=cmds.held, rng=key)

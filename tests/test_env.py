@@ -283,7 +283,7 @@ def test_the_library_imports_no_cycle_and_the_world_stands_on_its_stages():
     assert len(mods) > 30 and sum(map(len, graph.values())) > 60  # the walk saw the library
     above = {"commq_mjx.env", "commq_mjx.training", "commq_mjx.evaluation", "commq_mjx.driver", "commq_mjx.benchmarks"}
     stages = [m for m in mods if m.startswith("commq_mjx.stages.")]
-    assert len(stages) >= 7 and "commq_mjx.stages.commands" in stages
+    assert len(stages) >= 7 and "commq_mjx.stages.drive" in stages
     for m in stages:
         assert not graph[m] & above, (m, graph[m] & above)
     assert graph["commq_mjx.neighbors"] == set()

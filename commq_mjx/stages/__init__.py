@@ -2,7 +2,7 @@
 the typed state (`state`), composed in this order by `commq_mjx.env.CommqNavEnv`:
 
     start     placement, goals, the blank world (reset)
-    commands  action -> (v, omega) -> formation blend -> parking -> wall guard -> steering, filter
+    drive     action -> (v, omega) -> formation blend -> parking -> wall guard -> steering, filter
     physics   MJX substeps in lax.scan; kinematics read back
     sensing   graph and communities -> exchange -> percepts, observation, tabular state
     events    contacts and conflicts, their onsets, what each robot went through

@@ -65,7 +65,7 @@ class World:
 
 @struct.dataclass
 class Commands:
-    """What the commands stage decides: the (v, omega) each robot drives, (N, ...), and what the
+    """What the drive stage decides: the (v, omega) each robot drives, (N, ...), and what the
     safety filter keeps for the next step and reports."""
 
     cmd: jax.Array  # (N, 2)

@@ -1,4 +1,4 @@
-"""Stage 1, commands: each robot's action becomes the (v, omega) it drives (docs/CONTROL.md):
+"""Stage 1, drive: each robot's action becomes the (v, omega) it drives (docs/CONTROL.md):
 action -> (v, omega) -> formation blend -> parking -> wall guard -> steering and safety filter."""
 
 from __future__ import annotations
