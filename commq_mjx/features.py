@@ -14,10 +14,10 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from commq_mjx.communication import segment_mean
 from commq_mjx.config import DiscretizerConfig
 from commq_mjx.layout import formation_places
 from commq_mjx.layout import rotate as _rotate
-from commq_mjx.network import segment_mean
 
 
 def rotate(v: jax.Array, angle: jax.Array) -> jax.Array:

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from commq_mjx.network import segment_mean
+from commq_mjx.communication import segment_mean
 from commq_mjx.reward import TERMS as REWARD_TERMS
 
 

@@ -287,5 +287,5 @@ def test_the_library_imports_no_cycle_and_the_world_stands_on_its_stages():
     for m in stages:
         assert not graph[m] & above, (m, graph[m] & above)
     assert graph["commq_mjx.neighbors"] == set()
-    for m in ("commq_mjx.network", "commq_mjx.control"):
+    for m in ("commq_mjx.communication", "commq_mjx.control"):
         assert graph[m] == {"commq_mjx.neighbors"}, (m, graph[m])

@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from commq_mjx import features, metrics, network, reward
+from commq_mjx import communication, features, metrics, reward
 from commq_mjx.config import CommunityConfig
 from commq_mjx.env import CommqNavEnv
 
@@ -15,7 +15,7 @@ KEY = jax.random.PRNGKey(0)
 def test_formula1_segment_mean_by_hand():
     x = jnp.asarray([[0.0, 0.0], [2.0, 0.0], [10.0, 4.0], [7.0, 7.0]])
     labels = jnp.asarray([0, 0, 1, 3])
-    mean, counts = network.segment_mean(x, labels, 5)
+    mean, counts = communication.segment_mean(x, labels, 5)
     np.testing.assert_allclose(np.asarray(mean), [[1, 0], [10, 4], [0, 0], [7, 7], [0, 0]])
     np.testing.assert_allclose(np.asarray(counts), [2, 1, 0, 1, 0])  # empty communities give 0
 

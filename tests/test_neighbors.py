@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 import yaml
 
-from commq_mjx import cli, control, neighbors, network
+from commq_mjx import cli, communication, control, neighbors
 from commq_mjx.benchmarks.env_step import EnvBench, env_batches
 from commq_mjx.config import AUTO_GRID_FROM, CommunityConfig, ControlConfig, RunConfig, ScenarioConfig, dump_yaml
 from commq_mjx.env import CommqNavEnv
 from commq_mjx.stages.spec import neighbourhood
-from tests.test_network import _nx_graph, _partition, planted_points
+from tests.test_communication import _nx_graph, _partition, planted_points
 from train.train import TrainArgs
 
 
@@ -105,8 +105,8 @@ def _graph_both(pos, comm_range, capacity=64):
     n = pos.shape[0]
     c = neighbors.candidates(pos, neighbors.Grid.covering(40.0, comm_range, capacity))
     assert int(c.overflow) == 0
-    adj_l = network.comm_graph(c, comm_range)
-    adj = network.comm_graph(neighbors.all_pairs(pos), comm_range)
+    adj_l = communication.comm_graph(c, comm_range)
+    adj = communication.comm_graph(neighbors.all_pairs(pos), comm_range)
     np.testing.assert_array_equal(_dense(c, adj_l, n, False), np.asarray(adj))
     return c, adj_l, adj
 
@@ -120,24 +120,25 @@ def test_graph_quantities_on_lists_equal_the_all_pairs_ones_and_networkx(num_lab
         c, adj_l, adj = _graph_both(pos, 6.0)
         labels = jnp.asarray(rng.integers(0, num_labels, 60), jnp.int32)
         lab_j = neighbors.take(c, labels, -1)
-        q = float(network.modularity(adj_l, labels, num_labels, nbr_labels=lab_j))
-        assert q == float(network.modularity(adj, labels, num_labels))
+        q = float(communication.modularity(adj_l, labels, num_labels, nbr_labels=lab_j))
+        assert q == float(communication.modularity(adj, labels, num_labels))
         g = _nx_graph(np.asarray(adj))
         assert abs(q - nx.community.modularity(g, _partition(np.asarray(labels)))) < 1e-5
-        _, robots_l = network.bridges(adj_l, labels, nbr_labels=lab_j)
-        np.testing.assert_array_equal(np.asarray(robots_l), np.asarray(network.bridges(adj, labels)[1]))
-        np.testing.assert_array_equal(np.asarray(network.community_links(adj_l, labels, num_labels, nbr_labels=lab_j)),
-                                      np.asarray(network.community_links(adj, labels, num_labels)))
+        _, robots_l = communication.bridges(adj_l, labels, nbr_labels=lab_j)
+        np.testing.assert_array_equal(np.asarray(robots_l), np.asarray(communication.bridges(adj, labels)[1]))
+        links = communication.community_links
+        np.testing.assert_array_equal(np.asarray(links(adj_l, labels, num_labels, nbr_labels=lab_j)),
+                                      np.asarray(links(adj, labels, num_labels)))
         for now in (True, False):
-            a = network.message_counts(adj_l, labels, num_labels, jnp.asarray(now), nbr_labels=lab_j)
-            b = network.message_counts(adj, labels, num_labels, jnp.asarray(now))
+            a = communication.message_counts(adj_l, labels, num_labels, jnp.asarray(now), nbr_labels=lab_j)
+            b = communication.message_counts(adj, labels, num_labels, jnp.asarray(now))
             assert {k: float(v) for k, v in a.items()} == {k: float(v) for k, v in b.items()}
 
 
 def test_detection_on_lists_makes_the_all_pairs_moves_and_reaches_louvain():
     rng = np.random.default_rng(5)
-    dense = jax.jit(lambda a, k: network.detect_communities(a, jnp.arange(a.shape[0], dtype=jnp.int32), k, 24))
-    listed = jax.jit(lambda c, a, k: network.detect_communities(a, jnp.arange(a.shape[0], dtype=jnp.int32), k, 24,
+    dense = jax.jit(lambda a, k: communication.detect_communities(a, jnp.arange(a.shape[0], dtype=jnp.int32), k, 24))
+    listed = jax.jit(lambda c, a, k: communication.detect_communities(a, jnp.arange(a.shape[0], dtype=jnp.int32), k, 24,
                                                                 pairs=c))
     ratios = []
     for trial in range(8):
@@ -147,7 +148,7 @@ def test_detection_on_lists_makes_the_all_pairs_moves_and_reaches_louvain():
         key = jax.random.PRNGKey(trial)
         got = np.asarray(listed(c, adj_l, key))
         np.testing.assert_array_equal(got, np.asarray(dense(adj, key)))  # the same moves, ids included
-        warm = network.detect_communities(adj_l, jnp.asarray(got), jax.random.PRNGKey(99), 8, pairs=c)
+        warm = communication.detect_communities(adj_l, jnp.asarray(got), jax.random.PRNGKey(99), 8, pairs=c)
         assert (np.asarray(warm) == got).mean() > 0.95
         g = _nx_graph(np.asarray(adj))
         ratios.append(nx.community.modularity(g, _partition(got)) /
@@ -159,8 +160,8 @@ def test_link_drop_on_lists_is_symmetric_and_drops_about_its_share():
     rng = np.random.default_rng(6)
     pos = jnp.asarray(rng.uniform(0, 20, (80, 2)), jnp.float32)
     c = neighbors.candidates(pos, neighbors.Grid.covering(20.0, 5.0, 80))
-    full = _dense(c, network.comm_graph(c, 5.0), 80, False)
-    kept = _dense(c, network.comm_graph(c, 5.0, jax.random.PRNGKey(0), 0.5), 80, False)
+    full = _dense(c, communication.comm_graph(c, 5.0), 80, False)
+    kept = _dense(c, communication.comm_graph(c, 5.0, jax.random.PRNGKey(0), 0.5), 80, False)
     assert np.array_equal(kept, kept.T) and not np.any(kept & ~full)
     assert 0.4 < kept.sum() / full.sum() < 0.6
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from commq_mjx import metrics, network, reward
+from commq_mjx import communication, metrics, reward
 from commq_mjx.stages.spec import Spec
 from commq_mjx.stages.state import Communities, Outcome, PairEvents, World
 
@@ -66,8 +66,8 @@ def pair_metrics(spec: Spec, w: World, c: Communities, pe: PairEvents, exchange_
     s = spec.num_labels
     near_over = pe.pairs.overflow.astype(jnp.float32)
     up = lambda k: jnp.sum(pe.counts[f"upper_{k}"]).astype(jnp.float32)  # exact: integer counts
-    msgs = network.message_counts(c.adj, c.labels, s, exchange_now, nbr_labels=c.nbr_labels)
-    _, bridge_robots = network.bridges(c.adj, c.labels, nbr_labels=c.nbr_labels)
+    msgs = communication.message_counts(c.adj, c.labels, s, exchange_now, nbr_labels=c.nbr_labels)
+    _, bridge_robots = communication.bridges(c.adj, c.labels, nbr_labels=c.nbr_labels)
     return {
         "env/collisions": up("collide"),
         "env/collisions_within": up("collide_within"),
@@ -82,7 +82,7 @@ def pair_metrics(spec: Spec, w: World, c: Communities, pe: PairEvents, exchange_
         "env/grid_overflow": near_over + c.pairs.overflow.astype(jnp.float32),
         "env/grid_overflow_near": near_over,
         "env/min_separation": jnp.min(pe.nearest),  # the nearest-robot distances
-        "env/modularity": network.modularity(c.adj, c.labels, s, nbr_labels=c.nbr_labels),
+        "env/modularity": communication.modularity(c.adj, c.labels, s, nbr_labels=c.nbr_labels),
         "env/num_communities": jnp.sum(c.counts > 0).astype(jnp.float32),
         "env/bridge_robots": jnp.sum(bridge_robots).astype(jnp.float32),
         "env/messages_community": msgs["community"],

@@ -6,7 +6,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from commq_mjx import features, geometry, network
+from commq_mjx import communication, features, geometry
 from commq_mjx.neighbors import Candidates, nearest, take
 from commq_mjx.stages.spec import Spec
 from commq_mjx.stages.state import Communities, Kinematics, Nearest, Sensed, Surfaces, World
@@ -20,11 +20,11 @@ def communities(spec: Spec, w: World, kin: Kinematics, key: jax.Array, cold: boo
     k_drop, k_detect = jax.random.split(key)
     assigned = spec.assigned
     pairs = spec.neighbourhood.far(kin.pos, ((w.task_labels, -1),) if assigned else ())  # known labels: one gather
-    adj = network.comm_graph(pairs, cfg.comm_range, k_drop, spec.community.link_drop_prob)
+    adj = communication.comm_graph(pairs, cfg.comm_range, k_drop, spec.community.link_drop_prob)
     labels = w.task_labels if assigned else _detected(spec, w, adj, pairs, k_detect, cold)
-    centroid, counts = network.segment_mean(kin.pos, labels, s)
-    mean_vel, _ = network.segment_mean(kin.vel, labels, s)
-    mean_gd, _ = network.segment_mean(kin.goal_dist, labels, s)
+    centroid, counts = communication.segment_mean(kin.pos, labels, s)
+    mean_vel, _ = communication.segment_mean(kin.vel, labels, s)
+    mean_gd, _ = communication.segment_mean(kin.goal_dist, labels, s)
     spread = jnp.linalg.norm(kin.pos - centroid[labels], axis=-1)
     radius = jnp.where(counts > 0, jax.ops.segment_max(spread, labels, s), 0.0)
     rank = w.rank if assigned else features.rank_in_community(labels)
@@ -39,7 +39,7 @@ def _detected(spec: Spec, w: World, adj: jax.Array, pairs: Candidates, key: jax.
     """Detected labels: from singletons at reset (three times the sweeps), else warm-started
     from the last labels every `detect_every` steps."""
     sweeps = spec.community.detect_iters * (3 if cold else 1)
-    detect = lambda prev: network.detect_communities(adj, prev, key, sweeps, pairs=pairs)
+    detect = lambda prev: communication.detect_communities(adj, prev, key, sweeps, pairs=pairs)
     if cold:
         return detect(jnp.arange(spec.num_robots, dtype=jnp.int32))
     due = jnp.mod(w.step, spec.community.detect_every) == 0
@@ -52,20 +52,20 @@ def _community_heading(spec: Spec, labels: jax.Array, kin: Kinematics, goal: jax
         return spec.places.travel_heading
     to_goal = goal - kin.pos
     unit = to_goal / jnp.maximum(jnp.linalg.norm(to_goal, axis=-1, keepdims=True), 1e-6)
-    mean, _ = network.segment_mean(unit, labels, spec.num_labels)
+    mean, _ = communication.segment_mean(unit, labels, spec.num_labels)
     return jnp.arctan2(mean[:, 1], mean[:, 0])
 
 
 # ----------------------------------------------------------------------------- exchange
-def exchange(spec: Spec, w: World, c: Communities, now: jax.Array) -> network.Exchange:
-    """Communities joined by a bridge swap aggregates on exchange steps (`network.exchange`)."""
-    links = network.community_links(c.adj, c.labels, spec.num_labels, nbr_labels=c.nbr_labels)
-    return network.exchange(w.exchange, links, c.centroid, c.mean_vel, c.radius, -c.mean_goal_dist, c.counts, now,
+def exchange(spec: Spec, w: World, c: Communities, now: jax.Array) -> communication.Exchange:
+    """Communities joined by a bridge swap aggregates on exchange steps (`communication.exchange`)."""
+    links = communication.community_links(c.adj, c.labels, spec.num_labels, nbr_labels=c.nbr_labels)
+    return communication.exchange(w.exchange, links, c.centroid, c.mean_vel, c.radius, -c.mean_goal_dist, c.counts, now,
                             spec.control.exchange)
 
 
 # ----------------------------------------------------------------------------- percepts and features
-def percepts(spec: Spec, kin: Kinematics, goal: jax.Array, c: Communities, rx: network.Exchange, held: jax.Array,
+def percepts(spec: Spec, kin: Kinematics, goal: jax.Array, c: Communities, rx: communication.Exchange, held: jax.Array,
              near: Candidates, community: jax.Array) -> Sensed:
     """Each robot's percepts, its observation (Formula 1; `community` () bool: x̄_c(i) seen, else
     zeros in its place) and its tabular state index; also the surface gaps and each robot's

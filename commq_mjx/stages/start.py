@@ -6,7 +6,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from commq_mjx import assignment, features, layout, network
+from commq_mjx import assignment, communication, features, layout
 from commq_mjx.stages.spec import Spec
 from commq_mjx.stages.state import World
 
@@ -59,7 +59,7 @@ def blank_world(spec: Spec, key: jax.Array, pos: jax.Array, heading: jax.Array, 
         goal=goal, task_labels=task_labels, rank=rank, start_pos=pos, step=jnp.zeros((), jnp.int32),
         pos=pos, heading=heading, vel=jnp.zeros((n, 2)), omega=zeros, goal_dist=zeros,
         labels=task_labels if spec.assigned else jnp.arange(n, dtype=jnp.int32),
-        priority=jnp.zeros((s,)), place=pos, community_vel=jnp.zeros((n, 2)), exchange=network.Exchange.empty(s),
+        priority=jnp.zeros((s,)), place=pos, community_vel=jnp.zeros((n, 2)), exchange=communication.Exchange.empty(s),
         conflict=false, collide=false,  # the first observation puts what it kept here
         yield_timer=jnp.zeros((n,), jnp.int32), waited=jnp.zeros((n,), jnp.int32), held=false, surfaces=None,
         path_length=zeros, arrived=false, arrival_step=jnp.full((n,), -1, jnp.int32), time_up=jnp.zeros((), bool),

@@ -7,7 +7,7 @@ from __future__ import annotations
 import jax
 from flax import struct
 
-from commq_mjx import neighbors, network
+from commq_mjx import communication, neighbors
 
 
 @struct.dataclass
@@ -42,7 +42,7 @@ class World:
     priority: jax.Array  # (S,) each community's priority (minus its mean goal distance)
     place: jax.Array  # (N, 2) each robot's formation place (community centroid + its offset)
     community_vel: jax.Array  # (N, 2) its community's mean velocity
-    exchange: network.Exchange  # what each community has heard of the others
+    exchange: communication.Exchange  # what each community has heard of the others
     # pairs in conflict / whose discs overlap at this step, for the next step's onsets
     # (`events.kept`): all pairs (N, N) bool; grid (N,) bool robots in any such pair
     conflict: jax.Array

@@ -6,7 +6,7 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from commq_mjx import neighbors, network
+from commq_mjx import communication, neighbors
 from commq_mjx.config import CommunityConfig
 from commq_mjx.metrics import adjusted_rand_index
 
@@ -34,7 +34,7 @@ def planted_points(rng, groups=3, per=10, spread=2.5, sep=9.0):
 
 @pytest.fixture(scope="module")
 def detect_batch():
-    f = lambda adj, key: network.detect_communities(adj, jnp.arange(adj.shape[0], dtype=jnp.int32), key, 24)
+    f = lambda adj, key: communication.detect_communities(adj, jnp.arange(adj.shape[0], dtype=jnp.int32), key, 24)
     return jax.jit(jax.vmap(f))
 
 
@@ -47,14 +47,14 @@ def graphs():
         planted.append(p)
         truth.append(t)
         control.append(rng.uniform(-12, 12, (N, 2)))
-    to_adj = jax.jit(jax.vmap(lambda p: network.comm_graph(neighbors.all_pairs(p), 6.0)))
+    to_adj = jax.jit(jax.vmap(lambda p: communication.comm_graph(neighbors.all_pairs(p), 6.0)))
     return (np.asarray(to_adj(jnp.asarray(np.stack(planted), jnp.float32))), np.stack(truth),
             np.asarray(to_adj(jnp.asarray(np.stack(control), jnp.float32))))
 
 
 def test_modularity_matches_networkx(graphs):
     adj_all, truth, control = graphs
-    mod = jax.jit(lambda a, lab: network.modularity(a, lab, N))
+    mod = jax.jit(lambda a, lab: communication.modularity(a, lab, N))
     rng = np.random.default_rng(1)
     for i in range(20):
         adj = adj_all[i] if i % 2 == 0 else control[i]
@@ -68,7 +68,7 @@ def test_modularity_matches_networkx(graphs):
 
 
 def test_modularity_of_empty_graph_is_zero():
-    assert float(network.modularity(jnp.zeros((4, 4), bool), jnp.arange(4), 4)) == 0.0
+    assert float(communication.modularity(jnp.zeros((4, 4), bool), jnp.arange(4), 4)) == 0.0
 
 
 def _detection_report(detect_batch, adj, truth=None, seed=0):
@@ -99,7 +99,7 @@ def test_detection_reaches_louvain_modularity_on_planted_graphs(detect_batch, gr
 def test_detection_warm_start_keeps_identities(detect_batch, graphs):
     adj, truth, _ = graphs
     labels = np.asarray(detect_batch(jnp.asarray(adj[:4]), jax.random.split(jax.random.PRNGKey(0), 4)))
-    warm = jax.jit(jax.vmap(lambda a, lab, k: network.detect_communities(a, lab, k, 8)))
+    warm = jax.jit(jax.vmap(lambda a, lab, k: communication.detect_communities(a, lab, k, 8)))
     again = np.asarray(warm(jnp.asarray(adj[:4]), jnp.asarray(labels, jnp.int32),
                             jax.random.split(jax.random.PRNGKey(9), 4)))
     # The same graph, warm-started: a converged partition stays put, ids included.
@@ -116,12 +116,12 @@ def test_no_retracing_across_calls(detect_batch, graphs):
 
 def test_comm_graph_range_and_link_drop():
     pos = jnp.asarray([[0.0, 0.0], [3.0, 0.0], [10.0, 0.0]])
-    adj = network.comm_graph(neighbors.all_pairs(pos), 5.0)
+    adj = communication.comm_graph(neighbors.all_pairs(pos), 5.0)
     np.testing.assert_array_equal(np.asarray(adj), [[0, 1, 0], [1, 0, 0], [0, 0, 0]])
     rng = np.random.default_rng(0)
     pts = jnp.asarray(rng.uniform(0, 10, (40, 2)), jnp.float32)
-    full = network.comm_graph(neighbors.all_pairs(pts), 5.0)
-    dropped = network.comm_graph(neighbors.all_pairs(pts), 5.0, jax.random.PRNGKey(0), 0.5)
+    full = communication.comm_graph(neighbors.all_pairs(pts), 5.0)
+    dropped = communication.comm_graph(neighbors.all_pairs(pts), 5.0, jax.random.PRNGKey(0), 0.5)
     assert bool(jnp.all(dropped == dropped.T)) and bool(jnp.all(~dropped | full))
     kept = float(jnp.sum(dropped) / jnp.sum(full))
     assert 0.4 < kept < 0.6
@@ -133,15 +133,15 @@ def test_bridges_and_message_counts_by_hand():
     for i, j in [(0, 1), (1, 2), (2, 3), (3, 4)]:
         adj[i, j] = adj[j, i] = True
     labels = jnp.asarray([0, 0, 0, 1, 1, 2])
-    edges, robots = network.bridges(jnp.asarray(adj), labels)
+    edges, robots = communication.bridges(jnp.asarray(adj), labels)
     assert np.asarray(robots).tolist() == [False, False, True, True, False, False]
     assert int(edges.sum()) == 2
-    links = np.asarray(network.community_links(jnp.asarray(adj), labels, 3))
+    links = np.asarray(communication.community_links(jnp.asarray(adj), labels, 3))
     assert links.tolist() == [[False, True, False], [True, False, False], [False, False, False]]
-    m = network.message_counts(jnp.asarray(adj), labels, 3, jnp.asarray(True))
+    m = communication.message_counts(jnp.asarray(adj), labels, 3, jnp.asarray(True))
     assert float(m["community"]) == 2 * 2 + 2 * 1 + 0 + 2  # trees of sizes 3, 2, 1 plus one bridge each way
     assert float(m["all_neighbours"]) == 8 and float(m["all_to_all"]) == 30
-    quiet = network.message_counts(jnp.asarray(adj), labels, 3, jnp.asarray(False))
+    quiet = communication.message_counts(jnp.asarray(adj), labels, 3, jnp.asarray(False))
     assert float(quiet["community"]) == 6
 
 
