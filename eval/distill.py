@@ -17,7 +17,7 @@ import tyro
 
 from commq_mjx import cli
 from commq_mjx.checkpoint import CheckpointError
-from commq_mjx.config.world import Scheme
+from commq_mjx.config.parts import Scheme
 from commq_mjx.distill import distill_run
 from commq_mjx.runs import RunError
 

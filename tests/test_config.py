@@ -68,8 +68,8 @@ def test_the_schema_stands_under_the_layout_and_the_face_defines_nothing():
     assert project("commq_mjx/checks.py") == set()
     # the learners declare their own parts (agents), which stand on the checks alone
     assert project("commq_mjx/config/schema.py") == {"commq_mjx", "commq_mjx.checks", "commq_mjx.geometry",
-                                                      "commq_mjx.config.world"}
-    assert project("commq_mjx/config/world.py") == {"commq_mjx.checks", "commq_mjx.geometry"}  # schema's world parts
+                                                      "commq_mjx.config.parts"}
+    assert project("commq_mjx/config/parts.py") == {"commq_mjx.checks", "commq_mjx.geometry"}  # schema's world parts
     assert project("commq_mjx/layout.py") == set()  # the package's validation imports layout
     face = ast.parse(open(os.path.join(ROOT, "commq_mjx/config/__init__.py")).read())
     assert all(isinstance(n, (ast.ImportFrom, ast.Expr)) for n in face.body)

@@ -1,4 +1,4 @@
-"""The run configuration, by job: `world` (the world's frozen parts: scenario, community, control,
+"""The run configuration, by job: `parts` (the world's frozen parts: scenario, community, control,
 discretizer, their Literals and own-field checks), `schema` (the learner config made of the learners'
 own parts, the loop, `RunConfig`, dotted overrides), `validation` (a whole run: parts, layout, devices,
 memory) and `loading` (dicts, files, presets, env keywords, a run's identity). Import from here."""
@@ -27,6 +27,21 @@ from commq_mjx.config.loading import (
     split_overrides,
     to_dict,
 )
+from commq_mjx.config.parts import (
+    AUTO_GRID_FROM,
+    CONTACT_MODES,
+    FORMATION_SHAPES,
+    INT32_MAX,
+    LABEL_SOURCES,
+    MAX_ROBOTS,
+    MJX_LAYOUTS,
+    NEIGHBOR_MODES,
+    SCENARIOS,
+    CommunityConfig,
+    ControlConfig,
+    DiscretizerConfig,
+    ScenarioConfig,
+)
 from commq_mjx.config.schema import (
     FULL_CONTROL,
     LEARNER_PARTS,
@@ -52,20 +67,5 @@ from commq_mjx.config.validation import (
     episode_bytes,
     validate,
     world_bytes,
-)
-from commq_mjx.config.world import (
-    AUTO_GRID_FROM,
-    CONTACT_MODES,
-    FORMATION_SHAPES,
-    INT32_MAX,
-    LABEL_SOURCES,
-    MAX_ROBOTS,
-    MJX_LAYOUTS,
-    NEIGHBOR_MODES,
-    SCENARIOS,
-    CommunityConfig,
-    ControlConfig,
-    DiscretizerConfig,
-    ScenarioConfig,
 )
 from commq_mjx.geometry import Obstacle

@@ -12,7 +12,7 @@ run's identity. Defaults follow the paper's Table 1 (50 m x 50 m arena, 30 robot
 communities, v <= 1 m/s, omega <= 1 rad/s, decisions every 0.1 s, lambda 0.3-0.6, alpha 0.1,
 gamma 0.95).
 
-The world's parts (scenario, community, control, discretizer) are `world`'s; this module adds
+The world's parts (scenario, community, control, discretizer) are `parts`'s; this module adds
 the learner and the loop and puts them together. It needs neither brax nor MuJoCo nor JAX.
 """
 
@@ -38,7 +38,7 @@ from commq_mjx.checks import (
     short,
     unit,
 )
-from commq_mjx.config.world import (
+from commq_mjx.config.parts import (
     INT32_MAX,
     CommunityConfig,
     ControlConfig,

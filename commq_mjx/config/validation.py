@@ -9,8 +9,8 @@ import math
 
 from commq_mjx import agents, layout
 from commq_mjx.checks import check_part, require, within
+from commq_mjx.config.parts import ControlConfig, ScenarioConfig
 from commq_mjx.config.schema import PARTS, RunConfig
-from commq_mjx.config.world import ControlConfig, ScenarioConfig
 
 
 def check_control_against(control: ControlConfig, scenario: ScenarioConfig) -> None:
