@@ -28,7 +28,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from commq_mjx import agents
-from commq_mjx.agents.base import Agent, EnvSpec, Transition, observation
+from commq_mjx.agents.base import Agent, EnvShape, Transition, observation
 from commq_mjx.config import RunConfig, resolve
 from commq_mjx.devices import to_host  # noqa: F401  (training.to_host: the carry to the host)
 from commq_mjx.env import CommqNavEnv, env_from_run
@@ -49,10 +49,10 @@ def build(run: RunConfig, scenario=None, community=None, control=None) -> tuple[
     run = resolve(run)
     env = env_from_run(run, scenario, community, control)
     cfg = env.scenario
-    spec = EnvSpec(num_robots=env.num_robots, num_actions=env.num_actions, num_states=env.num_states,
-                   observation_size=env.observation_size, arena_size=cfg.arena, max_speed=cfg.max_speed,
-                   max_turn_rate=cfg.max_turn_rate)
-    return env, agents.make_agent(run.learner, spec)
+    shape = EnvShape(num_robots=env.num_robots, num_actions=env.num_actions, num_states=env.num_states,
+                     observation_size=env.observation_size, arena_size=cfg.arena, max_speed=cfg.max_speed,
+                     max_turn_rate=cfg.max_turn_rate)
+    return env, agents.make_agent(run.learner, shape)
 
 
 def seed_keys(seed: int, num_seeds: int) -> jax.Array:

@@ -13,7 +13,7 @@ import pytest
 import yaml
 
 from commq_mjx import agents, layout
-from commq_mjx.agents.base import EnvSpec, Observation
+from commq_mjx.agents.base import EnvShape, Observation
 from commq_mjx.agents.scripted import goal_seeking
 from commq_mjx.config import ControlConfig, RunConfig, ScenarioConfig, load_file, resolve
 from commq_mjx.env import CommqNavEnv
@@ -119,7 +119,7 @@ def test_epsilon_decays_over_a_fraction_of_the_run_and_a_resumed_run_keeps_it(tm
 
 
 def test_scripted_policy_turns_toward_the_goal_and_slows_near_it():
-    spec = EnvSpec(num_robots=3, num_actions=15, num_states=1, observation_size=13, arena_size=50.0,
+    spec = EnvShape(num_robots=3, num_actions=15, num_states=1, observation_size=13, arena_size=50.0,
                    max_speed=1.0, max_turn_rate=1.0)
     f = np.zeros((3, 13), np.float32)
     f[0, :3] = (20 / 50, 1.0, 0.0)  # 20 m straight ahead

@@ -11,7 +11,7 @@ import pytest
 
 from commq_mjx import agents, driver, training
 from commq_mjx.agents import dqn, tabular
-from commq_mjx.agents.base import EnvSpec, Observation, Transition, observation
+from commq_mjx.agents.base import EnvShape, Observation, Transition, observation
 from commq_mjx.agents.rollouts import gae, lambda_returns, trace_lambdas
 from commq_mjx.config import resolve
 from tests.conftest import learner_config, restore_final, rows, tiny_run, train_tiny
@@ -81,7 +81,7 @@ def test_a_one_step_batch_without_its_t_axis_is_refused_at_trace_time(name, kw):
     """A (B, N) batch has no T axis: the DQN read B as T (its step counter moved by B per
     update). Every learner's update names the shape it takes; (B, 1, N) is one step."""
     b, n, d = 8, 2, 3
-    spec = EnvSpec(num_robots=n, num_actions=3, num_states=5, observation_size=d)
+    spec = EnvShape(num_robots=n, num_actions=3, num_states=5, observation_size=d)
     agent = agents.make_agent(learner_config(name, **kw), spec)
     ts = agent.init(jax.random.PRNGKey(0))
     obs = Observation(jnp.zeros((b, n, d)), jnp.zeros((b, n), jnp.int32))
@@ -334,7 +334,7 @@ def greedy_arrival(agent, ts, env=None):
 def test_pqn_and_ippo_learn_the_corridor_and_a_broken_learner_does_not(name, kw):
     env = Corridor()
     cfg = dataclasses.replace(learner_config(name, gamma=0.97, eps_decay_steps=600, **kw), td_lambda=0.8)
-    spec = EnvSpec(num_robots=env.n, num_actions=3, num_states=env.length, observation_size=env.length)
+    spec = EnvShape(num_robots=env.n, num_actions=3, num_states=env.length, observation_size=env.length)
     agent = agents.make_agent(cfg, spec)
     trained = greedy_arrival(agent, train_on_corridor(agent, 10, 100))
     broken = agent._replace(update=lambda ts, tr: (ts, {}))

@@ -59,8 +59,8 @@ def learning_aliases() -> tuple[str, ...]:
     return tuple(a for a, (name, _) in aliases().items() if learns(name))
 
 
-def make_agent(learner, env_spec):
+def make_agent(learner, shape):
     """The Agent for a `config.LearnerConfig` (of a resolved run: `config.resolve`) acting in a
-    world described by `env_spec`; a trace decay left None takes the learner's default."""
+    world described by `shape`; a trace decay left None takes the learner's default."""
     spec = SPECS[learner.name]
-    return spec.make(spec.fill(learner), env_spec)
+    return spec.make(spec.fill(learner), shape)

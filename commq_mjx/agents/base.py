@@ -1,7 +1,7 @@
 """The learner protocol: what the training loop gives a learner and what it gets back.
 
 A learner is an `Agent`: pure `init / act / update / epsilon` functions over a learner state
-pytree of its own, built by a factory `make(learner_config, spec)`. It sees arrays only (an
+pytree of its own, built by a factory `make(learner_config, shape)`. It sees arrays only (an
 `Observation`, a `Transition`), never the environment or the loop, so it can be checked on any
 batched discrete-action problem. Arrays carry the robots on their last batch axis: (..., N).
 
@@ -31,7 +31,7 @@ EXTRAS = ("value", "log_prob")
 LearnerConfig = Any
 
 
-class EnvSpec(NamedTuple):
+class EnvShape(NamedTuple):
     """What a learner needs to know of the world it acts in."""
 
     num_robots: int
@@ -92,7 +92,7 @@ class LearnerSpec:
     fair-baseline-system, baseline-system), a fixed policy's stem one arm, its system."""
 
     name: str  # learner.name
-    make: Callable[..., Agent]  # (learner_config, EnvSpec) -> Agent
+    make: Callable[..., Agent]  # (learner_config, EnvShape) -> Agent
     aliases: Mapping[str, str]  # --agent NAME -> the state it sees ("community" or "independent")
     config: Optional[type] = None  # its own part of the learner config, learner.<name>
     needs: tuple[str, ...] = ()  # per-step extras (of EXTRAS) its `explore` returns

@@ -31,7 +31,7 @@ from flax import struct
 
 from commq_mjx.agents.base import (
     Agent,
-    EnvSpec,
+    EnvShape,
     LearnerConfig,
     LearnerSpec,
     Transition,
@@ -175,14 +175,14 @@ def update_rollout(cfg: LearnerConfig, ts: DQNState, tr: Transition, num_actions
                   merge(tr.terminal, 0), merge(tr.mask, 0), num_actions, t)
 
 
-def make(cfg: LearnerConfig, spec: EnvSpec) -> Agent:
+def make(cfg: LearnerConfig, shape: EnvShape) -> Agent:
     """Deep Q-learning on the continuous observation `Observation.features`."""
-    a = spec.num_actions
+    a = shape.num_actions
     width = "x".join(map(str, cfg.dqn.hidden))
     return Agent(
         name="dqn",
-        describe=f"deep Q-network {spec.observation_size} -> {width} (LayerNorm) -> {a} actions, shared by all robots",
-        init=lambda key: init(cfg, spec.observation_size, a, key),
+        describe=f"deep Q-network {shape.observation_size} -> {width} (LayerNorm) -> {a} actions, shared by all robots",
+        init=lambda key: init(cfg, shape.observation_size, a, key),
         act=lambda ts, obs, key, greedy: act(cfg, ts, obs.features, key, a, greedy),
         update=lambda ts, tr: update_rollout(cfg, ts, tr, a),
         epsilon=lambda ts: epsilon(cfg, ts.step),

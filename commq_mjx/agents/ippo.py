@@ -32,7 +32,7 @@ from flax.linen.initializers import constant, orthogonal
 
 from commq_mjx.agents.base import (
     Agent,
-    EnvSpec,
+    EnvShape,
     LearnerConfig,
     LearnerSpec,
     Observation,
@@ -194,16 +194,16 @@ def update(cfg: LearnerConfig, ts: IPPOState, tr: Transition, num_actions: int) 
     return IPPOState(params=params, opt_state=opt_state, step=ts.step + t, key=key), m
 
 
-def make(cfg: LearnerConfig, spec: EnvSpec) -> Agent:
+def make(cfg: LearnerConfig, shape: EnvShape) -> Agent:
     """IPPO on the continuous observation `Observation.features`."""
-    a, p = spec.num_actions, cfg.ippo
+    a, p = shape.num_actions, cfg.ippo
     width = "x".join(map(str, p.hidden))
     return Agent(
         name="ippo",
-        describe=(f"IPPO: actor and critic {spec.observation_size} -> {width} (tanh) shared by all robots, "
+        describe=(f"IPPO: actor and critic {shape.observation_size} -> {width} (tanh) shared by all robots, "
                   f"{a} actions; GAE({cfg.td_lambda:g}), clip {p.clip_eps:g}, {p.epochs} epochs x {p.minibatches} "
                   f"minibatches per rollout"),
-        init=lambda key: init(cfg, spec.observation_size, a, key),
+        init=lambda key: init(cfg, shape.observation_size, a, key),
         act=lambda ts, obs, key, greedy: act(cfg, ts, obs.features, key, a, greedy),
         update=lambda ts, tr: update(cfg, ts, tr, a),
         epsilon=lambda ts: jnp.zeros(()),

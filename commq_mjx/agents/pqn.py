@@ -30,7 +30,7 @@ from flax import struct
 
 from commq_mjx.agents.base import (
     Agent,
-    EnvSpec,
+    EnvShape,
     LearnerConfig,
     LearnerSpec,
     Transition,
@@ -177,18 +177,18 @@ def update(cfg: LearnerConfig, ts: PQNState, tr: Transition, num_actions: int) -
                     key=key), m
 
 
-def make(cfg: LearnerConfig, spec: EnvSpec) -> Agent:
+def make(cfg: LearnerConfig, shape: EnvShape) -> Agent:
     """PQN on the continuous observation `Observation.features`."""
-    a = spec.num_actions
+    a = shape.num_actions
     width = "x".join(map(str, cfg.pqn.hidden))
     target = (f"target network every {cfg.pqn.target_every} gradient steps" if cfg.pqn.target_every
               else "no target network")
     return Agent(
         name="pqn",
-        describe=(f"PQN: Q-network {spec.observation_size} -> {width} (LayerNorm) -> {a} actions, shared by all "
+        describe=(f"PQN: Q-network {shape.observation_size} -> {width} (LayerNorm) -> {a} actions, shared by all "
                   f"robots; Peng's Q({cfg.td_lambda:g}) targets, {cfg.pqn.epochs} epochs x {cfg.pqn.minibatches} "
                   f"minibatches per rollout, {target}"),
-        init=lambda key: init(cfg, spec.observation_size, a, key),
+        init=lambda key: init(cfg, shape.observation_size, a, key),
         act=lambda ts, obs, key, greedy: act(cfg, ts, obs.features, key, a, greedy),
         update=lambda ts, tr: update(cfg, ts, tr, a),
         epsilon=lambda ts: epsilon(cfg, ts.step),

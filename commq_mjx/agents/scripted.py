@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from commq_mjx.agents.base import Agent, EnvSpec, LearnerConfig, LearnerSpec, rollout_steps
+from commq_mjx.agents.base import Agent, EnvShape, LearnerConfig, LearnerSpec, rollout_steps
 
 HEADING_GAIN = 2.0  # rad/s per rad of bearing error
 ALIGNED = 0.5  # rad: bearing error below which the robot drives at full speed
@@ -27,23 +27,23 @@ class ScriptedState:
     step: jax.Array  # env steps seen (int32), so a checkpoint records how far the run went
 
 
-def goal_seeking(features: jax.Array, spec: EnvSpec) -> jax.Array:
+def goal_seeking(features: jax.Array, shape: EnvShape) -> jax.Array:
     """(..., N, 2) (v, omega) commands from observations (..., N, D)."""
-    dist = features[..., 0] * spec.arena_size
+    dist = features[..., 0] * shape.arena_size
     err = jnp.arctan2(features[..., 2], features[..., 1])
-    slow = jnp.clip(0.5 * dist, 0.2 * spec.max_speed, spec.max_speed)
-    v = jnp.where(jnp.abs(err) < ALIGNED, spec.max_speed, slow)
-    omega = jnp.clip(HEADING_GAIN * err, -spec.max_turn_rate, spec.max_turn_rate)
+    slow = jnp.clip(0.5 * dist, 0.2 * shape.max_speed, shape.max_speed)
+    v = jnp.where(jnp.abs(err) < ALIGNED, shape.max_speed, slow)
+    omega = jnp.clip(HEADING_GAIN * err, -shape.max_turn_rate, shape.max_turn_rate)
     return jnp.stack([v, omega], -1)
 
 
-def make(cfg: LearnerConfig, spec: EnvSpec) -> Agent:
+def make(cfg: LearnerConfig, shape: EnvShape) -> Agent:
     """The goal-seeking policy (no parameters, nothing learned)."""
     return Agent(
         name="scripted",
         describe="scripted goal-seeking policy (turn toward the goal at full speed; nothing learned)",
         init=lambda key: ScriptedState(step=jnp.zeros((), jnp.int32)),
-        act=lambda st, obs, key, greedy: goal_seeking(obs.features, spec),
+        act=lambda st, obs, key, greedy: goal_seeking(obs.features, shape),
         update=lambda st, tr: (st.replace(step=st.step + rollout_steps(tr)), {}),
         epsilon=lambda st: jnp.zeros(()),
         learns=False,

@@ -43,7 +43,7 @@ from flax import struct
 
 from commq_mjx.agents.base import (
     Agent,
-    EnvSpec,
+    EnvShape,
     LearnerConfig,
     LearnerSpec,
     Transition,
@@ -230,14 +230,14 @@ def update_rollout(cfg: LearnerConfig, ts: TabularState, tr: Transition) -> tupl
     return ts, {k: jnp.mean(v) for k, v in ms.items()}
 
 
-def make(cfg: LearnerConfig, spec: EnvSpec) -> Agent:
+def make(cfg: LearnerConfig, shape: EnvShape) -> Agent:
     """Tabular Q-learning on the discretized state `Observation.state`."""
-    tables = "one table shared by all robots" if cfg.tabular.tables == "shared" else f"{spec.num_robots} tables"
+    tables = "one table shared by all robots" if cfg.tabular.tables == "shared" else f"{shape.num_robots} tables"
     form = "Formula 3" if not cfg.td_lambda else f"{cfg.tabular.trace.capitalize()}'s Q({cfg.td_lambda:g})"
     return Agent(
         name="tabular",
-        describe=f"tabular Q-learning ({form}): {spec.num_states} states x {spec.num_actions} actions, {tables}",
-        init=lambda key: init(cfg, spec.num_states, spec.num_actions, spec.num_robots),
+        describe=f"tabular Q-learning ({form}): {shape.num_states} states x {shape.num_actions} actions, {tables}",
+        init=lambda key: init(cfg, shape.num_states, shape.num_actions, shape.num_robots),
         act=lambda ts, obs, key, greedy: act(cfg, ts, obs.state, key, greedy),
         update=lambda ts, tr: update_rollout(cfg, ts, tr),
         epsilon=lambda ts: epsilon(cfg, ts.step),
