@@ -244,7 +244,7 @@ class _Trainer:
     def prepare(self) -> None:
         """Builds the env and the learner and their initial state (nothing is written yet)."""
         from commq_mjx import training
-        from commq_mjx.stages.spec import variant_of
+        from commq_mjx.stages.world_spec import variant_of
 
         run, arms, loop = self.run, self.arms, self.run.loop
         k = loop.num_seeds

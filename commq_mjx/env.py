@@ -6,7 +6,7 @@ per world, so `state.reward` is the mean over robots; everything per robot is in
 `World.robot_reward` (N,), the tabular state indices `World.state_index`).
 
 This class holds the Brax contract and the order of the stages; the stages live beside it in
-`commq_mjx.stages`, each a pure function of the world's static `Spec` and the typed state:
+`commq_mjx.stages`, each a pure function of the world's static `WorldSpec` and the typed state:
 
     drive -> physics -> sensing (graph and communities -> exchange -> percepts)
           -> events -> reward (`reward`, Formula 2) -> episode (and metrics)
@@ -40,8 +40,8 @@ from commq_mjx.config import (
 )
 from commq_mjx.stages import drive, episode, events, physics, sensing, start
 from commq_mjx.stages.episode import FILTER_METRICS, STEP_METRICS  # noqa: F401  (their home for callers)
-from commq_mjx.stages.spec import Spec, Variant, variant_of  # noqa: F401  (env.variant_of: an arm's variant)
 from commq_mjx.stages.state import Kinematics, Observed, Outcome, World
+from commq_mjx.stages.world_spec import Variant, WorldSpec, variant_of  # noqa: F401  (env.variant_of: an arm's variant)
 
 # Flat keywords that set fields of the learner part (what the robots see, the discount).
 LEARNER_KEYWORDS = ("state", "gamma")
@@ -84,7 +84,8 @@ class CommqNavEnv(Env):
         for p in (*parts.values(), learner):
             p.check()
         check_control_against(parts["control"], parts["scenario"])
-        self.spec = Spec.build(parts["scenario"], parts["community"], parts["control"], parts["discretizer"], learner)
+        self.spec = WorldSpec.build(parts["scenario"], parts["community"], parts["control"], parts["discretizer"],
+                                    learner)
         sp = self.spec
         self.scenario, self.community, self.control, self.discretizer = sp.scenario, sp.community, sp.control, \
             sp.discretizer

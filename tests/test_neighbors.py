@@ -15,7 +15,7 @@ from commq_mjx import cli, communication, control, neighbors
 from commq_mjx.benchmarks.env_step import EnvBench, env_batches
 from commq_mjx.config import AUTO_GRID_FROM, CommunityConfig, ControlConfig, RunConfig, ScenarioConfig, dump_yaml
 from commq_mjx.env import CommqNavEnv
-from commq_mjx.stages.spec import neighbourhood
+from commq_mjx.stages.world_spec import neighbourhood
 from tests.test_communication import _nx_graph, _partition, planted_points
 from train.train import TrainArgs
 

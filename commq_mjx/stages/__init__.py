@@ -1,4 +1,4 @@
-"""The stages of one world's step, each a module of pure functions over the static `Spec` and
+"""The stages of one world's step, each a module of pure functions over the static `WorldSpec` and
 the typed state (`state`), composed in this order by `commq_mjx.env.CommqNavEnv`:
 
     start     placement, goals, the blank world (reset)

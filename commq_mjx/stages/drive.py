@@ -7,11 +7,11 @@ import jax
 import jax.numpy as jnp
 
 from commq_mjx import control, neighbors
-from commq_mjx.stages.spec import Spec
 from commq_mjx.stages.state import Commands, World
+from commq_mjx.stages.world_spec import WorldSpec
 
 
-def decide(spec: Spec, w: World, action: jax.Array) -> Commands:
+def decide(spec: WorldSpec, w: World, action: jax.Array) -> Commands:
     """The commands of int (N,) actions or float (N, 2) (v, omega) commands; a command with a
     non-finite entry is replaced by stop (0, 0) and counted."""
     cfg, ctl = spec.scenario, spec.control
@@ -39,7 +39,7 @@ def decide(spec: Spec, w: World, action: jax.Array) -> Commands:
     return _filter(spec, w, out, active, pairs, labels_j) if ctl.safety_filter else out
 
 
-def _filter(spec: Spec, w: World, c: Commands, active: jax.Array, pairs: neighbors.Candidates,
+def _filter(spec: WorldSpec, w: World, c: Commands, active: jax.Array, pairs: neighbors.Candidates,
             labels_j: jax.Array) -> Commands:
     """Avoidance steering and the safety filter (`control.safety_filter`) on the commands;
     the robots' yield-manoeuvre timers and wait counts for the next step, which robots the

@@ -7,16 +7,16 @@ import jax
 import jax.numpy as jnp
 
 from commq_mjx import communication, metrics, reward
-from commq_mjx.stages.spec import Spec
 from commq_mjx.stages.state import Communities, Outcome, PairEvents, World
+from commq_mjx.stages.world_spec import WorldSpec
 
 
-def arrivals(spec: Spec, prev: World, w: World) -> jax.Array:
+def arrivals(spec: WorldSpec, prev: World, w: World) -> jax.Array:
     """(N,) bool robots that reached their goal at this step."""
     return ~prev.arrived & (w.goal_dist < spec.scenario.goal_radius)
 
 
-def advance(spec: Spec, prev: World, w: World, arrived_now: jax.Array, robot_reward: jax.Array):
+def advance(spec: WorldSpec, prev: World, w: World, arrived_now: jax.Array, robot_reward: jax.Array):
     """The world with the episode's bookkeeping after this step, and `done` (a float scalar, as
     Brax has it): every robot has arrived, or the time limit (the task's; resets are the loop's,
     `training.make_chunk`, which draws them once per chunk)."""
@@ -51,17 +51,17 @@ FILTER_METRICS = {  # with the safety filter on
 }
 
 
-def step_metrics(spec: Spec) -> dict:
+def step_metrics(spec: WorldSpec) -> dict:
     """Key -> value from the step's `Outcome`, for the metrics a step adds."""
     return {**STEP_METRICS, **(FILTER_METRICS if spec.control.safety_filter else {})}
 
 
-def outcome_metrics(spec: Spec, out: Outcome | None) -> dict:
+def outcome_metrics(spec: WorldSpec, out: Outcome | None) -> dict:
     """The step's own metrics (zeros at reset, `out` None)."""
     return {k: jnp.zeros(()) if out is None else f(out) for k, f in step_metrics(spec).items()}
 
 
-def pair_metrics(spec: Spec, w: World, c: Communities, pe: PairEvents, exchange_now: jax.Array) -> dict:
+def pair_metrics(spec: WorldSpec, w: World, c: Communities, pe: PairEvents, exchange_now: jax.Array) -> dict:
     """Contacts, conflicts, formation, the graph and its messages, and the grids' overflow."""
     s = spec.num_labels
     near_over = pe.pairs.overflow.astype(jnp.float32)

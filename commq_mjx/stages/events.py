@@ -7,13 +7,13 @@ import jax
 import jax.numpy as jnp
 
 from commq_mjx import neighbors
-from commq_mjx.stages.spec import Spec
 from commq_mjx.stages.state import Communities, Events, PairEvents, Sensed, World
+from commq_mjx.stages.world_spec import WorldSpec
 
 CONTACT_TOL = 0.01  # metres: a gap below this counts as touching
 
 
-def near_pairs(spec: Spec, prev: World, pos: jax.Array, labels: jax.Array) -> neighbors.Candidates:
+def near_pairs(spec: WorldSpec, prev: World, pos: jax.Array, labels: jax.Array) -> neighbors.Candidates:
     """The short-range candidates at `pos`, with each slot's community and its robot's position
     and community at the last step (for the onsets), in one gather."""
     far = neighbors.FAR
@@ -21,7 +21,7 @@ def near_pairs(spec: Spec, prev: World, pos: jax.Array, labels: jax.Array) -> ne
                                          (prev.labels, -1)))
 
 
-def pair_events(spec: Spec, prev: World, labels: jax.Array, p: neighbors.Candidates, cold: bool) -> PairEvents:
+def pair_events(spec: WorldSpec, prev: World, labels: jax.Array, p: neighbors.Candidates, cold: bool) -> PairEvents:
     """Contacts and conflicts now on the slots of `p` (`near_pairs`), and their onsets against
     the last step's (none at reset). Where a slot is the same robot at every step (all pairs)
     the last step's masks are the world's; on a grid the last step's pairs on today's slots are

@@ -9,14 +9,14 @@ import jax.numpy as jnp
 import mujoco
 
 from commq_mjx import control, scene
-from commq_mjx.stages.spec import Spec
 from commq_mjx.stages.state import Kinematics
+from commq_mjx.stages.world_spec import WorldSpec
 
 # The physics state a step needs; mjx.step recomputes everything else in mjx.Data from it.
 DATA_KEEP = ("time", "qpos", "qvel", "qacc_warmstart", "ctrl")  # act is empty: no activations
 
 
-def advance(spec: Spec, model: mjx.Model, data: mjx.Data, cmd: jax.Array) -> mjx.Data:
+def advance(spec: WorldSpec, model: mjx.Model, data: mjx.Data, cmd: jax.Array) -> mjx.Data:
     """The decision's MJX substeps under commands (N, 2); each re-aims the velocity target along
     the robot's chord heading, so a held (v, omega) lands where the unicycle model says."""
     cfg, n = spec.scenario, spec.num_robots
@@ -47,7 +47,7 @@ def kinematics(data: mjx.Data, goal: jax.Array) -> Kinematics:
                       goal_dist=jnp.linalg.norm(goal - pos, axis=-1))
 
 
-def build(spec: Spec) -> tuple[mujoco.MjModel, mjx.Model, mjx.Data]:
+def build(spec: WorldSpec) -> tuple[mujoco.MjModel, mjx.Model, mjx.Data]:
     """The host model, the device model and the blank data a reset fills: one one-robot model
     vmapped over the robots (`per_robot`) or one model of all of them (`joint`)."""
     cfg, n = spec.scenario, spec.num_robots

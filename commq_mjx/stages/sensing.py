@@ -8,12 +8,12 @@ import jax.numpy as jnp
 
 from commq_mjx import communication, features, geometry
 from commq_mjx.neighbors import Candidates, nearest, take
-from commq_mjx.stages.spec import Spec
 from commq_mjx.stages.state import Communities, Kinematics, Nearest, Sensed, Surfaces, World
+from commq_mjx.stages.world_spec import WorldSpec
 
 
 # ----------------------------------------------------------------------------- graph and communities
-def communities(spec: Spec, w: World, kin: Kinematics, key: jax.Array, cold: bool) -> Communities:
+def communities(spec: WorldSpec, w: World, kin: Kinematics, key: jax.Array, cold: bool) -> Communities:
     """The graph on the communication-range candidates at the new positions, the communities
     (the task's, or detected on it every `detect_every` steps) and their aggregates."""
     cfg, s = spec.scenario, spec.num_labels
@@ -35,7 +35,7 @@ def communities(spec: Spec, w: World, kin: Kinematics, key: jax.Array, cold: boo
                        mean_vel=mean_vel, mean_goal_dist=mean_gd, radius=radius, spread=spread, offsets=offsets)
 
 
-def _detected(spec: Spec, w: World, adj: jax.Array, pairs: Candidates, key: jax.Array, cold: bool) -> jax.Array:
+def _detected(spec: WorldSpec, w: World, adj: jax.Array, pairs: Candidates, key: jax.Array, cold: bool) -> jax.Array:
     """Detected labels: from singletons at reset (three times the sweeps), else warm-started
     from the last labels every `detect_every` steps."""
     sweeps = spec.community.detect_iters * (3 if cold else 1)
@@ -46,7 +46,7 @@ def _detected(spec: Spec, w: World, adj: jax.Array, pairs: Candidates, key: jax.
     return jax.lax.cond(due, lambda: detect(w.labels), lambda: w.labels)
 
 
-def _community_heading(spec: Spec, labels: jax.Array, kin: Kinematics, goal: jax.Array) -> jax.Array:
+def _community_heading(spec: WorldSpec, labels: jax.Array, kin: Kinematics, goal: jax.Array) -> jax.Array:
     """(S,) direction each community travels: the task's, or its members' mean goal direction."""
     if spec.assigned:
         return spec.places.travel_heading
@@ -57,7 +57,7 @@ def _community_heading(spec: Spec, labels: jax.Array, kin: Kinematics, goal: jax
 
 
 # ----------------------------------------------------------------------------- exchange
-def exchange(spec: Spec, w: World, c: Communities, now: jax.Array) -> communication.Exchange:
+def exchange(spec: WorldSpec, w: World, c: Communities, now: jax.Array) -> communication.Exchange:
     """Communities joined by a bridge swap aggregates on exchange steps (`communication.exchange`)."""
     links = communication.community_links(c.adj, c.labels, spec.num_labels, nbr_labels=c.nbr_labels)
     return communication.exchange(w.exchange, links, c.centroid, c.mean_vel, c.radius, -c.mean_goal_dist, c.counts, now,
@@ -65,8 +65,8 @@ def exchange(spec: Spec, w: World, c: Communities, now: jax.Array) -> communicat
 
 
 # ----------------------------------------------------------------------------- percepts and features
-def percepts(spec: Spec, kin: Kinematics, goal: jax.Array, c: Communities, rx: communication.Exchange, held: jax.Array,
-             near: Candidates, community: jax.Array) -> Sensed:
+def percepts(spec: WorldSpec, kin: Kinematics, goal: jax.Array, c: Communities, rx: communication.Exchange,
+             held: jax.Array, near: Candidates, community: jax.Array) -> Sensed:
     """Each robot's percepts, its observation (Formula 1; `community` () bool: x̄_c(i) seen, else
     zeros in its place) and its tabular state index; also the surface gaps and each robot's
     distance to its nearest robot."""
@@ -117,13 +117,13 @@ def percepts(spec: Spec, kin: Kinematics, goal: jax.Array, c: Communities, rx: c
                   surfaces=filter_surfaces(spec, vecs, dists) if spec.control.safety_filter else None)
 
 
-def filter_surfaces(spec: Spec, vecs: jax.Array, dists: jax.Array) -> Surfaces:
+def filter_surfaces(spec: WorldSpec, vecs: jax.Array, dists: jax.Array) -> Surfaces:
     """`geometry.surfaces`' vectors and distances as the safety filter reads them."""
     normal = -vecs / jnp.maximum(jnp.linalg.norm(vecs, axis=-1, keepdims=True), 1e-9)
     return Surfaces(normal=normal, gap=dists - spec.scenario.robot_radius)
 
 
-def surfaces_at(spec: Spec, pos: jax.Array) -> Surfaces:
+def surfaces_at(spec: WorldSpec, pos: jax.Array) -> Surfaces:
     """`Surfaces` of positions (..., N, 2), any leading axes (one row of points at a time)."""
     cfg = spec.scenario
     flat = pos.reshape(-1, 2)

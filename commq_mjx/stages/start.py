@@ -7,11 +7,11 @@ import jax
 import jax.numpy as jnp
 
 from commq_mjx import assignment, communication, features, layout
-from commq_mjx.stages.spec import Spec
 from commq_mjx.stages.state import World
+from commq_mjx.stages.world_spec import WorldSpec
 
 
-def placement(spec: Spec, k_place: jax.Array, k_jit: jax.Array, k_head: jax.Array) -> tuple[jax.Array, jax.Array]:
+def placement(spec: WorldSpec, k_place: jax.Array, k_jit: jax.Array, k_head: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Random start poses (N, 2), (N,): each community's robots on distinct random cells of its
     region (`k_place`), jittered (`k_jit`), with random headings (`k_head`)."""
     cells, count = spec.places.cells, spec.places.cell_count
@@ -28,7 +28,7 @@ def placement(spec: Spec, k_place: jax.Array, k_jit: jax.Array, k_head: jax.Arra
     return pos, heading
 
 
-def assign_goals(spec: Spec, pos: jax.Array) -> tuple[jax.Array, jax.Array]:
+def assign_goals(spec: WorldSpec, pos: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Each robot's goal place (N, 2) and formation rank (N,): within each task community,
     the assignment of its goal places with the least total squared travel (so the community
     keeps its arrangement: the robots in front take the places in front), never more total
@@ -46,7 +46,7 @@ def assign_goals(spec: Spec, pos: jax.Array) -> tuple[jax.Array, jax.Array]:
     return goal, rank
 
 
-def blank_world(spec: Spec, key: jax.Array, pos: jax.Array, heading: jax.Array, goal: jax.Array | None = None,
+def blank_world(spec: WorldSpec, key: jax.Array, pos: jax.Array, heading: jax.Array, goal: jax.Array | None = None,
                 task_labels: jax.Array | None = None, rank: jax.Array | None = None) -> World:
     """The world at the given poses before its first observation (which fills what it sees);
     goals, task communities and formation ranks default to the task's."""

@@ -1,4 +1,4 @@
-"""What every stage of one world reads and none changes (`Spec`), built once from the run's
+"""What every stage of one world reads and none changes (`WorldSpec`), built once from the run's
 config parts: the parts themselves, the sizes and weights that follow from them, where the
 world looks for pairs and the task's fixed places."""
 
@@ -83,7 +83,7 @@ def neighbourhood(cfg: ScenarioConfig, ctl: ControlConfig) -> neighbors.Neighbou
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class Spec:
+class WorldSpec:
     """The static side of one world, as every stage reads it."""
 
     scenario: ScenarioConfig
@@ -99,7 +99,7 @@ class Spec:
 
     @classmethod
     def build(cls, scenario: ScenarioConfig, community: CommunityConfig, control: ControlConfig,
-              discretizer: DiscretizerConfig, learner: LearnerConfig) -> "Spec":
+              discretizer: DiscretizerConfig, learner: LearnerConfig) -> "WorldSpec":
         assigned = community.label_source == "assigned"
         lam = reward_weight(community, learner)
         return cls(scenario=scenario, community=community, control=control, discretizer=discretizer, learner=learner,
