@@ -216,7 +216,7 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None, progress: bool = 
         with open(os.path.join(tmp, "metrics.json"), "w") as f:
             json.dump(result, f, indent=1, allow_nan=False, default=lambda x: None)
         if args.figures:
-            from commq_mjx.experiment import figures  # matplotlib: 3-4 s of import, for the figures alone
+            from commq_mjx.experiment import figures  # matplotlib: seconds of import, for the figures alone
 
             if progress:
                 print("drawing the figures and the animation...", file=sys.stderr, flush=True)

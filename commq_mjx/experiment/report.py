@@ -200,7 +200,7 @@ def curve_episodes(record: dict, arms: list[str]) -> dict[str, int | None]:
 def write_report(out: str, header: str, record: dict, results: dict[str, list[dict]], pairs) -> dict:
     """The report of one setting in `out`: the statistics of `results` (arm -> per-seed dicts,
     each with its "curve"), as markdown after `header`, as JSON after `record`, and as figures."""
-    from commq_mjx.experiment import figures  # matplotlib: 3-4 s of import, for the figures alone
+    from commq_mjx.experiment import figures  # matplotlib: seconds of import, for the figures alone
 
     stats = statistics(results, pairs)
     os.makedirs(out, exist_ok=True)

@@ -18,8 +18,8 @@ import numpy as np
 from commq_mjx import metrics as M
 from commq_mjx.runs import CURVE_FILE, read_metrics
 
-# scipy.stats is imported where a statistic needs it: 3-4.5 s of import on the 2-core CPU, which
-# `compare --help` and its bad-input errors would otherwise wait for.
+# scipy.stats is imported where a statistic needs it: seconds of import (docs/BENCHMARKS.md
+# "Deferred imports") that `compare --help` and its bad-input errors would otherwise wait for.
 
 # The compared metrics (the table's, `metrics.METRICS`, shown in "comparison"); the functions below
 # read the table at each call.
