@@ -22,8 +22,8 @@ from tqdm import tqdm
 from commq_mjx import cli, devices, interrupts, layout
 from commq_mjx import metrics as M
 from commq_mjx.checkpoint import CheckpointError, DamagedCheckpoint, RunCheckpoints, write_text_atomic
-from commq_mjx.commands import suggest
 from commq_mjx.config import RESUMABLE, RunConfig, differing, dump_yaml, identity, resolve, validate
+from commq_mjx.launch import suggest
 from commq_mjx.run_logs import GreedyCurve, TensorBoard, finite, json_line, meta
 from commq_mjx.run_summary import read_summary, summary, summary_table, write_summary  # noqa: F401  (driver.*)
 from commq_mjx.runs import (
@@ -249,7 +249,7 @@ class _Trainer:
     def prepare(self) -> None:
         """Builds the env and the learner and their initial state (nothing is written yet)."""
         from commq_mjx import training
-        from commq_mjx.stages.spec import variant_of
+        from commq_mjx.stages.world_spec import variant_of
 
         run, arms, loop = self.run, self.arms, self.run.loop
         k = loop.num_seeds

@@ -9,8 +9,11 @@ import re
 import shutil
 import subprocess
 import sys
+import types
 
 import matplotlib.axes
+import matplotlib.figure
+import matplotlib.pyplot
 import numpy as np
 import pytest
 from PIL import Image
@@ -398,6 +401,41 @@ def test_a_fixed_policy_is_a_reference_line_across_the_learning_curves(tmp_path,
     assert not (tmp_path / "none.png").exists()
 
 
+def _texts(fig) -> str:
+    """Every text of a figure: its suptitle and texts, its axes' titles, labels and legends."""
+    out = [t.get_text() for t in fig.texts] + ([fig._suptitle.get_text()] if fig._suptitle else [])
+    for ax in fig.axes:
+        out += [ax.get_title(), ax.get_xlabel(), ax.get_ylabel()]
+        if ax.get_legend():
+            out += [t.get_text() for t in ax.get_legend().get_texts()]
+    return "\n".join(out)
+
+
+def test_learning_curves_name_their_episodes_apart_from_the_tables(tmp_path, monkeypatch):
+    """Issue 37 item 7: the controller's line (0.5) and the curves' ends disagreed with the same
+    report's table (0.875) with nothing saying why: the curves are training's evaluations
+    (loop.eval_episodes), the table the held-out episodes (--episodes)."""
+    curve = lambda steps, v: {"env_steps": steps, **{f"eval/{m}": [v] * len(steps) for m in M.names("curve")}}
+    results = {"controller": [{**_seeds(0.875, 1)[0], "curve": curve([0, 50], 0.5)}] * 2,
+               "dqn-system": [{**_seeds(0.7, 1)[0], "curve": curve([0, 500, 1000], 0.25)}] * 2}
+    record = {"episodes": 16, "run_config": {"loop": {"eval_episodes": 4}},
+              "arms": {"controller": ARMS["controller"], "dqn-system": ARMS["dqn-system"]}}
+    drawn = []
+    real = figures.curves_figure
+    monkeypatch.setattr(figures, "curves_figure", lambda *a, **k: drawn.append(real(*a, **k)) or drawn[-1])
+    stats = report.write_report(str(tmp_path), "", record, results, [])
+    text = _texts(drawn[0])
+    assert "loop.eval_episodes: 4 episodes per seed" in text and "--episodes: 16 episodes per seed" in text
+    assert "during training" in text and "held-out evaluation after training" in text
+    assert stats["table"]["success_rate"]["controller"]["mean"] == pytest.approx(0.875)
+    line = [t for t in drawn[0].axes[0].get_legend().get_texts() if t.get_text().startswith("controller")]
+    assert line[0].get_text() == "controller (fixed policy: 0.5 during training; table 0.875)"
+    assert report.curve_episodes({"arms": {"a": {"loop.eval_episodes": 8}, "b": {}}}, ["a", "b"]) == \
+        {"a": 8, "b": None}
+    assert "episodes per seed: 8 (a), 4 (b)" in figures.curve_sources({"a": 8, "b": 4}, None)[1]
+    assert "not recorded" in figures.curve_sources({"a": None}, None)[1]
+
+
 def test_each_arm_of_success_against_wallclock_starts_at_its_own_training(tmp_path, monkeypatch):
     """A comparison trains its arms one after another in one process: since_launch grew across
     them, so the arm that ran second was drawn as if it had cost the first arm's time too."""
@@ -446,6 +484,34 @@ def test_episode_gif_is_larger_with_goals_and_a_legend_and_cooperation_labels_bo
     labels_y = _recording(monkeypatch, "set_ylabel")
     figures.cooperation_figure(small.env, traj, str(tmp_path / "c.png"))
     assert len({id(ax) for ax, _, _ in labels_y}) == 2 and all(a[0] for _, a, _ in labels_y)
+
+
+def test_cooperations_right_label_keeps_out_of_the_left_panel():
+    """Issue 37 item 11: the right panel's y label ran into the left panel."""
+    t, rng = 12, np.random.default_rng(0)
+    env = types.SimpleNamespace(scenario=types.SimpleNamespace(decision_dt=0.1))
+    traj = {"running": np.ones((t, 2), bool),
+            "metrics": {k: rng.uniform(0, s, (t, 2)) for k, s in (("env/formation_error", 10.0),
+                                                                   ("env/conflicts", 1000.0), ("env/collisions", 1.0))}}
+    fig = figures._cooperation(env, traj)
+    fig.draw_without_rendering()
+    r = fig.canvas.get_renderer()
+    label = fig.axes[1].yaxis.label.get_window_extent(r)
+    assert label.width > 0 and not label.overlaps(fig.axes[0].get_tightbbox(r))
+    matplotlib.pyplot.close(fig)
+
+
+def test_a_runs_learning_curve_says_it_is_trainings_when_evaluated_on_another_world(tmp_path, monkeypatch):
+    """Issue 37 item 11: an evaluation on another scenario drew the training's curve unmarked."""
+    note = "learning curves: the training's, on formation (4 robots, 2 communities), not of this evaluation's world"
+    result = {"agent": "dqn", "curves_note": note,
+              "greedy_curves": {"0": {"env_steps": [0, 100], "eval/success_rate": [0.0, 0.5]}}}
+    titles = []
+    real = matplotlib.figure.Figure.suptitle
+    monkeypatch.setattr(matplotlib.figure.Figure, "suptitle", lambda f, t, **k: titles.append(t) or real(f, t, **k))
+    figures.learning_curve(result, str(tmp_path / "lc.png"))
+    figures.learning_curve({**result, "curves_note": None}, str(tmp_path / "same.png"))
+    assert note in titles[0] and titles[1] == "Learning curve (dqn)"
 
 
 FAKE_ARM = r'''

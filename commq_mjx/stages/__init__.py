@@ -1,8 +1,8 @@
-"""The stages of one world's step, each a module of pure functions over the static `Spec` and
+"""The stages of one world's step, each a module of pure functions over the static `WorldSpec` and
 the typed state (`state`), composed in this order by `commq_mjx.env.CommqNavEnv`:
 
     start     placement, goals, the blank world (reset)
-    commands  action -> (v, omega) -> formation blend -> parking -> wall guard -> steering, filter
+    drive     action -> (v, omega) -> formation blend -> parking -> wall guard -> steering, filter
     physics   MJX substeps in lax.scan; kinematics read back
     sensing   graph and communities -> exchange -> percepts, observation, tabular state
     events    contacts and conflicts, their onsets, what each robot went through

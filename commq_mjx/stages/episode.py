@@ -6,17 +6,17 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from commq_mjx import metrics, network, reward
-from commq_mjx.stages.spec import Spec
+from commq_mjx import communication, metrics, reward
 from commq_mjx.stages.state import Communities, Outcome, PairEvents, World
+from commq_mjx.stages.world_spec import WorldSpec
 
 
-def arrivals(spec: Spec, prev: World, w: World) -> jax.Array:
+def arrivals(spec: WorldSpec, prev: World, w: World) -> jax.Array:
     """(N,) bool robots that reached their goal at this step."""
     return ~prev.arrived & (w.goal_dist < spec.scenario.goal_radius)
 
 
-def advance(spec: Spec, prev: World, w: World, arrived_now: jax.Array, robot_reward: jax.Array):
+def advance(spec: WorldSpec, prev: World, w: World, arrived_now: jax.Array, robot_reward: jax.Array):
     """The world with the episode's bookkeeping after this step, and `done` (a float scalar, as
     Brax has it): every robot has arrived, or the time limit (the task's; resets are the loop's,
     `training.make_chunk`, which draws them once per chunk)."""
@@ -51,23 +51,23 @@ FILTER_METRICS = {  # with the safety filter on
 }
 
 
-def step_metrics(spec: Spec) -> dict:
+def step_metrics(spec: WorldSpec) -> dict:
     """Key -> value from the step's `Outcome`, for the metrics a step adds."""
     return {**STEP_METRICS, **(FILTER_METRICS if spec.control.safety_filter else {})}
 
 
-def outcome_metrics(spec: Spec, out: Outcome | None) -> dict:
+def outcome_metrics(spec: WorldSpec, out: Outcome | None) -> dict:
     """The step's own metrics (zeros at reset, `out` None)."""
     return {k: jnp.zeros(()) if out is None else f(out) for k, f in step_metrics(spec).items()}
 
 
-def pair_metrics(spec: Spec, w: World, c: Communities, pe: PairEvents, exchange_now: jax.Array) -> dict:
+def pair_metrics(spec: WorldSpec, w: World, c: Communities, pe: PairEvents, exchange_now: jax.Array) -> dict:
     """Contacts, conflicts, formation, the graph and its messages, and the grids' overflow."""
     s = spec.num_labels
     near_over = pe.pairs.overflow.astype(jnp.float32)
     up = lambda k: jnp.sum(pe.counts[f"upper_{k}"]).astype(jnp.float32)  # exact: integer counts
-    msgs = network.message_counts(c.adj, c.labels, s, exchange_now, nbr_labels=c.nbr_labels)
-    _, bridge_robots = network.bridges(c.adj, c.labels, nbr_labels=c.nbr_labels)
+    msgs = communication.message_counts(c.adj, c.labels, s, exchange_now, nbr_labels=c.nbr_labels)
+    _, bridge_robots = communication.bridges(c.adj, c.labels, nbr_labels=c.nbr_labels)
     return {
         "env/collisions": up("collide"),
         "env/collisions_within": up("collide_within"),
@@ -82,7 +82,7 @@ def pair_metrics(spec: Spec, w: World, c: Communities, pe: PairEvents, exchange_
         "env/grid_overflow": near_over + c.pairs.overflow.astype(jnp.float32),
         "env/grid_overflow_near": near_over,
         "env/min_separation": jnp.min(pe.nearest),  # the nearest-robot distances
-        "env/modularity": network.modularity(c.adj, c.labels, s, nbr_labels=c.nbr_labels),
+        "env/modularity": communication.modularity(c.adj, c.labels, s, nbr_labels=c.nbr_labels),
         "env/num_communities": jnp.sum(c.counts > 0).astype(jnp.float32),
         "env/bridge_robots": jnp.sum(bridge_robots).astype(jnp.float32),
         "env/messages_community": msgs["community"],
