@@ -79,7 +79,7 @@ def learning_line(run: RunConfig, agent) -> str:
     return f"{how}; {every}"
 
 
-# What the arms of one fused program may differ in (`stages.spec.Variant`): everything else of their
+# What the arms of one fused program may differ in (`stages.world_spec.Variant`): everything else of their
 # configs is the same, so they share one env, one learner and one compiled chunk.
 FUSED_FIELDS = ("learner.state",)
 
