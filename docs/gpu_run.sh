@@ -69,6 +69,21 @@ run_arm() {
   tail -3 "$RUNS/logs/compare-$tag-$arm.log"
 }
 
+# run_group CALL SETTINGS TAG ARM...: the arms in one comparison process (one compile cache; a
+# learner's system and fair baseline trained as one program), each learning arm at its family's
+# budget, one report for all in $RUNS/reports/TAG/call-CALL, one wall line (kind group) naming them
+run_group() {
+  local call=$1 setting=$2 tag=$3 t0 rc
+  shift 3
+  t0=$(date +%s%N)
+  python -m eval.compare --num-seeds 10 --num-worlds "${WORLDS_PER_SEED:-512}" --episodes 64 --runs-dir "$RUNS" \
+    --settings "$setting" --arms "$@" --family-budgets ${COMPARE_ARGS:-} --out "$RUNS/reports/$tag/call-$call" \
+    > "$RUNS/logs/group-$tag-call-$call.log" 2>&1
+  rc=$?
+  wall "$call" group "$tag" "$*" "$rc" "$(since "$t0")"
+  grep -v "^  \|it/s\|step/s" "$RUNS/logs/group-$tag-call-$call.log" | tail -40
+}
+
 # run_generalise CALL SETTINGS TAG ARM STEPS: the arm's finished run (trained first when it is not
 # under $RUNS) evaluated on the held-out variations, its report in $RUNS/reports/generalise/ARM
 run_generalise() {
@@ -111,13 +126,7 @@ case "$1" in
     # family's budget, one report for all in $RUNS/reports/TAG/group, archived as the compare step's
     shift; setting=$1; shift
     IFS=, read -r n c lam <<< "$setting"; tag="n$n-k$c-lam$lam"
-    t0=$(date +%s%N)
-    python -m eval.compare --num-seeds 10 --num-worlds "${WORLDS_PER_SEED:-512}" --episodes 64 --runs-dir "$RUNS" \
-      --settings "$setting" --arms "$@" --family-budgets ${COMPARE_ARGS:-} --out "$RUNS/reports/$tag/group" \
-      > "$RUNS/logs/group-$tag.log" 2>&1
-    rc=$?
-    wall group program "$tag" "$*" "$rc" "$(since "$t0")"
-    grep -v "^  \|it/s\|step/s" "$RUNS/logs/group-$tag.log" | tail -40
+    run_group group "$setting" "$tag" "$@"
     archive "$setting"
     ;;
   fused)
@@ -162,17 +171,23 @@ case "$1" in
     ;;
   paper)
     # bash docs/gpu_run.sh paper K: call K of the plan (python -m eval.compare --plan paper: every
-    # (setting, arm) and generalisation of the paper's experiment, each call under 9 minutes).
+    # (setting, arm) and generalisation of the paper's experiment, each call under 9 minutes), the
+    # call's arms of one setting in one process.
     # Items whose report is already in $RUNS/reports are skipped, so a call cut short is rerun as
     # it is; the plan and its measured wall times go beside the report in the merge step.
     k=$2; t_call=$(date +%s%N)
     python -m eval.compare "${plan_args[@]}" --out "$RUNS/report" > "$RUNS/logs/plan.log" 2>&1 || { cat "$RUNS/logs/plan.log"; exit 1; }
     items=$(python -m eval.compare "${plan_args[@]}" --call "$k") || exit 1
     echo "call $k: $(echo "$items" | grep -c . ) item(s) to run"
+    # the call's arms of each setting in one comparison process (run_group), then each generalisation
+    for setting in $(awk '$1 == "arm" && !seen[$2]++ {print $2}' <<< "$items"); do
+      tag=$(awk -v s="$setting" '$1 == "arm" && $2 == s {print $3; exit}' <<< "$items")
+      run_group "$k" "$setting" "$tag" $(awk -v s="$setting" '$1 == "arm" && $2 == s {print $4}' <<< "$items")
+      archive "call-$k"
+    done
     while read -r kind setting tag arm steps; do
-      [ -z "$kind" ] && continue
-      if [ "$kind" = arm ]; then run_arm "$k" "$setting" "$tag" "$arm" "$steps"
-      else run_generalise "$k" "$setting" "$tag" "$arm" "$steps"; fi
+      [ "$kind" = generalise ] || continue
+      run_generalise "$k" "$setting" "$tag" "$arm" "$steps"
       archive "call-$k"
     done <<< "$items"
     wall "$k" call - - 0 "$(since "$t_call")"

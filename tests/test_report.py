@@ -518,11 +518,22 @@ FAKE_ARM = r'''
 """Stands in for `python -m eval.compare` on one arm or one generalisation: writes the report
 docs/gpu_run.sh expects, of the plan's seeds, worlds, steps and episodes."""
 import json, os, sys
+from commq_mjx.experiment.arms import arm_steps
 a = sys.argv[3:]  # after -m eval.compare
 get = lambda k, d=None: a[a.index(k) + 1] if k in a else d
 n, k, lam = get("--settings").split(",")
 tag, arm, steps, out = f"n{n}-k{k}-lam{float(lam):g}", get("--arms"), int(get("--steps", 50)), get("--out")
+names = a[a.index("--arms") + 1:]
+names = names[:next((i for i, x in enumerate(names) if x.startswith("--")), len(names))]
 os.makedirs(out, exist_ok=True)
+if "--family-budgets" in a:  # the arms of one setting in one process, each at its family's budget
+    steps = {x: 50 if x == "controller" else arm_steps(x) for x in names}
+    loop = {"num_worlds": int(get("--num-worlds")), "steps": max(steps.values())}
+    rec = {"setting": tag, "runs": {x: [{"seed": s} for s in range(10)] for x in names}, "steps": steps,
+           "episodes": 64, "run_config": {"loop": loop}}
+    json.dump(rec, open(os.path.join(out, "comparison.json"), "w"))
+    print("fake", *names, tag)
+    sys.exit(0)
 if "--generalise" in a:
     rec = {"setting": tag, "arms": {arm: {"variations": {"trained": {}, "dense": {}, "formation": {}, "n30-k3": {},
                                                          "n60-k6": {}, "detected": {}}}}}
@@ -538,8 +549,9 @@ print("fake", arm, tag)
 
 def test_gpu_run_paper_call_runs_its_items_records_walls_archives_and_skips_what_is_done(tmp_path):
     """docs/gpu_run.sh paper K on a stand-in for the arms' eval.compare (the plan itself is the
-    real one): every item of call K run with its settings and steps, a wall-time row per item and
-    one for the call, the archive copied out; run again, the call finds nothing left to do."""
+    real one): the call's arms of each setting in one process at their family's budgets, each
+    generalisation alone, a wall-time row per process and one for the call, the archive copied
+    out; run again, the call finds nothing left to do."""
     work = tmp_path / "work"
     work.mkdir()
     for name in ("commq_mjx", "eval", "docs"):
@@ -566,11 +578,20 @@ def test_gpu_run_paper_call_runs_its_items_records_walls_archives_and_skips_what
     items = _plan()["calls"][0]["items"]
     assert f"call 1: {len(items)} item(s) to run" in p.stdout
     walls = P.read_walls(str(work / "runs" / "gpu" / "logs" / "walls.jsonl"))
-    assert [(w["kind"], w["arm"]) for w in walls] == [("arm", i["arm"]) for i in items] + [("call", "-")]
+    arms = [i for i in items if i["kind"] == "arm"]
+    settings = list(dict.fromkeys(i["setting"] for i in arms))
+    assert [(w["kind"], w["arm"]) for w in walls] == (
+        [("group", " ".join(i["arm"] for i in arms if i["setting"] == t)) for t in settings]
+        + [("generalise", i["arm"]) for i in items if i["kind"] == "generalise"] + [("call", "-")])
     assert all(w["rc"] == 0 and w["wall_s"] >= 0 for w in walls)
-    for i in items:
-        rec = json.loads(open(P.report_path(str(work / "runs" / "gpu"), i)).read())
-        assert rec["setting"] == i["setting"] and rec["steps"][i["arm"]] == (i["steps"] or 50)
+    index = P.index_reports([str(work / "runs" / "gpu" / "reports")])
+    for i in arms:
+        (path, held), = index[("arm", i["setting"], i["arm"])]
+        assert path.endswith(os.path.join(i["setting"], "call-1", "comparison.json"))
+        assert held["steps"] == (i["steps"] or 50)
+    m = P.with_measured(_plan(), walls)
+    first = m["calls"][0]["items"][0]
+    assert first["status"] == "done" and first["measured_with"] == len([i for i in arms if i["setting"] == settings[0]])
     assert (out / "results-call-1.tgz").stat().st_size > 0
     assert (work / "runs" / "gpu" / "report" / "plan.md").exists()
     again = run()

@@ -302,12 +302,17 @@ def read_walls(path: Optional[str]) -> list[dict]:
 def with_measured(plan: dict, walls: list[dict]) -> dict:
     """The plan with each item's and call's measured wall time (the last row of each) and status."""
     arms = {(w["setting"], w["arm"], w["kind"]): w for w in walls if w.get("kind") in ("arm", "generalise")}
+    for w in walls:  # a process of several arms (docs/gpu_run.sh run_group): its wall for all of them
+        if w.get("kind") == "group":
+            names = w["arm"].split()
+            arms.update({(w["setting"], a, "arm"): {**w, "shared_by": len(names)} for a in names})
     calls = {str(w["call"]): w for w in walls if w.get("kind") == "call"}
     out = json.loads(json.dumps(plan))
     for c in out["calls"]:
         for i in c["items"]:
             w = arms.get((i["setting"], i["arm"], i["kind"]))
             i["measured_s"] = None if w is None else w["wall_s"]
+            i["measured_with"] = None if w is None else w.get("shared_by")
             i["status"] = "not run" if w is None else ("done" if w.get("rc") == 0 else f"failed (rc {w.get('rc')})")
         w = calls.get(str(c["call"]))
         c["measured_s"] = None if w is None else w["wall_s"]
@@ -345,7 +350,8 @@ def markdown(plan: dict) -> str:
                     f"generalise {i['setting']} {i['arm']} on {', '.join(i['variations'])}")
             m = ""
             if measured:
-                m = f"{'—' if i['measured_s'] is None else i['measured_s']} | {i['status']} | "
+                shared = f" (one process, {i['measured_with']} arms)" if i.get("measured_with") else ""
+                m = f"{'—' if i['measured_s'] is None else i['measured_s']}{shared} | {i['status']} | "
             if i.get("trains_first"):
                 what += " (trains the arm first: its report came from elsewhere)"
             lines.append(f"| {c['call']} | {what} | {i.get('steps') or ('one chunk' if i['kind'] == 'arm' else '—')} "
