@@ -265,7 +265,9 @@ SPEC = LearnerSpec(
     aliases={"community": "community", "baseline": "independent"},
     # "": the paper's learner (Formula 3, one step at a time); qlambda: Watkins's Q(0.9) over
     # rollouts of 25 steps
-    arms={"": {}, "qlambda": {"learner.td_lambda": 0.9, "loop.rollout_steps": 25}},
+    # Q(lambda) on the 'motion' state, on which it learns 40/5 and on 'danger' does not
+    # (docs/TABULAR.md, "The table learns 40/5 on the motion state"); Formula 3 keeps its state
+    arms={"": {}, "qlambda": {"learner.td_lambda": 0.9, "loop.rollout_steps": 25, "discretizer.scheme": "motion"}},
     # budgets: the paper's 10 000 steps; neither table's curve at 40/5 on the GPU has flattened by then
     # (docs/results/gpu/n40-k5-lam0.6 for qlambda, docs/results/gpu-h200-2026-12-17-tabular for
     # Formula 3), so the reports flag them "not converged" rather than a longer budget being guessed
