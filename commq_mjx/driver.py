@@ -44,8 +44,9 @@ from commq_mjx.runs import (
 )
 
 IMPORTED = time.perf_counter()  # "launch" in the start-up timings when the caller gives none
-# commq_mjx.training (brax, MuJoCo, MJX: 5-7 s of import on the 2-core CPU) and tensorboardX (1.2 s)
-# are imported where a run needs them, so that the commands' --help and bad-input errors do not wait.
+# commq_mjx.training (brax, MuJoCo, MJX) and tensorboardX are imported where a run needs them:
+# seconds of import (docs/BENCHMARKS.md "Deferred imports") that the commands' --help and bad-input
+# errors would otherwise wait for.
 
 
 def init_distributed(coordinator: str | None, num_processes: int | None, process_id: int | None) -> None:
