@@ -58,24 +58,17 @@ def rollout_steps(run: RunConfig) -> int:
 
 # ----------------------------------------------------------------------------- device memory
 
-# Bytes one world holds on the device while it trains, ~ WORLD_BYTES_PER_ROBOT * N +
-# WORLD_BYTES_PER_PAIR * N^2. Measured once (jax 0.10.2, CPU; docs/bench/cpu_memory.json) with
-# jax.jit(chunk, donate_argnums=0).lower(carry).compile().memory_analysis() of the training chunk
-# (argument + output + temp - alias bytes), at N = 8, 32 and 128 robots (2 communities) and 4 and
-# 8 worlds; a world costs a quarter of the difference between 8 and 4 worlds. The DQN system
-# (dqn 128x128, full control layer) costs 63 kB, 306 kB and 1.59 MB, nearly all per robot (the
-# network's activations: 8.6 kB + 30 B x N per robot); tabular with detected communities 21 kB,
-# 150 kB and 2.15 MB, mostly per pair (the graph: 126 B x N^2). The constants are the sum of the
-# two fits, so a DQN with detected communities is covered too; hidden widths beyond 128 + 128
-# add 18 B per robot per unit (dqn 512x512 at N = 32: 742 kB a world). MEMORY_MARGIN covers the
-# fixed part (learner state, program), other settings and other backends' buffers.
+# Bytes one world holds on the device while it trains, so that a run too large for its device is
+# refused before it compiles: ~ MEMORY_MARGIN * (WORLD_BYTES_PER_ROBOT * N + WORLD_BYTES_PER_PAIR * N^2),
+# plus DQN_BYTES_PER_WIDTH per robot per hidden unit beyond 128 + 128; fits to the compiled training
+# chunk's bytes (the measurement and its breakdown: docs/BENCHMARKS.md "Memory per world").
 WORLD_BYTES_PER_ROBOT = 9_300
 WORLD_BYTES_PER_PAIR = 160
 DQN_BYTES_PER_WIDTH = 18
 MEMORY_MARGIN = 2.0
 # An evaluation episode keeps, per step, its metrics (about 24 float32) and, for the figures,
-# every robot's position and heading (3 float32): measured, its outputs are 85 B per step and
-# 12 B per robot step (the rollout with trajectories at N = 8, 32, 128).
+# every robot's position and heading (3 float32); its measured outputs: docs/BENCHMARKS.md
+# "Memory per world".
 EPISODE_BYTES_PER_STEP = 4 * 24
 # A rollout keeps, per robot and step, its observation before and after (2 x ~40 float32 with
 # the community state), its state indices, action, reward, flags and the learner's extras.
