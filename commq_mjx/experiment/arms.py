@@ -22,8 +22,8 @@ from commq_mjx.agents.base import DEFAULT_MAX_STEPS
 from commq_mjx.config.schema import FULL_CONTROL
 
 CONTROL_OFF = {"control.formation_blend": 0.0, "control.safety_filter": False, "control.exchange": True}
-# Blend 0.1: at 0.3 the formation term held communities at their start (10 seeds, CPU: arrival 0.008;
-# 0.1: 0.26 with formation error below the baseline system's; docs/ABLATIONS.md).
+# Blend 0.1: at 0.3 the formation term held communities at their start, where 0.1 moves and keeps a
+# formation advantage (the 10-seed CPU ablation: docs/ABLATIONS.md, "The formation term in the full system").
 COMMUNITY_SYSTEM = {f"control.{k}": v for k, v in FULL_CONTROL.items()}
 BASELINE_SYSTEM = {"control.formation_blend": 0.0, "control.safety_filter": True, "control.exchange": False}
 COMMUNITY = {"learner.state": "community"}
@@ -90,10 +90,8 @@ QUICK = {"scenario.name": "formation", "scenario.num_robots": 4, "scenario.num_c
          "loop.num_worlds": 16, "loop.steps": 600, "loop.chunk": 100, "loop.checkpoint_every": 600,
          "loop.eval_every": 200, "loop.eval_episodes": 4, "loop.num_seeds": 2}
 # The --quick form's default arms and greedy episodes per seed: the controller and a learner's fair
-# system pair, both of which learn at this size. Measured on the project's 2-core CPU (shared,
-# load 7): greedy success 1.00 on both seeds for ippo-system and ippo-fair-baseline-system
-# against the controller's 0.875, where pqn-system stayed at 0.00 (16 worlds x 600 steps is too
-# little data for it); an IPPO arm took about 5-6 minutes there, most of it compiling.
+# system pair, both of which learn at this size: IPPO's, where PQN's did not learn (16 worlds x 600
+# steps is too little data for it; the CPU results and times: docs/GUIDE.md, "Comparison").
 QUICK_ARMS = ("controller", "ippo-system", "ippo-fair-baseline-system")
 QUICK_EPISODES = 4
 # The full form's loop (the paper's experiment: 10 seeds, learning curves every 500 steps, each arm
