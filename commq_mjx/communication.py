@@ -156,9 +156,10 @@ def exchange(prev: Exchange, links: jax.Array, centroid: jax.Array, mean_vel: ja
 
 # ----------------------------------------------------------------------------- community detection
 # Louvain's local moving is written once (`_local_moving`) over a weighted graph in one of two
-# forms: its (n, n) matrix (all pairs: a few small matrix products, ~40x faster than the edge
-# form at N = 30 on the CPU) or its directed edges (the grid's slots: O(E log E) per sweep, no
-# (N, N) array). Weights are integer link counts, so both forms make the same moves.
+# forms: its (n, n) matrix (all pairs: a few small matrix products, faster than the edge form on
+# the CPU; how much: docs/BENCHMARKS.md "Speed notes behind the code") or its directed edges (the
+# grid's slots: O(E log E) per sweep, no (N, N) array). Weights are integer link counts, so both
+# forms make the same moves.
 
 
 class _Matrix(NamedTuple):

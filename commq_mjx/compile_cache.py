@@ -24,7 +24,8 @@ def compilation_cache_dir() -> str | None:
 
 def enable_compilation_cache() -> str | None:
     """Turns JAX's persistent compilation cache on (a second run of the same shapes loads its
-    programs instead of compiling them: the training chunk alone takes 20-45 s to compile). A
+    programs instead of compiling them: the training chunk alone takes tens of seconds to
+    compile; docs/BENCHMARKS.md, "Speed notes behind the code"). A
     folder that cannot be written turns it off, said once in one line: JAX would warn at every
     program instead (and call a failed write a failed read)."""
     path = compilation_cache_dir()

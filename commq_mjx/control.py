@@ -272,7 +272,8 @@ def pair_shares(labels: jax.Array, own_priority: jax.Array, rx_priority: jax.Arr
     known = rx_valid & (c != d)  # (S, S): community c has heard of d
     yields = known & ((own_priority[:, None] < rx_priority) | ((own_priority[:, None] == rx_priority) & (c > d)))
     if s <= 31:  # each robot's row as the bits of one word: pure elementwise work on the pair axis,
-        # no (N, K) gather of (S, S) entries (whose index tuples cost more than the rest on the CPU)
+        # no (N, K) gather of (S, S) entries, whose index tuples are the dear part on the CPU
+        # (docs/BENCHMARKS.md, "Speed notes behind the code")
         word = lambda m: jnp.sum(m.astype(jnp.int32) << jnp.arange(s, dtype=jnp.int32), axis=1)[labels][:, None]
         bit = lambda m: ((word(m) >> cj) & 1).astype(bool)
         known_ij, yields_ij = bit(known), bit(yields)

@@ -14,8 +14,9 @@ every robot's candidates and counted in `Candidates.overflow`. Robot i's candida
 K = 9 * capacity slots of those 9 cells; each holds one index into the cell-sorted robots
 (`src`), so each candidate attribute is a single gather (`take`).
 
-In both, p_i - p_j is kept as separate x / y arrays (several times faster on the CPU than
-(N, K, 2) arrays) and invalid slots (i itself, padding) sit FAR away, beyond every range.
+In both, p_i - p_j is kept as separate x / y arrays (faster on the CPU than (N, K, 2) arrays:
+docs/BENCHMARKS.md, "Speed notes behind the code") and invalid slots (i itself, padding) sit FAR
+away, beyond every range.
 Everything is pure JAX over one world. `scenario.neighbors auto` (the default) takes all pairs
 below the cut `config.AUTO_GRID_FROM` holds for the JAX backend in use and the grid from there on
 (each backend's crossover: docs/BENCHMARKS.md, "where scenario.neighbors auto switches").
@@ -147,7 +148,8 @@ def take(c: Candidates, *xs_and_fills):
         return table[c.src]
     cols = [jnp.concatenate([x[c.order].astype(jnp.float32), jnp.full((1,), fill, jnp.float32)]) for x, fill in
             zip(xs, fills)]
-    got = jnp.stack(cols, -1)[c.src]  # one gather of rows: about the cost of one column on the CPU
+    # one gather of rows, not one per column (docs/BENCHMARKS.md, "Speed notes behind the code")
+    got = jnp.stack(cols, -1)[c.src]
     return tuple(got[..., k].astype(x.dtype) for k, x in enumerate(xs))
 
 
@@ -246,8 +248,8 @@ class Neighbourhood:
 
 def argmin_last(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(min, first index of it) over the last axis, as jnp.argmin picks it, by two plain
-    reductions: the variadic (value, index) reduce of jnp.argmin is several times slower on
-    the CPU."""
+    reductions: the variadic (value, index) reduce of jnp.argmin is slower on the CPU
+    (docs/BENCHMARKS.md, "Speed notes behind the code")."""
     low = jnp.min(x, axis=-1)
     m = x.shape[-1]
     first = jnp.min(jnp.where(x == low[..., None], jnp.arange(m, dtype=jnp.int32), m), axis=-1)

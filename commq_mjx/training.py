@@ -70,7 +70,8 @@ def per_seed(fn: Callable) -> Callable:
     """`fn` over the leading seed axis of all its arguments. On accelerators the seeds are
     vmapped (one batched computation); on the CPU they run one after another inside the program
     (lax.map), where batching gains nothing (XLA's CPU matmuls even run slower with a batch
-    axis) and each seed then computes bit for bit what it computes alone."""
+    axis: docs/BENCHMARKS.md, "Speed notes behind the code") and each seed then computes bit for
+    bit what it computes alone."""
     vfn = jax.vmap(fn)
 
     def call(*args):

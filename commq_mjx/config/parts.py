@@ -32,7 +32,8 @@ from commq_mjx.geometry import Obstacle, default_obstacles, scenario_names
 
 INT32_MAX = 2**31 - 1  # step and episode counters are int32 on the device
 # Far beyond any device (a world holds several N x N pair arrays: 40 GB each at this N), and low
-# enough that the layout check's numpy arrays stay small (under a second at this N).
+# enough that the layout check's numpy arrays stay small (its time at this N: docs/BENCHMARKS.md,
+# "Speed notes behind the code").
 MAX_ROBOTS = 100_000
 
 # The allowed values of each named setting, spelled once; the tuples are what checks and callers use.

@@ -55,7 +55,7 @@ def permutation_p(a: list, b: list) -> Optional[float]:
     if len(a) < 2 or len(b) < 2:
         return None
     # vectorized: every resample's statistic in one array operation (the same resamples and the
-    # same p as one call per resample, several times faster)
+    # same p as one call per resample, faster: docs/BENCHMARKS.md, "Speed notes behind the code")
     res = stats.permutation_test((a, b), lambda x, y, axis=-1: np.mean(x, axis=axis) - np.mean(y, axis=axis),
                                  n_resamples=PERMUTATIONS, vectorized=True, alternative="two-sided",
                                  random_state=np.random.default_rng(0))
