@@ -19,13 +19,12 @@ def cpu_linear_algebra_without_lapack() -> None:
     intra-op thread pool and block a pool thread until the pieces are done. Two such kernels at
     once hold both threads of a 2-core machine's pool, nothing runs the pieces, and training
     sleeps at 0 % CPU forever. XLA's own Cholesky and triangular solve (JAX's lowering on every
-    other backend) never wait on the pool; a 512-world chunk compiles and runs as fast with them
-    (4.9 against 5.1-5.3 s of CPU per 50 steps) but rounds differently: a 3x3 solve by 1.6e-7
-    relative (the median), and after one chunk 370 817 of 2 097 924 state values differ from
-    LAPACK's, by at most 0.011 (each form deterministic; docs/BENCHMARKS.md). Checkpoints trained
-    before it evaluate on slightly other trajectories. No XLA or JAX flag turns the splitting off
-    (nor sizes the pool); jax-ml/jax commit 859992407d (after jax 0.11.0) turns it off in
-    open-source builds, and with such a jaxlib this override is merely harmless.
+    other backend) never wait on the pool; a chunk compiles and runs as fast with them but rounds
+    differently, each form deterministic (the speed and how far the values move: docs/BENCHMARKS.md,
+    "the CPU's Cholesky without LAPACK"). Checkpoints trained before it evaluate on slightly other
+    trajectories. No XLA or JAX flag turns the splitting off (nor sizes the pool); jax-ml/jax
+    commit 859992407d (after jax 0.11.0) turns it off in open-source builds, and with such a
+    jaxlib this override is merely harmless.
 
     The generic rules are read from `jax.interpreters.mlir._lowerings`, which is private: if it
     is gone from a jax up to 0.11.0 (whose jaxlib splits), this fails at import rather than let
