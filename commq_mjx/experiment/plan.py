@@ -38,8 +38,8 @@ share of the DQN's training step its update takes (measured by `bench train`,
 docs/bench_train_h100.json) and passes how many times the family's update goes over each
 transition through a network, relative to the DQN's one gradient step per transition
 (`UPDATE_PASSES`, from the learners' declared epochs). The tabular families take the DQN's
-per-step cost unchanged: an upper bound, the same benchmark ran the tabular training step at
-1.66x the DQN's rate.
+per-step cost unchanged: an upper bound, the same benchmark ran the tabular training step faster
+than the DQN's (docs/BENCHMARKS.md, "Training throughput").
 """
 
 from __future__ import annotations
