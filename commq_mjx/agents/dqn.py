@@ -189,8 +189,9 @@ def make(cfg: LearnerConfig, shape: EnvShape) -> Agent:
     )
 
 
-# The budget (`LearnerSpec.max_steps`): the dqn-system curve at 40/5 on the GPU flattens within
-# 10 000 steps (docs/results/gpu/n40-k5-lam0.6, from docs/results/gpu-h200-n40-k5-lam0.6).
+# The budget (`LearnerSpec.max_steps`): read from the dqn-system curve at 40/5 on the GPU
+# (docs/results/gpu/n40-k5-lam0.6, from docs/results/gpu-h200-n40-k5-lam0.6; what it showed:
+# docs/LEARNERS.md, "Budgets").
 def check(cfg: LearnerConfig) -> None:
     """One-step targets only: a trace decay would be read by no update."""
     require(cfg.td_lambda in (None, 0, 0.0), "td_lambda", cfg.td_lambda,

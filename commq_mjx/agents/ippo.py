@@ -220,9 +220,9 @@ def resolve(run) -> dict:
     return {"learner.ippo.lr_decay_steps": gradient_steps(loop, p.epochs, p.minibatches)}
 
 
-# The budget (`LearnerSpec.max_steps`): the ippo-system curve at 40/5 on the GPU had not
-# converged at 3 000 steps and had at 10 000 (docs/results/gpu/n40-k5-lam0.6, ippo-system@3000
-# and @10000).
+# The budget (`LearnerSpec.max_steps`): read from the ippo-system curves at 40/5 on the GPU
+# (docs/results/gpu/n40-k5-lam0.6, ippo-system@3000 and @10000; what they showed:
+# docs/LEARNERS.md, "Budgets").
 SPEC = LearnerSpec(
     name="ippo", make=make, config=IPPOConfig, aliases={"ippo": "community", "ippo-baseline": "independent"},
     needs=("value", "log_prob"), rollout_steps=25, td_lambda=0.95, arms={"ippo": {}}, max_steps={"ippo": 10_000},

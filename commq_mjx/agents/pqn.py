@@ -203,10 +203,9 @@ def resolve(run) -> dict:
     return {"learner.pqn.lr_decay_steps": gradient_steps(loop, p.epochs, p.minibatches)}
 
 
-# The budget (`LearnerSpec.max_steps`): at 40/5 on the GPU the pqn-system curves of 6 000 steps
-# stay at their plateau from two thirds of the run at every world count measured
-# (docs/bench/worlds_h100/, docs/BENCHMARKS.md "Worlds per seed"), where 3 000 steps had not
-# converged (docs/results/gpu/n40-k5-lam0.6).
+# The budget (`LearnerSpec.max_steps`): read from the pqn-system curves at 40/5 on the GPU
+# (docs/bench/worlds_h100/, docs/results/gpu/n40-k5-lam0.6; what they showed: docs/LEARNERS.md,
+# "Budgets").
 SPEC = LearnerSpec(
     name="pqn", make=make, config=PQNConfig, aliases={"pqn": "community", "pqn-baseline": "independent"},
     rollout_steps=25, td_lambda=0.65, arms={"pqn": {}}, max_steps={"pqn": 6000},

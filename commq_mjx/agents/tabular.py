@@ -266,9 +266,10 @@ SPEC = LearnerSpec(
     # "": the paper's learner (Formula 3, one step at a time); qlambda: Watkins's Q(0.9) over
     # rollouts of 25 steps
     arms={"": {}, "qlambda": {"learner.td_lambda": 0.9, "loop.rollout_steps": 25}},
-    # budgets: the paper's 10 000 steps; neither table's curve at 40/5 on the GPU has flattened by then
-    # (docs/results/gpu/n40-k5-lam0.6 for qlambda, docs/results/gpu-h200-2026-12-17-tabular for
-    # Formula 3), so the reports flag them "not converged" rather than a longer budget being guessed
+    # budgets: the paper's, kept though neither table's curve at 40/5 on the GPU has flattened by
+    # then (docs/results/gpu/n40-k5-lam0.6 for qlambda, docs/results/gpu-h200-2026-12-17-tabular for
+    # Formula 3; docs/LEARNERS.md, "Budgets"), so the reports flag them "not converged" rather than a
+    # longer budget being guessed
     max_steps={"": 10_000, "qlambda": 10_000},
     pairs=(("qlambda-system", "community-system"),),
     describe="a Q-table (Formula 3; Q(lambda) with learner.td_lambda > 0)",
