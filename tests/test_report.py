@@ -211,9 +211,12 @@ def test_paper_plan_covers_every_arm_once_in_priority_order_under_the_call_limit
     learners_only = [a for a in ARMS if not a.endswith("system") and a != "controller"]
     settings = [P.tag(*s) for s in exp.settings]
     assert set(arms) == {(t, a) for t in settings for a in systems} | {(settings[0], a) for a in learners_only}
-    order = [(settings.index(i["setting"]) if i["kind"] == "arm" and i["arm"] in systems else
-              len(settings) if i["kind"] == "arm" else len(settings) + 1) for i in items]
-    assert order == sorted(order)  # 40/5, 30/3, 20/3 systems; the learners alone; generalisation
+    bare = [a for a in systems if a.endswith("baseline-system") and "fair" not in a]
+    order = [(settings.index(i["setting"]) if i["kind"] == "arm" and i["arm"] in systems and i["arm"] not in bare
+              else len(settings) if i["kind"] == "arm" and i["arm"] in bare else
+              len(settings) + 1 if i["kind"] == "arm" else len(settings) + 2) for i in items]
+    # tiers: 40/5, 30/3, 20/3 controller and fair pairs; the baseline systems; the learners alone; generalisation
+    assert order == sorted(order)
     first = [i["arm"] for i in items if i["setting"] == settings[0] and i["kind"] == "arm"][:3]
     assert first == ["controller", "community-system", "fair-baseline-system"]  # the fair pair before its ablation
     for i in items:

@@ -80,9 +80,9 @@ def setting_arg(n: int, k: int, lam: float) -> str:
 
 def _items(exp: Experiment) -> list[dict]:
     """Every (setting, arm) and generalisation evaluation in priority order: per setting the
-    fixed policy and each learner's fair system pair (the claims read them), then each learner's
-    baseline system; then the learner-only arms where the experiment runs them; then the
-    generalisation of one setting's system arms."""
+    fixed policy and each learner's fair system pair (the claims read them); then every
+    setting's baseline systems; then the learner-only arms where the experiment runs them; then
+    the generalisation of one setting's system arms."""
     families = family_names()
     fixed = [names[0] for learns, names in families if not learns]
     learning = [names for learns, names in families if learns]
@@ -96,12 +96,16 @@ def _items(exp: Experiment) -> list[dict]:
                       "learner": learner, "family": arm_family(name), "steps": arm_steps(name) if learns else None,
                       "robots": setting[0], "program": f"{tag(*setting)} {' + '.join(pair)}" if pair else None})
 
+    # tiers: 1-2 every setting's controller and each learner's system with its fair baseline (one
+    # program), hardest setting first; 3 the baseline systems, the learner-only pairs and the
+    # generalisation
     for setting in exp.settings:
         for name in fixed:
             arm(setting, name)
-        for names in learning:  # a system and its fair baseline: one program
+        for names in learning:
             for name in names[2:4]:
                 arm(setting, name, names[2:4])
+    for setting in exp.settings:
         for names in learning:
             arm(setting, names[4])
     for setting in exp.learner_only_at:
