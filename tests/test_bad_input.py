@@ -27,7 +27,17 @@ from jax.interpreters import mlir
 from bench import bench
 from commq_mjx import _mjx, cli, compile_cache, config, devices, driver, runs, training
 from commq_mjx.checkpoint import FILE_LIST, RunCheckpoints
-from commq_mjx.config import INT32_MAX, MAX_ROBOTS, RunConfig, ScenarioConfig, dump_yaml, from_dict, resolve, validate
+from commq_mjx.config import (
+    INT32_MAX,
+    MAX_ROBOTS,
+    ControlConfig,
+    RunConfig,
+    ScenarioConfig,
+    dump_yaml,
+    from_dict,
+    resolve,
+    validate,
+)
 from commq_mjx.env import CommqNavEnv
 from commq_mjx.runlock import LOCK_FILE, RunLock, in_use
 from commq_mjx.runs import RunError, plan_run_dir, stored_run
@@ -360,7 +370,7 @@ def test_env_api_rejects_bad_values_and_contains_nan_commands():
         CommqNavEnv(num_robots="30")
     with pytest.raises(ValueError, match="state"):
         CommqNavEnv(state="global")
-    env = CommqNavEnv(ScenarioConfig(**SMALL))
+    env = CommqNavEnv(ScenarioConfig(**SMALL), control=ControlConfig.off())  # the stop alone, no formation term
     n = env.num_robots
     s = env.reset(jax.random.PRNGKey(0))
     with pytest.raises(ValueError, match="action"):
