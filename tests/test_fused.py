@@ -22,17 +22,19 @@ def _close(x, y, what):
         np.testing.assert_array_equal(x, y, err_msg=what)
 
 
-def test_a_fused_arm_is_the_arm_run_alone(tmp_path):
-    """Two PQN arms (community and independent state) x two seeds in one program: each arm's run
+def test_a_fused_arm_is_the_arm_run_alone_and_resumes_with_its_partner(tmp_path):
+    """The paper's table with its independent baseline x two seeds in one program: each arm's run
     directory holds what the arm writes alone: its checkpoint, training metrics and greedy
     curve, to float rounding (the fused program is another XLA program than the arm's own,
-    fused differently on some CPUs: the test allows rounding, not bit equality); and the arms
-    differ from each other."""
-    runs = [tiny_run("pqn", **KW), tiny_run("pqn-baseline", **KW)]
-    fused = [tmp_path / "fused" / a for a in ("pqn", "pqn-baseline")]
+    fused differently on some CPUs: the test allows rounding, not bit equality); the arms
+    differ from each other; resumed together to a longer budget, both go on from the step they
+    reached. (PQN's zeros in x̄_c's place: tests/test_features_reward.py; the fused PQN pair
+    against its arms alone on the GPU: docs/BENCHMARKS.md.)"""
+    runs = [tiny_run("community", **KW), tiny_run("baseline", **KW)]
+    fused = [tmp_path / "fused" / a for a in ("community", "baseline")]
     out = driver.train_arms(runs, [str(d) for d in fused], progress=False)
     assert len(out) == 2 and len(out[0]) == 2
-    alone = [tmp_path / "alone" / a for a in ("pqn", "pqn-baseline")]
+    alone = [tmp_path / "alone" / a for a in ("community", "baseline")]
     for run, d in zip(runs, alone):
         driver.train(run, str(d), progress=False)
     for run, f, a in zip(runs, fused, alone):
@@ -50,21 +52,10 @@ def test_a_fused_arm_is_the_arm_run_alone(tmp_path):
     qa = jax.tree.leaves(restore_final(runs[0], fused[0])[0]["agent"])[0]
     qb = jax.tree.leaves(restore_final(runs[1], fused[1])[0]["agent"])[0]
     assert np.abs(np.asarray(qa) - np.asarray(qb)).max() > 1e-3
-
-
-def test_fused_table_arms_resume_together(tmp_path):
-    """The paper's table and its baseline fused, resumed together to a longer budget: each arm's
-    logs go on from the step both reached, and the two tables differ (the independent state's
-    community digits are 0, so its table fills another slice)."""
-    runs = [tiny_run("community", **{**KW, "loop.num_seeds": 1}), tiny_run("baseline", **{**KW, "loop.num_seeds": 1})]
-    dirs = [str(tmp_path / a) for a in ("community", "baseline")]
-    driver.train_arms(runs, dirs, progress=False)
-    driver.train_arms([r.replace(**{"loop.steps": 100}) for r in runs], dirs, resume=True, progress=False)
-    for d in dirs:
+    driver.train_arms([r.replace(**{"loop.steps": 100}) for r in runs], [str(d) for d in fused], resume=True,
+                      progress=False)
+    for d in fused:
         assert [r["train/env_steps"] for r in rows(d, 0)] == [25, 50, 75, 100]
-    qa, qb = (np.asarray(jax.tree.leaves(restore_final(r.replace(**{"loop.steps": 100}), d)[0]["agent"])[0])
-              for r, d in zip(runs, dirs))
-    assert np.abs(qa - qb).max() > 1e-3
 
 
 def test_arms_that_differ_in_shape_do_not_fuse(tmp_path):
