@@ -102,12 +102,23 @@ def train_arms(runs: list[RunConfig], outs: list[str | None], *, resume: bool = 
     differences (`FUSED_FIELDS`) carried as per-lane data, one compilation and one evaluation
     program for all. Each arm writes its own run directory, exactly as it would alone (run.yaml,
     logs, checkpoints of its seeds, summary.json), so evaluation, resume and merging read it as
-    any run; lane (arm, seed k) computes what seed k of the arm computes alone. Resuming resumes
-    every arm from the same step. Returns `train`'s result per arm."""
+    any run; lane (arm, seed k) computes what seed k of the arm computes alone, except that under
+    `loop.stop flat` the program stops once every lane has flattened (an arm that flattened first
+    trains on, and its summary.json says the program's stop). Resuming resumes every arm from the
+    same step (or each alone, from its own folder). Returns `train`'s result per arm."""
     started = time.perf_counter()
     asked = [validate(r, jax.device_count(), devices.memory()) for r in runs]  # as given
     runs = [resolve(a) for a in asked]
+    if len(outs) != len(runs):
+        raise RunError(f"{len(outs)} output folders for {len(runs)} arms: allowed one per arm (None: the default)")
     check_fusable(runs)
+    if len(runs) > 1:  # the program holds every arm's lanes: their memory together
+        try:
+            validate(runs[0].replace(**{"loop.num_seeds": len(runs) * runs[0].loop.num_seeds}), jax.device_count(),
+                     devices.memory())
+        except ValueError as e:
+            raise RunError(f"the {len(runs)} arms do not fit one program ({e}); train them one by one "
+                           f"(eval.compare --no-fuse)") from None
     run_dirs = [out or default_run_dir(r) for r, out in zip(runs, outs)]
     if len(set(map(os.path.abspath, run_dirs))) < len(run_dirs):
         raise RunError(f"the fused arms' run directories {run_dirs} are invalid: allowed one folder per arm")
@@ -422,9 +433,10 @@ class _Trainer:
             score = sum(r["train/mean_reward"] for r in last) / len(last)
             rows = [{a: finite(b) for a, b in r.items()} for r in last]
             arm.ckpt.save(self.steps, arm.take(state), meta(arm.run, self.env, self.agent, rows), score=score)
+        if any(arm.where.replacing for arm in self.arms):
+            cli.check_interrupt()  # never swap once Ctrl-C was pressed, even if its exception was lost; nor half
         for arm in self.arms:
             if arm.where.replacing:  # the new run has a checkpoint: swap it in for the old one
-                cli.check_interrupt()  # but never once Ctrl-C was pressed, even if its exception was lost
                 arm.ckpt.close()
                 arm.where.commit()
                 arm.ckpt = RunCheckpoints(arm.where.path, keep=arm.run.loop.keep, create=True)
@@ -458,9 +470,8 @@ class _Trainer:
         at = f"{how} at step {self.steps} of {self.run.loop.steps}"
         if self.saved is not None:
             folders = ", ".join(os.path.join(a.run_dir, "latest", str(self.saved)) for a in self.arms)
-            how_on = " ".join(f"--out {shlex.quote(a.run_dir)}" for a in self.arms)
-            return (f"{at}; the last checkpoint is step {self.saved} in {folders}; continue with: "
-                    f"{suggest('train.train')} {how_on} --resume")
+            how_on = "; ".join(f"{suggest('train.train')} --out {shlex.quote(a.run_dir)} --resume" for a in self.arms)
+            return f"{at}; the last checkpoint is step {self.saved} in {folders}; continue with: {how_on}"
         first = min(self.run.loop.checkpoint_every, self.run.loop.steps)
         kept = "; ".join(f"the run in {a.run_dir} is as it was" if a.replacing else f"nothing was kept in {a.run_dir}"
                          for a in self.arms)
