@@ -78,13 +78,15 @@ def _arm_measurement(path: str) -> Optional[dict]:
             "tail": rec["wall_s"] - t[-1], "path": os.path.relpath(path, ROOT), "device": rec.get("device")}
 
 
-def _program_starts(rec: dict) -> dict[str, float]:
-    """Each arm's program start, seconds after launch (from its curve's two clocks)."""
+def _program_starts(rec: dict) -> dict[str, tuple[float, float, float]]:
+    """Each arm's program: its start, seconds after launch (from its curve's two clocks), and its
+    curve's first and last clock reading (arms of one program share all three)."""
     out = {}
     for arm, curves in rec.get("curves", {}).items():
         c = next((c for c in curves if c and c.get("time/wall_s") and c.get("time/since_launch_s")), None)
         if c is not None:
-            out[arm] = round(c["time/since_launch_s"][0] - c["time/wall_s"][0], 1)
+            t = c["time/wall_s"]
+            out[arm] = (round(c["time/since_launch_s"][0] - t[0], 1), round(t[0], 3), round(t[-1], 3))
     return out
 
 
@@ -95,21 +97,22 @@ def program_measurements(path: str) -> list[dict]:
     clocks overlap); a program that none follows gives no tail (None)."""
     with open(path) as f:
         rec = json.load(f)
-    starts = _program_starts(rec)
-    programs: dict[float, list[str]] = {}
-    for arm, t in starts.items():
-        programs.setdefault(t, []).append(arm)
-    order = sorted(programs)
+    programs: dict[tuple, list[str]] = {}
+    for arm, key in _program_starts(rec).items():
+        programs.setdefault(key, []).append(arm)
+    order = sorted(k[0] for k in programs)
     cfg = rec.get("run_config", {})
     scen, loop = cfg.get("scenario", {}), cfg.get("loop", {})
     out = []
-    for t0 in order:
-        arms = programs[t0]
+    for key, arms in sorted(programs.items()):
+        t0 = key[0]
         if len(arms) < 2:
             continue
         c = next(c for c in rec["curves"][arms[0]] if c and c.get("time/wall_s"))
         t = c["time/wall_s"]
-        steps = (rec.get("steps") or {}).get(arms[0], loop.get("steps"))
+        # the steps trained: where the stop rule ended it, else the budget
+        steps = ((rec.get("stops") or {}).get(arms[0]) or {}).get("at_step") or (rec.get("steps") or {}).get(
+            arms[0], loop.get("steps"))
         size = steps * scen["num_robots"] * loop["num_worlds"] * loop["num_seeds"] * len(arms)
         nxt = next((u for u in order if u >= t0 + t[-1]), None)
         end = None if nxt is None else nxt - t0

@@ -161,12 +161,15 @@ def make_plan(name: str, limit_s: float, budget_s: float, measured=MEASURED, don
     loop = {"num_seeds": exp.num_seeds, "num_worlds": exp.num_worlds, "episodes": exp.episodes}
     calls, current, already = [], [], []
     overhead = lambda: CALL_S + (INSTALL_S if not calls else 0)
+    found_in = [_done_in(index, item, loop) for item in items]
+    done_programs = {i.get("program") for i, f in zip(items, found_in) if f and i.get("program")}
     priced = []
-    for item in items:
+    for item, found in zip(items, found_in):
+        if item.get("program") in done_programs and not found:  # its partner is done: it trains alone
+            item = {**item, "program": None}
         s, source = estimate(item, exp, costs, programs)
         priced.append({**item, "est_s": round(s, 1), "cost": source})
-    for n, item in enumerate(priced):
-        found = _done_in(index, item, loop)
+    for n, (item, found) in enumerate(zip(priced, found_in)):
         if found:
             already.append({**item, "done_in": found})
             continue
@@ -186,8 +189,10 @@ def make_plan(name: str, limit_s: float, budget_s: float, measured=MEASURED, don
     if current:
         calls.append(current)
     # of the estimate, the training itself (per_step x size); the rest is per arm and per call
-    train = sum(cost_of(i.get("family") or i["learner"], costs).per_step * (i["steps"] or 0) * i["robots"]
-                * exp.num_worlds * exp.num_seeds for c in calls for i in c if i["kind"] == "arm")
+    rate = lambda i: (programs[i["family"]] if i.get("program") and i.get("family") in programs
+                      else cost_of(i.get("family") or i["learner"], costs)).per_step
+    train = sum(rate(i) * (i["steps"] or 0) * i["robots"] * exp.num_worlds * exp.num_seeds
+                for c in calls for i in c if i["kind"] == "arm")
     out, total = [], 0.0
     for k, items in enumerate(calls, 1):
         est = CALL_S + (INSTALL_S if k == 1 else 0) + sum(i["est_s"] for i in items)
