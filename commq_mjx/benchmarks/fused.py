@@ -13,10 +13,7 @@ import tempfile
 import time
 from typing import Callable, Optional
 
-import jax
-
-from commq_mjx.benchmarks.solution import solution_point
-from commq_mjx.config import RunConfig, apply_overrides, validate
+from commq_mjx.benchmarks.solution import bench_run, solution_point
 from commq_mjx.experiment.arms import ARMS
 from commq_mjx.runs import CURVE_FILE, SUMMARY_FILE, read_metrics
 
@@ -61,11 +58,7 @@ def run_fused(args, train_arms: Callable, rows: list[dict] | None = None) -> lis
     for w in args.ways:
         if w not in ("alone", "fused"):
             raise ValueError(f"ways={w!r} is invalid: allowed 'alone', 'fused'")
-    runs = [validate(apply_overrides(RunConfig(), {
-        **ARMS[a], "scenario.num_robots": args.robots, "scenario.num_communities": args.communities,
-        "community.lam": args.lam, "loop.num_seeds": args.seeds, "loop.num_worlds": args.worlds,
-        "loop.steps": args.steps, "loop.eval_every": args.eval_every, "loop.eval_episodes": args.eval_episodes,
-        "loop.checkpoint_every": args.steps}), jax.device_count()) for a in args.arms]
+    runs = [bench_run(a, args) for a in args.arms]
     where = tempfile.mkdtemp(prefix="commq-fused-")
     rows = [] if rows is None else rows
     try:

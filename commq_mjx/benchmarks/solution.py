@@ -78,6 +78,16 @@ def solution_point(curve: list[dict], target: float, min_rise: float = 0.05) -> 
     return out
 
 
+def bench_run(arm: str, args) -> RunConfig:
+    """The run config of one built-in arm at the benchmark's setting, seeds, worlds, steps and
+    evaluations (the fields `SolutionBench` and `FusedBench` share), checked."""
+    return validate(apply_overrides(RunConfig(), {
+        **ARMS[arm], "scenario.num_robots": args.robots, "scenario.num_communities": args.communities,
+        "community.lam": args.lam, "loop.num_seeds": args.seeds, "loop.num_worlds": args.worlds,
+        "loop.steps": args.steps, "loop.eval_every": args.eval_every, "loop.eval_episodes": args.eval_episodes,
+        "loop.checkpoint_every": args.steps}), jax.device_count())
+
+
 def run_solution(args, train: Callable, rows: list[dict] | None = None) -> list[dict]:
     """Time to solution: train one arm of `seeds` seeds in one program with periodic greedy
     evaluations, then read from its curve when the mean greedy success reached `target`
@@ -88,11 +98,7 @@ def run_solution(args, train: Callable, rows: list[dict] | None = None) -> list[
         raise ValueError(f"arm={args.arm!r} is invalid: allowed one of {sorted(ARMS)}")
     if not 0.0 < args.target <= 1.0:
         raise ValueError(f"target={args.target} is invalid: allowed a success rate in (0, 1]")
-    run = validate(apply_overrides(RunConfig(), {
-        **ARMS[args.arm], "scenario.num_robots": args.robots, "scenario.num_communities": args.communities,
-        "community.lam": args.lam, "loop.num_seeds": args.seeds, "loop.num_worlds": args.worlds,
-        "loop.steps": args.steps, "loop.eval_every": args.eval_every, "loop.eval_episodes": args.eval_episodes,
-        "loop.checkpoint_every": args.steps}), jax.device_count())
+    run = bench_run(args.arm, args)
     where = tempfile.mkdtemp(prefix="commq-solution-")  # this command's own folder, removed after
     try:
         t0 = time.perf_counter()
