@@ -131,3 +131,22 @@ def test_step_size_rules_by_hand(rule):
     assert float(ts.q[0, 0, 0]) == pytest.approx((1 - a2) * first, rel=1e-5)
     assert float(m["train/entries_updated"]) == 1.0 and float(m["train/transitions_per_entry"]) == 2.0
     assert ts.q[0, 1:].sum() == 0.0  # no other entry moved
+
+
+def test_the_experiments_tables_learn_on_the_motion_state_with_a_falling_step_size():
+    """Issue 36: on the GPU both tables learn every Table 1 setting on the motion state with a
+    falling step size (Formula 3 0.96 at 40/5, Q(lambda) 0.971 with spread 0.100) and on danger
+    with a constant one neither does; every tabular arm of the experiment trains so, its step size
+    falling over the arm's own budget, while a plain `--agent community` keeps the CPU's state."""
+    from commq_mjx.config import RunConfig, resolve
+    from commq_mjx.experiment import arms
+
+    tables = [a for a, o in arms.ARMS.items() if o["learner.name"] == "tabular"]
+    assert {"community-system", "fair-baseline-system", "baseline-system", "community", "baseline",
+            "qlambda-system", "qlambda-fair-baseline-system"} <= set(tables)
+    for a in tables:
+        run = resolve(RunConfig().replace(**{**arms.ARMS[a], "loop.steps": 1200}))
+        assert run.discretizer.scheme == "motion" and run.learner.tabular.step_size == "decay", a
+        assert run.learner.tabular.alpha_decay_steps == 1200 and run.learner.tabular.alpha_min < run.learner.tabular.alpha
+    plain = RunConfig().replace(**{"learner.name": "tabular"})
+    assert plain.discretizer.scheme == "danger" and plain.learner.tabular.step_size == "constant"

@@ -244,6 +244,11 @@ def make(cfg: LearnerConfig, shape: EnvShape) -> Agent:
     )
 
 
+# The table of the experiment's arms: its state and step size (the experiment's batch of 512
+# worlds visits the motion state's 43 776 entries; the CPU's 64 worlds do not)
+GPU_TABLE = {"discretizer.scheme": "motion", "learner.tabular.step_size": "decay"}
+
+
 def resolve(run) -> dict:
     """The 'decay' step size's alpha_decay_steps (None -> the run's loop.steps); only where it is
     used, so runs of the other step sizes stay equal."""
@@ -265,9 +270,10 @@ SPEC = LearnerSpec(
     aliases={"community": "community", "baseline": "independent"},
     # "": the paper's learner (Formula 3, one step at a time); qlambda: Watkins's Q(0.9) over
     # rollouts of 25 steps
-    # Q(lambda) on the 'motion' state, on which it learns 40/5 and on 'danger' does not
-    # (docs/TABULAR.md, "The table learns 40/5 on the motion state"); Formula 3 keeps its state
-    arms={"": {}, "qlambda": {"learner.td_lambda": 0.9, "loop.rollout_steps": 25, "discretizer.scheme": "motion"}},
+    # both tables of the experiment on the 'motion' state with a falling step size, on which each
+    # learns every Table 1 setting on the GPU and on 'danger' with a constant one neither does
+    # (docs/TABULAR.md, "The table converges"); a plain --agent community keeps the CPU's state
+    arms={"": dict(GPU_TABLE), "qlambda": {"learner.td_lambda": 0.9, "loop.rollout_steps": 25, **GPU_TABLE}},
     # budgets: the paper's, kept though neither table's curve at 40/5 on the GPU has flattened by
     # then (docs/results/gpu/n40-k5-lam0.6 for qlambda, docs/results/gpu-h200-2026-12-17-tabular for
     # Formula 3; docs/LEARNERS.md, "Budgets"), so the reports flag them "not converged" rather than a
