@@ -12,6 +12,10 @@ case "${1:-}" in
   paper) [[ "${2:-}" =~ ^[1-9][0-9]*$ ]] || { echo "error: paper K: K must be a call number >= 1, got '${2:-}'" >&2; exit 2; } ;;
   *) echo "error: step '${1:-}' is invalid: allowed bench, scale, crossover, solution, worlds, compare, group, fused, distill, paper K, merge" >&2; exit 2 ;;
 esac
+# GROUP (optional): a name of this step's own for its runs, report and archive (runs/gpu/GROUP,
+# results-...-GROUP.tgz), so steps of one call that differ in COMPARE_ARGS neither reuse each
+# other's runs nor write over each other's archive
+[[ -z "${GROUP:-}" || "${GROUP}" =~ ^[A-Za-z0-9_-]+$ ]] || { echo "error: GROUP='${GROUP}' is invalid: allowed letters, digits, '-' and '_'" >&2; exit 2; }
 # WHL: the folder of dependency wheels (default .whl; a snapshot of the tree under .gpu/ passes
 # ../../.whl). A machine that installed the same wheels before skips the install.
 WHL=${WHL:-.whl}
@@ -23,7 +27,7 @@ fi
 export PYTHONPATH=$PWD:$HOME/site
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt" 2>&1
-RUNS=runs/gpu
+RUNS=runs/gpu${GROUP:+/$GROUP}
 # The paper's experiment: every call of a session must see the same PAPER_DONE (folders of
 # reports made before, e.g. docs/results/gpu-h200-n40-k5-lam0.6/arms), since the plan's calls
 # are packed around what it holds.
@@ -35,7 +39,7 @@ mkdir -p "$RUNS/logs" "$RUNS/reports"
 # everything so far (reports, logs, the arms' metrics, curves and configs; no checkpoints) as one
 # archive: the device returns few files, so one archive per call, rewritten after each part
 archive() {
-  tar czf "$OUT/results-$(safe_name "$1").tgz" "$RUNS/logs" "$RUNS/reports" $(ls -d "$RUNS"/report "$RUNS"/*/*/eval/metrics.json \
+  tar czf "$OUT/results-$(safe_name "$1${GROUP:+-$GROUP}").tgz" "$RUNS/logs" "$RUNS/reports" $(ls -d "$RUNS"/report "$RUNS"/*/*/eval/metrics.json \
     "$RUNS"/*/*/eval_params.json "$RUNS"/*/*/curve.jsonl "$RUNS"/*/*/run.yaml "$RUNS"/*/*/summary.json 2>/dev/null)
 }
 

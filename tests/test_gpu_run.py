@@ -56,6 +56,8 @@ STEPS = [
     (["solution", "--arm", "pqn-system"], {}, {"bench_solution.json", "bench_solution.log"}),
     (["fused"], {}, {"bench_fused.json", "bench_fused.log"}),
     (["group", "40,5,0.6", "pqn-system", "pqn-fair-baseline-system"], {}, {"results-40_5_0.6.tgz"}),
+    (["group", "40,5,0.6", "pqn-system"], {"GROUP": "decay", "COMPARE_ARGS": "--steps 50"},
+     {"results-40_5_0.6-decay.tgz"}),
     (["worlds"], {},
      {f"solution-w{w}-{p}.{e}" for w in (128, 256, 512, 1024) for p in ("cold", "warm") for e in ("json", "log")}),
     (["worlds"], {"WORLDS": "1,024", "WARM_UNTIL_S": "0"}, {"solution-w1_024-cold.json", "solution-w1_024-cold.log"}),
@@ -110,6 +112,12 @@ def test_every_name_gpu_run_writes_comes_back_from_the_device(tmp_path):
     # each archive holds what was run so far: the compare step's report, the paper call's curve
     with tarfile.open(tmp_path / "out" / "results-40_5_0.6.tgz") as t:
         assert "runs/gpu/reports/n40-k5-lam0.6/pqn-system/summary.json" in t.getnames()
+    # a named group keeps its runs and report apart and its own archive beside the plain one
+    with tarfile.open(tmp_path / "out" / "results-40_5_0.6-decay.tgz") as t:
+        assert "runs/gpu/decay/reports/n40-k5-lam0.6/call-group/summary.json" in t.getnames()
+        assert not any(n.startswith("runs/gpu/reports") for n in t.getnames())
+    with tarfile.open(tmp_path / "out" / "results-40_5_0.6.tgz") as t:
+        assert "runs/gpu/reports/n40-k5-lam0.6/call-group/summary.json" in t.getnames()
     with tarfile.open(tmp_path / "out" / "results-call-1.tgz") as t:
         assert {"runs/gpu/n40-k5-lam0.6/pqn-system/curve.jsonl", "runs/gpu/logs/walls.jsonl"} <= set(t.getnames())
     with tarfile.open(tmp_path / "out" / "report.tgz") as t:
