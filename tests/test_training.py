@@ -5,6 +5,7 @@ import json
 import os
 import re
 import shlex
+import shutil
 import socket
 import subprocess
 import sys
@@ -154,8 +155,27 @@ def test_save_restore_round_trip_and_contents(tmp_path):
     assert type(back["agent"]) is type(host["agent"])
 
 
-def test_existing_run_dir_is_never_overwritten_unasked(tmp_path):
-    run, _ = train_tiny(tmp_path / "run", **{"loop.steps": 50, "loop.checkpoint_every": 50})
+SHORT = {"loop.steps": 50, "loop.checkpoint_every": 50}
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    """One 50-step tiny run, trained once for the tests below: each copies it into its own
+    tmp_path (a run directory of its own, as training it there would make) before using it."""
+    d = tmp_path_factory.mktemp("short") / "run"
+    train_tiny(d, **SHORT)
+    return str(d)
+
+
+def copy_short_run(short_run, to):
+    """A copy of the shared 50-step run at `to` (file times kept), and its run config."""
+    shutil.copytree(short_run, str(to))
+    return tiny_run(**SHORT)
+
+
+@pytest.mark.xdist_group("short_run")  # one worker trains the shared run once
+def test_existing_run_dir_is_never_overwritten_unasked(tmp_path, short_run):
+    run = copy_short_run(short_run, tmp_path / "run")
     before = snapshot(tmp_path / "run")
     with pytest.raises(RunError, match="already exists"):
         driver.train(run, str(tmp_path / "run"), progress=False)
@@ -171,10 +191,11 @@ def test_existing_run_dir_is_never_overwritten_unasked(tmp_path):
     assert (other / "notes.txt").read_text() == "mine"
 
 
-def test_overwrite_swaps_the_new_run_in_only_once_it_has_saved(tmp_path, monkeypatch):
+@pytest.mark.xdist_group("short_run")  # one worker trains the shared run once
+def test_overwrite_swaps_the_new_run_in_only_once_it_has_saved(tmp_path, monkeypatch, short_run):
     """A replacing run that fails before its first checkpoint leaves the old run as it was and
     no staging folder behind; one that saves replaces it."""
-    run, _ = train_tiny(tmp_path / "run", **{"loop.steps": 50, "loop.checkpoint_every": 50})
+    run = copy_short_run(short_run, tmp_path / "run")
     before = snapshot(tmp_path / "run")
 
     def broken(*a, **k):
@@ -196,8 +217,9 @@ def test_overwrite_swaps_the_new_run_in_only_once_it_has_saved(tmp_path, monkeyp
     assert sorted(os.listdir(tmp_path)) == ["run"]
 
 
-def test_corrupted_or_mismatched_checkpoint_raises_and_writes_nothing(tmp_path):
-    run, _ = train_tiny(tmp_path / "run", **{"loop.steps": 50, "loop.checkpoint_every": 50})
+@pytest.mark.xdist_group("short_run")  # one worker trains the shared run once
+def test_corrupted_or_mismatched_checkpoint_raises_and_writes_nothing(tmp_path, short_run):
+    run = copy_short_run(short_run, tmp_path / "run")
     d = str(tmp_path / "run")
     before = snapshot(d)
     with pytest.raises(RunError, match="num_robots"):
@@ -339,9 +361,10 @@ def test_the_readme_run_configuration_block_runs_in_order(tmp_path, monkeypatch,
     assert len(made) == 10, made  # the set-up run and the nine in the block
 
 
-def test_old_format_checkpoint_fails_in_one_line(tmp_path, capsys):
+@pytest.mark.xdist_group("short_run")  # one worker trains the shared run once
+def test_old_format_checkpoint_fails_in_one_line(tmp_path, capsys, short_run):
     out = tmp_path / "run"
-    train_tiny(out, **{"loop.steps": 50, "loop.checkpoint_every": 50})
+    copy_short_run(short_run, out)
     meta_path = out / "latest" / "50" / "meta" / "metadata"
     meta = json.loads(meta_path.read_text())
     old = {k: v for k, v in meta.items() if k != "run"}
