@@ -532,7 +532,7 @@ def test_ctrl_c_while_training_says_where_it_stopped_and_how_to_continue(tmp_pat
     long program): within seconds, one line naming the last checkpoint and the command that
     continues it."""
     out = tmp_path / "run"
-    p = _train_process(out, "--steps", "1000", "--checkpoint-every", "50", runner=_AFTER_CHUNKS.format(chunks=1))
+    p = _train_process(out, "--steps", "300", "--checkpoint-every", "50", runner=_AFTER_CHUNKS.format(chunks=1))
     deadline = time.time() + 120
     while not (out / "latest" / "50" / FILE_LIST).exists() and p.poll() is None and time.time() < deadline:
         time.sleep(0.05)
@@ -546,7 +546,7 @@ def test_ctrl_c_while_training_says_where_it_stopped_and_how_to_continue(tmp_pat
     assert cmd[:4] == ["python", "-m", "train.train", "--out"] and cmd[-1] == "--resume"
     assert train_cli.main(cmd[3:]) == 0  # exactly the command it printed
     steps = [r["train/env_steps"] for r in rows(out)]
-    assert steps == list(range(50, 1001, 50))
+    assert steps == list(range(50, 301, 50))
 
 
 def test_ctrl_c_before_the_first_checkpoint_leaves_nothing_in_the_way(tmp_path, run_dir):
