@@ -137,7 +137,7 @@ class Exchange:
 
 
 def exchange(prev: Exchange, links: jax.Array, centroid: jax.Array, mean_vel: jax.Array, radius: jax.Array,
-             priority: jax.Array, counts: jax.Array, now: jax.Array, enabled: bool) -> Exchange:
+             priority: jax.Array, counts: jax.Array, now: jax.Array, enabled: bool | jax.Array) -> Exchange:
     """On exchange steps (`now`), communities joined by a bridge (`links`, the (S, S) bridged
     pairs) swap aggregates (S, ...); otherwise, and between communities without a bridge, each
     keeps what it last received."""

@@ -126,9 +126,13 @@ def formation_command(pos: jax.Array, heading: jax.Array, place: jax.Array, feed
     return jnp.stack([v, w], -1)
 
 
-def blend(learned: jax.Array, formation: jax.Array, beta: float) -> jax.Array:
-    """(1 - beta) * learned + beta * formation: a convex mix, so it stays within the limits."""
-    return learned if beta == 0.0 else (1.0 - beta) * learned + beta * formation
+def blend(learned: jax.Array, formation: jax.Array, beta: float | jax.Array) -> jax.Array:
+    """(1 - beta) * learned + beta * formation: a convex mix, so it stays within the limits.
+    `beta` may be a () array (a fused program's lane, `Variant.blend`): where it is 0 the
+    learned command is selected, exactly what beta 0 gives (no arithmetic with weight 0)."""
+    if isinstance(beta, (int, float)):
+        return learned if beta == 0.0 else (1.0 - beta) * learned + beta * formation
+    return jnp.where(beta > 0, (1.0 - beta) * learned + beta * formation, learned)
 
 
 # ----------------------------------------------------------------------------- safety filter

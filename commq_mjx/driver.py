@@ -266,8 +266,8 @@ class _Trainer:
         run, arms, loop = self.run, self.arms, self.run.loop
         k = loop.num_seeds
         self.env, self.agent = training.build(run)
-        self.variants = training.lane_variants(self.env, len(self.lanes), [
-            variant_of(a.run.community, a.run.learner) for a, _ in self.lanes])
+        variants = [variant_of(a.run.community, a.run.learner, a.run.control) for a, _ in self.lanes]
+        self.variants = training.lane_variants(self.env, len(self.lanes), variants)
         names = ", ".join(a.run.learner.agent for a in arms)
         fused = f"{len(arms)} arms ({names}) x " if len(arms) > 1 else ""
         print(f"{names}: {self.env.describe()}\n  {self.agent.describe}; {fused}{k} seed(s) x "
@@ -277,7 +277,7 @@ class _Trainer:
         self.mesh = training.make_mesh(len(self.lanes), loop.num_worlds)
         keys = jnp.concatenate([training.seed_keys(loop.seed, k)] * len(arms))  # lane (arm, k): seed k's key
         self.carry = cli.call_interruptibly(training.init_carry, self.env, self.agent, loop.num_worlds, keys,
-                                            [variant_of(a.run.community, a.run.learner) for a, _ in self.lanes])
+                                            variants)
 
     def start(self, tensorboard: bool) -> None:
         """Opens the arms' folders (restoring the checkpoints of a resumed run) and compiles the

@@ -176,7 +176,7 @@ class CommqNavEnv(Env):
         (clipped into range) or float (N, 2) (v, omega) commands (clipped to the limits; a
         non-finite command is replaced by stop and counted in env/nonfinite_commands)."""
         sp, action, prev, v = self.spec, self._checked(action), self.world(state), state.info["variant"]
-        cmds = drive.decide(sp, prev, action)
+        cmds = drive.decide(sp, prev, action, v.blend)
         data = physics.advance(sp, self.mjx_model, state.pipeline_state, cmds.cmd)
         key, k_obs = jax.random.split(prev.rng)
         w = prev.replace(step=prev.step + 1, yield_timer=cmds.yield_timer, waited=cmds.waited, held=cmds.held, rng=key)
@@ -202,7 +202,7 @@ class CommqNavEnv(Env):
         sp = self.spec
         c = sensing.communities(sp, w, kin, key, cold)
         exchange_now = jnp.asarray(cold) | (jnp.mod(w.step, sp.community.exchange_every) == 0)
-        rx = sensing.exchange(sp, w, c, exchange_now)
+        rx = sensing.exchange(sp, w, c, exchange_now, v.exchange)
         near = events.near_pairs(sp, w, kin.pos, c.labels)
         sensed = sensing.percepts(sp, kin, w.goal, c, rx, w.held, near, v.community)
         pe = events.pair_events(sp, w, c.labels, near, cold).replace(nearest=sensed.nearest_dist)

@@ -11,9 +11,12 @@ from commq_mjx.stages.state import Commands, World
 from commq_mjx.stages.world_spec import WorldSpec
 
 
-def decide(spec: WorldSpec, w: World, action: jax.Array) -> Commands:
+def decide(spec: WorldSpec, w: World, action: jax.Array, blend: jax.Array | None = None) -> Commands:
     """The commands of int (N,) actions or float (N, 2) (v, omega) commands; a command with a
-    non-finite entry is replaced by stop (0, 0) and counted."""
+    non-finite entry is replaced by stop (0, 0) and counted. `blend`: the world's formation beta
+    (`Variant.blend`; default the spec's): the term's code is in the program where the spec's
+    beta is > 0 (a fused program's: the largest of its arms'), and a world of beta 0 selects the
+    learned command, exactly what its arm computes alone without that code."""
     cfg, ctl = spec.scenario, spec.control
     finite = jnp.all(jnp.isfinite(action), axis=-1) if action.ndim == 2 else jnp.ones(action.shape, bool)
     if action.ndim == 1 and ctl.action_frame == "goal":
@@ -28,7 +31,7 @@ def decide(spec: WorldSpec, w: World, action: jax.Array) -> Commands:
                                          ctl.projection_distance, cfg.max_speed, cfg.max_turn_rate, w.labels,
                                          ctl.formation_repulsion, ctl.repulsion_range, cfg.robot_radius, pairs,
                                          labels_j)
-        cmd = control.blend(cmd, form, ctl.formation_blend)
+        cmd = control.blend(cmd, form, ctl.formation_blend if blend is None else blend)
     active = ~w.arrived
     cmd = jnp.where(active[:, None], cmd, 0.0)  # an arrived robot parks
     r = cfg.robot_radius

@@ -57,11 +57,15 @@ def _community_heading(spec: WorldSpec, labels: jax.Array, kin: Kinematics, goal
 
 
 # ----------------------------------------------------------------------------- exchange
-def exchange(spec: WorldSpec, w: World, c: Communities, now: jax.Array) -> communication.Exchange:
-    """Communities joined by a bridge swap aggregates on exchange steps (`communication.exchange`)."""
+def exchange(spec: WorldSpec, w: World, c: Communities, now: jax.Array,
+             enabled: jax.Array | None = None) -> communication.Exchange:
+    """Communities joined by a bridge swap aggregates on exchange steps (`communication.exchange`).
+    `enabled`: the world's switch (`Variant.exchange`; default the spec's), read where the spec's
+    is on (a fused program's: on where any arm's is)."""
     links = communication.community_links(c.adj, c.labels, spec.num_labels, nbr_labels=c.nbr_labels)
+    on = spec.control.exchange if enabled is None or not spec.control.exchange else enabled
     return communication.exchange(w.exchange, links, c.centroid, c.mean_vel, c.radius, -c.mean_goal_dist, c.counts, now,
-                            spec.control.exchange)
+                                  on)
 
 
 # ----------------------------------------------------------------------------- percepts and features

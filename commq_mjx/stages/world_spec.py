@@ -23,6 +23,8 @@ class Variant(NamedTuple):
 
     community: jax.Array  # () bool: the robots see x̄_c(i) (else zeros in its place)
     lam: jax.Array  # () float32: the weight of r_com (0 where the community reward is off)
+    blend: jax.Array  # () float32: the formation term's beta (0: off; `drive.decide`)
+    exchange: jax.Array  # () bool: communities exchange aggregates over bridges (`sensing.exchange`)
 
 
 def reward_weight(community: CommunityConfig, learner: LearnerConfig) -> float:
@@ -30,10 +32,11 @@ def reward_weight(community: CommunityConfig, learner: LearnerConfig) -> float:
     return float(community.lam) if community.adds_community_reward(learner.state) else 0.0
 
 
-def variant_of(community: CommunityConfig, learner: LearnerConfig) -> Variant:
+def variant_of(community: CommunityConfig, learner: LearnerConfig, control: ControlConfig) -> Variant:
     """The variant of an arm's config parts."""
-    return Variant(community=jnp.asarray(learner.state == "community"), lam=jnp.float32(reward_weight(community,
-                                                                                                  learner)))
+    return Variant(community=jnp.asarray(learner.state == "community"),
+                   lam=jnp.float32(reward_weight(community, learner)),
+                   blend=jnp.float32(control.formation_blend), exchange=jnp.asarray(bool(control.exchange)))
 
 
 class Places(NamedTuple):
@@ -109,7 +112,7 @@ class WorldSpec:
 
     def default_variant(self) -> Variant:
         """The variant of this spec's own config."""
-        return variant_of(self.community, self.learner)
+        return variant_of(self.community, self.learner, self.control)
 
     @property
     def num_robots(self) -> int:
