@@ -81,8 +81,9 @@ def learning_line(run: RunConfig, agent) -> str:
 
 
 # What the arms of one fused program may differ in (`stages.world_spec.Variant`): everything else of their
-# configs is the same, so they share one env, one learner and one compiled chunk.
-FUSED_FIELDS = ("learner.state",)
+# configs is the same, so they share one env, one learner and one compiled chunk. The env holds the
+# control code any arm uses (`program_run`); each lane selects by its own variant.
+FUSED_FIELDS = ("learner.state", "control.formation_blend", "control.exchange")
 
 
 def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overwrite: bool = False,
@@ -162,18 +163,42 @@ def train_arms(runs: list[RunConfig], outs: list[str | None], *, resume: bool = 
 
 
 def fusable(a: RunConfig, b: RunConfig) -> bool:
-    """Whether two arms can run as one program (their configs differ in `FUSED_FIELDS` alone)."""
-    return not differing(identity(a), b, ignore=FUSED_FIELDS)
+    """Whether two arms can run as one program (their configs differ in `FUSED_FIELDS` alone, and
+    the program's env finds each arm's pairs as the arm's own does)."""
+    return not differing(identity(a), b, ignore=FUSED_FIELDS) and not _other_pairs([a, b])
+
+
+def program_run(runs: list[RunConfig]) -> RunConfig:
+    """The config the env of the arms' one program is built from: the first arm's, with the
+    control code any arm uses (`world_spec.fused_control`); each arm's run directory keeps its own."""
+    from commq_mjx.stages.world_spec import fused_control
+
+    control = fused_control([r.control for r in runs])
+    return runs[0] if control == runs[0].control else runs[0].replace(control=control)
+
+
+def _other_pairs(runs: list[RunConfig]) -> list[str]:
+    """The arms whose own env would look for pairs on other grids than the program's (the
+    formation term's repulsion widens the near grid): a lane must find its pairs as alone."""
+    from commq_mjx.stages.world_spec import fused_control, neighbourhood
+
+    union = fused_control([r.control for r in runs])
+    return [r.learner.agent for r in runs if neighbourhood(r.scenario, r.control) != neighbourhood(r.scenario, union)]
 
 
 def check_fusable(runs: list[RunConfig]) -> None:
-    """Arms fuse when their configs differ in `FUSED_FIELDS` alone."""
+    """Arms fuse when their configs differ in `FUSED_FIELDS` alone and every arm finds its pairs
+    in the program as alone."""
     for r in runs[1:]:
         diff = differing(identity(runs[0]), r, ignore=FUSED_FIELDS)
         if diff:
             detail = ", ".join(f"{k}: {a!r} vs {b!r}" for k, a, b in diff)
             raise RunError(f"arms {runs[0].learner.agent!r} and {r.learner.agent!r} cannot run as one program: they "
                            f"differ in {detail}; allowed differences: {', '.join(FUSED_FIELDS)}")
+    other = _other_pairs(runs)
+    if other:
+        raise RunError(f"arms {', '.join(map(repr, other))} cannot run in one program with the others: the formation "
+                       f"term of another arm widens the grid the program looks for pairs on; train them apart")
 
 
 def _lock(arm: "_Arm", run: RunConfig, resume: bool, overwrite: bool, reached: int | None) -> None:
@@ -265,7 +290,7 @@ class _Trainer:
 
         run, arms, loop = self.run, self.arms, self.run.loop
         k = loop.num_seeds
-        self.env, self.agent = training.build(run)
+        self.env, self.agent = training.build(program_run([a.run for a in arms]))
         variants = [variant_of(a.run.community, a.run.learner, a.run.control) for a, _ in self.lanes]
         self.variants = training.lane_variants(self.env, len(self.lanes), variants)
         names = ", ".join(a.run.learner.agent for a in arms)

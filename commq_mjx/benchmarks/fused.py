@@ -23,7 +23,8 @@ class FusedBench:
     """Arms trained alone and fused: wall clock and time to solution of each way."""
 
     arms: tuple[str, ...] = ("pqn-system", "pqn-fair-baseline-system")
-    """Arms of `commq_mjx.experiment.arms.ARMS` that differ in the state the learner sees alone."""
+    """Arms of `commq_mjx.experiment.arms.ARMS` that fuse (`driver.fusable`: they differ in
+    `driver.FUSED_FIELDS` alone)."""
     robots: int = 40
     """Robots per world."""
     communities: int = 5

@@ -80,9 +80,10 @@ class CompareOptions:
     `arms.arm_steps`: PQN 6000, the others 10000) instead of loop.steps, so that one comparison
     runs every family at the experiment's budgets."""
     fuse: bool = True
-    """Train the arms of one learner at one setting that differ only in the state it sees (a
-    system and its fair baseline; the learner-only pair) as one program (`driver.train_arms`):
-    one compilation and one evaluation program for both, each arm's run directory as alone."""
+    """Train the arms of one learner at one setting that differ only in `driver.FUSED_FIELDS` (the
+    state it sees, the formation blend, the exchange: a system, its fair baseline and its baseline
+    system; the learner-only pair) as one program (`driver.train_arms`): one compilation and one
+    evaluation program for all, each arm's run directory as alone."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -294,7 +295,7 @@ def run_arm(run: RunConfig, run_dir: str, episodes: int, eval_seed: int,
 def write_setting(plan: Plan, tag: str, results: dict, out: str, status: str, wall: float, done: dict) -> dict:
     run0 = max((r for r, _ in plan.settings[tag].values()), key=lambda r: r.loop.steps)  # a fixed policy runs one chunk
     steps = {a: plan.settings[tag][a][0].loop.steps for a in results}
-    how = ("one program per learner and state-only difference (a system with its fair baseline)"
+    how = ("one program per learner and fusable arms (a system with its fair baseline and baseline system)"
            if plan.args.fuse else "one program per arm")
     budget = (f"{run0.loop.num_seeds} seeds per arm, {how}; {run0.loop.num_worlds} worlds x "
               f"{_steps_text(steps, {a: plan.arms[a] for a in results})} steps; {plan.args.episodes} greedy "

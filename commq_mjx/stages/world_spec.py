@@ -39,6 +39,15 @@ def variant_of(community: CommunityConfig, learner: LearnerConfig, control: Cont
                    blend=jnp.float32(control.formation_blend), exchange=jnp.asarray(bool(control.exchange)))
 
 
+def fused_control(controls: list[ControlConfig]) -> ControlConfig:
+    """The control part of the env that runs arms of these control parts as one program: each
+    per-lane switch (`Variant.blend`, `Variant.exchange`) on where any arm's is (its code is in
+    the program; each lane selects by its own variant), everything else the arms' common value."""
+    first = controls[0]
+    return dataclasses.replace(first, formation_blend=max(c.formation_blend for c in controls),
+                               exchange=any(c.exchange for c in controls))
+
+
 class Places(NamedTuple):
     """The task's fixed places (host-built once)."""
 
