@@ -191,7 +191,7 @@ def test_plan_prices_a_fused_pair_from_its_measured_program(tmp_path):
     plan, alone = _plan(), _plan(fused=False)
     for c in plan["calls"]:
         programs = [i["program"] for i in c["items"] if i.get("program")]
-        assert all(programs.count(x) == 2 for x in programs)
+        assert all(programs.count(x) == P.program_size(x) for x in programs)
     assert plan["est_total_s"] < alone["est_total_s"] and plan["program_costs"]
 
 
@@ -212,11 +212,14 @@ def test_paper_plan_covers_every_arm_once_in_priority_order_under_the_call_limit
     settings = [P.tag(*s) for s in exp.settings]
     assert set(arms) == {(t, a) for t in settings for a in systems} | {(settings[0], a) for a in learners_only}
     bare = [a for a in systems if a.endswith("baseline-system") and "fair" not in a]
-    order = [(settings.index(i["setting"]) if i["kind"] == "arm" and i["arm"] in systems and i["arm"] not in bare
+    fused = lambda i: i["arm"] not in bare or i.get("program")  # a baseline system fused with its fair pair
+    order = [(settings.index(i["setting"]) if i["kind"] == "arm" and i["arm"] in systems and fused(i)
               else len(settings) if i["kind"] == "arm" and i["arm"] in bare else
               len(settings) + 1 if i["kind"] == "arm" else len(settings) + 2) for i in items]
-    # tiers: 40/5, 30/3, 20/3 controller and fair pairs; the baseline systems; the learners alone; generalisation
+    # tiers: 40/5, 30/3, 20/3 controller and fair pairs (with their baseline systems: one program); the
+    # baseline systems that fuse with none; the learners alone; generalisation
     assert order == sorted(order)
+    assert all(i["program"] for i in items if i["kind"] == "arm" and i["arm"] in bare)
     first = [i["arm"] for i in items if i["setting"] == settings[0] and i["kind"] == "arm"][:3]
     assert first == ["controller", "community-system", "fair-baseline-system"]  # the fair pair before its ablation
     for i in items:

@@ -11,14 +11,15 @@ docs/results/gpu-h200-n40-k5-lam0.6/arms):
     generalisation seconds = ARM_PROCESS_S + variations x tail(family)
     call seconds = CALL_S + its items (+ INSTALL_S for the first call, on a fresh machine)
 
-A learner's system and its fair baseline (and its learner-only pair) train as one program
-(`driver.train_arms`), and the plan prices them so where a fused program of the family was
-measured (a report of several arms, each program's arms sharing one timed curve):
+A learner's system, its fair baseline and its baseline system (and its learner-only pair) train
+as one program (`driver.train_arms`; `programs` groups them by `driver.fusable`, as the comparison
+does), and the plan prices them so where a fused program of the family was measured (a report of
+several arms, each program's arms sharing one timed curve):
 
-    pair seconds = fixed_p(family) + per_step_p(family) x steps x robots x worlds x seeds x 2
-                   + 2 x tail_p(family) + ARM_PROCESS_S
+    program seconds = fixed_p(family) + per_step_p(family) x steps x robots x worlds x seeds x m
+                      + m x tail_p(family) + ARM_PROCESS_S
 
-half of it on each of the pair's two items (which go into one call); fixed_p is the program's
+for a program of m arms, 1/m of it on each of its items (which go into one call); fixed_p is the program's
 start to its first curve point (compilation and the step-0 evaluation), per_step_p its training
 span per arm-robot-world-seed step, tail_p each arm's part after the last point (its held-out
 evaluation), read from where the next program of the report began. A family with no measured
@@ -94,24 +95,30 @@ def _items(exp: Experiment) -> list[dict]:
         learns = learner not in agents.SPECS or agents.learns(learner)
         items.append({"kind": "arm", "setting": tag(*setting), "settings_arg": setting_arg(*setting), "arm": name,
                       "learner": learner, "family": arm_family(name), "steps": arm_steps(name) if learns else None,
-                      "robots": setting[0], "program": f"{tag(*setting)} {' + '.join(pair)}" if pair else None})
+                      "robots": setting[0], "program": program_name(tag(*setting), pair) if pair else None})
 
     # tiers: 1-2 every setting's controller and each learner's system with its fair baseline (one
-    # program), hardest setting first; 3 the baseline systems, the learner-only pairs and the
+    # program, with every other system arm that fuses with them: the baseline system), hardest
+    # setting first; 3 the baseline systems that fuse with neither, the learner-only pairs and the
     # generalisation
+    later = []
     for setting in exp.settings:
         for name in fixed:
             arm(setting, name)
         for names in learning:
-            for name in names[2:4]:
-                arm(setting, name, names[2:4])
-    for setting in exp.settings:
-        for names in learning:
-            arm(setting, names[4])
+            groups = programs(setting, names[2:])
+            first = next(g for g in groups if names[2] in g)
+            for name in first:
+                arm(setting, name, first)
+            later += [(setting, g) for g in groups if g is not first]
+    for setting, group in later:
+        for name in group:
+            arm(setting, name, group)
     for setting in exp.learner_only_at:
         for names in learning:
-            for name in names[:2]:
-                arm(setting, name, names[:2])
+            for group in programs(setting, names[:2]):
+                for name in group:
+                    arm(setting, name, group)
     if exp.generalise_from is not None:
         s = exp.generalise_from
         for name in fixed + [names[2] for names in learning]:
@@ -123,15 +130,47 @@ def _items(exp: Experiment) -> list[dict]:
     return items
 
 
+def program_name(setting_tag: str, arms) -> str | None:
+    """An item's program: its setting and its arms (None for an arm that trains alone)."""
+    return f"{setting_tag} {' + '.join(arms)}" if len(arms) > 1 else None
+
+
+def program_size(program: str) -> int:
+    """The arms of a program named by `program_name`."""
+    return program.count(" + ") + 1
+
+
+def programs(setting: tuple[int, int, float], names: list[str]) -> list[list[str]]:
+    """`names` of one setting in the groups the comparison trains as one program: by
+    `driver.fusable` on their run configs at the setting and the family's budget, as
+    `pipeline.fused_groups` groups them (a fixed policy alone)."""
+    from commq_mjx.config import RunConfig, apply_overrides
+    from commq_mjx.driver import fusable
+
+    n, k, lam = setting
+    base = RunConfig().replace(**{"scenario.num_robots": n, "scenario.num_communities": k, "community.lam": lam})
+    runs = {a: apply_overrides(base, {**ARMS[a], "loop.steps": arm_steps(a)}) for a in names}
+    groups: list[list[str]] = []
+    for a, run in runs.items():
+        learns = agents.learns(run.learner.name)
+        home = next((g for g in groups if learns and fusable(runs[g[0]], run)), None)
+        if home is None:
+            groups.append([a])
+        else:
+            home.append(a)
+    return groups
+
+
 def estimate(item: dict, exp: Experiment, costs: dict[str, Cost],
              programs: dict[str, Cost] | None = None) -> tuple[float, str]:
     """(seconds, the source of the costs) of one item, by the model in this module's docstring:
-    an arm of a fused pair whose family has a measured program takes half of the pair's cost."""
+    an arm of a fused program of m arms whose family has a measured program takes 1/m of the
+    program's own cost, and its own steps and tail."""
     family = item.get("family") or item["learner"]
     size = (item.get("steps") or 0) * item["robots"] * exp.num_worlds * exp.num_seeds
     p = (programs or {}).get(family)
     if item["kind"] == "arm" and item.get("program") and p is not None:
-        return (p.fixed + ARM_PROCESS_S) / 2 + p.per_step * size + p.tail, p.source
+        return (p.fixed + ARM_PROCESS_S) / program_size(item["program"]) + p.per_step * size + p.tail, p.source
     c = cost_of(family, costs)
     if item["kind"] == "generalise":
         return ARM_PROCESS_S + len(item["variations"]) * c.tail, c.source
@@ -162,11 +201,14 @@ def make_plan(name: str, limit_s: float, budget_s: float, measured=MEASURED, don
     calls, current, already = [], [], []
     overhead = lambda: CALL_S + (INSTALL_S if not calls else 0)
     found_in = [_done_in(index, item, loop) for item in items]
-    done_programs = {i.get("program") for i, f in zip(items, found_in) if f and i.get("program")}
+    left: dict[str, list[str]] = {}  # each program's arms still to train
+    for i, f in zip(items, found_in):
+        if i.get("program") and not f:
+            left.setdefault(i["program"], []).append(i["arm"])
     priced = []
     for item, found in zip(items, found_in):
-        if item.get("program") in done_programs and not found:  # its partner is done: it trains alone
-            item = {**item, "program": None}
+        if item.get("program") and not found:  # partners done: the others train (alone, or fused still)
+            item = {**item, "program": program_name(item["setting"], left[item["program"]])}
         s, source = estimate(item, exp, costs, programs)
         priced.append({**item, "est_s": round(s, 1), "cost": source})
     for n, (item, found) in enumerate(zip(priced, found_in)):
@@ -178,8 +220,8 @@ def make_plan(name: str, limit_s: float, budget_s: float, measured=MEASURED, don
             # its arm's report came from elsewhere: no checkpoint on the device, so it trains first
             arm_s, _ = estimate({**item, "kind": "arm"}, exp, costs)
             item = {**item, "est_s": round(item["est_s"] + arm_s, 1), "trains_first": True}
-        # a pair's first arm opens a new call unless both fit (they train as one program)
-        partner = [j for j in priced[n + 1:n + 2] if item.get("program") and j.get("program") == item["program"]]
+        # a program's first arm opens a new call unless all its arms fit (they train as one program)
+        partner = [j for j in priced[n + 1:] if item.get("program") and j.get("program") == item["program"]]
         need = item["est_s"] + sum(j["est_s"] for j in partner)
         if current and overhead() + sum(i["est_s"] for i in current) + need > limit_s and not (
                 item.get("program") and current[-1].get("program") == item["program"]):
