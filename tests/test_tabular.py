@@ -147,6 +147,7 @@ def test_the_experiments_tables_learn_on_the_motion_state_with_a_falling_step_si
     for a in tables:
         run = resolve(RunConfig().replace(**{**arms.ARMS[a], "loop.steps": 1200}))
         assert run.discretizer.scheme == "motion" and run.learner.tabular.step_size == "decay", a
-        assert run.learner.tabular.alpha_decay_steps == 1200 and run.learner.tabular.alpha_min < run.learner.tabular.alpha
+        tab = run.learner.tabular
+        assert tab.alpha_decay_steps == 1200 and tab.alpha_min < tab.alpha
     plain = RunConfig().replace(**{"learner.name": "tabular"})
     assert plain.discretizer.scheme == "danger" and plain.learner.tabular.step_size == "constant"
