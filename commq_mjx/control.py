@@ -126,13 +126,17 @@ def formation_command(pos: jax.Array, heading: jax.Array, place: jax.Array, feed
     return jnp.stack([v, w], -1)
 
 
-def blend(learned: jax.Array, formation: jax.Array, beta: float | jax.Array) -> jax.Array:
+def blend(learned: jax.Array, formation: jax.Array, beta: float | jax.Array,
+          keep: jax.Array | None = None) -> jax.Array:
     """(1 - beta) * learned + beta * formation: a convex mix, so it stays within the limits.
     `beta` may be a () array (a fused program's lane, `Variant.blend`): where it is 0 the
-    learned command is selected, exactly what beta 0 gives (no arithmetic with weight 0)."""
+    learned command is selected, exactly what beta 0 gives (no arithmetic with weight 0);
+    `keep` is then 1 - beta as a float beta rounds it (`Variant.keep`: float32(1 - 0.33) is not
+    1 - float32(0.33))."""
     if isinstance(beta, (int, float)):
         return learned if beta == 0.0 else (1.0 - beta) * learned + beta * formation
-    return jnp.where(beta > 0, (1.0 - beta) * learned + beta * formation, learned)
+    keep = 1.0 - beta if keep is None else keep
+    return jnp.where(beta > 0, keep * learned + beta * formation, learned)
 
 
 # ----------------------------------------------------------------------------- safety filter

@@ -176,7 +176,7 @@ class CommqNavEnv(Env):
         (clipped into range) or float (N, 2) (v, omega) commands (clipped to the limits; a
         non-finite command is replaced by stop and counted in env/nonfinite_commands)."""
         sp, action, prev, v = self.spec, self._checked(action), self.world(state), state.info["variant"]
-        cmds = drive.decide(sp, prev, action, v.blend)
+        cmds = drive.decide(sp, prev, action, v.blend, v.keep)
         data = physics.advance(sp, self.mjx_model, state.pipeline_state, cmds.cmd)
         key, k_obs = jax.random.split(prev.rng)
         w = prev.replace(step=prev.step + 1, yield_timer=cmds.yield_timer, waited=cmds.waited, held=cmds.held, rng=key)

@@ -23,7 +23,9 @@ for a program of m arms, 1/m of it on each of its items (which go into one call)
 start to its first curve point (compilation and the step-0 evaluation), per_step_p its training
 span per arm-robot-world-seed step, tail_p each arm's part after the last point (its held-out
 evaluation), read from where the next program of the report began. A family with no measured
-program is priced arm by arm (an upper bound: the pair shares one compilation).
+program is priced arm by arm (the program shares one compilation; its baseline-system lane also
+runs the formation term and the exchange that its arm alone skips, so this is not a strict upper
+bound).
 
 fixed: the arm's wall time less its training span (the curve's first to last point): process
 set-up, compilation, the first greedy evaluation, the final evaluation and the report; tail: the
@@ -81,9 +83,10 @@ def setting_arg(n: int, k: int, lam: float) -> str:
 
 def _items(exp: Experiment) -> list[dict]:
     """Every (setting, arm) and generalisation evaluation in priority order: per setting the
-    fixed policy and each learner's fair system pair (the claims read them); then every
-    setting's baseline systems; then the learner-only arms where the experiment runs them; then
-    the generalisation of one setting's system arms."""
+    fixed policy and each learner's fair system pair (the claims read them) in one program with
+    the system arms that fuse with them (its baseline system); then the system arms that fuse
+    with neither; then the learner-only arms where the experiment runs them; then the
+    generalisation of one setting's system arms."""
     families = family_names()
     fixed = [names[0] for learns, names in families if not learns]
     learning = [names for learns, names in families if learns]
@@ -183,8 +186,9 @@ def make_plan(name: str, limit_s: float, budget_s: float, measured=MEASURED, don
     under `limit_s` (the most seconds one job may run: a cluster's job time limit, a device's
     per-command limit); the calls whose running total fits `budget_s` (the GPU seconds to
     spend) marked. Items whose report is already in one of the folders `done` (the plan's
-    seeds, worlds, steps and episodes) are listed as done and in no call. `fused`: a pair's two
-    arms priced as one program where its family's program was measured, and packed together."""
+    seeds, worlds, steps and episodes) are listed as done and in no call. `fused`: the arms of a
+    program (`programs`: those `driver.fusable` joins) priced as one program where its family's
+    program was measured, and packed together."""
     for what, v in (("job_limit", limit_s), ("gpu_budget", budget_s)):
         if not (isinstance(v, (int, float)) and 0 < v < float("inf")):
             raise ValueError(f"{what}={v!r} is invalid: allowed seconds > 0")

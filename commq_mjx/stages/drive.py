@@ -11,7 +11,8 @@ from commq_mjx.stages.state import Commands, World
 from commq_mjx.stages.world_spec import WorldSpec
 
 
-def decide(spec: WorldSpec, w: World, action: jax.Array, blend: jax.Array | None = None) -> Commands:
+def decide(spec: WorldSpec, w: World, action: jax.Array, blend: jax.Array | None = None,
+           keep: jax.Array | None = None) -> Commands:
     """The commands of int (N,) actions or float (N, 2) (v, omega) commands; a command with a
     non-finite entry is replaced by stop (0, 0) and counted. `blend`: the world's formation beta
     (`Variant.blend`; default the spec's): the term's code is in the program where the spec's
@@ -31,7 +32,8 @@ def decide(spec: WorldSpec, w: World, action: jax.Array, blend: jax.Array | None
                                          ctl.projection_distance, cfg.max_speed, cfg.max_turn_rate, w.labels,
                                          ctl.formation_repulsion, ctl.repulsion_range, cfg.robot_radius, pairs,
                                          labels_j)
-        cmd = control.blend(cmd, form, ctl.formation_blend if blend is None else blend)
+        cmd = control.blend(cmd, form, ctl.formation_blend, None) if blend is None else control.blend(
+            cmd, form, blend, keep)
     active = ~w.arrived
     cmd = jnp.where(active[:, None], cmd, 0.0)  # an arrived robot parks
     r = cfg.robot_radius

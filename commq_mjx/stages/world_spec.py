@@ -24,6 +24,7 @@ class Variant(NamedTuple):
     community: jax.Array  # () bool: the robots see x̄_c(i) (else zeros in its place)
     lam: jax.Array  # () float32: the weight of r_com (0 where the community reward is off)
     blend: jax.Array  # () float32: the formation term's beta (0: off; `drive.decide`)
+    keep: jax.Array  # () float32: 1 - beta, rounded once from the config's float as an arm alone rounds it
     exchange: jax.Array  # () bool: communities exchange aggregates over bridges (`sensing.exchange`)
 
 
@@ -36,7 +37,8 @@ def variant_of(community: CommunityConfig, learner: LearnerConfig, control: Cont
     """The variant of an arm's config parts."""
     return Variant(community=jnp.asarray(learner.state == "community"),
                    lam=jnp.float32(reward_weight(community, learner)),
-                   blend=jnp.float32(control.formation_blend), exchange=jnp.asarray(bool(control.exchange)))
+                   blend=jnp.float32(control.formation_blend), keep=jnp.float32(1.0 - control.formation_blend),
+                   exchange=jnp.asarray(bool(control.exchange)))
 
 
 def fused_control(controls: list[ControlConfig]) -> ControlConfig:
