@@ -23,6 +23,7 @@ from commq_mjx import cli, devices, interrupts, layout
 from commq_mjx import metrics as M
 from commq_mjx.checkpoint import CheckpointError, DamagedCheckpoint, RunCheckpoints, write_text_atomic
 from commq_mjx.config import RESUMABLE, RunConfig, differing, dump_yaml, identity, resolve, validate
+from commq_mjx.fusion import FUSED_FIELDS, check_fusable, fusable, program_run  # noqa: F401  (driver.*)
 from commq_mjx.launch import suggest
 from commq_mjx.run_logs import GreedyCurve, TensorBoard, finite, json_line, meta
 from commq_mjx.run_summary import read_summary, summary, summary_table, write_summary  # noqa: F401  (driver.*)
@@ -78,12 +79,6 @@ def learning_line(run: RunConfig, agent) -> str:
            if agent.exploration == "epsilon-greedy" else f"exploring by {agent.exploration}")
     every = "an update every step" if t == 1 else f"an update every rollout of {t} steps"
     return f"{how}; {every}"
-
-
-# What the arms of one fused program may differ in (`stages.world_spec.Variant`): everything else of their
-# configs is the same, so they share one env, one learner and one compiled chunk. The env holds the
-# control code any arm uses (`program_run`); each lane selects by its own variant.
-FUSED_FIELDS = ("learner.state", "control.formation_blend", "control.exchange")
 
 
 def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overwrite: bool = False,
@@ -160,45 +155,6 @@ def train_arms(runs: list[RunConfig], outs: list[str | None], *, resume: bool = 
                 if arm.lock is not None:
                     arm.lock.release()
     return trainer.result()
-
-
-def fusable(a: RunConfig, b: RunConfig) -> bool:
-    """Whether two arms can run as one program (their configs differ in `FUSED_FIELDS` alone, and
-    the program's env finds each arm's pairs as the arm's own does)."""
-    return not differing(identity(a), b, ignore=FUSED_FIELDS) and not _other_pairs([a, b])
-
-
-def program_run(runs: list[RunConfig]) -> RunConfig:
-    """The config the env of the arms' one program is built from: the first arm's, with the
-    control code any arm uses (`world_spec.fused_control`); each arm's run directory keeps its own."""
-    from commq_mjx.stages.world_spec import fused_control
-
-    control = fused_control([r.control for r in runs])
-    return runs[0] if control == runs[0].control else runs[0].replace(control=control)
-
-
-def _other_pairs(runs: list[RunConfig]) -> list[str]:
-    """The arms whose own env would look for pairs on other grids than the program's (the
-    formation term's repulsion widens the near grid): a lane must find its pairs as alone."""
-    from commq_mjx.stages.world_spec import fused_control, neighbourhood
-
-    union = fused_control([r.control for r in runs])
-    return [r.learner.agent for r in runs if neighbourhood(r.scenario, r.control) != neighbourhood(r.scenario, union)]
-
-
-def check_fusable(runs: list[RunConfig]) -> None:
-    """Arms fuse when their configs differ in `FUSED_FIELDS` alone and every arm finds its pairs
-    in the program as alone."""
-    for r in runs[1:]:
-        diff = differing(identity(runs[0]), r, ignore=FUSED_FIELDS)
-        if diff:
-            detail = ", ".join(f"{k}: {a!r} vs {b!r}" for k, a, b in diff)
-            raise RunError(f"arms {runs[0].learner.agent!r} and {r.learner.agent!r} cannot run as one program: they "
-                           f"differ in {detail}; allowed differences: {', '.join(FUSED_FIELDS)}")
-    other = _other_pairs(runs)
-    if other:
-        raise RunError(f"arms {', '.join(map(repr, other))} cannot run in one program with the others: the formation "
-                       f"term of another arm widens the grid the program looks for pairs on; train them apart")
 
 
 def _lock(arm: "_Arm", run: RunConfig, resume: bool, overwrite: bool, reached: int | None) -> None:
