@@ -325,6 +325,10 @@ def test_merge_warns_about_an_arm_in_several_reports_and_keeps_the_one_with_more
     assert len(rec["runs"]["dqn-system"]) == 5 and len(rec["merge_duplicates"]) == 2
     assert found["n20-k3-lam0.3"]["table"]["success_rate"]["dqn-system"]["n"] == 5
     assert "was in several reports" in (tmp_path / "out" / "comparison.md").read_text()
+    # one report named twice (a folder given to --merge and --done, or one holding the other) is one report
+    merge.merge_reports((str(tmp_path / "a"), str(tmp_path / "a") + "/", str(tmp_path / "a" / ".")), str(tmp_path / "again"))
+    assert "warning:" not in capsys.readouterr().err
+    assert len(json.loads((tmp_path / "again" / "comparison.json").read_text())["runs"]["dqn-system"]) == 5
 
 
 def test_merge_keeps_one_arm_at_two_budgets_as_two_rows_paired_only_at_equal_budgets(tmp_path):

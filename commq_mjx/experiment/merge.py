@@ -46,6 +46,7 @@ def _read_reports(folders: tuple[str, ...]) -> tuple[dict[str, dict], dict[str, 
     settings: dict[str, dict] = {}
     general: dict[str, dict] = {}
     entries: dict[str, dict[tuple[str, int], dict]] = {}  # tag -> (arm, steps) -> what one report holds of it
+    read: set[str] = set()  # a report named twice (a folder in --merge and --done, or nested) is one report
     for folder in folders:
         found = sorted(os.path.join(r, n) for r, _, files in os.walk(folder) for n in files
                        if n in ("comparison.json", "generalisation.json"))
@@ -53,6 +54,9 @@ def _read_reports(folders: tuple[str, ...]) -> tuple[dict[str, dict], dict[str, 
             raise ValueError(f"merge={folder!r} is invalid: allowed folders holding comparison.json or "
                              f"generalisation.json reports")
         for path in found:
+            if os.path.realpath(path) in read:
+                continue
+            read.add(os.path.realpath(path))
             with open(path) as f:
                 rec = json.load(f)
             tag = rec["setting"]
