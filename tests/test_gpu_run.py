@@ -122,3 +122,25 @@ def test_every_name_gpu_run_writes_comes_back_from_the_device(tmp_path):
         assert {"runs/gpu/n40-k5-lam0.6/pqn-system/curve.jsonl", "runs/gpu/logs/walls.jsonl"} <= set(t.getnames())
     with tarfile.open(tmp_path / "out" / "report.tgz") as t:
         assert "runs/gpu/report/summary.json" in t.getnames()
+
+
+@pytest.mark.skipif(shutil.which("bash") is None, reason="needs bash")
+def test_gpu_queue_runs_what_fits_skips_the_rest_and_resumes(tmp_path):
+    """docs/gpu_queue.sh: a step whose estimate exceeds the seconds left is skipped while a smaller
+    later one runs; a failed step is not recorded; the next job on the machine runs only the rest."""
+    queue = SCRIPT.replace("gpu_run.sh", "gpu_queue.sh")
+    (tmp_path / "out").mkdir()
+    (tmp_path / "q").write_text("# est name command\n5 a echo ran-a >> log\n900 big echo ran-big >> log\n"
+                                "5 b echo ran-b >> log; exit 3\n5 c echo ran-c >> log\n")
+    env = {**os.environ, "OUT": str(tmp_path / "out"), "LIMIT": "100"}
+    first = subprocess.run(["bash", queue, "q"], cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert first.returncode == 0, first.stderr
+    assert (tmp_path / "log").read_text().split() == ["ran-a", "ran-b", "ran-c"]
+    assert "skip big (est 900 s" in first.stdout
+    assert (tmp_path / "out" / "queue.done").read_text().split() == ["a", "c"]
+    again = subprocess.run(["bash", queue, "q"], cwd=tmp_path, env={**env, "LIMIT": "1000"}, capture_output=True, text=True)
+    assert again.returncode == 0 and (tmp_path / "log").read_text().split()[3:] == ["ran-big", "ran-b"]
+    (tmp_path / "bad").write_text("x a echo\n")
+    bad = subprocess.run(["bash", queue, "bad"], cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert bad.returncode == 2 and "queue line 'x a echo' is invalid" in bad.stderr
+    assert subprocess.run(["bash", queue, "nope"], cwd=tmp_path, env=env, capture_output=True, text=True).returncode == 2
