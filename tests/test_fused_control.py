@@ -2,17 +2,18 @@
 exchange) as lanes of one program, each lane computing what its arm computes alone."""
 
 import os
+import re
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from commq_mjx import control, driver
-from commq_mjx.config import ControlConfig, RunConfig
+from commq_mjx import control, driver, training
+from commq_mjx.config import ControlConfig, RunConfig, differing, identity
 from commq_mjx.experiment.arms import BASELINE_SYSTEM, COMMUNITY_SYSTEM
-from commq_mjx.runs import CURVE_FILE, read_metrics
-from commq_mjx.stages.world_spec import variant_of
+from commq_mjx.runs import CURVE_FILE, RunError, read_metrics
+from commq_mjx.stages.world_spec import neighbourhood, variant_of
 from tests.conftest import restore_final, tiny_run
 from tests.test_fused import _close
 
@@ -68,3 +69,84 @@ def test_a_lanes_blend_is_the_arms_own_to_the_last_bit(beta):
                                   np.asarray(control.blend(learned, form, beta)))
     assert np.array_equal(np.asarray(control.blend(learned, form, jnp.float32(0.0), jnp.float32(1.0))),
                           np.asarray(learned))
+
+
+def _grid(run) -> float:
+    """The width of the near grid's cells an arm's own env looks for pairs on."""
+    return neighbourhood(run.scenario, run.control).near_grid.size
+
+
+def test_arms_whose_grids_would_differ_do_not_fuse_and_the_error_names_the_field_and_values():
+    """On the grid, the system and its baseline system (differing in all of `FUSED_FIELDS`) fuse:
+    both look for pairs on the filter's grid. Arms that differ in a field that decides the grid
+    (scenario.neighbors, a grid's capacity) do not, and the error names the field and both
+    values. Nor do they when the formation term's repulsion range reaches past the filter's,
+    so that the system's near grid (the program's) is wider than the baseline system's own:
+    the error names the arm, the fields and both grids (cell widths)."""
+    grid = {"scenario.neighbors": "grid"}
+    system, bare = tiny_run("community", **COMMUNITY_SYSTEM, **grid), tiny_run("baseline", **BASELINE_SYSTEM, **grid)
+    assert driver.fusable(system, bare) and driver.fusable(bare, system) and _grid(system) == _grid(bare)
+    driver.check_fusable([system, bare])
+    for field, theirs in (("scenario.neighbors", "all_pairs"), ("scenario.grid_near_capacity", 16)):
+        other = bare.replace(**{field: theirs})
+        ours = system.scenario.neighbors if field == "scenario.neighbors" else system.scenario.grid_near_capacity
+        assert ours != theirs and not driver.fusable(system, other) and not driver.fusable(other, system)
+        with pytest.raises(RunError, match=re.escape(f"they differ in {field}: {ours!r} vs {theirs!r}")):
+            driver.check_fusable([system, other])
+    wide = {"control.repulsion_range": 3.0}
+    system, bare = system.replace(**wide), bare.replace(**wide)
+    fair = tiny_run("baseline", **COMMUNITY_SYSTEM, **grid, **wide)
+    assert not driver.fusable(system, bare) and not driver.fusable(bare, system) and driver.fusable(system, fair)
+    own, program = _grid(bare), _grid(system)
+    assert program > own
+    with pytest.raises(RunError) as e:
+        driver.check_fusable([system, fair, bare])
+    msg = str(e.value)
+    assert msg.startswith("arms 'baseline' cannot run in one program with the others"), msg
+    for part in ("control.formation_blend 0.1 in the program, 0 alone", "control.repulsion_range 3",
+                 f"(near cells {program:.3g} m wide in the program, {own:.3g} m alone)"):
+        assert part in msg, (part, msg)
+    assert {k for k, _, _ in differing(identity(system), bare)} == set(driver.FUSED_FIELDS)  # in each of them
+
+
+def test_a_fused_programs_lanes_and_control_do_not_depend_on_the_order_of_its_arms(monkeypatch, tmp_path):
+    """A learner's system, fair baseline system and baseline system as one program
+    (`driver._Trainer.prepare`, its carry's initialisation left out), their arms in three
+    orders: each arm's lanes get the arm's own variant (that of its env alone) and its seeds'
+    keys, and the program's env has the same control (blend the largest, exchange where any
+    arm's) and grid whichever arm comes first. The program's config (`program_run`) is the first
+    arm's: it differs between orders in learner.state alone, which the lanes do not read (the
+    env's step reads each lane's `Variant`)."""
+    kw = {"loop.num_seeds": 2, "loop.num_worlds": 2, "scenario.neighbors": "grid"}
+    runs = {"system": tiny_run("community", **COMMUNITY_SYSTEM, **kw),
+            "fair-baseline-system": tiny_run("baseline", **COMMUNITY_SYSTEM, **kw),
+            "baseline-system": tiny_run("baseline", **BASELINE_SYSTEM, **kw)}
+    alone = {n: training.build(r)[0].spec.default_variant() for n, r in runs.items()}
+    assert len({tuple(map(float, v)) for v in alone.values()}) == 3  # the arms' variants differ
+    keys = np.asarray(training.seed_keys(0, 2))
+    got, seen = {}, {}
+    monkeypatch.setattr(training, "init_carry", lambda env, agent, worlds, k, variants: seen.update(keys=k))
+    for order in (["fair-baseline-system", "system", "baseline-system"],
+                  ["system", "fair-baseline-system", "baseline-system"],
+                  ["baseline-system", "fair-baseline-system", "system"]):
+        arms = [driver._Arm(runs[n], str(tmp_path / n), False) for n in order]
+        trainer = driver._Trainer(arms, None, started=0.0, launched=0.0)
+        trainer.prepare()
+        for n, arm in zip(order, arms):
+            assert len(arm.lanes) == 2
+            for k, lane in enumerate(arm.lanes):
+                for field, x, y in zip(alone[n]._fields, trainer.variants, alone[n]):
+                    assert np.asarray(x[lane]).tolist() == np.asarray(y).tolist(), (order, n, field)
+                np.testing.assert_array_equal(np.asarray(seen["keys"][lane]), keys[k], err_msg=f"{order} {n}")
+        program = driver.program_run([runs[n] for n in order])
+        assert trainer.env.control == program.control and trainer.env.spec.learner.state == program.learner.state
+        got[tuple(order)] = (trainer.env.control, trainer.env.spec.neighbourhood, program)
+    (ctl, nb, first), *others = got.values()
+    # the union: the system's control (blend 0.1, exchange), which the baseline system's is not
+    assert ctl == runs["system"].control != runs["baseline-system"].control
+    assert ctl.formation_blend == max(r.control.formation_blend for r in runs.values()) > 0 and ctl.exchange
+    assert nb.near_grid is not None and nb == neighbourhood(runs["baseline-system"].scenario,
+                                                            runs["baseline-system"].control)
+    assert all(c == ctl and n == nb for c, n, _ in others)
+    # what does depend on the order: the program's config is the first arm's, learner.state and all
+    assert set().union(*({k for k, _, _ in differing(identity(first), p)} for _, _, p in others)) == {"learner.state"}

@@ -138,9 +138,11 @@ def test_gpu_queue_runs_what_fits_skips_the_rest_and_resumes(tmp_path):
     assert (tmp_path / "log").read_text().split() == ["ran-a", "ran-b", "ran-c"]
     assert "skip big (est 900 s" in first.stdout
     assert (tmp_path / "out" / "queue.done").read_text().split() == ["a", "c"]
-    again = subprocess.run(["bash", queue, "q"], cwd=tmp_path, env={**env, "LIMIT": "1000"}, capture_output=True, text=True)
+    again = subprocess.run(["bash", queue, "q"], cwd=tmp_path, env={**env, "LIMIT": "1000"}, capture_output=True,
+                           text=True)
     assert again.returncode == 0 and (tmp_path / "log").read_text().split()[3:] == ["ran-big", "ran-b"]
     (tmp_path / "bad").write_text("x a echo\n")
     bad = subprocess.run(["bash", queue, "bad"], cwd=tmp_path, env=env, capture_output=True, text=True)
     assert bad.returncode == 2 and "queue line 'x a echo' is invalid" in bad.stderr
-    assert subprocess.run(["bash", queue, "nope"], cwd=tmp_path, env=env, capture_output=True, text=True).returncode == 2
+    nope = subprocess.run(["bash", queue, "nope"], cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert nope.returncode == 2

@@ -21,9 +21,9 @@ from scipy import stats as sps
 
 from commq_mjx import agents
 from commq_mjx import metrics as M
-from commq_mjx.experiment import figures, merge, report, statistics
+from commq_mjx.experiment import figures, merge, pipeline, report, statistics
 from commq_mjx.experiment import plan as P
-from commq_mjx.experiment.arms import ARMS, CLAIMS, EXPERIMENTS, STEPS, arm_family, claim_pairs
+from commq_mjx.experiment.arms import ARMS, CLAIMS, EXPERIMENTS, STEPS, arm_family, claim_pairs, family_names
 from eval import compare
 from tests.conftest import ROOT
 
@@ -242,6 +242,35 @@ def test_paper_plan_covers_every_arm_once_in_priority_order_under_the_call_limit
     assert plan["est_total_s"] == pytest.approx(total[-1], abs=0.5)
 
 
+def test_the_plan_groups_the_papers_arms_into_programs_as_the_comparison_trains_them(tmp_path):
+    """At every setting of the paper's experiment, `plan.programs` groups the arms into programs
+    as `pipeline.fused_groups` groups the run configs the comparison makes of them (with the
+    options `docs/gpu_run.sh paper K` gives it: the experiment's seeds, worlds and episodes, each
+    family's budget); each learner's system, fair baseline system and baseline system are one
+    program of three; and the plan's items at the setting are whole programs of those groups,
+    each arm's item naming its program. The two loops are apart on purpose: this keeps them
+    alike."""
+    exp = EXPERIMENTS["paper"]
+    args, file_arms = compare._parse([
+        "--num-seeds", str(exp.num_seeds), "--num-worlds", str(exp.num_worlds), "--episodes", str(exp.episodes),
+        "--settings", *(P.setting_arg(*s) for s in exp.settings), "--arms", "paper", "--family-budgets",
+        "--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "report")])
+    plan = pipeline.make_plan(args, file_arms)
+    as_sets = lambda groups: {frozenset(g) for g in groups}
+    systems = {frozenset(names[2:]) for learns, names in family_names() if learns}
+    items = [i for i in P._items(exp) if i["kind"] == "arm"]
+    for s in exp.settings:
+        runs = plan.settings[P.tag(*s)]
+        assert set(runs) == set(ARMS)
+        fused = as_sets(pipeline.fused_groups(runs))
+        assert as_sets(P.programs(s, list(runs))) == fused
+        assert {g for g in fused if len(g) == 3} == systems and len(systems) >= 1
+        planned = {i["arm"]: set(i["program"].split(" ", 1)[1].split(" + ") if i["program"] else [i["arm"]])
+                   for i in items if i["setting"] == P.tag(*s)}  # each arm the plan trains: its program's arms
+        assert set(planned) == set().union(*(g for g in fused if g & set(planned)))  # whole programs
+        assert all(planned[arm] == g for g in fused for arm in g & set(planned)), s
+
+
 def test_plan_costs_every_learner_family_and_says_which_costs_are_measured():
     """The plan's cost table has a row per arm family it runs (the table's Q(lambda) apart from
     the table; PQN and IPPO), the committed device arms measured, the rest assumed and scaled by
@@ -326,7 +355,8 @@ def test_merge_warns_about_an_arm_in_several_reports_and_keeps_the_one_with_more
     assert found["n20-k3-lam0.3"]["table"]["success_rate"]["dqn-system"]["n"] == 5
     assert "was in several reports" in (tmp_path / "out" / "comparison.md").read_text()
     # one report named twice (a folder given to --merge and --done, or one holding the other) is one report
-    merge.merge_reports((str(tmp_path / "a"), str(tmp_path / "a") + "/", str(tmp_path / "a" / ".")), str(tmp_path / "again"))
+    merge.merge_reports((str(tmp_path / "a"), str(tmp_path / "a") + "/", str(tmp_path / "a" / ".")),
+                        str(tmp_path / "again"))
     assert "warning:" not in capsys.readouterr().err
     assert len(json.loads((tmp_path / "again" / "comparison.json").read_text())["runs"]["dqn-system"]) == 5
 
