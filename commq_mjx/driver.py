@@ -81,6 +81,14 @@ def learning_line(run: RunConfig, agent) -> str:
     return f"{how}; {every}"
 
 
+def lane_line(run: RunConfig) -> str:
+    """What a lane of a fused program runs as its own: state, lambda, formation blend, exchange."""
+    from commq_mjx.stages.world_spec import reward_weight
+    c = run.control
+    return (f"{run.learner.state} state, lambda {reward_weight(run.community, run.learner):g}, "
+            f"blend {c.formation_blend:g}, exchange {'on' if c.exchange else 'off'}")
+
+
 def train(run: RunConfig, out: str | None = None, *, resume: bool = False, overwrite: bool = False,
           progress: bool = True, tensorboard: bool = False, launched: float | None = None) -> list[dict]:
     """Runs (or resumes) a training run of `run.loop.num_seeds` seeds in one program; returns,
@@ -251,7 +259,10 @@ class _Trainer:
         self.variants = training.lane_variants(self.env, len(self.lanes), variants)
         names = ", ".join(a.run.learner.agent for a in arms)
         fused = f"{len(arms)} arms ({names}) x " if len(arms) > 1 else ""
-        print(f"{names}: {self.env.describe()}\n  {self.agent.describe}; {fused}{k} seed(s) x "
+        if len(arms) > 1:  # the program's env is the union: each arm's own state, lambda and control
+            names += " (" + "; ".join(f"{os.path.basename(os.path.normpath(a.run_dir))}: {lane_line(a.run)}"
+                                     for a in arms) + ")"
+        print(f"{names}: {self.env.describe(lanes=len(arms) > 1)}\n  {self.agent.describe}; {fused}{k} seed(s) x "
               f"{loop.num_worlds} worlds x {self.env.num_robots} robots on {jax.device_count()} device(s)\n"
               f"  {episode_line(run, self.env)}; gamma {run.learner.gamma:g}; {learning_line(run, self.agent)}",
               file=sys.stderr)

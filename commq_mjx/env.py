@@ -129,14 +129,16 @@ class CommqNavEnv(Env):
     def dt(self) -> float:
         return self.scenario.decision_dt
 
-    def describe(self) -> str:
-        """One line: the state the learners see, and how pairs are found."""
+    def describe(self, lanes: bool = False) -> str:
+        """One line: the state the learners see, and how pairs are found. `lanes`: a fused
+        program's env, whose state kind and lambda are each lane's own (left out here)."""
         sizes = " x ".join(map(str, features.digit_sizes(self.discretizer, self.control.safety_filter)))
         pairs, why = self.scenario.neighbor_choice()
         auto = f" ({why})" if self.scenario.neighbors == "auto" else ""
-        return (f"{self.state_kind} state: {self.num_states} tabular states ({sizes}) or "
-                f"{self.observation_size} features; {self.num_actions} actions; lambda {self.lam:g}; "
-                f"pairs: {pairs}{auto}")
+        state = "" if lanes else f"{self.state_kind} state: "
+        lam = "" if lanes else f"lambda {self.lam:g}; "
+        return (f"{state}{self.num_states} tabular states ({sizes}) or {self.observation_size} features; "
+                f"{self.num_actions} actions; {lam}pairs: {pairs}{auto}")
 
     @staticmethod
     def world(state: State) -> World:

@@ -109,14 +109,15 @@ def test_arms_whose_grids_would_differ_do_not_fuse_and_the_error_names_the_field
     assert {k for k, _, _ in differing(identity(system), bare)} == set(driver.FUSED_FIELDS)  # in each of them
 
 
-def test_a_fused_programs_lanes_and_control_do_not_depend_on_the_order_of_its_arms(monkeypatch, tmp_path):
+def test_a_fused_programs_lanes_and_control_do_not_depend_on_the_order_of_its_arms(monkeypatch, tmp_path, capsys):
     """A learner's system, fair baseline system and baseline system as one program
     (`driver._Trainer.prepare`, its carry's initialisation left out), their arms in three
     orders: each arm's lanes get the arm's own variant (that of its env alone) and its seeds'
     keys, and the program's env has the same control (blend the largest, exchange where any
     arm's) and grid whichever arm comes first. The program's config (`program_run`) is the first
     arm's: it differs between orders in learner.state alone, which the lanes do not read (the
-    env's step reads each lane's `Variant`)."""
+    env's step reads each lane's `Variant`), and the start line names each arm's own state,
+    lambda, blend and exchange, never the first arm's as the program's."""
     kw = {"loop.num_seeds": 2, "loop.num_worlds": 2, "scenario.neighbors": "grid"}
     runs = {"system": tiny_run("community", **COMMUNITY_SYSTEM, **kw),
             "fair-baseline-system": tiny_run("baseline", **COMMUNITY_SYSTEM, **kw),
@@ -132,6 +133,11 @@ def test_a_fused_programs_lanes_and_control_do_not_depend_on_the_order_of_its_ar
         arms = [driver._Arm(runs[n], str(tmp_path / n), False) for n in order]
         trainer = driver._Trainer(arms, None, started=0.0, launched=0.0)
         trainer.prepare()
+        line = capsys.readouterr().err.splitlines()[0]
+        assert "state:" not in line and "; lambda" not in line, line
+        assert ("fair-baseline-system: independent state, lambda 0, blend 0.1, exchange on" in line
+                and "system: community state, lambda 0.4, blend 0.1, exchange on" in line
+                and "baseline-system: independent state, lambda 0, blend 0, exchange off" in line), line
         for n, arm in zip(order, arms):
             assert len(arm.lanes) == 2
             for k, lane in enumerate(arm.lanes):
