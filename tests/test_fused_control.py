@@ -31,12 +31,15 @@ def test_a_baseline_system_fused_with_its_system_is_each_arm_alone(tmp_path):
     on this project's CPU, to float rounding here (as tests/test_fused.py: the fused program is
     another XLA program, fused differently on some CPUs). Forced to fuse with the formation
     term's weight in the program, the baseline lane's table differed from its run alone in 170 of
-    72 960 entries by up to 0.01, far above that rounding."""
+    72 960 entries by up to 0.01, far above that rounding. The fused program runs in two parts
+    (stopped at step 10, resumed to 20), so resuming a control-fused program is checked too."""
     runs = [tiny_run("community", **COMMUNITY_SYSTEM, **KW), tiny_run("baseline", **BASELINE_SYSTEM, **KW)]
     assert driver.fusable(*runs)
     names = ("system", "baseline-system")
     fused = [tmp_path / "fused" / n for n in names]
-    driver.train_arms(runs, [str(d) for d in fused], progress=False)
+    # the fused program stops half way and resumes: its lanes' variants come back with the run
+    driver.train_arms([r.replace(**{"loop.steps": 10}) for r in runs], [str(d) for d in fused], progress=False)
+    driver.train_arms(runs, [str(d) for d in fused], resume=True, progress=False)
     alone = [tmp_path / "alone" / n for n in names]
     for run, d in zip(runs, alone):
         driver.train(run, str(d), progress=False)
