@@ -112,6 +112,18 @@ def train_tiny(out, agent: str = "community", **overrides):
     return run, train(run, str(out), progress=False)
 
 
+@pytest.fixture(scope="session")
+def tiny100(tmp_path_factory):
+    """The tiny run trained for 100 steps (tiny_run(**TINY100)), once per session: tests only read
+    it, or copy it (shutil.copytree) into a run directory of their own before resuming it."""
+    d = tmp_path_factory.mktemp("tiny100") / "run"
+    train_tiny(d, **TINY100)
+    return str(d)
+
+
+TINY100 = {"loop.steps": 100}
+
+
 def rows(run_dir, seed=None):
     r = read_metrics(os.path.join(str(run_dir), "metrics.jsonl"))
     return [x for x in r if seed is None or x["seed"] == seed]

@@ -20,7 +20,7 @@ from commq_mjx.experiment.statistics import p_floor, permutation_p, summarize
 from commq_mjx.metrics import convergence
 from eval import compare as cmp
 from eval import evaluate as ev
-from tests.conftest import ROOT, snapshot, train_tiny
+from tests.conftest import ROOT, snapshot
 
 KEY = jax.random.PRNGKey(0)
 
@@ -60,10 +60,9 @@ def test_episode_summaries_by_hand():
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    run = tmp_path_factory.mktemp("evalrun") / "run"
-    train_tiny(run, **{"loop.steps": 100})
-    return str(run)
+def trained(tiny100):
+    """The session's 100-step tiny run (conftest.tiny100): the tests below only read it."""
+    return tiny100
 
 
 def test_evaluate_in_fresh_process_writes_metrics_and_figures(trained, tmp_path):

@@ -21,7 +21,7 @@ from commq_mjx.checkpoint import CheckpointError, RunCheckpoints
 from commq_mjx.config import RESUMABLE, RunConfig, identity, load_file, resolve
 from commq_mjx.runs import RunError
 from eval import evaluate as ev
-from tests.conftest import ROOT, restore_final, returns, rows, snapshot, tiny_run, train_tiny, with_xla_flags
+from tests.conftest import ROOT, TINY100, restore_final, returns, rows, snapshot, tiny_run, train_tiny, with_xla_flags
 from train import train as train_cli
 
 LEARNING_MARGIN = {"baseline": 5.0, "community": 5.0}  # observed: 14 and 15
@@ -43,9 +43,11 @@ def test_short_training_improves_over_first_chunk(tmp_path, monkeypatch):
     assert last > broken[1] + LEARNING_MARGIN["community"]
 
 
-def test_resume_equals_uninterrupted(tmp_path):
+def test_resume_equals_uninterrupted(tmp_path, tiny100):
+    """A 100-step run (the session's, copied) resumed to 200 steps is the 200-step run."""
     full, _ = train_tiny(tmp_path / "full")
-    part, _ = train_tiny(tmp_path / "part", **{"loop.steps": 100})
+    shutil.copytree(tiny100, str(tmp_path / "part"))
+    part = tiny_run(**TINY100)
     driver.train(part.replace(**{"loop.steps": 200}), str(tmp_path / "part"), resume=True, progress=False)
     a, ma = restore_final(full, tmp_path / "full")
     b, mb = restore_final(full, tmp_path / "part")
@@ -135,14 +137,14 @@ def test_seed_k_of_a_multi_seed_program_is_the_run_of_seed_k_alone(tmp_path, age
                 assert v == other[k], k
 
 
-def test_save_restore_round_trip_and_contents(tmp_path):
-    run, _ = train_tiny(tmp_path / "run", **{"loop.steps": 100})
-    state, meta = restore_final(run, tmp_path / "run")
+def test_save_restore_round_trip_and_contents(tmp_path, tiny100):
+    run = tiny_run(**TINY100)  # the session's 100-step run, only read here
+    state, meta = restore_final(run, tiny100)
     assert meta["run"]["scenario"]["num_robots"] == 4 and meta["agent"] == "community" and meta["format"] == 2
     assert meta["code_version"].startswith("commq_mjx")
     assert {"agent", "env", "key", "env_steps"} <= set(state)
     assert int(state["env_steps"]) == 100 and int(state["agent"].step[0]) == 100
-    assert (tmp_path / "run" / "run.yaml").read_text().startswith("scenario:")
+    assert open(os.path.join(tiny100, "run.yaml")).read().startswith("scenario:")
     # round trip of a live carry is exact
     env, agent = training.build(run)
     carry = training.init_carry(env, agent, run.loop.num_worlds, training.seed_keys(3, 1))
