@@ -9,10 +9,18 @@ from commq_mjx import distill, evaluation, training
 from tests.conftest import tiny_run
 
 
-def test_a_table_policy_distils_back_to_itself_and_its_table_plays_the_same():
+def test_a_table_policy_distils_back_to_itself_and_its_table_plays_the_same(monkeypatch):
     """Distilling a policy that acts on the table state alone loses nothing: every visited state's
     decisions are unanimous, the table is that policy's greedy table there, and as a fixed policy
-    it plays the same episodes (the same success and formation error)."""
+    it plays the same episodes (the same success and formation error). The visited states are
+    those of the counts distill itself made (kept as it made them, not traced and run again)."""
+    made = []
+
+    def kept(*a, _make=distill.make_counts):
+        counts = _make(*a)
+        return lambda *b: made.append(counts(*b)) or made[-1]
+
+    monkeypatch.setattr(distill, "make_counts", kept)
     run = tiny_run("community", **{"loop.num_seeds": 2})
     env, agent = training.build(run)
     keys = jnp.stack([jax.random.PRNGKey(k) for k in range(2)])
@@ -20,7 +28,7 @@ def test_a_table_policy_distils_back_to_itself_and_its_table_plays_the_same():
     q = jax.random.normal(jax.random.PRNGKey(7), states.q.shape)
     states = states.replace(q=q)
     d = distill.distill(env, agent, states, 3, jax.random.PRNGKey(1), community=True)
-    out = distill.make_counts(env, agent, 3)(states, jax.random.PRNGKey(1))
+    (out,) = made
     visited = out["counts"].sum(-1) > 0
     greedy = np.asarray(jnp.argmax(q[:, 0], -1))
     assert visited.sum() > 10 and (d.table[visited] == greedy[visited]).all()
