@@ -124,6 +124,15 @@ def tiny100(tmp_path_factory):
 TINY100 = {"loop.steps": 100}
 
 
+@pytest.fixture(scope="session")
+def four_world_run(tmp_path_factory):
+    """The tiny run on 4 worlds for 50 steps (one checkpoint), once per session, for the tests
+    of test_bad_input and test_commands that only read a run (or copy it first)."""
+    d = tmp_path_factory.mktemp("four_worlds") / "run"
+    train_tiny(d, **{"loop.steps": 50, "loop.checkpoint_every": 50, "loop.num_worlds": 4})
+    return str(d)
+
+
 def rows(run_dir, seed=None):
     r = read_metrics(os.path.join(str(run_dir), "metrics.jsonl"))
     return [x for x in r if seed is None or x["seed"] == seed]

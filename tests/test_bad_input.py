@@ -57,10 +57,10 @@ TRAIN_BASE = ["--agent", "community", "--formation-blend", "0", "--safety-filter
 
 
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory):
-    d = tmp_path_factory.mktemp("bad") / "run"
-    train_tiny(d, **{"loop.steps": 50, "loop.checkpoint_every": 50, "loop.eval_every": 0, "loop.num_worlds": 4})
-    return str(d)
+def run_dir(four_world_run):
+    """The session's 4-world, 50-step tiny run (conftest.four_world_run; loop.eval_every is the
+    tiny run's 0): tests read it, or copy it before writing."""
+    return four_world_run
 
 
 def _one_line_error(main, argv, capsys, word=None):

@@ -10,7 +10,6 @@ import pytest
 from commq_mjx import launch
 from commq_mjx.run_evaluation import EvalArgs, evaluate
 from eval import evaluate as ev
-from tests.conftest import train_tiny
 from train import train as train_cli
 
 TINY_FLAGS = ["--formation-blend", "0", "--safety-filter", "False", "--scenario", "formation",
@@ -38,10 +37,9 @@ def _option(text: str, flag: str) -> str:
 
 
 @pytest.fixture(scope="module")
-def four_robot_run(tmp_path_factory):
-    d = tmp_path_factory.mktemp("help") / "run"
-    train_tiny(d, **{"loop.steps": 50, "loop.checkpoint_every": 50, "loop.num_worlds": 4})
-    return str(d)
+def four_robot_run(four_world_run):
+    """The session's 4-world, 50-step tiny run (conftest.four_world_run), only read here."""
+    return four_world_run
 
 
 @pytest.mark.xdist_group("four_robot_run")  # one worker trains the module's run
