@@ -271,11 +271,21 @@ BAD_OPTIONS = (["--num-worlds", "0"], ["--steps", "130"], ["--num-robots", "1"],
                ["--num-seeds", "0"], ["--eval-every", "30"])
 
 
-def test_overwrite_with_any_invalid_option_touches_nothing(tmp_path, capsys):
+@pytest.fixture(scope="module")
+def cli_run(tmp_path_factory):
+    """The run of _tiny_flags, trained once by the command for the two tests below: each copies
+    it into its own tmp_path (file times kept) before using it."""
+    d = tmp_path_factory.mktemp("cli") / "run"
+    assert train_cli.main(_tiny_flags(d)) == 0
+    return str(d)
+
+
+@pytest.mark.xdist_group("cli_run")  # one worker trains the shared run once
+def test_overwrite_with_any_invalid_option_touches_nothing(tmp_path, capsys, cli_run):
     """Every check runs before the run directory is touched: --overwrite with a bad option
     leaves the existing run exactly as it was."""
     out = tmp_path / "run"
-    assert train_cli.main(_tiny_flags(out)) == 0
+    shutil.copytree(cli_run, str(out))  # the command's run of _tiny_flags(out)
     before = snapshot(out)
     for bad in BAD_OPTIONS:
         capsys.readouterr()
@@ -306,9 +316,10 @@ def test_config_file_and_flags_give_the_same_run(tmp_path, capsys):
     assert "nonsense" in capsys.readouterr().err
 
 
-def test_resume_reads_the_options_from_the_run(tmp_path):
+@pytest.mark.xdist_group("cli_run")  # one worker trains the shared run once
+def test_resume_reads_the_options_from_the_run(tmp_path, cli_run):
     out = tmp_path / "run"
-    assert train_cli.main(_tiny_flags(out)) == 0
+    shutil.copytree(cli_run, str(out))  # the command's run of _tiny_flags(out)
     assert train_cli.main(["--out", str(out), "--resume", "--steps", "150", "--no-progress", "--no-tensorboard"]) == 0
     assert [r["train/env_steps"] for r in rows(out)] == [50, 100, 150]
     assert train_cli.main(["--out", str(out), "--resume", "--steps", "200", "--num-robots", "6"]) == 2
