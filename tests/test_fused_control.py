@@ -159,3 +159,24 @@ def test_a_fused_programs_lanes_and_control_do_not_depend_on_the_order_of_its_ar
     assert all(c == ctl and n == nb for c, n, _ in others)
     # what does depend on the order: the program's config is the first arm's, learner.state and all
     assert set().union(*({k for k, _, _ in differing(identity(first), p)} for _, _, p in others)) == {"learner.state"}
+
+
+def test_a_fused_program_stops_flat_only_when_every_arms_lanes_have_flattened(tmp_path):
+    """`loop.stop flat` over a fused program's lanes (`driver._Trainer._flat`): an arm whose lanes
+    have flattened trains on while another arm's lane still moves (the documented exception to
+    'a fused arm is its arm alone'); once the last lane flattens the program stops. Before the
+    end of exploration nothing stops."""
+    kw = {"loop.num_seeds": 2, "loop.stop": "flat", "loop.flat_evals": 3, "loop.flat_tol": 0.05, "loop.eval_every": 50,
+          "learner.eps_decay_steps": 100}
+    runs = [tiny_run("community", **COMMUNITY_SYSTEM, **kw), tiny_run("baseline", **BASELINE_SYSTEM, **kw)]
+    arms = [driver._Arm(r, str(tmp_path / n), False) for r, n in zip(runs, ("system", "baseline-system"))]
+    trainer = driver._Trainer(arms, None, started=0.0, launched=0.0)
+    assert len(trainer.lanes) == 4
+    flat, rising = [0.5, 0.9, 0.91, 0.9, 0.92], [0.2, 0.4, 0.6, 0.8, 0.9]
+    trainer.steps = 500
+    trainer.greedy = [list(enumerate(c)) for c in (flat, flat, flat, rising)]  # system flat, baseline seed 1 not
+    assert not trainer._flat()
+    trainer.greedy[3] = list(enumerate(flat))
+    assert trainer._flat()
+    trainer.steps = 99  # still exploring
+    assert not trainer._flat()
