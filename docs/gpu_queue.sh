@@ -9,12 +9,16 @@ set -uo pipefail
 queue=${1:-}
 [ -f "$queue" ] || { echo "error: QUEUE='$queue' is invalid: allowed a file of lines 'EST NAME COMMAND...'" >&2; exit 2; }
 [[ "${LIMIT:=560}" =~ ^[1-9][0-9]*$ ]] || { echo "error: LIMIT='$LIMIT' is invalid: allowed whole seconds >= 1" >&2; exit 2; }
-t0=$(date +%s)
-done_file=runs/gpu/queue.done; mkdir -p runs/gpu; touch "$done_file"
+# every line is checked before anything runs or is written
 while read -r est name rest; do
   [[ -z "$est" || "$est" == \#* ]] && continue
   [[ "$est" =~ ^[0-9]+$ && "$name" =~ ^[A-Za-z0-9_-]+$ && -n "$rest" ]] \
     || { echo "error: queue line '$est $name $rest' is invalid: allowed 'EST NAME COMMAND...' (EST whole seconds, NAME letters, digits, '-', '_')" >&2; exit 2; }
+done < "$queue"
+t0=$(date +%s)
+done_file=runs/gpu/queue.done; mkdir -p runs/gpu; touch "$done_file"
+while read -r est name rest; do
+  [[ -z "$est" || "$est" == \#* ]] && continue
   grep -qx "$name" "$done_file" && continue
   left=$(( LIMIT - ($(date +%s) - t0) ))
   if [ "$left" -lt "$est" ]; then echo "skip $name (est $est s, left $left s)"; continue; fi

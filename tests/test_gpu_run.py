@@ -141,8 +141,9 @@ def test_gpu_queue_runs_what_fits_skips_the_rest_and_resumes(tmp_path):
     again = subprocess.run(["bash", queue, "q"], cwd=tmp_path, env={**env, "LIMIT": "1000"}, capture_output=True,
                            text=True)
     assert again.returncode == 0 and (tmp_path / "log").read_text().split()[3:] == ["ran-big", "ran-b"]
-    (tmp_path / "bad").write_text("x a echo\n")
+    (tmp_path / "bad").write_text("5 first echo ran-first >> log\nx a echo\n")
     bad = subprocess.run(["bash", queue, "bad"], cwd=tmp_path, env=env, capture_output=True, text=True)
     assert bad.returncode == 2 and "queue line 'x a echo' is invalid" in bad.stderr
+    assert "ran-first" not in (tmp_path / "log").read_text()  # a bad line anywhere: nothing runs
     nope = subprocess.run(["bash", queue, "nope"], cwd=tmp_path, env=env, capture_output=True, text=True)
     assert nope.returncode == 2
