@@ -17,12 +17,22 @@ esac
 # other's runs nor write over each other's archive
 [[ -z "${GROUP:-}" || "${GROUP}" =~ ^[A-Za-z0-9_-]+$ ]] || { echo "error: GROUP='${GROUP}' is invalid: allowed letters, digits, '-' and '_'" >&2; exit 2; }
 # WHL: the folder of dependency wheels (default .whl; a snapshot of the tree under .gpu/ passes
-# ../../.whl). A machine that installed the same wheels before skips the install.
+# ../../.whl), or of site.tar.xz, the same wheels unpacked and packed by docs/gpu_pack.sh (a third
+# of the size, for a device that takes a limited tree). A machine that installed the same wheels
+# before skips the install.
 WHL=${WHL:-.whl}
-stamp=$(ls "$WHL"/*.whl 2>/dev/null | xargs -n1 basename | sort | md5sum | cut -d' ' -f1)
-if [ "$(cat "$HOME/site/.wheels" 2>/dev/null)" != "$stamp" ]; then
-  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$HOME/site" "$WHL"/*.whl \
-    && echo "$stamp" > "$HOME/site/.wheels" || exit 1
+if [ -f "$WHL/site.tar.xz" ]; then
+  stamp=$(md5sum < "$WHL/site.tar.xz" | cut -d' ' -f1)
+  if [ "$(cat "$HOME/site/.wheels" 2>/dev/null)" != "$stamp" ]; then
+    rm -rf "$HOME/site" && mkdir -p "$HOME/site" && tar -C "$HOME/site" -xJf "$WHL/site.tar.xz" \
+      && echo "$stamp" > "$HOME/site/.wheels" || exit 1
+  fi
+else
+  stamp=$(ls "$WHL"/*.whl 2>/dev/null | xargs -n1 basename | sort | md5sum | cut -d' ' -f1)
+  if [ "$(cat "$HOME/site/.wheels" 2>/dev/null)" != "$stamp" ]; then
+    python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade --target "$HOME/site" "$WHL"/*.whl \
+      && echo "$stamp" > "$HOME/site/.wheels" || exit 1
+  fi
 fi
 export PYTHONPATH=$PWD:$HOME/site
 export PYTHONUNBUFFERED=1
