@@ -163,8 +163,10 @@ def test_plan_model_by_hand(tmp_path):
 
 def test_plan_prices_a_fused_pair_from_its_measured_program(tmp_path):
     """A report of two programs of one process, each a system and its fair baseline sharing one
-    timed curve: the program's fixed, per-step and tail seconds; a program that none follows
-    takes the others' tail; each arm of a pair is priced at half its program."""
+    timed curve: the program's fixed, per-step and tail seconds; the last program's tail runs to
+    the end of the process's clock (`wall_s`), and in a merged report (no `wall_s`) it takes the
+    others' tail; each arm of a pair is priced at half its program, and a family measured only in
+    programs prices an arm alone as a program of one."""
     arms = ["pqn-system", "pqn-fair-baseline-system", "dqn-system", "dqn-fair-baseline-system"]
     # pqn's program starts 10 s after launch (points 30 and 130 s into it), dqn's at 180 s
     curve = lambda start, t: [{"env_steps": [0, 1000], "time/wall_s": t, "time/since_launch_s": [start + x for x in t]}]
@@ -179,7 +181,15 @@ def test_plan_prices_a_fused_pair_from_its_measured_program(tmp_path):
     got = {m["learner"]: m for m in P.program_measurements(str(path))}
     assert sorted(got["pqn"]["arms"]) == sorted(arms[:2])
     assert got["pqn"]["fixed"] == 30.0 and got["pqn"]["per_step"] == pytest.approx(100.0 / (1000 * 4 * 2 * 1 * 2))
-    assert got["pqn"]["tail"] == pytest.approx((170.0 - 130.0) / 2) and got["dqn"]["tail"] is None
+    assert got["pqn"]["tail"] == pytest.approx((170.0 - 130.0) / 2)
+    assert got["dqn"]["tail"] == pytest.approx((400.0 - 180.0 - 60.0) / 2)  # to the process's end
+    alone = P.arm_costs_from_programs(P.measured_program_costs([str(tmp_path / "m")]), {})
+    assert alone["dqn"].fixed == pytest.approx(20.0 + 80.0) and alone["dqn"].per_step == got["dqn"]["per_step"]
+    assert "program of one" in alone["dqn"].source
+    assert set(P.arm_costs_from_programs(P.measured_program_costs([str(tmp_path / "m")]), {"dqn": None})) == {"pqn"}
+    del rec["wall_s"]  # as a merged report: the last program takes the others' tail
+    path.write_text(json.dumps(rec))
+    assert {m["learner"]: m for m in P.program_measurements(str(path))}["dqn"]["tail"] is None
     costs = P.measured_program_costs([str(tmp_path / "m")])
     assert costs["dqn"].tail == pytest.approx(20.0) and "fused program" in costs["dqn"].source
     exp = EXPERIMENTS["paper"]
@@ -273,12 +283,14 @@ def test_the_plan_groups_the_papers_arms_into_programs_as_the_comparison_trains_
 
 def test_plan_costs_every_learner_family_and_says_which_costs_are_measured():
     """The plan's cost table has a row per arm family it runs (the table's Q(lambda) apart from
-    the table; PQN and IPPO), the committed device arms measured, the rest assumed and scaled by
-    the update passes the learners declare."""
+    the table; PQN and IPPO), the committed device arms measured (the tables from their fused
+    programs: none of their arms ran alone), the rest assumed and scaled by the update passes
+    the learners declare."""
     h200 = (os.path.join(ROOT, "docs", "results", "gpu-h200-n40-k5-lam0.6", "arms"),)
     measured = _plan()["costs"]  # the committed reports of both devices
     assert {f for f, c in measured.items() if c["source"].startswith("measured")} == {
-        "controller", "dqn", "qlambda", "pqn", "ippo"}
+        "controller", "tabular", "dqn", "qlambda", "pqn", "ippo"}
+    assert "program of one" in measured["tabular"]["source"]
     plan = _plan(measured=h200)  # the H200's alone: the rest assumed, as scaled below
     costs = plan["costs"]
     assert set(costs) == {"controller", "tabular", "qlambda", "dqn", "pqn", "ippo"}

@@ -17,7 +17,10 @@ from commq_mjx.runs import CURVE_FILE, read_metrics
 # the checkout: its committed measurements and benchmarks
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 # Where the committed measurements of whole arms on a device live.
+# `reports`: one process's reports as `docs/gpu_run.sh` wrote them (each merged report beside them
+# holds the same arms, so `merged` is not read).
 MEASURED = tuple(sorted(glob.glob(os.path.join(ROOT, "docs", "results", "gpu-*", "arms"))
+                        + glob.glob(os.path.join(ROOT, "docs", "results", "gpu-*", "reports"))
                         + glob.glob(os.path.join(ROOT, "docs", "results", "gpu-*", "n*-k*-lam*"))))
 # Not measured yet (walls.jsonl records every call): installing the dependencies on a fresh
 # machine (gpu_run.sh skips it on one that has them), and a call's own start.
@@ -94,7 +97,8 @@ def program_measurements(path: str) -> list[dict]:
     """(family, arms, fixed, per_step, tail) of every program of two or more arms in a report
     (its arms share one program start). A program's tail runs to the first program that starts
     after its last curve point (a merged report holds programs of several processes, whose
-    clocks overlap); a program that none follows gives no tail (None)."""
+    clocks overlap); one that none follows runs to the end of its process's clock, the report's
+    `wall_s` (which a merged report has not: then no tail, None)."""
     with open(path) as f:
         rec = json.load(f)
     programs: dict[tuple, list[str]] = {}
@@ -114,7 +118,7 @@ def program_measurements(path: str) -> list[dict]:
         steps = ((rec.get("stops") or {}).get(arms[0]) or {}).get("at_step") or (rec.get("steps") or {}).get(
             arms[0], loop.get("steps"))
         size = steps * scen["num_robots"] * loop["num_worlds"] * loop["num_seeds"] * len(arms)
-        nxt = next((u for u in order if u >= t0 + t[-1]), None)
+        nxt = next((u for u in order if u >= t0 + t[-1]), rec.get("wall_s"))
         end = None if nxt is None else nxt - t0
         out.append({"learner": arm_family(arms[0]), "arms": arms, "fixed": t[0], "per_step": (t[-1] - t[0]) / size,
                     "tail": None if end is None else (end - t[-1]) / len(arms), "path": os.path.relpath(path, ROOT),
@@ -141,6 +145,14 @@ def measured_program_costs(folders=MEASURED) -> dict[str, Cost]:
                           f"measured: {len(mine)} fused program(s) on {', '.join(devices) or 'an unnamed device'} "
                           f"({'; '.join(' + '.join(r['arms']) for r in mine)})")
     return costs
+
+
+def arm_costs_from_programs(programs: dict[str, Cost], arms: dict[str, Cost]) -> dict[str, Cost]:
+    """Per family measured only in fused programs (none of its arms alone), the cost of one arm
+    alone as a program of one: the program's start and one arm's tail as fixed seconds (an arm's
+    `fixed` holds everything but its training), its per-step seconds."""
+    return {f: Cost(p.fixed + p.tail, p.per_step, p.tail, f"{p.source}; an arm alone priced as a program of one")
+            for f, p in programs.items() if f not in arms}
 
 
 def measured_costs(folders=MEASURED) -> dict[str, Cost]:

@@ -65,6 +65,7 @@ from commq_mjx.experiment.costs import (  # noqa: F401  (plan.*: the model the p
     ROOT,
     UPDATE_PASSES,
     Cost,
+    arm_costs_from_programs,
     cost_of,
     measured_costs,
     measured_program_costs,
@@ -196,10 +197,12 @@ def make_plan(name: str, limit_s: float, budget_s: float, measured=MEASURED, don
     measured_only = measured_costs(measured)
     share = update_share()
     items = _items(exp)
+    programs = measured_program_costs(measured)
+    measured_only.update(arm_costs_from_programs(programs, measured_only))
     # every family the plan runs, measured or assumed
     costs = {f: cost_of(f, measured_only, share)
              for f in dict.fromkeys(i.get("family") or i["learner"] for i in items)}
-    programs = measured_program_costs(measured) if fused else {}
+    programs = programs if fused else {}
     index = index_reports(done)
     loop = {"num_seeds": exp.num_seeds, "num_worlds": exp.num_worlds, "episodes": exp.episodes}
     calls, current, already = [], [], []
