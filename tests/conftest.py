@@ -141,9 +141,12 @@ def rows(run_dir, seed=None):
 def restore_final(run, run_dir):
     """(packed state, meta) of a run directory's latest checkpoint."""
     env, agent = training.build(run)
-    carry = training.init_carry(env, agent, run.loop.num_worlds, training.seed_keys(0, run.loop.num_seeds))
+    # the packed state's shapes alone: tracing the reset is enough, nothing compiles or runs
+    # (building the carry itself cost 2 s a call, most of a test that restores six runs)
+    target = jax.eval_shape(lambda k: training.pack(env, training.init_carry(env, agent, run.loop.num_worlds, k)),
+                            training.seed_keys(0, run.loop.num_seeds))
     with RunCheckpoints(str(run_dir), create=False) as ck:
-        return ck.restore(training.to_host(training.pack(env, carry)))
+        return ck.restore(target)
 
 
 def snapshot(d):
