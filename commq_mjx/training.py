@@ -240,8 +240,23 @@ def init_carry(env: CommqNavEnv, agent: Agent, num_worlds: int, keys: jax.Array,
     env_keys = jax.vmap(lambda k: jax.random.split(k, num_worlds))(k_env)
     per_world = jax.tree.map(lambda x: jnp.repeat(x[:, None], num_worlds, 1), lane_variants(env, s, variants))
     es = jax.jit(jax.vmap(jax.vmap(env.reset)))(env_keys, per_world)
-    return Carry(agent=jax.jit(jax.vmap(agent.init))(k_agent), env=es, key=k_loop, ep_return=jnp.zeros((s, num_worlds)),
+    return Carry(agent=init_agents(agent, k_agent), env=es, key=k_loop, ep_return=jnp.zeros((s, num_worlds)),
                  ep_len=jnp.zeros((s, num_worlds), jnp.int32), env_steps=jnp.zeros((), jnp.int32))
+
+
+def init_agents(agent: Agent, keys: jax.Array):
+    """Each lane's agent state from its key (`agent_init_program`)."""
+    return agent_init_program(agent)(keys)
+
+
+def agent_init_program(agent: Agent) -> Callable:
+    """The jitted start of S lanes' agents from their keys (S, 2), one lane after another
+    (`lax.map`), not vmapped: a vmapped orthogonal initialisation (IPPO's) is a batched QR,
+    which jaxlib's LAPACK kernels on the CPU split over XLA's intra-op pool and wait on there;
+    two at once hold both threads of a 2-core machine and the run sleeps at 0 % CPU forever (as
+    `_mjx.cpu_linear_algebra_without_lapack` says of Cholesky): `eval.compare --quick`'s fused
+    IPPO pair (4 lanes) hung so, before its first chunk, in 2 of 6 runs on a 2-core CPU."""
+    return jax.jit(lambda k: jax.lax.map(agent.init, k))
 
 
 def pack(env: CommqNavEnv, carry: Carry) -> dict:

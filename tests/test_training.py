@@ -484,3 +484,19 @@ def test_two_processes_learn_what_one_process_with_four_devices_learns(tmp_path)
     for x, y in zip(c2, c1):  # the greedy evaluations ran across both processes, to the same result
         for k in ("eval/success_rate", "eval/robot_arrival_rate", "eval/formation_error", "eval/individual_return"):
             assert x[k] == pytest.approx(y[k], rel=1e-4, abs=1e-5), k
+
+
+def test_lanes_initialise_one_after_another_with_no_batched_lapack_kernel():
+    """The agents of S lanes start from `training.init_agents`: IPPO's orthogonal initialisation
+    is a QR, and a vmapped one is a batched LAPACK kernel on the CPU, which can hang a 2-core
+    machine's pool (the function's docstring). Every LAPACK call of the program is on one
+    matrix, and each lane's state is the vmapped one's to the bit."""
+    _, agent = training.build(tiny_run("ippo"))
+    keys = training.seed_keys(0, 4)
+    first_operand = r"custom_call @lapack_\w+\([^)]*\)[^\n]*: \(tensor<([0-9x]+)xf32>"
+    shapes = re.findall(first_operand, training.agent_init_program(agent).lower(keys).as_text())
+    assert shapes and all(s.count("x") == 1 for s in shapes), shapes  # QRs of single (rows x cols) matrices
+    vmapped = re.findall(first_operand, jax.jit(jax.vmap(agent.init)).lower(keys).as_text())
+    assert vmapped and all(s.startswith("4x") for s in vmapped)  # what it avoids: the 4 lanes' batch
+    for x, y in zip(jax.tree.leaves(training.init_agents(agent, keys)), jax.tree.leaves(jax.vmap(agent.init)(keys))):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
