@@ -24,7 +24,7 @@ WHL=${WHL:-.whl}
 if [ -f "$WHL/site.tar.xz" ]; then
   stamp=$(md5sum < "$WHL/site.tar.xz" | cut -d' ' -f1)
   if [ "$(cat "$HOME/site/.wheels" 2>/dev/null)" != "$stamp" ]; then
-    rm -rf "$HOME/site" && mkdir -p "$HOME/site" && tar -C "$HOME/site" -xJf "$WHL/site.tar.xz" \
+    mkdir -p "$HOME/site" && tar -C "$HOME/site" -xJf "$WHL/site.tar.xz" \
       && echo "$stamp" > "$HOME/site/.wheels" || exit 1
   fi
 else
