@@ -240,13 +240,8 @@ def init_carry(env: CommqNavEnv, agent: Agent, num_worlds: int, keys: jax.Array,
     env_keys = jax.vmap(lambda k: jax.random.split(k, num_worlds))(k_env)
     per_world = jax.tree.map(lambda x: jnp.repeat(x[:, None], num_worlds, 1), lane_variants(env, s, variants))
     es = jax.jit(jax.vmap(jax.vmap(env.reset)))(env_keys, per_world)
-    return Carry(agent=init_agents(agent, k_agent), env=es, key=k_loop, ep_return=jnp.zeros((s, num_worlds)),
+    return Carry(agent=agent_init_program(agent)(k_agent), env=es, key=k_loop, ep_return=jnp.zeros((s, num_worlds)),
                  ep_len=jnp.zeros((s, num_worlds), jnp.int32), env_steps=jnp.zeros((), jnp.int32))
-
-
-def init_agents(agent: Agent, keys: jax.Array):
-    """Each lane's agent state from its key (`agent_init_program`)."""
-    return agent_init_program(agent)(keys)
 
 
 def agent_init_program(agent: Agent) -> Callable:

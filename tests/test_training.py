@@ -487,7 +487,7 @@ def test_two_processes_learn_what_one_process_with_four_devices_learns(tmp_path)
 
 
 def test_lanes_initialise_one_after_another_with_no_batched_lapack_kernel():
-    """The agents of S lanes start from `training.init_agents`: IPPO's orthogonal initialisation
+    """The agents of S lanes start from `training.agent_init_program`: IPPO's orthogonal initialisation
     is a QR, and a vmapped one is a batched LAPACK kernel on the CPU, which can hang a 2-core
     machine's pool (the function's docstring). Every LAPACK call of the program is on one
     matrix, and each lane's state is the vmapped one's to the bit."""
@@ -498,5 +498,6 @@ def test_lanes_initialise_one_after_another_with_no_batched_lapack_kernel():
     assert shapes and all(s.count("x") == 1 for s in shapes), shapes  # QRs of single (rows x cols) matrices
     vmapped = re.findall(first_operand, jax.jit(jax.vmap(agent.init)).lower(keys).as_text())
     assert vmapped and all(s.startswith("4x") for s in vmapped)  # what it avoids: the 4 lanes' batch
-    for x, y in zip(jax.tree.leaves(training.init_agents(agent, keys)), jax.tree.leaves(jax.vmap(agent.init)(keys))):
+    mapped, batched = training.agent_init_program(agent)(keys), jax.vmap(agent.init)(keys)
+    for x, y in zip(jax.tree.leaves(mapped), jax.tree.leaves(batched)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
