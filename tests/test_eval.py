@@ -347,7 +347,10 @@ def test_generalise_evaluates_finished_runs_on_held_out_worlds_without_training(
     assert pipeline.generalise(plan, variations)[tag]["arms"]["community-system"]["variations"]["six"]["reused"]
     # merged with the comparison (a folder of generalisation reports alone is taken too)
     merge.merge_reports((quick_plan.out, str(gen)), str(tmp_path / "merged"))
-    assert "| community-system |" in (tmp_path / "merged" / "generalisation.md").read_text()
+    merged_md = (tmp_path / "merged" / "generalisation.md").read_text()
+    assert "| community-system |" in merged_md
+    episodes = json.loads((gen / "generalisation.json").read_text())["episodes"]
+    assert isinstance(episodes, int) and f"; {episodes} episodes per seed." in merged_md  # not "None"
     # the paper's variations at the setting it generalises from: every arm takes each of them
     paper, _ = cmp._parse(["--settings", "40,5,0.6", "--num-worlds", "1024", "--episodes", "64", "--runs-dir",
                            str(tmp_path / "p"), "--arms", "controller"] + [a for a in ARMS if a.endswith("-system")

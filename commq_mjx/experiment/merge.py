@@ -61,7 +61,10 @@ def _read_reports(folders: tuple[str, ...]) -> tuple[dict[str, dict], dict[str, 
                 rec = json.load(f)
             tag = rec["setting"]
             if path.endswith("generalisation.json"):
-                g = general.setdefault(tag, {"setting": tag, "variations": {}, "arms": {}, "sources": []})
+                g = general.setdefault(tag, {"setting": tag, "variations": {}, "arms": {}, "sources": [],
+                                             "episodes": rec.get("episodes"), "eval_seed": rec.get("eval_seed")})
+                if rec.get("episodes") != g["episodes"]:  # reports of one setting that disagree say so
+                    g["episodes"] = f"{g['episodes']} or {rec.get('episodes')}"
                 g["variations"].update(rec.get("variations", {}))
                 g["arms"].update(rec.get("arms", {}))
                 g["sources"].append(path)
