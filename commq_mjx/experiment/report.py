@@ -216,7 +216,9 @@ def write_report(out: str, header: str, record: dict, results: dict[str, list[di
     elif os.path.exists(clock):
         os.remove(clock)  # an earlier report's, of other curves
     write_text_atomic(os.path.join(out, "comparison.md"), header + markdown(stats, list(results), drawn, record))
-    write_text_atomic(os.path.join(out, "comparison.json"), json.dumps({**record, **stats}, indent=1, default=str))
+    # compact: a merged report's per-seed curves run to megabytes, and comparison.md is the one to read
+    write_text_atomic(os.path.join(out, "comparison.json"),
+                      json.dumps({**record, **stats}, separators=(",", ":"), default=str) + "\n")
     return stats
 
 
