@@ -732,3 +732,24 @@ def test_bench_worlds_reads_the_committed_sweep_and_picks_the_cheapest_size_of_t
     assert worlds.cheapest(rows, 0.01)["batch"] == 512
     assert worlds.cheapest(rows, 0.02)["batch"] == 128  # a looser tolerance takes the cheapest run
     assert worlds.cheapest(rows, 0.0)["batch"] == 1024
+
+
+def test_merged_generalisation_names_its_episodes_and_says_when_reports_disagree(tmp_path):
+    """A merged generalisation.md gives the episodes per seed of its reports ("None" before the
+    fix), and reports of one setting that name different counts give each count once."""
+    def write(name, episodes):
+        d = tmp_path / name
+        d.mkdir()
+        cell = {"per_seed": [{"success_rate": 0.9, "formation_error": 2.0},
+                             {"success_rate": 1.0, "formation_error": 2.2}]}
+        (d / "generalisation.json").write_text(json.dumps(
+            {"setting": "n4-k2-lam0.5", "episodes": episodes, "eval_seed": 7, "variations": {"trained": {}},
+             "arms": {f"arm-{name}": {"variations": {"trained": cell}}}}))
+        return str(d)
+    folders = [write("a", 64), write("b", 32), write("c", 32)]
+    _, alone = merge._read_reports(tuple(folders[:1]))
+    assert alone["n4-k2-lam0.5"]["episodes"] == 64 and alone["n4-k2-lam0.5"]["eval_seed"] == 7
+    _, mixed = merge._read_reports(tuple(folders))
+    assert mixed["n4-k2-lam0.5"]["episodes"] == "64 or 32"
+    report.write_generalisation(str(tmp_path / "out"), alone)
+    assert "; 64 episodes per seed." in (tmp_path / "out" / "generalisation.md").read_text()

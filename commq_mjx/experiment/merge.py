@@ -46,6 +46,7 @@ def _read_reports(folders: tuple[str, ...]) -> tuple[dict[str, dict], dict[str, 
     settings: dict[str, dict] = {}
     general: dict[str, dict] = {}
     entries: dict[str, dict[tuple[str, int], dict]] = {}  # tag -> (arm, steps) -> what one report holds of it
+    episodes_of: dict[str, list] = {}  # tag -> the episodes per seed its generalisation reports name
     read: set[str] = set()  # a report named twice (a folder in --merge and --done, or nested) is one report
     for folder in folders:
         found = sorted(os.path.join(r, n) for r, _, files in os.walk(folder) for n in files
@@ -63,8 +64,11 @@ def _read_reports(folders: tuple[str, ...]) -> tuple[dict[str, dict], dict[str, 
             if path.endswith("generalisation.json"):
                 g = general.setdefault(tag, {"setting": tag, "variations": {}, "arms": {}, "sources": [],
                                              "episodes": rec.get("episodes"), "eval_seed": rec.get("eval_seed")})
-                if rec.get("episodes") != g["episodes"]:  # reports of one setting that disagree say so
-                    g["episodes"] = f"{g['episodes']} or {rec.get('episodes')}"
+                counts = episodes_of.setdefault(tag, [])
+                if rec.get("episodes") not in counts:
+                    counts.append(rec.get("episodes"))
+                # reports of one setting that disagree say so
+                g["episodes"] = counts[0] if len(counts) == 1 else " or ".join(map(str, counts))
                 g["variations"].update(rec.get("variations", {}))
                 g["arms"].update(rec.get("arms", {}))
                 g["sources"].append(path)
