@@ -63,7 +63,7 @@ def _read_reports(folders: tuple[str, ...]) -> tuple[dict[str, dict], dict[str, 
             tag = rec["setting"]
             if path.endswith("generalisation.json"):
                 g = general.setdefault(tag, {"setting": tag, "variations": {}, "arms": {}, "sources": [],
-                                             "episodes": rec.get("episodes"), "eval_seed": rec.get("eval_seed")})
+                                             "eval_seed": rec.get("eval_seed")})
                 counts = episodes_of.setdefault(tag, [])
                 if rec.get("episodes") not in counts:
                     counts.append(rec.get("episodes"))
