@@ -338,6 +338,8 @@ def test_generalise_evaluates_finished_runs_on_held_out_worlds_without_training(
     cells = row["variations"]
     assert row["trained_here"] is False and cells["trained"]["reused"] and cells["trained"]["num_robots"] == 4
     assert cells["six"]["num_robots"] == 6 and cells["six"]["num_communities"] == 3 and not cells["six"]["reused"]
+    # the plan prices a variation by its wall time (compilation included), on the device named
+    assert cells["six"]["wall_s"] > 0 and row["device"] and row["train_s"] >= 0
     assert len(cells["six"]["per_seed"]) == 2 and 0.0 <= cells["six"]["per_seed"][0]["success_rate"] <= 1.0
     assert "learner.gamma cannot change at evaluation" in cells["gamma"]["error"]
     md = (gen / "generalisation.md").read_text()

@@ -161,6 +161,32 @@ def test_plan_model_by_hand(tmp_path):
     assert g == pytest.approx(P.ARM_PROCESS_S + 2 * 50.0)
 
 
+def test_plan_prices_a_generalisation_by_its_timed_variations(tmp_path):
+    """A variation costs what timed generalisation reports measured for the family (fresh cells
+    only: not the arm's own world, not reused); a family never timed takes the largest timed (or
+    its own tail where that is larger), and with no timed report at all its tail."""
+    d = tmp_path / "m" / "generalise-dqn-system"
+    d.mkdir(parents=True)
+    cells = {"trained": {"wall_s": 500.0}, "a": {"wall_s": 60.0}, "b": {"wall_s": 80.0},
+             "c": {"wall_s": 0.1, "reused": True}, "d": {"error": "cannot"}}
+    (d / "generalisation.json").write_text(json.dumps(
+        {"setting": "n40-k5-lam0.6", "episodes": 64, "arms": {"dqn-system": {"variations": cells, "device": "GPU"}}}))
+    timed = P.measured_generalise_costs([str(tmp_path / "m")])
+    assert timed["dqn"][0] == pytest.approx(70.0) and "2 variation(s) on GPU" in timed["dqn"][1]
+    costs = {"dqn": P.Cost(100.0, 1e-6, 50.0, "measured"), "pqn": P.Cost(40.0, 1e-6, 12.0, "measured"),
+             "ippo": P.Cost(40.0, 1e-6, 90.0, "measured")}
+    exp = EXPERIMENTS["paper"]
+    item = {"kind": "generalise", "variations": ["a", "b", "c"], "robots": 40}
+    dqn, source = P.estimate({**item, "learner": "dqn"}, exp, costs, variation=timed)
+    assert dqn == pytest.approx(P.ARM_PROCESS_S + 3 * 70.0) and source.startswith("measured")
+    pqn, source = P.estimate({**item, "learner": "pqn"}, exp, costs, variation=timed)
+    assert pqn == pytest.approx(P.ARM_PROCESS_S + 3 * 70.0) and "largest measured variation (dqn)" in source
+    assert P.estimate({**item, "learner": "ippo"}, exp, costs, variation=timed)[0] == pytest.approx(
+        P.ARM_PROCESS_S + 3 * 90.0)
+    assert P.estimate({**item, "learner": "pqn"}, exp, costs, variation={})[0] == pytest.approx(
+        P.ARM_PROCESS_S + 3 * 12.0)
+
+
 def test_plan_prices_a_fused_pair_from_its_measured_program(tmp_path):
     """A report of two programs of one process, each a system and its fair baseline sharing one
     timed curve: the program's fixed, per-step and tail seconds; the last program's tail runs to

@@ -174,6 +174,30 @@ def measured_costs(folders=MEASURED) -> dict[str, Cost]:
     return costs
 
 
+def measured_generalise_costs(folders=MEASURED) -> dict[str, tuple[float, str]]:
+    """Per arm family, (seconds per held-out variation, where measured): the mean wall time of the
+    variations a generalisation report evaluated afresh (not reused, not the arm's own world),
+    compilation of each variation's own shapes included. Reports written before they kept the
+    time add nothing."""
+    rows: dict[str, list[tuple[float, str]]] = {}
+    for folder in folders:
+        for root, _, files in sorted(os.walk(folder)):
+            if "generalisation.json" not in files:
+                continue
+            with open(os.path.join(root, "generalisation.json")) as f:
+                rec = json.load(f)
+            for arm, row in rec.get("arms", {}).items():
+                for var, cell in row.get("variations", {}).items():
+                    if var != "trained" and not cell.get("reused") and cell.get("wall_s") is not None:
+                        rows.setdefault(arm_family(arm) or arm, []).append((cell["wall_s"], row.get("device")))
+    out = {}
+    for fam, xs in rows.items():
+        devices = sorted({d for _, d in xs if d})
+        out[fam] = (sum(w for w, _ in xs) / len(xs),
+                    f"measured: {len(xs)} variation(s) on {', '.join(devices) or 'an unnamed device'}")
+    return out
+
+
 def update_share(path: str = UPDATE_SHARE_FROM) -> tuple[float, str]:
     """(the share of the DQN's training step its update takes, where it was measured); 1.0 (every
     pass costs a whole step: the most an update can cost) when no measurement is there."""

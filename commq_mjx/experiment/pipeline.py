@@ -386,22 +386,28 @@ def generalise(plan: Plan, variations: dict | None = None) -> dict[str, dict]:
     for tag, arms in plan.settings.items():
         rows = {}
         for name, (run, run_dir) in arms.items():
+            t0 = time.perf_counter()
             trained = train_or_reuse(run, run_dir)
+            train_s = time.perf_counter() - t0
             cells = {}
             for var, over in {"trained": {}, **variations}.items():
                 where = os.path.join(run_dir, "eval" if var == "trained" else os.path.join("generalise", var))
+                t0 = time.perf_counter()
                 try:
                     res, reused = evaluate_or_reuse(run, run_dir, where, args.episodes, args.eval_seed, over,
                                                     reuse=not trained)
                 except (ValueError, EvalError) as e:  # the learner cannot take this world
                     cells[var] = {"error": str(e).splitlines()[0]}
                     continue
+                # wall_s: the plan prices a generalisation by it (experiment.costs), compilation included
                 cells[var] = {"per_seed": [{m: r.get(m) for m in GENERALISED} for r in res["per_seed"]],
                               "reused": reused, "scenario": res["scenario"], "num_robots": res["num_robots"],
-                              "num_communities": res["num_communities"]}
+                              "num_communities": res["num_communities"],
+                              "wall_s": round(time.perf_counter() - t0, 3)}
                 s = np.mean([r["success_rate"] for r in res["per_seed"]])
                 print(f"{tag} {name} on {var}: success {s:.2f}{' (reused)' if reused else ''}", file=sys.stderr)
-            rows[name] = {"trained_here": trained, "overrides": plan.arms[name], "variations": cells}
+            rows[name] = {"trained_here": trained, "train_s": round(train_s, 3), "overrides": plan.arms[name],
+                          "variations": cells, "device": jax.devices()[0].device_kind}
         rec = {"setting": tag, "episodes": args.episodes, "eval_seed": args.eval_seed,
                "variations": {"trained": {}, **variations}, "arms": rows}
         found[tag] = rec

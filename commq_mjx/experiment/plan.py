@@ -8,7 +8,7 @@ each with its wall time and a greedy curve with the wall clock at each point, e.
 docs/results/gpu-h200-n40-k5-lam0.6/arms):
 
     arm seconds = fixed(family) + per_step(family) x steps x robots x worlds x seeds + ARM_PROCESS_S
-    generalisation seconds = ARM_PROCESS_S + variations x tail(family)
+    generalisation seconds = ARM_PROCESS_S + variations x variation(family)
     call seconds = CALL_S + its items (+ INSTALL_S for the first call, on a fresh machine)
 
 A learner's system, its fair baseline and its baseline system (and its learner-only pair) train
@@ -33,7 +33,10 @@ part after the last curve point (the final evaluation of 64 episodes per seed an
 which one more evaluation costs. per_step: the training span (greedy evaluations during training
 included) per robot-world-seed step, i.e. linear in robots, worlds and seeds. Costs are per arm
 family (`arms.arm_family`: tabular, qlambda, dqn, pqn, ippo, controller), so the table's
-Q(lambda) over rollouts is not taken for the table of Formula 3.
+Q(lambda) over rollouts is not taken for the table of Formula 3. variation: one held-out world
+of a generalisation (its evaluation program compiled for the world's own shapes, then run), the
+mean of the timed ones (`costs.measured_generalise_costs`); a family never timed takes the largest
+timed, or its tail where none was (an underestimate: the tail compiles nothing new).
 
 A family with no measured arm is assumed (and marked so): fixed and tail the largest measured;
 per_step the largest measured learner's (the DQN's) times (1 - u) + u x passes, where u is the
@@ -68,6 +71,7 @@ from commq_mjx.experiment.costs import (  # noqa: F401  (plan.*: the model the p
     arm_costs_from_programs,
     cost_of,
     measured_costs,
+    measured_generalise_costs,
     measured_program_costs,
     program_measurements,
     update_share,
@@ -165,11 +169,27 @@ def programs(setting: tuple[int, int, float], names: list[str]) -> list[list[str
     return groups
 
 
+def variation_cost(family: str, costs: dict[str, Cost], variation: dict[str, tuple[float, str]]) -> tuple[float, str]:
+    """(seconds, source) of one held-out variation of the family's arm: measured where a timed
+    generalisation report of the family is (`measured_generalise_costs`); else the largest measured
+    of any family, or the family's tail (its own evaluation, whose shapes are compiled already: an
+    underestimate) where none was timed."""
+    if family in variation:
+        return variation[family]
+    tail = cost_of(family, costs).tail
+    if variation:
+        other, (s, _) = max(variation.items(), key=lambda kv: kv[1][0])
+        return max(s, tail), (f"assumed: no timed generalisation of this family; the largest measured "
+                              f"variation ({other})")
+    return tail, "assumed: no timed generalisation; the family's tail (an underestimate: no new shapes compiled)"
+
+
 def estimate(item: dict, exp: Experiment, costs: dict[str, Cost],
-             programs: dict[str, Cost] | None = None) -> tuple[float, str]:
+             programs: dict[str, Cost] | None = None,
+             variation: dict[str, tuple[float, str]] | None = None) -> tuple[float, str]:
     """(seconds, the source of the costs) of one item, by the model in this module's docstring:
     an arm of a fused program of m arms whose family has a measured program takes 1/m of the
-    program's own cost, and its own steps and tail."""
+    program's own cost, and its own steps and tail; a generalisation its variations' measured cost."""
     family = item.get("family") or item["learner"]
     size = (item.get("steps") or 0) * item["robots"] * exp.num_worlds * exp.num_seeds
     p = (programs or {}).get(family)
@@ -177,7 +197,8 @@ def estimate(item: dict, exp: Experiment, costs: dict[str, Cost],
         return (p.fixed + ARM_PROCESS_S) / program_size(item["program"]) + p.per_step * size + p.tail, p.source
     c = cost_of(family, costs)
     if item["kind"] == "generalise":
-        return ARM_PROCESS_S + len(item["variations"]) * c.tail, c.source
+        v, source = variation_cost(family, costs, variation or {})
+        return ARM_PROCESS_S + len(item["variations"]) * v, source
     return c.fixed + c.per_step * size + ARM_PROCESS_S, c.source
 
 
@@ -198,6 +219,7 @@ def make_plan(name: str, limit_s: float, budget_s: float, measured=MEASURED, don
     share = update_share()
     items = _items(exp)
     programs = measured_program_costs(measured)
+    variation = measured_generalise_costs(measured)
     measured_only.update(arm_costs_from_programs(programs, measured_only))
     # every family the plan runs, measured or assumed
     costs = {f: cost_of(f, measured_only, share)
@@ -216,7 +238,7 @@ def make_plan(name: str, limit_s: float, budget_s: float, measured=MEASURED, don
     for item, found in zip(items, found_in):
         if item.get("program") and not found:  # partners done: the others train (alone, or fused still)
             item = {**item, "program": program_name(item["setting"], left[item["program"]])}
-        s, source = estimate(item, exp, costs, programs)
+        s, source = estimate(item, exp, costs, programs, variation)
         priced.append({**item, "est_s": round(s, 1), "cost": source})
     for n, (item, found) in enumerate(zip(priced, found_in)):
         if found:
@@ -253,6 +275,7 @@ def make_plan(name: str, limit_s: float, budget_s: float, measured=MEASURED, don
             "limit_s": limit_s, "budget_s": budget_s, "call_s": CALL_S, "install_s": INSTALL_S,
             "arm_process_s": ARM_PROCESS_S, "costs": {k: dataclasses.asdict(v) for k, v in costs.items()},
             "program_costs": {k: dataclasses.asdict(v) for k, v in programs.items()},
+            "variation_costs": {f: dict(zip(("s", "source"), variation_cost(f, costs, variation))) for f in costs},
             "assumed": ASSUMED,
             "measured_from": [rel(m) for m in measured], "done_from": [rel(d) for d in done], "done": already,
             "calls": out, "est_total_s": round(total, 1), "est_training_s": round(train, 1)}
@@ -391,13 +414,15 @@ def markdown(plan: dict) -> str:
              f"GPU time (--gpu-budget; a job's wait in a queue and its machine's start are not counted).", "",
              "Estimate: arm = fixed(family) + per_step(family) x steps x robots x worlds x seeds + "
              f"{plan['arm_process_s']} s process start; generalisation = {plan['arm_process_s']} s + variations x "
-             f"tail(family); call = {plan['call_s']} s + its items, the first also {plan['install_s']} s to "
+             f"variation(family); call = {plan['call_s']} s + its items, the first also {plan['install_s']} s to "
              "install the dependencies (commq_mjx/experiment/plan.py). Costs per arm family (the learner's arm "
              "stem):", "",
-             "| family | fixed s | per step (µs per robot-world-seed step) | tail s | source |",
-             "|---|---|---|---|---|"]
+             "| family | fixed s | per step (µs per robot-world-seed step) | tail s | source | variation s | source |",
+             "|---|---|---|---|---|---|---|"]
     for name, c in plan["costs"].items():
-        lines.append(f"| {name} | {c['fixed']:.0f} | {c['per_step'] * 1e6:.4f} | {c['tail']:.0f} | {c['source']} |")
+        v = plan.get("variation_costs", {}).get(name) or {"s": c["tail"], "source": "the tail"}
+        lines.append(f"| {name} | {c['fixed']:.0f} | {c['per_step'] * 1e6:.4f} | {c['tail']:.0f} | {c['source']} "
+                     f"| {v['s']:.0f} | {v['source']} |")
     assumed = plan.get("assumed", "see commq_mjx/experiment/plan.py")
     lines += ["", f"Measured: the costs whose source says so. Assumed: {assumed}.", "",
               "| call | item | steps | est. s | " + ("measured s | status | " if measured else "") + "cost from |",
