@@ -4,13 +4,13 @@
 # under $OUT is fixed or passed through safe_name: the device returns no file whose name holds
 # anything but letters, digits, '-', '_' and '.' (tests/test_gpu_run.py checks each step's names).
 # Usage: bash docs/gpu_run.sh STEP [ARGS]; STEP is bench, scale, crossover, solution, worlds,
-# compare, group, fused, distill, paper K or merge.
+# compare, group, generalise, fused, distill, paper K or merge.
 set -uo pipefail
 # The step and its argument are checked before anything is installed or written.
 case "${1:-}" in
-  bench|scale|crossover|solution|worlds|compare|group|fused|distill|merge) ;;
+  bench|scale|crossover|solution|worlds|compare|group|generalise|fused|distill|merge) ;;
   paper) [[ "${2:-}" =~ ^[1-9][0-9]*$ ]] || { echo "error: paper K: K must be a call number >= 1, got '${2:-}'" >&2; exit 2; } ;;
-  *) echo "error: step '${1:-}' is invalid: allowed bench, scale, crossover, solution, worlds, compare, group, fused, distill, paper K, merge" >&2; exit 2 ;;
+  *) echo "error: step '${1:-}' is invalid: allowed bench, scale, crossover, solution, worlds, compare, group, generalise, fused, distill, paper K, merge" >&2; exit 2 ;;
 esac
 # GROUP (optional): a name of this step's own for its runs, report and archive (runs/gpu/GROUP,
 # results-...-GROUP.tgz), so steps of one call that differ in COMPARE_ARGS neither reuse each
@@ -142,6 +142,15 @@ case "$1" in
     IFS=, read -r n c lam <<< "$setting"; tag="n$n-k$c-lam$lam"
     run_group group "$setting" "$tag" "$@"
     archive "$setting"
+    ;;
+  generalise)
+    # bash docs/gpu_run.sh generalise SETTING ARM STEPS: one generalisation of the paper's plan by
+    # itself (STEPS '-' for a fixed policy), its arm trained first where its run is not under $RUNS;
+    # archived as results-generalise-ARM.tgz
+    setting=${2:?generalise SETTING ARM STEPS}; arm=${3:?generalise SETTING ARM STEPS}; steps=${4:?generalise SETTING ARM STEPS}
+    IFS=, read -r n c lam <<< "$setting"; tag="n$n-k$c-lam$lam"
+    run_generalise generalise "$setting" "$tag" "$arm" "$steps"
+    archive "generalise-$arm"
     ;;
   fused)
     # bash docs/gpu_run.sh fused [ARGS]: a family's arms each alone, then as one program (bench fused)

@@ -63,6 +63,7 @@ STEPS = [
     (["worlds"], {"WORLDS": "1,024", "WARM_UNTIL_S": "0"}, {"solution-w1_024-cold.json", "solution-w1_024-cold.log"}),
     (["distill", "40,5,0.6", "--episodes", "2"], {}, {"distill-n40-k5-lam0.6.json", "distill-n40-k5-lam0.6.log"}),
     (["paper", "1"], {}, {"results-call-1.tgz"}),
+    (["generalise", "40,5,0.6", "pqn-system", "6000"], {"GROUP": "g"}, {"results-generalise-pqn-system-g.tgz"}),
     (["merge"], {}, {"report.tgz"}),
 ]
 
