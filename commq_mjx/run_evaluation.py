@@ -137,18 +137,28 @@ def learning_summary(run_dir: str) -> dict:
     return {**out, "greedy_curves": {str(k): v for k, v in greedy.items()}} if greedy else out
 
 
-def evaluate(args: EvalArgs, trained: RunConfig | None = None, progress: bool = False) -> dict:
-    """Evaluates every seed of the run; returns the mean over seeds with `per_seed` beside it.
-    `progress`: lines on stderr (the evaluation it replaces, the compilation, a bar over the
-    layout seeds), for the command."""
-    from commq_mjx import training  # brax, MuJoCo and MJX: seconds of import that --help need not wait for
+@dataclasses.dataclass
+class _Prepared:
+    """One evaluation checked and ready to run: its args, the trained config and the evaluated
+    one, the output folder, and the earlier evaluation there whose figures are kept."""
 
+    args: EvalArgs
+    trained: RunConfig
+    run: RunConfig
+    out: str
+    earlier: dict
+    kept: list
+
+
+def _prepare(args: EvalArgs, trained: RunConfig | None, progress: bool, lanes: int | None = None) -> _Prepared:
+    """Checks the arguments, the memory (of `lanes` seeds: the program's, default the run's),
+    the output folder and the checkpoint's files, before any env is built."""
     args.check()
     run_dir = args.checkpoint
     if trained is None:
         trained, _ = stored_run(run_dir, best=args.best, step=args.step)
     run = eval_run(trained, args.overrides)
-    check_eval_memory(run, args.episodes, trained.loop.num_seeds, args.figures, *devices.memory())
+    check_eval_memory(run, args.episodes, lanes or trained.loop.num_seeds, args.figures, *devices.memory())
     out = args.out or os.path.join(run_dir, "eval")
     try:
         check_output_dir(out, "out", run_dir=run_dir if args.out else None, replaceable=OUTPUTS)
@@ -162,28 +172,102 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None, progress: bool = 
     kept = [] if args.figures else earlier["figures"]
     if progress and earlier["line"]:
         print(earlier["line"] + ("; its figures are kept (--no-figures)" if kept else ""), file=sys.stderr)
+    return _Prepared(args, trained, run, out, earlier, kept)
 
-    env_t, agent_t = training.build(trained)
-    loop = trained.loop
+
+def _agent_states(p: _Prepared):
+    """(the agent states of every seed, the checkpoint's meta), restored for the trained agent."""
+    from commq_mjx import training
+
+    _, agent_t = training.build(p.trained)
     # the agent alone: the env state a checkpoint also holds may predate this code's env
-    packed, meta = _restore(run_dir, {"agent": training.agent_template(agent_t, loop.num_seeds)}, args)
-    env, agent = training.build(run)
+    packed, meta = _restore(p.args.checkpoint, {"agent": training.agent_template(agent_t, p.trained.loop.num_seeds)},
+                            p.args)
+    return packed["agent"], meta
+
+
+def evaluate(args: EvalArgs, trained: RunConfig | None = None, progress: bool = False) -> dict:
+    """Evaluates every seed of the run; returns the mean over seeds with `per_seed` beside it.
+    `progress`: lines on stderr (the evaluation it replaces, the compilation, a bar over the
+    layout seeds), for the command."""
+    from commq_mjx import training  # brax, MuJoCo and MJX: seconds of import that --help need not wait for
+
+    p = _prepare(args, trained, progress)
+    states, meta = _agent_states(p)
+    env, agent = training.build(p.run)
     rollout = evaluation.make_rollout(env, agent, args.episodes, trajectories=args.figures)
     keys = [jax.random.PRNGKey(args.seed + j) for j in range(args.eval_seeds)]
     if progress:
-        _compile(rollout, packed["agent"], keys[0])
+        _compile(rollout, states, keys[0])
     bar = tqdm(total=len(keys), disable=not progress, unit="seed", desc="layout seeds", dynamic_ncols=True,
                file=sys.stderr)
     by_eval_seed = []
     try:
         for j, key in enumerate(keys):  # one program for every layout seed: `--seed S` alone gives seed S's figures
-            got = cli.call_interruptibly(rollout, packed["agent"], key)
+            got = cli.call_interruptibly(rollout, states, key)
             if j == 0:
-                first, traj, final = got  # the figures are of the first layout seed
+                drawn = got  # the figures are of the first layout seed
             by_eval_seed.append(evaluation.summarize_seeds(env, *got[1:]))
             bar.update(1)
     finally:
         bar.close()
+    result = _result(p, env, by_eval_seed, meta)
+    _write(p, result, env, drawn, progress)
+    return result
+
+
+def evaluate_fused(args: list[EvalArgs], trained: list[RunConfig]) -> list[dict]:
+    """The arms of one fused program (`fusion.fusable`: their configs differ in per-lane data
+    alone) evaluated as one program, their seeds' lanes side by side, each lane in its arm's
+    variant: one compilation and one rollout for all. Each arm's metrics.json is the one
+    `evaluate` writes alone, the same numbers (no lane reads another). Every arm evaluates the same
+    episodes and layout seeds without figures and without overrides, so its world is its training's."""
+    from commq_mjx import training
+    from commq_mjx.fusion import fusable, program_run
+    from commq_mjx.stages.world_spec import variant_of
+
+    first = args[0]
+    for a, t in zip(args, trained):
+        for name in ("episodes", "seed", "eval_seeds", "best", "step"):
+            if getattr(a, name) != getattr(first, name):
+                raise ValueError(f"{name}={getattr(a, name)!r} is invalid for a fused evaluation of {a.checkpoint}: "
+                                 f"allowed the first arm's {getattr(first, name)!r}")
+        if a.figures or a.overrides:
+            raise ValueError(f"figures={a.figures!r}, overrides={a.overrides!r} are invalid for a fused evaluation: "
+                             f"allowed no figures and no overrides (evaluate the arm alone)")
+        if not fusable(trained[0], t):
+            raise ValueError(f"{a.checkpoint} is invalid for a fused evaluation: its config differs from the first "
+                             f"arm's in more than per-lane data (fusion.fusable)")
+    lanes = sum(t.loop.num_seeds for t in trained)
+    preps = [_prepare(a, t, False, lanes) for a, t in zip(args, trained)]
+    restored = [_agent_states(p) for p in preps]
+    env, agent = training.build(program_run([p.run for p in preps]))
+    states = jax.tree.map(lambda *x: jax.numpy.concatenate(x), *(s for s, _ in restored))
+    variants = training.lane_variants(env, lanes, [variant_of(p.run.community, p.run.learner, p.run.control)
+                                                   for p in preps for _ in range(p.trained.loop.num_seeds)])
+    rollout = evaluation.make_rollout(env, agent, first.episodes, trajectories=False)
+    by_arm: list[list] = [[] for _ in preps]
+    for j in range(first.eval_seeds):
+        _, traj, final = cli.call_interruptibly(rollout, states, jax.random.PRNGKey(first.seed + j), variants)
+        lo = 0
+        for i, p in enumerate(preps):
+            hi = lo + p.trained.loop.num_seeds
+            mine = jax.tree.map(lambda x, a=lo, b=hi: x[a:b], (traj, final))
+            by_arm[i].append(evaluation.summarize_seeds(env, *mine))
+            lo = hi
+    results = []
+    for p, got, (_, meta) in zip(preps, by_arm, restored):
+        own_env, _ = training.build(p.run)  # its own lambda and control for the record
+        result = _result(p, own_env, got, meta)
+        _write(p, result, own_env, None)
+        results.append(result)
+    return results
+
+
+def _result(p: _Prepared, env, by_eval_seed: list[list[dict]], meta: dict) -> dict:
+    """metrics.json's record of an evaluation: the mean over seeds, `per_seed`, and (with
+    several layout seeds) each one's mean and the 95 % interval over them."""
+    args, run, trained, loop = p.args, p.run, p.trained, p.trained.loop
     per_seed = by_eval_seed[0]
     seeds = [loop.seed + k for k in range(loop.num_seeds)]
     overall = evaluation.mean_over_seeds(per_seed)
@@ -201,13 +285,20 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None, progress: bool = 
         "eval_seeds": [args.seed + j for j in range(args.eval_seeds)], "train_seeds": seeds,
         "checkpoint_step": meta["step"], "best": args.best, "code_version": meta.get("code_version"),
         "device": str(jax.devices()[0]), "control": dataclasses.asdict(run.control),
-        **overall, "per_seed": per_seed, **more, **learning_summary(run_dir),
+        **overall, "per_seed": per_seed, **more, **learning_summary(args.checkpoint),
         "curves_note": curves_note(trained, run),
     }
     # which evaluation drew the figures beside this metrics.json: this one, or the earlier one kept
     drew = {k: result[k] for k in ("checkpoint_step", "best", "eval_seed", "episodes", "scenario")}
     result["figures"] = ({"files": list(FIGURES), "of": drew} if args.figures else
-                         {"files": kept, "of": earlier["figures_of"]} if kept else None)
+                         {"files": p.kept, "of": p.earlier["figures_of"]} if p.kept else None)
+    return result
+
+
+def _write(p: _Prepared, result: dict, env, drawn, progress: bool = False) -> None:
+    """metrics.json (and with figures, of `drawn` = the first layout seed's (first, traj,
+    final)) into a temporary folder beside `out`, swapped in when complete."""
+    out = p.out
     parent = os.path.dirname(os.path.abspath(out))
     os.makedirs(parent, exist_ok=True)
     tmp = tempfile.mkdtemp(prefix=".eval-", dir=parent)
@@ -215,20 +306,19 @@ def evaluate(args: EvalArgs, trained: RunConfig | None = None, progress: bool = 
         os.chmod(tmp, 0o755)
         with open(os.path.join(tmp, "metrics.json"), "w") as f:
             json.dump(result, f, indent=1, allow_nan=False, default=lambda x: None)
-        if args.figures:
+        if p.args.figures:
             from commq_mjx.experiment import figures  # matplotlib: seconds of import, for the figures alone
 
             if progress:
                 print("drawing the figures and the animation...", file=sys.stderr, flush=True)
             one = lambda tree: jax.tree.map(lambda x: x[0], tree)
-            figures.draw_all(env, one(first), one(traj), one(final), result, tmp)
-        for name in kept:  # linked, not moved: the earlier folder stays whole until the swap
+            figures.draw_all(env, *(one(x) for x in drawn), result, tmp)
+        for name in p.kept:  # linked, not moved: the earlier folder stays whole until the swap
             _link_or_copy(os.path.join(out, name), os.path.join(tmp, name))
         swap_in(tmp, out)  # over an earlier evaluation at most: check_output_dir allowed nothing else
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return result
 
 
 def _compile(rollout, agent_states, key) -> None:

@@ -287,6 +287,36 @@ def test_compare_quick_runs_reuses_and_reports(quick, tmp_path, monkeypatch):
 
 
 @pytest.mark.xdist_group("quick")  # one worker makes the quick comparison once
+def test_a_fused_programs_arms_are_evaluated_as_one_program_to_the_numbers_of_each_alone(quick, tmp_path):
+    """Issue 35 item 3: the system and its fair baseline, trained as one program, are evaluated as
+    one (one compilation, one rollout: their lanes side by side, each in its arm's variant); each
+    arm's metrics are those of its evaluation alone, to the bit on the CPU (no lane reads another).
+    A fused evaluation that cannot be one program says which field and what is allowed."""
+    argv, plan, found = quick
+    tag = next(iter(plan.settings))
+    arms = plan.settings[tag]
+    for name in ("community-system", "fair-baseline-system"):
+        run, run_dir = arms[name]
+        fused = json.loads((Path(run_dir) / "eval" / "metrics.json").read_text())
+        alone = run_evaluation.evaluate(run_evaluation.EvalArgs(
+            run_dir, episodes=plan.args.episodes, seed=plan.args.eval_seed, figures=False, out=str(tmp_path / name)),
+            trained=run)
+        assert fused["per_seed"] == alone["per_seed"] and fused["lam"] == alone["lam"], name
+        assert fused["control"] == alone["control"]
+    (sysc, sys_dir), (fair, fair_dir) = arms["community-system"], arms["fair-baseline-system"]
+    args = lambda d, **k: run_evaluation.EvalArgs(d, **{"episodes": plan.args.episodes, "figures": False,
+                                                        "out": str(tmp_path / "bad" / os.path.basename(d)), **k})
+    with pytest.raises(ValueError, match=r"episodes=3 is invalid .* allowed the first arm's"):
+        run_evaluation.evaluate_fused([args(sys_dir), args(fair_dir, episodes=3)], [sysc, fair])
+    with pytest.raises(ValueError, match="figures=True.*allowed no figures"):
+        run_evaluation.evaluate_fused([args(sys_dir), args(fair_dir, figures=True)], [sysc, fair])
+    ctl, ctl_dir = arms["controller"]
+    with pytest.raises(ValueError, match="differs from the first arm's in more than per-lane data"):
+        run_evaluation.evaluate_fused([args(sys_dir), args(ctl_dir)], [sysc, ctl])
+    assert not (tmp_path / "bad").exists()  # a refused evaluation writes nothing
+
+
+@pytest.mark.xdist_group("quick")  # one worker makes the quick comparison once
 def test_rerunning_a_finished_comparison_reuses_every_evaluation_and_says_so(quick, monkeypatch, capsys):
     """Issue 31: a rerun re-evaluated every arm. Now the evaluations made with the same parameters
     of the same checkpoint by the same code are read back (nothing is evaluated), the report says
@@ -298,6 +328,7 @@ def test_rerunning_a_finished_comparison_reuses_every_evaluation_and_says_so(qui
         raise AssertionError("evaluated again")
 
     monkeypatch.setattr(pipeline, "evaluate", evaluated)
+    monkeypatch.setattr(pipeline, "evaluate_fused", evaluated)
     again = pipeline.compare(pipeline.make_plan(cmp._parse(argv)[0]))
     tag = next(iter(again))
     assert again[tag]["table"] == found[tag]["table"]

@@ -44,7 +44,7 @@ from commq_mjx.experiment.report import (
     write_summary,
 )
 from commq_mjx.experiment.statistics import convergence_of
-from commq_mjx.run_evaluation import EvalArgs, EvalError, evaluate
+from commq_mjx.run_evaluation import EvalArgs, EvalError, evaluate, evaluate_fused
 from commq_mjx.runs import SUMMARY_FILE, RunError, check_output_dir, stored_run
 from commq_mjx.version import code_version
 
@@ -236,18 +236,56 @@ def evaluate_or_reuse(run: RunConfig, run_dir: str, out: str, episodes: int, eva
     `out` when it was made with the same parameters of the same checkpoint by the same code
     (recorded beside it with the SHA-256 of its metrics.json, so an evaluation written over it
     since is not taken for it); otherwise a fresh one, recorded so."""
+    kept = _reusable(run_dir, out, episodes, eval_seed, overrides) if reuse else None
+    if kept is not None:
+        return kept, True
+    res = evaluate(EvalArgs(run_dir, episodes=episodes, seed=eval_seed, figures=False, out=out,
+                            overrides=overrides), trained=run)
+    _record(run_dir, out, episodes, eval_seed, overrides)
+    return res, False
+
+
+def _reusable(run_dir: str, out: str, episodes: int, eval_seed: int, overrides: dict) -> dict | None:
+    """The evaluation in `out` when it was made with these parameters of the run's checkpoint by
+    this code and not written over since (`_record`); else None."""
     params = _eval_params(run_dir, out, episodes, eval_seed, overrides)
     side, metrics = _params_path(run_dir, out), os.path.join(out, "metrics.json")
-    if reuse and os.path.isfile(side) and os.path.isfile(metrics):
+    if os.path.isfile(side) and os.path.isfile(metrics):
         with open(side) as f:
             kept = json.load(f)
         if kept.get("params") == params and kept.get("metrics_sha256") == _sha256(metrics):
             with open(metrics) as f:
-                return json.load(f), True
-    res = evaluate(EvalArgs(run_dir, episodes=episodes, seed=eval_seed, figures=False, out=out,
-                            overrides=overrides), trained=run)
+                return json.load(f)
+    return None
+
+
+def _record(run_dir: str, out: str, episodes: int, eval_seed: int, overrides: dict) -> None:
+    """Beside the run: what the evaluation now in `out` was made with, and its metrics.json's hash."""
+    params = _eval_params(run_dir, out, episodes, eval_seed, overrides)
+    side, metrics = _params_path(run_dir, out), os.path.join(out, "metrics.json")
     write_text_atomic(side, json.dumps({"params": params, "metrics_sha256": _sha256(metrics)}, indent=1))
-    return res, False
+
+
+def evaluate_group(arms: dict[str, tuple[RunConfig, str]], group: list[str], trained: set[str], episodes: int,
+                   eval_seed: int) -> dict[str, tuple[dict, bool]]:
+    """(result, reused) of each arm of a fused group: its evaluation reused where it can be (not
+    trained now), the others as one program (`run_evaluation.evaluate_fused`) when they are
+    several; an arm left alone is not in the answer (`run_arm` evaluates it)."""
+    found, fresh = {}, []
+    for name in group:
+        run, run_dir = arms[name]
+        kept = None if name in trained else _reusable(run_dir, os.path.join(run_dir, "eval"), episodes, eval_seed, {})
+        if kept is not None:
+            found[name] = (kept, True)
+        else:
+            fresh.append(name)
+    if len(fresh) > 1:
+        args = [EvalArgs(arms[n][1], episodes=episodes, seed=eval_seed, figures=False,
+                         out=os.path.join(arms[n][1], "eval")) for n in fresh]
+        for name, res in zip(fresh, evaluate_fused(args, [arms[n][0] for n in fresh])):
+            _record(arms[name][1], os.path.join(arms[name][1], "eval"), episodes, eval_seed, {})
+            found[name] = (res, False)
+    return found
 
 
 def fused_groups(arms: dict[str, tuple[RunConfig, str]]) -> list[list[str]]:
@@ -276,13 +314,14 @@ def train_group(arms: dict[str, tuple[RunConfig, str]], group: list[str]) -> lis
 
 
 def run_arm(run: RunConfig, run_dir: str, episodes: int, eval_seed: int,
-            trained: bool | None = None) -> tuple[list[dict], str]:
+            trained: bool | None = None, evaluated: tuple[dict, bool] | None = None) -> tuple[list[dict], str]:
     """Trains (or reuses) and evaluates (or reuses the evaluation of) one arm; per-seed results
     (metrics, convergence, curve) and what was done: "trained", "reused run" (evaluated afresh)
-    or "reused run and evaluation". `trained`: the caller trained it just now (`train_group`)."""
+    or "reused run and evaluation". `trained`: the caller trained it just now (`train_group`);
+    `evaluated`: (result, reused) of its evaluation, made by the caller (`evaluate_group`)."""
     trained = train_or_reuse(run, run_dir) if trained is None else trained
-    res, reused = evaluate_or_reuse(run, run_dir, os.path.join(run_dir, "eval"), episodes, eval_seed, {},
-                                    reuse=not trained)
+    res, reused = evaluated or evaluate_or_reuse(run, run_dir, os.path.join(run_dir, "eval"), episodes, eval_seed,
+                                                 {}, reuse=not trained)
     seeds = res["train_seeds"]
     conv = convergence_of(run_dir, seeds, agents.learns(run.learner.name))
     per_seed = [{**m, **c, "seed": s} for m, c, s in zip(res["per_seed"], conv, seeds)]
@@ -353,13 +392,15 @@ def compare(plan: Plan) -> dict[str, dict]:
         groups = fused_groups(arms) if plan.args.fuse else [[n] for n in arms]
         group_of = {n: g for g in groups for n in g}
         trained: dict[str, list[str]] = {}  # arm -> the arms of the program that trained it now
+        evaluated: dict[str, tuple[dict, bool]] = {}
         for i, (name, (run, run_dir)) in enumerate(arms.items()):
             group = group_of[name]
-            if name == group[0]:  # the group trains when its first arm is reached
+            if name == group[0]:  # the group trains, and is evaluated, when its first arm is reached
                 now = train_group(arms, group)
                 trained.update({n: now for n in now})
+                evaluated.update(evaluate_group(arms, group, set(now), plan.args.episodes, plan.args.eval_seed))
             per_seed, done[name] = run_arm(run, run_dir, plan.args.episodes, plan.args.eval_seed,
-                                           trained=name in trained)
+                                           trained=name in trained, evaluated=evaluated.get(name))
             if len(trained.get(name, ())) > 1:
                 done[name] = f"trained in one program with {', '.join(n for n in trained[name] if n != name)}"
             results[name] = per_seed
