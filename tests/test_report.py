@@ -185,6 +185,11 @@ def test_plan_prices_a_generalisation_by_its_timed_variations(tmp_path):
         P.ARM_PROCESS_S + 3 * 90.0)
     assert P.estimate({**item, "learner": "pqn"}, exp, costs, variation={})[0] == pytest.approx(
         P.ARM_PROCESS_S + 3 * 12.0)
+    # the plan prices its generalisation rows so: the timed report beside the committed measurements
+    plan = P.make_plan("paper", 540, 1800, measured=P.MEASURED + (str(tmp_path / "m"),))
+    assert plan["variation_costs"]["dqn"]["s"] == pytest.approx(70.0)
+    row = next(i for c in plan["calls"] for i in c["items"] if i["kind"] == "generalise" and i["arm"] == "dqn-system")
+    assert row["est_s"] == pytest.approx(P.ARM_PROCESS_S + len(row["variations"]) * 70.0, abs=0.1)
 
 
 def test_plan_prices_a_fused_pair_from_its_measured_program(tmp_path):

@@ -35,8 +35,9 @@ included) per robot-world-seed step, i.e. linear in robots, worlds and seeds. Co
 family (`arms.arm_family`: tabular, qlambda, dqn, pqn, ippo, controller), so the table's
 Q(lambda) over rollouts is not taken for the table of Formula 3. variation: one held-out world
 of a generalisation (its evaluation program compiled for the world's own shapes, then run), the
-mean of the timed ones (`costs.measured_generalise_costs`); a family never timed takes the largest
-timed, or its tail where none was (an underestimate: the tail compiles nothing new).
+mean of the timed ones (`costs.measured_generalise_costs`); a family never timed takes the larger
+of the largest timed and its tail, or its tail where none was (an underestimate: the tail compiles
+nothing new).
 
 A family with no measured arm is assumed (and marked so): fixed and tail the largest measured;
 per_step the largest measured learner's (the DQN's) times (1 - u) + u x passes, where u is the
@@ -171,16 +172,17 @@ def programs(setting: tuple[int, int, float], names: list[str]) -> list[list[str
 
 def variation_cost(family: str, costs: dict[str, Cost], variation: dict[str, tuple[float, str]]) -> tuple[float, str]:
     """(seconds, source) of one held-out variation of the family's arm: measured where a timed
-    generalisation report of the family is (`measured_generalise_costs`); else the largest measured
-    of any family, or the family's tail (its own evaluation, whose shapes are compiled already: an
-    underestimate) where none was timed."""
+    generalisation report of the family is (`measured_generalise_costs`); else the larger of the
+    largest measured of any family and the family's tail, or where none was timed the tail (its own
+    evaluation, whose shapes are compiled already: an underestimate)."""
     if family in variation:
         return variation[family]
     tail = cost_of(family, costs).tail
     if variation:
         other, (s, _) = max(variation.items(), key=lambda kv: kv[1][0])
-        return max(s, tail), (f"assumed: no timed generalisation of this family; the largest measured "
-                              f"variation ({other})")
+        if s >= tail:
+            return s, f"assumed: no timed generalisation of this family; the largest measured variation ({other})"
+        return tail, "assumed: no timed generalisation of this family; its tail, above every measured variation"
     return tail, "assumed: no timed generalisation; the family's tail (an underestimate: no new shapes compiled)"
 
 
@@ -247,8 +249,8 @@ def make_plan(name: str, limit_s: float, budget_s: float, measured=MEASURED, don
         if item["kind"] == "generalise" and any(d["kind"] == "arm" and d["setting"] == item["setting"]
                                                 and d["arm"] == item["arm"] for d in already):
             # its arm's report came from elsewhere: no checkpoint on the device, so it trains first
-            arm_s, _ = estimate({**item, "kind": "arm"}, exp, costs)
-            item = {**item, "est_s": round(item["est_s"] + arm_s, 1), "trains_first": True}
+            arm_s, _ = estimate({**item, "kind": "arm"}, exp, costs)  # in the same process: its start once
+            item = {**item, "est_s": round(item["est_s"] + arm_s - ARM_PROCESS_S, 1), "trains_first": True}
         # a program's first arm opens a new call unless all its arms fit (they train as one program)
         partner = [j for j in priced[n + 1:] if item.get("program") and j.get("program") == item["program"]]
         need = item["est_s"] + sum(j["est_s"] for j in partner)
