@@ -150,15 +150,15 @@ class _Prepared:
     kept: list
 
 
-def _prepare(args: EvalArgs, trained: RunConfig | None, progress: bool, lanes: int | None = None) -> _Prepared:
-    """Checks the arguments, the memory (of `lanes` seeds: the program's, default the run's),
-    the output folder and the checkpoint's files, before any env is built."""
+def _prepare(args: EvalArgs, trained: RunConfig | None, progress: bool) -> _Prepared:
+    """Checks the arguments, the memory, the output folder and the checkpoint's files, before any
+    env is built."""
     args.check()
     run_dir = args.checkpoint
     if trained is None:
         trained, _ = stored_run(run_dir, best=args.best, step=args.step)
     run = eval_run(trained, args.overrides)
-    check_eval_memory(run, args.episodes, lanes or trained.loop.num_seeds, args.figures, *devices.memory())
+    check_eval_memory(run, args.episodes, trained.loop.num_seeds, args.figures, *devices.memory())
     out = args.out or os.path.join(run_dir, "eval")
     try:
         check_output_dir(out, "out", run_dir=run_dir if args.out else None, replaceable=OUTPUTS)
@@ -221,11 +221,18 @@ def evaluate_fused(args: list[EvalArgs], trained: list[RunConfig]) -> list[dict]
     alone) evaluated as one program, their seeds' lanes side by side, each lane in its arm's
     variant: one compilation and one rollout for all. Each arm's metrics.json is the one
     `evaluate` writes alone, the same numbers (no lane reads another). Every arm evaluates the same
-    episodes and layout seeds without figures and without overrides, so its world is its training's."""
+    episodes and layout seeds without figures and without overrides, so its world is its training's.
+    Every check (arguments, memory, output folders, checkpoints) comes before any rollout; each
+    arm's folder is then swapped in when its own is complete, one arm after another."""
     from commq_mjx import training
     from commq_mjx.fusion import fusable, program_run
     from commq_mjx.stages.world_spec import variant_of
 
+    if not args or len(args) != len(trained):
+        raise ValueError(f"{len(args)} evaluations for {len(trained)} trained runs: allowed one for each, at least one")
+    outs = [os.path.abspath(a.out or os.path.join(a.checkpoint, "eval")) for a in args]
+    if len(set(outs)) != len(outs):
+        raise ValueError(f"out={outs!r} is invalid for a fused evaluation: allowed one output folder per arm")
     first = args[0]
     for a, t in zip(args, trained):
         for name in ("episodes", "seed", "eval_seeds", "best", "step"):
@@ -239,7 +246,11 @@ def evaluate_fused(args: list[EvalArgs], trained: list[RunConfig]) -> list[dict]
             raise ValueError(f"{a.checkpoint} is invalid for a fused evaluation: its config differs from the first "
                              f"arm's in more than per-lane data (fusion.fusable)")
     lanes = sum(t.loop.num_seeds for t in trained)
-    preps = [_prepare(a, t, False, lanes) for a, t in zip(args, trained)]
+    try:  # the program's lanes together, in the program's env (its control the union of the arms')
+        check_eval_memory(program_run(list(trained)), first.episodes, lanes, False, *devices.memory())
+    except ValueError as e:
+        raise MemoryError(f"the {len(args)} arms' {lanes} lanes together: {e}") from None
+    preps = [_prepare(a, t, False) for a, t in zip(args, trained)]
     restored = [_agent_states(p) for p in preps]
     env, agent = training.build(program_run([p.run for p in preps]))
     states = jax.tree.map(lambda *x: jax.numpy.concatenate(x), *(s for s, _ in restored))

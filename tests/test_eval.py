@@ -18,6 +18,7 @@ from commq_mjx.experiment import merge, pipeline, report, statistics
 from commq_mjx.experiment.arms import ARMS, GENERALISE
 from commq_mjx.experiment.statistics import p_floor, permutation_p, summarize
 from commq_mjx.metrics import convergence
+from commq_mjx.runs import RunError
 from eval import compare as cmp
 from eval import evaluate as ev
 from tests.conftest import ROOT, snapshot
@@ -287,33 +288,53 @@ def test_compare_quick_runs_reuses_and_reports(quick, tmp_path, monkeypatch):
 
 
 @pytest.mark.xdist_group("quick")  # one worker makes the quick comparison once
-def test_a_fused_programs_arms_are_evaluated_as_one_program_to_the_numbers_of_each_alone(quick, tmp_path):
+def test_a_fused_programs_arms_are_evaluated_as_one_program_to_the_numbers_of_each_alone(quick, tmp_path,
+                                                                                         monkeypatch):
     """Issue 35 item 3: the system and its fair baseline, trained as one program, are evaluated as
     one (one compilation, one rollout: their lanes side by side, each in its arm's variant); each
     arm's metrics are those of its evaluation alone, to the bit on the CPU (no lane reads another).
-    A fused evaluation that cannot be one program says which field and what is allowed."""
+    The comparison hands a group trained now to it, whole. A fused evaluation that cannot be one
+    program says which field and what is allowed, and a refusal writes nothing."""
     argv, plan, found = quick
     tag = next(iter(plan.settings))
     arms = plan.settings[tag]
-    for name in ("community-system", "fair-baseline-system"):
+    names = ["community-system", "fair-baseline-system"]
+    ep, seed = plan.args.episodes, plan.args.eval_seed
+    args = lambda n, **k: run_evaluation.EvalArgs(arms[n][1], **{"episodes": ep, "seed": seed, "figures": False,
+                                                                 "out": str(tmp_path / "fused" / n), **k})
+    fused = run_evaluation.evaluate_fused([args(n) for n in names], [arms[n][0] for n in names])
+    for name, f in zip(names, fused):
         run, run_dir = arms[name]
-        fused = json.loads((Path(run_dir) / "eval" / "metrics.json").read_text())
         alone = run_evaluation.evaluate(run_evaluation.EvalArgs(
-            run_dir, episodes=plan.args.episodes, seed=plan.args.eval_seed, figures=False, out=str(tmp_path / name)),
-            trained=run)
-        assert fused["per_seed"] == alone["per_seed"] and fused["lam"] == alone["lam"], name
-        assert fused["control"] == alone["control"]
-    (sysc, sys_dir), (fair, fair_dir) = arms["community-system"], arms["fair-baseline-system"]
-    args = lambda d, **k: run_evaluation.EvalArgs(d, **{"episodes": plan.args.episodes, "figures": False,
-                                                        "out": str(tmp_path / "bad" / os.path.basename(d)), **k})
+            run_dir, episodes=ep, seed=seed, figures=False, out=str(tmp_path / name)), trained=run)
+        assert f["per_seed"] == alone["per_seed"] and f["lam"] == alone["lam"], name
+        assert json.loads((tmp_path / "fused" / name / "metrics.json").read_text())["per_seed"] == alone["per_seed"]
+    assert fused[0]["per_seed"] != fused[1]["per_seed"]  # two arms, not one twice
+    # the comparison: a group trained now goes to the fused evaluation whole, none of it alone
+    calls = []
+    monkeypatch.setattr(pipeline, "evaluate_fused", lambda a, t: calls.append([x.checkpoint for x in a]) or [
+        {"stub": x.checkpoint} for x in a])
+    monkeypatch.setattr(pipeline, "_record", lambda *a: None)
+    got = pipeline.evaluate_group(arms, names, set(names), ep, seed)
+    assert calls == [[arms[n][1] for n in names]] and [got[n][1] for n in names] == [False, False]
+    assert pipeline.evaluate_group(arms, ["controller"], {"controller"}, ep, seed) == {}  # alone: run_arm's
+    (sysc, _), (fair, _), (ctl, _) = (arms[n] for n in ("community-system", "fair-baseline-system", "controller"))
+    bad = lambda n, **k: args(n, **{"out": str(tmp_path / "bad" / n), **k})
     with pytest.raises(ValueError, match=r"episodes=3 is invalid .* allowed the first arm's"):
-        run_evaluation.evaluate_fused([args(sys_dir), args(fair_dir, episodes=3)], [sysc, fair])
+        run_evaluation.evaluate_fused([bad(names[0]), bad(names[1], episodes=3)], [sysc, fair])
     with pytest.raises(ValueError, match="figures=True.*allowed no figures"):
-        run_evaluation.evaluate_fused([args(sys_dir), args(fair_dir, figures=True)], [sysc, fair])
-    ctl, ctl_dir = arms["controller"]
+        run_evaluation.evaluate_fused([bad(names[0]), bad(names[1], figures=True)], [sysc, fair])
     with pytest.raises(ValueError, match="differs from the first arm's in more than per-lane data"):
-        run_evaluation.evaluate_fused([args(sys_dir), args(ctl_dir)], [sysc, ctl])
-    assert not (tmp_path / "bad").exists()  # a refused evaluation writes nothing
+        run_evaluation.evaluate_fused([bad(names[0]), bad("controller")], [sysc, ctl])
+    with pytest.raises(ValueError, match="allowed one output folder per arm"):
+        run_evaluation.evaluate_fused([bad(names[0]), bad(names[1], out=str(tmp_path / "bad" / names[0]))],
+                                      [sysc, fair])
+    foreign = tmp_path / "bad" / names[1]
+    foreign.mkdir(parents=True)
+    (foreign / "notes.txt").write_text("mine")
+    with pytest.raises(RunError):  # the second arm's folder holds what an evaluation may not replace
+        run_evaluation.evaluate_fused([bad(names[0]), bad(names[1])], [sysc, fair])
+    assert sorted(os.listdir(tmp_path / "bad")) == [names[1]] and os.listdir(foreign) == ["notes.txt"]
 
 
 @pytest.mark.xdist_group("quick")  # one worker makes the quick comparison once

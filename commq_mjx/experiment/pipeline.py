@@ -282,7 +282,12 @@ def evaluate_group(arms: dict[str, tuple[RunConfig, str]], group: list[str], tra
     if len(fresh) > 1:
         args = [EvalArgs(arms[n][1], episodes=episodes, seed=eval_seed, figures=False,
                          out=os.path.join(arms[n][1], "eval")) for n in fresh]
-        for name, res in zip(fresh, evaluate_fused(args, [arms[n][0] for n in fresh])):
+        try:
+            fused = evaluate_fused(args, [arms[n][0] for n in fresh])
+        except MemoryError as e:  # the group's lanes together do not fit: each arm alone (`run_arm`)
+            print(f"evaluating {', '.join(fresh)} one by one: {e}", file=sys.stderr)
+            return found
+        for name, res in zip(fresh, fused):
             _record(arms[name][1], os.path.join(arms[name][1], "eval"), episodes, eval_seed, {})
             found[name] = (res, False)
     return found
