@@ -8,8 +8,10 @@
 set -uo pipefail
 # The step and its argument are checked before anything is installed or written.
 case "${1:-}" in
-  bench|scale|crossover|solution|worlds|compare|group|generalise|fused|distill|merge) ;;
+  bench|scale|crossover|solution|worlds|compare|group|fused|distill|merge) ;;
   paper) [[ "${2:-}" =~ ^[1-9][0-9]*$ ]] || { echo "error: paper K: K must be a call number >= 1, got '${2:-}'" >&2; exit 2; } ;;
+  generalise) [[ "${2:-}" =~ ^[0-9]+,[0-9]+,[0-9.]+$ && "${3:-}" =~ ^[A-Za-z0-9_-]+$ && "${4:-}" =~ ^([1-9][0-9]*|-)$ ]] \
+    || { echo "error: generalise SETTING ARM STEPS: allowed SETTING robots,communities,lambda (e.g. 40,5,0.6), ARM an arm name, STEPS a whole number >= 1 or '-', got '${2:-}' '${3:-}' '${4:-}'" >&2; exit 2; } ;;
   *) echo "error: step '${1:-}' is invalid: allowed bench, scale, crossover, solution, worlds, compare, group, generalise, fused, distill, paper K, merge" >&2; exit 2 ;;
 esac
 # GROUP (optional): a name of this step's own for its runs, report and archive (runs/gpu/GROUP,
@@ -147,7 +149,7 @@ case "$1" in
     # bash docs/gpu_run.sh generalise SETTING ARM STEPS: one generalisation of the paper's plan by
     # itself (STEPS '-' for a fixed policy), its arm trained first where its run is not under $RUNS;
     # archived as results-generalise-ARM.tgz
-    setting=${2:?generalise SETTING ARM STEPS}; arm=${3:?generalise SETTING ARM STEPS}; steps=${4:?generalise SETTING ARM STEPS}
+    setting=$2; arm=$3; steps=$4  # checked at the top
     IFS=, read -r n c lam <<< "$setting"; tag="n$n-k$c-lam$lam"
     run_generalise generalise "$setting" "$tag" "$arm" "$steps"
     archive "generalise-$arm"

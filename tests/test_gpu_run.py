@@ -121,6 +121,10 @@ def test_every_name_gpu_run_writes_comes_back_from_the_device(tmp_path):
         assert "runs/gpu/reports/n40-k5-lam0.6/call-group/summary.json" in t.getnames()
     with tarfile.open(tmp_path / "out" / "results-call-1.tgz") as t:
         assert {"runs/gpu/n40-k5-lam0.6/pqn-system/curve.jsonl", "runs/gpu/logs/walls.jsonl"} <= set(t.getnames())
+    with tarfile.open(tmp_path / "out" / "results-generalise-pqn-system-g.tgz") as t:
+        assert "runs/gpu/g/reports/generalise/pqn-system/summary.json" in t.getnames()
+        walls = t.extractfile("runs/gpu/g/logs/walls.jsonl").read().decode()
+        assert '"kind": "generalise"' in walls and '"arm": "pqn-system"' in walls
     with tarfile.open(tmp_path / "out" / "report.tgz") as t:
         assert "runs/gpu/report/summary.json" in t.getnames()
 
@@ -148,3 +152,14 @@ def test_gpu_queue_runs_what_fits_skips_the_rest_and_resumes(tmp_path):
     assert "ran-first" not in (tmp_path / "log").read_text()  # a bad line anywhere: nothing runs
     nope = subprocess.run(["bash", queue, "nope"], cwd=tmp_path, env=env, capture_output=True, text=True)
     assert nope.returncode == 2
+
+
+@pytest.mark.skipif(shutil.which("bash") is None, reason="needs bash")
+@pytest.mark.parametrize("args", [["generalise", "40,5,0.6", "pqn-system", "many"], ["generalise", "40,5", "x", "-"],
+                                  ["generalise", "40,5,0.6"]])
+def test_a_bad_generalise_step_is_refused_before_anything_is_written(tmp_path, args):
+    env = _stubbed(tmp_path)
+    p = subprocess.run(["bash", SCRIPT, *args], cwd=tmp_path / "work", env=env, capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 2 and "generalise SETTING ARM STEPS: allowed SETTING" in p.stderr, p.stderr
+    assert not os.listdir(tmp_path / "out") and not os.listdir(tmp_path / "work")
