@@ -28,7 +28,7 @@ def test_the_readme_first_screen_says_what_a_newcomer_asks_first():
     for word in ("cold", "warm", "needs a GPU", "`--agent community`", "Default: PQN", "Headline results"):
         assert word in text, word
     assert text.index("## Headline results") < text.index("**On the CPU, apart**")
-    assert "393 tests" in text and "1 058 s" in text
+    assert "396 tests" in text and "1 058 s" in text
     for target in re.findall(r"\]\(([^)#]+)", text):
         assert os.path.exists(os.path.join(ROOT, target)), target
     assert "pip install -e . && python -m train.train" in text
