@@ -225,7 +225,7 @@ def evaluate_fused(args: list[EvalArgs], trained: list[RunConfig]) -> list[dict]
     Every check (arguments, memory, output folders, checkpoints) comes before any rollout; each
     arm's folder is then swapped in when its own is complete, one arm after another."""
     from commq_mjx import training
-    from commq_mjx.fusion import fusable, program_run
+    from commq_mjx.fusion import check_fusable, program_run
     from commq_mjx.stages.world_spec import variant_of
 
     if not args or len(args) != len(trained):
@@ -234,7 +234,7 @@ def evaluate_fused(args: list[EvalArgs], trained: list[RunConfig]) -> list[dict]
     if len(set(outs)) != len(outs):
         raise ValueError(f"out={outs!r} is invalid for a fused evaluation: allowed one output folder per arm")
     first = args[0]
-    for a, t in zip(args, trained):
+    for a in args:
         for name in ("episodes", "seed", "eval_seeds", "best", "step"):
             if getattr(a, name) != getattr(first, name):
                 raise ValueError(f"{name}={getattr(a, name)!r} is invalid for a fused evaluation of {a.checkpoint}: "
@@ -242,9 +242,11 @@ def evaluate_fused(args: list[EvalArgs], trained: list[RunConfig]) -> list[dict]
         if a.figures or a.overrides:
             raise ValueError(f"figures={a.figures!r}, overrides={a.overrides!r} are invalid for a fused evaluation: "
                              f"allowed no figures and no overrides (evaluate the arm alone)")
-        if not fusable(trained[0], t):
-            raise ValueError(f"{a.checkpoint} is invalid for a fused evaluation: its config differs from the first "
-                             f"arm's in more than per-lane data (fusion.fusable)")
+    try:  # the whole group, as training checks it: each arm against the first, and the program's pairs
+        check_fusable(list(trained))
+    except RunError as e:
+        raise ValueError(f"trained={[t.learner.agent for t in trained]!r} is invalid for a fused evaluation: an arm's "
+                         f"config differs from the first arm's in more than per-lane data ({e})") from None
     lanes = sum(t.loop.num_seeds for t in trained)
     try:  # the program's lanes together, in the program's env (its control the union of the arms')
         check_eval_memory(program_run(list(trained)), first.episodes, lanes, False, *devices.memory())
